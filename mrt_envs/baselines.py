@@ -1,0 +1,77 @@
+"""Classical controllers beside the envs (thesis 2.4): the heuristics that solve each task.
+
+Each controller maps an observation batch to an action batch, like a learned policy, so the
+mission runner and the hardware loop can swap one for the other:
+
+- `astar_expert`: GridPath's expert is the env's own `expert_action` (exact A* moves).
+- `PurePursuit`: PathFollow, from the "extended" observation.
+- `Kanayama`: PointFollow and the formation, from the "extended" observation (Kanayama et
+  al., "A stable tracking control method for an autonomous mobile robot", ICRA 1990).
+- The PID leader is `mrt_envs.core.drive.Leader`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from mrt_envs.dynamics import RobotConfig
+
+
+@dataclass(frozen=True)
+class PurePursuit:
+    """Pure pursuit toward the current waypoint with a stop-and-turn rule and a final approach.
+
+    Uses the PathFollow "extended" observation: (dist, heading_err, dx, dy, dist_next,
+    heading_err_next, is_last). The curvature of the arc through the waypoint is
+    2 sin(alpha) / max(dist, lookahead) (Coulter 1992); the speed falls to half the remaining
+    distance per period on the last waypoint so the robot stops on the goal.
+    """
+
+    robot: RobotConfig = RobotConfig()
+    cruise_mm_s: float = 150.0
+    lookahead_mm: float = 50.0
+    turn_in_place_rad: float = math.pi / 3
+    turn_gain: float = 3.0
+    obs_mode: str = "extended"
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        r = self.robot
+        dist, herr, is_last = obs[..., 0], obs[..., 1], obs[..., 6] > 0.5
+        v = torch.full_like(dist, self.cruise_mm_s) * torch.cos(herr).clamp_min(0.0)
+        v = torch.where(is_last, torch.minimum(v, 0.5 * dist / r.dt_s), v)
+        w = v * 2.0 * torch.sin(herr) / dist.clamp_min(self.lookahead_mm)
+        spin = herr.abs() > self.turn_in_place_rad
+        v = torch.where(spin, 0.0, v)
+        w = torch.where(spin, self.turn_gain * herr, w)
+        return torch.stack((v.clamp(-r.v_max_mm_s, r.v_max_mm_s), w.clamp(-r.w_max_rad_s, r.w_max_rad_s)), dim=-1)
+
+
+@dataclass(frozen=True)
+class Kanayama:
+    """Kanayama tracking of a moving reference (x_r, y_r, theta_r, v_r, w_r).
+
+    v = v_r cos(e_theta) + k_x e_x,  w = w_r + v_r (k_y e_y + k_theta sin(e_theta)),
+    with (e_x, e_y) the reference in the robot frame and e_theta the heading difference;
+    from the PointFollow / formation "extended" observation (dist, heading_err, dx, dy,
+    e_theta, v_leader, w_leader). A point-seeking term keeps the error shrinking while the
+    leader stands still (v_r = 0), where the classic law has no lateral feedback.
+    """
+
+    robot: RobotConfig = RobotConfig()
+    k_x: float = 2.0  # [1/s]
+    k_y: float = 4e-4  # [1/mm^2]
+    k_theta: float = 0.02  # [1/mm]
+    k_seek: float = 1.5  # [1/s] turn toward the reference when it is off to the side
+    obs_mode: str = "extended"
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        r = self.robot
+        dist, herr, ex, ey, eth, vr, wr = obs[..., :7].unbind(-1)
+        v = vr * torch.cos(eth) + self.k_x * ex
+        w = wr + vr * (self.k_y * ey + self.k_theta * torch.sin(eth))
+        seek = (dist > 5.0) & (ex.abs() < dist)  # reference not dead ahead: also steer to it
+        w = w + torch.where(seek, self.k_seek * torch.sin(herr) * (dist / (dist + 20.0)), torch.zeros_like(w))
+        return torch.stack((v.clamp(-r.v_max_mm_s, r.v_max_mm_s), w.clamp(-r.w_max_rad_s, r.w_max_rad_s)), dim=-1)

@@ -1,0 +1,682 @@
+"""Batched motion-control simulation: path following, point following and the formation.
+
+One family of classes, batched over B worlds (torch, any device):
+
+- `PathSource` draws A* paths on random maps (a seeded bank of maps, or fresh maps per reset);
+- `Leader` is the virtual leader, a unicycle that a PID steers along a path (thesis 3.1, 3.5);
+- `TrackCore` is n robots tracking reference points rigidly attached to the leader:
+  PointFollow is n = 1 with a zero offset, the formation is n >= 2;
+- `PathFollowCore` is one robot following the waypoints of its path (thesis 3.5).
+
+Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`). Every tensor handed out is
+fresh: nothing returned is written to later.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import torch
+
+from mrt_envs.dynamics import Actuation, DisturbanceConfig, RobotConfig, step_pose
+from mrt_envs.geometry import CELL_MM, compose, to_local, wrap_angle
+from mrt_envs.maps import MapConfig, descend, sample_maps
+
+
+def _check_positive(obj, names) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{type(obj).__name__}.{name}={value!r} must be a positive finite number")
+
+
+def cells_path_to_waypoints(paths: torch.Tensor, lengths: torch.Tensor, stride: int, cell_mm: float = CELL_MM):
+    """Cell paths [n, L, 2] (row, col) -> waypoints [n, P, 2] (x, y) mm, counts [n], start points [n, 2].
+
+    The start cell is dropped (the robot stands on it); every `stride`-th cell after it is
+    kept and the goal always is. Rows are padded by repeating the goal.
+    """
+    n, big_l, _ = paths.shape
+    xy = torch.stack(((paths[..., 1] + 0.5) * cell_mm, (paths[..., 0] + 0.5) * cell_mm), dim=-1).float()
+    start = xy[:, 0]
+    steps = torch.arange(stride, big_l - 1 + stride, stride, device=paths.device)  # positions 1.. along the path
+    last = (lengths - 1).clamp_min(0).unsqueeze(1)
+    pos = torch.minimum(steps.unsqueeze(0).expand(n, -1), last)
+    # the goal appears once the stride passes it; count = number of distinct positions
+    counts = torch.where(last.squeeze(1) > 0, torch.div(last.squeeze(1) + stride - 1, stride, rounding_mode="floor"), 1)
+    wp = xy[torch.arange(n, device=paths.device).unsqueeze(1), pos]
+    p_max = int(counts.max())
+    return wp[:, :p_max].contiguous(), counts, start
+
+
+@dataclass(frozen=True)
+class PathSourceConfig:
+    """Where paths come from.
+
+    Attributes:
+        map: random map parameters (obstacle inflation included).
+        bank_size: number of random maps planned at the first reset (and at each reseed) that
+            episodes then draw from; 0 plans a fresh map at every reset (exact thesis
+            behaviour, slower for large batches since every reset runs the planner).
+        waypoint_stride: keep every k-th path cell as a waypoint (1: every 50 mm cell).
+        border_cells: extra cells next to the arena wall that paths may not use (for a
+            formation, whose robots stand around the planned point).
+    """
+
+    map: MapConfig = field(default_factory=MapConfig)
+    bank_size: int = 1024
+    waypoint_stride: int = 1
+    border_cells: int = 0
+
+    def __post_init__(self) -> None:
+        if self.bank_size < 0:
+            raise ValueError(f"PathSourceConfig.bank_size={self.bank_size} must be >= 0 (0: fresh maps)")
+        if self.waypoint_stride < 1:
+            raise ValueError(f"PathSourceConfig.waypoint_stride={self.waypoint_stride} must be >= 1")
+        if self.border_cells < 0:
+            raise ValueError(f"PathSourceConfig.border_cells={self.border_cells} must be >= 0")
+
+
+class PathSource:
+    """Draws (map, path) pairs: obstacles [n, K, 4] cells, waypoints [n, P, 2] mm, counts, start points."""
+
+    def __init__(self, cfg: PathSourceConfig, device) -> None:
+        self.cfg, self.device = cfg, torch.device(device)
+        self.bank: tuple[torch.Tensor, ...] | None = None
+
+    def _plan(self, n: int, gen: torch.Generator):
+        mc = self.cfg.map
+        maps = sample_maps(mc, n, gen, self.device, border_cells=self.cfg.border_cells)
+        paths, lengths = descend(maps.cost_to_go, maps.start)
+        wp, counts, start = cells_path_to_waypoints(paths, lengths, self.cfg.waypoint_stride, CELL_MM)
+        return maps.obstacles, maps.free, wp, counts, start
+
+    def reseed(self) -> None:
+        self.bank = None
+
+    def draw(self, n: int, gen: torch.Generator):
+        if self.cfg.bank_size == 0:
+            return self._plan(n, gen)
+        if self.bank is None:
+            self.bank = self._plan(self.cfg.bank_size, gen)
+        ids = torch.randint(0, self.cfg.bank_size, (n,), generator=gen, device=self.device)
+        return tuple(t[ids] for t in self.bank)
+
+
+class Paths:
+    """Per-env waypoint storage [B, P, 2] mm with counts [B]; grows P when a longer path arrives."""
+
+    def __init__(self, b: int, device) -> None:
+        self.wp = torch.zeros(b, 1, 2, device=device)
+        self.count = torch.ones(b, dtype=torch.long, device=device)
+
+    def load(self, idx: torch.Tensor, wp: torch.Tensor, count: torch.Tensor) -> None:
+        p = max(self.wp.shape[1], wp.shape[1])
+        if p > self.wp.shape[1]:
+            pad = self.wp[:, -1:].expand(-1, p - self.wp.shape[1], -1)
+            self.wp = torch.cat((self.wp, pad), dim=1)
+        if wp.shape[1] < p:
+            wp = torch.cat((wp, wp[:, -1:].expand(-1, p - wp.shape[1], -1)), dim=1)
+        # pad each new row by its own goal
+        last = wp[torch.arange(wp.shape[0], device=wp.device), count - 1]
+        keep = torch.arange(p, device=wp.device).unsqueeze(0) < count.unsqueeze(1)
+        self.wp[idx] = torch.where(keep.unsqueeze(-1), wp, last.unsqueeze(1))
+        self.count[idx] = count
+
+    def point(self, k: torch.Tensor) -> torch.Tensor:
+        """Waypoint k [B] of every env -> [B, 2]."""
+        return self.wp[torch.arange(self.wp.shape[0], device=k.device), k.clamp(max=self.wp.shape[1] - 1)]
+
+    def goal(self) -> torch.Tensor:
+        return self.point(self.count - 1)
+
+
+@dataclass(frozen=True)
+class LeaderConfig:
+    """The virtual leader's PID (thesis 3.1: "The virtual leader is controlled by PID control").
+
+    Attributes:
+        speed_mm_s: cruise speed [mm/s]; below the robots' top speed so followers can catch up.
+        kp, ki, kd: PID gains on the heading error to the current waypoint [1/s, 1/s^2, 1].
+        w_max_rad_s: turn-rate limit [rad/s].
+        waypoint_radius_mm: switch to the next waypoint inside this radius [mm].
+        goal_tolerance_mm: the leader stops within this distance of its last waypoint [mm].
+        slow_radius_mm: it slows down linearly inside this distance of the last waypoint [mm].
+    """
+
+    speed_mm_s: float = 80.0
+    kp: float = 3.0
+    ki: float = 0.05
+    kd: float = 0.1
+    w_max_rad_s: float = 1.5
+    waypoint_radius_mm: float = 40.0
+    goal_tolerance_mm: float = 3.0
+    slow_radius_mm: float = 100.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("speed_mm_s", "kp", "w_max_rad_s", "waypoint_radius_mm", "goal_tolerance_mm", "slow_radius_mm"))
+        if self.ki < 0 or self.kd < 0:
+            raise ValueError("LeaderConfig: ki and kd must be >= 0")
+
+
+class Leader:
+    """B virtual leaders driven by a PID along their paths (batched; no disturbance)."""
+
+    def __init__(self, b: int, cfg: LeaderConfig, dt_s: float, device) -> None:
+        self.cfg, self.dt = cfg, dt_s
+        self.paths = Paths(b, device)
+        self.pose = torch.zeros(b, 3, device=device)
+        self.k = torch.zeros(b, dtype=torch.long, device=device)
+        self.integral = torch.zeros(b, device=device)
+        self.prev_err = torch.zeros(b, device=device)
+        self.finished = torch.zeros(b, dtype=torch.bool, device=device)
+        self.twist = torch.zeros(b, 2, device=device)  # last (v, w)
+
+    def reset(self, idx: torch.Tensor, start: torch.Tensor, wp: torch.Tensor, count: torch.Tensor) -> None:
+        self.paths.load(idx, wp, count)
+        first = wp[:, 0]
+        heading = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
+        self.pose[idx] = torch.cat((start, heading.unsqueeze(1)), dim=1)
+        self.k[idx] = 0
+        self.integral[idx] = 0.0
+        self.prev_err[idx] = 0.0
+        self.finished[idx] = False
+        self.twist[idx] = 0.0
+
+    def progress(self) -> torch.Tensor:
+        """Fraction of waypoints passed [B] in [0, 1]."""
+        return torch.where(self.finished, 1.0, self.k.float() / self.paths.count.float())
+
+    def step(self) -> None:
+        c = self.cfg
+        last = self.paths.count - 1
+        for _ in range(3):  # advance past waypoints already inside the radius
+            d = torch.linalg.vector_norm(self.paths.point(self.k) - self.pose[:, :2], dim=1)
+            adv = (d < c.waypoint_radius_mm) & (self.k < last)
+            if not bool(adv.any()):
+                break
+            self.k = self.k + adv.long()
+        target = self.paths.point(self.k)
+        delta = target - self.pose[:, :2]
+        dist = torch.linalg.vector_norm(delta, dim=1)
+        at_last = self.k == last
+        self.finished = self.finished | (at_last & (dist < c.goal_tolerance_mm))
+        err = wrap_angle(torch.atan2(delta[:, 1], delta[:, 0]) - self.pose[:, 2])
+        self.integral = (self.integral + err * self.dt).clamp(-1.0, 1.0)
+        deriv = (err - self.prev_err) / self.dt
+        self.prev_err = err
+        w = (c.kp * err + c.ki * self.integral + c.kd * deriv).clamp(-c.w_max_rad_s, c.w_max_rad_s)
+        slow = torch.where(at_last, (dist / c.slow_radius_mm).clamp(max=1.0), torch.ones_like(dist))
+        v = c.speed_mm_s * slow * torch.cos(err).clamp_min(0.0)
+        v = torch.minimum(v, torch.where(at_last, dist / self.dt, torch.full_like(dist, math.inf)))
+        stop = self.finished
+        v, w = torch.where(stop, 0.0, v), torch.where(stop, 0.0, w)
+        self.twist = torch.stack((v, w), dim=1)
+        self.pose = step_pose(self.pose, v, w, self.dt)
+
+
+def regular_offsets(n: int, radius_mm: float) -> torch.Tensor:
+    """n points on a circle around the leader, robot_0 straight ahead [n, 2] (leader frame, mm).
+
+    n = 3 gives the default equilateral triangle.
+    """
+    if n == 1:
+        return torch.zeros(1, 2)
+    ang = torch.arange(n, dtype=torch.float32) * (2.0 * math.pi / n)
+    return torch.stack((radius_mm * torch.cos(ang), radius_mm * torch.sin(ang)), dim=1)
+
+
+def ring_edges(n: int) -> list[tuple[int, int]]:
+    """Formation lines: robot_i to robot_(i+1) mod n (line1 = 0-1, line2 = 1-2, line3 = 2-0 for n = 3)."""
+    if n < 2:
+        return []
+    if n == 2:
+        return [(0, 1)]
+    return [(i, (i + 1) % n) for i in range(n)]
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Point-following task parameters (PointFollow and the formation).
+
+    Attributes:
+        abort_error_mm: an episode fails when a robot is farther than this from its reference [mm].
+        done_tolerance_mm: success once the leader has stopped and every robot is this close [mm].
+        init_pos_noise_mm: std of each robot's start position around its reference [mm].
+        init_heading_noise_rad: std of each robot's start heading around the leader's [rad].
+        collision_penalty: reward subtracted per step while a robot overlaps another.
+        abort_penalty: reward subtracted on the failing step.
+        error_scale_mm: distance error at which the step reward crosses zero [mm].
+    """
+
+    abort_error_mm: float = 170.0
+    done_tolerance_mm: float = 10.0
+    init_pos_noise_mm: float = 10.0
+    init_heading_noise_rad: float = 0.1
+    collision_penalty: float = 1.0
+    abort_penalty: float = 100.0
+    error_scale_mm: float = 50.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("abort_error_mm", "done_tolerance_mm", "error_scale_mm"))
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"TrackConfig.{f.name}={v!r} must be finite and >= 0")
+
+
+def _check_action(action: torch.Tensor, low: torch.Tensor, high: torch.Tensor, shape: tuple, name: str) -> None:
+    if tuple(action.shape) != shape:
+        raise ValueError(f"{name}: action shape {tuple(action.shape)} != {shape}; actions are (v mm/s, w rad/s)")
+    if not bool(torch.isfinite(action).all()):
+        raise ValueError(f"{name}: action contains NaN or inf: {action.flatten()[:6].tolist()}")
+    if bool(((action < low) | (action > high)).any()):
+        raise ValueError(
+            f"{name}: action outside the bounds v in [{low[0].item():g}, {high[0].item():g}] mm/s,"
+            f" w in [{low[1].item():g}, {high[1].item():g}] rad/s; clip it to the action space first"
+        )
+
+
+def target_features(pose: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(distance [mm], heading error [rad], dx_local, dy_local [mm]) from pose [..., 3] to target [..., 2] (fig. 3.15)."""
+    dx, dy = target[..., 0] - pose[..., 0], target[..., 1] - pose[..., 1]
+    lx, ly = to_local(dx, dy, pose[..., 2])
+    dist = torch.hypot(dx, dy)
+    return dist, torch.atan2(ly, lx), lx, ly
+
+
+class TrackCore:
+    """B worlds, each with a leader and n robots tracking `offsets` around it.
+
+    Observation per robot ("basic", D = 2): distance [mm] and heading error [rad] to its
+    reference, measured from its (noisy, under disturbance) camera pose. "extended" (D = 7) adds
+    the reference in the robot frame (dx, dy [mm]), the leader's heading minus the robot's
+    [rad] and the leader's (v [mm/s], w [rad/s]), which is what a Kanayama tracker needs;
+    `neighbours=True` appends every other robot's position in this robot's frame.
+
+    Reward per robot and step: 1 - e / error_scale_mm, floored at -3, minus collision_penalty
+    while it overlaps another robot, minus abort_penalty on the failing step (e = distance to
+    the reference). A robot on its reference earns +1 per step.
+    """
+
+    OBS_MODES = ("basic", "extended")
+
+    def __init__(
+        self,
+        num_envs: int,
+        num_robots: int = 1,
+        offsets_mm: torch.Tensor | None = None,
+        source: PathSourceConfig | None = None,
+        robot: RobotConfig | None = None,
+        leader: LeaderConfig | None = None,
+        track: TrackConfig | None = None,
+        disturbance: DisturbanceConfig | None = None,
+        obs_mode: str = "basic",
+        neighbours: bool = False,
+        max_steps: int | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if obs_mode not in self.OBS_MODES:
+            raise ValueError(f"obs_mode={obs_mode!r}: choose one of {self.OBS_MODES}")
+        if num_envs < 1 or num_robots < 1:
+            raise ValueError(f"num_envs={num_envs} and num_robots={num_robots} must be >= 1")
+        self.device = torch.device(device)
+        dev = self.device
+        self.num_envs, self.n = num_envs, num_robots
+        self.robot = robot or RobotConfig()
+        self.track = track or TrackConfig()
+        self.dist_cfg = disturbance or DisturbanceConfig()
+        self.obs_mode, self.neighbours, self.max_steps = obs_mode, neighbours, max_steps
+        if offsets_mm is None:
+            offsets_mm = regular_offsets(num_robots, 120.0 if num_robots > 1 else 0.0)
+        offsets_mm = torch.as_tensor(offsets_mm, dtype=torch.float32)
+        if offsets_mm.shape != (num_robots, 2) or not bool(torch.isfinite(offsets_mm).all()):
+            raise ValueError(f"offsets_mm must be finite with shape ({num_robots}, 2), got {tuple(offsets_mm.shape)}")
+        self.offsets = offsets_mm.to(dev)
+        self.source = PathSource(source or PathSourceConfig(), dev)
+        self.leader = Leader(num_envs, leader or LeaderConfig(), self.robot.dt_s, dev)
+        self.act = Actuation((num_envs, num_robots), self.robot, self.dist_cfg, dev)
+        self.gen = torch.Generator(device=dev)
+        self.gen.manual_seed(0)
+        self.pose = torch.zeros(num_envs, num_robots, 3, device=dev)
+        self.measured = torch.zeros_like(self.pose)
+        self.steps = torch.zeros(num_envs, dtype=torch.long, device=dev)
+        self.err_sum = torch.zeros(num_envs, num_robots, device=dev)
+        self.err_max = torch.zeros(num_envs, num_robots, device=dev)
+        self.err_min = torch.full((num_envs, num_robots), math.inf, device=dev)
+        self.obstacles = torch.zeros(num_envs, self.source.cfg.map.num_obstacles, 4, dtype=torch.long, device=dev)
+        self.edges = ring_edges(num_robots)
+        if self.edges:
+            e = torch.tensor(self.edges, device=dev)
+            self.edge_i, self.edge_j = e[:, 0], e[:, 1]
+            self.edge_ideal = torch.linalg.vector_norm(self.offsets[self.edge_i] - self.offsets[self.edge_j], dim=1)
+        r = self.robot
+        self.low = torch.tensor((-r.v_max_mm_s, -r.w_max_rad_s), device=dev)
+        self.high = torch.tensor((r.v_max_mm_s, r.w_max_rad_s), device=dev)
+        self.env_idx = torch.arange(num_envs, device=dev)
+        self.initialised = False
+
+    @property
+    def obs_dim(self) -> int:
+        d = 2 if self.obs_mode == "basic" else 7
+        return d + (2 * (self.n - 1) if self.neighbours else 0)
+
+    @property
+    def state_dim(self) -> int:
+        return 3 + 5 * self.n + 2  # leader pose, robot poses and references, leader twist
+
+    def seed(self, seed: int) -> None:
+        self.gen.manual_seed(int(seed))
+        self.source.reseed()
+
+    def references(self) -> torch.Tensor:
+        """Each robot's reference point [B, n, 2]: the leader's pose composed with its offset."""
+        return compose(self.leader.pose.unsqueeze(1), self.offsets.unsqueeze(0))
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        idx = self.env_idx if mask is None else self.env_idx[mask.to(self.device)]
+        n = idx.numel()
+        if n == 0:
+            return
+        obstacles, _, wp, count, start = self.source.draw(n, self.gen)
+        self.load(idx, wp, count, start, obstacles=obstacles)
+
+    def load(self, idx, wp, count, start, obstacles=None, robot_poses: torch.Tensor | None = None) -> None:
+        """Start envs `idx` on given leader paths; robots at `robot_poses` [n, N, 3] or around their references."""
+        m = idx.numel()
+        self.leader.reset(idx, start, wp, count)
+        if obstacles is not None:
+            self.obstacles[idx] = obstacles
+        if robot_poses is None:
+            lp = self.leader.pose[idx].unsqueeze(1)
+            ref = compose(lp, self.offsets.unsqueeze(0)).expand(m, self.n, 2)
+            noise = torch.randn(m, self.n, 3, generator=self.gen, device=self.device)
+            xy = ref + self.track.init_pos_noise_mm * noise[..., :2]
+            th = lp[..., 2] + self.track.init_heading_noise_rad * noise[..., 2]
+            robot_poses = torch.cat((xy, wrap_angle(th).unsqueeze(-1)), dim=-1)
+        self.pose[idx] = robot_poses.to(self.pose)
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[idx] = True
+        self.act.reset(mask, self.gen)
+        self.measured = self.act.measure(self.pose, self.gen)
+        self.steps[idx] = 0
+        self.err_sum[idx] = 0.0
+        self.err_max[idx] = 0.0
+        self.err_min[idx] = math.inf
+        self.initialised = True
+
+    def step(self, action: torch.Tensor):
+        """action [B, n, 2] (v, w): move the robots, then the leader, and score.
+
+        Returns reward [B, n], terminated [B], truncated [B], success [B].
+        """
+        if not self.initialised:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        _check_action(action, self.low, self.high, (self.num_envs, self.n, 2), "PointFollow/Formation")
+        action = action.to(self.device, torch.float32)
+        v, w = self.act.apply(action[..., 0], action[..., 1], self.gen)
+        self.pose = step_pose(self.pose, v, w, self.robot.dt_s)
+        self.measured = self.act.measure(self.pose, self.gen)
+        return self._advance()
+
+    def set_poses(self, poses: torch.Tensor):
+        """Hardware / external simulation: robots are where the camera says [B, n, 3]; advance the
+        leader one period and score, exactly as `step` does after its dynamics."""
+        if not self.initialised:
+            raise RuntimeError("set_poses() called before reset(); call reset() or load() first")
+        self.pose = poses.to(self.pose)
+        self.measured = self.pose
+        return self._advance()
+
+    def _advance(self):
+        self.leader.step()
+        err = torch.linalg.vector_norm(self.references() - self.pose[..., :2], dim=-1)  # true error [B, n]
+        self.steps += 1
+        self.err_sum += err
+        self.err_max = torch.maximum(self.err_max, err)
+        self.err_min = torch.minimum(self.err_min, err)
+        t = self.track
+        reward = (1.0 - err / t.error_scale_mm).clamp_min(-3.0)
+        collide = self.collisions()
+        if collide is not None:
+            reward = reward - t.collision_penalty * collide.float()
+        abort = (err > t.abort_error_mm).any(dim=1)
+        success = self.leader.finished & (err < t.done_tolerance_mm).all(dim=1) & ~abort
+        reward = reward - t.abort_penalty * (err > t.abort_error_mm).float()
+        terminated = abort | success
+        if self.max_steps is None:
+            truncated = torch.zeros_like(terminated)
+        else:
+            truncated = (self.steps >= self.max_steps) & ~terminated
+        return reward, terminated, truncated, success
+
+    def collisions(self) -> torch.Tensor | None:
+        """[B, n] bool: the robot overlaps another (centres closer than two radii); None for n = 1."""
+        if self.n < 2:
+            return None
+        d = torch.cdist(self.pose[..., :2], self.pose[..., :2])
+        d = d + torch.eye(self.n, device=self.device) * 1e9
+        return (d < 2.0 * self.robot.radius_mm).any(dim=-1)
+
+    def line_errors(self) -> torch.Tensor:
+        """[B, E] formation line errors [mm]: distance between robots minus the ideal distance."""
+        if not self.edges:
+            return torch.zeros(self.num_envs, 0, device=self.device)
+        p = self.pose[..., :2]
+        d = torch.linalg.vector_norm(p[:, self.edge_i] - p[:, self.edge_j], dim=-1)
+        return d - self.edge_ideal
+
+    def observation(self) -> torch.Tensor:
+        """[B, n, D] float32, from the measured poses."""
+        ref = self.references()
+        dist, herr, lx, ly = target_features(self.measured, ref)
+        feats = [dist, herr]
+        if self.obs_mode == "extended":
+            lv, lw = self.leader.twist.unbind(-1)
+            eth = wrap_angle(self.leader.pose[:, 2:3] - self.measured[..., 2])
+            feats += [lx, ly, eth, lv.unsqueeze(1).expand_as(dist), lw.unsqueeze(1).expand_as(dist)]
+        obs = torch.stack(feats, dim=-1)
+        if self.neighbours and self.n > 1:
+            p = self.measured
+            dx = p[:, None, :, 0] - p[:, :, None, 0]  # [B, i, j]: j relative to i
+            dy = p[:, None, :, 1] - p[:, :, None, 1]
+            lx, ly = to_local(dx, dy, p[:, :, None, 2])
+            keep = ~torch.eye(self.n, dtype=torch.bool, device=self.device)
+            rel = torch.stack((lx, ly), dim=-1)[:, keep].view(self.num_envs, self.n, self.n - 1, 2)
+            obs = torch.cat((obs, rel.flatten(2)), dim=-1)
+        return obs
+
+    def state(self) -> torch.Tensor:
+        """[B, 3 + 5 n + 2]: leader pose, every robot pose, every reference, the leader's (v, w)."""
+        b = self.num_envs
+        return torch.cat(
+            (self.leader.pose, self.pose.reshape(b, -1), self.references().reshape(b, -1), self.leader.twist), dim=1
+        )
+
+    def episode_errors(self) -> dict[str, torch.Tensor]:
+        """Per env: mean / max / min distance error over the episode so far [mm] (tables 4.6, 4.7)."""
+        steps = self.steps.clamp_min(1).float().unsqueeze(1)
+        return {"mean": self.err_sum / steps, "max": self.err_max, "min": self.err_min}
+
+
+@dataclass(frozen=True)
+class FollowConfig:
+    """Path-following thresholds (thesis 3.5) and reward weights (the thesis publishes none).
+
+    Attributes:
+        waypoint_radius_mm: move on to the next waypoint inside this distance (50).
+        goal_tolerance_mm: success within this distance of the last waypoint (2).
+        abort_error_mm: fail when the distance to the current waypoint exceeds this (170).
+        init_heading_noise_rad: start heading = direction of the first waypoint +- this (uniform).
+        progress_per_mm: reward per mm of approach to the current waypoint.
+        heading_weight: reward per step per rad of |heading error|, subtracted.
+        waypoint_bonus: reward per waypoint passed.
+        success_bonus / abort_penalty: terminal rewards.
+    """
+
+    waypoint_radius_mm: float = 50.0
+    goal_tolerance_mm: float = 2.0
+    abort_error_mm: float = 170.0
+    init_heading_noise_rad: float = math.pi / 4
+    progress_per_mm: float = 0.1
+    heading_weight: float = 0.05
+    waypoint_bonus: float = 1.0
+    success_bonus: float = 100.0
+    abort_penalty: float = 100.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("waypoint_radius_mm", "goal_tolerance_mm", "abort_error_mm"))
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"FollowConfig.{f.name}={v!r} must be finite and >= 0")
+
+
+class PathFollowCore:
+    """B robots, each following the waypoints of an A* path on its own random map.
+
+    Observation ("basic", D = 2): distance [mm] and heading error [rad] to the current
+    waypoint in the robot frame (fig. 3.15). "extended" (D = 7) adds the waypoint in the robot
+    frame (dx, dy [mm]), distance [mm] and heading error [rad] to the waypoint after it, and
+    1.0 when the current waypoint is the last one.
+
+    Reward per step: progress_per_mm x (approach to the current waypoint [mm])
+    - heading_weight x |heading error| + waypoint_bonus per waypoint passed; on success
+    + success_bonus, on abort - abort_penalty.
+    """
+
+    OBS_MODES = ("basic", "extended")
+
+    def __init__(
+        self,
+        num_envs: int,
+        source: PathSourceConfig | None = None,
+        robot: RobotConfig | None = None,
+        follow: FollowConfig | None = None,
+        disturbance: DisturbanceConfig | None = None,
+        obs_mode: str = "basic",
+        max_steps: int | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if obs_mode not in self.OBS_MODES:
+            raise ValueError(f"obs_mode={obs_mode!r}: choose one of {self.OBS_MODES}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs={num_envs} must be >= 1")
+        self.device = torch.device(device)
+        dev = self.device
+        self.num_envs, self.obs_mode, self.max_steps = num_envs, obs_mode, max_steps
+        self.robot = robot or RobotConfig()
+        self.follow = follow or FollowConfig()
+        self.dist_cfg = disturbance or DisturbanceConfig()
+        self.source = PathSource(source or PathSourceConfig(), dev)
+        self.paths = Paths(num_envs, dev)
+        self.act = Actuation((num_envs,), self.robot, self.dist_cfg, dev)
+        self.gen = torch.Generator(device=dev)
+        self.gen.manual_seed(0)
+        self.pose = torch.zeros(num_envs, 3, device=dev)
+        self.measured = torch.zeros_like(self.pose)
+        self.start = torch.zeros(num_envs, 2, device=dev)
+        self.k = torch.zeros(num_envs, dtype=torch.long, device=dev)
+        self.steps = torch.zeros(num_envs, dtype=torch.long, device=dev)
+        self.obstacles = torch.zeros(num_envs, self.source.cfg.map.num_obstacles, 4, dtype=torch.long, device=dev)
+        r = self.robot
+        self.low = torch.tensor((-r.v_max_mm_s, -r.w_max_rad_s), device=dev)
+        self.high = torch.tensor((r.v_max_mm_s, r.w_max_rad_s), device=dev)
+        self.env_idx = torch.arange(num_envs, device=dev)
+        self.initialised = False
+
+    @property
+    def obs_dim(self) -> int:
+        return 2 if self.obs_mode == "basic" else 7
+
+    def seed(self, seed: int) -> None:
+        self.gen.manual_seed(int(seed))
+        self.source.reseed()
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        idx = self.env_idx if mask is None else self.env_idx[mask.to(self.device)]
+        if idx.numel() == 0:
+            return
+        obstacles, _, wp, count, start = self.source.draw(idx.numel(), self.gen)
+        self.load(idx, wp, count, start, obstacles=obstacles)
+
+    def load(self, idx, wp, count, start, obstacles=None, heading: torch.Tensor | None = None) -> None:
+        """Start envs `idx` at `start` [n, 2] mm on waypoints `wp` [n, P, 2] (counts [n])."""
+        m = idx.numel()
+        self.paths.load(idx, wp, count)
+        if obstacles is not None:
+            self.obstacles[idx] = obstacles
+        if heading is None:
+            first = wp[:, 0]
+            heading = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
+            u = torch.rand(m, generator=self.gen, device=self.device) * 2.0 - 1.0
+            heading = wrap_angle(heading + u * self.follow.init_heading_noise_rad)
+        self.start[idx] = start
+        self.pose[idx] = torch.cat((start, heading.unsqueeze(1)), dim=1).to(self.pose)
+        self.k[idx] = 0
+        self.steps[idx] = 0
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[idx] = True
+        self.act.reset(mask, self.gen)
+        self.measured = self.act.measure(self.pose, self.gen)
+        self.initialised = True
+
+    def step(self, action: torch.Tensor):
+        """action [B, 2] (v, w). Returns reward [B], terminated [B], truncated [B], success [B]."""
+        if not self.initialised:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        _check_action(action, self.low, self.high, (self.num_envs, 2), "PathFollow")
+        action = action.to(self.device, torch.float32)
+        v, w = self.act.apply(action[:, 0], action[:, 1], self.gen)
+        prev_xy = self.pose[:, :2]
+        self.pose = step_pose(self.pose, v, w, self.robot.dt_s)
+        self.measured = self.act.measure(self.pose, self.gen)
+        return self._advance(prev_xy)
+
+    def set_pose(self, pose: torch.Tensor):
+        """Hardware / external simulation: the robots are where the camera says [B, 3]; score
+        and move along the waypoints exactly as `step` does after its dynamics."""
+        if not self.initialised:
+            raise RuntimeError("set_pose() called before reset(); call reset() or load() first")
+        prev_xy = self.pose[:, :2]
+        self.pose = pose.to(self.pose)
+        self.measured = self.pose
+        return self._advance(prev_xy)
+
+    def _advance(self, prev_xy: torch.Tensor):
+        f = self.follow
+        last = self.paths.count - 1
+        k0 = self.k
+        for _ in range(4):  # waypoints are 50-70 mm apart: a step passes at most a few
+            d = torch.linalg.vector_norm(self.paths.point(self.k) - self.pose[:, :2], dim=1)
+            adv = (d < f.waypoint_radius_mm) & (self.k < last)
+            if not bool(adv.any()):
+                break
+            self.k = self.k + adv.long()
+        target = self.paths.point(self.k)
+        d = torch.linalg.vector_norm(target - self.pose[:, :2], dim=1)
+        d_prev = torch.linalg.vector_norm(target - prev_xy, dim=1)
+        herr = target_features(self.pose, target)[1]
+        success = (self.k == last) & (d < f.goal_tolerance_mm)
+        abort = d > f.abort_error_mm
+        reward = f.progress_per_mm * (d_prev - d) - f.heading_weight * herr.abs() + f.waypoint_bonus * (self.k - k0).float()
+        reward = reward + f.success_bonus * success.float() - f.abort_penalty * abort.float()
+        self.steps += 1
+        terminated = success | abort
+        if self.max_steps is None:
+            truncated = torch.zeros_like(terminated)
+        else:
+            truncated = (self.steps >= self.max_steps) & ~terminated
+        return reward, terminated, truncated, success
+
+    def observation(self) -> torch.Tensor:
+        """[B, D] float32 from the measured pose."""
+        target = self.paths.point(self.k)
+        dist, herr, lx, ly = target_features(self.measured, target)
+        if self.obs_mode == "basic":
+            return torch.stack((dist, herr), dim=1)
+        last = self.paths.count - 1
+        nxt = self.paths.point(torch.minimum(self.k + 1, last))
+        dist2, herr2, _, _ = target_features(self.measured, nxt)
+        return torch.stack((dist, herr, lx, ly, dist2, herr2, (self.k == last).float()), dim=1)

@@ -1,0 +1,184 @@
+"""Batched GridPath simulation: B independent 24 x 40 grid worlds stepped together.
+
+The Gymnasium env (`mrt_envs.envs.GridPathEnv`) is this class with B = 1 and the TorchRL
+env (`mrt_envs.make_batched("mrt_envs/GridPath-v0", B)`) wraps it directly.
+
+Contract on returned tensors: every tensor this class hands out is fresh and is never
+written to afterwards, so collectors may keep references.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS
+from mrt_envs.maps import MapConfig, expert_actions, sample_maps
+
+FREE, OBSTACLE, GOAL, ROBOT = 0, -1, 1, 2  # table 3.1
+NUM_ACTIONS = 8
+HIT_REWARD = -3.0  # table 3.3
+FRAMES = 4
+THESIS_UPSCALE = 4
+OBS_MODES = ("compact", "thesis")
+
+
+class GridPathCore:
+    """B grid worlds with the reward of table 3.3 and the stacked crop observation of 3.3.
+
+    Args:
+        num_envs: batch size B.
+        map_cfg: random map parameters.
+        obs_mode: "compact" (4 x 43 x 75 int8) or "thesis" (the same upscaled x4: 4 x 172 x 300).
+        crop: (rows, cols) of the robot-centred crop, odd; the thesis's 43 x 75.
+        max_steps: truncate after this many steps (None: never; the Gymnasium registration
+            adds the thesis's 1000-step TimeLimit instead).
+        device: torch device.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        map_cfg: MapConfig | None = None,
+        obs_mode: str = "compact",
+        crop: tuple[int, int] = (43, 75),
+        max_steps: int | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode={obs_mode!r}: choose one of {OBS_MODES}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs={num_envs} must be >= 1")
+        if len(crop) != 2 or crop[0] % 2 == 0 or crop[1] % 2 == 0 or min(crop) < 1:
+            raise ValueError(f"crop={crop} must be two odd positive sizes (rows, cols)")
+        if max_steps is not None and max_steps < 1:
+            raise ValueError(f"max_steps={max_steps} must be >= 1 or None")
+        self.cfg = map_cfg or MapConfig()
+        self.num_envs, self.obs_mode, self.max_steps = num_envs, obs_mode, max_steps
+        self.device = torch.device(device)
+        self.crop = crop
+        self.half = (crop[0] // 2, crop[1] // 2)
+        b, r, c = num_envs, self.cfg.rows, self.cfg.cols
+        dev = self.device
+        self.gen = torch.Generator(device=dev)
+        self.gen.manual_seed(0)
+        self.deltas = torch.tensor(ACTION_DELTAS, dtype=torch.long, device=dev)
+        self.costs = torch.tensor(ACTION_COSTS, dtype=torch.float32, device=dev)
+        self.bounds = torch.tensor((r, c), dtype=torch.long, device=dev)
+        self.env_idx = torch.arange(b, device=dev)
+        self.free = torch.zeros(b, r, c, dtype=torch.bool, device=dev)
+        self.obstacles = torch.zeros(b, self.cfg.num_obstacles, 4, dtype=torch.long, device=dev)
+        self.cost = torch.zeros(b, r, c, device=dev)
+        self.start = torch.zeros(b, 2, dtype=torch.long, device=dev)
+        self.goal = torch.zeros(b, 2, dtype=torch.long, device=dev)
+        self.pos = torch.zeros(b, 2, dtype=torch.long, device=dev)
+        self.steps = torch.zeros(b, dtype=torch.long, device=dev)
+        self.optimal_length = torch.zeros(b, device=dev)
+        self.optimal_return = torch.zeros(b, device=dev)
+        hr, hc = self.half
+        self.labels = torch.full((b, r + 2 * hr, c + 2 * hc), OBSTACLE, dtype=torch.int8, device=dev)
+        self.frames = torch.zeros(b, FRAMES, *crop, dtype=torch.int8, device=dev)
+        # Crop gathers: torch's CPU advanced indexing over this strided view is ~100x slower
+        # than numpy's (measured: 8 ms vs 7 us for one env), so the CPU path indexes a numpy
+        # view sharing the tensor's memory; other devices use torch.
+        if self.device.type == "cpu":
+            self._windows = np.lib.stride_tricks.sliding_window_view(self.labels.numpy(), crop, axis=(1, 2))
+        else:
+            self._windows = self.labels.unfold(1, crop[0], 1).unfold(2, crop[1], 1)
+        self.initialised = False
+
+    @property
+    def obs_shape(self) -> tuple[int, int, int]:
+        k = THESIS_UPSCALE if self.obs_mode == "thesis" else 1
+        return (FRAMES, self.crop[0] * k, self.crop[1] * k)
+
+    def seed(self, seed: int) -> None:
+        self.gen.manual_seed(int(seed))
+
+    def _window(self, idx: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """The robot-centred crop [n, h, w] of envs `idx` at cells `pos` [n, 2]."""
+        if isinstance(self._windows, np.ndarray):
+            win = torch.from_numpy(self._windows[idx.numpy(), pos[:, 0].numpy(), pos[:, 1].numpy()])
+        else:
+            win = self._windows[idx, pos[:, 0], pos[:, 1]]
+        win[:, self.half[0], self.half[1]] = ROBOT
+        return win
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Draw new maps where `mask` [B] is True (all when None)."""
+        idx = self.env_idx if mask is None else self.env_idx[mask.to(self.device)]
+        n = idx.numel()
+        if n == 0:
+            return
+        maps = sample_maps(self.cfg, n, self.gen, self.device)
+        self.free[idx], self.obstacles[idx], self.cost[idx] = maps.free, maps.obstacles, maps.cost_to_go
+        self.start[idx], self.goal[idx], self.pos[idx] = maps.start, maps.goal, maps.start
+        self.steps[idx] = 0
+        length = maps.cost_to_go[torch.arange(n, device=self.device), maps.start[:, 0], maps.start[:, 1]]
+        # Any successful path earns sum (S_prev - S_cur - d) over its moves but the last (which
+        # earns 0): it telescopes to S_start - length, so the best return is S_start - A* length.
+        self.optimal_length[idx] = length
+        self.optimal_return[idx] = torch.hypot(*(maps.start - maps.goal).float().unbind(-1)) - length
+        hr, hc = self.half
+        rows, cols = self.cfg.rows, self.cfg.cols
+        lab = torch.where(maps.free, FREE, OBSTACLE).to(torch.int8)
+        lab[torch.arange(n, device=self.device), maps.goal[:, 0], maps.goal[:, 1]] = GOAL
+        self.labels[idx, hr : hr + rows, hc : hc + cols] = lab  # internal: never handed out
+        # frames were handed out by observation(): replace, never write into them
+        frames = self.frames.clone() if self.initialised else self.frames
+        frames[idx] = self._window(idx, maps.start).unsqueeze(1).expand(-1, FRAMES, -1, -1)
+        self.frames = frames
+        self.initialised = True
+
+    def step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Move every robot. Returns reward [B] float32, terminated [B], truncated [B] bool."""
+        if not self.initialised:
+            raise RuntimeError("GridPath: step() called before reset(); call reset() first")
+        if action.shape != (self.num_envs,):
+            raise ValueError(f"GridPath: action shape {tuple(action.shape)} != ({self.num_envs},)")
+        if action.dtype.is_floating_point or action.dtype == torch.bool:
+            raise ValueError(f"GridPath: actions are integer indices 0..7, got dtype {action.dtype}")
+        if bool(((action < 0) | (action >= NUM_ACTIONS)).any()):
+            raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
+        action = action.to(self.device, torch.long)
+        new = self.pos + self.deltas.index_select(0, action)
+        inside = ((new >= 0) & (new < self.bounds)).all(dim=1)
+        clamped = torch.minimum(new.clamp_min(0), self.bounds - 1)
+        ok = inside & self.free[self.env_idx, clamped[:, 0], clamped[:, 1]]
+        moved = torch.where(ok.unsqueeze(1), new, self.pos)
+        s_prev = torch.hypot(*(self.pos - self.goal).float().unbind(-1))
+        s_cur = torch.hypot(*(moved - self.goal).float().unbind(-1))
+        terminated = (moved == self.goal).all(dim=1)
+        reward = torch.where(ok, s_prev - s_cur - self.costs.index_select(0, action), HIT_REWARD)
+        reward = torch.where(terminated, 0.0, reward)
+        self.pos = moved
+        self.steps += 1
+        if self.max_steps is None:
+            truncated = torch.zeros_like(terminated)
+        else:
+            truncated = (self.steps >= self.max_steps) & ~terminated
+        frame = self._window(self.env_idx, moved)
+        if self.device.type == "cpu":  # numpy allocates and copies this ~50 MB batch 2-3x faster
+            old = self.frames.numpy()
+            new_frames = np.empty_like(old)
+            new_frames[:, :-1] = old[:, 1:]
+            new_frames[:, -1] = frame.numpy()
+            self.frames = torch.from_numpy(new_frames)
+        else:
+            self.frames = torch.cat((self.frames[:, 1:], frame.unsqueeze(1)), dim=1)
+        return reward, terminated, truncated
+
+    def observation(self) -> torch.Tensor:
+        """[B, 4, h, w] int8 labels (table 3.1), the last frame newest; x4 upscaled in "thesis" mode."""
+        if self.obs_mode == "thesis":
+            return self.frames.repeat_interleave(THESIS_UPSCALE, dim=2).repeat_interleave(THESIS_UPSCALE, dim=3)
+        return self.frames
+
+    def expert_action(self) -> torch.Tensor:
+        """[B] int64: A*'s optimal move from each robot's cell (0 at the goal)."""
+        return expert_actions(self.cost, self.pos)
+
+    def grid_labels(self) -> torch.Tensor:
+        """[B, R, C] int8 map labels of table 3.1 without the robot (free 0, obstacle -1, goal 1)."""
+        hr, hc = self.half
+        return self.labels[:, hr : hr + self.cfg.rows, hc : hc + self.cfg.cols].clone()
