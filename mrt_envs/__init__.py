@@ -1,0 +1,39 @@
+"""mrt_envs: the multi-robot transport env suite on one batched simulation core.
+
+Importing registers the Gymnasium ids `mrt_envs/GridPath-v0`, `mrt_envs/PathFollow-v0` and
+`mrt_envs/PointFollow-v0`; the formation phase is the PettingZoo module
+`mrt_envs.formation_v0`; `make_batched(env_id, num_envs)` gives TorchRL envs of any batch.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+ENV_IDS = ("mrt_envs/GridPath-v0", "mrt_envs/PathFollow-v0", "mrt_envs/PointFollow-v0")
+# Time limits live in the registration (thesis 3.3: 1000 steps; 3.5: 400 steps).
+_REGISTRATIONS = {
+    "mrt_envs/GridPath-v0": ("mrt_envs.envs.grid_path:GridPathEnv", 1000),
+    "mrt_envs/PathFollow-v0": ("mrt_envs.envs.motion:PathFollowEnv", 400),
+    "mrt_envs/PointFollow-v0": ("mrt_envs.envs.motion:PointFollowEnv", 600),
+}
+for _id, (_entry, _steps) in _REGISTRATIONS.items():
+    if _id not in registry:
+        register(id=_id, entry_point=_entry, max_episode_steps=_steps)
+
+
+def make_batched(env_id: str, num_envs: int, device="cpu", **kwargs):
+    """A TorchRL `EnvBase` of batch size [num_envs] over the batched core; see `mrt_envs.torchrl_envs`."""
+    from mrt_envs.torchrl_envs import make_batched as _make
+
+    return _make(env_id, num_envs, device=device, **kwargs)
+
+
+def __getattr__(name: str):
+    if name == "formation_v0":
+        import importlib
+
+        return importlib.import_module("mrt_envs.formation_v0")
+    raise AttributeError(f"module 'mrt_envs' has no attribute {name!r}")
+
+
+__all__ = ["ENV_IDS", "make_batched", "formation_v0"]

@@ -260,7 +260,10 @@ def sample_maps(
     todo = torch.arange(n, device=device)
     cands = 32
     cells = cfg.rows * cfg.cols
-    for _ in range(cfg.max_tries):
+    for attempt in range(cfg.max_tries):
+        if attempt % 8 == 7:  # this obstacle layout leaves no valid pair: draw a new one
+            rects[todo] = _sample_obstacles(cfg, todo.numel(), gen, device)
+            free[todo] = ~rasterise(cfg, rects[todo], border_cells)
         m = todo.numel()
         a = torch.randint(0, cells, (m, cands), generator=gen, device=device)
         z = torch.randint(0, cells, (m, cands), generator=gen, device=device)
@@ -270,9 +273,9 @@ def sample_maps(
         ok &= torch.hypot((ar - zr).float(), (ac - zc).float()) >= cfg.min_start_goal_cells
         has = ok.any(dim=1)
         first = ok.float().argmax(dim=1)
-        ar_, rr = torch.arange(m, device=device), first
-        s = torch.stack((ar[ar_, rr], ac[ar_, rr]), dim=1)
-        g = torch.stack((zr[ar_, rr], zc[ar_, rr]), dim=1)
+        rng = torch.arange(m, device=device)
+        s = torch.stack((ar[rng, first], ac[rng, first]), dim=1)
+        g = torch.stack((zr[rng, first], zc[rng, first]), dim=1)
         sel = todo[has]
         if sel.numel():
             c = cost_to_go(free[sel], g[has])

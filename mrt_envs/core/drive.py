@@ -139,7 +139,7 @@ class LeaderConfig:
     Attributes:
         speed_mm_s: cruise speed [mm/s]; below the robots' top speed so followers can catch up.
         kp, ki, kd: PID gains on the heading error to the current waypoint [1/s, 1/s^2, 1].
-        w_max_rad_s: turn-rate limit [rad/s].
+        turn_max_rad_s: turn-rate limit [rad/s].
         waypoint_radius_mm: switch to the next waypoint inside this radius [mm].
         goal_tolerance_mm: the leader stops within this distance of its last waypoint [mm].
         slow_radius_mm: it slows down linearly inside this distance of the last waypoint [mm].
@@ -149,13 +149,13 @@ class LeaderConfig:
     kp: float = 3.0
     ki: float = 0.05
     kd: float = 0.1
-    w_max_rad_s: float = 1.5
+    turn_max_rad_s: float = 1.5
     waypoint_radius_mm: float = 40.0
     goal_tolerance_mm: float = 3.0
     slow_radius_mm: float = 100.0
 
     def __post_init__(self) -> None:
-        _check_positive(self, ("speed_mm_s", "kp", "w_max_rad_s", "waypoint_radius_mm", "goal_tolerance_mm", "slow_radius_mm"))
+        _check_positive(self, ("speed_mm_s", "kp", "turn_max_rad_s", "waypoint_radius_mm", "goal_tolerance_mm", "slow_radius_mm"))
         if self.ki < 0 or self.kd < 0:
             raise ValueError("LeaderConfig: ki and kd must be >= 0")
 
@@ -206,7 +206,7 @@ class Leader:
         self.integral = (self.integral + err * self.dt).clamp(-1.0, 1.0)
         deriv = (err - self.prev_err) / self.dt
         self.prev_err = err
-        w = (c.kp * err + c.ki * self.integral + c.kd * deriv).clamp(-c.w_max_rad_s, c.w_max_rad_s)
+        w = (c.kp * err + c.ki * self.integral + c.kd * deriv).clamp(-c.turn_max_rad_s, c.turn_max_rad_s)
         slow = torch.where(at_last, (dist / c.slow_radius_mm).clamp(max=1.0), torch.ones_like(dist))
         v = c.speed_mm_s * slow * torch.cos(err).clamp_min(0.0)
         v = torch.minimum(v, torch.where(at_last, dist / self.dt, torch.full_like(dist, math.inf)))

@@ -9,11 +9,14 @@ written to afterwards, so collectors may keep references.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS
-from mrt_envs.maps import MapConfig, expert_actions, sample_maps
+from mrt_envs.maps import MapConfig, sample_maps
 
 FREE, OBSTACLE, GOAL, ROBOT = 0, -1, 1, 2  # table 3.1
 NUM_ACTIONS = 8
@@ -71,7 +74,11 @@ class GridPathCore:
         self.cost = torch.zeros(b, r, c, device=dev)
         self.start = torch.zeros(b, 2, dtype=torch.long, device=dev)
         self.goal = torch.zeros(b, 2, dtype=torch.long, device=dev)
-        self.pos = torch.zeros(b, 2, dtype=torch.long, device=dev)
+        self.cell = torch.zeros(b, dtype=torch.long, device=dev)  # robot cell, row * cols + col
+        self.goal_cell = torch.zeros(b, dtype=torch.long, device=dev)
+        self.next_cell = torch.zeros(b, r * c * NUM_ACTIONS, dtype=torch.long, device=dev)
+        self.dist_goal = torch.zeros(b, r * c, device=dev)
+        self.expert = torch.zeros(b, r * c, dtype=torch.long, device=dev)
         self.steps = torch.zeros(b, dtype=torch.long, device=dev)
         self.optimal_length = torch.zeros(b, device=dev)
         self.optimal_return = torch.zeros(b, device=dev)
@@ -95,14 +102,25 @@ class GridPathCore:
     def seed(self, seed: int) -> None:
         self.gen.manual_seed(int(seed))
 
-    def _window(self, idx: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-        """The robot-centred crop [n, h, w] of envs `idx` at cells `pos` [n, 2]."""
+    def _window(self, idx: torch.Tensor, pos: torch.Tensor | None) -> torch.Tensor:
+        """The robot-centred crop [n, h, w] of envs `idx` at cells `pos` [n, 2] (None: every
+        env at its robot's cell)."""
         if isinstance(self._windows, np.ndarray):
-            win = torch.from_numpy(self._windows[idx.numpy(), pos[:, 0].numpy(), pos[:, 1].numpy()])
+            if pos is None:
+                r, c = np.divmod(self.cell.numpy(), self.cfg.cols)
+            else:
+                r, c = pos[:, 0].numpy(), pos[:, 1].numpy()
+            win = torch.from_numpy(self._windows[idx.numpy(), r, c])
         else:
+            pos = self.pos if pos is None else pos
             win = self._windows[idx, pos[:, 0], pos[:, 1]]
         win[:, self.half[0], self.half[1]] = ROBOT
         return win
+
+    @property
+    def pos(self) -> torch.Tensor:
+        """[B, 2] int64 (row, col) of each robot."""
+        return torch.stack((torch.div(self.cell, self.cfg.cols, rounding_mode="floor"), self.cell % self.cfg.cols), dim=1)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Draw new maps where `mask` [B] is True (all when None)."""
@@ -110,25 +128,55 @@ class GridPathCore:
         n = idx.numel()
         if n == 0:
             return
-        maps = sample_maps(self.cfg, n, self.gen, self.device)
+        dev = self.device
+        rows, cols = self.cfg.rows, self.cfg.cols
+        maps = sample_maps(self.cfg, n, self.gen, dev)
+        ar = torch.arange(n, device=dev)
         self.free[idx], self.obstacles[idx], self.cost[idx] = maps.free, maps.obstacles, maps.cost_to_go
-        self.start[idx], self.goal[idx], self.pos[idx] = maps.start, maps.goal, maps.start
+        self.start[idx], self.goal[idx] = maps.start, maps.goal
+        self.cell[idx] = maps.start[:, 0] * cols + maps.start[:, 1]
+        self.goal_cell[idx] = maps.goal[:, 0] * cols + maps.goal[:, 1]
         self.steps[idx] = 0
-        length = maps.cost_to_go[torch.arange(n, device=self.device), maps.start[:, 0], maps.start[:, 1]]
+        # Transition tables, so a step is a few gathers: the next cell of every (cell, action)
+        # (the same cell when the move is illegal), the distance S of every cell to the goal,
+        # and A*'s move from every cell.
+        rr = torch.arange(rows, device=dev).repeat_interleave(cols)
+        cc = torch.arange(cols, device=dev).repeat(rows)
+        cells = torch.stack((rr, cc), dim=1)  # [R*C, 2]
+        nb = cells.unsqueeze(1) + self.deltas  # [R*C, 8, 2]
+        inside = ((nb >= 0) & (nb < self.bounds)).all(dim=-1)
+        nbc = torch.minimum(nb.clamp_min(0), self.bounds - 1)
+        legal = inside.unsqueeze(0) & maps.free[:, nbc[..., 0], nbc[..., 1]]  # [n, R*C, 8]
+        flat_nb = (nbc[..., 0] * cols + nbc[..., 1]).unsqueeze(0)
+        here = torch.arange(rows * cols, device=dev).view(1, -1, 1)
+        self.next_cell[idx] = torch.where(legal, flat_nb, here).view(n, -1)
+        diff = (cells.unsqueeze(0) - maps.goal.unsqueeze(1)).float()
+        self.dist_goal[idx] = torch.hypot(diff[..., 0], diff[..., 1])
+        self.expert[idx] = self._expert_table(maps.cost_to_go)
+        length = maps.cost_to_go[ar, maps.start[:, 0], maps.start[:, 1]]
         # Any successful path earns sum (S_prev - S_cur - d) over its moves but the last (which
         # earns 0): it telescopes to S_start - length, so the best return is S_start - A* length.
         self.optimal_length[idx] = length
         self.optimal_return[idx] = torch.hypot(*(maps.start - maps.goal).float().unbind(-1)) - length
         hr, hc = self.half
-        rows, cols = self.cfg.rows, self.cfg.cols
         lab = torch.where(maps.free, FREE, OBSTACLE).to(torch.int8)
-        lab[torch.arange(n, device=self.device), maps.goal[:, 0], maps.goal[:, 1]] = GOAL
+        lab[ar, maps.goal[:, 0], maps.goal[:, 1]] = GOAL
         self.labels[idx, hr : hr + rows, hc : hc + cols] = lab  # internal: never handed out
         # frames were handed out by observation(): replace, never write into them
         frames = self.frames.clone() if self.initialised else self.frames
         frames[idx] = self._window(idx, maps.start).unsqueeze(1).expand(-1, FRAMES, -1, -1)
         self.frames = frames
         self.initialised = True
+
+    def _expert_table(self, cost: torch.Tensor) -> torch.Tensor:
+        """[n, R*C] A* move from every cell (argmin over neighbours of move cost + cost-to-go)."""
+        n, rows, cols = cost.shape
+        p = F.pad(cost, (1, 1, 1, 1), value=math.inf)
+        vals = torch.stack(
+            [p[:, 1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] + c for (dr, dc), c in zip(ACTION_DELTAS, ACTION_COSTS)],
+            dim=-1,
+        )
+        return vals.argmin(dim=-1).view(n, -1)
 
     def step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Move every robot. Returns reward [B] float32, terminated [B], truncated [B] bool."""
@@ -138,26 +186,24 @@ class GridPathCore:
             raise ValueError(f"GridPath: action shape {tuple(action.shape)} != ({self.num_envs},)")
         if action.dtype.is_floating_point or action.dtype == torch.bool:
             raise ValueError(f"GridPath: actions are integer indices 0..7, got dtype {action.dtype}")
-        if bool(((action < 0) | (action >= NUM_ACTIONS)).any()):
+        lo, hi = torch.aminmax(action)
+        if lo < 0 or hi >= NUM_ACTIONS:
             raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
         action = action.to(self.device, torch.long)
-        new = self.pos + self.deltas.index_select(0, action)
-        inside = ((new >= 0) & (new < self.bounds)).all(dim=1)
-        clamped = torch.minimum(new.clamp_min(0), self.bounds - 1)
-        ok = inside & self.free[self.env_idx, clamped[:, 0], clamped[:, 1]]
-        moved = torch.where(ok.unsqueeze(1), new, self.pos)
-        s_prev = torch.hypot(*(self.pos - self.goal).float().unbind(-1))
-        s_cur = torch.hypot(*(moved - self.goal).float().unbind(-1))
-        terminated = (moved == self.goal).all(dim=1)
-        reward = torch.where(ok, s_prev - s_cur - self.costs.index_select(0, action), HIT_REWARD)
+        cell = self.cell
+        new = self.next_cell.gather(1, (cell * NUM_ACTIONS + action).unsqueeze(1)).squeeze(1)
+        s_prev = self.dist_goal.gather(1, cell.unsqueeze(1)).squeeze(1)
+        s_cur = self.dist_goal.gather(1, new.unsqueeze(1)).squeeze(1)
+        terminated = new == self.goal_cell
+        reward = torch.where(new != cell, s_prev - s_cur - self.costs.index_select(0, action), HIT_REWARD)
         reward = torch.where(terminated, 0.0, reward)
-        self.pos = moved
+        self.cell = new
         self.steps += 1
         if self.max_steps is None:
             truncated = torch.zeros_like(terminated)
         else:
             truncated = (self.steps >= self.max_steps) & ~terminated
-        frame = self._window(self.env_idx, moved)
+        frame = self._window(self.env_idx, None)
         if self.device.type == "cpu":  # numpy allocates and copies this ~50 MB batch 2-3x faster
             old = self.frames.numpy()
             new_frames = np.empty_like(old)
@@ -175,8 +221,8 @@ class GridPathCore:
         return self.frames
 
     def expert_action(self) -> torch.Tensor:
-        """[B] int64: A*'s optimal move from each robot's cell (0 at the goal)."""
-        return expert_actions(self.cost, self.pos)
+        """[B] int64: A*'s optimal move from each robot's cell (arbitrary at the goal)."""
+        return self.expert.gather(1, self.cell.unsqueeze(1)).squeeze(1)
 
     def grid_labels(self) -> torch.Tensor:
         """[B, R, C] int8 map labels of table 3.1 without the robot (free 0, obstacle -1, goal 1)."""

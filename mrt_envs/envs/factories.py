@@ -1,0 +1,125 @@
+"""Build each env family's batched core from flat keyword arguments.
+
+The Gymnasium classes call these with num_envs=1 and `make_batched` with num_envs=B, so the
+two views accept exactly the same arguments.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from mrt_envs.core.drive import FollowConfig, LeaderConfig, PathFollowCore, PathSourceConfig, TrackConfig, TrackCore
+from mrt_envs.core.grid import GridPathCore
+from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
+from mrt_envs.maps import MapConfig
+from mrt_envs.options import split_kwargs
+
+
+def _source(configs: dict[str, Any], user_kwargs: dict[str, Any]) -> PathSourceConfig:
+    """A PathSourceConfig whose map is the user's map, whichever way it was given."""
+    source = configs["source"]
+    map_fields = {f.name for f in dataclasses.fields(MapConfig)} | {"map"}
+    if map_fields & set(user_kwargs):
+        source = dataclasses.replace(source, map=configs["map"])
+    return source
+
+
+def _pop_disturbance(kwargs: dict[str, Any]) -> DisturbanceConfig:
+    return DisturbanceConfig.coerce(kwargs.pop("disturbance", False))
+
+
+def grid_core(num_envs: int, device="cpu", **kwargs) -> GridPathCore:
+    """GridPath: map fields of `MapConfig`, plus obs_mode and max_steps."""
+    configs, opts = split_kwargs(
+        "mrt_envs/GridPath", kwargs, {"map": MapConfig}, {"obs_mode": "compact", "max_steps": None}
+    )
+    return GridPathCore(num_envs, configs["map"], obs_mode=opts["obs_mode"], max_steps=opts["max_steps"], device=device)
+
+
+def path_follow_core(num_envs: int, device="cpu", **kwargs) -> PathFollowCore:
+    """PathFollow: fields of MapConfig, PathSourceConfig, RobotConfig, FollowConfig; disturbance; obs_mode; max_steps."""
+    kwargs = dict(kwargs)
+    dist = _pop_disturbance(kwargs)
+    user = dict(kwargs)
+    configs, opts = split_kwargs(
+        "mrt_envs/PathFollow",
+        kwargs,
+        {"map": MapConfig, "source": PathSourceConfig, "robot": RobotConfig, "follow": FollowConfig},
+        {"obs_mode": "basic", "max_steps": None},
+    )
+    return PathFollowCore(
+        num_envs,
+        source=_source(configs, user),
+        robot=configs["robot"],
+        follow=configs["follow"],
+        disturbance=dist,
+        obs_mode=opts["obs_mode"],
+        max_steps=opts["max_steps"],
+        device=device,
+    )
+
+
+def track_core(owner: str, num_envs: int, num_robots: int, device="cpu", defaults: dict | None = None, **kwargs) -> TrackCore:
+    """PointFollow / formation: fields of MapConfig, PathSourceConfig, RobotConfig, LeaderConfig,
+    TrackConfig; disturbance; offsets_mm; obs_mode; neighbours; max_steps."""
+    kwargs = {**(defaults or {}), **kwargs}
+    dist = _pop_disturbance(kwargs)
+    user = dict(kwargs)
+    configs, opts = split_kwargs(
+        owner,
+        kwargs,
+        {"map": MapConfig, "source": PathSourceConfig, "robot": RobotConfig, "leader": LeaderConfig, "track": TrackConfig},
+        {"obs_mode": "basic", "neighbours": False, "offsets_mm": None, "max_steps": None},
+    )
+    return TrackCore(
+        num_envs,
+        num_robots,
+        offsets_mm=opts["offsets_mm"],
+        source=_source(configs, user),
+        robot=configs["robot"],
+        leader=configs["leader"],
+        track=configs["track"],
+        disturbance=dist,
+        obs_mode=opts["obs_mode"],
+        neighbours=opts["neighbours"],
+        max_steps=opts["max_steps"],
+        device=device,
+    )
+
+
+def point_follow_core(num_envs: int, device="cpu", **kwargs) -> TrackCore:
+    """PointFollow: one robot tracking the leader itself (zero offset)."""
+    if "offsets_mm" in kwargs or "neighbours" in kwargs:
+        raise TypeError("mrt_envs/PointFollow: offsets_mm and neighbours belong to the formation env")
+    return track_core("mrt_envs/PointFollow", num_envs, 1, device=device, **kwargs)
+
+
+def formation_radius_mm(num_robots: int, robot_radius_mm: float = 50.0) -> float:
+    """Default circumradius of the regular formation [mm]: 120 mm, or more so that neighbouring
+    robots stay 2.4 robot radii apart (a 1.2 radius gap between bodies)."""
+    if num_robots < 2:
+        return 0.0
+    return max(120.0, 1.2 * robot_radius_mm / math.sin(math.pi / num_robots))
+
+
+def formation_defaults(num_robots: int, robot_radius_mm: float = 50.0, cell_mm: float = 50.0) -> dict[str, Any]:
+    """Map defaults for a group of `num_robots` around the leader.
+
+    The group path is planned for the leader on a map inflated by the formation's footprint
+    (circumradius + robot radius) and kept that far from the walls, so every reference point
+    stays inside the arena and clear of obstacles. Start and goal must be at least half the
+    free width apart. A large formation leaves little room: 3 obstacles up to 4 robots, 1 up
+    to 8, none beyond.
+    """
+    radius = formation_radius_mm(num_robots, robot_radius_mm)
+    inflate = math.ceil((radius + robot_radius_mm) / cell_mm)
+    base = MapConfig()
+    free_cols = base.cols - 2 * inflate
+    return {
+        "inflate_cells": inflate,
+        "border_cells": inflate,
+        "num_obstacles": 3 if num_robots <= 4 else (1 if num_robots <= 8 else 0),
+        "min_start_goal_cells": float(max(4, free_cols // 2)),
+    }

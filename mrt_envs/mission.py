@@ -1,0 +1,928 @@
+"""The object-transport mission of thesis 3.1, 3.5 and 4.4 (fig. 4.41): four phases, one sequencer.
+
+Three robots start anywhere; the group must carry an object from a loading point to a
+delivery point:
+
+1. PLAN_TO_LOADING: plan a path for every robot from its cell to its formation slot at the
+   loading point (the planner is pluggable: A* by default, a learned GridPath policy later);
+2. FOLLOW_TO_LOADING: every robot follows its path with the path follower (pure pursuit by
+   default, a learned PathFollow policy later); a robot that has arrived holds its slot and
+   turns to the formation heading;
+   (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
+3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
+   inflated for the whole formation;
+4. FORMATION: the PID leader drives that path, every robot tracks the leader's pose composed
+   with its offset (Kanayama by default, a learned PointFollow policy later), until the leader
+   is at the delivery point and every robot has settled on its reference.
+
+`MissionSequencer` holds this logic and nothing else: it is fed measured poses and returns
+wheel commands, so the simulation (`run_mission`) and the hardware loop run the same phases:
+
+    seq = MissionSequencer(MissionMap.from_obstacles(rects), loading_xy, delivery_xy)
+    rec = MissionRecorder(seq)
+    while not seq.done:
+        poses = camera()                    # [3, 3] (x mm, y mm, theta rad), world frame
+        commands = seq.update(poses)        # [3, 2] (v mm/s, w rad/s), within the robot bounds
+        send(commands)
+        rec.record(poses, poses, commands)  # true = measured on hardware
+    result = rec.result()                   # trajectories, phases, line errors, success
+
+Formation goals: robot i's slot at the loading point is the loading point composed with its
+offset (`mrt_envs.geometry.compose`), with the leader's heading at loading equal to the
+direction of the group path's first move (what `Leader.reset` gives the leader), so the
+references of phase 4 start exactly on the slots. The sequencer asks the planner for the group
+path once at construction to fix that heading, and again in phase 3 (a planner that sees a
+changed map then may change it; with A* it is the same path).
+
+Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields, replace
+from typing import Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mrt_envs.baselines import Kanayama, PurePursuit
+from mrt_envs.core.drive import (
+    FollowConfig,
+    LeaderConfig,
+    PathFollowCore,
+    TrackConfig,
+    TrackCore,
+    cells_path_to_waypoints,
+    regular_offsets,
+    ring_edges,
+)
+from mrt_envs.dynamics import Actuation, DisturbanceConfig, RobotConfig, step_pose
+from mrt_envs.geometry import CELL_MM, compose, wrap_angle
+from mrt_envs.maps import MapConfig, astar, path_cost, rasterise, sample_maps
+
+Cell = tuple[int, int]
+Policy = Callable[[torch.Tensor], torch.Tensor]
+
+
+# ----------------------------------------------------------------------------- planners
+
+
+class Planner(Protocol):
+    """Anything that plans a cell path on a free grid; a learned GridPath policy wraps itself in this."""
+
+    def plan(self, free: np.ndarray, start: Cell, goal: Cell) -> list[Cell] | None:
+        """Cells from `start` to `goal` inclusive on the [R, C] bool grid `free`, or None if unreachable."""
+        ...
+
+
+@dataclass(frozen=True)
+class AStarPlanner:
+    """The default planner: exact 8-connected A* (`mrt_envs.maps.astar`)."""
+
+    def plan(self, free: np.ndarray, start: Cell, goal: Cell) -> list[Cell] | None:
+        return astar(free, start, goal)
+
+
+# ----------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Mission parameters; the thesis publishes none of these numbers.
+
+    Attributes:
+        formation_radius_mm: the default offsets are an equilateral triangle on this circle
+            around the leader, robot_0 straight ahead (`regular_offsets`).
+        group_clearance_mm: extra clearance between the formation footprint (offset radius +
+            robot radius) and obstacles when inflating the group grid [mm].
+        min_group_distance_cells: least straight-line loading-delivery distance [cells].
+        min_start_separation_cells: least distance between two robots' start cells [cells].
+        avoid_goal_cells: phase 1 plans each robot's path around the other robots' slots
+            (cells within this Chebyshev distance of another slot are blocked); 0 disables it.
+            When that leaves no path, the plain robot grid is used.
+        waypoint_stride: keep every k-th cell of a robot's path as a waypoint (`cells_path_to_waypoints`).
+        group_waypoint_stride: the same for the leader's path; a sparser path turns the leader
+            less often, which keeps the formation tighter.
+        yield_distance_mm: in phase 2 a moving robot stops while another robot is this close and
+            in front of it (within `yield_cone_rad` of its heading); when two robots have each
+            other in front, the lower index drives on. 0 disables it.
+        yield_cone_rad: half-angle of that front cone [rad].
+        arrive_tolerance_mm: a robot has reached its slot inside this distance [mm].
+        hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
+        align_tolerance_rad: a holding robot is aligned within this heading error [rad].
+        align_gain: turn-in-place gain toward the formation heading, w = gain * error [1/s].
+        loading_pause_s: wait at the loading point (the object is put on the robots) [s].
+        follow_max_s: time limit of phase 2 [s].
+        formation_max_s: time limit of phase 4 [s].
+        max_scenario_tries: random scenarios drawn before `sample_scenario` gives up.
+    """
+
+    formation_radius_mm: float = 120.0
+    group_clearance_mm: float = 0.0
+    min_group_distance_cells: float = 20.0
+    min_start_separation_cells: float = 3.0
+    avoid_goal_cells: int = 2
+    waypoint_stride: int = 1
+    group_waypoint_stride: int = 3
+    yield_distance_mm: float = 140.0
+    yield_cone_rad: float = 1.2
+    arrive_tolerance_mm: float = 10.0
+    hold_tolerance_mm: float = 30.0
+    align_tolerance_rad: float = 0.05
+    align_gain: float = 3.0
+    loading_pause_s: float = 0.0
+    follow_max_s: float = 150.0
+    formation_max_s: float = 200.0
+    max_scenario_tries: int = 50
+
+    def __post_init__(self) -> None:
+        nonneg = ("yield_distance_mm", "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells", "loading_pause_s")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"MissionConfig.{f.name}={value!r} must be a finite number")
+            if f.name in nonneg:
+                if value < 0:
+                    raise ValueError(f"MissionConfig.{f.name}={value!r} must be >= 0")
+            elif value <= 0:
+                raise ValueError(f"MissionConfig.{f.name}={value!r} must be > 0")
+        for name in ("avoid_goal_cells", "waypoint_stride", "group_waypoint_stride", "max_scenario_tries"):
+            if int(getattr(self, name)) != getattr(self, name):
+                raise ValueError(f"MissionConfig.{name}={getattr(self, name)!r} must be an integer")
+        if self.hold_tolerance_mm < self.arrive_tolerance_mm:
+            raise ValueError(
+                f"MissionConfig: hold_tolerance_mm ({self.hold_tolerance_mm}) must be >= arrive_tolerance_mm"
+                f" ({self.arrive_tolerance_mm}), or an arrived robot would re-approach at once"
+            )
+
+
+# ----------------------------------------------------------------------------- maps and geometry
+
+
+def inflate(occupied: np.ndarray | torch.Tensor, cells: int, border_cells: int = 0) -> np.ndarray:
+    """Raw obstacle cells [R, C] -> blocked cells [R, C] bool: grown by `cells` (Chebyshev, as
+    `rasterise`), plus `border_cells` next to the arena wall."""
+    occ = torch.as_tensor(np.asarray(occupied, dtype=bool)).float()[None, None]
+    if cells > 0:
+        occ = F.max_pool2d(occ, 2 * cells + 1, stride=1, padding=cells)
+    out = occ[0, 0].numpy() > 0
+    if border_cells > 0:
+        out[:border_cells], out[-border_cells:] = True, True
+        out[:, :border_cells], out[:, -border_cells:] = True, True
+    return out
+
+
+def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: float, cell_mm: float = CELL_MM) -> tuple[int, int]:
+    """(obstacle inflation, wall border) [cells] for the virtual leader's grid.
+
+    A leader on a free cell centre is at least (k + 1/2) cells from a cell blocked before an
+    inflation of k, so every robot (offset + radius from the leader) clears the obstacles when
+    (k + 1/2) * cell >= footprint + clearance, and the wall when the same holds for the border.
+    """
+    reach = float(torch.linalg.vector_norm(offsets_mm, dim=-1).max()) + robot.radius_mm
+    inflate_k = max(0, math.ceil((reach + clearance_mm) / cell_mm - 0.5))
+    border = max(0, math.ceil(reach / cell_mm - 0.5))
+    return inflate_k, border
+
+
+@dataclass
+class MissionMap:
+    """The arena as the planners see it.
+
+    free_robot: [R, C] bool, where one robot may stand (obstacles inflated by its radius).
+    free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear.
+    obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing; may be [0, 4].
+    """
+
+    free_robot: np.ndarray
+    free_group: np.ndarray
+    obstacles: torch.Tensor = field(default_factory=lambda: torch.zeros(0, 4, dtype=torch.long))
+
+    @classmethod
+    def from_occupancy(
+        cls,
+        occupied: np.ndarray | torch.Tensor,
+        offsets_mm: torch.Tensor | None = None,
+        robot: RobotConfig | None = None,
+        robot_inflate_cells: int = 1,
+        clearance_mm: float = 0.0,
+        obstacles: torch.Tensor | None = None,
+    ) -> "MissionMap":
+        """From raw obstacle cells [R, C] bool (e.g. the camera's mask on the planning grid)."""
+        robot = robot or RobotConfig()
+        offsets = default_offsets(None if offsets_mm is None else offsets_mm)
+        k, border = footprint_cells(offsets, robot, clearance_mm)
+        occ = np.asarray(occupied, dtype=bool)
+        rects = torch.zeros(0, 4, dtype=torch.long) if obstacles is None else torch.as_tensor(obstacles).long().reshape(-1, 4)
+        return cls(free_robot=~inflate(occ, robot_inflate_cells), free_group=~inflate(occ, k, border), obstacles=rects)
+
+    @classmethod
+    def from_obstacles(
+        cls,
+        rects: torch.Tensor,
+        map_cfg: MapConfig | None = None,
+        offsets_mm: torch.Tensor | None = None,
+        robot: RobotConfig | None = None,
+        clearance_mm: float = 0.0,
+    ) -> "MissionMap":
+        """From rectangles [K, 4] (row, col, height, width) in cells, as `sample_maps` draws them."""
+        cfg = map_cfg or MapConfig()
+        rects = torch.as_tensor(rects).long().reshape(-1, 4)
+        occ = rasterise(replace(cfg, inflate_cells=0), rects.unsqueeze(0))[0].numpy()
+        return cls.from_occupancy(occ, offsets_mm, robot, cfg.inflate_cells, clearance_mm, obstacles=rects)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.free_robot.shape)
+
+
+def default_offsets(offsets_mm: torch.Tensor | None, radius_mm: float = 120.0) -> torch.Tensor:
+    """The formation offsets [n, 2] (leader frame, mm); the default is a triangle of three robots."""
+    if offsets_mm is None:
+        return regular_offsets(3, radius_mm)
+    off = torch.as_tensor(offsets_mm, dtype=torch.float32)
+    if off.ndim != 2 or off.shape[1] != 2 or off.shape[0] < 2 or not bool(torch.isfinite(off).all()):
+        raise ValueError(f"offsets_mm must be a finite [n, 2] tensor with n >= 2 robots, got shape {tuple(off.shape)}")
+    return off
+
+
+def cell_of(xy: Sequence[float] | torch.Tensor, cell_mm: float = CELL_MM) -> Cell:
+    """The (row, col) cell holding the point (x, y) [mm]."""
+    x, y = float(xy[0]), float(xy[1])
+    return int(math.floor(y / cell_mm)), int(math.floor(x / cell_mm))
+
+
+def cell_centre(cell: Cell, cell_mm: float = CELL_MM) -> tuple[float, float]:
+    return (cell[1] + 0.5) * cell_mm, (cell[0] + 0.5) * cell_mm
+
+
+def nearest_free(free: np.ndarray, cell: Cell) -> Cell:
+    """`cell` if it is free, else the nearest free cell (a robot seen just inside an inflated obstacle)."""
+    rows, cols = free.shape
+    r, c = cell
+    if 0 <= r < rows and 0 <= c < cols and free[r, c]:
+        return r, c
+    fr, fc = np.nonzero(free)
+    if fr.size == 0:
+        raise ValueError("the robot grid has no free cell")
+    k = int(np.argmin((fr - r) ** 2 + (fc - c) ** 2))
+    return int(fr[k]), int(fc[k])
+
+
+def path_heading(path: Sequence[Cell]) -> float:
+    """Heading [rad] of a cell path's first move (0 for a one-cell path), as `Leader.reset` sets it."""
+    if len(path) < 2:
+        return 0.0
+    (r0, c0), (r1, c1) = path[0], path[1]
+    return math.atan2(r1 - r0, c1 - c0)
+
+
+def formation_slots(centre_xy: Sequence[float], heading_rad: float, offsets_mm: torch.Tensor) -> torch.Tensor:
+    """Every robot's slot [n, 3] (x, y mm, theta rad): the leader pose composed with each offset."""
+    pose = torch.tensor((float(centre_xy[0]), float(centre_xy[1]), float(heading_rad)))
+    xy = compose(pose.unsqueeze(0), offsets_mm)
+    return torch.cat((xy, torch.full((offsets_mm.shape[0], 1), float(heading_rad))), dim=1)
+
+
+def cells_to_waypoints(path: Sequence[Cell], goal_xy: Sequence[float] | None, stride: int) -> tuple[torch.Tensor, int]:
+    """One cell path -> waypoints [P, 2] mm (start cell dropped, every `stride`-th cell kept) and
+    their count; the last waypoint is moved onto `goal_xy`, the exact slot inside the goal cell."""
+    cells = list(path) if len(path) >= 2 else [path[0], path[0]]
+    t = torch.tensor(cells, dtype=torch.long).unsqueeze(0)
+    wp, count, _ = cells_path_to_waypoints(t, torch.tensor([len(cells)]), stride)
+    wp, n = wp[0, : int(count[0])].clone(), int(count[0])
+    if goal_xy is not None:
+        wp[n - 1] = torch.tensor((float(goal_xy[0]), float(goal_xy[1])))
+    return wp, n
+
+
+def stack_waypoints(items: Sequence[tuple[torch.Tensor, int]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """[(wp [P_i, 2], count_i)] -> padded waypoints [n, P, 2] (rows padded by their goal), counts [n]."""
+    p = max(w.shape[0] for w, _ in items)
+    rows = [torch.cat((w, w[-1:].expand(p - w.shape[0], 2))) for w, _ in items]
+    return torch.stack(rows), torch.tensor([c for _, c in items], dtype=torch.long)
+
+
+def line_errors(poses: torch.Tensor, offsets_mm: torch.Tensor) -> torch.Tensor:
+    """Formation line errors [..., E] [mm] (fig. 4.42): distance between the robots of each ring edge
+    (line1 = robot_0-robot_1, line2 = robot_1-robot_2, line3 = robot_2-robot_0) minus the ideal."""
+    edges = ring_edges(offsets_mm.shape[0])
+    i, j = [e[0] for e in edges], [e[1] for e in edges]
+    ideal = torch.linalg.vector_norm(offsets_mm[i] - offsets_mm[j], dim=-1)
+    return torch.linalg.vector_norm(poses[..., i, :2] - poses[..., j, :2], dim=-1) - ideal
+
+
+def collisions(poses: torch.Tensor, radius_mm: float) -> torch.Tensor:
+    """[..., n] bool: the robot overlaps another one (centres closer than two radii)."""
+    d = torch.cdist(poses[..., :2], poses[..., :2])
+    d = d + torch.eye(poses.shape[-2]) * 1e9
+    return (d < 2.0 * radius_mm).any(dim=-1)
+
+
+# ----------------------------------------------------------------------------- the sequencer
+
+
+class Phase(enum.IntEnum):
+    """Mission phases in order (fig. 4.41); DONE and FAILED are terminal."""
+
+    PLAN_TO_LOADING = 0
+    FOLLOW_TO_LOADING = 1
+    LOAD_OBJECT = 2
+    PLAN_GROUP = 3
+    FORMATION = 4
+    DONE = 5
+    FAILED = 6
+
+
+@dataclass
+class PhaseRecord:
+    """When a phase ran, in sequencer updates (one update = one control period dt_s)."""
+
+    start_step: int
+    end_step: int | None = None
+    dt_s: float = 0.1
+    compute_s: float = 0.0  # wall-clock time spent planning inside this phase [s]
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated (or real) time the phase took [s]; 0 for the planning phases."""
+        return 0.0 if self.end_step is None else (self.end_step - self.start_step) * self.dt_s
+
+
+@dataclass(frozen=True)
+class MissionEvent:
+    step: int
+    phase: str
+    message: str
+
+
+class _Motion(enum.Enum):
+    MOVING = "moving"
+    HOLDING = "holding"
+
+
+class MissionSequencer:
+    """The four mission phases as a state machine fed with measured poses (see the module docstring).
+
+    Args:
+        arena: the planning grids (`MissionMap.from_obstacles` / `from_occupancy`).
+        loading_xy, delivery_xy: (x, y) [mm]; both must be free cells of `arena.free_group`.
+        offsets_mm: [n, 2] formation offsets in the leader frame (default: triangle, radius
+            `config.formation_radius_mm`).
+        planner: `Planner` for phases 1 and 3 (default `AStarPlanner`).
+        path_follower: PathFollow policy, "extended" obs [n, 7] -> (v, w) [n, 2] (default `PurePursuit`).
+        point_follower: PointFollow / formation policy, "extended" obs [1, n, 7] -> [1, n, 2]
+            (default `Kanayama`).
+        robot, leader, follow, track: the core's configs (`RobotConfig`, `LeaderConfig`,
+            `FollowConfig`, `TrackConfig`); `robot.dt_s` is the update period.
+        config: `MissionConfig`.
+
+    After each `update`: `phase`, `done`, `success`, `failure` (a reason, or None), `events`,
+    `phases` (a `PhaseRecord` per phase reached), `paths` / `group_path` (cells), `goals`,
+    `leader_pose` and `references` (phase 4, else None).
+    """
+
+    def __init__(
+        self,
+        arena: MissionMap,
+        loading_xy: Sequence[float],
+        delivery_xy: Sequence[float],
+        *,
+        offsets_mm: torch.Tensor | None = None,
+        planner: Planner | None = None,
+        path_follower: Policy | None = None,
+        point_follower: Policy | None = None,
+        robot: RobotConfig | None = None,
+        leader: LeaderConfig | None = None,
+        follow: FollowConfig | None = None,
+        track: TrackConfig | None = None,
+        config: MissionConfig | None = None,
+    ) -> None:
+        self.cfg = config or MissionConfig()
+        self.robot = robot or RobotConfig()
+        self.arena = arena
+        self.offsets = default_offsets(offsets_mm, self.cfg.formation_radius_mm)
+        self.n = self.offsets.shape[0]
+        self.planner = planner or AStarPlanner()
+        self.path_follower = path_follower or PurePursuit(robot=self.robot)
+        self.point_follower = point_follower or Kanayama(robot=self.robot)
+        self.leader_cfg, self.follow_cfg, self.track_cfg = leader or LeaderConfig(), follow or FollowConfig(), track or TrackConfig()
+        self.dt = self.robot.dt_s
+        self.loading = (float(loading_xy[0]), float(loading_xy[1]))
+        self.delivery = (float(delivery_xy[0]), float(delivery_xy[1]))
+        self.loading_cell, self.delivery_cell = cell_of(self.loading), cell_of(self.delivery)
+        for name, cell, xy in (("loading", self.loading_cell, self.loading), ("delivery", self.delivery_cell, self.delivery)):
+            r, c = cell
+            rows, cols = arena.shape
+            if not (0 <= r < rows and 0 <= c < cols):
+                raise ValueError(f"{name} point {xy} mm lies outside the {rows} x {cols}-cell arena")
+            if not arena.free_group[r, c]:
+                raise ValueError(
+                    f"{name} point {xy} mm (cell {cell}) leaves no room for the formation: pick a cell of"
+                    " arena.free_group (away from obstacles and walls by the formation's footprint)"
+                )
+        if self.loading_cell == self.delivery_cell:
+            raise ValueError(f"loading and delivery points share the cell {self.loading_cell}; move them apart")
+        # Fix the formation heading at loading from the group path's first move.
+        probe = self.planner.plan(arena.free_group, self.loading_cell, self.delivery_cell)
+        if probe is None:
+            raise ValueError(f"no group path from loading {self.loading} to delivery {self.delivery} mm for the formation")
+        self.formation_heading = path_heading(probe)
+        self.goals = formation_slots(cell_centre(self.loading_cell), self.formation_heading, self.offsets)
+        for i, g in enumerate(self.goals):
+            r, c = cell_of(g)
+            if not (0 <= r < arena.shape[0] and 0 <= c < arena.shape[1] and arena.free_robot[r, c]):
+                raise ValueError(f"robot {i}'s slot {tuple(g[:2].tolist())} mm at the loading point is blocked")
+        r = self.robot
+        self.low = torch.tensor((-r.v_max_mm_s, -r.w_max_rad_s))
+        self.high = torch.tensor((r.v_max_mm_s, r.w_max_rad_s))
+        self.phase = Phase.PLAN_TO_LOADING
+        self.step = 0  # updates so far
+        self.failure: str | None = None
+        self.events: list[MissionEvent] = []
+        self.phases: dict[Phase, PhaseRecord] = {Phase.PLAN_TO_LOADING: PhaseRecord(0, dt_s=self.dt)}
+        self.paths: list[list[Cell]] = []
+        self.group_path: list[Cell] = []
+        self.motion = [_Motion.MOVING] * self.n
+        self.follow_core: PathFollowCore | None = None
+        self.track_core: TrackCore | None = None
+        self._phase_step = 0
+
+    # -- public state
+
+    @property
+    def done(self) -> bool:
+        return self.phase in (Phase.DONE, Phase.FAILED)
+
+    @property
+    def success(self) -> bool:
+        return self.phase == Phase.DONE
+
+    @property
+    def leader_pose(self) -> torch.Tensor | None:
+        """The virtual leader's pose (x, y, theta) [3] during phase 4, else None."""
+        return self.track_core.leader.pose[0].clone() if self.track_core is not None else None
+
+    @property
+    def references(self) -> torch.Tensor | None:
+        """Every robot's reference point [n, 2] mm during phase 4, else None."""
+        return self.track_core.references()[0] if self.track_core is not None else None
+
+    def waypoints(self) -> list[torch.Tensor]:
+        """Each robot's phase-2 waypoints [P_i, 2] mm (empty before planning)."""
+        return [cells_to_waypoints(p, g[:2], self.cfg.waypoint_stride)[0] for p, g in zip(self.paths, self.goals)]
+
+    # -- the loop
+
+    def update(self, measured_poses: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """One control period: measured poses [n, 3] (x mm, y mm, theta rad) -> commands [n, 2]
+        (v mm/s, w rad/s), float32, within the robot's bounds. Zeros once `done`."""
+        poses = torch.as_tensor(np.asarray(measured_poses, dtype=np.float32)).reshape(-1, 3)
+        if poses.shape[0] != self.n:
+            raise ValueError(f"update: expected poses of {self.n} robots [{self.n}, 3], got {tuple(np.shape(measured_poses))}")
+        if not bool(torch.isfinite(poses).all()):
+            raise ValueError("update: poses contain NaN or inf; hold the last good measurement of a robot the camera lost")
+        commands = None
+        while commands is None and not self.done:
+            handler = {
+                Phase.PLAN_TO_LOADING: self._plan_to_loading,
+                Phase.FOLLOW_TO_LOADING: self._follow,
+                Phase.LOAD_OBJECT: self._load_object,
+                Phase.PLAN_GROUP: self._plan_group,
+                Phase.FORMATION: self._formation,
+            }[self.phase]
+            commands = handler(poses)
+        self.step += 1
+        self._phase_step += 1
+        if commands is None:
+            return torch.zeros(self.n, 2)
+        return torch.maximum(torch.minimum(commands.detach().float().reshape(self.n, 2), self.high), self.low)
+
+    # -- internals
+
+    def _event(self, message: str) -> None:
+        self.events.append(MissionEvent(self.step, self.phase.name, message))
+
+    def _enter(self, phase: Phase) -> None:
+        self.phases[self.phase].end_step = self.step
+        self.phase = phase
+        self._phase_step = 0
+        if phase not in (Phase.DONE, Phase.FAILED):
+            self.phases[phase] = PhaseRecord(self.step, dt_s=self.dt)
+
+    def _fail(self, reason: str) -> None:
+        self.failure = f"{self.phase.name}: {reason}"
+        self._event(f"failed: {reason}")
+        self._enter(Phase.FAILED)
+
+    def _plan_to_loading(self, poses: torch.Tensor) -> None:
+        t0 = time.perf_counter()
+        free = self.arena.free_robot
+        goal_cells = [cell_of(g) for g in self.goals]
+        k = int(self.cfg.avoid_goal_cells)
+        self.paths = []
+        for i in range(self.n):
+            start = nearest_free(free, cell_of(poses[i]))
+            path = None
+            if k > 0:  # keep clear of the slots the others will hold
+                grid = free.copy()
+                for j, (r, c) in enumerate(goal_cells):
+                    if j != i:
+                        grid[max(0, r - k) : r + k + 1, max(0, c - k) : c + k + 1] = False
+                if grid[start] and grid[goal_cells[i]]:
+                    path = self.planner.plan(grid, start, goal_cells[i])
+            if path is None:
+                path = self.planner.plan(free, start, goal_cells[i])
+            if path is None:
+                self.phases[self.phase].compute_s = time.perf_counter() - t0
+                return self._fail(f"no path for robot {i} from cell {start} to its slot {goal_cells[i]}")
+            self.paths.append([tuple(map(int, c)) for c in path])
+        self.phases[self.phase].compute_s = time.perf_counter() - t0
+        self._event("planned " + ", ".join(f"robot {i}: {len(p)} cells" for i, p in enumerate(self.paths)))
+        self._enter(Phase.FOLLOW_TO_LOADING)
+        return None
+
+    def _load_follow(self, idx: list[int], poses: torch.Tensor, paths: list[list[Cell]]) -> None:
+        wp, count = stack_waypoints([cells_to_waypoints(p, self.goals[i, :2], self.cfg.waypoint_stride) for i, p in zip(idx, paths)])
+        sel = torch.tensor(idx, dtype=torch.long)
+        self.follow_core.load(sel, wp, count, poses[sel, :2], heading=poses[sel, 2])
+
+    def _follow(self, poses: torch.Tensor) -> torch.Tensor | None:
+        if self.follow_core is None:
+            self.follow_core = PathFollowCore(self.n, robot=self.robot, follow=self.follow_cfg, obs_mode="extended")
+            self._load_follow(list(range(self.n)), poses, self.paths)
+            terminated = success = torch.zeros(self.n, dtype=torch.bool)
+        else:
+            _, terminated, _, success = self.follow_core.set_pose(poses)
+        c = self.cfg
+        dist = torch.linalg.vector_norm(poses[:, :2] - self.goals[:, :2], dim=1)
+        herr = wrap_angle(self.goals[:, 2] - poses[:, 2])
+        for i in range(self.n):
+            if self.motion[i] is _Motion.MOVING:
+                if dist[i] < c.arrive_tolerance_mm or bool(success[i]):
+                    self.motion[i] = _Motion.HOLDING
+                    self._event(f"robot {i} arrived at its slot ({dist[i]:.1f} mm)")
+                elif bool(terminated[i]):
+                    return self._fail(f"robot {i} lost its path (more than {self.follow_cfg.abort_error_mm:g} mm from its waypoint)")
+            elif dist[i] > c.hold_tolerance_mm:  # drifted off the slot: approach it again
+                self.motion[i] = _Motion.MOVING
+                self._load_follow([i], poses, [[self.paths[i][-1]]])
+                self._event(f"robot {i} drifted {dist[i]:.1f} mm off its slot; re-approaching")
+        holding = torch.tensor([m is _Motion.HOLDING for m in self.motion])
+        if bool(holding.all()) and bool((herr.abs() < c.align_tolerance_rad).all()):
+            self._event("all robots at the loading point, aligned")
+            self._enter(Phase.LOAD_OBJECT)
+            return None
+        if self._phase_step * self.dt >= c.follow_max_s:
+            late = [f"robot {i} ({dist[i]:.0f} mm, {math.degrees(herr[i]):.0f} deg)" for i in range(self.n) if not (holding[i] and herr[i].abs() < c.align_tolerance_rad)]
+            return self._fail(f"not at the loading point within {c.follow_max_s:g} s: " + ", ".join(late))
+        action = self.path_follower(self.follow_core.observation()).detach().float().reshape(self.n, 2)
+        action = torch.where(self._must_yield(poses, holding).unsqueeze(1), 0.0, action)
+        turn = (c.align_gain * herr).clamp(-self.robot.w_max_rad_s, self.robot.w_max_rad_s)
+        hold = torch.stack((torch.zeros(self.n), turn), dim=1)
+        return torch.where(holding.unsqueeze(1), hold, action)
+
+    def _must_yield(self, poses: torch.Tensor, holding: torch.Tensor) -> torch.Tensor:
+        """[n] bool: the moving robot has another one close in front and lacks the right of way."""
+        c = self.cfg
+        if c.yield_distance_mm <= 0:
+            return torch.zeros(self.n, dtype=torch.bool)
+        dx = poses[None, :, 0] - poses[:, None, 0]  # [i, j]: j relative to i
+        dy = poses[None, :, 1] - poses[:, None, 1]
+        bearing = wrap_angle(torch.atan2(dy, dx) - poses[:, None, 2])
+        ahead = (torch.hypot(dx, dy) < c.yield_distance_mm) & (bearing.abs() < c.yield_cone_rad)
+        ahead &= ~torch.eye(self.n, dtype=torch.bool)
+        idx = torch.arange(self.n)
+        right_of_way = ahead.T & (idx[:, None] < idx[None, :])  # both see each other: lower index goes
+        return (ahead & ~right_of_way).any(dim=1) & ~holding
+
+    def _load_object(self, poses: torch.Tensor) -> torch.Tensor | None:
+        if self._phase_step * self.dt >= self.cfg.loading_pause_s:
+            self._enter(Phase.PLAN_GROUP)
+            return None
+        return torch.zeros(self.n, 2)
+
+    def _plan_group(self, poses: torch.Tensor) -> None:
+        t0 = time.perf_counter()
+        path = self.planner.plan(self.arena.free_group, self.loading_cell, self.delivery_cell)
+        self.phases[self.phase].compute_s = time.perf_counter() - t0
+        if path is None or len(path) < 2:
+            return self._fail(f"no group path from cell {self.loading_cell} to {self.delivery_cell}")
+        self.group_path = [tuple(map(int, c)) for c in path]
+        self._event(f"group path planned: {len(path)} cells")
+        self._enter(Phase.FORMATION)
+        return None
+
+    def _formation(self, poses: torch.Tensor) -> torch.Tensor | None:
+        if self.track_core is None:
+            self.track_core = TrackCore(
+                1, self.n, self.offsets, robot=self.robot, leader=self.leader_cfg, track=self.track_cfg, obs_mode="extended"
+            )
+            wp, count = cells_to_waypoints(self.group_path, None, self.cfg.group_waypoint_stride)
+            start = torch.tensor(cell_centre(self.group_path[0])).unsqueeze(0)
+            self.track_core.load(torch.tensor([0]), wp.unsqueeze(0), torch.tensor([count]), start, robot_poses=poses.unsqueeze(0))
+        else:
+            _, terminated, _, success = self.track_core.set_poses(poses.unsqueeze(0))
+            if bool(success[0]):
+                self._event("leader at the delivery point, formation settled")
+                self._enter(Phase.DONE)
+                return None
+            if bool(terminated[0]):
+                err = torch.linalg.vector_norm(self.track_core.references()[0] - poses[:, :2], dim=1)
+                i = int(err.argmax())
+                return self._fail(f"robot {i} fell {err[i]:.0f} mm behind its reference (limit {self.track_cfg.abort_error_mm:g} mm)")
+            if self._phase_step * self.dt >= self.cfg.formation_max_s:
+                return self._fail(f"formation not at the delivery point within {self.cfg.formation_max_s:g} s")
+        return self.point_follower(self.track_core.observation()).detach().float().reshape(self.n, 2)
+
+
+# ----------------------------------------------------------------------------- recording
+
+
+@dataclass
+class MissionResult:
+    """Everything one mission produced. T = number of control steps.
+
+    poses: [T + 1, n, 3] true poses (x, y mm, theta rad); poses[k + 1] follows commands[k].
+    measured: [T, n, 3] what the sequencer was fed at step k.
+    commands: [T, n, 2] (v mm/s, w rad/s) the sequencer returned at step k.
+    phase: [T] int, the `Phase` that issued commands[k] (`FAILED` / `DONE` on the last step).
+    leader: [T, 3] the virtual leader after step k (NaN outside phase 4).
+    references: [T, n, 2] the references after step k (NaN outside phase 4).
+    line_errors: [T + 1, E] formation line errors of the true poses [mm] (`line_errors`).
+    collisions: [T + 1, n] bool, robot overlaps another (true poses).
+    """
+
+    success: bool
+    failure: str | None
+    dt_s: float
+    arena: MissionMap
+    loading_xy: tuple[float, float]
+    delivery_xy: tuple[float, float]
+    offsets_mm: torch.Tensor
+    goals: torch.Tensor
+    formation_heading: float
+    paths: list[list[Cell]]
+    group_path: list[Cell]
+    phases: dict[str, PhaseRecord]
+    events: list[MissionEvent]
+    poses: torch.Tensor
+    measured: torch.Tensor
+    commands: torch.Tensor
+    phase: torch.Tensor
+    leader: torch.Tensor
+    references: torch.Tensor
+    line_errors: torch.Tensor
+    collisions: torch.Tensor
+    robot_radius_mm: float = 50.0
+    seed: int | None = None
+    disturbance: bool = False
+
+    @property
+    def steps(self) -> int:
+        return int(self.commands.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return self.steps * self.dt_s
+
+    def phase_steps(self, phase: Phase) -> torch.Tensor:
+        """Indices k of the steps whose commands `phase` issued."""
+        return torch.nonzero(self.phase == int(phase)).flatten()
+
+    def formation_line_errors(self) -> torch.Tensor:
+        """[T4, E] line errors [mm] over phase 4, measured after each formation command."""
+        k = self.phase_steps(Phase.FORMATION)
+        return self.line_errors[k + 1] if k.numel() else torch.zeros(0, self.line_errors.shape[1])
+
+    def metrics(self) -> dict:
+        """JSON-ready summary: success, phase durations, formation errors, collisions, path lengths."""
+        err = self.formation_line_errors().abs()
+        coll_any = self.collisions.any(dim=1)
+        onsets = int((coll_any[1:] & ~coll_any[:-1]).sum()) + int(coll_any[0])
+        travelled = torch.linalg.vector_norm(self.poses[1:, :, :2] - self.poses[:-1, :, :2], dim=-1).sum(0)
+        by_phase = {}
+        for ph in (Phase.FOLLOW_TO_LOADING, Phase.FORMATION):
+            k = self.phase_steps(ph)
+            by_phase[ph.name] = int(coll_any[k + 1].sum()) if k.numel() else 0
+        return {
+            "seed": self.seed,
+            "disturbance": self.disturbance,
+            "success": self.success,
+            "failure": self.failure,
+            "steps": self.steps,
+            "dt_s": self.dt_s,
+            "duration_s": round(self.duration_s, 3),
+            "phases": {
+                name: {"start_step": r.start_step, "end_step": r.end_step, "duration_s": round(r.duration_s, 3), "compute_s": round(r.compute_s, 4)}
+                for name, r in self.phases.items()
+            },
+            "formation_line_error_mm": {
+                "max_abs": float(err.max()) if err.numel() else None,
+                "mean_abs": float(err.mean()) if err.numel() else None,
+                "per_line_max_abs": [float(v) for v in err.max(0).values] if err.numel() else None,
+                "per_line_mean_abs": [float(v) for v in err.mean(0)] if err.numel() else None,
+            },
+            "collisions": {"steps": int(coll_any.sum()), "events": onsets, "steps_by_phase": by_phase},
+            "path_length_mm": {
+                "robots": [round(path_cost(p) * CELL_MM, 1) for p in self.paths],
+                "group": round(path_cost(self.group_path) * CELL_MM, 1) if self.group_path else None,
+            },
+            "travelled_mm": [round(float(v), 1) for v in travelled],
+            "loading_xy_mm": list(self.loading_xy),
+            "delivery_xy_mm": list(self.delivery_xy),
+            "events": [f"step {e.step} [{e.phase}] {e.message}" for e in self.events],
+        }
+
+
+class MissionRecorder:
+    """Records a sequencer's run step by step; the hardware loop uses it as `run_mission` does."""
+
+    def __init__(self, seq: MissionSequencer, initial_poses: torch.Tensor | np.ndarray, seed: int | None = None, disturbance: bool = False) -> None:
+        self.seq, self.seed, self.disturbance = seq, seed, disturbance
+        self.poses = [torch.as_tensor(np.asarray(initial_poses, dtype=np.float32)).reshape(seq.n, 3)]
+        self.measured: list[torch.Tensor] = []
+        self.commands: list[torch.Tensor] = []
+        self.phase: list[int] = []
+        self.leader: list[torch.Tensor] = []
+        self.references: list[torch.Tensor] = []
+
+    def record(self, measured: torch.Tensor | np.ndarray, commands: torch.Tensor, true_after: torch.Tensor | np.ndarray) -> None:
+        """After `commands = seq.update(measured)` and the move: the true poses after it (on hardware: the next measurement)."""
+        s = self.seq
+        self.measured.append(torch.as_tensor(np.asarray(measured, dtype=np.float32)).reshape(s.n, 3))
+        self.commands.append(torch.as_tensor(commands).float().reshape(s.n, 2))
+        self.poses.append(torch.as_tensor(np.asarray(true_after, dtype=np.float32)).reshape(s.n, 3))
+        # transitions fall through inside `update`, so the phase after it issued the commands
+        self.phase.append(int(s.phase))
+        lp, ref = s.leader_pose, s.references
+        self.leader.append(lp if lp is not None else torch.full((3,), math.nan))
+        self.references.append(ref if ref is not None else torch.full((s.n, 2), math.nan))
+
+    def result(self) -> MissionResult:
+        s = self.seq
+        poses = torch.stack(self.poses)
+        t = len(self.commands)
+        return MissionResult(
+            success=s.success,
+            failure=s.failure,
+            dt_s=s.dt,
+            arena=s.arena,
+            loading_xy=s.loading,
+            delivery_xy=s.delivery,
+            offsets_mm=s.offsets.clone(),
+            goals=s.goals.clone(),
+            formation_heading=s.formation_heading,
+            paths=[list(p) for p in s.paths],
+            group_path=list(s.group_path),
+            phases={p.name: r for p, r in s.phases.items()},
+            events=list(s.events),
+            poses=poses,
+            measured=torch.stack(self.measured) if t else torch.zeros(0, s.n, 3),
+            commands=torch.stack(self.commands) if t else torch.zeros(0, s.n, 2),
+            phase=torch.tensor(self.phase, dtype=torch.long),
+            leader=torch.stack(self.leader) if t else torch.zeros(0, 3),
+            references=torch.stack(self.references) if t else torch.zeros(0, s.n, 2),
+            line_errors=line_errors(poses, s.offsets),
+            collisions=collisions(poses, s.robot.radius_mm),
+            robot_radius_mm=s.robot.radius_mm,
+            seed=self.seed,
+            disturbance=self.disturbance,
+        )
+
+
+# ----------------------------------------------------------------------------- simulation
+
+
+@dataclass
+class MissionScenario:
+    """A random mission: the arena, the loading and delivery points, the robots' start poses [n, 3]."""
+
+    arena: MissionMap
+    loading_xy: tuple[float, float]
+    delivery_xy: tuple[float, float]
+    starts: torch.Tensor
+
+
+def sample_scenario(
+    seed: int,
+    map_cfg: MapConfig | None = None,
+    offsets_mm: torch.Tensor | None = None,
+    robot: RobotConfig | None = None,
+    config: MissionConfig | None = None,
+) -> MissionScenario:
+    """Draw a random mission from `seed` (a torch Generator; no global RNG).
+
+    Obstacles as `sample_maps` draws them; loading and delivery on free cells of the group grid,
+    reachable from each other and `config.min_group_distance_cells` apart; every robot on a free
+    cell of the robot grid, apart from the others and from the formation at the loading point,
+    with a path to its slot and a uniform random heading.
+    """
+    map_cfg, robot, cfg = map_cfg or MapConfig(), robot or RobotConfig(), config or MissionConfig()
+    offsets = default_offsets(offsets_mm, cfg.formation_radius_mm)
+    n = offsets.shape[0]
+    k, border = footprint_cells(offsets, robot, cfg.group_clearance_mm)
+    group_cfg = replace(map_cfg, inflate_cells=k, min_start_goal_cells=cfg.min_group_distance_cells, max_tries=20)
+    gen = torch.Generator().manual_seed(int(seed))
+    reach_cells = (float(torch.linalg.vector_norm(offsets, dim=1).max()) + 2.0 * robot.radius_mm) / CELL_MM
+    for _ in range(cfg.max_scenario_tries):
+        try:
+            maps = sample_maps(group_cfg, 1, gen, border_cells=border)
+        except RuntimeError:
+            continue  # this obstacle layout leaves no loading/delivery pair: draw another
+        arena = MissionMap.from_obstacles(maps.obstacles[0], map_cfg, offsets, robot, cfg.group_clearance_mm)
+        loading, delivery = tuple(maps.start[0].tolist()), tuple(maps.goal[0].tolist())
+        group = astar(arena.free_group, loading, delivery)
+        goals = formation_slots(cell_centre(loading), path_heading(group), offsets)
+        goal_cells = [cell_of(g) for g in goals]
+        free = arena.free_robot
+        cand_r, cand_c = np.nonzero(free)
+        cells: list[Cell] = []
+        for _ in range(200):
+            if len(cells) == n:
+                break
+            j = int(torch.randint(0, cand_r.size, (1,), generator=gen))
+            cell = (int(cand_r[j]), int(cand_c[j]))
+            if math.dist(cell, loading) < reach_cells + cfg.min_start_separation_cells:
+                continue
+            if any(math.dist(cell, o) < cfg.min_start_separation_cells for o in cells):
+                continue
+            if astar(free, cell, goal_cells[len(cells)]) is None:
+                continue
+            cells.append(cell)
+        if len(cells) < n:
+            continue
+        heading = (torch.rand(n, generator=gen) * 2.0 - 1.0) * math.pi
+        xy = torch.tensor([cell_centre(c) for c in cells])
+        return MissionScenario(arena, cell_centre(loading), cell_centre(delivery), torch.cat((xy, heading.unsqueeze(1)), dim=1))
+    raise RuntimeError(
+        f"no mission scenario after {cfg.max_scenario_tries} random maps: lower min_group_distance_cells"
+        f" ({cfg.min_group_distance_cells}), formation_radius_mm ({cfg.formation_radius_mm}) or the obstacle count/size"
+    )
+
+
+class SimRobots:
+    """n simulated cars: the core's actuation (wheel saturation, and the disturbance when on) and
+    eq. 3.5 kinematics, with the camera's measurement noise."""
+
+    def __init__(self, poses: torch.Tensor, robot: RobotConfig, disturbance: DisturbanceConfig, gen: torch.Generator) -> None:
+        self.robot, self.gen = robot, gen
+        self.pose = poses.clone().float()
+        self.act = Actuation((poses.shape[0],), robot, disturbance, "cpu")
+        self.act.reset(torch.ones(poses.shape[0], dtype=torch.bool), gen)
+
+    def measure(self) -> torch.Tensor:
+        return self.act.measure(self.pose, self.gen)
+
+    def apply(self, commands: torch.Tensor) -> torch.Tensor:
+        v, w = self.act.apply(commands[:, 0], commands[:, 1], self.gen)
+        self.pose = step_pose(self.pose, v, w, self.robot.dt_s)
+        return self.pose.clone()
+
+
+def run_mission(
+    seed: int,
+    *,
+    disturbance: bool | DisturbanceConfig | dict | None = False,
+    map_cfg: MapConfig | None = None,
+    offsets_mm: torch.Tensor | None = None,
+    planner: Planner | None = None,
+    path_follower: Policy | None = None,
+    point_follower: Policy | None = None,
+    robot: RobotConfig | None = None,
+    leader: LeaderConfig | None = None,
+    follow: FollowConfig | None = None,
+    track: TrackConfig | None = None,
+    config: MissionConfig | None = None,
+    scenario: MissionScenario | None = None,
+    on_step: Callable[[MissionSequencer], None] | None = None,
+) -> MissionResult:
+    """Simulate one mission: draw a scenario from `seed` (unless given), then step the robots and
+    feed their measured poses to a `MissionSequencer` until it is done.
+
+    The run ends by itself: every phase has a time limit (`MissionConfig`), and the result says
+    why it failed. `on_step(seq)` is called after every update (a progress bar).
+    """
+    robot, cfg = robot or RobotConfig(), config or MissionConfig()
+    dist = DisturbanceConfig.coerce(disturbance)
+    offsets = default_offsets(offsets_mm, cfg.formation_radius_mm)
+    scen = scenario or sample_scenario(seed, map_cfg, offsets, robot, cfg)
+    seq = MissionSequencer(
+        scen.arena, scen.loading_xy, scen.delivery_xy, offsets_mm=offsets, planner=planner, path_follower=path_follower,
+        point_follower=point_follower, robot=robot, leader=leader, follow=follow, track=track, config=cfg,
+    )
+    gen = torch.Generator().manual_seed(int(seed) + 1)  # the disturbance's own stream
+    sim = SimRobots(scen.starts, robot, dist, gen)
+    rec = MissionRecorder(seq, sim.pose, seed=int(seed), disturbance=dist.enabled)
+    while not seq.done:
+        measured = sim.measure()
+        commands = seq.update(measured)
+        rec.record(measured, commands, sim.apply(commands))
+        if on_step is not None:
+            on_step(seq)
+    return rec.result()

@@ -1,0 +1,254 @@
+"""TorchRL views of the batched cores: `make_batched(env_id, num_envs, device=...)`.
+
+Each class is a thin `EnvBase` over a core of batch size [num_envs]; per-env partial resets
+come through the `_reset` key, as TorchRL collectors send them. Keys:
+
+- GridPath: `observation` int8 [B, 4, 43, 75], `action` int64 [B] (Categorical(8)),
+  `expert_action` int64 [B] (A*'s move), `optimal_return` [B, 1].
+- PathFollow / PointFollow: `observation` float32 [B, D], `action` float32 [B, 2] (v, w),
+  `is_success` bool [B, 1], `distance_error` [B, 1] mm.
+- Formation: (`agents`, `observation`) [B, n, D], (`agents`, `action`) [B, n, 2],
+  (`agents`, `reward`) [B, n, 1], `state` [B, S], `line_errors` [B, E] mm,
+  (`agents`, `collision`) bool [B, n, 1]; done flags at the root [B, 1].
+All: `reward` [B, 1] (except formation), `done`, `terminated`, `truncated` bool [B, 1].
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from mrt_envs.core.grid import NUM_ACTIONS
+from mrt_envs.envs.factories import formation_defaults, grid_core, path_follow_core, point_follow_core, track_core
+
+
+def _done_spec(shape) -> Composite:
+    return Composite(
+        done=Categorical(2, shape=(*shape, 1), dtype=torch.bool),
+        terminated=Categorical(2, shape=(*shape, 1), dtype=torch.bool),
+        truncated=Categorical(2, shape=(*shape, 1), dtype=torch.bool),
+        shape=shape,
+    )
+
+
+def _flags(terminated: torch.Tensor, truncated: torch.Tensor) -> dict[str, torch.Tensor]:
+    return {
+        "done": (terminated | truncated).unsqueeze(-1),
+        "terminated": terminated.unsqueeze(-1),
+        "truncated": truncated.unsqueeze(-1),
+    }
+
+
+def _reset_mask(tensordict: TensorDictBase | None, num_envs: int) -> torch.Tensor | None:
+    if tensordict is None or "_reset" not in tensordict.keys():
+        return None
+    return tensordict.get("_reset").reshape(num_envs)
+
+
+class _CoreEnv(EnvBase):
+    """Shared plumbing: batch size, seeding, and the first-reset guard."""
+
+    def __init__(self, core, device) -> None:
+        super().__init__(batch_size=torch.Size([core.num_envs]), device=torch.device(device))
+        self.core = core
+        self.num_envs = core.num_envs
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self.core.seed(seed)
+
+    def _do_reset(self, tensordict) -> None:
+        mask = _reset_mask(tensordict, self.num_envs)
+        if not self.core.initialised:
+            mask = None  # the first reset initialises every world
+        self.core.reset(mask)
+
+
+class GridPathBatched(_CoreEnv):
+    """`mrt_envs/GridPath-v0` with B worlds (see `mrt_envs.envs.grid_path.GridPathEnv`)."""
+
+    def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
+        kwargs.setdefault("max_steps", 1000)
+        super().__init__(grid_core(num_envs, device=device, **kwargs), device)
+        b = (num_envs,)
+        self.observation_spec = Composite(
+            observation=Bounded(-1, 2, shape=(*b, *self.core.obs_shape), dtype=torch.int8, device=self.device),
+            expert_action=Categorical(NUM_ACTIONS, shape=b, dtype=torch.int64, device=self.device),
+            optimal_return=Unbounded(shape=(*b, 1), device=self.device),
+            shape=b,
+        )
+        self.action_spec = Categorical(NUM_ACTIONS, shape=b, dtype=torch.int64, device=self.device)
+        self.reward_spec = Unbounded(shape=(*b, 1), device=self.device)
+        self.done_spec = _done_spec(b)
+
+    def _obs(self) -> dict[str, torch.Tensor]:
+        c = self.core
+        return {
+            "observation": c.observation(),
+            "expert_action": c.expert_action(),
+            "optimal_return": c.optimal_return.unsqueeze(-1).clone(),
+        }
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._do_reset(tensordict)
+        zeros = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        return TensorDict({**self._obs(), **_flags(zeros, zeros)}, batch_size=self.batch_size, device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward, terminated, truncated = self.core.step(tensordict.get("action"))
+        out = {**self._obs(), "reward": reward.unsqueeze(-1), **_flags(terminated, truncated)}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+
+class _MotionBatched(_CoreEnv):
+    def _specs(self, obs_dim: int) -> None:
+        b = (self.num_envs,)
+        r = self.core.robot
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(*b, obs_dim), device=self.device),
+            is_success=Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device),
+            distance_error=Unbounded(shape=(*b, 1), device=self.device),
+            shape=b,
+        )
+        self.action_spec = Bounded(
+            low=torch.tensor([-r.v_max_mm_s, -r.w_max_rad_s]).expand(*b, 2),
+            high=torch.tensor([r.v_max_mm_s, r.w_max_rad_s]).expand(*b, 2),
+            shape=(*b, 2),
+            device=self.device,
+        )
+        self.reward_spec = Unbounded(shape=(*b, 1), device=self.device)
+        self.done_spec = _done_spec(b)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._do_reset(tensordict)
+        zeros = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        out = {**self._obs(), "is_success": zeros.unsqueeze(-1), **_flags(zeros, zeros)}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+
+class PathFollowBatched(_MotionBatched):
+    """`mrt_envs/PathFollow-v0` with B robots (see `mrt_envs.envs.motion.PathFollowEnv`)."""
+
+    def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
+        kwargs.setdefault("max_steps", 400)
+        super().__init__(path_follow_core(num_envs, device=device, **kwargs), device)
+        self._specs(self.core.obs_dim)
+
+    def _obs(self) -> dict[str, torch.Tensor]:
+        c = self.core
+        err = torch.linalg.vector_norm(c.paths.point(c.k) - c.pose[:, :2], dim=1)
+        return {"observation": c.observation(), "distance_error": err.unsqueeze(-1)}
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward, terminated, truncated, success = self.core.step(tensordict.get("action"))
+        out = {**self._obs(), "reward": reward.unsqueeze(-1), "is_success": success.unsqueeze(-1), **_flags(terminated, truncated)}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+
+class PointFollowBatched(_MotionBatched):
+    """`mrt_envs/PointFollow-v0` with B robots (see `mrt_envs.envs.motion.PointFollowEnv`)."""
+
+    def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
+        kwargs.setdefault("max_steps", 600)
+        super().__init__(point_follow_core(num_envs, device=device, **kwargs), device)
+        self._specs(self.core.obs_dim)
+
+    def _obs(self) -> dict[str, torch.Tensor]:
+        c = self.core
+        err = torch.linalg.vector_norm(c.references()[:, 0] - c.pose[:, 0, :2], dim=1)
+        return {"observation": c.observation()[:, 0], "distance_error": err.unsqueeze(-1)}
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward, terminated, truncated, success = self.core.step(tensordict.get("action").unsqueeze(1))
+        out = {**self._obs(), "reward": reward, "is_success": success.unsqueeze(-1), **_flags(terminated, truncated)}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+
+class FormationBatched(_CoreEnv):
+    """The formation phase with B worlds of n robots, keyed per agent group `agents`."""
+
+    def __init__(self, num_envs: int, num_robots: int = 3, device="cpu", **kwargs) -> None:
+        kwargs.setdefault("max_steps", 600)
+        core = track_core("mrt_envs/Formation", num_envs, num_robots, device=device, defaults=formation_defaults(num_robots), **kwargs)
+        super().__init__(core, device)
+        b, n = (num_envs,), num_robots
+        r = core.robot
+        self.observation_spec = Composite(
+            agents=Composite(
+                observation=Unbounded(shape=(*b, n, core.obs_dim), device=self.device),
+                collision=Categorical(2, shape=(*b, n, 1), dtype=torch.bool, device=self.device),
+                shape=(*b, n),
+            ),
+            state=Unbounded(shape=(*b, core.state_dim), device=self.device),
+            line_errors=Unbounded(shape=(*b, len(core.edges)), device=self.device),
+            is_success=Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device),
+            shape=b,
+        )
+        self.action_spec = Composite(
+            agents=Composite(
+                action=Bounded(
+                    low=torch.tensor([-r.v_max_mm_s, -r.w_max_rad_s]).expand(*b, n, 2),
+                    high=torch.tensor([r.v_max_mm_s, r.w_max_rad_s]).expand(*b, n, 2),
+                    shape=(*b, n, 2),
+                    device=self.device,
+                ),
+                shape=(*b, n),
+            ),
+            shape=b,
+        )
+        self.reward_spec = Composite(
+            agents=Composite(reward=Unbounded(shape=(*b, n, 1), device=self.device), shape=(*b, n)), shape=b
+        )
+        self.done_spec = _done_spec(b)
+
+    def _obs(self) -> dict:
+        c = self.core
+        col = c.collisions()
+        if col is None:
+            col = torch.zeros(self.num_envs, c.n, dtype=torch.bool, device=self.device)
+        agents = TensorDict(
+            {"observation": c.observation(), "collision": col.unsqueeze(-1)},
+            batch_size=(self.num_envs, c.n),
+            device=self.device,
+        )
+        return {
+            "agents": agents,
+            "state": c.state(),
+            "line_errors": c.line_errors(),
+        }
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._do_reset(tensordict)
+        zeros = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        out = {**self._obs(), "is_success": zeros.unsqueeze(-1), **_flags(zeros, zeros)}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward, terminated, truncated, success = self.core.step(tensordict.get(("agents", "action")))
+        obs = self._obs()
+        obs["agents"].set("reward", reward.unsqueeze(-1))
+        out = {**obs, "is_success": success.unsqueeze(-1), **_flags(terminated, truncated)}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+
+BATCHED = {
+    "mrt_envs/GridPath-v0": GridPathBatched,
+    "mrt_envs/PathFollow-v0": PathFollowBatched,
+    "mrt_envs/PointFollow-v0": PointFollowBatched,
+    "mrt_envs/Formation-v0": FormationBatched,
+}
+
+
+def make_batched(env_id: str, num_envs: int, device="cpu", **kwargs) -> EnvBase:
+    """A TorchRL env of batch size [num_envs] for one of `BATCHED`'s ids.
+
+    Keyword arguments are the same as the Gymnasium / PettingZoo env's, plus `max_steps`
+    (the truncation the registration applies there; defaults 1000 / 400 / 600 / 600).
+    """
+    if env_id not in BATCHED:
+        raise ValueError(f"make_batched: unknown env id {env_id!r}; known ids: {', '.join(BATCHED)}")
+    if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
+        raise ValueError(f"make_batched: num_envs must be a positive integer, got {num_envs!r}")
+    return BATCHED[env_id](num_envs, device=device, **kwargs)
