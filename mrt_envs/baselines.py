@@ -56,7 +56,7 @@ class Kanayama:
     v = v_r cos(e_theta) + k_x e_x,  w = w_r + v_r (k_y e_y + k_theta sin(e_theta)),
     with (e_x, e_y) the reference in the robot frame and e_theta the heading difference;
     from the PointFollow / formation "extended" observation (dist, heading_err, dx, dy,
-    e_theta, v_leader, w_leader). A point-seeking term keeps the error shrinking while the
+    e_theta, v_ref, w_ref): the reference point's own motion, see `TrackCore.reference_motion`. A point-seeking term keeps the error shrinking while the
     leader stands still (v_r = 0), where the classic law has no lateral feedback.
     """
 

@@ -181,27 +181,36 @@ def write_video(result: MissionResult, out_dir: Path, fps: float, progress: bool
     from tqdm import tqdm
 
     painter = _Painter(result)
-    steps = range(-1, result.steps)
-    first = painter.frame("robot", paths=painter.robot_paths, robots=result.poses[0].numpy(), goals=list(result.goals[:, :2].numpy()), text="t =   0.0 s  PLAN_TO_LOADING")
-    h, w = first.shape[:2]
+
+    def frames(stride: int = 1):
+        for k in range(-1, result.steps, stride):
+            if k < 0:
+                slots = list(result.goals[:, :2].numpy())
+                text = "t =   0.0 s  PLAN_TO_LOADING"
+                yield painter.frame("robot", paths=painter.robot_paths, robots=result.poses[0].numpy(), goals=slots, text=text)
+            else:
+                yield painter.step(k)
+
+    total = result.steps + 1
     mp4 = out_dir / "mission.mp4"
-    writer = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
-    frames_for_gif: list[np.ndarray] = []
-    bar = tqdm(steps, desc="video", unit="frame", disable=not progress, leave=False)
-    for k in bar:
-        img = first if k < 0 else painter.step(k)
-        if writer.isOpened():
-            writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        frames_for_gif.append(img[::2, ::2])  # kept in case MP4 fails; half size
-    writer.release()
+    writer = None
+    for img in tqdm(frames(), total=total, desc="video", unit="frame", disable=not progress, leave=False):
+        if writer is None:
+            h, w = img.shape[:2]
+            writer = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+            if not writer.isOpened():
+                break
+        writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    if writer is not None:
+        writer.release()
     if _video_readable(mp4):
         return mp4
     mp4.unlink(missing_ok=True)
     import imageio.v3 as iio
 
     gif = out_dir / "mission.gif"
-    stride = max(1, int(round(fps / 10.0)))  # GIFs are large: at most 10 frames per second
-    iio.imwrite(gif, np.stack(frames_for_gif[::stride]), duration=1000.0 * stride / fps, loop=0)
+    stride = max(1, int(round(fps / 10.0)))  # GIFs are large: at most ~10 frames per second, half size
+    iio.imwrite(gif, np.stack([f[::2, ::2] for f in frames(stride)]), duration=1000.0 * stride / fps, loop=0)
     if not _video_readable(gif):
         raise RuntimeError(f"neither {mp4.name} nor {gif.name} could be written and read back in {out_dir}")
     return gif

@@ -83,7 +83,7 @@ class DisturbanceConfig:
         enabled: master switch.
         wheel_gain_std: per-episode multiplicative gain error of each wheel (open-loop motors),
             gain ~ N(1, std) clipped to [0.5, 1.5].
-        wheel_bias_std_mm_s: per-episode additive wheel speed bias [mm/s].
+        wheel_bias_std_mm_s: per-episode additive wheel speed bias [mm/s] (on driven wheels only).
         delay_steps: actuation delay in control periods (radio broadcast); the command
             applied at step t is the one sent at step t - delay_steps.
         pose_noise_mm: std of the measured position noise [mm] (camera).
@@ -163,8 +163,9 @@ class Actuation:
             v, w = out[..., 0], out[..., 1]
         vl, vr = wheels_from_twist(v, w, self.robot.wheel_base_mm)
         if self.dist.enabled:
-            vl = vl * self.gain[..., 0] + self.bias[..., 0]
-            vr = vr * self.gain[..., 1] + self.bias[..., 1]
+            # a stopped motor stays stopped: the bias only acts on a wheel that is driven
+            vl = vl * self.gain[..., 0] + self.bias[..., 0] * (vl != 0)
+            vr = vr * self.gain[..., 1] + self.bias[..., 1] * (vr != 0)
         vl, vr = saturate_wheels(vl, vr, self.robot.wheel_max_mm_s)
         v, w = twist_from_wheels(vl, vr, self.robot.wheel_base_mm)
         if self.dist.enabled and self.dist.slip_std > 0:

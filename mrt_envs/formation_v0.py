@@ -31,7 +31,7 @@ import gymnasium
 import numpy as np
 import torch
 from gymnasium import spaces
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
 from mrt_envs.core.drive import LeaderConfig, regular_offsets, ring_edges
@@ -46,7 +46,6 @@ OWNER = "formation_v0"  # the name in error messages
 NEIGHBOUR_SPACING_RADII = 2.4  # default polygon: neighbouring robots' centres >= 2.4 body radii apart
 MIN_FORMATION_RADIUS_MM = 120.0  # the thesis-sized triangle; larger groups get a larger circle
 DEFAULT_MIN_START_GOAL_CELLS = 16.0  # 800 mm; the thesis's 32 cells barely fit once the border is cleared
-MAP_DRAWS = 50  # fresh maps tried per reset before giving up (see `FormationEnv._draw_episode`)
 
 
 def _box(low: list[float], high: list[float]) -> spaces.Box:
@@ -67,6 +66,105 @@ def leader_turn_limit(robot: RobotConfig, leader_speed_mm_s: float, footprint_mm
     if robot.v_max_mm_s <= leader_speed_mm_s:
         return LeaderConfig.turn_max_rad_s
     return min(LeaderConfig.turn_max_rad_s, (robot.v_max_mm_s - leader_speed_mm_s) / footprint_mm)
+
+
+def formation_offsets(num_robots, offsets_mm, formation_radius_mm, robot_radius_mm: float) -> np.ndarray:
+    """Validate the formation arguments -> offsets [n, 2] float64 (leader frame, mm)."""
+    is_int = isinstance(num_robots, (int, np.integer)) and not isinstance(num_robots, bool)
+    if num_robots is not None and not (is_int and num_robots >= 2):
+        raise ValueError(f"{OWNER}: num_robots={num_robots!r} must be an integer >= 2 (PointFollow is the one-robot task)")
+    if offsets_mm is None:
+        n = 3 if num_robots is None else int(num_robots)
+        if formation_radius_mm is None:
+            formation_radius_mm = default_radius_mm(n, robot_radius_mm)
+        r = formation_radius_mm
+        if isinstance(r, bool) or not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
+            raise ValueError(f"{OWNER}: formation_radius_mm={formation_radius_mm!r} must be a positive finite number")
+        offsets = regular_offsets(n, float(formation_radius_mm)).double().numpy()
+    else:
+        if formation_radius_mm is not None:
+            raise ValueError(f"{OWNER}: give either offsets_mm or formation_radius_mm, not both")
+        if isinstance(offsets_mm, torch.Tensor):
+            offsets_mm = offsets_mm.detach().cpu().numpy()
+        try:
+            offsets = np.asarray(offsets_mm, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{OWNER}: offsets_mm must be a list of (x, y) mm pairs: {e}") from None
+        if offsets.ndim != 2 or offsets.shape[1] != 2 or offsets.shape[0] < 2:
+            raise ValueError(f"{OWNER}: offsets_mm must have shape (n >= 2, 2) of (x, y) mm, got shape {offsets.shape}")
+        if not np.isfinite(offsets).all():
+            raise ValueError(f"{OWNER}: offsets_mm must be finite, got {offsets.tolist()}")
+        if num_robots is not None and num_robots != offsets.shape[0]:
+            raise ValueError(f"{OWNER}: num_robots={num_robots} but {offsets.shape[0]} offsets were given")
+    gaps = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
+    np.fill_diagonal(gaps, np.inf)
+    i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+    if gaps[i, j] < 2.0 * robot_radius_mm:
+        raise ValueError(
+            f"{OWNER}: offsets of robot_{i} and robot_{j} are {gaps[i, j]:.1f} mm apart; robots of radius"
+            f" {robot_radius_mm:g} mm would overlap on their references (need >= {2 * robot_radius_mm:g} mm)"
+        )
+    return offsets
+
+
+def reference_speed_bound(leader: LeaderConfig, footprint_mm: float) -> float:
+    """Fastest a reference point moves [mm/s]: leader speed + turn rate x footprint."""
+    return leader.speed_mm_s + leader.turn_max_rad_s * footprint_mm
+
+
+def build_formation_core(num_envs, num_robots, offsets_mm, formation_radius_mm, max_steps, device, kwargs):
+    """The formation's `TrackCore` with the formation defaults; shared by `FormationEnv` (one
+    world) and `make_batched("mrt_envs/Formation-v0", B)`.
+
+    Returns (core, footprint [mm], inflation [cells]).
+    """
+    if "max_steps" in kwargs:
+        raise TypeError(f"{OWNER}: the time limit is max_cycles (PettingZoo's name), not max_steps")
+    # The robot radius sizes the default formation and the map inflation, before the core exists.
+    robot_keys = {"robot"} | {f.name for f in dataclasses.fields(RobotConfig)}
+    robot_kwargs = {k: v for k, v in kwargs.items() if k in robot_keys}
+    robot = split_kwargs(OWNER, robot_kwargs, {"robot": RobotConfig}, {})[0]["robot"]
+    offsets = formation_offsets(num_robots, offsets_mm, formation_radius_mm, robot.radius_mm)
+    n = offsets.shape[0]
+    # Plan the group path for the whole footprint: obstacles inflated and the border kept
+    # clear by the largest offset plus a body radius, rounded up to whole 50 mm cells.
+    footprint_mm = round(float(np.linalg.norm(offsets, axis=1).max()), 3)  # float32 offsets: drop the noise
+    inflate = math.ceil((footprint_mm + robot.radius_mm) / CELL_MM)
+    defaults: dict[str, Any] = {}
+    if not {"map", "source"} & set(kwargs):
+        defaults.update(
+            inflate_cells=inflate,
+            min_start_goal_cells=DEFAULT_MIN_START_GOAL_CELLS,
+            num_obstacles=3 if inflate <= 6 else 1,
+        )
+    if "source" not in kwargs:
+        defaults.update(border_cells=inflate)
+    if not {"leader", "turn_max_rad_s"} & set(kwargs):
+        speed_mm_s = kwargs.get("speed_mm_s", LeaderConfig.speed_mm_s)
+        defaults["turn_max_rad_s"] = leader_turn_limit(robot, speed_mm_s, footprint_mm)
+    try:
+        core = track_core(
+            OWNER, num_envs, n, device=device, defaults=defaults,
+            offsets_mm=torch.as_tensor(offsets, dtype=torch.float32), max_steps=max_steps, **kwargs,
+        )
+    except TypeError as e:  # unknown keywords: add this env's own to the list
+        own = "num_robots, offsets_mm, formation_radius_mm, max_cycles, render_mode, device"
+        raise TypeError(f"{e}; and {OWNER}'s own: {own}") from None
+    src = core.source.cfg
+    free_rows, free_cols = src.map.rows - 2 * src.border_cells, src.map.cols - 2 * src.border_cells
+    if free_rows < 1 or free_cols < 1:
+        raise ValueError(
+            f"{OWNER}: the formation's footprint ({footprint_mm:.0f} mm + {robot.radius_mm:g} mm robot radius ="
+            f" {inflate} cells from the wall) does not fit the {ARENA_WIDTH_MM:g} x {ARENA_HEIGHT_MM:g} mm arena;"
+            " use smaller offsets"
+        )
+    free_diag = math.hypot(free_rows - 1, free_cols - 1)
+    if src.map.min_start_goal_cells > free_diag:
+        raise ValueError(
+            f"{OWNER}: min_start_goal_cells={src.map.min_start_goal_cells!r} exceeds {free_diag:.1f}, the diagonal"
+            f" of the {free_rows} x {free_cols} cells a leader of this formation may use; lower it"
+        )
+    return core, footprint_mm, inflate
 
 
 class FormationEnv(ParallelEnv):
@@ -112,9 +210,9 @@ class FormationEnv(ParallelEnv):
     | 1 | heading error: bearing of the reference in the robot frame | -pi | pi | rad |
     | 2 | reference x in the robot frame (ahead +) [extended] | -reach | reach | mm |
     | 3 | reference y in the robot frame (right +) [extended] | -reach | reach | mm |
-    | 4 | leader heading minus robot heading [extended] | -pi | pi | rad |
-    | 5 | leader linear speed [extended] | 0 | speed_mm_s (80) | mm/s |
-    | 6 | leader angular speed [extended] | -turn_max_rad_s | turn_max_rad_s | rad/s |
+    | 4 | reference's direction of motion minus robot heading [extended] | -pi | pi | rad |
+    | 5 | reference speed [extended] | 0 | speed_mm_s + turn_max_rad_s x footprint (200) | mm/s |
+    | 6 | reference turn rate (the leader's) [extended] | -turn_max_rad_s | turn_max_rad_s | rad/s |
     | D + 2k, D + 2k + 1 | k-th other robot (ascending index, self skipped): x, y in this robot's frame [neighbours] | -far | far | mm |
 
     `reach` is the farthest a robot gets from its reference: the episode aborts beyond
@@ -181,8 +279,8 @@ class FormationEnv(ParallelEnv):
         formation diameters;
       - `num_obstacles` = 3 (thesis 3.3) up to 6 cells of inflation (12 robots at the default
         spacing), else 1: three obstacles inflated by 7+ cells wall the 1200 mm-high arena off in
-        most draws (a map without a start/goal pair is redrawn, up to 50 times);
-      - `bank_size` = 0: one world plans a fresh map at each reset rather than a 1024-map bank;
+        most draws, and `sample_maps` would redraw them many times;
+      - maps come from the lazily filled bank of `PathSourceConfig.bank_size` (fresh until full);
       - `turn_max_rad_s` = min(1.5, (v_max_mm_s - speed_mm_s) / footprint) (`leader_turn_limit`):
         1.0 rad/s for the triangle, 0.39 for 16 robots, so that the outermost reference never
         outruns a robot at full speed.
@@ -209,61 +307,23 @@ class FormationEnv(ParallelEnv):
         **kwargs: Any,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"{OWNER}: render_mode={render_mode!r}; choose None or one of {self.metadata['render_modes']}")
-        if "max_steps" in kwargs:
-            raise TypeError(f"{OWNER}: the time limit is max_cycles (PettingZoo's name), not max_steps")
+            modes = self.metadata["render_modes"]
+            raise ValueError(f"{OWNER}: render_mode={render_mode!r}; choose None or one of {modes}")
         self.render_mode = render_mode
-        robot_keys = {"robot"} | {f.name for f in dataclasses.fields(RobotConfig)}
-        robot = split_kwargs(OWNER, {k: v for k, v in kwargs.items() if k in robot_keys}, {"robot": RobotConfig}, {})[0]["robot"]
-        offsets = self._formation(num_robots, offsets_mm, formation_radius_mm, robot.radius_mm)
-        n = offsets.shape[0]
-
-        # Plan the group path for the whole footprint: obstacles inflated and the border kept
-        # clear by the largest offset plus a body radius, rounded up to whole 50 mm cells.
-        footprint_mm = round(float(np.linalg.norm(offsets, axis=1).max()), 3)  # float32 offsets: drop the noise
-        inflate = math.ceil((footprint_mm + robot.radius_mm) / CELL_MM)
-        defaults: dict[str, Any] = {}
-        if not {"map", "source"} & set(kwargs):
-            defaults.update(
-                inflate_cells=inflate,
-                min_start_goal_cells=DEFAULT_MIN_START_GOAL_CELLS,
-                num_obstacles=3 if inflate <= 6 else 1,
-                max_tries=50,  # a map that fails is redrawn whole (`_draw_episode`)
-            )
-        if "source" not in kwargs:
-            defaults.update(border_cells=inflate, bank_size=0)  # one world: a fresh map per reset
-        if not {"leader", "turn_max_rad_s"} & set(kwargs):
-            defaults["turn_max_rad_s"] = leader_turn_limit(robot, kwargs.get("speed_mm_s", LeaderConfig.speed_mm_s), footprint_mm)
-        try:
-            self.core = track_core(
-                OWNER, 1, n, device=device, defaults=defaults, offsets_mm=torch.as_tensor(offsets, dtype=torch.float32),
-                max_steps=max_cycles, **kwargs,
-            )
-        except TypeError as e:
-            raise TypeError(f"{e}; and {OWNER}'s own: num_robots, offsets_mm, formation_radius_mm, max_cycles, render_mode, device") from None
+        self.core, footprint_mm, inflate = build_formation_core(
+            1, num_robots, offsets_mm, formation_radius_mm, max_cycles, device, kwargs
+        )
+        n = self.core.n
         self.max_cycles = max_cycles  # validates
         c = self.core
         self.robot, leader, track, dist = c.robot, c.leader.cfg, c.track, c.dist_cfg
-        src = c.source.cfg
-        free_rows, free_cols = src.map.rows - 2 * src.border_cells, src.map.cols - 2 * src.border_cells
-        if free_rows < 1 or free_cols < 1:
-            raise ValueError(
-                f"{OWNER}: the formation's footprint ({footprint_mm:.0f} mm + {robot.radius_mm:g} mm robot radius ="
-                f" {inflate} cells from the wall) does not fit the {ARENA_WIDTH_MM:g} x {ARENA_HEIGHT_MM:g} mm arena;"
-                " use smaller offsets"
-            )
-        free_diag = math.hypot(free_rows - 1, free_cols - 1)
-        if src.map.min_start_goal_cells > free_diag:
-            raise ValueError(
-                f"{OWNER}: min_start_goal_cells={src.map.min_start_goal_cells!r} exceeds {free_diag:.1f}, the diagonal"
-                f" of the {free_rows} x {free_cols} cells a leader of this formation may use; lower it"
-            )
         self.possible_agents = [f"robot_{i}" for i in range(n)]
         self.agents: list[str] = []
         self.edges = ring_edges(n)
 
         # Bounds (see the docstring): the farthest a robot strays from its reference, and from another robot.
-        step_mm = 2.0 * self.robot.dt_s * (self.robot.wheel_max_mm_s + leader.speed_mm_s + leader.turn_max_rad_s * footprint_mm)
+        ref_speed_mm_s = reference_speed_bound(leader, footprint_mm)
+        step_mm = 2.0 * self.robot.dt_s * (self.robot.wheel_max_mm_s + ref_speed_mm_s)
         noise_mm = 6.0 * dist.pose_noise_mm if dist.enabled else 0.0
         reach_mm = max(track.abort_error_mm, 6.0 * track.init_pos_noise_mm) + step_mm + noise_mm
         far_mm = 2.0 * (footprint_mm + reach_mm)
@@ -272,7 +332,7 @@ class FormationEnv(ParallelEnv):
         low, high = [0.0, -pi], [reach_mm, pi]
         if c.obs_mode == "extended":
             low += [-reach_mm, -reach_mm, -pi, 0.0, -leader.turn_max_rad_s]
-            high += [reach_mm, reach_mm, pi, leader.speed_mm_s, leader.turn_max_rad_s]
+            high += [reach_mm, reach_mm, pi, ref_speed_mm_s, leader.turn_max_rad_s]
         if c.neighbours:
             low += [-far_mm] * (2 * (n - 1))
             high += [far_mm] * (2 * (n - 1))
@@ -292,42 +352,6 @@ class FormationEnv(ParallelEnv):
 
         self._seeded = False
         self._trails: list[np.ndarray] = []
-
-    def _formation(self, num_robots, offsets_mm, formation_radius_mm, robot_radius_mm: float) -> np.ndarray:
-        """Validate the formation arguments -> offsets [n, 2] float64 (leader frame, mm)."""
-        if num_robots is not None and (isinstance(num_robots, bool) or not isinstance(num_robots, (int, np.integer)) or num_robots < 2):
-            raise ValueError(f"{OWNER}: num_robots={num_robots!r} must be an integer >= 2 (PointFollow is the one-robot task)")
-        if offsets_mm is None:
-            n = 3 if num_robots is None else int(num_robots)
-            if formation_radius_mm is None:
-                formation_radius_mm = default_radius_mm(n, robot_radius_mm)
-            if not (isinstance(formation_radius_mm, (int, float)) and math.isfinite(formation_radius_mm) and formation_radius_mm > 0):
-                raise ValueError(f"{OWNER}: formation_radius_mm={formation_radius_mm!r} must be a positive finite number")
-            offsets = regular_offsets(n, float(formation_radius_mm)).double().numpy()
-        else:
-            if formation_radius_mm is not None:
-                raise ValueError(f"{OWNER}: give either offsets_mm or formation_radius_mm, not both")
-            if isinstance(offsets_mm, torch.Tensor):
-                offsets_mm = offsets_mm.detach().cpu().numpy()
-            try:
-                offsets = np.asarray(offsets_mm, dtype=np.float64)
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"{OWNER}: offsets_mm must be a list of (x, y) mm pairs: {e}") from None
-            if offsets.ndim != 2 or offsets.shape[1] != 2 or offsets.shape[0] < 2:
-                raise ValueError(f"{OWNER}: offsets_mm must have shape (n >= 2, 2) of (x, y) mm, got shape {offsets.shape}")
-            if not np.isfinite(offsets).all():
-                raise ValueError(f"{OWNER}: offsets_mm must be finite, got {offsets.tolist()}")
-            if num_robots is not None and num_robots != offsets.shape[0]:
-                raise ValueError(f"{OWNER}: num_robots={num_robots} but {offsets.shape[0]} offsets were given")
-        gaps = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
-        np.fill_diagonal(gaps, np.inf)
-        i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
-        if gaps[i, j] < 2.0 * robot_radius_mm:
-            raise ValueError(
-                f"{OWNER}: offsets of robot_{i} and robot_{j} are {gaps[i, j]:.1f} mm apart; robots of radius"
-                f" {robot_radius_mm:g} mm would overlap on their references (need >= {2 * robot_radius_mm:g} mm)"
-            )
-        return offsets
 
     # ----------------------------------------------------------------------------- spaces
 
@@ -356,22 +380,10 @@ class FormationEnv(ParallelEnv):
         elif not self._seeded:
             self.core.seed(int(np.random.SeedSequence().entropy) % 2**63)  # OS entropy, as Gymnasium does
             self._seeded = True
-        self._draw_episode()
+        self.core.reset()
         self.agents = self.possible_agents[:]
         self._trails = [self.core.pose[0, :, :2].cpu().numpy()] if self.render_mode else []
         return self._observations(), self._infos(torch.zeros(1, dtype=torch.bool))
-
-    def _draw_episode(self) -> None:
-        # `sample_maps` gives up (RuntimeError) when a map's obstacles leave no start/goal pair far
-        # enough apart instead of drawing new obstacles; redraw the map here. The generator has
-        # advanced, so the next draw differs and the sequence stays a function of the seed.
-        for _ in range(MAP_DRAWS - 1):
-            try:
-                self.core.reset()
-                return
-            except RuntimeError:
-                continue
-        self.core.reset()
 
     def step(self, actions: dict):
         if not self.core.initialised:
@@ -381,7 +393,9 @@ class FormationEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         extra = [a for a in actions if a not in self.agents]
         if missing or extra:
-            raise ValueError(f"{OWNER}: actions must have one entry per live agent {self.agents}; missing {missing}, unknown {extra}")
+            raise ValueError(
+                f"{OWNER}: actions must have one entry per live agent {self.agents}; missing {missing}, unknown {extra}"
+            )
         rows = []
         for a in self.agents:
             act = np.asarray(actions[a], dtype=np.float32)
@@ -393,7 +407,8 @@ class FormationEnv(ParallelEnv):
             reward, terminated, truncated, success = self.core.step(torch.from_numpy(act).unsqueeze(0))
         except ValueError as e:
             space = self.action_spaces[self.agents[0]]
-            bad = [a for a, x in zip(self.agents, act) if not (np.isfinite(x).all() and (x >= space.low).all() and (x <= space.high).all())]
+            ok = np.isfinite(act).all(axis=1) & (act >= space.low).all(axis=1) & (act <= space.high).all(axis=1)
+            bad = [a for a, good in zip(self.agents, ok) if not good]
             raise ValueError(f"{OWNER}: invalid action for {bad}: {e}") from None
         obs = self._observations()
         infos = self._infos(success)
@@ -457,7 +472,8 @@ class FormationEnv(ParallelEnv):
         path = c.leader.paths.wp[0, :count]
         trails = np.stack(self._trails, axis=1) if len(self._trails) > 1 else None
         lines = c.line_errors()[0].abs()
-        text = f"t={int(c.steps[0]) * self.robot.dt_s:.1f} s  progress {float(c.leader.progress()[0]):.0%}  max |line error| {float(lines.max()):.0f} mm"
+        t_s = int(c.steps[0]) * self.robot.dt_s
+        text = f"t={t_s:.1f} s  progress {float(c.leader.progress()[0]):.0%}  max |line error| {float(lines.max()):.0f} mm"
         return draw_scene(
             obstacles[0],
             free=free,
@@ -485,7 +501,7 @@ def raw_env(**kwargs) -> parallel_to_aec_wrapper:
     return parallel_to_aec_wrapper(FormationEnv(**kwargs))
 
 
-def env(**kwargs):
+def env(**kwargs) -> AECEnv:
     """The AEC view: `parallel_to_aec(parallel_env(**kwargs))`, which enforces reset-before-step order.
 
     Actions outside the Box raise ValueError rather than being clipped, as in the parallel env.

@@ -7,7 +7,9 @@ delivery point:
    loading point (the planner is pluggable: A* by default, a learned GridPath policy later);
 2. FOLLOW_TO_LOADING: every robot follows its path with the path follower (pure pursuit by
    default, a learned PathFollow policy later); a robot that has arrived holds its slot and
-   turns to the formation heading;
+   turns to the formation heading. The paths keep clear of the other robots' slots, and a
+   moving robot waits while another is close in front of it (no other coordination: the
+   thesis has none, and the result counts the robot-robot collisions that remain);
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
    inflated for the whole formation;
@@ -19,12 +21,13 @@ delivery point:
 wheel commands, so the simulation (`run_mission`) and the hardware loop run the same phases:
 
     seq = MissionSequencer(MissionMap.from_obstacles(rects), loading_xy, delivery_xy)
-    rec = MissionRecorder(seq)
+    poses = camera()                        # [3, 3] (x mm, y mm, theta rad), world frame
+    rec = MissionRecorder(seq, poses)
     while not seq.done:
-        poses = camera()                    # [3, 3] (x mm, y mm, theta rad), world frame
         commands = seq.update(poses)        # [3, 2] (v mm/s, w rad/s), within the robot bounds
-        send(commands)
-        rec.record(poses, poses, commands)  # true = measured on hardware
+        send(commands)                      # ... and wait one period, robot.dt_s
+        measured, poses = poses, camera()
+        rec.record(measured, commands, poses)  # on hardware the "true" pose is the next measurement
     result = rec.result()                   # trajectories, phases, line errors, success
 
 Formation goals: robot i's slot at the loading point is the loading point composed with its
@@ -108,10 +111,12 @@ class MissionConfig:
         waypoint_stride: keep every k-th cell of a robot's path as a waypoint (`cells_path_to_waypoints`).
         group_waypoint_stride: the same for the leader's path; a sparser path turns the leader
             less often, which keeps the formation tighter.
-        yield_distance_mm: in phase 2 a moving robot stops while another robot is this close and
-            in front of it (within `yield_cone_rad` of its heading); when two robots have each
-            other in front, the lower index drives on. 0 disables it.
+        yield_distance_mm: in phase 2 a moving robot stops while another moving robot is this
+            close and in front of it (within `yield_cone_rad` of its heading); when two robots
+            have each other in front, the lower index drives on. 0 disables it. Robots holding
+            their slots are not waited for (the paths already keep clear of the slots).
         yield_cone_rad: half-angle of that front cone [rad].
+        yield_max_s: a robot that has waited this long drives on regardless (no deadlock) [s].
         arrive_tolerance_mm: a robot has reached its slot inside this distance [mm].
         hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
         align_tolerance_rad: a holding robot is aligned within this heading error [rad].
@@ -131,6 +136,7 @@ class MissionConfig:
     group_waypoint_stride: int = 3
     yield_distance_mm: float = 140.0
     yield_cone_rad: float = 1.2
+    yield_max_s: float = 3.0
     arrive_tolerance_mm: float = 10.0
     hold_tolerance_mm: float = 30.0
     align_tolerance_rad: float = 0.05
@@ -215,7 +221,7 @@ class MissionMap:
     ) -> "MissionMap":
         """From raw obstacle cells [R, C] bool (e.g. the camera's mask on the planning grid)."""
         robot = robot or RobotConfig()
-        offsets = default_offsets(None if offsets_mm is None else offsets_mm)
+        offsets = default_offsets(offsets_mm)
         k, border = footprint_cells(offsets, robot, clearance_mm)
         occ = np.asarray(occupied, dtype=bool)
         rects = torch.zeros(0, 4, dtype=torch.long) if obstacles is None else torch.as_tensor(obstacles).long().reshape(-1, 4)
@@ -371,7 +377,8 @@ class MissionSequencer:
 
     Args:
         arena: the planning grids (`MissionMap.from_obstacles` / `from_occupancy`).
-        loading_xy, delivery_xy: (x, y) [mm]; both must be free cells of `arena.free_group`.
+        loading_xy, delivery_xy: (x, y) [mm]; both must lie on free cells of `arena.free_group`
+            (built for the same offsets), and are snapped to those cells' centres.
         offsets_mm: [n, 2] formation offsets in the leader frame (default: triangle, radius
             `config.formation_radius_mm`).
         planner: `Planner` for phases 1 and 3 (default `AStarPlanner`).
@@ -426,6 +433,8 @@ class MissionSequencer:
                     f"{name} point {xy} mm (cell {cell}) leaves no room for the formation: pick a cell of"
                     " arena.free_group (away from obstacles and walls by the formation's footprint)"
                 )
+        # the leader starts and ends on cell centres: snap both points to theirs
+        self.loading, self.delivery = cell_centre(self.loading_cell), cell_centre(self.delivery_cell)
         if self.loading_cell == self.delivery_cell:
             raise ValueError(f"loading and delivery points share the cell {self.loading_cell}; move them apart")
         # Fix the formation heading at loading from the group path's first move.
@@ -449,6 +458,7 @@ class MissionSequencer:
         self.paths: list[list[Cell]] = []
         self.group_path: list[Cell] = []
         self.motion = [_Motion.MOVING] * self.n
+        self._waited = torch.zeros(self.n, dtype=torch.long)  # consecutive updates spent yielding
         self.follow_core: PathFollowCore | None = None
         self.track_core: TrackCore | None = None
         self._phase_step = 0
@@ -596,10 +606,12 @@ class MissionSequencer:
         dy = poses[None, :, 1] - poses[:, None, 1]
         bearing = wrap_angle(torch.atan2(dy, dx) - poses[:, None, 2])
         ahead = (torch.hypot(dx, dy) < c.yield_distance_mm) & (bearing.abs() < c.yield_cone_rad)
-        ahead &= ~torch.eye(self.n, dtype=torch.bool)
+        ahead &= ~torch.eye(self.n, dtype=torch.bool) & ~holding[None, :]
         idx = torch.arange(self.n)
         right_of_way = ahead.T & (idx[:, None] < idx[None, :])  # both see each other: lower index goes
-        return (ahead & ~right_of_way).any(dim=1) & ~holding
+        blocked = (ahead & ~right_of_way).any(dim=1) & ~holding
+        self._waited = torch.where(blocked, self._waited + 1, torch.zeros_like(self._waited))
+        return blocked & (self._waited * self.dt <= c.yield_max_s)
 
     def _load_object(self, poses: torch.Tensor) -> torch.Tensor | None:
         if self._phase_step * self.dt >= self.cfg.loading_pause_s:

@@ -21,7 +21,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from mrt_envs.core.grid import NUM_ACTIONS
-from mrt_envs.envs.factories import formation_defaults, grid_core, path_follow_core, point_follow_core, track_core
+from mrt_envs.envs.factories import grid_core, path_follow_core, point_follow_core
 
 
 def _done_spec(shape) -> Composite:
@@ -169,11 +169,15 @@ class PointFollowBatched(_MotionBatched):
 class FormationBatched(_CoreEnv):
     """The formation phase with B worlds of n robots, keyed per agent group `agents`."""
 
-    def __init__(self, num_envs: int, num_robots: int = 3, device="cpu", **kwargs) -> None:
-        kwargs.setdefault("max_steps", 600)
-        core = track_core("mrt_envs/Formation", num_envs, num_robots, device=device, defaults=formation_defaults(num_robots), **kwargs)
+    def __init__(
+        self, num_envs: int, num_robots: int | None = None, offsets_mm=None, formation_radius_mm=None,
+        max_steps: int = 600, device="cpu", **kwargs,
+    ) -> None:
+        from mrt_envs.formation_v0 import build_formation_core
+
+        core = build_formation_core(num_envs, num_robots, offsets_mm, formation_radius_mm, max_steps, device, kwargs)[0]
         super().__init__(core, device)
-        b, n = (num_envs,), num_robots
+        b, n = (num_envs,), core.n
         r = core.robot
         self.observation_spec = Composite(
             agents=Composite(

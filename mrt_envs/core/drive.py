@@ -56,9 +56,9 @@ class PathSourceConfig:
 
     Attributes:
         map: random map parameters (obstacle inflation included).
-        bank_size: number of random maps planned at the first reset (and at each reseed) that
-            episodes then draw from; 0 plans a fresh map at every reset (exact thesis
-            behaviour, slower for large batches since every reset runs the planner).
+        bank_size: number of random maps kept: the first bank_size resets after a seed plan
+            fresh maps and keep them, later resets draw from them (cheap for large batches);
+            0 plans a fresh map at every reset (the thesis's behaviour).
         waypoint_stride: keep every k-th path cell as a waypoint (1: every 50 mm cell).
         border_cells: extra cells next to the arena wall that paths may not use (for a
             formation, whose robots stand around the planned point).
@@ -96,12 +96,34 @@ class PathSource:
         self.bank = None
 
     def draw(self, n: int, gen: torch.Generator):
+        """n (obstacles, free, waypoints, counts, starts) rows.
+
+        With a bank, the first `bank_size` maps are planned fresh as resets ask for them and
+        kept; once the bank is full, resets draw from it. So a seeded env costs one plan per
+        reset until then, never a whole bank at once.
+        """
         if self.cfg.bank_size == 0:
             return self._plan(n, gen)
-        if self.bank is None:
-            self.bank = self._plan(self.cfg.bank_size, gen)
+        if self.bank is None or self.bank[0].shape[0] < self.cfg.bank_size:
+            fresh = self._plan(n, gen)
+            room = self.cfg.bank_size - (0 if self.bank is None else self.bank[0].shape[0])
+            keep = tuple(t[:room] for t in fresh)
+            if self.bank is None:
+                self.bank = keep
+            else:
+                self.bank = tuple(_cat_padded(a, b) for a, b in zip(self.bank, keep))
+            return fresh
         ids = torch.randint(0, self.cfg.bank_size, (n,), generator=gen, device=self.device)
         return tuple(t[ids] for t in self.bank)
+
+
+def _cat_padded(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Concatenate along dim 0, padding dim 1 of waypoint tensors by repeating their last entry."""
+    if a.dim() == 3 and a.shape[-1] == 2 and a.shape[1] != b.shape[1]:
+        p = max(a.shape[1], b.shape[1])
+        a = torch.cat((a, a[:, -1:].expand(-1, p - a.shape[1], -1)), dim=1)
+        b = torch.cat((b, b[:, -1:].expand(-1, p - b.shape[1], -1)), dim=1)
+    return torch.cat((a, b), dim=0)
 
 
 class Paths:
@@ -291,8 +313,9 @@ class TrackCore:
 
     Observation per robot ("basic", D = 2): distance [mm] and heading error [rad] to its
     reference, measured from its (noisy, under disturbance) camera pose. "extended" (D = 7) adds
-    the reference in the robot frame (dx, dy [mm]), the leader's heading minus the robot's
-    [rad] and the leader's (v [mm/s], w [rad/s]), which is what a Kanayama tracker needs;
+    the reference in the robot frame (dx, dy [mm]), the reference's direction of motion minus
+    the robot's heading [rad], its speed [mm/s] and turn rate [rad/s] (`reference_motion`),
+    which is what a Kanayama tracker needs;
     `neighbours=True` appends every other robot's position in this robot's frame.
 
     Reward per robot and step: 1 - e / error_scale_mm, floored at -3, minus collision_penalty
@@ -373,6 +396,21 @@ class TrackCore:
     def references(self) -> torch.Tensor:
         """Each robot's reference point [B, n, 2]: the leader's pose composed with its offset."""
         return compose(self.leader.pose.unsqueeze(1), self.offsets.unsqueeze(0))
+
+    def reference_motion(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Each reference point's speed [mm/s], direction of motion [rad] and turn rate [rad/s], [B, n].
+
+        A point rigidly attached at (ox, oy) to a leader moving at (v, w) moves at
+        (v - w oy, w ox) in the leader frame, so in a turn it is faster or slower than the
+        leader and its direction is rotated; when it barely moves, the leader's heading is used.
+        """
+        v, w = self.leader.twist[:, 0:1], self.leader.twist[:, 1:2]
+        vx = v - w * self.offsets[:, 1]
+        vy = w * self.offsets[:, 0].expand_as(vx)
+        speed = torch.hypot(vx, vy)
+        heading = self.leader.pose[:, 2:3] + torch.atan2(vy, vx)
+        heading = torch.where(speed > 1e-3, wrap_angle(heading), self.leader.pose[:, 2:3].expand_as(speed))
+        return speed, heading, w.expand_as(speed)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         idx = self.env_idx if mask is None else self.env_idx[mask.to(self.device)]
@@ -473,9 +511,9 @@ class TrackCore:
         dist, herr, lx, ly = target_features(self.measured, ref)
         feats = [dist, herr]
         if self.obs_mode == "extended":
-            lv, lw = self.leader.twist.unbind(-1)
-            eth = wrap_angle(self.leader.pose[:, 2:3] - self.measured[..., 2])
-            feats += [lx, ly, eth, lv.unsqueeze(1).expand_as(dist), lw.unsqueeze(1).expand_as(dist)]
+            ref_speed, ref_heading, ref_turn = self.reference_motion()
+            eth = wrap_angle(ref_heading - self.measured[..., 2])
+            feats += [lx, ly, eth, ref_speed, ref_turn]
         obs = torch.stack(feats, dim=-1)
         if self.neighbours and self.n > 1:
             p = self.measured

@@ -7,7 +7,6 @@ two views accept exactly the same arguments.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 from mrt_envs.core.drive import FollowConfig, LeaderConfig, PathFollowCore, PathSourceConfig, TrackConfig, TrackCore
@@ -95,31 +94,3 @@ def point_follow_core(num_envs: int, device="cpu", **kwargs) -> TrackCore:
         raise TypeError("mrt_envs/PointFollow: offsets_mm and neighbours belong to the formation env")
     return track_core("mrt_envs/PointFollow", num_envs, 1, device=device, **kwargs)
 
-
-def formation_radius_mm(num_robots: int, robot_radius_mm: float = 50.0) -> float:
-    """Default circumradius of the regular formation [mm]: 120 mm, or more so that neighbouring
-    robots stay 2.4 robot radii apart (a 1.2 radius gap between bodies)."""
-    if num_robots < 2:
-        return 0.0
-    return max(120.0, 1.2 * robot_radius_mm / math.sin(math.pi / num_robots))
-
-
-def formation_defaults(num_robots: int, robot_radius_mm: float = 50.0, cell_mm: float = 50.0) -> dict[str, Any]:
-    """Map defaults for a group of `num_robots` around the leader.
-
-    The group path is planned for the leader on a map inflated by the formation's footprint
-    (circumradius + robot radius) and kept that far from the walls, so every reference point
-    stays inside the arena and clear of obstacles. Start and goal must be at least half the
-    free width apart. A large formation leaves little room: 3 obstacles up to 4 robots, 1 up
-    to 8, none beyond.
-    """
-    radius = formation_radius_mm(num_robots, robot_radius_mm)
-    inflate = math.ceil((radius + robot_radius_mm) / cell_mm)
-    base = MapConfig()
-    free_cols = base.cols - 2 * inflate
-    return {
-        "inflate_cells": inflate,
-        "border_cells": inflate,
-        "num_obstacles": 3 if num_robots <= 4 else (1 if num_robots <= 8 else 0),
-        "min_start_goal_cells": float(max(4, free_cols // 2)),
-    }

@@ -187,9 +187,10 @@ class PointFollowEnv(_MotionEnv):
     | 1     | heading error to it (robot frame)           | -pi   | pi   | rad   |
     | 2     | reference x in the robot frame              | -3000 | 3000 | mm    |
     | 3     | reference y in the robot frame              | -3000 | 3000 | mm    |
-    | 4     | leader heading minus robot heading          | -pi   | pi   | rad   |
-    | 5     | leader linear speed                         | -500  | 500  | mm/s  |
-    | 6     | leader angular speed                        | -10   | 10   | rad/s |
+    | 4     | reference's direction of motion minus       | -pi   | pi   | rad   |
+    |       | the robot heading                           |       |      |       |
+    | 5     | reference speed                             | 0     | 500  | mm/s  |
+    | 6     | reference turn rate (the leader's)          | -10   | 10   | rad/s |
 
     ## Rewards
     Per step 1 - e / 50 mm (floored at -3), e the distance to the reference; -100 on abort
@@ -220,7 +221,7 @@ class PointFollowEnv(_MotionEnv):
 
     def __init__(self, render_mode: str | None = None, device: str = "cpu", **kwargs: Any) -> None:
         super().__init__(point_follow_core(1, device=device, **kwargs), render_mode)
-        low = [0, -math.pi, -DIST_BOUND_MM, -DIST_BOUND_MM, -math.pi, -500, -10]
+        low = [0, -math.pi, -DIST_BOUND_MM, -DIST_BOUND_MM, -math.pi, 0, -10]
         high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, 500, 10]
         d = self.core.obs_dim
         self.observation_space = _box(low[:d], high[:d])

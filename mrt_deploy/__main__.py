@@ -1,0 +1,7 @@
+"""``python -m mrt_deploy`` = the ``mrt-deploy`` command."""
+
+import sys
+
+from mrt_deploy.cli import main
+
+sys.exit(main())

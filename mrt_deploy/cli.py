@@ -1,0 +1,358 @@
+"""``mrt-deploy``: camera set-up, detection and radio-link tools for the real robots.
+
+Subcommands::
+
+    mrt-deploy calibrate FOLDER --pattern 9x6 --square-mm 25 --out calib.json
+    mrt-deploy homography FRAME --calibration calib.json --out homography.json   # ArUco corners
+    mrt-deploy homography FRAME --calibration calib.json --points 212,140 1702,118 1751,957 180,990
+    mrt-deploy tune FRAME [--config vision.json] [--calibration C --homography H] --out tune.png
+    mrt-deploy detect FRAME_OR_VIDEO --calibration C [--homography H] [--out annotated.png|DIR]
+    mrt-deploy drive --port /dev/ttyACM0 --robot 0 --left 100 --right 100 --seconds 1
+    mrt-deploy stop --port /dev/ttyACM0
+
+Exit status: 0 success, 2 bad input or unreachable hardware (the message says what to fix).
+
+Adding a subcommand (``run``, ``sim``, ``replay`` come later): write a function
+``add_<name>_command(subparsers)`` that calls ``subparsers.add_parser(...)``, adds its
+arguments and ``set_defaults(handler=fn)`` where ``fn(args) -> int``; then append it to
+``COMMANDS`` below. Handlers raise ``CliError`` (or the vision/link errors listed in
+``USER_ERRORS``) for bad input; ``main`` prints the message and returns 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mrt_deploy.link import DryRunLink, LinkError, SerialLink
+from mrt_deploy.safety import guarded
+from mrt_deploy.vision import (
+    ArenaHomography,
+    CalibrationError,
+    CameraCalibration,
+    ConfigError,
+    Detector,
+    HomographyError,
+    annotate,
+    arena_corners_mm,
+    calibrate_from_folder,
+    load_config,
+    tune,
+)
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+
+
+class CliError(ValueError):
+    """Bad command-line input; main() prints it and exits with status 2."""
+
+
+USER_ERRORS = (CliError, CalibrationError, ConfigError, HomographyError, LinkError)
+
+
+# -- argument parsing helpers ---------------------------------------------------------------
+def _pattern(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--pattern must be COLSxROWS inner corners, e.g. 9x6; got {text!r}") from None
+    if cols < 2 or rows < 2:
+        raise argparse.ArgumentTypeError(f"--pattern needs at least 2x2 inner corners, got {text}")
+    return cols, rows
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a point is X,Y (e.g. 212.5,140); got {text!r}") from None
+    return x, y
+
+
+def _ids(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"robot ids are comma-separated ints, got {text!r}") from None
+
+
+def _read_image(path: str) -> np.ndarray:
+    p = Path(path)
+    if not p.is_file():
+        raise CliError(f"image {p} does not exist")
+    image = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    if image is None:
+        raise CliError(f"cannot read {p} as an image (png/jpg/bmp/tif)")
+    return image
+
+
+def _load_calibration(path: str | None, frame: np.ndarray) -> CameraCalibration:
+    if path is None:
+        h, w = frame.shape[:2]
+        print("warning: no --calibration given; assuming an undistorted camera", file=sys.stderr)
+        return CameraCalibration.ideal((w, h))
+    return CameraCalibration.load(path)
+
+
+def _write_image(path: Path, image: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), image):
+        raise CliError(f"could not write {path}; use a .png/.jpg path in a writable folder")
+
+
+# -- calibrate ------------------------------------------------------------------------------
+def add_calibrate_command(sub) -> None:
+    p = sub.add_parser("calibrate", help="camera intrinsics + distortion from chessboard images")
+    p.add_argument("folder", help="folder of chessboard photos (png/jpg), one camera resolution")
+    p.add_argument("--pattern", type=_pattern, default=(9, 6),
+                   help="inner corners COLSxROWS of the chessboard (default 9x6)")
+    p.add_argument("--square-mm", type=float, default=25.0, help="square side [mm] (default 25)")
+    p.add_argument("--out", required=True, help="output calibration JSON file")
+    p.set_defaults(handler=_cmd_calibrate)
+
+
+def _cmd_calibrate(args) -> int:
+    calib = calibrate_from_folder(args.folder, args.pattern, args.square_mm)
+    calib.save(args.out)
+    k = calib.camera_matrix
+    print(f"calibrated from {calib.views} views: fx={k[0, 0]:.1f} fy={k[1, 1]:.1f} "
+          f"cx={k[0, 2]:.1f} cy={k[1, 2]:.1f} px, rms reprojection {calib.rms_px:.3f} px "
+          f"-> {args.out}")
+    return 0
+
+
+# -- homography -----------------------------------------------------------------------------
+def add_homography_command(sub) -> None:
+    p = sub.add_parser("homography", help="floor homography from ArUco corner markers or points")
+    p.add_argument("frame", help="a camera frame (raw, as captured) showing the arena")
+    p.add_argument("--calibration", help="camera calibration JSON (omit: no undistortion)")
+    p.add_argument("--config", help="vision config JSON (marker ids/positions; default built in)")
+    p.add_argument("--points", type=_point, nargs=4, metavar="X,Y",
+                   help="raw-frame pixels of the arena corners top-left, top-right, "
+                        "bottom-right, bottom-left (instead of finding the ArUco markers)")
+    p.add_argument("--arena-points-mm", type=_point, nargs=4, metavar="X,Y",
+                   help="arena positions [mm] of the four --points (default: the arena corners)")
+    p.add_argument("--out", required=True, help="output homography JSON file")
+    p.add_argument("--preview", help="also write the rectified top view to this image")
+    p.set_defaults(handler=_cmd_homography)
+
+
+def _cmd_homography(args) -> int:
+    frame = _read_image(args.frame)
+    config = load_config(args.config)
+    calib = _load_calibration(args.calibration, frame)
+    calib.check_frame(frame, f"frame {args.frame}")
+    if args.points:
+        arena = (np.array(args.arena_points_mm) if args.arena_points_mm
+                 else arena_corners_mm(config.arena_w_mm, config.arena_h_mm))
+        h, w = frame.shape[:2]
+        homography = ArenaHomography.from_points(calib.undistort_points(args.points), arena, (w, h))
+        how = "given points"
+    else:
+        if args.arena_points_mm:
+            raise CliError("--arena-points-mm needs --points")
+        homography = ArenaHomography.from_markers(frame, calib, config)
+        how = f"ArUco corner markers {list(config.corner_ids)}"
+    homography.save(args.out)
+    print(f"homography from {how} -> {args.out}")
+    if args.preview:
+        detector = Detector(config, calib, homography)
+        _write_image(Path(args.preview), detector.warper.warp(frame))
+        print(f"top view -> {args.preview}")
+    return 0
+
+
+# -- tune -----------------------------------------------------------------------------------
+def add_tune_command(sub) -> None:
+    p = sub.add_parser("tune", help="annotated PNG of what each HSV range picks up")
+    p.add_argument("frame", help="a saved camera frame or top view")
+    p.add_argument("--config", help="vision config JSON (default built in)")
+    p.add_argument("--calibration", help="with --homography: tune on the rectified top view")
+    p.add_argument("--homography", help="homography JSON (needs --calibration)")
+    p.add_argument("--out", required=True, help="output PNG")
+    p.set_defaults(handler=_cmd_tune)
+
+
+def _cmd_tune(args) -> int:
+    image = _read_image(args.frame)
+    config = load_config(args.config)
+    if (args.calibration is None) != (args.homography is None):
+        raise CliError("--calibration and --homography go together (or leave both out to tune "
+                       "on the frame as it is)")
+    if args.homography:
+        detector = Detector(config, CameraCalibration.load(args.calibration),
+                            ArenaHomography.load(args.homography))
+        image = detector.warper.warp(image)
+    summary = tune(image, config, args.out)
+    for name, s in summary.items():
+        print(f"{name:>10}: {int(s['blobs'])} blobs, {100 * s['fraction']:.2f}% of pixels")
+    print(f"-> {args.out}")
+    return 0
+
+
+# -- detect ---------------------------------------------------------------------------------
+def add_detect_command(sub) -> None:
+    p = sub.add_parser("detect", help="robot poses, obstacles and grid from a frame or video")
+    p.add_argument("input", help="camera frame (png/jpg) or video file")
+    p.add_argument("--calibration", help="camera calibration JSON (omit: no undistortion)")
+    p.add_argument("--homography", help="homography JSON (omit: find the ArUco corner markers "
+                                        "in the first frame)")
+    p.add_argument("--config", help="vision config JSON (default built in)")
+    p.add_argument("--out", help="annotated image (single frame) or folder (video)")
+    p.add_argument("--max-frames", type=int, default=0, help="video: stop after N frames (0: all)")
+    p.add_argument("--grid", action="store_true", help="also print the occupancy grid")
+    p.set_defaults(handler=_cmd_detect)
+
+
+def _frames(path: str):
+    p = Path(path)
+    if not p.is_file():
+        raise CliError(f"input {p} does not exist")
+    if p.suffix.lower() not in VIDEO_SUFFIXES:
+        yield _read_image(path)
+        return
+    cap = cv2.VideoCapture(str(p))
+    if not cap.isOpened():
+        raise CliError(f"cannot open video {p}")
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                return
+            yield frame
+    finally:
+        cap.release()
+
+
+def _cmd_detect(args) -> int:
+    config = load_config(args.config)
+    is_video = Path(args.input).suffix.lower() in VIDEO_SUFFIXES
+    detector = None
+    for index, frame in enumerate(_frames(args.input)):
+        if args.max_frames and index >= args.max_frames:
+            break
+        if detector is None:
+            calib = _load_calibration(args.calibration, frame)
+            calib.check_frame(frame, f"{args.input}")
+            homography = (ArenaHomography.load(args.homography) if args.homography
+                          else ArenaHomography.from_markers(frame, calib, config))
+            detector = Detector(config, calib, homography)
+        t0 = time.perf_counter()
+        det = detector.detect(frame)
+        dt_ms = (time.perf_counter() - t0) * 1000.0
+        record = {
+            "frame": index,
+            "robots": {str(rid): {"x_mm": round(p.x_mm, 1), "y_mm": round(p.y_mm, 1),
+                                  "theta_rad": round(p.theta_rad, 4)}
+                       for rid, p in sorted(det.robots.items())},
+            "missing": det.missing,
+            "obstacles_mm": [[round(v, 1) for v in r] for r in det.obstacles],
+            "detect_ms": round(dt_ms, 1),
+        }
+        if args.grid:
+            record["grid"] = det.grid.tolist()
+        print(json.dumps(record))
+        if args.out:
+            image = annotate(det.top_view, detector.view, det, config.cell_mm)
+            out = Path(args.out) / f"{index:06d}.png" if is_video else Path(args.out)
+            _write_image(out, image)
+    if detector is None:
+        raise CliError(f"no frames in {args.input}")
+    return 0
+
+
+# -- radio link -----------------------------------------------------------------------------
+def _link(args, robot_ids: Sequence[int]):
+    if args.dry_run:
+        return DryRunLink(robot_ids)
+    if not args.port:
+        raise CliError("give --port (the bridge micro:bit, e.g. /dev/ttyACM0) or --dry-run")
+    return SerialLink(args.port, robot_ids, baudrate=args.baudrate)
+
+
+def _add_link_arguments(p) -> None:
+    p.add_argument("--port", help="serial port of the bridge micro:bit, e.g. /dev/ttyACM0")
+    p.add_argument("--baudrate", type=int, default=115200)
+    p.add_argument("--dry-run", action="store_true", help="print frames instead of sending")
+
+
+def add_drive_command(sub) -> None:
+    p = sub.add_parser("drive", help="drive one car at fixed wheel speeds, then stop all")
+    _add_link_arguments(p)
+    p.add_argument("--robot", type=int, required=True, help="robot id (0..254)")
+    p.add_argument("--left", type=float, required=True, help="left wheel speed [mm/s]")
+    p.add_argument("--right", type=float, required=True, help="right wheel speed [mm/s]")
+    p.add_argument("--seconds", type=float, default=1.0, help="how long [s] (default 1)")
+    p.add_argument("--rate-hz", type=float, default=20.0, help="command rate [Hz] (default 20)")
+    p.set_defaults(handler=_cmd_drive)
+
+
+def _cmd_drive(args) -> int:
+    if args.seconds < 0 or args.rate_hz <= 0:
+        raise CliError("--seconds must be >= 0 and --rate-hz > 0")
+    link = _link(args, (args.robot,))
+    with guarded(link) as guard:
+        end = time.monotonic() + args.seconds
+        while time.monotonic() < end:
+            link.send(args.robot, args.left, args.right)
+            time.sleep(1.0 / args.rate_hz)
+    if guard.reason is not None:
+        print(f"stopped: {guard.reason}", file=sys.stderr)
+    print(f"sent {link.frames_sent} frames; all cars stopped")
+    return 0
+
+
+def add_stop_command(sub) -> None:
+    p = sub.add_parser("stop", help="send zero speeds to every car")
+    _add_link_arguments(p)
+    p.add_argument("--robots", type=_ids, default=(0, 1, 2),
+                   help="robot ids to address besides the broadcast (default 0,1,2)")
+    p.set_defaults(handler=_cmd_stop)
+
+
+def _cmd_stop(args) -> int:
+    link = _link(args, args.robots)
+    try:
+        link.stop_all()
+    finally:
+        link.close()
+    print(f"stop sent to all cars (broadcast + robots {list(args.robots)})")
+    return 0
+
+
+# Subcommand builders, in --help order. The lead appends run / sim / replay here.
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    add_calibrate_command, add_homography_command, add_tune_command, add_detect_command,
+    add_drive_command, add_stop_command,
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mrt-deploy", description="Camera and radio-link tools for the real robots "
+        "(Yahboom micro:bit cars, one top-view webcam).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.handler(args))
+    except USER_ERRORS as err:
+        print(f"mrt-deploy {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""DDPG (thesis algorithm 4, table 3.8, fig. 3.17).
+
+Actor: FC+ReLU layers, tanh to the action box (TorchRL ``TanhModule``); critic Q(s, a).
+``DDPGLoss(delay_actor=True, delay_value=True)`` + ``SoftUpdate(tau)``; exploration is additive
+Gaussian (annealed) or Ornstein-Uhlenbeck noise. Policy and Q-function get their own learning
+rates (alpha, beta of table 3.8) as two parameter groups of one Adam.
+"""
+
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+
+from torchrl.envs import EnvBase
+from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule, ValueOperator
+from torchrl.objectives import DDPGLoss, SoftUpdate
+
+from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
+from mrt_train.common import TrainResult, clip_and_step, make_env, obs_shape, setup, total_loss
+from mrt_train.networks import QNet, ddpg_actor_net
+
+
+def make_ddpg(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
+    spec = env.action_spec
+    obs_dim, act_dim = obs_shape(env)[-1], spec.shape[-1]
+    actor = TensorDictSequential(
+        TensorDictModule(ddpg_actor_net(obs_dim, act_dim, list(cfg.network.actor_cells)),
+                         in_keys=["observation"], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], spec=spec),
+    )
+    qnet = ValueOperator(QNet(obs_dim, act_dim, list(cfg.network.critic_cells)), in_keys=["observation", "action"],
+                         out_keys=["state_action_value"])
+    with torch.no_grad():
+        qnet(actor(env.fake_tensordict()))
+    e = cfg.exploration
+    if e.noise == "ou":
+        noise = OrnsteinUhlenbeckProcessModule(spec, eps_init=1.0, eps_end=e.sigma_end / e.sigma_init,
+                                               annealing_num_steps=e.annealing_frames, sigma=e.sigma_init)
+    else:
+        noise = AdditiveGaussianModule(spec, sigma_init=e.sigma_init, sigma_end=e.sigma_end,
+                                       annealing_num_steps=e.annealing_frames, safe=True)
+    exploration_policy = TensorDictSequential(actor, noise)
+
+    loss = DDPGLoss(actor, qnet, loss_function=cfg.loss.loss_function, delay_actor=True, delay_value=True)
+    loss.make_value_estimator(gamma=cfg.loss.gamma)
+    target_updater = SoftUpdate(loss, tau=cfg.loss.tau)
+    o = cfg.optim
+    optimizer = torch.optim.Adam([
+        {"params": list(loss.actor_network_params.flatten_keys().values()), "lr": o.actor_lr or o.lr},
+        {"params": list(loss.value_network_params.flatten_keys().values()), "lr": o.critic_lr or o.lr},
+    ])
+
+    def update(batch: TensorDictBase) -> dict[str, float]:
+        loss_td = loss(batch)
+        grad_norm = clip_and_step(optimizer, total_loss(loss_td), o.max_grad_norm)
+        return {"loss/actor": float(loss_td["loss_actor"].detach()), "loss/q": float(loss_td["loss_value"].detach()),
+                "loss/grad_norm": grad_norm}
+
+    return OffPolicyParts(policy=actor, exploration_policy=exploration_policy, loss=loss, optimizer=optimizer,
+                          target_updater=target_updater, update=update, exploration_modules=[noise])
+
+
+def train_ddpg(cfg: DictConfig, progress: bool = False) -> tuple[TrainResult, OffPolicyParts]:
+    setup(cfg)
+    env = make_env(cfg.env, cfg.experiment.seed)
+    eval_env = make_env(cfg.env, cfg.experiment.seed + 10_000, num_envs=cfg.logger.eval_num_envs)
+    parts = make_ddpg(cfg, env)
+    return train_off_policy(cfg, env, parts, eval_env, progress=progress), parts

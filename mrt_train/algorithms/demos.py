@@ -1,0 +1,92 @@
+"""A* demonstration injection for off-policy GridPath training (thesis sec. 3.3, "semi-supervised
+with A*", table 4.3).
+
+A fraction ``p`` of the training *episodes* is driven by the expert: :class:`ExpertMixer` sits
+at the end of the exploration policy and, for the envs whose current episode is a demo episode,
+replaces the agent's action by the env's ``expert_action`` (A*'s optimal move). Every transition
+carries a boolean ``demo`` key ``[B, 1]``, so demo and agent transitions share one replay buffer
+and a loss can tell them apart (DQfD-style margin loss, :func:`large_margin_loss`).
+
+Which episodes are demos is deterministic: the k-th episode started (counted over all envs) is a
+demo iff ``floor(k * p) > floor((k - 1) * p)``, so after ``n`` episodes exactly ``floor(n * p)``
+were demos.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+
+class ExpertMixer(TensorDictModuleBase):
+    """Overwrites ``action`` with ``expert_action`` during demo episodes and writes ``demo``.
+
+    Needs ``is_init`` (TorchRL's ``InitTracker``) to see episode starts.
+
+    Args:
+        ratio: fraction p in [0, 1] of episodes driven by the expert.
+        action_key, expert_key, init_key, demo_key: TensorDict keys.
+    """
+
+    def __init__(self, ratio: float, action_key: str = "action", expert_key: str = "expert_action",
+                 init_key: str = "is_init", demo_key: str = "demo") -> None:
+        super().__init__()
+        if not 0.0 <= ratio <= 1.0:
+            raise ValueError(f"demo ratio must be in [0, 1], got {ratio}")
+        self.ratio = ratio
+        self.action_key, self.expert_key, self.init_key, self.demo_key = action_key, expert_key, init_key, demo_key
+        self.in_keys = [action_key, expert_key, init_key]
+        self.out_keys = [action_key, demo_key]
+        self.episodes_started = 0
+        self.register_buffer("_active", torch.zeros(0, dtype=torch.bool), persistent=False)
+
+    def _is_demo_episode(self, k: int) -> bool:
+        return math.floor(k * self.ratio) > math.floor((k - 1) * self.ratio)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        init = tensordict.get(self.init_key).reshape(tensordict.batch_size)
+        if self._active.shape != init.shape:
+            self._active = torch.zeros(init.shape, dtype=torch.bool, device=init.device)
+        for idx in init.reshape(-1).nonzero().squeeze(-1).tolist():
+            self.episodes_started += 1
+            self._active.view(-1)[idx] = self._is_demo_episode(self.episodes_started)
+        action = tensordict.get(self.action_key)
+        expert = tensordict.get(self.expert_key).to(action.dtype).reshape(action.shape)
+        mask = self._active.reshape(*self._active.shape, *([1] * (action.dim() - self._active.dim())))
+        tensordict.set(self.action_key, torch.where(mask, expert, action))
+        tensordict.set(self.demo_key, self._active.clone().unsqueeze(-1))
+        return tensordict
+
+
+class ExpertPolicy(TensorDictModuleBase):
+    """Plays the env's ``expert_action`` (A*); a baseline and a demo generator."""
+
+    def __init__(self, action_key: str = "action", expert_key: str = "expert_action") -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = [expert_key], [action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_keys[0], tensordict.get(self.in_keys[0]).clone())
+        return tensordict
+
+
+def large_margin_loss(action_value: torch.Tensor, expert_action: torch.Tensor, is_demo: torch.Tensor,
+                      margin: float) -> torch.Tensor:
+    """DQfD supervised loss (Hester et al., 2018, eq. 2) averaged over demo transitions:
+
+        J_E(Q) = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E),   l = margin if a != a_E else 0
+
+    TorchRL has no such loss. ``action_value`` [N, A], ``expert_action`` int [N], ``is_demo``
+    bool [N]; returns 0 when the batch holds no demo transition.
+    """
+    is_demo = is_demo.reshape(-1)
+    if not bool(is_demo.any()):
+        return action_value.sum() * 0.0
+    q = action_value[is_demo]
+    a_e = expert_action.reshape(-1)[is_demo].long()
+    l = torch.full_like(q, margin).scatter(-1, a_e.unsqueeze(-1), 0.0)
+    q_e = q.gather(-1, a_e.unsqueeze(-1)).squeeze(-1)
+    return ((q + l).max(-1).values - q_e).mean()

@@ -1,0 +1,86 @@
+"""DQN (thesis algorithm 1, table 3.4) and Double DQN (algorithm 2, table 3.5), with optional
+A* demonstration episodes (table 4.3) and a DQfD large-margin loss on them.
+
+    cfg -> make_dqn(cfg, env) -> train_off_policy(cfg, env, parts)
+
+* DQN: ``DQNLoss(delay_value=False)``, the target uses Q itself (algorithm 1 has no target net).
+* DDQN: ``DQNLoss(double_dqn=True, delay_value=True)`` and ``HardUpdate`` every
+  ``loss.target_update_period`` gradient steps.
+* epsilon-greedy: ``EGreedyModule`` anneals linearly from eps_start to eps_min over the number
+  of steps the thesis's multiplicative decay needs (``config.eps_annealing_steps``).
+"""
+
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+
+from torchrl.envs import EnvBase
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate
+
+from mrt_train.algorithms.demos import ExpertMixer, large_margin_loss
+from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
+from mrt_train.common import TrainResult, clip_and_step, is_image_obs, make_env, obs_shape, setup
+from mrt_train.config import eps_annealing_steps
+from mrt_train.networks import make_grid_net, mlp
+
+
+def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
+    """Image observation -> ``network.encoder`` (figs 3.8-3.12 or compact); vector -> MLP."""
+    n_actions = env.action_spec.space.n
+    if is_image_obs(env):
+        return make_grid_net(cfg.network.encoder, obs_shape(env), n_actions,
+                             head_cells=list(cfg.network.head_cells), preprocess=cfg.network.preprocess)
+    return mlp(obs_shape(env)[-1], n_actions, list(cfg.network.head_cells))
+
+
+def make_dqn(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
+    """Q actor, epsilon-greedy (+ expert mixer when ``demo.ratio > 0``), DQNLoss, Adam, HardUpdate."""
+    qnet = make_q_network(cfg, env)
+    spec = env.action_spec_unbatched  # per-sample spec: the modules see [B] or [T] batches
+    policy = QValueActor(TensorDictModule(qnet, in_keys=["observation"], out_keys=["action_value"]),
+                         in_keys=["observation"], spec=spec)
+    e = cfg.exploration
+    egreedy = EGreedyModule(spec, eps_init=e.eps_start, eps_end=e.eps_min,
+                            annealing_num_steps=eps_annealing_steps(e.eps_start, e.eps_min, e.eps_decay))
+    modules = [policy, egreedy]
+    if cfg.demo.ratio > 0:
+        modules.append(ExpertMixer(cfg.demo.ratio))
+    exploration_policy = TensorDictSequential(*modules)
+
+    loss = DQNLoss(policy, loss_function=cfg.loss.loss_function, delay_value=cfg.loss.delay_value,
+                   double_dqn=cfg.loss.double_dqn, action_space=spec)
+    loss.make_value_estimator(gamma=cfg.loss.gamma)
+    target_updater = (HardUpdate(loss, value_network_update_interval=cfg.loss.target_update_period)
+                      if cfg.loss.delay_value else None)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    use_margin = cfg.demo.margin_loss and cfg.demo.ratio > 0
+
+    def update(batch: TensorDictBase) -> dict[str, float]:
+        loss_td = loss(batch)
+        total = loss_td["loss"]
+        metrics = {"loss/q": float(total.detach())}
+        if use_margin:
+            q = policy(batch.select("observation").clone())["action_value"]
+            margin = large_margin_loss(q, batch["action"], batch["demo"], cfg.demo.margin)
+            total = total + cfg.demo.margin_weight * margin
+            metrics["loss/margin"] = float(margin.detach())
+        metrics["loss/grad_norm"] = clip_and_step(optimizer, total, cfg.optim.max_grad_norm)
+        return metrics
+
+    return OffPolicyParts(policy=policy, exploration_policy=exploration_policy, loss=loss, optimizer=optimizer,
+                          target_updater=target_updater, update=update, exploration_modules=[egreedy],
+                          extras={"egreedy": egreedy})
+
+
+def train_dqn(cfg: DictConfig, progress: bool = False) -> tuple[TrainResult, OffPolicyParts]:
+    """Seeds everything, builds the train and eval envs and runs the loop."""
+    setup(cfg)
+    env = make_env(cfg.env, cfg.experiment.seed)
+    eval_env = make_env(cfg.env, cfg.experiment.seed + 10_000, num_envs=cfg.logger.eval_num_envs)
+    parts = make_dqn(cfg, env)
+    result = train_off_policy(cfg, env, parts, eval_env, progress=progress)
+    return result, parts

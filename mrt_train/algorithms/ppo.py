@@ -1,0 +1,188 @@
+"""PPO with the clipped surrogate objective (thesis algorithm 3; tables 3.6 and 3.7).
+
+* GridPath (categorical action): fig. 3.13, one shared trunk with a softmax actor head and a value
+  head, assembled as TorchRL's ``ActorValueOperator``.
+* Motion control (box action): fig. 3.16, a Beta policy (``ScaledBeta`` over the action box,
+  alpha/beta heads ``softplus(x) + 1``) and a separate value branch (or a shared trunk,
+  ``network.shared_critic``).
+
+Loop (on-policy): Collector (``frames_per_batch`` = memory capacity K) -> GAE once per batch
+(``lmbda=0`` is algorithm 3's one-step advantage) -> ``loss.epochs`` passes of minibatches N
+through ``update``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import distributions as D
+
+from torchrl.collectors import Collector
+from torchrl.data import Categorical as CategoricalSpec
+from torchrl.envs import EnvBase
+from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from mrt_train.common import (RunLogger, TrainResult, clip_and_step, evaluate, finished_episode_returns, is_image_obs,
+                              make_env, make_replay_buffer, obs_shape, save_checkpoint, setup, total_loss)
+from mrt_train.distributions import ScaledBeta
+from mrt_train.networks import BetaHead, make_grid_net, mlp, ppo_beta_actor_net, value_net
+
+
+@dataclass
+class OnPolicyParts:
+    """What ``make_ppo(cfg, env)`` returns."""
+
+    policy: ProbabilisticActor  # stochastic actor (deterministic under ExplorationType.DETERMINISTIC)
+    critic: TensorDictModule
+    loss: ClipPPOLoss
+    advantage: GAE
+    optimizer: torch.optim.Optimizer
+    update: Any  # update(minibatch) -> metrics
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+def _discrete_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[ProbabilisticActor, TensorDictModule]:
+    n_actions = env.action_spec.space.n
+    if is_image_obs(env):
+        trunk = make_grid_net(cfg.network.encoder, obs_shape(env), None, head_cells=list(cfg.network.head_cells),
+                              preprocess=cfg.network.preprocess)
+        width = trunk.out_features
+    else:
+        cells = list(cfg.network.actor_cells)
+        trunk = torch.nn.Sequential(mlp(obs_shape(env)[-1], cells[-1], cells[:-1]), torch.nn.ReLU())
+        width = cells[-1]
+    common = TensorDictModule(trunk, in_keys=["observation"], out_keys=["hidden"])
+    actor_head = TensorDictModule(torch.nn.Linear(width, n_actions), in_keys=["hidden"], out_keys=["logits"])
+    # softmax over the logits lives in the Categorical distribution (fig. 3.13's softmax layer)
+    policy_head = ProbabilisticActor(actor_head, in_keys=["logits"], spec=env.action_spec,
+                                     distribution_class=D.Categorical, return_log_prob=True)
+    value_head = ValueOperator(torch.nn.Linear(width, 1), in_keys=["hidden"])
+    avo = ActorValueOperator(common, policy_head, value_head)
+    return avo.get_policy_operator(), avo.get_value_operator()
+
+
+def _beta_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[ProbabilisticActor, TensorDictModule]:
+    spec = env.action_spec
+    act_dim = spec.shape[-1]
+    obs_dim = obs_shape(env)[-1]
+    # bounds of one sample: the env's spec carries the batch dims ([B, act_dim])
+    dist_kwargs = {"low": spec.space.low.reshape(-1, act_dim)[0].clone(),
+                   "high": spec.space.high.reshape(-1, act_dim)[0].clone()}
+    actor_cells, critic_cells = list(cfg.network.actor_cells), list(cfg.network.critic_cells)
+    if cfg.network.shared_critic:
+        trunk = torch.nn.Sequential(mlp(obs_dim, actor_cells[-1], actor_cells[:-1]), torch.nn.ReLU())
+        common = TensorDictModule(trunk, in_keys=["observation"], out_keys=["hidden"])
+        head = TensorDictModule(torch.nn.Sequential(torch.nn.Linear(actor_cells[-1], 2 * act_dim), BetaHead()),
+                                in_keys=["hidden"], out_keys=["concentration1", "concentration0"])
+        policy_head = ProbabilisticActor(head, in_keys=["concentration1", "concentration0"], spec=spec,
+                                         distribution_class=ScaledBeta, distribution_kwargs=dist_kwargs,
+                                         return_log_prob=True)
+        avo = ActorValueOperator(common, policy_head, ValueOperator(torch.nn.Linear(actor_cells[-1], 1),
+                                                                    in_keys=["hidden"]))
+        return avo.get_policy_operator(), avo.get_value_operator()
+    actor_net = TensorDictModule(ppo_beta_actor_net(obs_dim, act_dim, actor_cells), in_keys=["observation"],
+                                 out_keys=["concentration1", "concentration0"])
+    policy = ProbabilisticActor(actor_net, in_keys=["concentration1", "concentration0"], spec=spec,
+                                distribution_class=ScaledBeta, distribution_kwargs=dist_kwargs, return_log_prob=True)
+    critic = ValueOperator(value_net(obs_dim, critic_cells), in_keys=["observation"])
+    return policy, critic
+
+
+def make_ppo(cfg: DictConfig, env: EnvBase) -> OnPolicyParts:
+    """Actor + critic (fig. 3.13 or 3.16), GAE, ClipPPOLoss, Adam and the minibatch ``update``."""
+    discrete = isinstance(env.action_spec, CategoricalSpec)
+    policy, critic = (_discrete_actor_critic if discrete else _beta_actor_critic)(cfg, env)
+    with torch.no_grad():  # materialise lazy layers and check the wiring on one reset
+        td = env.fake_tensordict()
+        policy(td)
+        critic(td)
+    lc = cfg.loss
+    advantage = GAE(gamma=lc.gamma, lmbda=lc.lmbda, value_network=critic, average_gae=False)
+    loss = ClipPPOLoss(policy, critic, clip_epsilon=lc.clip_epsilon, entropy_bonus=lc.entropy_coeff > 0,
+                       entropy_coeff=lc.entropy_coeff if lc.entropy_coeff > 0 else None, critic_coeff=lc.critic_coeff,
+                       loss_critic_type=lc.loss_critic_type, normalize_advantage=lc.normalize_advantage)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+
+    def update(batch: TensorDictBase) -> dict[str, float]:
+        loss_td = loss(batch)
+        grad_norm = clip_and_step(optimizer, total_loss(loss_td), cfg.optim.max_grad_norm)
+        out = {f"loss/{k[5:]}": float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
+        out["loss/grad_norm"] = grad_norm
+        return out
+
+    return OnPolicyParts(policy=policy, critic=critic, loss=loss, advantage=advantage, optimizer=optimizer,
+                         update=update)
+
+
+def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_env: EnvBase | None = None,
+                    progress: bool = False) -> TrainResult:
+    """Collector -> GAE -> ``loss.epochs`` x minibatches, until total_frames / total_episodes."""
+    c = cfg.collector
+    logger = RunLogger(cfg)
+    collector = Collector(env, parts.policy, frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
+                          auto_register_policy_transforms=False)
+    memory = make_replay_buffer(c.frames_per_batch, cfg.buffer.batch_size, without_replacement=True)
+    minibatches = c.frames_per_batch // cfg.buffer.batch_size
+    result = TrainResult(run_dir=logger.run_dir)
+    next_eval = cfg.logger.eval_interval_frames or None
+    start = time.perf_counter()
+    try:
+        for data in collector:
+            result.frames += data.numel()
+            returns = finished_episode_returns(data)
+            result.episode_returns += returns.tolist()
+            metrics: dict[str, float] = {}
+            if len(returns):
+                metrics["train/episode_return"] = float(returns.mean())
+            with torch.no_grad():
+                data = parts.advantage(data)  # advantages once per batch, as algorithm 3
+            memory.empty()
+            flat = data.reshape(-1)
+            flat.names = None
+            memory.extend(flat)
+            for _ in range(cfg.loss.epochs):
+                for _ in range(minibatches):
+                    metrics.update(parts.update(memory.sample()))
+                    result.updates += 1
+            collector.update_policy_weights_()
+            metrics["time/fps"] = result.frames / max(time.perf_counter() - start, 1e-9)
+            logger.log(metrics, result.frames)
+            if next_eval is not None and eval_env is not None and result.frames >= next_eval:
+                _eval(cfg, parts.policy, eval_env, result, logger)
+                next_eval += cfg.logger.eval_interval_frames
+            if progress and len(returns):
+                print(f"frames {result.frames:8d} return {float(returns.mean()):9.2f}", flush=True)
+            if 0 < c.total_episodes <= len(result.episode_returns):
+                break
+    finally:
+        collector.shutdown()
+    result.seconds = time.perf_counter() - start
+    if eval_env is not None:
+        _eval(cfg, parts.policy, eval_env, result, logger)
+    if cfg.checkpoint.dir:
+        save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,
+                        optimizer=parts.optimizer)
+    return result
+
+
+def _eval(cfg: DictConfig, policy, eval_env: EnvBase, result: TrainResult, logger: RunLogger) -> None:
+    returns = evaluate(policy, eval_env, cfg.logger.eval_episodes)
+    mean = float(torch.tensor(returns).mean()) if returns else float("nan")
+    result.eval_returns.append((result.frames, mean))
+    logger.log({"eval/episode_return": mean}, result.frames)
+
+
+def train_ppo(cfg: DictConfig, progress: bool = False) -> tuple[TrainResult, OnPolicyParts]:
+    setup(cfg)
+    env = make_env(cfg.env, cfg.experiment.seed)
+    eval_env = make_env(cfg.env, cfg.experiment.seed + 10_000, num_envs=cfg.logger.eval_num_envs)
+    parts = make_ppo(cfg, env)
+    return train_on_policy(cfg, env, parts, eval_env, progress=progress), parts

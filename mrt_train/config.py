@@ -1,0 +1,284 @@
+"""Experiment configs: YAML presets under ``mrt_train/configs/`` checked against dataclass schemas.
+
+A config is nested by component (experiment, env, collector, buffer, optim, loss, exploration,
+network, demo, logger, checkpoint). The ``loss`` schema depends on ``experiment.algorithm``.
+Each dataclass field's comment is its help text. :func:`load_config` merges the YAML over the
+schema (unknown keys and wrong types fail with the full key name), applies dot-list overrides
+(``["optim.lr=3e-4"]``), then :func:`validate` checks value ranges and raises
+:class:`ConfigError` naming the offending key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+CONFIG_DIR = Path(__file__).parent / "configs"
+ALGORITHMS = ("dqn", "ppo", "ddpg", "sac")
+
+
+class ConfigError(ValueError):
+    """A config value is missing, unknown or out of range; the message starts with its key."""
+
+
+@dataclass
+class ExperimentConfig:
+    name: str = "unnamed"  # run name prefix; the run name is env + name + seed + time
+    algorithm: str = "dqn"  # one of dqn, ppo, ddpg, sac
+    source: str = ""  # where the values come from, e.g. "thesis table 3.4" or "fast preset"
+    seed: int = 0  # seeds python, numpy, torch and the envs (eval envs use seed + 10_000)
+    torch_threads: int = 1  # torch intra-op threads (0: torch's default); 1 is fastest for these small nets on a loaded CPU
+
+
+@dataclass
+class EnvConfig:
+    id: str = "CartPole-v1"  # mrt_envs/<Name>-v0, a gymnasium id (stand-in) or fake/ToyGridPath
+    num_envs: int = 1  # batched environments stepped together
+    kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env constructor (max_steps, obs_mode, ...)
+
+
+@dataclass
+class CollectorConfig:
+    frames_per_batch: int = 1  # env steps (summed over envs) per collector batch; PPO: memory capacity K
+    total_frames: int = -1  # stop after this many frames (-1: no frame limit)
+    total_episodes: int = -1  # stop after this many finished training episodes (-1: no limit); the thesis's "Episode number"
+    learning_starts: int = 0  # frames stored before the first gradient step (off-policy)
+
+
+@dataclass
+class BufferConfig:
+    capacity: int = 5000  # replay memory capacity K (off-policy)
+    batch_size: int = 64  # minibatch N
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1e-3  # learning rate (alpha), every network unless actor_lr / critic_lr are set
+    actor_lr: float | None = None  # policy learning rate (tables 3.8, 3.9 "alpha")
+    critic_lr: float | None = None  # Q/V learning rate (tables 3.8, 3.9 "beta")
+    updates_per_batch: int = 1  # gradient steps per collector batch (off-policy)
+    max_grad_norm: float | None = None  # gradient-norm clip (None: off)
+
+
+@dataclass
+class DQNLossConfig:
+    gamma: float = 0.99  # discount factor
+    loss_function: str = "l2"  # the thesis minimises the MSE (algorithms 1, 2)
+    double_dqn: bool = False  # DDQN target (algorithm 2); needs delay_value
+    delay_value: bool = False  # keep a target network (False: algorithm 1 uses Q itself)
+    target_update_period: int = 0  # gradient steps between hard target copies (HardUpdate)
+
+
+@dataclass
+class PPOLossConfig:
+    gamma: float = 0.99  # discount factor
+    lmbda: float = 0.0  # GAE lambda; 0 is algorithm 3's one-step advantage r + gamma V(s') - V(s)
+    clip_epsilon: float = 0.1  # epsilon-clipped
+    epochs: int = 10  # passes over each collected batch (P)
+    critic_coeff: float = 2.0  # algorithm 3: L_tot = L_clip + 2 L(phi)
+    entropy_coeff: float = 0.0  # entropy bonus weight (0: off, as in algorithm 3)
+    loss_critic_type: str = "l2"  # MSE value loss
+    normalize_advantage: bool = False  # standardise advantages per minibatch
+
+
+@dataclass
+class DDPGLossConfig:
+    gamma: float = 0.99  # discount factor
+    tau: float = 0.001  # soft target update rate
+    loss_function: str = "l2"  # MSE Q loss (algorithm 4)
+
+
+@dataclass
+class SACLossConfig:
+    gamma: float = 0.99  # discount factor
+    tau: float = 0.001  # soft target update rate
+    version: int = 2  # 1: thesis algorithm 5 (with V and target V); 2: SAC v2 (twin target Q, no V)
+    loss_function: str = "l2"  # MSE Q/V losses
+    alpha_init: float = 1.0  # initial entropy temperature
+    fixed_alpha: bool = False  # keep alpha constant (the thesis's algorithm 5 has no alpha update)
+    target_entropy: str | float = "auto"  # "auto" = -action_dim
+
+
+LOSS_SCHEMAS = {"dqn": DQNLossConfig, "ppo": PPOLossConfig, "ddpg": DDPGLossConfig, "sac": SACLossConfig}
+
+
+@dataclass
+class ExplorationConfig:
+    eps_start: float = 1.0  # epsilon-start (DQN)
+    eps_min: float = 0.01  # epsilon-min (DQN)
+    eps_decay: float = 0.99999  # per-step multiplicative epsilon decay (tables 3.4, 3.5)
+    noise: str = "gaussian"  # DDPG exploration: "gaussian" or "ou"
+    sigma_init: float = 0.3  # DDPG noise std, in units of half the action range
+    sigma_end: float = 0.05  # DDPG noise std at the end of annealing
+    annealing_frames: int = 100_000  # frames over which the DDPG noise anneals
+
+
+@dataclass
+class NetworkConfig:
+    encoder: str = "compact"  # GridPath: compact, conv (fig 3.8), resnet18 (fig 3.9), resnet50 (fig 3.12)
+    preprocess: str = "onehot"  # GridPath label map -> float: onehot or scale
+    head_cells: list[int] = field(default_factory=lambda: [256])  # GridPath FC widths after the conv body
+    actor_cells: list[int] = field(default_factory=lambda: [64, 64])  # control policy MLP widths
+    critic_cells: list[int] = field(default_factory=lambda: [64, 64])  # control Q / V MLP widths
+    shared_critic: bool = False  # PPO control: critic shares the actor's trunk
+
+
+@dataclass
+class DemoConfig:
+    ratio: float = 0.0  # fraction p of training episodes driven by the expert (A*), 0..1
+    margin_loss: bool = False  # add the DQfD large-margin loss on demo transitions
+    margin: float = 0.8  # DQfD margin l(a_E, a) for a != a_E
+    margin_weight: float = 1.0  # weight of the margin loss
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = ""  # "" (off), csv or tensorboard
+    log_dir: str = "runs"  # root folder of the run folders
+    eval_interval_frames: int = 0  # frames between deterministic evaluations (0: only at the end)
+    eval_episodes: int = 10  # episodes per evaluation
+    eval_num_envs: int = 1  # batched eval envs
+
+
+@dataclass
+class CheckpointConfig:
+    dir: str = ""  # "" (off) or a folder for checkpoints
+    interval_frames: int = 0  # frames between checkpoints (0: only at the end)
+
+
+@dataclass
+class Config:
+    experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: Any = None  # one of LOSS_SCHEMAS, chosen by experiment.algorithm
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    demo: DemoConfig = field(default_factory=DemoConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+
+
+def available_presets() -> list[str]:
+    """Preset names: ``gridpath_ddqn``, ..., and ``standin/<name>`` (gymnasium stand-in tasks)."""
+    return sorted(str(p.relative_to(CONFIG_DIR).with_suffix("")) for p in CONFIG_DIR.rglob("*.yaml"))
+
+
+def _resolve_path(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") and path.exists():
+        return path
+    preset = CONFIG_DIR / f"{name_or_path}.yaml"
+    if preset.exists():
+        return preset
+    raise ConfigError(f"no config {name_or_path!r}: not a file and not a preset in {CONFIG_DIR} "
+                      f"(presets: {', '.join(available_presets())})")
+
+
+def from_dict(raw: dict | DictConfig, overrides: list[str] | None = None) -> DictConfig:
+    """Merges ``raw`` (and dot-list ``overrides``) over the schema and validates the result."""
+    raw = OmegaConf.create(raw) if not isinstance(raw, DictConfig) else raw
+    if overrides:
+        raw = OmegaConf.merge(raw, OmegaConf.from_dotlist(list(overrides)))
+    algorithm = OmegaConf.select(raw, "experiment.algorithm", default="dqn")
+    if algorithm not in LOSS_SCHEMAS:
+        raise ConfigError(f"experiment.algorithm: must be one of {ALGORITHMS}, got {algorithm!r}")
+    schema = OmegaConf.structured(Config)
+    schema.loss = OmegaConf.structured(LOSS_SCHEMAS[algorithm])
+    OmegaConf.set_struct(schema, True)  # unknown keys fail, naming the key ...
+    OmegaConf.set_struct(schema.env.kwargs, False)  # ... except the env's own keyword arguments
+    try:
+        cfg = OmegaConf.merge(schema, raw)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None) or "?"
+        raise ConfigError(f"{key}: {err.msg if hasattr(err, 'msg') else err}") from err
+    validate(cfg)
+    return cfg
+
+
+def load_config(name_or_path: str | Path, overrides: list[str] | None = None) -> DictConfig:
+    """Loads a preset name (``"gridpath_ddqn"``) or a YAML path, applies overrides, validates."""
+    path = _resolve_path(name_or_path)
+    try:
+        raw = OmegaConf.load(path)
+    except OmegaConfBaseException as err:
+        raise ConfigError(f"{path}: {err}") from err
+    return from_dict(raw, overrides)
+
+
+def _check(ok: bool, key: str, value: Any, rule: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: {rule}, got {value!r}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Range checks that a schema's types cannot express; raises ConfigError naming the key."""
+    c = cfg
+    _check(c.experiment.torch_threads >= 0, "experiment.torch_threads", c.experiment.torch_threads, "must be >= 0")
+    _check(c.env.num_envs >= 1, "env.num_envs", c.env.num_envs, "must be >= 1")
+    _check(c.collector.frames_per_batch >= 1, "collector.frames_per_batch", c.collector.frames_per_batch, "must be >= 1")
+    _check(c.collector.total_frames == -1 or c.collector.total_frames > 0, "collector.total_frames",
+           c.collector.total_frames, "must be -1 or > 0")
+    _check(c.collector.total_episodes == -1 or c.collector.total_episodes > 0, "collector.total_episodes",
+           c.collector.total_episodes, "must be -1 or > 0")
+    _check(c.collector.total_frames > 0 or c.collector.total_episodes > 0, "collector.total_frames",
+           c.collector.total_frames, "set total_frames or total_episodes, or training never ends")
+    _check(c.collector.learning_starts >= 0, "collector.learning_starts", c.collector.learning_starts, "must be >= 0")
+    _check(c.buffer.capacity >= 1, "buffer.capacity", c.buffer.capacity, "must be >= 1")
+    _check(c.buffer.batch_size >= 1, "buffer.batch_size", c.buffer.batch_size, "must be >= 1")
+    for key in ("lr", "actor_lr", "critic_lr"):
+        v = c.optim[key]
+        _check(v is None or v > 0, f"optim.{key}", v, "must be > 0")
+    _check(c.optim.updates_per_batch >= 1, "optim.updates_per_batch", c.optim.updates_per_batch, "must be >= 1")
+    _check(0 < c.loss.gamma <= 1, "loss.gamma", c.loss.gamma, "must be in (0, 1]")
+    alg = c.experiment.algorithm
+    if alg == "dqn":
+        _check(c.loss.loss_function in ("l1", "l2", "smooth_l1"), "loss.loss_function", c.loss.loss_function,
+               "must be l1, l2 or smooth_l1")
+        _check(not c.loss.double_dqn or c.loss.delay_value, "loss.double_dqn", c.loss.double_dqn,
+               "needs loss.delay_value=true (a target network)")
+        _check(not c.loss.delay_value or c.loss.target_update_period >= 1, "loss.target_update_period",
+               c.loss.target_update_period, "must be >= 1 when loss.delay_value is true")
+        e = c.exploration
+        _check(0 <= e.eps_min <= e.eps_start <= 1, "exploration.eps_min", e.eps_min, "need 0 <= eps_min <= eps_start <= 1")
+        _check(0 < e.eps_decay < 1, "exploration.eps_decay", e.eps_decay, "must be in (0, 1)")
+    if alg == "ppo":
+        _check(0 <= c.loss.lmbda <= 1, "loss.lmbda", c.loss.lmbda, "must be in [0, 1]")
+        _check(c.loss.clip_epsilon > 0, "loss.clip_epsilon", c.loss.clip_epsilon, "must be > 0")
+        _check(c.loss.epochs >= 1, "loss.epochs", c.loss.epochs, "must be >= 1")
+        _check(c.collector.frames_per_batch % c.buffer.batch_size == 0, "buffer.batch_size", c.buffer.batch_size,
+               f"must divide collector.frames_per_batch={c.collector.frames_per_batch}")
+        _check(c.collector.frames_per_batch % c.env.num_envs == 0, "collector.frames_per_batch",
+               c.collector.frames_per_batch, f"must be a multiple of env.num_envs={c.env.num_envs}")
+    if alg in ("ddpg", "sac"):
+        _check(0 < c.loss.tau <= 1, "loss.tau", c.loss.tau, "must be in (0, 1]")
+    if alg == "sac":
+        _check(c.loss.version in (1, 2), "loss.version", c.loss.version, "must be 1 (thesis, with V) or 2")
+    if alg == "ddpg":
+        _check(c.exploration.noise in ("gaussian", "ou"), "exploration.noise", c.exploration.noise, "must be gaussian or ou")
+    _check(0 <= c.demo.ratio <= 1, "demo.ratio", c.demo.ratio, "must be in [0, 1]")
+    _check(c.demo.ratio == 0 or alg == "dqn", "demo.ratio", c.demo.ratio, "demonstrations need an off-policy discrete "
+           "algorithm (dqn)")
+    _check(c.network.encoder in ("compact", "conv", "resnet18", "resnet50"), "network.encoder", c.network.encoder,
+           "must be compact, conv, resnet18 or resnet50")
+    _check(c.network.preprocess in ("onehot", "scale"), "network.preprocess", c.network.preprocess, "must be onehot or scale")
+    _check(c.logger.backend in ("", "csv", "tensorboard"), "logger.backend", c.logger.backend, "must be '', csv or tensorboard")
+    _check(c.logger.eval_episodes >= 1, "logger.eval_episodes", c.logger.eval_episodes, "must be >= 1")
+
+
+def eps_annealing_steps(eps_start: float, eps_min: float, eps_decay: float) -> int:
+    """Steps for the thesis's multiplicative schedule eps_t = eps_start * decay**t to reach eps_min.
+
+    TorchRL's ``EGreedyModule`` anneals linearly; it gets this many steps, so both schedules
+    start and end at the same values and reach eps_min at the same step (table 3.4: 460,515).
+    """
+    if eps_min >= eps_start:
+        return 1
+    return max(1, math.ceil(math.log(eps_min / eps_start) / math.log(eps_decay)))

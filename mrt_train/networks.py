@@ -1,0 +1,370 @@
+"""Networks of the thesis (section 3.3, figs 3.8-3.13; section 3.4, figs 3.16-3.18).
+
+Everything here is plain ``torch.nn`` (no torchvision). Image encoders accept any number of
+leading batch dimensions (``[*B, C, H, W]``), which TorchRL needs: a collector batch is
+``[envs, time]`` and a replay-buffer sample is ``[batch]``.
+
+The thesis's figures give the layer types and counts but not every width, so the widths below
+are this project's choice and are constructor arguments:
+
+* :class:`ConvQNet` - "ordinary" conv net, fig. 3.8: five conv layers + four FC layers (ReLU),
+  then a linear output layer.
+* :func:`resnet18` / :func:`resnet50` - figs 3.9-3.12: basic residual blocks (two 3x3 convs) or
+  bottleneck blocks (1x1-3x3-1x1), each in a size-preserving and a downsampling variant
+  (1x1 projection shortcut); the final FC layer replaced by five FC layers.
+* :class:`CompactGridEncoder` - the project's default for the compact 4x43x75 GridPath
+  observation, picked for CPU speed (see ``encoder_timings``).
+* :class:`GridPathActorCritic` - fig. 3.13, a shared trunk with a softmax actor head and a value head.
+* control MLPs for figs 3.16-3.18 (PPO Beta actor and critic, DDPG actor/critic, SAC actor/Q/V).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from torchrl.modules import MLP
+
+# GridPath cell labels, thesis table 3.1.
+GRID_LABELS = (-1, 0, 1, 2)  # obstacle, free, goal, robot
+
+
+# ----------------------------------------------------------------------------------------------
+# observation preprocessing
+# ----------------------------------------------------------------------------------------------
+class GridPreprocess(nn.Module):
+    """int8 label maps ``[*B, F, H, W]`` (labels of table 3.1) -> float ``[*B, C, H, W]``.
+
+    ``mode="onehot"`` (default) gives one channel per (frame, label): ``C = F * 4``, the labels
+    being categories, not magnitudes. ``mode="scale"`` keeps ``C = F`` and maps the label to
+    ``label / 2`` in [-0.5, 1] (the thesis feeds the raw label map to its nets).
+    """
+
+    def __init__(self, mode: str = "onehot") -> None:
+        super().__init__()
+        if mode not in ("onehot", "scale"):
+            raise ValueError(f"GridPreprocess mode must be 'onehot' or 'scale', got {mode!r}")
+        self.mode = mode
+        self.register_buffer("labels", torch.tensor(GRID_LABELS, dtype=torch.float32), persistent=False)
+
+    def out_channels(self, frames: int) -> int:
+        return frames * len(GRID_LABELS) if self.mode == "onehot" else frames
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.to(torch.float32)
+        if self.mode == "scale":
+            return x / 2.0
+        # [*B, F, H, W] -> [*B, F, L, H, W] -> [*B, F*L, H, W]
+        onehot = (x.unsqueeze(-3) == self.labels.view(-1, 1, 1)).to(torch.float32)
+        return onehot.flatten(-4, -3)
+
+
+def fc_stack(in_features: int, num_cells: Sequence[int], out_features: int | None) -> nn.Sequential:
+    """Linear+ReLU for each width in ``num_cells``; then a linear output layer if ``out_features``."""
+    layers: list[nn.Module] = []
+    width = in_features
+    for cells in num_cells:
+        layers += [nn.Linear(width, cells), nn.ReLU()]
+        width = cells
+    if out_features is not None:
+        layers.append(nn.Linear(width, out_features))
+    return nn.Sequential(*layers)
+
+
+def _flat_size(module: nn.Module, in_shape: Sequence[int]) -> int:
+    with torch.no_grad():
+        return int(module(torch.zeros(1, *in_shape)).flatten(1).shape[1])
+
+
+class ImageNet(nn.Module):
+    """preprocess -> conv body -> flatten -> FC head, over any leading batch dims.
+
+    The body's flat output size is measured once on a dummy input of ``in_shape``.
+    ``out_features=None`` makes an encoder (its last hidden layer is the output, ReLU'd).
+    """
+
+    def __init__(
+        self,
+        body: nn.Module,
+        in_shape: Sequence[int],
+        head_cells: Sequence[int],
+        out_features: int | None,
+        preprocess: nn.Module | None = None,
+    ) -> None:
+        super().__init__()
+        self.preprocess = preprocess if preprocess is not None else nn.Identity()
+        self.body = body
+        flat = _flat_size(body, in_shape)
+        self.head = fc_stack(flat, head_cells, out_features)
+        self.out_features = out_features if out_features is not None else (head_cells[-1] if head_cells else flat)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = self.preprocess(obs)
+        batch = x.shape[:-3]
+        y = self.body(x.reshape(-1, *x.shape[-3:])).flatten(1)
+        y = self.head(y)
+        return y.reshape(*batch, y.shape[-1])
+
+
+# ----------------------------------------------------------------------------------------------
+# fig. 3.8: ordinary convolution network
+# ----------------------------------------------------------------------------------------------
+def conv_body(in_channels: int, channels: Sequence[int] = (32, 64, 64, 128, 128),
+              kernels: Sequence[int] = (8, 4, 3, 3, 3), strides: Sequence[int] = (4, 2, 2, 2, 1)) -> nn.Sequential:
+    """Five conv layers with ReLU (fig. 3.8); widths/kernels/strides are this project's choice."""
+    if not len(channels) == len(kernels) == len(strides):
+        raise ValueError("channels, kernels and strides must have the same length")
+    layers: list[nn.Module] = []
+    width = in_channels
+    for c, k, s in zip(channels, kernels, strides):
+        layers += [nn.Conv2d(width, c, k, stride=s), nn.ReLU()]
+        width = c
+    return nn.Sequential(*layers)
+
+
+def conv_qnet(in_shape: Sequence[int] = (4, 172, 300), num_actions: int = 8,
+              head_cells: Sequence[int] = (512, 256, 128, 64), preprocess: str = "onehot") -> ImageNet:
+    """Fig. 3.8: 5 conv (ReLU) + 4 FC (ReLU) + linear layer giving ``num_actions`` Q-values.
+
+    ``in_shape`` is the int8 observation shape ``(frames, H, W)``.
+    """
+    pre = GridPreprocess(preprocess)
+    c_in = pre.out_channels(in_shape[0])
+    return ImageNet(conv_body(c_in), (c_in, *in_shape[1:]), head_cells, num_actions, pre)
+
+
+# ----------------------------------------------------------------------------------------------
+# figs 3.9-3.12: ResNet18 / ResNet50 with a five-layer FC head
+# ----------------------------------------------------------------------------------------------
+class BasicBlock(nn.Module):
+    """Residual block of fig. 3.10: two 3x3 convs (BN, ReLU) plus the shortcut.
+
+    ``stride == 1`` and equal widths preserve the feature-map size (identity shortcut);
+    otherwise the block downsamples and the shortcut is a strided 1x1 conv + BN.
+    """
+
+    expansion = 1
+
+    def __init__(self, in_channels: int, channels: int, stride: int = 1) -> None:
+        super().__init__()
+        out = channels * self.expansion
+        self.conv1 = nn.Conv2d(in_channels, channels, 3, stride=stride, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(channels)
+        self.conv2 = nn.Conv2d(channels, out, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(out)
+        self.shortcut = _shortcut(in_channels, out, stride)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return torch.relu(y + self.shortcut(x))
+
+
+class Bottleneck(nn.Module):
+    """Bottleneck block of fig. 3.11: 1x1 reduce, 3x3 (carries the stride), 1x1 expand (x4)."""
+
+    expansion = 4
+
+    def __init__(self, in_channels: int, channels: int, stride: int = 1) -> None:
+        super().__init__()
+        out = channels * self.expansion
+        self.conv1 = nn.Conv2d(in_channels, channels, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(channels)
+        self.conv2 = nn.Conv2d(channels, channels, 3, stride=stride, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(channels)
+        self.conv3 = nn.Conv2d(channels, out, 1, bias=False)
+        self.bn3 = nn.BatchNorm2d(out)
+        self.shortcut = _shortcut(in_channels, out, stride)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.relu(self.bn1(self.conv1(x)))
+        y = torch.relu(self.bn2(self.conv2(y)))
+        y = self.bn3(self.conv3(y))
+        return torch.relu(y + self.shortcut(x))
+
+
+def _shortcut(in_channels: int, out_channels: int, stride: int) -> nn.Module:
+    if stride == 1 and in_channels == out_channels:
+        return nn.Identity()  # "preserved feature map size"
+    return nn.Sequential(nn.Conv2d(in_channels, out_channels, 1, stride=stride, bias=False),
+                         nn.BatchNorm2d(out_channels))
+
+
+def resnet_body(block: type[BasicBlock] | type[Bottleneck], layers: Sequence[int], in_channels: int,
+                width: int = 64) -> nn.Sequential:
+    """ResNet trunk (He et al., 2016): 7x7/2 stem conv, 3x3/2 max-pool, four stages, global avg-pool."""
+    modules: list[nn.Module] = [
+        nn.Conv2d(in_channels, width, 7, stride=2, padding=3, bias=False),
+        nn.BatchNorm2d(width), nn.ReLU(), nn.MaxPool2d(3, stride=2, padding=1),
+    ]
+    c_in = width
+    for stage, n_blocks in enumerate(layers):
+        channels = width * 2**stage
+        for i in range(n_blocks):
+            stride = 2 if (i == 0 and stage > 0) else 1
+            modules.append(block(c_in, channels, stride))
+            c_in = channels * block.expansion
+    modules += [nn.AdaptiveAvgPool2d(1), nn.Flatten()]
+    return nn.Sequential(*modules)
+
+
+def resnet18(in_shape: Sequence[int] = (4, 172, 300), num_actions: int = 8,
+             head_cells: Sequence[int] = (256, 128, 64, 32), width: int = 64, preprocess: str = "onehot") -> ImageNet:
+    """Fig. 3.9: ResNet18 (8 basic blocks, [2, 2, 2, 2]) with the last FC layer replaced by five
+    FC layers (four Linear+ReLU of ``head_cells`` and the linear output layer)."""
+    pre = GridPreprocess(preprocess)
+    c_in = pre.out_channels(in_shape[0])
+    body = resnet_body(BasicBlock, (2, 2, 2, 2), c_in, width)
+    return ImageNet(body, (c_in, *in_shape[1:]), head_cells, num_actions, pre)
+
+
+def resnet50(in_shape: Sequence[int] = (4, 172, 300), num_actions: int = 8,
+             head_cells: Sequence[int] = (512, 256, 128, 64), width: int = 64, preprocess: str = "onehot") -> ImageNet:
+    """Fig. 3.12: ResNet50 (16 bottleneck blocks, [3, 4, 6, 3]) with the five-layer FC head."""
+    pre = GridPreprocess(preprocess)
+    c_in = pre.out_channels(in_shape[0])
+    body = resnet_body(Bottleneck, (3, 4, 6, 3), c_in, width)
+    return ImageNet(body, (c_in, *in_shape[1:]), head_cells, num_actions, pre)
+
+
+# ----------------------------------------------------------------------------------------------
+# compact default encoder for the 4x43x75 observation
+# ----------------------------------------------------------------------------------------------
+def compact_body(in_channels: int, channels: Sequence[int] = (32, 32, 64)) -> nn.Sequential:
+    """Three 3x3 stride-2 convs: 43x75 -> 22x38 -> 11x19 -> 6x10."""
+    layers: list[nn.Module] = []
+    width = in_channels
+    for c in channels:
+        layers += [nn.Conv2d(width, c, 3, stride=2, padding=1), nn.ReLU()]
+        width = c
+    return nn.Sequential(*layers)
+
+
+def compact_qnet(in_shape: Sequence[int] = (4, 43, 75), num_actions: int = 8,
+                 head_cells: Sequence[int] = (256,), channels: Sequence[int] = (32, 32, 64),
+                 preprocess: str = "onehot") -> ImageNet:
+    """The project's CPU default for the compact GridPath observation (not in the thesis)."""
+    pre = GridPreprocess(preprocess)
+    c_in = pre.out_channels(in_shape[0])
+    return ImageNet(compact_body(c_in, channels), (c_in, *in_shape[1:]), head_cells, num_actions, pre)
+
+
+ENCODERS = {"conv": conv_qnet, "resnet18": resnet18, "resnet50": resnet50, "compact": compact_qnet}
+
+
+def make_grid_net(name: str, in_shape: Sequence[int], out_features: int | None, **kwargs) -> ImageNet:
+    """Builds one of :data:`ENCODERS`; ``out_features=None`` returns the trunk without output layer."""
+    if name not in ENCODERS:
+        raise ValueError(f"network.encoder must be one of {sorted(ENCODERS)}, got {name!r}")
+    return ENCODERS[name](in_shape, out_features, **kwargs)
+
+
+class GridPathActorCritic(nn.Module):
+    """Fig. 3.13: one trunk, a softmax actor head (as logits; softmax lives in the Categorical)
+    and a value head. Used through TorchRL's ``ActorValueOperator`` (see ``algorithms.ppo``)."""
+
+    def __init__(self, encoder: str, in_shape: Sequence[int], num_actions: int,
+                 trunk_cells: Sequence[int] = (256,), **kwargs) -> None:
+        super().__init__()
+        self.trunk = make_grid_net(encoder, in_shape, None, head_cells=trunk_cells, **kwargs)
+        self.actor_head = nn.Linear(self.trunk.out_features, num_actions)
+        self.value_head = nn.Linear(self.trunk.out_features, 1)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.trunk(obs)
+        return self.actor_head(h), self.value_head(h)
+
+
+# ----------------------------------------------------------------------------------------------
+# control MLPs, figs 3.16-3.18
+# ----------------------------------------------------------------------------------------------
+def mlp(in_features: int | None, out_features: int, num_cells: Sequence[int],
+        activation: type[nn.Module] = nn.ReLU) -> MLP:
+    """Fully connected layers with ReLU (the thesis uses ReLU everywhere in sec. 3.4)."""
+    return MLP(in_features=in_features, out_features=out_features, num_cells=list(num_cells),
+               activation_class=activation)
+
+
+class BetaHead(nn.Module):
+    """Fig. 3.16 policy branch output: ``2 * act_dim`` features -> (alpha, beta), each
+    ``softplus(x) + 1`` so that the Beta density is unimodal (both concentrations > 1)."""
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        alpha, beta = x.chunk(2, dim=-1)
+        return nn.functional.softplus(alpha) + 1.0, nn.functional.softplus(beta) + 1.0
+
+
+def ppo_beta_actor_net(obs_dim: int | None, act_dim: int, num_cells: Sequence[int] = (64, 64)) -> nn.Sequential:
+    """Fig. 3.16 policy branch: MLP -> (alpha, beta) for each of the ``act_dim`` actions."""
+    return nn.Sequential(mlp(obs_dim, 2 * act_dim, num_cells), BetaHead())
+
+
+def value_net(obs_dim: int | None, num_cells: Sequence[int] = (64, 64)) -> MLP:
+    """State-value V(s): fig. 3.16 value branch, and (six FC layers) fig. 3.18's V-function."""
+    return mlp(obs_dim, 1, num_cells)
+
+
+class QNet(nn.Module):
+    """Q(s, a) over the concatenation of observation and action (figs 3.17, 3.18)."""
+
+    def __init__(self, obs_dim: int | None, act_dim: int, num_cells: Sequence[int] = (256, 256)) -> None:
+        super().__init__()
+        in_features = None if obs_dim is None else obs_dim + act_dim
+        self.net = mlp(in_features, 1, num_cells)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, action], dim=-1))
+
+
+def ddpg_actor_net(obs_dim: int | None, act_dim: int, num_cells: Sequence[int] = (256, 256)) -> MLP:
+    """Fig. 3.17 policy: FC+ReLU layers; the tanh squashing to the action bounds is TorchRL's
+    ``TanhModule`` in ``algorithms.ddpg``."""
+    return mlp(obs_dim, act_dim, num_cells)
+
+
+def sac_actor_net(obs_dim: int | None, act_dim: int, num_cells: Sequence[int] = (256, 256, 256, 256)) -> nn.Sequential:
+    """Fig. 3.18 policy: five FC layers (four hidden + the two parallel mean/std heads, here one
+    Linear split by ``NormalParamExtractor`` into loc and a positive scale)."""
+    from tensordict.nn import NormalParamExtractor
+
+    return nn.Sequential(mlp(obs_dim, 2 * act_dim, num_cells), NormalParamExtractor())
+
+
+# ----------------------------------------------------------------------------------------------
+# timing helper (report and test)
+# ----------------------------------------------------------------------------------------------
+def time_forward_backward(net: nn.Module, obs: torch.Tensor, repeats: int = 5) -> float:
+    """Mean seconds of one forward + backward pass of ``net`` on ``obs`` (after one warm-up)."""
+    net.train()
+    for i in range(repeats + 1):
+        if i == 1:
+            start = time.perf_counter()
+        out = net(obs)
+        out = out[0] if isinstance(out, tuple) else out
+        out.float().mean().backward()
+        net.zero_grad(set_to_none=True)
+    return (time.perf_counter() - start) / repeats
+
+
+def encoder_timings(batch: int = 64, repeats: int = 3, names: Sequence[str] = ("compact", "conv", "resnet18", "resnet50"),
+                    shapes: dict[str, Sequence[int]] | None = None) -> dict[str, float]:
+    """Forward+backward seconds per batch for each encoder on random label maps."""
+    shapes = shapes or {"compact": (4, 43, 75), "conv": (4, 172, 300), "resnet18": (4, 172, 300),
+                        "resnet50": (4, 172, 300)}
+    out = {}
+    gen = torch.Generator().manual_seed(0)
+    for name in names:
+        shape = tuple(shapes[name])
+        net = make_grid_net(name, shape, 8)
+        obs = torch.randint(-1, 3, (batch, *shape), generator=gen).to(torch.int8)
+        out[f"{name}{list(shape)}"] = time_forward_backward(net, obs, repeats)
+    return out
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    for key, seconds in encoder_timings().items():
+        print(f"{key:28s} forward+backward, batch 64: {seconds * 1e3:8.1f} ms")

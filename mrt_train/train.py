@@ -1,0 +1,53 @@
+"""Command line entry point: ``python -m mrt_train.train PRESET [key=value ...]``.
+
+PRESET is a name from ``mrt_train/configs`` (``gridpath_ddqn``, ``pathfollow_ppo_dist``,
+``standin/cartpole_dqn``, ...) or a YAML path; ``key=value`` pairs override it
+(``optim.lr=3e-4 experiment.seed=1``). Prints the training and evaluation returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from omegaconf import DictConfig
+
+from mrt_train.common import TrainResult
+from mrt_train.config import available_presets, load_config
+
+
+def train(cfg: DictConfig, progress: bool = False) -> TrainResult:
+    """Dispatches on ``experiment.algorithm`` to the algorithm's ``train_*``."""
+    alg = cfg.experiment.algorithm
+    if alg == "dqn":
+        from mrt_train.algorithms.dqn import train_dqn as run
+    elif alg == "ppo":
+        from mrt_train.algorithms.ppo import train_ppo as run
+    elif alg == "ddpg":
+        from mrt_train.algorithms.ddpg import train_ddpg as run
+    else:
+        from mrt_train.algorithms.sac import train_sac as run
+    result, _ = run(cfg, progress=progress)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("preset", help=f"one of: {', '.join(available_presets())}, or a YAML path")
+    parser.add_argument("overrides", nargs="*", help="key=value config overrides")
+    parser.add_argument("--progress", action="store_true", help="print the return of every collector batch")
+    args = parser.parse_args(argv)
+    cfg = load_config(args.preset, args.overrides)
+    result = train(cfg, progress=args.progress)
+    summary = {
+        "preset": args.preset, "frames": result.frames, "updates": result.updates, "seconds": round(result.seconds, 1),
+        "episodes": len(result.episode_returns), "first10_return": result.mean_return(first=10),
+        "last10_return": result.mean_return(last=10), "eval": result.eval_returns, "counts": result.counts,
+        "run_dir": result.run_dir,
+    }
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

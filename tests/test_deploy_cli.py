@@ -1,0 +1,137 @@
+"""mrt-deploy subcommands end to end on synthetic files (calibrate, homography, tune, detect)."""
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from mrt_deploy import cli
+from mrt_deploy.vision import (
+    CameraCalibration,
+    CameraRenderer,
+    ChessboardRenderer,
+    Rect,
+    SyntheticCamera,
+    TopView,
+    arena_corners_mm,
+    load_config,
+    render_top_view,
+)
+
+ROBOTS = {0: (600.0, 500.0, 0.5), 1: (1300.0, 800.0, 3.0), 2: (1500.0, 300.0, -1.2)}
+OBSTACLES = [Rect(900, 400, 100, 150)]
+VIEW = TopView(2000, 1200, 1.0, margin_mm=150)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """A 1080p frame, its true calibration file, and a 2-frame video of the same scene."""
+    folder = tmp_path_factory.mktemp("scene")
+    camera = SyntheticCamera.looking_at_arena()
+    top = render_top_view(VIEW, load_config(), ROBOTS, OBSTACLES)
+    frame = CameraRenderer(VIEW, camera).render(top, rng=np.random.default_rng(0))
+    cv2.imwrite(str(folder / "frame.png"), frame)
+    camera.calibration.save(folder / "calib.json")
+    writer = cv2.VideoWriter(str(folder / "clip.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10,
+                             (1920, 1080))
+    for _ in range(2):
+        writer.write(frame)
+    writer.release()
+    return folder, camera
+
+
+def check_poses(record, tol_mm=4.0, tol_deg=2.0):
+    assert record["missing"] == []
+    for rid, (x, y, theta) in ROBOTS.items():
+        p = record["robots"][str(rid)]
+        assert math.hypot(p["x_mm"] - x, p["y_mm"] - y) < tol_mm, (rid, p)
+        d = math.degrees((p["theta_rad"] - theta + math.pi) % (2 * math.pi) - math.pi)
+        assert abs(d) < tol_deg, (rid, p)
+
+
+def test_calibrate_command(tmp_path, capsys):
+    k = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    truth = CameraCalibration(k, np.array([-0.2, 0.05, 0, 0, 0]), (640, 480))
+    render = ChessboardRenderer(truth, (7, 5), 50.0, supersample=1)
+    poses = [((0.3, 0.1, 0.0), (-150, -100, 600)), ((-0.3, 0.2, 0.1), (-200, -150, 650)),
+             ((0.1, -0.3, -0.1), (-100, -50, 550)), ((0.35, 0.3, 0.2), (-250, -60, 700)),
+             ((-0.2, -0.3, -0.2), (-80, -160, 600)), ((0.0, 0.0, 0.3), (-150, -120, 520))]
+    images = tmp_path / "boards"
+    images.mkdir()
+    rng = np.random.default_rng(0)
+    for i, (r, t) in enumerate(poses):
+        cv2.imwrite(str(images / f"view{i}.png"), render.render(r, t, rng=rng))
+    out = tmp_path / "calib.json"
+    assert cli.main(["calibrate", str(images), "--pattern", "7x5", "--square-mm", "50",
+                     "--out", str(out)]) == 0
+    calib = CameraCalibration.load(out)
+    assert calib.camera_matrix[0, 0] == pytest.approx(500.0, rel=0.03)
+    assert calib.views == 6 and "calibrated from 6 views" in capsys.readouterr().out
+
+
+def test_homography_markers_and_points_then_detect(scene, tmp_path, capsys):
+    folder, camera = scene
+    frame, calib = str(folder / "frame.png"), str(folder / "calib.json")
+    h_markers = tmp_path / "h_markers.json"
+    assert cli.main(["homography", frame, "--calibration", calib, "--out", str(h_markers),
+                     "--preview", str(tmp_path / "top.png")]) == 0
+    assert cv2.imread(str(tmp_path / "top.png")).shape == (1200, 2000, 3)
+    corners = camera.mm_to_raw_px(arena_corners_mm(2000, 1200))
+    h_points = tmp_path / "h_points.json"
+    assert cli.main(["homography", frame, "--calibration", calib, "--out", str(h_points),
+                     "--points", *[f"{x:.2f},{y:.2f}" for x, y in corners]]) == 0
+    capsys.readouterr()
+    for h in (h_markers, h_points):
+        annotated = tmp_path / f"annotated_{h.stem}.png"
+        assert cli.main(["detect", frame, "--calibration", calib, "--homography", str(h),
+                         "--out", str(annotated), "--grid"]) == 0
+        record = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        check_poses(record)
+        grid = np.array(record["grid"])
+        assert grid.shape == (24, 40) and (grid == -1).sum() == 2 * 3
+        assert cv2.imread(str(annotated)) is not None
+
+
+def test_detect_video_finds_markers_itself(scene, tmp_path, capsys):
+    folder, _camera = scene
+    out = tmp_path / "frames"
+    assert cli.main(["detect", str(folder / "clip.avi"), "--calibration",
+                     str(folder / "calib.json"), "--out", str(out)]) == 0
+    records = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["frame"] for r in records] == [0, 1]
+    for r in records:
+        check_poses(r, tol_mm=6.0, tol_deg=3.0)  # MJPG compression on top of the noise
+    assert sorted(p.name for p in out.iterdir()) == ["000000.png", "000001.png"]
+
+
+def test_tune_command(scene, tmp_path, capsys):
+    folder, _ = scene
+    out = tmp_path / "tune.png"
+    assert cli.main(["tune", str(folder / "frame.png"), "--out", str(out)]) == 0
+    assert cv2.imread(str(out)) is not None
+    text = capsys.readouterr().out
+    assert "magenta: 1 blobs" in text and "blue: 3 blobs" in text
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["detect", "missing.png"], "input missing.png does not exist"),
+    (["homography", "FRAME", "--calibration", "nope.json", "--out", "h.json"],
+     "camera calibration nope.json does not exist"),
+    (["tune", "FRAME", "--calibration", "CALIB", "--out", "t.png"],
+     "--calibration and --homography go together"),
+    (["drive", "--robot", "0", "--left", "1", "--right", "1"], "give --port"),
+])
+def test_bad_input_exits_2_with_message(scene, tmp_path, capsys, argv, message):
+    folder, _ = scene
+    argv = [a.replace("FRAME", str(folder / "frame.png")).replace("CALIB", str(folder / "calib.json"))
+            for a in argv]
+    assert cli.main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bad_pattern_is_an_argparse_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["calibrate", "x", "--pattern", "9by6", "--out", "c.json"])
+    assert info.value.code == 2 and "COLSxROWS" in capsys.readouterr().err

@@ -1,0 +1,178 @@
+"""Bridge and car firmware logic against fake micro:bit radio/uart/i2c/clock objects."""
+
+import pytest
+
+from mrt_deploy.firmware import bridge, car
+from mrt_deploy.protocol import Decoder, Frame, encode, encode_stop_all
+
+
+class FakeClock:
+    """``utime`` stand-in: ticks_ms / ticks_diff / sleep_ms on a manual clock."""
+
+    def __init__(self):
+        self.now_ms = 1000
+
+    def ticks_ms(self):
+        return self.now_ms
+
+    def ticks_diff(self, new, old):
+        return new - old
+
+    def sleep_ms(self, ms):
+        self.now_ms += ms
+
+
+class FakeRadio:
+    def __init__(self):
+        self.inbox = []
+        self.sent = []
+
+    def receive_bytes(self):
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send_bytes(self, data):
+        self.sent.append(bytes(data))
+
+
+class FakeUart:
+    def __init__(self):
+        self.buffer = b""
+
+    def any(self):
+        return len(self.buffer)
+
+    def read(self):
+        data, self.buffer = self.buffer, b""
+        return data or None
+
+
+class FakeI2C:
+    """Records PCA9685 writes and keeps the duty of each channel."""
+
+    def __init__(self):
+        self.writes = []
+        self.registers = {}
+
+    def write(self, addr, buf):
+        assert addr == car.PCA9685_ADDR
+        self.writes.append(bytes(buf))
+        for i, value in enumerate(buf[1:]):
+            self.registers[buf[0] + i] = value
+
+    def duty(self, channel):
+        base = car.LED0_ON_L + 4 * channel
+        return self.registers.get(base + 2, 0) | (self.registers.get(base + 3, 0) << 8)
+
+
+class RecordingMotors:
+    def __init__(self):
+        self.calls = []
+
+    def set_speeds(self, left, right):
+        self.calls.append((left, right))
+
+    def stop(self):
+        self.calls.append("stop")
+
+
+def make_car(robot_id=1):
+    clock, radio, motors = FakeClock(), FakeRadio(), RecordingMotors()
+    return car.CarController(robot_id, radio, motors, clock), clock, radio, motors
+
+
+def test_car_obeys_own_id_and_broadcast_only():
+    ctl, _clock, radio, motors = make_car(robot_id=1)
+    radio.inbox += [encode(2, 500, 500, 0) + encode(1, 120, -80, 1), encode_stop_all(2)]
+    ctl.step()
+    assert motors.calls == ["stop", (120, -80), "stop"]
+    assert ctl.commands == 2 and not ctl.moving
+
+
+def test_car_ignores_garbage_packets():
+    ctl, _clock, radio, motors = make_car(robot_id=0)
+    radio.inbox += [b"\x00\xa5\x13garbage", encode(0, 50, 60, 3)]
+    ctl.step()
+    assert motors.calls[-1] == (50, 60)
+    assert ctl.decoder.bad_bytes > 0
+
+
+def test_watchdog_stops_after_300_ms_without_valid_command():
+    ctl, clock, radio, motors = make_car(robot_id=0)
+    radio.inbox.append(encode(0, 100, 100, 0))
+    ctl.step()
+    assert ctl.moving
+    clock.now_ms += 200
+    radio.inbox.append(encode(0, 100, 90, 1))  # refreshed at t = 200 ms
+    ctl.step()
+    clock.now_ms += 299
+    radio.inbox.append(encode(5, 0, 0, 2) + b"\xa5noise")  # other car + garbage: no refresh
+    ctl.step()
+    assert ctl.moving and motors.calls[-1] == (100, 90)
+    clock.now_ms += 1
+    ctl.step()
+    assert not ctl.moving and motors.calls[-1] == "stop" and ctl.watchdog_stops == 1
+    clock.now_ms += 1000
+    ctl.step()
+    assert ctl.watchdog_stops == 1  # already stopped: no repeated stops
+
+
+def test_yahboom_motor_driver_registers():
+    i2c, clock = FakeI2C(), FakeClock()
+    motors = car.YahboomMotors(i2c, clock, max_speed_mm_s=300)
+    # PCA9685 init: sleep, prescale for 50 Hz (121), wake, restart with auto-increment.
+    assert i2c.writes[:4] == [bytes([0x00, 0x10]), bytes([0xFE, 121]), bytes([0x00, 0x00]),
+                              bytes([0x00, 0xA1])]
+    motors.set_speeds(300, -150)
+    assert i2c.duty(car.LEFT_FORWARD_CH) == 4095 and i2c.duty(car.LEFT_BACKWARD_CH) == 0
+    assert i2c.duty(car.RIGHT_FORWARD_CH) == 0
+    assert i2c.duty(car.RIGHT_BACKWARD_CH) == int(350 + (4095 - 350) * 0.5)
+    motors.set_speeds(1000, 0.2)  # clamps at full duty; below 1 mm/s is off
+    assert i2c.duty(car.LEFT_FORWARD_CH) == 4095 and i2c.duty(car.RIGHT_FORWARD_CH) == 0
+    motors.stop()
+    assert all(i2c.duty(ch) == 0 for ch in (12, 13, 14, 15))
+
+
+def test_car_with_real_driver_stops_motors_on_watchdog():
+    i2c, clock, radio = FakeI2C(), FakeClock(), FakeRadio()
+    ctl = car.CarController(2, radio, car.YahboomMotors(i2c, clock), clock)
+    radio.inbox.append(encode(2, 200, 200, 0))
+    ctl.step()
+    assert i2c.duty(car.LEFT_FORWARD_CH) > 0 and i2c.duty(car.RIGHT_FORWARD_CH) > 0
+    clock.now_ms += car.WATCHDOG_TIMEOUT_MS
+    ctl.step()
+    assert all(i2c.duty(ch) == 0 for ch in (12, 13, 14, 15))
+
+
+def test_car_rejects_broadcast_id():
+    with pytest.raises(ValueError, match="broadcast"):
+        car.CarController(255, FakeRadio(), RecordingMotors(), FakeClock())
+
+
+def test_bridge_forwards_only_valid_frames_in_packets_of_four():
+    uart, radio = FakeUart(), FakeRadio()
+    b = bridge.Bridge(uart, radio)
+    frames = [encode(i % 3, 10 * i, -10 * i, i) for i in range(6)]
+    uart.buffer = b"\x01\x02garbage" + b"".join(frames[:3]) + b"\xa5\x00" + b"".join(frames[3:])
+    assert b.step() == 6
+    assert [len(p) for p in radio.sent] == [32, 16]
+    received = Decoder().feed(b"".join(radio.sent))
+    assert received == [Frame(i % 3, 10 * i, -10 * i, i) for i in range(6)]
+    assert b.decoder.bad_bytes > 0
+    assert b.step() == 0 and len(radio.sent) == 2  # nothing new on the line
+
+
+def test_bridge_then_car_end_to_end():
+    uart, air = FakeUart(), FakeRadio()
+    b = bridge.Bridge(uart, air)
+    ctl, _clock, car_radio, motors = make_car(robot_id=0)
+    uart.buffer = encode(0, 77, 66, 0)
+    b.step()
+    car_radio.inbox += air.sent
+    ctl.step()
+    assert motors.calls[-1] == (77, 66)
+
+
+def test_read_robot_id_from_file(tmp_path):
+    (tmp_path / "robot_id.txt").write_text("2\n")
+    assert car.read_robot_id(str(tmp_path / "robot_id.txt")) == 2
+    assert car.read_robot_id(str(tmp_path / "missing.txt"), default=5) == 5

@@ -1,0 +1,267 @@
+"""The Gymnasium envs, their TorchRL batched twins, and the baselines that solve them."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from torchrl.envs.utils import check_env_specs
+
+import mrt_envs
+from mrt_envs.baselines import Kanayama, PurePursuit
+from mrt_envs.core.grid import GridPathCore
+from mrt_envs.torchrl_envs import BATCHED
+
+GYM_IDS = list(mrt_envs.ENV_IDS)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("env_id", GYM_IDS)
+def test_gymnasium_checker(env_id):
+    env = gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=False)
+
+
+@pytest.mark.parametrize("env_id, kwargs", [(i, {}) for i in GYM_IDS] + [("mrt_envs/PathFollow-v0", {"obs_mode": "extended", "disturbance": True})])
+def test_observations_stay_in_the_documented_space(env_id, kwargs):
+    env = gym.make(env_id, **kwargs)
+    obs, _ = env.reset(seed=3)
+    for _ in range(200):
+        assert env.observation_space.contains(obs), obs
+        obs, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            obs, _ = env.reset()
+
+
+@pytest.mark.parametrize("env_id", GYM_IDS)
+def test_same_seed_same_rollout(env_id):
+    def rollout(seed):
+        env = gym.make(env_id)
+        env.action_space.seed(seed)
+        obs, _ = env.reset(seed=seed)
+        out = [obs.copy()]
+        for _ in range(60):
+            obs, r, term, trunc, _ = env.step(env.action_space.sample())
+            out.append(np.append(obs.ravel().astype(np.float64), r))
+            if term or trunc:
+                obs, _ = env.reset()
+        return out
+
+    a, b, c = rollout(5), rollout(5), rollout(6)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_grid_path_reward_table_3_3_and_time_limit():
+    env = gym.make("mrt_envs/GridPath-v0")
+    assert env.spec.max_episode_steps == 1000
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (4, 43, 75) and obs.dtype == np.int8
+    assert obs[3, 21, 37] == 2 and set(np.unique(obs)) <= {-1, 0, 1, 2}
+    assert info["grid"].shape == (24, 40) and info["grid"][info["goal"]] == 1
+    core = env.unwrapped.core
+    goal = np.array(info["goal"])
+    for _ in range(300):
+        pos = core.pos[0].numpy().copy()
+        a = env.action_space.sample()
+        obs, r, term, trunc, info = env.step(a)
+        new = core.pos[0].numpy()
+        if np.array_equal(new, pos):
+            assert r == -3.0  # obstacle or wall: the robot stays
+        elif term:
+            assert r == 0.0 and np.array_equal(new, goal)
+        else:
+            d = math.hypot(*(new - pos))
+            expect = math.hypot(*(pos - goal)) - math.hypot(*(new - goal)) - d
+            assert r == pytest.approx(expect, abs=1e-5)
+        if term or trunc:
+            break
+
+
+def test_grid_path_expert_reaches_the_goal_with_the_optimal_return():
+    env = gym.make("mrt_envs/GridPath-v0")
+    for seed in range(30):
+        obs, info = env.reset(seed=seed)
+        total, steps = 0.0, 0
+        while True:
+            obs, r, term, trunc, nxt = env.step(info["expert_action"])
+            total, steps, info = total + r, steps + 1, nxt
+            if term or trunc:
+                break
+        assert term, f"seed {seed}: the A* expert did not reach the goal"
+        assert total == pytest.approx(info["optimal_return"], abs=1e-4)
+
+
+def test_grid_path_thesis_observation_is_upscaled():
+    env = gym.make("mrt_envs/GridPath-v0", obs_mode="thesis")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (4, 172, 300)
+    compact = GridPathCore(1)
+    compact.seed(0)
+    compact.reset()
+    small = compact.observation()[0].numpy()
+    assert np.array_equal(obs[:, ::4, ::4], small)
+
+
+def test_pure_pursuit_completes_path_following():
+    env = gym.make("mrt_envs/PathFollow-v0", obs_mode="extended")
+    pp = PurePursuit()
+    successes = 0
+    for seed in range(20):
+        obs, _ = env.reset(seed=seed)
+        while True:
+            obs, r, term, trunc, info = env.step(pp(torch.from_numpy(obs)).numpy())
+            if term or trunc:
+                break
+        successes += info["is_success"]
+    assert successes >= 19
+
+
+def test_kanayama_tracks_the_moving_point():
+    env = gym.make("mrt_envs/PointFollow-v0", obs_mode="extended")
+    k = Kanayama()
+    means = []
+    for seed in range(10):
+        obs, _ = env.reset(seed=seed)
+        while True:
+            obs, r, term, trunc, info = env.step(k(torch.from_numpy(obs)).numpy())
+            if term or trunc:
+                break
+        assert info["is_success"], f"seed {seed}"
+        means.append(info["episode_error_mm"]["mean"])
+    assert np.mean(means) < 5.0
+
+
+def test_batched_baselines_with_disturbance():
+    env = mrt_envs.make_batched("mrt_envs/PathFollow-v0", 64, obs_mode="extended", disturbance=True)
+    env.set_seed(0)
+    pp = PurePursuit()
+    td = env.reset()
+    done = succ = 0
+    for _ in range(300):
+        td["action"] = pp(td["observation"])
+        td, td_next = env.step_and_maybe_reset(td), None
+        td, td_next = td
+        done += int(td["next", "done"].sum())
+        succ += int(td["next", "is_success"].sum())
+        td = td_next
+    assert done > 30 and succ / done > 0.9
+
+
+@pytest.mark.parametrize("env_id", list(BATCHED))
+def test_batched_specs_and_determinism(env_id):
+    def rollout(seed):
+        env = mrt_envs.make_batched(env_id, 6)
+        env.set_seed(seed)
+        torch.manual_seed(seed)
+        return env.rollout(40, break_when_any_done=False)
+
+    env = mrt_envs.make_batched(env_id, 6)
+    env.set_seed(0)
+    check_env_specs(env)
+    a, b = rollout(1), rollout(1)
+    assert (a == b).all()
+    assert a.batch_size == (6, 40)
+
+
+def test_batched_partial_reset_keeps_other_envs():
+    env = mrt_envs.make_batched("mrt_envs/GridPath-v0", 4)
+    env.set_seed(0)
+    td = env.reset()
+    goal_before = env.core.goal.clone()
+    td["_reset"] = torch.tensor([[True], [False], [False], [False]])
+    env.reset(td)
+    assert torch.equal(env.core.goal[1:], goal_before[1:])
+    assert not torch.equal(env.core.goal[0], goal_before[0])
+
+
+def test_grid_batched_expert_and_optimal_return_keys():
+    env = mrt_envs.make_batched("mrt_envs/GridPath-v0", 16)
+    env.set_seed(2)
+    td = env.reset()
+    ret = torch.zeros(16)
+    finished = torch.zeros(16, dtype=torch.bool)
+    opt = td["optimal_return"].squeeze(-1).clone()
+    for _ in range(80):
+        td["action"] = td["expert_action"]
+        td = env.step(td)
+        ret += td["next", "reward"].squeeze(-1) * (~finished)
+        finished |= td["next", "terminated"].squeeze(-1)
+        td = td["next"].exclude("reward", "done", "terminated", "truncated")
+        if finished.all():
+            break
+    assert finished.all()
+    assert torch.allclose(ret, opt, atol=1e-3)
+
+
+# ---- bad input -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("env_id", GYM_IDS)
+def test_step_before_reset(env_id):
+    env = gym.make(env_id, disable_env_checker=True).unwrapped
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(env.action_space.sample())
+
+
+@pytest.mark.parametrize("env_id", GYM_IDS)
+def test_unknown_keyword(env_id):
+    with pytest.raises(TypeError, match="unknown keyword.*bogus"):
+        gym.make(env_id, bogus=1)
+    with pytest.raises(TypeError, match="unknown keyword"):
+        mrt_envs.make_batched(env_id, 2, bogus=1)
+
+
+@pytest.mark.parametrize("action", [8, -1, 2.5, np.array([1, 2]), True])
+def test_grid_path_invalid_actions(action):
+    env = gym.make("mrt_envs/GridPath-v0", disable_env_checker=True)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(action)
+
+
+@pytest.mark.parametrize("env_id", ["mrt_envs/PathFollow-v0", "mrt_envs/PointFollow-v0"])
+@pytest.mark.parametrize("action", [[float("nan"), 0.0], [1e4, 0.0], [0.0, -100.0], [1.0, 2.0, 3.0]])
+def test_motion_invalid_actions(env_id, action):
+    env = gym.make(env_id, disable_env_checker=True)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.array(action, dtype=np.float32))
+
+
+def test_batched_invalid_actions_and_ids():
+    env = mrt_envs.make_batched("mrt_envs/PathFollow-v0", 3)
+    td = env.reset()
+    td["action"] = torch.full((3, 2), float("inf"))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env.step(td)
+    grid = mrt_envs.make_batched("mrt_envs/GridPath-v0", 2)
+    td = grid.reset()
+    td["action"] = torch.tensor([0, 9])
+    with pytest.raises(ValueError, match="0..7"):
+        grid.step(td)
+    with pytest.raises(ValueError, match="unknown env id"):
+        mrt_envs.make_batched("mrt_envs/Nope-v0", 2)
+    with pytest.raises(ValueError, match="num_envs"):
+        mrt_envs.make_batched("mrt_envs/GridPath-v0", 0)
+    with pytest.raises(gym.error.Error):
+        gym.make("mrt_envs/Nope-v0")
+
+
+def test_impossible_map_through_the_env():
+    with pytest.raises(ValueError, match="min_start_goal_cells"):
+        gym.make("mrt_envs/GridPath-v0", min_start_goal_cells=100)
+    with pytest.raises(ValueError, match="obs_mode"):
+        gym.make("mrt_envs/GridPath-v0", obs_mode="pixels")
+
+
+@pytest.mark.parametrize("env_id", GYM_IDS)
+def test_render_rgb_array(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    img = env.render()
+    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
+    assert img.std() > 5  # something was drawn

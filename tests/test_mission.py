@@ -1,0 +1,231 @@
+"""The transport mission (thesis 4.4): sequencer, simulation runner and the `mrt demo` CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from mrt_envs.cli import main
+from mrt_envs.dynamics import step_pose
+from mrt_envs.mission import (
+    MissionConfig,
+    MissionMap,
+    MissionRecorder,
+    MissionSequencer,
+    Phase,
+    line_errors,
+    run_mission,
+    sample_scenario,
+)
+
+SEED = 3
+
+
+@pytest.fixture(scope="module")
+def result():
+    return run_mission(SEED)
+
+
+def test_classical_mission_succeeds_with_a_tight_formation(result):
+    assert result.success, result.failure
+    m = result.metrics()
+    # every phase was reached, in order, and the motion phases took time
+    assert list(m["phases"]) == [p.name for p in Phase if p < Phase.DONE]
+    assert m["phases"]["FOLLOW_TO_LOADING"]["duration_s"] > 1.0
+    assert m["phases"]["FORMATION"]["duration_s"] > 5.0
+    # measured over seeds 0-19 without disturbance: max |line error| <= 35 mm, mean 1.5-7 mm
+    err = m["formation_line_error_mm"]
+    assert err["max_abs"] < 50.0
+    assert err["mean_abs"] < 10.0
+    # the formation ended on the delivery point: leader within 5 mm, robots on their references
+    leader_end = result.leader[-1, :2]
+    assert math.dist(leader_end.tolist(), result.delivery_xy) < 5.0
+    refs = result.references[-1]
+    assert torch.linalg.vector_norm(result.poses[-1, :, :2] - refs, dim=1).max() < 15.0
+    # each robot got to its slot in phase 2
+    k_end = result.phases["FOLLOW_TO_LOADING"].end_step
+    slot_err = torch.linalg.vector_norm(result.poses[k_end, :, :2] - result.goals[:, :2], dim=1)
+    assert slot_err.max() < MissionConfig().hold_tolerance_mm
+    assert m["collisions"]["steps"] == 0
+    assert len(m["path_length_mm"]["robots"]) == 3 and m["path_length_mm"]["group"] > 0
+
+
+def test_result_shapes_and_line_errors(result):
+    t = result.steps
+    assert result.poses.shape == (t + 1, 3, 3)
+    assert result.commands.shape == (t, 3, 2)
+    assert result.line_errors.shape == (t + 1, 3)
+    # line errors are distances minus the ideal side of the triangle
+    side = 120.0 * math.sqrt(3.0)
+    p = result.poses[-1]
+    d01 = float(torch.linalg.vector_norm(p[0, :2] - p[1, :2]))
+    assert float(result.line_errors[-1, 0]) == pytest.approx(d01 - side, abs=1e-3)
+    assert line_errors(result.poses[:1], result.offsets_mm).shape == (1, 3)
+
+
+def test_same_seed_same_trajectory(result):
+    again = run_mission(SEED)
+    assert torch.equal(again.poses, result.poses)
+    assert torch.equal(again.commands, result.commands)
+    other = run_mission(SEED + 1)
+    assert other.poses.shape != result.poses.shape or not torch.equal(other.poses, result.poses)
+
+
+def test_disturbed_mission_is_deterministic_and_succeeds():
+    a = run_mission(1, disturbance=True)
+    b = run_mission(1, disturbance=True)
+    assert a.success, a.failure
+    assert a.disturbance and torch.equal(a.poses, b.poses)
+    assert not torch.equal(a.measured[:, :, :2], a.poses[:-1, :, :2])  # camera noise
+
+
+def test_sequencer_fed_from_outside(result):
+    """The hardware loop's pattern: poses come from elsewhere (here: eq. 3.5 by hand)."""
+    scen = sample_scenario(SEED)
+    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy)
+    pose = scen.starts.clone()
+    rec = MissionRecorder(seq, pose)
+    seen = []
+    for _ in range(5000):
+        if seq.done:
+            break
+        cmd = seq.update(pose.numpy())  # numpy in, as a camera would give
+        assert cmd.shape == (3, 2) and cmd.dtype == torch.float32
+        assert bool((cmd[:, 0].abs() <= seq.robot.v_max_mm_s + 1e-6).all())
+        pose = step_pose(pose, cmd[:, 0], cmd[:, 1], seq.robot.dt_s)
+        rec.record(pose, cmd, pose)
+        if not seen or seen[-1] != seq.phase:
+            seen.append(seq.phase)
+    assert seq.success, seq.failure
+    assert seen == [Phase.FOLLOW_TO_LOADING, Phase.FORMATION, Phase.DONE]
+    assert seq.update(pose) .abs().sum() == 0  # zeros once done
+    own = rec.result()
+    # without disturbance and below wheel saturation the runner integrates the same model
+    assert own.steps == pytest.approx(result.steps, abs=3)
+    assert torch.linalg.vector_norm(own.poses[-1, :, :2] - result.poses[-1, :, :2], dim=1).max() < 2.0
+
+
+def test_sequencer_plugs_in_other_planner_and_controllers():
+    scen = sample_scenario(5)
+    calls = []
+
+    class Recording:
+        def plan(self, free, start, goal):
+            from mrt_envs.maps import astar
+
+            calls.append((start, goal))
+            return astar(free, start, goal)
+
+    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy, planner=Recording())
+    assert len(calls) == 1  # the probe that fixes the formation heading
+    r = run_mission(5, planner=Recording(), scenario=scen)
+    assert r.success and len(seq.goals) == 3
+
+
+def test_mission_map_from_occupancy_blocks_walls_for_the_group():
+    occ = np.zeros((24, 40), dtype=bool)
+    occ[10:12, 18:20] = True
+    arena = MissionMap.from_occupancy(occ)
+    assert not arena.free_robot[10, 17] and arena.free_robot[10, 16]
+    assert not arena.free_group[0, 20] and not arena.free_group[10, 15]
+    assert arena.free_group[10, 5]
+
+
+def test_invalid_parameters_fail_clearly():
+    scen = sample_scenario(0)
+    with pytest.raises(ValueError, match="follow_max_s"):
+        MissionConfig(follow_max_s=0)
+    with pytest.raises(ValueError, match="hold_tolerance_mm"):
+        MissionConfig(arrive_tolerance_mm=40.0, hold_tolerance_mm=20.0)
+    with pytest.raises(ValueError, match="no room for the formation"):
+        MissionSequencer(scen.arena, (10.0, 10.0), scen.delivery_xy)  # in the corner
+    with pytest.raises(ValueError, match="outside"):
+        MissionSequencer(scen.arena, (5000.0, 10.0), scen.delivery_xy)
+    with pytest.raises(ValueError, match="share the cell"):
+        MissionSequencer(scen.arena, scen.loading_xy, scen.loading_xy)
+    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy)
+    with pytest.raises(ValueError, match="expected poses of 3 robots"):
+        seq.update(torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="NaN"):
+        seq.update(torch.full((3, 3), math.nan))
+    with pytest.raises(RuntimeError, match="no mission scenario"):
+        sample_scenario(0, config=MissionConfig(min_group_distance_cells=45.0, max_scenario_tries=2))
+    with pytest.raises(ValueError, match="offsets_mm"):
+        run_mission(0, offsets_mm=torch.zeros(3, 3))
+    # an impossible time limit ends the run with a reason instead of running forever
+    r = run_mission(0, config=MissionConfig(follow_max_s=0.5))
+    assert not r.success and "FOLLOW_TO_LOADING" in r.failure and "0.5 s" in r.failure
+    assert r.steps <= 7 and int(r.phase[-1]) == Phase.FAILED
+
+
+def _image_ok(path) -> np.ndarray:
+    img = cv2.imread(str(path))
+    assert img is not None and img.size > 0 and img.std() > 1.0
+    return img
+
+
+def test_cli_demo_writes_the_four_files(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--seed", str(SEED), "--out", str(out), "--quiet", "--fps", "30"]) == 0
+    printed = capsys.readouterr().out
+    assert str(out / "metrics.json") in printed
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["success"] and metrics["seed"] == SEED
+    assert {"phases", "formation_line_error_mm", "collisions", "path_length_mm"} <= set(metrics)
+    assert _image_ok(out / "phases.png").shape[1] > 800
+    _image_ok(out / "formation_errors.png")
+    video = out / metrics["files"]["video"].split("/")[-1]
+    assert video.suffix in (".mp4", ".gif") and video.stat().st_size > 0
+    cap = cv2.VideoCapture(str(video))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok and frame.size > 0
+
+
+def test_cli_demo_without_video_and_with_disturbance(tmp_path):
+    out = tmp_path / "d"
+    assert main(["demo", "--seed", "1", "--out", str(out), "--quiet", "--no-video", "--disturbance"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["formation_errors.png", "metrics.json", "phases.png"]
+    assert json.loads((out / "metrics.json").read_text())["disturbance"] is True
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["demo", "--out", "x", "--bogus"],
+        ["demo"],  # --out is required
+        ["demo", "--out", "x", "--seed", "-1"],
+        ["demo", "--out", "x", "--seed", "abc"],
+        ["demo", "--out", "x", "--fps", "0"],
+        ["fly"],
+        [],
+    ],
+)
+def test_cli_rejects_bad_input(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_cli_out_must_be_a_folder(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("")
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--out", str(f), "--quiet"])
+    assert exc.value.code == 2 and "not a folder" in capsys.readouterr().err
+
+
+def test_video_falls_back_to_gif(tmp_path, monkeypatch, result):
+    import mrt_envs.cli as cli
+
+    readable = cli._video_readable
+    monkeypatch.setattr(cli, "_video_readable", lambda p: False if p.suffix == ".mp4" else readable(p))
+    path = cli.write_video(result, tmp_path, fps=20.0, progress=False)
+    assert path.name == "mission.gif" and path.stat().st_size > 0
+    assert not (tmp_path / "mission.mp4").exists()

@@ -1,0 +1,106 @@
+"""Presets: the thesis tables 3.4-3.9 verbatim, and a loader that names the bad key."""
+
+from __future__ import annotations
+
+import pytest
+
+from mrt_train.config import ConfigError, available_presets, eps_annealing_steps, from_dict, load_config
+
+THESIS_RUNS = [
+    "gridpath_dqn_conv", "gridpath_dqn_resnet18", "gridpath_dqn_resnet50", "gridpath_ddqn", "gridpath_ppo",
+    "gridpath_ddqn_astar25", "gridpath_ddqn_astar50", "gridpath_ddqn_astar75",
+] + [f"{task}_{alg}{dist}" for task in ("pathfollow", "pointfollow") for alg in ("ppo", "ddpg", "sac")
+     for dist in ("", "_dist")]
+
+# (key, value) per thesis table, copied from the thesis text
+TABLE_3_4 = {"collector.total_episodes": 10000, "env.kwargs.max_steps": 1000, "optim.lr": 0.001, "loss.gamma": 0.99,
+             "exploration.eps_start": 1.0, "exploration.eps_min": 0.01, "exploration.eps_decay": 0.99999,
+             "buffer.capacity": 5000, "buffer.batch_size": 64}
+TABLE_3_5 = {**TABLE_3_4, "buffer.batch_size": 16, "loss.target_update_period": 2000, "loss.double_dqn": True}
+TABLE_3_6 = {"collector.total_episodes": 10000, "env.kwargs.max_steps": 1000, "optim.lr": 0.001, "loss.gamma": 0.99,
+             "loss.clip_epsilon": 0.1, "loss.epochs": 30, "collector.frames_per_batch": 256, "buffer.batch_size": 32}
+TABLE_3_7 = {"collector.total_episodes": 500, "env.kwargs.max_steps": 400, "optim.lr": 0.001, "loss.gamma": 0.99,
+             "loss.clip_epsilon": 0.1, "loss.epochs": 20, "collector.frames_per_batch": 1024, "buffer.batch_size": 128}
+TABLE_3_8 = {"collector.total_episodes": 500, "env.kwargs.max_steps": 400, "optim.actor_lr": 0.0005,
+             "optim.critic_lr": 0.001, "loss.gamma": 0.99, "loss.tau": 0.001, "buffer.capacity": 10000,
+             "buffer.batch_size": 128}
+TABLE_3_9 = {**TABLE_3_8, "optim.actor_lr": 0.001, "loss.version": 1}
+
+
+def _expected(name: str) -> dict:
+    if name.startswith("gridpath_dqn"):
+        return TABLE_3_4
+    if name.startswith("gridpath_ddqn"):
+        return TABLE_3_5
+    if name == "gridpath_ppo":
+        return TABLE_3_6
+    return {"ppo": TABLE_3_7, "ddpg": TABLE_3_8, "sac": TABLE_3_9}[name.split("_")[1]]
+
+
+def _get(cfg, dotted: str):
+    node = cfg
+    for part in dotted.split("."):
+        node = node[part]
+    return node
+
+
+@pytest.mark.parametrize("name", THESIS_RUNS)
+def test_thesis_presets_hold_the_tables_verbatim(name):
+    assert name in available_presets()
+    cfg = load_config(name)
+    for key, value in _expected(name).items():
+        assert _get(cfg, key) == value, f"{name}: {key}"
+    assert cfg.experiment.name == name
+    assert ("disturbance" in cfg.env.kwargs) == name.endswith("_dist")
+
+
+def test_astar_presets_set_the_demo_ratio_and_resnet_encoders():
+    assert [load_config(f"gridpath_ddqn_astar{r}").demo.ratio for r in (25, 50, 75)] == [0.25, 0.5, 0.75]
+    assert load_config("gridpath_ddqn").demo.ratio == 0.0
+    assert [load_config(f"gridpath_dqn_{n}").network.encoder for n in ("conv", "resnet18", "resnet50")] == [
+        "conv", "resnet18", "resnet50"]
+    assert load_config("gridpath_dqn_conv").loss.delay_value is False  # algorithm 1 has no target network
+
+
+def test_fast_presets_exist_per_task():
+    for name in ("gridpath_fast", "pathfollow_fast", "pointfollow_fast"):
+        cfg = load_config(name)
+        assert cfg.experiment.source.startswith("fast")
+
+
+def test_epsilon_decay_of_table_3_4_becomes_the_same_number_of_linear_steps():
+    assert eps_annealing_steps(1.0, 0.01, 0.99999) == 460_515  # 1.0 * 0.99999**460515 ~= 0.01
+
+
+@pytest.mark.parametrize("override, key", [
+    (["loss.gama=0.9"], "loss.gama"),
+    (["loss.gamma=1.5"], "loss.gamma"),
+    (["optim.lr=-1"], "optim.lr"),
+    (["optim.lr=fast"], "optim.lr"),
+    (["demo.ratio=1.5"], "demo.ratio"),
+    (["buffer.batch_size=0"], "buffer.batch_size"),
+    (["network.encoder=vgg"], "network.encoder"),
+    (["loss.delay_value=false"], "loss.double_dqn"),
+    (["experiment.algorithm=a3c"], "experiment.algorithm"),
+])
+def test_loader_fails_naming_the_bad_key(override, key):
+    with pytest.raises(ConfigError) as err:
+        load_config("gridpath_ddqn", override)
+    assert str(err.value).startswith(key)
+
+
+def test_ppo_minibatch_must_divide_the_memory():
+    with pytest.raises(ConfigError, match="^buffer.batch_size"):
+        load_config("pathfollow_ppo", ["buffer.batch_size=100"])
+
+
+def test_overrides_and_unknown_preset():
+    cfg = load_config("gridpath_ddqn", ["optim.lr=0.0003", "env.kwargs.min_start_goal_cells=8"])
+    assert cfg.optim.lr == 0.0003 and cfg.env.kwargs.min_start_goal_cells == 8
+    with pytest.raises(ConfigError, match="no config"):
+        load_config("gridpath_nonexistent")
+
+
+def test_from_dict_needs_a_stopping_rule():
+    with pytest.raises(ConfigError, match="^collector.total_frames"):
+        from_dict({"experiment": {"algorithm": "dqn"}, "collector": {"total_frames": -1, "total_episodes": -1}})
