@@ -157,7 +157,7 @@ class PointFollowBatched(_MotionBatched):
 
     def _obs(self) -> dict[str, torch.Tensor]:
         c = self.core
-        err = torch.linalg.vector_norm(c.references()[:, 0] - c.pose[:, 0, :2], dim=1)
+        err = c.errors()[:, 0]
         return {"observation": c.observation()[:, 0], "distance_error": err.unsqueeze(-1)}
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -148,7 +148,8 @@ class Paths:
 
     def point(self, k: torch.Tensor) -> torch.Tensor:
         """Waypoint k [B] of every env -> [B, 2]."""
-        return self.wp[torch.arange(self.wp.shape[0], device=k.device), k.clamp(max=self.wp.shape[1] - 1)]
+        idx = k.clamp(max=self.wp.shape[1] - 1).view(-1, 1, 1).expand(-1, 1, 2)
+        return self.wp.gather(1, idx).squeeze(1)  # gather: far cheaper than advanced indexing on CPU
 
     def goal(self) -> torch.Tensor:
         return self.point(self.count - 1)
@@ -378,6 +379,7 @@ class TrackCore:
         self.low = torch.tensor((-r.v_max_mm_s, -r.w_max_rad_s), device=dev)
         self.high = torch.tensor((r.v_max_mm_s, r.w_max_rad_s), device=dev)
         self.env_idx = torch.arange(num_envs, device=dev)
+        self._refs: torch.Tensor | None = None
         self.initialised = False
 
     @property
@@ -395,7 +397,13 @@ class TrackCore:
 
     def references(self) -> torch.Tensor:
         """Each robot's reference point [B, n, 2]: the leader's pose composed with its offset."""
-        return compose(self.leader.pose.unsqueeze(1), self.offsets.unsqueeze(0))
+        if self._refs is None:
+            self._refs = compose(self.leader.pose.unsqueeze(1), self.offsets.unsqueeze(0))
+        return self._refs
+
+    def errors(self) -> torch.Tensor:
+        """[B, n] true distance of each robot to its reference [mm]."""
+        return torch.linalg.vector_norm(self.references() - self.pose[..., :2], dim=-1)
 
     def reference_motion(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each reference point's speed [mm/s], direction of motion [rad] and turn rate [rad/s], [B, n].
@@ -424,6 +432,7 @@ class TrackCore:
         """Start envs `idx` on given leader paths; robots at `robot_poses` [n, N, 3] or around their references."""
         m = idx.numel()
         self.leader.reset(idx, start, wp, count)
+        self._refs = None
         if obstacles is not None:
             self.obstacles[idx] = obstacles
         if robot_poses is None:
@@ -469,7 +478,8 @@ class TrackCore:
 
     def _advance(self):
         self.leader.step()
-        err = torch.linalg.vector_norm(self.references() - self.pose[..., :2], dim=-1)  # true error [B, n]
+        self._refs = None
+        err = self.errors()  # true error [B, n]
         self.steps += 1
         self.err_sum += err
         self.err_max = torch.maximum(self.err_max, err)

@@ -1,0 +1,258 @@
+"""Env throughput: steps per second of every env family, batched and single, on this machine.
+
+Run:  .venv/bin/python benchmarks/env_throughput.py [--quick] [--threads 2] [--repeats 5]
+
+Every figure is the median over `--repeats` timed runs of random in-bounds actions (drawn
+before timing), with auto-reset of finished worlds inside the timed loop, after a warm-up
+that also fills the map banks. "core" times the batched core alone; "torchrl" times
+`make_batched(...)` through TorchRL's `step_and_maybe_reset` (what a collector calls);
+"gymnasium" times `gym.make(...)` with its default wrappers. Results go to
+benchmarks/results/env_throughput.json, a PNG of the scaling curve, and the section of
+benchmarks/RESULTS.md between the env-throughput markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+
+import mrt_envs
+from mrt_envs.envs.factories import grid_core, path_follow_core, point_follow_core
+from mrt_envs.formation_v0 import build_formation_core
+
+HERE = Path(__file__).resolve().parent
+GOALS = {  # issue 2, part 5
+    "GridPath compact, 4096 envs (core)": 300_000,
+    "GridPath single Gymnasium env": 10_000,
+    "PathFollow batched (robot-steps/s)": 5_000_000,
+    "PointFollow batched (robot-steps/s)": 5_000_000,
+    "Formation batched (env-steps/s)": 1_000_000,
+}
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {torch.get_num_threads()} torch threads, torch {torch.__version__}, Python {platform.python_version()}"
+
+
+def make_core(family: str, n: int):
+    if family == "grid":
+        return grid_core(n, max_steps=1000)
+    if family == "path":
+        return path_follow_core(n, max_steps=400)
+    if family == "point":
+        return point_follow_core(n, max_steps=600)
+    return build_formation_core(n, None, None, None, 600, "cpu", {})[0]
+
+
+def random_actions(core, family: str, k: int = 8) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    if family == "grid":
+        return [torch.randint(0, 8, (core.num_envs,), generator=g) for _ in range(k)]
+    shape = (core.num_envs, 2) if family == "path" else (core.num_envs, core.n, 2)
+    u = [torch.rand(shape, generator=g) * 2 - 1 for _ in range(k)]
+    return [a * core.high for a in u]
+
+
+def time_core(family: str, n: int, steps: int, repeats: int) -> float:
+    """Median env-steps/s of the core with auto-reset."""
+    core = make_core(family, n)
+    core.seed(0)
+    core.reset()
+    acts = random_actions(core, family)
+
+    def run(k: int) -> None:
+        for i in range(k):
+            out = core.step(acts[i % len(acts)])
+            done = out[1] | out[2]
+            if bool(done.any()):
+                core.reset(done)
+            if family == "grid":
+                core.observation()
+            else:
+                core.observation()
+
+    run(max(steps // 2, 5))  # warm-up (fills the map bank)
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        run(steps)
+        rates.append(n * steps / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def time_torchrl(env_id: str, n: int, steps: int, repeats: int) -> float:
+    env = mrt_envs.make_batched(env_id, n)
+    env.set_seed(0)
+    td = env.reset()
+    key = ("agents", "action") if env_id.endswith("Formation-v0") else "action"
+    acts = [env.full_action_spec[key].rand() for _ in range(8)]
+
+    def run(k: int):
+        nonlocal td
+        for i in range(k):
+            td.set(key, acts[i % len(acts)])
+            _, td = env.step_and_maybe_reset(td)
+
+    run(max(steps // 2, 5))
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        run(steps)
+        rates.append(n * steps / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def time_gym(env_id: str, steps: int, repeats: int) -> float:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    acts = [env.action_space.sample() for _ in range(64)]
+
+    def run(k: int):
+        for i in range(k):
+            _, _, term, trunc, _ = env.step(acts[i % 64])
+            if term or trunc:
+                env.reset()
+
+    run(steps // 4)
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        run(steps)
+        rates.append(steps / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def steps_for(n: int, quick: bool) -> int:
+    budget = 2e5 if quick else 2e6  # env-steps per timed run
+    return int(max(10, min(2000, budget // n)))
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (the issue's goals use 2)")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per figure; the median is reported")
+    p.add_argument("--quick", action="store_true", help="short runs and a short scaling curve (smoke test)")
+    p.add_argument("--out", type=Path, default=HERE / "results", help="folder for the JSON and PNG")
+    p.add_argument("--no-record", action="store_true", help="do not rewrite benchmarks/RESULTS.md")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    rep = 2 if args.quick else args.repeats
+    sizes = [1, 16, 256, 4096] if args.quick else [1, 4, 16, 64, 256, 1024, 4096, 16384]
+    families = {"grid": "GridPath", "path": "PathFollow", "point": "PointFollow", "formation": "Formation"}
+    print(f"machine: {machine()}")
+
+    scaling: dict[str, dict[int, float]] = {f: {} for f in families}
+    for fam, name in families.items():
+        for n in sizes:
+            rate = time_core(fam, n, steps_for(n, args.quick), rep)
+            scaling[fam][n] = rate
+            print(f"  {name:12s} core  num_envs={n:6d}  {rate:14,.0f} env-steps/s")
+
+    big = 16384 if not args.quick else 4096
+    headline = {
+        "GridPath compact, 4096 envs (core)": time_core("grid", 4096, steps_for(4096, args.quick), rep),
+        "GridPath compact, 4096 envs (torchrl)": time_torchrl("mrt_envs/GridPath-v0", 4096, steps_for(4096, args.quick), rep),
+        "GridPath single Gymnasium env": time_gym("mrt_envs/GridPath-v0", 2000 if args.quick else 20000, rep),
+        "PathFollow single Gymnasium env": time_gym("mrt_envs/PathFollow-v0", 1000 if args.quick else 10000, rep),
+        "PointFollow single Gymnasium env": time_gym("mrt_envs/PointFollow-v0", 1000 if args.quick else 10000, rep),
+        "PathFollow batched (robot-steps/s)": max(scaling["path"].values()),
+        "PointFollow batched (robot-steps/s)": max(scaling["point"].values()),
+        "Formation batched (env-steps/s)": max(scaling["formation"].values()),
+        f"PathFollow {big} envs (torchrl)": time_torchrl("mrt_envs/PathFollow-v0", big, steps_for(big, args.quick), rep),
+        f"Formation {big} envs (torchrl)": time_torchrl("mrt_envs/Formation-v0", big, steps_for(big, args.quick), rep),
+    }
+    best_at = {f: max(scaling[f], key=scaling[f].get) for f in families}
+    for k, v in headline.items():
+        goal = GOALS.get(k)
+        mark = "" if goal is None else ("  (goal {:,}: {})".format(goal, "met" if v >= goal else "NOT met"))
+        print(f"{k:42s} {v:14,.0f}{mark}")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    record = {"machine": machine(), "threads": args.threads, "repeats": rep, "quick": args.quick,
+              "scaling": {families[f]: scaling[f] for f in families}, "headline": headline, "best_at": best_at}
+    (args.out / "env_throughput.json").write_text(json.dumps(record, indent=2))
+    png = args.out / "env_scaling.png"
+    plot(scaling, families, png)
+    print(f"wrote {args.out / 'env_throughput.json'} and {png}")
+    if not args.no_record and not args.quick:
+        write_results_md(record, families, sizes, best_at)
+        print(f"updated {HERE / 'RESULTS.md'}")
+
+
+def plot(scaling, families, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for fam, name in families.items():
+        xs = sorted(scaling[fam])
+        ax.loglog(xs, [scaling[fam][x] for x in xs], marker="o", label=name)
+    ax.set_xlabel("num_envs (batch size)")
+    ax.set_ylabel("env-steps / s (median)")
+    ax.set_title("Batched core throughput, random actions, auto-reset")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def write_results_md(record, families, sizes, best_at) -> None:
+    path = HERE / "RESULTS.md"
+    text = path.read_text() if path.exists() else "# Benchmark results\n"
+    start, end = "<!-- env-throughput:start -->", "<!-- env-throughput:end -->"
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
+    except OSError:
+        commit = "?"
+    lines = [start, "## Env throughput (`benchmarks/env_throughput.py`)", ""]
+    lines.append(f"Machine: {record['machine']}; commit {commit}; median of {record['repeats']} runs.")
+    lines.append("")
+    lines.append("| figure | steps/s | goal |")
+    lines.append("|---|---:|---|")
+    for k, v in record["headline"].items():
+        goal = GOALS.get(k)
+        g = "" if goal is None else f">= {goal:,} ({'met' if v >= goal else 'NOT met'})"
+        lines.append(f"| {k} | {v:,.0f} | {g} |")
+    lines.append("")
+    lines.append("Batched figures take the best batch size of the scaling curve: " + ", ".join(
+        f"{families[f]} at {best_at[f]}" for f in families) + ".")
+    lines.append("")
+    lines.append("Scaling (core, env-steps/s; a formation env-step moves 3 robots):")
+    lines.append("")
+    lines.append("| num_envs | " + " | ".join(families.values()) + " |")
+    lines.append("|---:|" + "---:|" * len(families))
+    for n in sizes:
+        lines.append(f"| {n} | " + " | ".join(f"{record['scaling'][families[f]][n]:,.0f}" for f in families) + " |")
+    lines.append("")
+    lines.append("![scaling](results/env_scaling.png)")
+    lines.append(end)
+    block = "\n".join(lines)
+    if start in text and end in text:
+        text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    path.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
