@@ -79,6 +79,8 @@ class GridPathCore:
         self.next_cell = torch.zeros(b, r * c * NUM_ACTIONS, dtype=torch.long, device=dev)
         self.dist_goal = torch.zeros(b, r * c, device=dev)
         self.expert = torch.zeros(b, r * c, dtype=torch.long, device=dev)
+        self.row_c = torch.arange(b, device=dev) * (r * c)  # flat offsets of each env's tables
+        self.row_nc = self.row_c * NUM_ACTIONS
         self.steps = torch.zeros(b, dtype=torch.long, device=dev)
         self.optimal_length = torch.zeros(b, device=dev)
         self.optimal_return = torch.zeros(b, device=dev)
@@ -191,9 +193,10 @@ class GridPathCore:
             raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
         action = action.to(self.device, torch.long)
         cell = self.cell
-        new = self.next_cell.gather(1, (cell * NUM_ACTIONS + action).unsqueeze(1)).squeeze(1)
-        s_prev = self.dist_goal.gather(1, cell.unsqueeze(1)).squeeze(1)
-        s_cur = self.dist_goal.gather(1, new.unsqueeze(1)).squeeze(1)
+        # flat index_select: on CPU far cheaper than gather or advanced indexing (measured)
+        new = self.next_cell.view(-1).index_select(0, self.row_nc + cell * NUM_ACTIONS + action)
+        s_prev = self.dist_goal.view(-1).index_select(0, self.row_c + cell)
+        s_cur = self.dist_goal.view(-1).index_select(0, self.row_c + new)
         terminated = new == self.goal_cell
         reward = torch.where(new != cell, s_prev - s_cur - self.costs.index_select(0, action), HIT_REWARD)
         reward = torch.where(terminated, 0.0, reward)
@@ -222,7 +225,7 @@ class GridPathCore:
 
     def expert_action(self) -> torch.Tensor:
         """[B] int64: A*'s optimal move from each robot's cell (arbitrary at the goal)."""
-        return self.expert.gather(1, self.cell.unsqueeze(1)).squeeze(1)
+        return self.expert.view(-1).index_select(0, self.row_c + self.cell)
 
     def grid_labels(self) -> torch.Tensor:
         """[B, R, C] int8 map labels of table 3.1 without the robot (free 0, obstacle -1, goal 1)."""
