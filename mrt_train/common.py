@@ -18,7 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler, SamplerWithoutReplacement
-from torchrl.envs import ActionScaling, Compose, EnvBase, GymEnv, InitTracker, RewardSum, SerialEnv, TransformedEnv
+from torchrl.envs import ActionScaling, Compose, EnvBase, GymEnv, InitTracker, ObservationNorm, RewardSum, SerialEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 EVAL_SEED_OFFSET = 10_000  # eval envs use held-out seeds: seed + EVAL_SEED_OFFSET
@@ -59,11 +59,17 @@ def make_base_env(env_id: str, num_envs: int, kwargs: dict[str, Any] | None = No
 
 def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device: str = "cpu") -> TransformedEnv:
     """The training/eval env: base env + InitTracker (episode starts, used by demo injection
-    and OU noise) + RewardSum (``episode_reward``) + ActionScaling to [-1, 1] when the action
-    is a continuous box (DDPG/SAC noise and tanh heads then live in one unit-free range)."""
+    and OU noise) + RewardSum (``episode_reward``) [+ a fixed observation scale,
+    ``env.obs_scale``] + ActionScaling to [-1, 1] when the action is a continuous box (DDPG/SAC
+    noise and tanh heads then live in one unit-free range; a deployed policy needs the same
+    transforms, which ``env.transform`` holds)."""
     n = env_cfg.num_envs if num_envs is None else num_envs
     base = make_base_env(env_cfg.id, n, OmegaConf.to_container(env_cfg.kwargs, resolve=True), device)
     transforms = [InitTracker(), RewardSum(in_keys=base.reward_keys)]
+    if env_cfg.get("obs_scale"):
+        scale = torch.tensor(list(env_cfg.obs_scale), dtype=torch.float32, device=device)
+        transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=scale, in_keys=["observation"],
+                                          standard_normal=False))
     if isinstance(base.action_spec, Bounded) and base.action_spec.dtype.is_floating_point:
         transforms.append(ActionScaling())
     env = TransformedEnv(base, Compose(*transforms))
@@ -94,17 +100,30 @@ def finished_episode_returns(data: TensorDictBase, reward_key: Any = ("next", "e
     return ret[done].reshape(-1).float()
 
 
-def evaluate(policy: TensorDictModuleBase, env: EnvBase, episodes: int, chunk_steps: int = 500,
-             max_chunks: int = 20) -> list[float]:
-    """Deterministic returns of ``episodes`` complete episodes on ``env`` (the policy's mean /
-    argmax action). Unfinished episodes at the end of a chunk are dropped."""
-    returns: list[float] = []
+def evaluate(policy: TensorDictModuleBase, env: EnvBase, episodes: int, max_steps: int = 100_000) -> list[float]:
+    """Deterministic returns (the policy's mean / argmax action) of ``episodes`` complete episodes.
+
+    Each of the env's ``B`` batched worlds contributes its first ``ceil(episodes / B)`` episodes, so
+    short episodes are not over-represented; stops after ``max_steps`` env steps at the latest.
+    """
+    n_envs = max(1, env.batch_size.numel())
+    per_env = -(-episodes // n_envs)
+    done_returns: list[list[float]] = [[] for _ in range(n_envs)]
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        for _ in range(max_chunks):
-            roll = env.rollout(chunk_steps, policy, break_when_any_done=False)
-            returns += finished_episode_returns(roll).tolist()
-            if len(returns) >= episodes:
+        td = env.reset()
+        for _ in range(max_steps):
+            td = policy(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            done = td.get(("next", "done")).reshape(n_envs, -1).any(-1)
+            if done.any():
+                ret = td.get(("next", "episode_reward"))
+                ret = (ret.sum(-2) if ret.dim() > td.get(("next", "done")).dim() else ret).reshape(n_envs, -1)[:, 0]
+                for i in done.nonzero().squeeze(-1).tolist():
+                    done_returns[i].append(float(ret[i]))
+            if all(len(r) >= per_env for r in done_returns):
                 break
+            td = td_next
+    returns = [r for env_returns in done_returns for r in env_returns[:per_env]]
     return returns[:episodes]
 
 

@@ -40,6 +40,7 @@ class EnvConfig:
     id: str = "CartPole-v1"  # mrt_envs/<Name>-v0, a gymnasium id (stand-in) or fake/ToyGridPath
     num_envs: int = 1  # batched environments stepped together
     kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env constructor (max_steps, obs_mode, ...)
+    obs_scale: list[float] | None = None  # multiply the observation by this, per entry (e.g. mm -> m); None: raw
 
 
 @dataclass

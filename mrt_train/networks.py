@@ -76,7 +76,11 @@ def fc_stack(in_features: int, num_cells: Sequence[int], out_features: int | Non
 
 def _flat_size(module: nn.Module, in_shape: Sequence[int]) -> int:
     with torch.no_grad():
-        return int(module(torch.zeros(1, *in_shape)).flatten(1).shape[1])
+        try:
+            return int(module(torch.zeros(1, *in_shape)).flatten(1).shape[1])
+        except RuntimeError as err:
+            raise ValueError(f"input {tuple(in_shape)} is too small for this conv body (fig. 3.8's net expects "
+                             f"4x172x300: use obs_mode='thesis' or network.encoder=compact): {err}") from err
 
 
 class ImageNet(nn.Module):

@@ -117,7 +117,7 @@ def test_works_in_clip_ppo_loss():
     loss = ClipPPOLoss(actor, critic, clip_epsilon=0.1, entropy_coeff=0.01)
     out = loss(td)
     total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-    assert math.isfinite(float(total))
+    assert math.isfinite(float(total.detach()))
     total.backward()
     grads = [p.grad for p in actor.parameters()]
     assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads)

@@ -23,7 +23,7 @@ from mrt_train.networks import QNet, ddpg_actor_net
 
 
 def make_ddpg(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
-    spec = env.action_spec
+    spec = env.action_spec_unbatched  # per-sample spec: the eval env may have another batch size
     obs_dim, act_dim = obs_shape(env)[-1], spec.shape[-1]
     actor = TensorDictSequential(
         TensorDictModule(ddpg_actor_net(obs_dim, act_dim, list(cfg.network.actor_cells)),

@@ -53,6 +53,8 @@ def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_
     counts = dict(agent_transitions=0, demo_transitions=0, agent_episodes=0, demo_episodes=0)
     next_eval = cfg.logger.eval_interval_frames or None
     next_ckpt = cfg.checkpoint.interval_frames or None
+    if eval_env is not None:  # the untrained policy's return: the baseline of the learning curve
+        _eval(cfg, parts.policy, eval_env, result, logger)
     start = time.perf_counter()
     try:
         for data in collector:
@@ -100,7 +102,7 @@ def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_
         collector.shutdown()
     result.seconds = time.perf_counter() - start
     result.counts = counts
-    if eval_env is not None:
+    if eval_env is not None and result.eval_returns[-1][0] != result.frames:  # once more at the end
         _eval(cfg, parts.policy, eval_env, result, logger)
     if cfg.checkpoint.dir:
         save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,

@@ -62,7 +62,7 @@ def _discrete_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[Probabilistic
     common = TensorDictModule(trunk, in_keys=["observation"], out_keys=["hidden"])
     actor_head = TensorDictModule(torch.nn.Linear(width, n_actions), in_keys=["hidden"], out_keys=["logits"])
     # softmax over the logits lives in the Categorical distribution (fig. 3.13's softmax layer)
-    policy_head = ProbabilisticActor(actor_head, in_keys=["logits"], spec=env.action_spec,
+    policy_head = ProbabilisticActor(actor_head, in_keys=["logits"], spec=env.action_spec_unbatched,
                                      distribution_class=D.Categorical, return_log_prob=True)
     value_head = ValueOperator(torch.nn.Linear(width, 1), in_keys=["hidden"])
     avo = ActorValueOperator(common, policy_head, value_head)
@@ -70,12 +70,10 @@ def _discrete_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[Probabilistic
 
 
 def _beta_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[ProbabilisticActor, TensorDictModule]:
-    spec = env.action_spec
+    spec = env.action_spec_unbatched  # per-sample spec: the eval env may have another batch size
     act_dim = spec.shape[-1]
     obs_dim = obs_shape(env)[-1]
-    # bounds of one sample: the env's spec carries the batch dims ([B, act_dim])
-    dist_kwargs = {"low": spec.space.low.reshape(-1, act_dim)[0].clone(),
-                   "high": spec.space.high.reshape(-1, act_dim)[0].clone()}
+    dist_kwargs = {"low": spec.space.low.clone(), "high": spec.space.high.clone()}
     actor_cells, critic_cells = list(cfg.network.actor_cells), list(cfg.network.critic_cells)
     if cfg.network.shared_critic:
         trunk = torch.nn.Sequential(mlp(obs_dim, actor_cells[-1], actor_cells[:-1]), torch.nn.ReLU())
@@ -133,6 +131,8 @@ def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_en
     minibatches = c.frames_per_batch // cfg.buffer.batch_size
     result = TrainResult(run_dir=logger.run_dir)
     next_eval = cfg.logger.eval_interval_frames or None
+    if eval_env is not None:  # the untrained policy's return: the baseline of the learning curve
+        _eval(cfg, parts.policy, eval_env, result, logger)
     start = time.perf_counter()
     try:
         for data in collector:
@@ -165,7 +165,7 @@ def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_en
     finally:
         collector.shutdown()
     result.seconds = time.perf_counter() - start
-    if eval_env is not None:
+    if eval_env is not None and result.eval_returns[-1][0] != result.frames:  # once more at the end
         _eval(cfg, parts.policy, eval_env, result, logger)
     if cfg.checkpoint.dir:
         save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,

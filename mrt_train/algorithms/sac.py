@@ -23,10 +23,9 @@ from mrt_train.networks import QNet, sac_actor_net, value_net
 
 
 def make_sac(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
-    spec = env.action_spec
+    spec = env.action_spec_unbatched  # per-sample spec: the eval env may have another batch size
     obs_dim, act_dim = obs_shape(env)[-1], spec.shape[-1]
-    low = spec.space.low.reshape(-1, act_dim)[0].clone()
-    high = spec.space.high.reshape(-1, act_dim)[0].clone()
+    low, high = spec.space.low.clone(), spec.space.high.clone()
     actor = ProbabilisticActor(
         TensorDictModule(sac_actor_net(obs_dim, act_dim, list(cfg.network.actor_cells)), in_keys=["observation"],
                          out_keys=["loc", "scale"]),

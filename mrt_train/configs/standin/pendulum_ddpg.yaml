@@ -1,10 +1,10 @@
 # Stand-in task (gymnasium Pendulum-v1) for DDPG (fig. 3.17 networks, Gaussian noise).
 experiment: {name: pendulum_ddpg, algorithm: ddpg, source: "stand-in, tuned for a 2-core CPU", seed: 0}
 env: {id: Pendulum-v1, num_envs: 1}
-collector: {frames_per_batch: 50, total_frames: 5000, learning_starts: 500}
+collector: {frames_per_batch: 50, total_frames: 4000, learning_starts: 500}
 buffer: {capacity: 20000, batch_size: 128}
 optim: {lr: 0.001, actor_lr: 0.001, critic_lr: 0.001, updates_per_batch: 50}
 loss: {gamma: 0.99, tau: 0.005}
-exploration: {noise: gaussian, sigma_init: 0.3, sigma_end: 0.1, annealing_frames: 5000}
+exploration: {noise: gaussian, sigma_init: 0.3, sigma_end: 0.1, annealing_frames: 4000}
 network: {actor_cells: [64, 64], critic_cells: [64, 64]}
 logger: {backend: "", eval_episodes: 4}

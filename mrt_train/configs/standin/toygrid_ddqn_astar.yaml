@@ -2,7 +2,7 @@
 # DDQN with A* demonstration episodes (demo.ratio) and the compact encoder.
 experiment: {name: toygrid_ddqn_astar50, algorithm: dqn, source: "stand-in, tuned for a 2-core CPU", seed: 0}
 env: {id: fake/ToyGridPath, num_envs: 4, kwargs: {height: 8, width: 12, max_steps: 40, min_start_goal_cells: 4}}
-collector: {frames_per_batch: 32, total_frames: 8000, learning_starts: 256}
+collector: {frames_per_batch: 32, total_frames: 6016, learning_starts: 256}
 buffer: {capacity: 10000, batch_size: 64}
 optim: {lr: 0.001, updates_per_batch: 8}
 loss: {gamma: 0.99, double_dqn: true, delay_value: true, target_update_period: 200}

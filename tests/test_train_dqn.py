@@ -1,0 +1,126 @@
+"""DQN / DDQN: learning on a stand-in, A* demonstration injection, DQfD margin loss, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl.collectors import Collector
+from torchrl.objectives import HardUpdate
+
+from mrt_train.algorithms.demos import ExpertMixer, ExpertPolicy, large_margin_loss
+from mrt_train.algorithms.dqn import make_dqn, train_dqn
+from mrt_train.common import evaluate, make_env, setup
+from mrt_train.config import load_config
+from mrt_train.train import main
+
+
+def test_ddqn_learns_cartpole():
+    """standin/cartpole_dqn: deterministic eval return of the trained Q-net vs. the untrained one."""
+    cfg = load_config("standin/cartpole_dqn")
+    result, parts = train_dqn(cfg)
+    assert isinstance(parts.target_updater, HardUpdate)
+    before, after = result.eval_returns[0][1], result.eval_returns[-1][1]
+    assert after >= before + 100, result.eval_returns
+    assert result.mean_return(last=10) >= result.mean_return(first=10) + 80
+    assert result.seconds < 60
+
+
+def test_thesis_dqn_has_no_target_network_and_runs():
+    """Algorithm 1 (gridpath_dqn_* presets): DQNLoss(delay_value=False), no updater."""
+    cfg = load_config("standin/cartpole_dqn", ["loss.double_dqn=false", "loss.delay_value=false",
+                                               "loss.target_update_period=0", "collector.total_frames=600",
+                                               "collector.learning_starts=100"])
+    result, parts = train_dqn(cfg)
+    assert parts.target_updater is None and result.updates > 0 and result.frames == 600
+
+
+def _toy_cfg(*overrides: str):
+    return load_config("standin/toygrid_ddqn_astar", list(overrides))
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.25, 0.5, 1.0])
+def test_demo_ratio_of_episodes_and_transitions(ratio):
+    cfg = _toy_cfg(f"demo.ratio={ratio}", "collector.total_frames=1600", "collector.learning_starts=100000")
+    result, parts = train_dqn(cfg)
+    c = result.counts
+    assert c["agent_transitions"] + c["demo_transitions"] == result.frames == 1600
+    episodes = c["agent_episodes"] + c["demo_episodes"]
+    assert episodes > 40
+    # the k-th started episode is a demo iff floor(k p) > floor((k-1) p); at most num_envs are unfinished
+    assert abs(c["demo_episodes"] - ratio * episodes) <= cfg.env.num_envs + 1
+    if ratio == 0.0:
+        assert c["demo_transitions"] == 0
+    if ratio == 1.0:
+        assert c["agent_transitions"] == 0
+
+
+def test_demo_transitions_carry_the_expert_action_in_the_replay_buffer():
+    cfg = _toy_cfg("demo.ratio=0.5", "collector.learning_starts=100000")
+    setup(cfg)
+    env = make_env(cfg.env, 0)
+    parts = make_dqn(cfg, env)
+    collector = Collector(env, parts.exploration_policy, frames_per_batch=400, total_frames=400,
+                          auto_register_policy_transforms=False)
+    data = next(iter(collector)).reshape(-1)
+    collector.shutdown()
+    demo = data["demo"].squeeze(-1)
+    assert demo.any() and (~demo).any()
+    assert bool((data["action"][demo] == data["expert_action"][demo]).all())
+    # the flag is constant within an episode: it may only change at an episode start
+    flags = data.reshape(env.batch_size[0], -1)
+    changes = flags["demo"][:, 1:] != flags["demo"][:, :-1]
+    assert bool((~changes | flags["is_init"][:, 1:]).all())
+
+
+def test_expert_mixer_is_deterministic_in_episode_count():
+    mixer = ExpertMixer(0.25)
+    starts = [mixer._is_demo_episode(k) for k in range(1, 101)]
+    assert sum(starts) == 25 and starts[3] and not starts[0]
+    td = TensorDict({"action": torch.zeros(4, dtype=torch.long), "expert_action": torch.full((4,), 7),
+                     "is_init": torch.ones(4, 1, dtype=torch.bool)}, [4])
+    out = mixer(td)
+    assert out["demo"].shape == (4, 1) and int(out["demo"].sum()) == 1
+    assert int(out["action"][out["demo"].squeeze(-1)]) == 7
+
+
+def test_large_margin_loss_matches_dqfd_formula():
+    q = torch.tensor([[1.0, 2.0, 0.5], [0.0, 0.0, 3.0]])
+    a_e = torch.tensor([0, 2])
+    demo = torch.tensor([True, True])
+    # row 0: max(1+0, 2+0.8, 0.5+0.8) - 1 = 1.8; row 1: max(0.8, 0.8, 3) - 3 = 0
+    assert math.isclose(float(large_margin_loss(q, a_e, demo, 0.8)), 0.9, rel_tol=1e-6)
+    assert float(large_margin_loss(q, a_e, torch.tensor([False, False]), 0.8)) == 0.0
+
+
+def test_ddqn_with_astar_demos_and_margin_loss_learns_the_toy_grid():
+    cfg = _toy_cfg("demo.margin_loss=true")
+    result, parts = train_dqn(cfg)
+    env = make_env(cfg.env, 123, num_envs=4)
+    expert = evaluate(ExpertPolicy(), env, 8)
+    before, after = result.eval_returns[0][1], result.eval_returns[-1][1]
+    assert after >= before + 10, (result.eval_returns, sum(expert) / len(expert))
+    assert result.counts["demo_episodes"] > 0
+
+
+def test_cli_runs_a_preset_with_overrides(capsys):
+    assert main(["standin/cartpole_dqn", "collector.total_frames=300", "collector.learning_starts=100",
+                 "logger.eval_episodes=1"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["frames"] == 300 and summary["updates"] > 0
+
+
+def test_checkpoint_and_csv_logger_write_files(tmp_path):
+    cfg = load_config("standin/cartpole_dqn", ["collector.total_frames=300", "collector.learning_starts=100",
+                                               "logger.backend=csv", f"logger.log_dir={tmp_path / 'runs'}",
+                                               f"checkpoint.dir={tmp_path / 'ckpt'}", "logger.eval_episodes=1"])
+    result, parts = train_dqn(cfg)
+    ckpts = list((tmp_path / "ckpt").glob("checkpoint_*.pt"))
+    assert len(ckpts) == 1
+    state = torch.load(ckpts[0], weights_only=False)
+    assert {"policy", "loss", "optimizer", "frames"} <= set(state)
+    assert any((tmp_path / "runs").rglob("*.csv"))

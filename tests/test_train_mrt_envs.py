@@ -1,0 +1,58 @@
+"""The trainers on the project's own envs (mrt_envs): every preset builds and takes a gradient
+step, and the fast PathFollow preset learns."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("mrt_envs.torchrl_envs")
+
+from mrt_train.config import available_presets, load_config  # noqa: E402
+from mrt_train.train import train  # noqa: E402
+
+MRT_PRESETS = [p for p in available_presets() if not p.startswith("standin/")]
+
+
+def _tiny(name: str) -> list[str]:
+    cfg = load_config(name)
+    over = ["logger.backend=''", "checkpoint.dir=''", "logger.eval_episodes=1", "logger.eval_interval_frames=0",
+            "collector.total_episodes=-1", "env.num_envs=2"]
+    if cfg.experiment.algorithm == "ppo":
+        over += ["collector.frames_per_batch=64", "collector.total_frames=64", "buffer.batch_size=32", "loss.epochs=1"]
+    else:
+        over += ["collector.frames_per_batch=32", "collector.total_frames=64", "collector.learning_starts=32",
+                 "buffer.batch_size=16"]
+    if cfg.env.id.endswith("GridPath-v0"):
+        # the thesis nets at 4x172x300 cost seconds per step on 2 cores; their shapes are tested
+        # in test_train_networks (and test_gridpath_thesis_obs_with_the_fig_3_8_net below).
+        over += ["env.kwargs.obs_mode=compact", "env.kwargs.max_steps=30"]
+        over += ["network.encoder=compact"]
+    else:
+        over += ["env.kwargs.max_steps=30"]
+    return over
+
+
+@pytest.mark.parametrize("name", MRT_PRESETS)
+def test_every_preset_builds_and_updates_on_its_env(name):
+    cfg = load_config(name, _tiny(name))
+    result = train(cfg)
+    assert result.frames >= 64 and result.updates >= 1
+    assert len(result.eval_returns) >= 1
+
+
+def test_pathfollow_fast_ppo_learns():
+    cfg = load_config("pathfollow_fast", ["collector.total_frames=40960", "logger.backend=''", "checkpoint.dir=''",
+                                          "logger.eval_interval_frames=0"])
+    result = train(cfg)
+    before, after = result.eval_returns[0][1], result.eval_returns[-1][1]
+    assert after >= before + 150, result.eval_returns
+
+
+def test_gridpath_thesis_obs_with_the_fig_3_8_net():
+    over = _tiny("gridpath_dqn_conv")
+    over = [o for o in over if not o.startswith(("env.kwargs.obs_mode", "network.encoder"))]
+    cfg = load_config("gridpath_dqn_conv", over + ["env.num_envs=1", "collector.frames_per_batch=16",
+                                                   "collector.total_frames=32", "collector.learning_starts=16"])
+    assert cfg.env.kwargs.obs_mode == "thesis" and cfg.network.encoder == "conv"
+    result = train(cfg)
+    assert result.updates >= 1
