@@ -138,7 +138,7 @@ class PathFollowBatched(_MotionBatched):
 
     def _obs(self) -> dict[str, torch.Tensor]:
         c = self.core
-        err = torch.linalg.vector_norm(c.paths.point(c.k) - c.pose[:, :2], dim=1)
+        err = torch.linalg.vector_norm(c.target - c.pose[:, :2], dim=1)
         return {"observation": c.observation(), "distance_error": err.unsqueeze(-1)}
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -155,8 +155,31 @@ class Paths:
         # index_select on flat rows: measured ~50x faster on CPU than gather or advanced indexing
         return self.wp.view(b * p, 2).index_select(0, rows)
 
+    def point_at(self, ids: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """Waypoint k [m] of envs ids [m] -> [m, 2]."""
+        b, p, _ = self.wp.shape
+        return self.wp.view(b * p, 2).index_select(0, self.row0.index_select(0, ids) + k.clamp(max=p - 1))
+
     def goal(self) -> torch.Tensor:
         return self.point(self.count - 1)
+
+
+def advance_waypoints(paths: Paths, k: torch.Tensor, target: torch.Tensor, xy: torch.Tensor, radius_mm: float, rounds: int):
+    """Move on to the next waypoint while the current one is inside `radius_mm` (never past the last).
+
+    Only the envs that advance look their new waypoint up, so a step costs a distance per env
+    and a few lookups. Returns (k [B], target [B, 2], distance to target [B]); k and target
+    are new tensors.
+    """
+    last = paths.count - 1
+    for _ in range(rounds):
+        dist = torch.linalg.vector_norm(target - xy, dim=1)
+        ids = ((dist < radius_mm) & (k < last)).nonzero().squeeze(1)
+        if ids.numel() == 0:
+            return k, target, dist
+        k = k.index_add(0, ids, torch.ones_like(ids))
+        target = target.index_copy(0, ids, paths.point_at(ids, k.index_select(0, ids)))
+    return k, target, torch.linalg.vector_norm(target - xy, dim=1)
 
 
 @dataclass(frozen=True)
@@ -195,6 +218,7 @@ class Leader:
         self.paths = Paths(b, device)
         self.pose = torch.zeros(b, 3, device=device)
         self.k = torch.zeros(b, dtype=torch.long, device=device)
+        self.target = torch.zeros(b, 2, device=device)  # waypoint k of each path
         self.integral = torch.zeros(b, device=device)
         self.prev_err = torch.zeros(b, device=device)
         self.finished = torch.zeros(b, dtype=torch.bool, device=device)
@@ -206,6 +230,7 @@ class Leader:
         heading = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
         self.pose[idx] = torch.cat((start, heading.unsqueeze(1)), dim=1)
         self.k[idx] = 0
+        self.target[idx] = first
         self.integral[idx] = 0.0
         self.prev_err[idx] = 0.0
         self.finished[idx] = False
@@ -218,18 +243,8 @@ class Leader:
     def step(self) -> None:
         c = self.cfg
         last = self.paths.count - 1
-        target = self.paths.point(self.k)
-        for _ in range(3):  # advance past waypoints already inside the radius
-            delta = target - self.pose[:, :2]
-            dist = torch.linalg.vector_norm(delta, dim=1)
-            adv = (dist < c.waypoint_radius_mm) & (self.k < last)
-            if not bool(adv.any()):
-                break
-            self.k = self.k + adv.long()
-            target = self.paths.point(self.k)
-        else:
-            delta = target - self.pose[:, :2]
-            dist = torch.linalg.vector_norm(delta, dim=1)
+        self.k, self.target, dist = advance_waypoints(self.paths, self.k, self.target, self.pose[:, :2], c.waypoint_radius_mm, 3)
+        delta = self.target - self.pose[:, :2]
         at_last = self.k == last
         self.finished = self.finished | (at_last & (dist < c.goal_tolerance_mm))
         err = wrap_angle(torch.atan2(delta[:, 1], delta[:, 0]) - self.pose[:, 2])
@@ -633,6 +648,7 @@ class PathFollowCore:
         self.measured = torch.zeros_like(self.pose)
         self.start = torch.zeros(num_envs, 2, device=dev)
         self.k = torch.zeros(num_envs, dtype=torch.long, device=dev)
+        self.target = torch.zeros(num_envs, 2, device=dev)  # waypoint k of each path
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=dev)
         self.obstacles = torch.zeros(num_envs, self.source.cfg.map.num_obstacles, 4, dtype=torch.long, device=dev)
         r = self.robot
@@ -670,6 +686,7 @@ class PathFollowCore:
         self.start[idx] = start
         self.pose[idx] = torch.cat((start, heading.unsqueeze(1)), dim=1).to(self.pose)
         self.k[idx] = 0
+        self.target[idx] = wp[:, 0].to(self.target)
         self.steps[idx] = 0
         mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         mask[idx] = True
@@ -703,16 +720,9 @@ class PathFollowCore:
         f = self.follow
         last = self.paths.count - 1
         k0 = self.k
-        target = self.paths.point(self.k)
-        for _ in range(4):  # waypoints are 50-70 mm apart: a step passes at most a few
-            d = torch.linalg.vector_norm(target - self.pose[:, :2], dim=1)
-            adv = (d < f.waypoint_radius_mm) & (self.k < last)
-            if not bool(adv.any()):
-                break
-            self.k = self.k + adv.long()
-            target = self.paths.point(self.k)
-        else:
-            d = torch.linalg.vector_norm(target - self.pose[:, :2], dim=1)
+        # waypoints are 50-70 mm apart: a step passes at most a few
+        self.k, self.target, d = advance_waypoints(self.paths, self.k, self.target, self.pose[:, :2], f.waypoint_radius_mm, 4)
+        target = self.target
         d_prev = torch.linalg.vector_norm(target - prev_xy, dim=1)
         herr = target_features(self.pose, target)[1]
         success = (self.k == last) & (d < f.goal_tolerance_mm)
@@ -729,7 +739,7 @@ class PathFollowCore:
 
     def observation(self) -> torch.Tensor:
         """[B, D] float32 from the measured pose."""
-        target = self.paths.point(self.k)
+        target = self.target
         dist, herr, lx, ly = target_features(self.measured, target)
         if self.obs_mode == "basic":
             return torch.stack((dist, herr), dim=1)

@@ -10,6 +10,7 @@ written to afterwards, so collectors may keep references.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import torch
@@ -87,6 +88,7 @@ class GridPathCore:
         hr, hc = self.half
         self.labels = torch.full((b, r + 2 * hr, c + 2 * hc), OBSTACLE, dtype=torch.int8, device=dev)
         self.frames = torch.zeros(b, FRAMES, *crop, dtype=torch.int8, device=dev)
+        self._pool: list[torch.Tensor] = []  # observation buffers, see _free_buffer
         # Crop gathers: torch's CPU advanced indexing over this strided view is ~100x slower
         # than numpy's (measured: 8 ms vs 7 us for one env), so the CPU path indexes a numpy
         # view sharing the tensor's memory; other devices use torch.
@@ -165,7 +167,11 @@ class GridPathCore:
         lab[ar, maps.goal[:, 0], maps.goal[:, 1]] = GOAL
         self.labels[idx, hr : hr + rows, hc : hc + cols] = lab  # internal: never handed out
         # frames were handed out by observation(): replace, never write into them
-        frames = self.frames.clone() if self.initialised else self.frames
+        if self.initialised:
+            frames = self._free_buffer()
+            frames.copy_(self.frames)
+        else:
+            frames = self.frames
         frames[idx] = self._window(idx, maps.start).unsqueeze(1).expand(-1, FRAMES, -1, -1)
         self.frames = frames
         self.initialised = True
@@ -207,15 +213,30 @@ class GridPathCore:
         else:
             truncated = (self.steps >= self.max_steps) & ~terminated
         frame = self._window(self.env_idx, None)
-        if self.device.type == "cpu":  # numpy allocates and copies this ~50 MB batch 2-3x faster
-            old = self.frames.numpy()
-            new_frames = np.empty_like(old)
-            new_frames[:, :-1] = old[:, 1:]
-            new_frames[:, -1] = frame.numpy()
-            self.frames = torch.from_numpy(new_frames)
-        else:
-            self.frames = torch.cat((self.frames[:, 1:], frame.unsqueeze(1)), dim=1)
+        new_frames = self._free_buffer()
+        new_frames[:, :-1] = self.frames[:, 1:]
+        new_frames[:, -1] = frame
+        self.frames = new_frames
         return reward, terminated, truncated
+
+    def _free_buffer(self) -> torch.Tensor:
+        """An observation buffer that nobody holds any more, or a new one.
+
+        Writing a fresh 4 x 43 x 75 stack for 4096 envs means ~50 MB of new memory per step,
+        and the page faults of a fresh allocation cost more than the copy. Buffers handed out
+        earlier are reused only when no Python object refers to them (refcount) and no view
+        or storage handle shares their memory (storage use count), so a consumer that keeps
+        an observation, or any view of it, never sees it change.
+        """
+        for buf in self._pool:
+            # references: the pool list, the loop variable, getrefcount's argument; storage
+            # uses: the tensor itself and the temporary storage object made by the check
+            if sys.getrefcount(buf) == 3 and torch._C._storage_Use_Count(buf.untyped_storage()._cdata) == 2:
+                return buf
+        buf = torch.empty_like(self.frames)
+        if len(self._pool) < 4:
+            self._pool.append(buf)
+        return buf
 
     def observation(self) -> torch.Tensor:
         """[B, 4, h, w] int8 labels (table 3.1), the last frame newest; x4 upscaled in "thesis" mode."""
