@@ -82,6 +82,7 @@ class GridPathCore:
         self.expert = torch.zeros(b, r * c, dtype=torch.long, device=dev)
         self.row_c = torch.arange(b, device=dev) * (r * c)  # flat offsets of each env's tables
         self.row_nc = self.row_c * NUM_ACTIONS
+        self.s_cur = torch.zeros(b, device=dev)
         self.steps = torch.zeros(b, dtype=torch.long, device=dev)
         self.optimal_length = torch.zeros(b, device=dev)
         self.optimal_return = torch.zeros(b, device=dev)
@@ -114,10 +115,11 @@ class GridPathCore:
                 r, c = np.divmod(self.cell.numpy(), self.cfg.cols)
             else:
                 r, c = pos[:, 0].numpy(), pos[:, 1].numpy()
-            win = torch.from_numpy(self._windows[idx.numpy(), r, c])
-        else:
-            pos = self.pos if pos is None else pos
-            win = self._windows[idx, pos[:, 0], pos[:, 1]]
+            win = self._windows[idx.numpy(), r, c]
+            win[:, self.half[0], self.half[1]] = ROBOT
+            return torch.from_numpy(win)
+        pos = self.pos if pos is None else pos
+        win = self._windows[idx, pos[:, 0], pos[:, 1]]
         win[:, self.half[0], self.half[1]] = ROBOT
         return win
 
@@ -156,6 +158,7 @@ class GridPathCore:
         self.next_cell[idx] = torch.where(legal, flat_nb, here).view(n, -1)
         diff = (cells.unsqueeze(0) - maps.goal.unsqueeze(1)).float()
         self.dist_goal[idx] = torch.hypot(diff[..., 0], diff[..., 1])
+        self.s_cur = self.dist_goal.view(-1).index_select(0, self.row_c + self.cell)  # S of table 3.3 now
         self.expert[idx] = self._expert_table(maps.cost_to_go)
         length = maps.cost_to_go[ar, maps.start[:, 0], maps.start[:, 1]]
         # Any successful path earns sum (S_prev - S_cur - d) over its moves but the last (which
@@ -186,23 +189,29 @@ class GridPathCore:
         )
         return vals.argmin(dim=-1).view(n, -1)
 
-    def step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Move every robot. Returns reward [B] float32, terminated [B], truncated [B] bool."""
+    def step(self, action: torch.Tensor, checked: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Move every robot. Returns reward [B] float32, terminated [B], truncated [B] bool.
+
+        `checked=True` skips the action validation when the caller has done it already
+        (the Gymnasium view validates its Python integer).
+        """
         if not self.initialised:
             raise RuntimeError("GridPath: step() called before reset(); call reset() first")
-        if action.shape != (self.num_envs,):
-            raise ValueError(f"GridPath: action shape {tuple(action.shape)} != ({self.num_envs},)")
-        if action.dtype.is_floating_point or action.dtype == torch.bool:
-            raise ValueError(f"GridPath: actions are integer indices 0..7, got dtype {action.dtype}")
-        lo, hi = torch.aminmax(action)
-        if lo < 0 or hi >= NUM_ACTIONS:
-            raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
-        action = action.to(self.device, torch.long)
+        if not checked:
+            if action.shape != (self.num_envs,):
+                raise ValueError(f"GridPath: action shape {tuple(action.shape)} != ({self.num_envs},)")
+            if action.dtype.is_floating_point or action.dtype == torch.bool:
+                raise ValueError(f"GridPath: actions are integer indices 0..7, got dtype {action.dtype}")
+            lo, hi = torch.aminmax(action)
+            if lo < 0 or hi >= NUM_ACTIONS:
+                raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
+            action = action.to(self.device, torch.long)
         cell = self.cell
         # flat index_select: on CPU far cheaper than gather or advanced indexing (measured)
         new = self.next_cell.view(-1).index_select(0, self.row_nc + cell * NUM_ACTIONS + action)
-        s_prev = self.dist_goal.view(-1).index_select(0, self.row_c + cell)
+        s_prev = self.s_cur
         s_cur = self.dist_goal.view(-1).index_select(0, self.row_c + new)
+        self.s_cur = s_cur
         terminated = new == self.goal_cell
         reward = torch.where(new != cell, s_prev - s_cur - self.costs.index_select(0, action), HIT_REWARD)
         reward = torch.where(terminated, 0.0, reward)
@@ -214,8 +223,13 @@ class GridPathCore:
             truncated = (self.steps >= self.max_steps) & ~terminated
         frame = self._window(self.env_idx, None)
         new_frames = self._free_buffer()
-        new_frames[:, :-1] = self.frames[:, 1:]
-        new_frames[:, -1] = frame
+        if self.device.type == "cpu" and self.num_envs < 256:  # numpy's copies cost less per call
+            dst, src = new_frames.numpy(), self.frames.numpy()
+            dst[:, :-1] = src[:, 1:]
+            dst[:, -1] = frame.numpy()
+        else:  # torch copies large batches on every thread
+            new_frames[:, :-1] = self.frames[:, 1:]
+            new_frames[:, -1] = frame
         self.frames = new_frames
         return reward, terminated, truncated
 

@@ -85,7 +85,6 @@ class GridPathEnv(gym.Env):
         self.core = grid_core(1, device=device, **kwargs)
         self.observation_space = spaces.Box(-1, 2, self.core.obs_shape, dtype=np.int8)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
-        self._action = torch.zeros(1, dtype=torch.long)
         self._started = False
         self._cpu = self.core.device.type == "cpu"
 
@@ -94,12 +93,7 @@ class GridPathEnv(gym.Env):
         return obs.numpy() if self._cpu else obs.cpu().numpy()
 
     def _info(self) -> dict[str, Any]:
-        c = self.core
-        return {
-            "expert_action": int(c.expert_action()[0]),
-            "optimal_return": float(c.optimal_return[0]),
-            "optimal_length": float(c.optimal_length[0]),
-        }
+        return {"expert_action": int(self.core.expert_action()[0]), **self._episode_info}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -109,6 +103,8 @@ class GridPathEnv(gym.Env):
             self.core.seed(int(self.np_random.integers(2**62)))
         self.core.reset()
         self._started = True
+        c = self.core
+        self._episode_info = {"optimal_return": float(c.optimal_return[0]), "optimal_length": float(c.optimal_length[0])}
         info = self._info()
         info.update(
             grid=self.core.grid_labels()[0].cpu().numpy(),
@@ -127,8 +123,8 @@ class GridPathEnv(gym.Env):
             action = action.reshape(()).item()
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)) or not 0 <= action < NUM_ACTIONS:
             raise ValueError(f"GridPath: action must be an integer in 0..7 (table 3.2), got {action!r}")
-        self._action[0] = int(action)
-        reward, terminated, truncated = self.core.step(self._action)
+        action = torch.tensor([int(action)])
+        reward, terminated, truncated = self.core.step(action, checked=True)
         info = self._info()
         info["is_success"] = bool(terminated[0])
         return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
