@@ -147,7 +147,7 @@ def steps_for(n: int, quick: bool) -> int:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (the issue's goals use 2)")
-    p.add_argument("--repeats", type=int, default=5, help="timed runs per figure; the median is reported")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per figure; the median is reported")
     p.add_argument("--quick", action="store_true", help="short runs and a short scaling curve (smoke test)")
     p.add_argument("--out", type=Path, default=HERE / "results", help="folder for the JSON and PNG")
     p.add_argument("--no-record", action="store_true", help="do not rewrite benchmarks/RESULTS.md")

@@ -1,0 +1,187 @@
+"""Hardware-loop compute per 1080p frame, and vision accuracy against the simulator's truth.
+
+Run:  .venv/bin/python benchmarks/deploy_loop.py [--seed 0] [--max-steps 0] [--no-record]
+
+Pinned to one CPU core (``os.sched_setaffinity``; OpenCV and torch at one thread). For each
+vision set-up it runs one whole software-in-the-loop mission (``mrt_deploy.sil.run_sil``,
+disturbance on, seeded scenario, 1920 x 1080 synthetic webcam with lens distortion,
+perspective and noise) and reads the per-step stage latencies from the run log:
+
+- loop compute = vision (undistort + top view + detection) + policy (MissionSequencer
+  update with the classical policies) + send (wheels_from_twist, saturation, frame encoding
+  and the write to the pty); frame rendering (the simulated camera) is not counted;
+- vision error = vision-measured poses against the simulator's true poses at the frame's
+  instant (every robot, every step).
+
+A second, smaller table splits the vision stage (``TopViewWarper.warp``, one remap, against
+the whole ``Detector.detect``) over 30 frames. Results go to
+benchmarks/results/deploy_loop.json and the section of benchmarks/RESULTS.md between the
+deploy markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+GOAL_COMPUTE_MS = 10.0
+GOAL_POSITION_MM = 5.0
+GOAL_HEADING_DEG = 3.0
+SETUPS = {"top view 1.0 px/mm (default config)": 1.0, "top view 0.5 px/mm": 0.5}
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{cpu} ({os.cpu_count()} logical CPUs, pinned to 1), OpenCV {cv2.__version__}, "
+            f"torch {torch.__version__}, Python {platform.python_version()}")
+
+
+def stats(values) -> dict[str, float]:
+    v = np.asarray(values, dtype=np.float64)
+    return {"median": float(np.median(v)), "p90": float(np.quantile(v, 0.9)),
+            "max": float(v.max()), "n": int(v.size)}
+
+
+def mission(seed: int, px_per_mm: float, max_steps: int) -> dict:
+    from mrt_deploy.loop import LoopConfig
+    from mrt_deploy.replay import pose_errors
+    from mrt_deploy.runlog import read_log
+    from mrt_deploy.sil import run_sil
+
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        run = run_sil(seed=seed, out_dir=out, disturbance=True, camera_width_px=1920,
+                      render_px_per_mm=1.0, top_view_px_per_mm=px_per_mm,
+                      loop=LoopConfig(video=False, max_steps=max_steps))
+        wall = time.perf_counter() - t0
+        log = read_log(run.result.log_path)
+    steps = log.steps[1:]  # step 0 reuses the start-up frame (no capture / vision time)
+    lat = {s: [st["lat_ms"][s] for st in steps] for s in ("vision", "policy", "send")}
+    compute = [a + b + c for a, b, c in zip(lat["vision"], lat["policy"], lat["send"])]
+    return {"success": run.result.success, "reason": None if run.result.reason is None
+            else str(run.result.reason), "steps": run.result.steps, "wall_s": wall,
+            "compute_ms": stats(compute), **{f"{k}_ms": stats(v) for k, v in lat.items()},
+            "vision_error": pose_errors(log)}
+
+
+def vision_split(px_per_mm: float, frames: int = 30) -> dict:
+    from mrt_deploy.sil import SimBridge, SimCamera, scaled_camera, short_scenario
+    from mrt_deploy.vision import ArenaHomography, Detector, load_config
+    from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
+
+    config = load_config(None, {"top_view": {"px_per_mm": px_per_mm}})
+    camera = scaled_camera(1920)
+    bridge = SimBridge()
+    cam = SimCamera(short_scenario(), bridge, config=config, camera=camera, robot=RobotConfig(),
+                    disturbance=DisturbanceConfig())
+    images = [cam.render() for _ in range(frames)]
+    bridge.close()
+    det = Detector(config, camera.calibration,
+                   ArenaHomography.from_markers(images[0], camera.calibration, config))
+    warp, full = [], []
+    for img in images:
+        t0 = time.perf_counter()
+        det.warper.warp(img)
+        t1 = time.perf_counter()
+        det.detect(img)
+        t2 = time.perf_counter()
+        warp.append((t1 - t0) * 1e3)
+        full.append((t2 - t1) * 1e3)
+    return {"warp_ms": statistics.median(warp), "detect_ms": statistics.median(full),
+            "top_view_px": list(det.view.size_px)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seed", type=int, default=0, help="mission scenario seed (default 0)")
+    p.add_argument("--max-steps", type=int, default=0, help="cut each mission (0: whole)")
+    p.add_argument("--no-record", action="store_true", help="do not rewrite RESULTS.md")
+    args = p.parse_args()
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    record = {"machine": machine(), "seed": args.seed, "setups": {}}
+    for name, px in SETUPS.items():
+        print(f"{name}: SIL mission seed {args.seed} at 1080p ...", flush=True)
+        r = mission(args.seed, px, args.max_steps)
+        r["vision_split"] = vision_split(px)
+        record["setups"][name] = r
+        c, e = r["compute_ms"], r["vision_error"]
+        print(f"  {r['steps']} steps, success {r['success']}; compute median {c['median']:.1f} "
+              f"ms p90 {c['p90']:.1f} ms (vision {r['vision_ms']['median']:.1f}, policy "
+              f"{r['policy_ms']['median']:.2f}, send {r['send_ms']['median']:.2f}); position "
+              f"error median {e['position_mm']['median']:.2f} mm, heading "
+              f"{e['heading_deg']['median']:.2f} deg", flush=True)
+    out = HERE / "results" / "deploy_loop.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(record, indent=2))
+    print(f"-> {out}")
+    if not args.no_record:
+        write_results_md(record)
+        print(f"updated {HERE / 'RESULTS.md'}")
+
+
+def _goal(value: float, goal: float) -> str:
+    return f"<= {goal:g} ({'met' if value <= goal else 'NOT met'})"
+
+
+def write_results_md(record: dict) -> None:
+    path = HERE / "RESULTS.md"
+    text = path.read_text() if path.exists() else "# Benchmark results\n"
+    start, end = "<!-- deploy:start -->", "<!-- deploy:end -->"
+    lines = [start, "## Hardware loop (`benchmarks/deploy_loop.py`)", "",
+             f"Machine: {record['machine']}. One SIL mission per row (seed {record['seed']}, "
+             "disturbance on, 1920 x 1080 synthetic webcam with distortion and noise). Loop "
+             "compute = vision + policies + encoding/sending per frame (camera rendering "
+             "excluded); median and p90 over the mission's steps. Vision error = measured "
+             "against true poses, all robots, all steps.", "",
+             "| set-up | steps | success | compute median [ms] | compute p90 [ms] | vision / "
+             "policy / send median [ms] | position error median [mm] | heading error median "
+             "[deg] |", "|---|---:|---|---:|---:|---|---:|---:|"]
+    for name, r in record["setups"].items():
+        c, e = r["compute_ms"], r["vision_error"]
+        lines.append(
+            f"| {name} | {r['steps']} | {r['success']} | {c['median']:.1f} | {c['p90']:.1f} | "
+            f"{r['vision_ms']['median']:.1f} / {r['policy_ms']['median']:.2f} / "
+            f"{r['send_ms']['median']:.2f} | {e['position_mm']['median']:.2f} | "
+            f"{e['heading_deg']['median']:.2f} |")
+    lines += ["", "Goals: compute per 1080p frame " + ", ".join(
+        f"{n}: {_goal(r['compute_ms']['median'], GOAL_COMPUTE_MS)}"
+        for n, r in record["setups"].items()) + "; position error " + ", ".join(
+        _goal(r["vision_error"]["position_mm"]["median"], GOAL_POSITION_MM)
+        for r in record["setups"].values()) + "; heading error " + ", ".join(
+        _goal(r["vision_error"]["heading_deg"]["median"], GOAL_HEADING_DEG)
+        for r in record["setups"].values()) + ".", "",
+        "Vision stage split (median of 30 frames): " + "; ".join(
+            f"{n}: undistort + top-view remap {r['vision_split']['warp_ms']:.1f} ms of "
+            f"{r['vision_split']['detect_ms']:.1f} ms (top view "
+            f"{r['vision_split']['top_view_px'][0]} x {r['vision_split']['top_view_px'][1]} px)"
+            for n, r in record["setups"].items()) + ".", end]
+    block = "\n".join(lines)
+    if start in text and end in text:
+        text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    path.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
