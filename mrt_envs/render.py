@@ -116,8 +116,12 @@ def draw_scene(
     return img
 
 
-def draw_grid_labels(labels, robot=None, scale_px: int = 12) -> np.ndarray:
-    """GridPath view: the [R, C] label map of table 3.1 as coloured cells (RGB uint8)."""
+def draw_grid_labels(labels, robot=None, scale_px: int = 12, paths: Sequence | None = None) -> np.ndarray:
+    """GridPath view: the [R, C] label map of table 3.1 as coloured cells (RGB uint8).
+
+    `paths` are cell sequences [(row, col), ...] drawn through the cell centres: the first
+    (e.g. the A* path) in grey, the next ones (e.g. the robot's trail) in robot colours.
+    """
     lab = np.asarray(_np(labels), dtype=int)
     colours = {0: (255, 255, 255), -1: OBSTACLE_COLOUR, 1: GOAL_COLOUR, 2: (230, 60, 60)}
     img = np.zeros((*lab.shape, 3), dtype=np.uint8)
@@ -130,4 +134,11 @@ def draw_grid_labels(labels, robot=None, scale_px: int = 12) -> np.ndarray:
         img[k * scale_px, :, :] = (img[k * scale_px, :, :] * 0.85).astype(np.uint8)
     for k in range(1, lab.shape[1]):
         img[:, k * scale_px, :] = (img[:, k * scale_px, :] * 0.85).astype(np.uint8)
+    for i, path in enumerate(paths or []):
+        cells = np.asarray(_np(path), dtype=np.float64).reshape(-1, 2)
+        if len(cells) < 2:
+            continue
+        pts = np.stack(((cells[:, 1] + 0.5) * scale_px, (cells[:, 0] + 0.5) * scale_px), axis=1)
+        colour = (130, 130, 130) if i == 0 else robot_colour(i - 1)
+        cv2.polylines(img, [np.round(pts).astype(np.int32)], False, colour, 2 if i else 1, cv2.LINE_AA)
     return img

@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from mrt_envs.core.grid import NUM_ACTIONS
 from mrt_envs.envs.factories import grid_core
+from mrt_envs.maps import descend
 from mrt_envs.render import draw_grid_labels
 
 
@@ -86,6 +87,8 @@ class GridPathEnv(gym.Env):
         self.observation_space = spaces.Box(-1, 2, self.core.obs_shape, dtype=np.int8)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self._started = False
+        self._astar_path: list | None = None
+        self._trail: list[tuple[int, int]] = []
         self._cpu = self.core.device.type == "cpu"
 
     def _obs(self) -> np.ndarray:
@@ -104,6 +107,8 @@ class GridPathEnv(gym.Env):
         self.core.reset()
         self._started = True
         c = self.core
+        self._astar_path = None  # drawn by render(), planned on demand
+        self._trail = [tuple(int(v) for v in c.start[0])]
         self._episode_info = {"optimal_return": float(c.optimal_return[0]), "optimal_length": float(c.optimal_length[0])}
         info = self._info()
         info.update(
@@ -127,6 +132,8 @@ class GridPathEnv(gym.Env):
         reward, terminated, truncated = self.core.step(action, checked=True)
         info = self._info()
         info["is_success"] = bool(terminated[0])
+        if self.render_mode is not None:
+            self._trail.append(tuple(int(v) for v in self.core.pos[0]))
         return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def render(self):
@@ -134,5 +141,9 @@ class GridPathEnv(gym.Env):
             return None
         if not self._started:
             raise RuntimeError("GridPath: render() before reset(); call env.reset() first")
-        return draw_grid_labels(self.core.grid_labels()[0], robot=self.core.pos[0].tolist())
+        c = self.core
+        if self._astar_path is None:
+            cells, length = descend(c.cost[:1], c.start[:1])
+            self._astar_path = cells[0, : int(length[0])].tolist()
+        return draw_grid_labels(c.grid_labels()[0], robot=c.pos[0].tolist(), paths=[self._astar_path, self._trail])
 
