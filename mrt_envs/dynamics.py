@@ -156,11 +156,15 @@ class Actuation:
             self.queue[:, mask] = 0.0
 
     def apply(self, v: torch.Tensor, w: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Commands within the action bounds -> the (v, w) the robot really drives."""
         if self.delay:
             cmd = torch.stack((v, w), dim=-1)
             out = self.queue[0].clone()
             self.queue = torch.cat((self.queue[1:], cmd.unsqueeze(0)), dim=0)
             v, w = out[..., 0], out[..., 1]
+        r = self.robot
+        if not self.dist.enabled and r.v_max_mm_s + 0.5 * r.w_max_rad_s * r.wheel_base_mm <= r.wheel_max_mm_s:
+            return v, w  # no disturbance and (v, w) within bounds cannot saturate a wheel
         vl, vr = wheels_from_twist(v, w, self.robot.wheel_base_mm)
         if self.dist.enabled:
             # a stopped motor stays stopped: the bias only acts on a wheel that is driven

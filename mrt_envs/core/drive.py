@@ -314,6 +314,9 @@ class TrackConfig:
 def _check_action(action: torch.Tensor, low: torch.Tensor, high: torch.Tensor, shape: tuple, name: str) -> None:
     if tuple(action.shape) != shape:
         raise ValueError(f"{name}: action shape {tuple(action.shape)} != {shape}; actions are (v mm/s, w rad/s)")
+    # one clamp and one comparison on the happy path: NaN != NaN, so NaN fails it too
+    if torch.equal(torch.minimum(torch.maximum(action, low), high), action):
+        return
     if not bool(torch.isfinite(action).all()):
         raise ValueError(f"{name}: action contains NaN or inf: {action.flatten()[:6].tolist()}")
     if bool(((action < low) | (action > high)).any()):
