@@ -265,3 +265,28 @@ def test_render_rgb_array(env_id):
     img = env.render()
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     assert img.std() > 5  # something was drawn
+
+
+def test_held_observations_never_change_while_buffers_are_reused():
+    core = GridPathCore(8, max_steps=30)
+    core.seed(0)
+    core.reset()
+    g = torch.Generator().manual_seed(0)
+    held, copies, ptrs = [], [], set()
+    for t in range(80):
+        reward, term, trunc = core.step(torch.randint(0, 8, (8,), generator=g))
+        obs = core.observation()
+        ptrs.add(obs.data_ptr())
+        if t % 3 == 0:  # keep some, drop the rest so their buffers get reused
+            held.append(obs)
+            copies.append(obs.clone())
+        if t % 5 == 0:
+            view = obs[2:4]  # a view alone also pins the buffer
+            held.append(view)
+            copies.append(view.clone())
+        done = term | trunc
+        if done.any():
+            core.reset(done)
+    assert len(ptrs) < 80 - len(held)  # buffers were in fact recycled
+    for h, c in zip(held, copies):
+        assert torch.equal(h, c)

@@ -9,6 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector
 from torchrl.objectives import HardUpdate
 
@@ -119,8 +120,9 @@ def test_checkpoint_and_csv_logger_write_files(tmp_path):
                                                "logger.backend=csv", f"logger.log_dir={tmp_path / 'runs'}",
                                                f"checkpoint.dir={tmp_path / 'ckpt'}", "logger.eval_episodes=1"])
     result, parts = train_dqn(cfg)
-    ckpts = list((tmp_path / "ckpt").glob("checkpoint_*.pt"))
-    assert len(ckpts) == 1
-    state = torch.load(ckpts[0], weights_only=False)
-    assert {"policy", "loss", "optimizer", "frames"} <= set(state)
+    ckpts = list((tmp_path / "ckpt").glob("checkpoint-*.torchrl"))
+    assert len(ckpts) == 1 and (tmp_path / "ckpt" / "best.torchrl").exists()
+    manifest = Checkpoint.manifest(ckpts[0])  # JSON only: no tensor is read, nothing is unpickled
+    assert {"policy", "loss", "optimizer", "target_updater", "state", "rng"} <= set(manifest["components"])
+    assert manifest["metadata"]["frames"] == 300
     assert any((tmp_path / "runs").rglob("*.csv"))

@@ -16,7 +16,7 @@ MRT_PRESETS = [p for p in available_presets() if not p.startswith("standin/")]
 def _tiny(name: str) -> list[str]:
     cfg = load_config(name)
     over = ["logger.backend=''", "checkpoint.dir=''", "logger.eval_episodes=1", "logger.eval_interval_frames=0",
-            "collector.total_episodes=-1", "env.num_envs=2"]
+            "collector.total_episodes=-1", "env.num_envs=2", "eval.final_episodes=0"]
     if cfg.experiment.algorithm == "ppo":
         over += ["collector.frames_per_batch=64", "collector.total_frames=64", "buffer.batch_size=32", "loss.epochs=1"]
     else:
@@ -42,7 +42,7 @@ def test_every_preset_builds_and_updates_on_its_env(name):
 
 def test_pathfollow_fast_ppo_learns():
     cfg = load_config("pathfollow_fast", ["collector.total_frames=40960", "logger.backend=''", "checkpoint.dir=''",
-                                          "logger.eval_interval_frames=0"])
+                                          "logger.eval_interval_frames=0", "eval.final_episodes=0"])
     result = train(cfg)
     before, after = result.eval_returns[0][1], result.eval_returns[-1][1]
     assert after >= before + 150, result.eval_returns

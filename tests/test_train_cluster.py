@@ -1,0 +1,72 @@
+"""Cluster paths (the ``cluster`` extra: ray, hydra-submitit-launcher): training with two remote
+Ray collectors on a local loopback Ray instance, and Hydra sweeps through the submitit launcher
+(its local executor; the SLURM preset is checked as a composed config)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mrt_train import runner
+from mrt_train.algorithms.dqn import train_dqn
+from mrt_train.config import load_config
+
+PY = sys.executable
+TINY = ["collector.total_frames=128", "collector.learning_starts=64", "logger.eval_episodes=2",
+        "logger.progress_bar=false"]
+
+
+@pytest.fixture
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_dqn_trains_with_two_remote_ray_collectors(local_ray, monkeypatch):
+    from torchrl.collectors.distributed import RayCollector
+
+    made, real = [], runner.make_collector
+
+    def spy(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr("mrt_train.algorithms.off_policy.make_collector", spy)
+    cfg = load_config("standin/toygrid_ddqn_astar", ["collector.backend=ray", "collector.num_collectors=2",
+                                                     "collector.total_frames=384", "ray.collector_memory_mb=512",
+                                                     *TINY[1:]])
+    result, _ = train_dqn(cfg)
+    assert isinstance(made[0], RayCollector) and made[0].num_collectors == 2
+    assert result.frames == 384 and result.updates > 0 and len(result.episode_returns) > 0
+    assert result.counts["demo_transitions"] > 0  # the A* mixer ran inside the remote policy copies
+
+
+def _app(tmp_path: Path, *args: str, timeout: int = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-m", "mrt_train.app", *args], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_submitit_local_sweep_of_two_points(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    out = _app(tmp_path, "-m", "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5",
+               "experiment=standin/toygrid_ddqn_astar", "seed=0,1", *TINY)
+    assert out.returncode == 0, out.stderr[-3000:]
+    jobs = sorted((tmp_path / "runs" / "multirun").glob("*/*_s[01]"))
+    assert [j.name[-2:] for j in jobs] == ["s0", "s1"]
+    for job in jobs:
+        assert json.loads((job / "summary.json").read_text())["frames"] == 128
+    assert list((tmp_path / "runs" / "multirun").glob("*/.submitit/*"))  # submitit ran the jobs
+
+
+def test_slurm_launcher_preset_composes(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    out = _app(tmp_path, "hydra/launcher=mrt_slurm", "hydra.launcher.partition=cpu",
+               "experiment=gridpath_fast", "--cfg", "hydra")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "SlurmLauncher" in out.stdout and "cpus_per_task: 4" in out.stdout and "partition: cpu" in out.stdout

@@ -1,0 +1,197 @@
+"""Learning tests on the project's own envs: each trainer, on a budget that fits CI (one torch
+thread, a fixed seed), must beat its baseline by a margin. Every bound was sized on a measured
+run, quoted beside it (2-core AMD EPYC shared with other jobs); MAPPO's test is in
+tests/test_train_marl.py."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from mrt_train.algorithms.ddpg import train_ddpg
+from mrt_train.algorithms.dqn import make_dqn, train_dqn
+from mrt_train.algorithms.ppo import train_ppo
+from mrt_train.algorithms.sac import train_sac
+from mrt_train.common import make_env, make_replay_buffer, setup
+from mrt_train.config import from_dict, load_config
+from mrt_train.marl import ConstantPolicy, PerRobotPolicy, RandomPolicy, evaluate_formation, formation_env_for
+
+QUIET = ["logger.backend=''", "checkpoint.dir=''", "logger.eval_interval_frames=0"]
+EVAL8 = ["logger.eval_episodes=8", "logger.eval_num_envs=8"]  # one deterministic episode on each of 8 envs
+SMALL_GRID = {"rows": 8, "cols": 12, "min_start_goal_cells": 5, "num_obstacles": 2, "max_steps": 60}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _gain(result) -> tuple[float, float]:
+    return result.eval_returns[0][1], result.eval_returns[-1][1]
+
+
+# ----------------------------------------------------------------------------------------------
+# GridPath: DDQN with A* demonstrations
+# ----------------------------------------------------------------------------------------------
+def _small_grid_cfg(**sections):
+    raw = {
+        "experiment": {"name": "small_grid_ddqn", "algorithm": "dqn", "seed": 0},
+        "env": {"id": "mrt_envs/GridPath-v0", "num_envs": 16, "kwargs": SMALL_GRID},
+        "collector": {"frames_per_batch": 64, "total_frames": 10048, "learning_starts": 500},
+        "buffer": {"capacity": 20000, "batch_size": 32},
+        "optim": {"lr": 0.001, "updates_per_batch": 3, "max_grad_norm": 10.0},
+        "loss": {"gamma": 0.95, "loss_function": "smooth_l1", "double_dqn": True, "delay_value": True,
+                 "target_update_period": 200},
+        "exploration": {"eps_start": 1.0, "eps_min": 0.05, "eps_decay": 1 - 3.0 / 10048},
+        "network": {"encoder": "compact", "head_cells": [128], "preprocess": "onehot"},
+        "demo": {"ratio": 0.5, "margin_loss": True},
+        "logger": {"eval_episodes": 8, "eval_num_envs": 8},
+    }
+    for key, value in sections.items():
+        raw[key].update(value)
+    return from_dict(raw)
+
+
+class UniformPolicy(TensorDictModuleBase):
+    """Uniform random GridPath moves from its own generator: the baseline."""
+
+    def __init__(self, seed: int = 0) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+        self.gen = torch.Generator().manual_seed(seed)
+
+    def forward(self, td):
+        td.set("action", torch.randint(0, 8, td.batch_size, generator=self.gen))
+        return td
+
+
+def success_rate(policy, cfg, seed: int, episodes: int = 64) -> float:
+    """Fraction of the first ``episodes / B`` episodes of each of B worlds that reach the goal
+    (GridPath terminates only on the goal), played deterministically."""
+    env = make_env(cfg.env, seed)
+    n = env.batch_size.numel()
+    per_env = episodes // n
+    outcomes: list[list[float]] = [[] for _ in range(n)]
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        td = env.reset()
+        while not all(len(o) >= per_env for o in outcomes):
+            td, nxt = env.step_and_maybe_reset(policy(td))
+            done, reached = td["next", "done"].reshape(n), td["next", "terminated"].reshape(n)
+            for i in done.nonzero().flatten().tolist():
+                outcomes[i].append(float(reached[i]))
+            td = nxt
+    return sum(sum(o[:per_env]) for o in outcomes) / (per_env * n)
+
+
+def test_ddqn_with_astar_demos_beats_random_on_a_small_gridpath():
+    """8 x 12 map, 2 obstacles, start-goal >= 5 cells, 60 steps; DDQN, compact encoder, half the
+    episodes driven by A* with the DQfD margin loss, 10k frames / 450 updates. Measured: success
+    0.53 (onehot input) vs 0.08 for uniform random moves; see the assert for this input."""
+    cfg = _small_grid_cfg()
+    result, parts = train_dqn(cfg)
+    learned, random = success_rate(parts.policy, cfg, 777), success_rate(UniformPolicy(0), cfg, 777)
+    assert random < 0.2, random
+    assert learned >= random + 0.25, (learned, random, result.eval_returns)
+    before, after = _gain(result)
+    assert after >= before + 50, result.eval_returns
+
+
+
+@pytest.mark.parametrize("ratio", [0.25, 0.5])
+def test_demonstrations_flow_into_the_replay_buffer_at_the_configured_ratio(ratio):
+    """The exploration policy of make_dqn (with ExpertMixer) through a Collector into the replay
+    buffer, no updates: of the K episodes started in the buffer exactly floor(K p) are demos, the
+    finished ones match p up to the episodes still running, and every demo transition is A*'s
+    move (the buffer stores the expert's action, not the agent's)."""
+    cfg = _small_grid_cfg(demo={"ratio": ratio}, collector={"total_frames": 3200})
+    setup(cfg)
+    env = make_env(cfg.env, cfg.experiment.seed)
+    parts = make_dqn(cfg, env)
+    buffer = make_replay_buffer(cfg.buffer.capacity, cfg.buffer.batch_size)
+    collector = Collector(env, parts.exploration_policy, frames_per_batch=64, total_frames=3200,
+                          auto_register_policy_transforms=False)
+    for data in collector:
+        data = data.reshape(-1)
+        data.names = None
+        buffer.extend(data)
+    collector.shutdown()
+    stored = buffer[: len(buffer)]
+    demo, done = stored["demo"].reshape(-1), stored["next", "done"].reshape(-1)
+    start = stored["is_init"].reshape(-1)
+    started, demo_started = int(start.sum()), int((start & demo).sum())
+    assert len(buffer) == 3200 and started >= 60, started  # measured: 85 (p = 0.25), 111 (p = 0.5)
+    # the k-th episode started is a demo iff floor(k p) > floor((k - 1) p): floor(K p) of K exactly
+    assert demo_started == math.floor(started * ratio), (demo_started, started)
+    # the ExpertMixer's own count also holds the num_envs starts of the reset that the Collector
+    # runs the policy on once at construction (a probe whose output it discards)
+    assert parts.exploration_policy.module[-1].episodes_started == started + cfg.env.num_envs
+    episodes, demo_episodes = int(done.sum()), int((done & demo).sum())  # finished ones: within the running ones
+    assert abs(demo_episodes - ratio * episodes) <= cfg.env.num_envs, (demo_episodes, episodes)
+    assert torch.equal(stored["action"][demo], stored["expert_action"][demo].to(stored["action"].dtype))
+    assert 0 < int(demo.sum()) < len(buffer)
+
+
+# ----------------------------------------------------------------------------------------------
+# motion control: PPO-Beta on PathFollow, DDPG and SAC on PointFollow
+# ----------------------------------------------------------------------------------------------
+def test_ppo_beta_improves_on_pathfollow():
+    """pathfollow_fast (8 envs, GAE 0.95, Beta policy), 40,960 frames."""
+    result, _ = train_ppo(load_config("pathfollow_fast", [*QUIET, *EVAL8, "collector.total_frames=40960"]))
+    before, after = _gain(result)
+    assert after >= before + 150, result.eval_returns
+    assert result.mean_return(last=10) >= result.mean_return(first=10) + 100
+
+
+@pytest.fixture(scope="module")
+def ddpg_point_follower():
+    """pointfollow_fast (DDPG, 4 envs, 16 updates / 64 frames), cut to 10k frames."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    cfg = load_config("pointfollow_fast", [*QUIET, *EVAL8, "collector.total_frames=10048",
+                                           "exploration.annealing_frames=10000"])
+    result, parts = train_ddpg(cfg)
+    torch.set_num_threads(threads)
+    return cfg, result, parts
+
+
+def test_ddpg_improves_on_pointfollow(ddpg_point_follower):
+    """Measured: eval return -114 -> 195."""
+    _, result, _ = ddpg_point_follower
+    before, after = _gain(result)
+    assert after >= before + 180, result.eval_returns
+
+
+def test_thesis_point_follower_on_every_robot_keeps_the_formation(ddpg_point_follower):
+    """Thesis sec. 3.5: the PointFollow policy copied to every robot of the triangle
+    (mrt_train.marl.PerRobotPolicy; PointFollow's observation is the formation's "basic" one).
+    Measured (eval seed 123, 16 episodes): return 553, mean episode length 457 steps, success 0.19,
+    mean |line error| 27 mm; standing still: return -148, 19 steps; uniform random: return -128,
+    15 steps (both abort within 2 s)."""
+    cfg, _, parts = ddpg_point_follower
+    ev = {name: evaluate_formation(policy, formation_env_for(cfg.env, seed=123, num_envs=8), 16)
+          for name, policy in [("ddpg", PerRobotPolicy(parts.policy)), ("zero", ConstantPolicy()),
+                               ("random", RandomPolicy(0))]}
+    summary = {k: v.as_dict() for k, v in ev.items()}
+    for baseline in ("zero", "random"):
+        assert ev["ddpg"].mean_return >= ev[baseline].mean_return + 400, summary
+        assert ev["ddpg"].mean_length >= 8 * ev[baseline].mean_length, summary
+    assert ev["ddpg"].line_error_mm < 60.0, summary  # far below the 170 mm abort distance, over ~450 steps
+
+
+def test_sac_improves_on_pointfollow():
+    """pointfollow_fast's env and buffer with SAC v2 (auto temperature, 64x64 nets, 8 updates of
+    128 per 64 frames), 10k frames. Measured: eval return -120 -> 136 (16 episodes), loop 30 s."""
+    result, _ = train_sac(load_config("pointfollow_fast", [*QUIET, *EVAL8, "experiment.algorithm=sac",
+                                                           "collector.total_frames=10048",
+                                                           "network.actor_cells=[64,64]", "network.critic_cells=[64,64]",
+                                                           "optim.updates_per_batch=8", "buffer.batch_size=128"]))
+    before, after = _gain(result)
+    assert after >= before + 150, result.eval_returns
