@@ -272,11 +272,11 @@ def test_held_observations_never_change_while_buffers_are_reused():
     core.seed(0)
     core.reset()
     g = torch.Generator().manual_seed(0)
-    held, copies, ptrs = [], [], set()
+    held, copies, pool_hits = [], [], 0
     for t in range(80):
         reward, term, trunc = core.step(torch.randint(0, 8, (8,), generator=g))
         obs = core.observation()
-        ptrs.add(obs.data_ptr())
+        pool_hits += any(obs is b for b in core._pool)
         if t % 3 == 0:  # keep some, drop the rest so their buffers get reused
             held.append(obs)
             copies.append(obs.clone())
@@ -287,6 +287,6 @@ def test_held_observations_never_change_while_buffers_are_reused():
         done = term | trunc
         if done.any():
             core.reset(done)
-    assert len(ptrs) < 80 - len(held)  # buffers were in fact recycled
+    assert pool_hits > len(core._pool)  # pooled buffers were handed out more than once
     for h, c in zip(held, copies):
         assert torch.equal(h, c)
