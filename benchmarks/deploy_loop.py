@@ -13,8 +13,8 @@ perspective and noise) and reads the per-step stage latencies from the run log:
 - vision error = vision-measured poses against the simulator's true poses at the frame's
   instant (every robot, every step).
 
-A second, smaller table splits the vision stage (``TopViewWarper.warp``, one remap, against
-the whole ``Detector.detect``) over 30 frames. Results go to
+A second line splits the vision stage (CPU time of ``TopViewWarper.warp``, one remap, of the
+loop's robots-only vision, and of the whole ``Detector.detect``) over 30 frames. Results go to
 benchmarks/results/deploy_loop.json and the section of benchmarks/RESULTS.md between the
 deploy markers.
 """
@@ -76,13 +76,15 @@ def mission(seed: int, px_per_mm: float, max_steps: int) -> dict:
     steps = log.steps[1:]  # step 0 reuses the start-up frame (no capture / vision time)
     lat = {s: [st["lat_ms"][s] for st in steps] for s in ("vision", "policy", "send")}
     compute = [a + b + c for a, b, c in zip(lat["vision"], lat["policy"], lat["send"])]
+    cpu = [st["lat_ms"]["compute_cpu"] for st in steps]
     return {"success": run.result.success, "reason": None if run.result.reason is None
             else str(run.result.reason), "steps": run.result.steps, "wall_s": wall,
-            "compute_ms": stats(compute), **{f"{k}_ms": stats(v) for k, v in lat.items()},
+            "compute_ms": stats(compute), "compute_cpu_ms": stats(cpu), **{f"{k}_ms": stats(v) for k, v in lat.items()},
             "vision_error": pose_errors(log)}
 
 
 def vision_split(px_per_mm: float, frames: int = 30) -> dict:
+    from mrt_deploy.loop import RobotsOnly
     from mrt_deploy.sil import SimBridge, SimCamera, scaled_camera, short_scenario
     from mrt_deploy.vision import ArenaHomography, Detector, load_config
     from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
@@ -96,17 +98,22 @@ def vision_split(px_per_mm: float, frames: int = 30) -> dict:
     bridge.close()
     det = Detector(config, camera.calibration,
                    ArenaHomography.from_markers(images[0], camera.calibration, config))
-    warp, full = [], []
+    robots_only = RobotsOnly(det)
+    start = det.detect(images[0])
+    warp, robots, full = [], [], []
     for img in images:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         det.warper.warp(img)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
+        robots_only(img, start)
+        t2 = time.thread_time()
         det.detect(img)
-        t2 = time.perf_counter()
+        t3 = time.thread_time()
         warp.append((t1 - t0) * 1e3)
-        full.append((t2 - t1) * 1e3)
-    return {"warp_ms": statistics.median(warp), "detect_ms": statistics.median(full),
-            "top_view_px": list(det.view.size_px)}
+        robots.append((t2 - t1) * 1e3)
+        full.append((t3 - t2) * 1e3)
+    return {"warp_cpu_ms": statistics.median(warp), "robots_only_cpu_ms": statistics.median(robots),
+            "detect_cpu_ms": statistics.median(full), "top_view_px": list(det.view.size_px)}
 
 
 def main() -> None:
@@ -118,7 +125,8 @@ def main() -> None:
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
-    record = {"machine": machine(), "seed": args.seed, "setups": {}}
+    record = {"machine": machine(), "seed": args.seed, "load_before": os.getloadavg()[0],
+              "setups": {}}
     for name, px in SETUPS.items():
         print(f"{name}: SIL mission seed {args.seed} at 1080p ...", flush=True)
         r = mission(args.seed, px, args.max_steps)
@@ -126,10 +134,12 @@ def main() -> None:
         record["setups"][name] = r
         c, e = r["compute_ms"], r["vision_error"]
         print(f"  {r['steps']} steps, success {r['success']}; compute median {c['median']:.1f} "
-              f"ms p90 {c['p90']:.1f} ms (vision {r['vision_ms']['median']:.1f}, policy "
+              f"ms p90 {c['p90']:.1f} ms, CPU time median {r['compute_cpu_ms']['median']:.1f} "
+              f"ms p90 {r['compute_cpu_ms']['p90']:.1f} ms (vision {r['vision_ms']['median']:.1f}, policy "
               f"{r['policy_ms']['median']:.2f}, send {r['send_ms']['median']:.2f}); position "
               f"error median {e['position_mm']['median']:.2f} mm, heading "
               f"{e['heading_deg']['median']:.2f} deg", flush=True)
+    record["load_after"] = os.getloadavg()[0]
     out = HERE / "results" / "deploy_loop.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(record, indent=2))
@@ -148,31 +158,40 @@ def write_results_md(record: dict) -> None:
     text = path.read_text() if path.exists() else "# Benchmark results\n"
     start, end = "<!-- deploy:start -->", "<!-- deploy:end -->"
     lines = [start, "## Hardware loop (`benchmarks/deploy_loop.py`)", "",
-             f"Machine: {record['machine']}. One SIL mission per row (seed {record['seed']}, "
-             "disturbance on, 1920 x 1080 synthetic webcam with distortion and noise). Loop "
-             "compute = vision + policies + encoding/sending per frame (camera rendering "
-             "excluded); median and p90 over the mission's steps. Vision error = measured "
-             "against true poses, all robots, all steps.", "",
-             "| set-up | steps | success | compute median [ms] | compute p90 [ms] | vision / "
-             "policy / send median [ms] | position error median [mm] | heading error median "
-             "[deg] |", "|---|---:|---|---:|---:|---|---:|---:|"]
+             f"Machine: {record['machine']}; 1-minute load average {record['load_before']:.1f} "
+             f"before, {record['load_after']:.1f} after (a shared machine: other jobs ran beside "
+             "this one, so the wall-clock times are upper bounds). One SIL mission per row "
+             f"(seed {record['seed']}, disturbance on, 1920 x 1080 synthetic webcam with "
+             "distortion and noise). Loop compute = vision + policies + encoding/sending per "
+             "frame (camera rendering excluded), as wall clock and as the CPU time of the same "
+             "stages (thread time: it leaves out the waits for a core that other jobs hold); "
+             "median and p90 over the mission's steps. Vision error = measured against true "
+             "poses, all robots, all steps.", "",
+             "| set-up | steps | success | compute median [ms] | compute p90 [ms] | CPU time "
+             "median / p90 [ms] | vision / policy / send median [ms] | position error median "
+             "[mm] | heading error median [deg] |", "|---|---:|---|---:|---:|---|---|---:|---:|"]
     for name, r in record["setups"].items():
         c, e = r["compute_ms"], r["vision_error"]
         lines.append(
             f"| {name} | {r['steps']} | {r['success']} | {c['median']:.1f} | {c['p90']:.1f} | "
+            f"{r['compute_cpu_ms']['median']:.1f} / {r['compute_cpu_ms']['p90']:.1f} | "
             f"{r['vision_ms']['median']:.1f} / {r['policy_ms']['median']:.2f} / "
             f"{r['send_ms']['median']:.2f} | {e['position_mm']['median']:.2f} | "
             f"{e['heading_deg']['median']:.2f} |")
-    lines += ["", "Goals: compute per 1080p frame " + ", ".join(
+    lines += ["", "Goals: compute per 1080p frame, wall-clock median " + ", ".join(
         f"{n}: {_goal(r['compute_ms']['median'], GOAL_COMPUTE_MS)}"
+        for n, r in record["setups"].items()) + "; CPU-time median " + ", ".join(
+        f"{n}: {_goal(r['compute_cpu_ms']['median'], GOAL_COMPUTE_MS)}"
         for n, r in record["setups"].items()) + "; position error " + ", ".join(
         _goal(r["vision_error"]["position_mm"]["median"], GOAL_POSITION_MM)
         for r in record["setups"].values()) + "; heading error " + ", ".join(
         _goal(r["vision_error"]["heading_deg"]["median"], GOAL_HEADING_DEG)
         for r in record["setups"].values()) + ".", "",
-        "Vision stage split (median of 30 frames): " + "; ".join(
-            f"{n}: undistort + top-view remap {r['vision_split']['warp_ms']:.1f} ms of "
-            f"{r['vision_split']['detect_ms']:.1f} ms (top view "
+        "Vision stage split (CPU time, median of 30 frames): " + "; ".join(
+            f"{n}: undistort + top-view remap {r['vision_split']['warp_cpu_ms']:.1f} ms, the "
+            f"loop's per-frame vision (remap + robots) {r['vision_split']['robots_only_cpu_ms']:.1f}"
+            f" ms, the full Detector.detect (+ obstacles, grid; start-up frame only) "
+            f"{r['vision_split']['detect_cpu_ms']:.1f} ms (top view "
             f"{r['vision_split']['top_view_px'][0]} x {r['vision_split']['top_view_px'][1]} px)"
             for n, r in record["setups"].items()) + ".", end]
     block = "\n".join(lines)

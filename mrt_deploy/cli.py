@@ -9,10 +9,18 @@ Subcommands::
     mrt-deploy detect FRAME_OR_VIDEO --calibration C [--homography H] [--out annotated.png|DIR]
     mrt-deploy drive --port /dev/ttyACM0 --robot 0 --left 100 --right 100 --seconds 1
     mrt-deploy stop --port /dev/ttyACM0
+    mrt-deploy run --camera 0 --port /dev/ttyACM0 --calibration C --homography H
+                   --loading 700,600 --delivery 1500,600 [--planner astar|checkpoint:PATH]
+                   [--path-follower purepursuit|checkpoint:PATH]
+                   [--point-follower kanayama|checkpoint:PATH] [--out DIR]
+    mrt-deploy sim [--seed 0 | --short] [--disturbance] [--camera-width 1920] --out out/sil
+    mrt-deploy replay out/sil/run.jsonl [--out DIR] [--no-video]
 
-Exit status: 0 success, 2 bad input or unreachable hardware (the message says what to fix).
+Exit status: 0 success, 2 bad input or unreachable hardware (the message says what to fix);
+``run`` and ``sim`` return 1 when the run stopped before the mission succeeded (the cars are
+stopped and the log says why).
 
-Adding a subcommand (``run``, ``sim``, ``replay`` come later): write a function
+Adding a subcommand: write a function
 ``add_<name>_command(subparsers)`` that calls ``subparsers.add_parser(...)``, adds its
 arguments and ``set_defaults(handler=fn)`` where ``fn(args) -> int``; then append it to
 ``COMMANDS`` below. Handlers raise ``CliError`` (or the vision/link errors listed in
@@ -328,10 +336,183 @@ def _cmd_stop(args) -> int:
     return 0
 
 
+# -- run / sim / replay ---------------------------------------------------------------------
+def _policy_arguments(p) -> None:
+    p.add_argument("--planner", default="astar", help="astar | checkpoint:PATH (default astar)")
+    p.add_argument("--path-follower", default="purepursuit",
+                   help="purepursuit | checkpoint:PATH (default purepursuit)")
+    p.add_argument("--point-follower", default="kanayama",
+                   help="kanayama | checkpoint:PATH (default kanayama)")
+
+
+def _loop_arguments(p) -> None:
+    p.add_argument("--max-steps", type=int, default=0, help="stop after N control steps (0: none)")
+    p.add_argument("--min-separation-mm", type=float, default=100.0,
+                   help="stop when two robot centres come closer [mm] (default 100)")
+    p.add_argument("--no-video", action="store_true", help="do not write the run video")
+
+
+def _loop_config(args):
+    from mrt_deploy.loop import LoopConfig
+
+    if args.max_steps < 0 or args.min_separation_mm < 0:
+        raise CliError("--max-steps and --min-separation-mm must be >= 0")
+    return LoopConfig(min_separation_mm=args.min_separation_mm, max_steps=args.max_steps,
+                      video=not args.no_video)
+
+
+def _policies(args, robot):
+    from mrt_deploy.policies import Policies, PolicyLoadError
+
+    try:
+        return Policies.from_specs(args.planner, args.path_follower, args.point_follower, robot)
+    except PolicyLoadError as err:
+        raise CliError(str(err)) from err
+
+
+def _report(result) -> int:
+    why = "mission finished" if result.reason is None else f"stopped: {result.reason}"
+    state = "success" if result.success else f"no success ({result.failure or why})"
+    print(f"{why}; {result.steps} steps; {state}; all cars stopped")
+    for stage, s in result.latency_ms.items():
+        print(f"  {stage:>11}: median {s['median']:.1f} ms, p90 {s['p90']:.1f} ms")
+    print(f"log -> {result.log_path}" + (f", video -> {result.video_path}"
+                                         if result.video_path else ""))
+    return 0 if result.success else 1
+
+
+def add_run_command(sub) -> None:
+    p = sub.add_parser("run", help="run the transport mission on the real robots")
+    p.add_argument("--camera", required=True, help="webcam index (0), stream URL or video file")
+    _add_link_arguments(p)
+    p.add_argument("--calibration", help="camera calibration JSON (omit: undistorted camera)")
+    p.add_argument("--homography", help="homography JSON (omit: ArUco corners of frame 1)")
+    p.add_argument("--config", help="vision config JSON (default built in)")
+    _policy_arguments(p)
+    p.add_argument("--loading", type=_point, required=True, metavar="X,Y",
+                   help="loading point [mm], world frame (x right, y down)")
+    p.add_argument("--delivery", type=_point, required=True, metavar="X,Y",
+                   help="delivery point [mm]")
+    p.add_argument("--fps", type=float, default=10.0,
+                   help="camera rate to request [Hz]; the control period is 1/fps (default 10, "
+                        "the simulator's 0.1 s); a video file uses its own rate")
+    p.add_argument("--out", default="out/deploy", help="folder for run.jsonl and run.avi")
+    _loop_arguments(p)
+    p.set_defaults(handler=_cmd_run)
+
+
+def _cmd_run(args) -> int:
+    from mrt_deploy.loop import CameraError, DeployLoop, OpenCvCamera
+    from mrt_envs.dynamics import RobotConfig
+
+    if args.fps <= 0:
+        raise CliError("--fps must be > 0")
+    loop_cfg = _loop_config(args)
+    config = load_config(args.config)
+    calib = CameraCalibration.load(args.calibration) if args.calibration else None
+    homography = ArenaHomography.load(args.homography) if args.homography else None
+    try:
+        camera = OpenCvCamera(args.camera, args.fps)
+    except CameraError as err:
+        raise CliError(str(err)) from err
+    try:
+        robot = RobotConfig(dt_s=1.0 / camera.fps)
+        policies = _policies(args, robot)
+        first = camera.peek()
+        if calib is None:
+            calib = _load_calibration(None, first)
+        calib.check_frame(first, f"camera {args.camera}")
+        if homography is None:
+            homography = ArenaHomography.from_markers(first, calib, config)
+        detector = Detector(config, calib, homography)
+        link = _link(args, [s.robot_id for s in config.robots])
+    except BaseException:
+        camera.close()
+        raise
+    try:
+        loop = DeployLoop(camera, detector, link, loading_xy=args.loading,
+                          delivery_xy=args.delivery, policies=policies, robot=robot,
+                          config=loop_cfg, out_dir=args.out,
+                          source_info={"kind": "camera", "camera": args.camera,
+                                       "fps": camera.fps, "port": args.port,
+                                       "dry_run": bool(args.dry_run)})
+        result = loop.run()
+    except ValueError as err:  # e.g. a loading point on an obstacle (the cars were stopped)
+        if isinstance(err, USER_ERRORS):
+            raise
+        raise CliError(str(err)) from err
+    finally:
+        camera.close()
+    return _report(result)
+
+
+def add_sim_command(sub) -> None:
+    p = sub.add_parser("sim", help="software in the loop: the run loop on simulated cars, "
+                                   "synthetic camera frames and a pseudo-terminal bridge")
+    p.add_argument("--seed", type=int, default=0, help="mission scenario seed (default 0)")
+    p.add_argument("--short", action="store_true",
+                   help="the compact built-in scenario (~170 steps) instead of a seeded one")
+    p.add_argument("--disturbance", action="store_true",
+                   help="wheel gain/bias, delay and slip (DisturbanceConfig.default_on())")
+    p.add_argument("--camera-width", type=int, default=1920,
+                   help="synthetic webcam width [px], 16:9 (default 1920: 1080p)")
+    p.add_argument("--top-view-px-per-mm", type=float,
+                   help="detector top-view scale (default: the vision config's, 1.0)")
+    p.add_argument("--out", default="out/sil", help="folder for the log, video and figures")
+    _policy_arguments(p)
+    _loop_arguments(p)
+    p.set_defaults(handler=_cmd_sim)
+
+
+def _cmd_sim(args) -> int:
+    from mrt_deploy.replay import pose_errors
+    from mrt_deploy.runlog import read_log
+    from mrt_deploy.sil import run_sil, short_scenario
+    from mrt_envs.dynamics import RobotConfig
+
+    if args.camera_width < 160:
+        raise CliError("--camera-width must be at least 160 px")
+    robot = RobotConfig()
+    run = run_sil(short_scenario() if args.short else None, seed=args.seed, out_dir=args.out,
+                  disturbance=args.disturbance, camera_width_px=args.camera_width,
+                  render_px_per_mm=1.0 if args.camera_width > 1000 else 0.5,
+                  top_view_px_per_mm=args.top_view_px_per_mm,
+                  policies=_policies(args, robot), robot=robot, loop=_loop_config(args))
+    status = _report(run.result)
+    err = pose_errors(read_log(run.result.log_path))
+    print(f"vision vs truth over {err['samples']} poses: position median "
+          f"{err['position_mm']['median']:.2f} mm (p90 {err['position_mm']['p90']:.2f}), heading "
+          f"median {err['heading_deg']['median']:.2f} deg (p90 {err['heading_deg']['p90']:.2f})")
+    print(f"bridge decoded {len(run.bridge.frames)} frames from the pty")
+    return status
+
+
+def add_replay_command(sub) -> None:
+    p = sub.add_parser("replay", help="re-render a run log: figures, video, metrics")
+    p.add_argument("log", help="run log (DIR/run.jsonl of `run` or `sim`)")
+    p.add_argument("--out", help="output folder (default: the log's folder)")
+    p.add_argument("--no-video", action="store_true", help="figures and metrics only")
+    p.add_argument("--truth", action="store_true", help="SIL logs: draw the simulator's poses")
+    p.set_defaults(handler=_cmd_replay)
+
+
+def _cmd_replay(args) -> int:
+    from mrt_deploy.replay import replay
+    from mrt_deploy.runlog import RunLogError
+
+    try:
+        files = replay(args.log, args.out, video=not args.no_video, use_truth=args.truth)
+    except RunLogError as err:
+        raise CliError(str(err)) from err
+    for name, path in files.items():
+        print(f"{name} -> {path}")
+    return 0
+
+
 # Subcommand builders, in --help order. The lead appends run / sim / replay here.
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     add_calibrate_command, add_homography_command, add_tune_command, add_detect_command,
-    add_drive_command, add_stop_command,
+    add_drive_command, add_stop_command, add_run_command, add_sim_command, add_replay_command,
 ]
 
 

@@ -1,0 +1,476 @@
+"""The hardware loop: camera frame -> poses -> the simulation's MissionSequencer -> radio link.
+
+One control period per camera frame (thesis 3.5)::
+
+    | stage   | what                                                                 |
+    |---------|----------------------------------------------------------------------|
+    | capture | wait for and read the next frame (``FrameSource.read``)              |
+    | vision  | undistort + top view + robot poses (``TopViewWarper.warp`` and the   |
+    |         | config's robot detector; obstacles only in the start-up frame)      |
+    | policy  | ``MissionSequencer.update(poses)`` -> (v, w) per robot               |
+    | send    | ``wheels_from_twist`` + saturation + 8-byte frames to the bridge     |
+    | log     | one JSON line (``mrt_deploy.runlog``)                                |
+    | video   | annotated top view into the run video (off: ``video=False``)         |
+
+Each stage is timed per step (wall clock [ms], in the step record, plus ``compute_cpu``: the
+CPU time of vision + policy + send, which excludes waiting for a busy core; its log and video times are those of
+the step before, which is still being written when the record is made) and summarised in the
+end record.
+
+The mission map is built once, from the first frame in which every robot is seen (the full
+``Detector.detect``, obstacles included; later frames look for the robots only): the
+detected occupancy grid -> ``MissionMap.from_occupancy`` (the sequencer's own constructor,
+robot inflation as ``MapConfig.inflate_cells``). A robot that the camera misses in a frame
+keeps its last good pose for the sequencer; the ``SafetySupervisor`` stops the run if it stays
+missing. Every way out of ``DeployLoop.run`` (mission done, a safety stop, the video file
+ended, the camera lost, Ctrl-C, an exception) goes through ``guarded(link)``, so zero speeds
+reach every car before the link closes, and then the log gets its end record and closes.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+import torch
+
+from mrt_deploy.policies import Policies
+from mrt_deploy.runlog import RunLog
+from mrt_deploy.safety import CAMERA_TIMEOUT, SafetySupervisor, StopReason, guarded
+from mrt_deploy.vision import OBSTACLE, Detections, Detector, annotate, detect_robots_hsv
+from mrt_envs.dynamics import RobotConfig, saturate_wheels, wheels_from_twist
+from mrt_envs.maps import MapConfig
+from mrt_envs.mission import MissionConfig, MissionMap, MissionSequencer
+
+STAGES = ("capture", "vision", "policy", "send", "log", "video")
+
+# Stop kinds added by the loop (beside those of mrt_deploy.safety)
+END_OF_VIDEO = "end_of_video"
+STARTUP = "startup"
+MAX_STEPS = "max_steps"
+
+
+class CameraError(RuntimeError):
+    """The camera (index, URL or video file) cannot be opened or delivers no frame."""
+
+
+class EndOfStream(Exception):
+    """A video file has no more frames."""
+
+
+@dataclass
+class CameraFrame:
+    image: np.ndarray
+    t_s: float  # capture time on the loop's clock [s]
+    index: int
+    truth: dict[int, tuple[float, float, float]] | None = None  # SIL: the simulator's poses
+
+
+class FrameSource(Protocol):
+    """``read()`` -> the next frame, None when none came (camera hiccup), or raises EndOfStream."""
+
+    fps: float
+
+    def read(self) -> CameraFrame | None: ...
+
+    def close(self) -> None: ...
+
+
+class OpenCvCamera:
+    """A webcam index (``0``), a stream URL (``rtsp://...``) or a video file, via OpenCV.
+
+    Opening checks that one frame can be read, so a wrong camera fails before anything moves.
+    ``fps`` is requested from a live camera; the loop's period is the rate frames arrive at.
+    """
+
+    def __init__(self, source: str, fps: float | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.source, self.clock, self.index = str(source), clock, 0
+        text = self.source
+        self.is_file = Path(text).is_file()
+        if text.isdigit():
+            target: int | str = int(text)
+        elif self.is_file or "://" in text:
+            target = text
+        else:
+            raise CameraError(f"camera {text!r} is neither a camera index (0, 1, ...), a URL "
+                              "(rtsp://..., http://...) nor an existing video file")
+        self.cap = cv2.VideoCapture(target)
+        if not self.cap.isOpened():
+            raise CameraError(f"cannot open camera {text!r}; check the index/URL/file "
+                              "(`v4l2-ctl --list-devices` lists the webcams)")
+        if fps and not self.is_file:
+            self.cap.set(cv2.CAP_PROP_FPS, float(fps))
+        reported = float(self.cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        self.fps = float(fps) if fps and not self.is_file else (reported if reported > 0 else 10.0)
+        ok, first = self.cap.read()
+        if not ok or first is None:
+            self.cap.release()
+            raise CameraError(f"camera {text!r} opened but delivered no frame")
+        self._pending: np.ndarray | None = first
+
+    def peek(self) -> np.ndarray:
+        """The first frame (read while opening); it is also the first one ``read`` returns."""
+        if self._pending is None:
+            raise CameraError("peek() is only available before the first read()")
+        return self._pending
+
+    def read(self) -> CameraFrame | None:
+        if self._pending is not None:
+            image, self._pending = self._pending, None
+        else:
+            ok, image = self.cap.read()
+            if not ok or image is None:
+                if self.is_file:
+                    raise EndOfStream(f"video file {self.source} ended")
+                return None
+        self.index += 1
+        return CameraFrame(image, self.clock(), self.index - 1)
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+@dataclass
+class LoopConfig:
+    """Safety and bookkeeping of the hardware loop.
+
+    Attributes:
+        min_separation_mm: two robot centres closer than this stop the run [mm]; the default
+            is two body radii (``RobotConfig.radius_mm``), the simulator's collision distance.
+        arena_margin_mm: a robot centre may be this far outside the arena [mm].
+        camera_timeout_s: no frame for this long stops the run [s].
+        lost_robot_timeout_s: a robot unseen this long stops the run [s].
+        startup_timeout_s: every robot must be seen within this time of the start [s].
+        max_steps: stop after this many control steps (0: until the mission ends).
+        video: write the annotated run video.
+        video_width_px: its width [px] (height from the top view's aspect ratio).
+        retry_sleep_s: pause after a failed camera read [s].
+    """
+
+    min_separation_mm: float = 100.0
+    arena_margin_mm: float = 0.0
+    camera_timeout_s: float = 0.5
+    lost_robot_timeout_s: float = 0.5
+    startup_timeout_s: float = 5.0
+    max_steps: int = 0
+    video: bool = True
+    video_width_px: int = 1000
+    retry_sleep_s: float = 0.005
+
+
+@dataclass
+class LoopResult:
+    reason: StopReason | None  # why the run ended (None: the mission finished by itself)
+    success: bool
+    failure: str | None
+    steps: int
+    log_path: Path
+    video_path: Path | None
+    latency_ms: dict[str, dict[str, float]] = field(default_factory=dict)
+
+
+def latency_summary(samples: dict[str, list[float]]) -> dict[str, dict[str, float]]:
+    """{stage: {median, p90, max}} [ms]."""
+    out = {}
+    for stage, values in samples.items():
+        if values:
+            ordered = sorted(values)
+            out[stage] = {"median": statistics.median(ordered),
+                          "p90": ordered[min(len(ordered) - 1, int(0.9 * len(ordered)))],
+                          "max": ordered[-1]}
+    return out
+
+
+class RobotsOnly:
+    """Per-frame vision after the start: the robots only (the map is fixed at the start), with
+    the same top view and robot detector as ``Detector.detect`` and the start-up frame's
+    obstacles and grid."""
+
+    def __init__(self, detector: Detector) -> None:
+        self.detector = detector
+
+    def __call__(self, image: np.ndarray, start: Detections) -> Detections:
+        d = self.detector
+        top = d.warper.warp(image)
+        if d.config.robot_detector == "aruco":
+            robots = d.robots_aruco(image)
+        else:
+            robots = detect_robots_hsv(top, d.view, d.config)
+        missing = [s.robot_id for s in d.config.robots if s.robot_id not in robots]
+        return Detections(robots, start.obstacles, start.grid, top, missing)
+
+
+def arena_from_detections(det: Detections, cell_mm: float, robot: RobotConfig) -> MissionMap:
+    """The sequencer's planning grids from the camera's occupancy grid and obstacle boxes."""
+    rows, cols = det.grid.shape
+    rects = []
+    for r in det.obstacles:
+        r0, c0 = max(0, int(r.y_mm // cell_mm)), max(0, int(r.x_mm // cell_mm))
+        r1 = min(rows, int(math.ceil((r.y_mm + r.h_mm) / cell_mm)))
+        c1 = min(cols, int(math.ceil((r.x_mm + r.w_mm) / cell_mm)))
+        if r1 > r0 and c1 > c0:
+            rects.append((r0, c0, r1 - r0, c1 - c0))
+    obstacles = torch.tensor(rects, dtype=torch.long).reshape(-1, 4)
+    return MissionMap.from_occupancy(det.grid == OBSTACLE, robot=robot,
+                                     robot_inflate_cells=MapConfig().inflate_cells,
+                                     obstacles=obstacles)
+
+
+class DeployLoop:
+    """Runs one mission on the robots seen by ``source`` (see the module docstring).
+
+    Args:
+        source: the camera (``OpenCvCamera``, or ``sil.SimCamera``).
+        detector: vision for this camera set-up.
+        link: ``SerialLink`` / ``DryRunLink`` (anything with send_many, stop_all, close).
+        loading_xy, delivery_xy: the mission's points [mm].
+        policies: the three role policies (``Policies.from_specs``).
+        robot, mission: the sequencer's configs; ``robot.dt_s`` should be the frame period.
+        config: ``LoopConfig``.
+        out_dir: receives ``run.jsonl`` and ``run.avi``.
+        clock: the time source [s] that stamps the frames (the simulator's clock in SIL).
+        source_info: logged in the header (what the camera was).
+        robot_detector: ``(frame, start_detections) -> Detections`` for the frames after the
+            start (default ``RobotsOnly(detector)``).
+    """
+
+    def __init__(self, source: FrameSource, detector: Detector, link, *,
+                 loading_xy: Sequence[float], delivery_xy: Sequence[float],
+                 policies: Policies | None = None, robot: RobotConfig | None = None,
+                 mission: MissionConfig | None = None, config: LoopConfig | None = None,
+                 out_dir: str | Path = "out/deploy", clock: Callable[[], float] = time.monotonic,
+                 source_info: dict | None = None,
+                 robot_detector: Callable[[np.ndarray, Detections], Detections] | None = None
+                 ) -> None:
+        self.source, self.detector, self.link = source, detector, link
+        self.loading_xy = (float(loading_xy[0]), float(loading_xy[1]))
+        self.delivery_xy = (float(delivery_xy[0]), float(delivery_xy[1]))
+        self.robot = robot or RobotConfig()
+        self.policies = policies or Policies.from_specs(robot=self.robot)
+        self.mission = mission or MissionConfig()
+        self.cfg = config or LoopConfig()
+        self.out_dir = Path(out_dir)
+        self.clock = clock
+        self.source_info = source_info or {}
+        self.robot_detector = robot_detector or RobotsOnly(detector)
+        self.robot_ids = tuple(s.robot_id for s in detector.config.robots)
+        self.seq: MissionSequencer | None = None
+        self.log: RunLog | None = None
+        self.video: cv2.VideoWriter | None = None
+        self.video_path: Path | None = None
+        self.latency: dict[str, list[float]] = {s: [] for s in (*STAGES, "compute_cpu")}
+        self.steps = 0
+        self._events_logged = 0
+        self._last = np.zeros((len(self.robot_ids), 3), np.float32)
+
+    # -- stages
+    def _read(self, guard, supervisor: SafetySupervisor | None) -> CameraFrame:
+        """Next frame; a video end or a camera silent past its timeout leaves the guarded block."""
+        start = self.clock()
+        while True:
+            try:
+                frame = self.source.read()
+            except EndOfStream as end:
+                guard.check(StopReason(END_OF_VIDEO, str(end)))
+            if frame is not None:
+                return frame
+            if supervisor is not None:
+                guard.check(supervisor.check({}, {}, None))
+            elif self.clock() - start > self.cfg.camera_timeout_s:
+                guard.check(StopReason(CAMERA_TIMEOUT, "the camera delivered no frame for "
+                                       f"{self.cfg.camera_timeout_s} s"))
+            time.sleep(self.cfg.retry_sleep_s)
+
+    def _poses(self, det: Detections) -> tuple[np.ndarray, list[bool]]:
+        held = []
+        for i, rid in enumerate(self.robot_ids):
+            p = det.robots.get(rid)
+            if p is None:
+                held.append(True)
+            else:
+                self._last[i] = (p.x_mm, p.y_mm, p.theta_rad)
+                held.append(False)
+        return self._last.copy(), held
+
+    def _wheels(self, commands: torch.Tensor) -> dict[int, tuple[float, float]]:
+        vl, vr = wheels_from_twist(commands[:, 0], commands[:, 1], self.robot.wheel_base_mm)
+        vl, vr = saturate_wheels(vl, vr, self.robot.wheel_max_mm_s)
+        return {rid: (float(vl[i]), float(vr[i])) for i, rid in enumerate(self.robot_ids)}
+
+    def _startup(self, guard) -> tuple[CameraFrame, Detections]:
+        """Frames until every robot is seen; nothing is sent meanwhile."""
+        start = self.clock()
+        while True:
+            frame = self._read(guard, None)
+            det = self.detector.detect(frame.image)
+            if not det.missing:
+                return frame, det
+            if self.clock() - start > self.cfg.startup_timeout_s:
+                guard.check(StopReason(STARTUP, f"robots {det.missing} not seen within "
+                                       f"{self.cfg.startup_timeout_s} s of the start; check "
+                                       "the marks and `mrt-deploy tune`"))
+
+    def _open_outputs(self, det: Detections) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        seq = self.seq
+        self.log.header(
+            robot_ids=list(self.robot_ids), dt_s=self.robot.dt_s,
+            loading_xy_mm=list(seq.loading), delivery_xy_mm=list(seq.delivery),
+            occupancy=(det.grid == OBSTACLE).astype(int).tolist(),
+            obstacles_mm=[list(r) for r in det.obstacles], obstacle_cells=seq.arena.obstacles,
+            offsets_mm=seq.offsets, goals=seq.goals, formation_heading=seq.formation_heading,
+            robot={k: getattr(self.robot, k) for k in self.robot.__dataclass_fields__},
+            policies=self.policies.specs, source=self.source_info,
+            started_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+        if self.cfg.video:
+            size = self.video_size
+            self.video_path = self.out_dir / "run.avi"
+            fps = float(getattr(self.source, "fps", 10.0) or 10.0)
+            self.video = cv2.VideoWriter(str(self.video_path), cv2.VideoWriter_fourcc(*"MJPG"),
+                                         fps, size)
+            if not self.video.isOpened():
+                self.video, self.video_path = None, None
+
+    def _log_events(self) -> None:
+        for e in self.seq.events[self._events_logged:]:
+            self.log.write("event", step=e.step, phase=e.phase, message=e.message)
+        self._events_logged = len(self.seq.events)
+
+    def _draw(self, det: Detections, commands: torch.Tensor) -> np.ndarray:
+        view = self.detector.view
+        img = annotate(det.top_view, view, det, self.detector.config.cell_mm)
+        seq = self.seq
+        thick = max(1, int(round(2 * view.px_per_mm)))
+        cell = self.detector.config.cell_mm
+        for path in seq.paths:
+            pts = view.mm_to_px([((c + 0.5) * cell, (r + 0.5) * cell) for r, c in path])
+            cv2.polylines(img, [pts.astype(np.int32)], False, (0, 160, 255), thick)
+        for g in seq.goals.numpy():
+            cv2.circle(img, tuple(view.mm_to_px(g[:2]).astype(int)), int(12 * view.px_per_mm),
+                       (0, 255, 0), thick)
+        refs, leader = seq.references, seq.leader_pose
+        if refs is not None:
+            for p in refs.numpy():
+                cv2.drawMarker(img, tuple(view.mm_to_px(p).astype(int)), (255, 255, 0),
+                               cv2.MARKER_CROSS, int(20 * view.px_per_mm), thick)
+        if leader is not None:
+            cv2.drawMarker(img, tuple(view.mm_to_px(leader[:2].numpy()).astype(int)),
+                           (255, 0, 255), cv2.MARKER_DIAMOND, int(24 * view.px_per_mm), thick)
+        text = f"step {self.steps}  {seq.phase.name}  " + "  ".join(
+            f"{rid}: v={float(c[0]):.0f} w={float(c[1]):.2f}"
+            for rid, c in zip(self.robot_ids, commands))
+        scale = max(0.5, view.px_per_mm)
+        cv2.putText(img, text, (10, int(30 * scale)), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale,
+                    (0, 0, 0), max(1, int(2 * scale)), cv2.LINE_AA)
+        w, h = self.video_size
+        return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+
+    @property
+    def video_size(self) -> tuple[int, int]:
+        w, h = self.detector.view.size_px
+        width = int(self.cfg.video_width_px) // 2 * 2
+        return width, int(round(h * width / w)) // 2 * 2
+
+    # -- the run
+    def run(self) -> LoopResult:
+        self.log = RunLog(self.out_dir / "run.jsonl")
+        guard = None
+        try:
+            with guarded(self.link) as guard:
+                self._run(guard)
+        finally:
+            reason = guard.reason if guard is not None else None
+            seq = self.seq
+            lat = latency_summary(self.latency)
+            if self.log.records == 0:  # stopped before the header (startup)
+                self.log.header(robot_ids=list(self.robot_ids), dt_s=self.robot.dt_s,
+                                policies=self.policies.specs, source=self.source_info)
+            if seq is not None:
+                self._log_events()
+            self.log.write(
+                "end", reason=None if reason is None else str(reason),
+                reason_kind=None if reason is None else reason.kind,
+                success=bool(seq is not None and seq.success),
+                failure=None if seq is None else seq.failure, steps=self.steps,
+                paths=[] if seq is None else seq.paths,
+                group_path=[] if seq is None else seq.group_path,
+                phases={} if seq is None else {p.name: {"start_step": r.start_step,
+                                                        "end_step": r.end_step,
+                                                        "compute_s": r.compute_s}
+                                               for p, r in seq.phases.items()},
+                frames_sent=getattr(self.link, "frames_sent", None), latency_ms=lat)
+            self.log.close()
+            if self.video is not None:
+                self.video.release()
+        return LoopResult(reason, bool(seq is not None and seq.success),
+                          None if seq is None else seq.failure, self.steps, self.log.path,
+                          self.video_path, lat)
+
+    def _run(self, guard) -> None:
+        frame, det = self._startup(guard)
+        start_det = det
+        arena = arena_from_detections(det, self.detector.config.cell_mm, self.robot)
+        p = self.policies
+        self.seq = MissionSequencer(arena, self.loading_xy, self.delivery_xy,
+                                    planner=p.planner, path_follower=p.path_follower,
+                                    point_follower=p.point_follower, robot=self.robot,
+                                    config=self.mission)
+        self._open_outputs(det)
+        c = self.cfg
+        supervisor = SafetySupervisor(
+            self.robot_ids, arena_w_mm=self.detector.config.arena_w_mm,
+            arena_h_mm=self.detector.config.arena_h_mm, arena_margin_mm=c.arena_margin_mm,
+            min_separation_mm=c.min_separation_mm, camera_timeout_s=c.camera_timeout_s,
+            lost_robot_timeout_s=c.lost_robot_timeout_s, clock=self.clock)
+        lat = {s: 0.0 for s in (*STAGES, "compute_cpu")}
+        first = True
+        while not self.seq.done:
+            if c.max_steps and self.steps >= c.max_steps:
+                guard.check(StopReason(MAX_STEPS, f"stopped after {c.max_steps} steps"))
+            t0 = time.perf_counter()
+            if not first:
+                frame = self._read(guard, supervisor)
+                t1, c1 = time.perf_counter(), time.thread_time()
+                det = self.robot_detector(frame.image, start_det)
+            else:  # the startup frame is the first control frame
+                t1, c1 = time.perf_counter(), time.thread_time()
+            first = False
+            t2 = time.perf_counter()
+            poses, held = self._poses(det)
+            commands = self.seq.update(poses)
+            t3 = time.perf_counter()
+            wheels = self._wheels(commands)
+            seen = {rid: (None if held[i] else tuple(float(v) for v in poses[i]))
+                    for i, rid in enumerate(self.robot_ids)}
+            guard.check(supervisor.check(seen, wheels, frame.t_s))
+            if not self.seq.done:
+                self.link.send_many(wheels)
+            t4, c4 = time.perf_counter(), time.thread_time()
+            lat.update(capture=(t1 - t0) * 1e3, vision=(t2 - t1) * 1e3, policy=(t3 - t2) * 1e3,
+                       send=(t4 - t3) * 1e3, compute_cpu=(c4 - c1) * 1e3)
+            self._log_events()
+            leader, refs = self.seq.leader_pose, self.seq.references
+            self.log.write("step", k=self.steps, frame=frame.index, t_s=frame.t_s,
+                           phase=self.seq.phase.name,
+                           poses=[None if h else poses[i] for i, h in enumerate(held)],
+                           held=held, cmd=commands, wheels=[wheels[r] for r in self.robot_ids],
+                           lat_ms=dict(lat), leader=leader, refs=refs,
+                           truth=None if frame.truth is None
+                           else [frame.truth[r] for r in self.robot_ids])
+            t5 = time.perf_counter()
+            lat["log"] = (t5 - t4) * 1e3
+            if self.video is not None:
+                self.video.write(self._draw(det, commands))
+            lat["video"] = (time.perf_counter() - t5) * 1e3
+            for s, v in lat.items():
+                self.latency[s].append(v)
+            self.steps += 1
