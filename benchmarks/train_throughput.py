@@ -1,7 +1,7 @@
 """Training throughput: env frames per second *including* the gradient updates, and updates per
 second, of every trainer on its task, on this machine.
 
-Run:  .venv/bin/python benchmarks/train_throughput.py [--quick] [--threads 2] [--repeats 3] [--only SUBSTR]
+Run:  .venv/bin/python benchmarks/train_throughput.py [--quick] [--threads 1] [--repeats 3] [--only SUBSTR]
 
 Each case is a preset (``mrt_train/configs``) plus overrides, trained for a short budget through
 the real entry point (``mrt_train.train.train`` dispatch; ``mrt_train.marl.train_marl`` for the
@@ -73,7 +73,8 @@ def machine() -> str:
     except OSError:
         pass
     cores = len(__import__("os").sched_getaffinity(0))
-    return (f"{cpu}, {cores} cores, {torch.get_num_threads()} torch threads, torch {torch.__version__}, "
+    threads = torch.get_num_threads()
+    return (f"{cpu}, {cores} cores, {threads} torch thread{'s' * (threads != 1)}, torch {torch.__version__}, "
             f"Python {platform.python_version()}")
 
 
@@ -100,9 +101,14 @@ def record(results: dict) -> None:
              "| case | env frames/s (incl. updates) | updates/s | frames per update |",
              "|---|---:|---:|---:|"]
     for label, row in results["cases"].items():
-        ratio = row["frames"] / row["updates"] if row["updates"] else float("inf")
+        if "error" in row:
+            lines.append(f"| {label} | failed: {row['error']} | | |")
+            continue
+        ratio = row["fps"] / row["ups"] if row["ups"] else float("inf")  # both over the same loop seconds
         lines.append(f"| {label} | {row['fps']:,.0f} | {row['ups']:,.1f} | {ratio:,.0f} |")
     g = results["goal"]
+    if results.get("note"):
+        lines += ["", results["note"]]
     lines += ["", f"Goal: DDQN on GridPath compact with the default encoder >= {GOAL_FPS:,} env frames/s including "
               f"updates: best case `{g['best_case']}` at {g['best_fps']:,.0f} frames/s "
               f"({'reached' if g['reached'] else 'not reached'}).", "", END]
@@ -119,33 +125,53 @@ def record(results: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="half the frame budgets")
-    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1: the presets' "
+                   "experiment.torch_threads; 2 threads on a 2-core machine shared with other jobs ran 6x slower)")
     p.add_argument("--repeats", type=int, default=3, help="runs per case (median)")
     p.add_argument("--only", default="", help="run the cases whose label contains this")
     p.add_argument("--no-record", action="store_true", help="do not write the JSON or RESULTS.md")
+    p.add_argument("--note", default="", help="a sentence recorded under the table (e.g. what loaded the machine)")
+    p.add_argument("--rerecord", action="store_true",
+                   help="rewrite RESULTS.md from benchmarks/results/train_throughput.json (with --note) without running")
     args = p.parse_args(argv)
+    out = HERE / "results" / "train_throughput.json"
+    if args.rerecord:
+        results = json.loads(out.read_text())
+        if args.note:
+            results["note"] = args.note
+            out.write_text(json.dumps(results, indent=1))
+        record(results)
+        return 0
     warnings.filterwarnings("ignore")
     torch.set_num_threads(args.threads)
     results = {"machine": machine(), "threads": args.threads, "repeats": args.repeats, "quick": args.quick,
-               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cases": {}}
+               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "note": args.note, "cases": {}}
+    if args.only and out.exists():  # a partial run updates the recorded cases
+        previous = json.loads(out.read_text())
+        results["cases"] = previous["cases"]
+        results["date"] = f"{previous['date']}; partly {results['date']}"
     for label, preset, overrides, quick_frames in CASES:
         if args.only and args.only not in label:
             continue
         if args.quick:
             overrides = [*overrides, f"collector.total_frames={quick_frames}"]
-        runs = [run_case(preset, overrides, args.threads) for _ in range(args.repeats)]
+        try:
+            runs = [run_case(preset, overrides, args.threads) for _ in range(args.repeats)]
+        except Exception as err:  # a broken trainer fails its row, not the whole benchmark
+            results["cases"][label] = {"error": f"{type(err).__name__}: {err}", "preset": preset}
+            print(f"{label:90s} failed: {err!r}", flush=True)
+            continue
         row = {"fps": statistics.median(r[0] for r in runs), "ups": statistics.median(r[1] for r in runs),
                "frames": runs[0][2], "updates": runs[0][3], "fps_runs": [r[0] for r in runs], "preset": preset,
                "overrides": overrides}
         results["cases"][label] = row
         print(f"{label:90s} {row['fps']:9.0f} frames/s {row['ups']:8.1f} updates/s", flush=True)
-    grid = {k: v for k, v in results["cases"].items() if k.startswith(GOAL_CASE_PREFIX)}
+    grid = {k: v for k, v in results["cases"].items() if k.startswith(GOAL_CASE_PREFIX) and "fps" in v}
     if grid:
         best = max(grid, key=lambda k: grid[k]["fps"])
         results["goal"] = {"target_fps": GOAL_FPS, "best_case": best, "best_fps": grid[best]["fps"],
                            "reached": grid[best]["fps"] >= GOAL_FPS}
     if not args.no_record and "goal" in results:
-        out = HERE / "results" / "train_throughput.json"
         out.parent.mkdir(exist_ok=True)
         out.write_text(json.dumps(results, indent=1))
         record(results)

@@ -93,8 +93,9 @@ def success_rate(policy, cfg, seed: int, episodes: int = 64) -> float:
 
 def test_ddqn_with_astar_demos_beats_random_on_a_small_gridpath():
     """8 x 12 map, 2 obstacles, start-goal >= 5 cells, 60 steps; DDQN, compact encoder, half the
-    episodes driven by A* with the DQfD margin loss, 10k frames / 450 updates. Measured: success
-    0.53 (onehot input) vs 0.08 for uniform random moves; see the assert for this input."""
+    episodes driven by A* with the DQfD margin loss, 10k frames / 450 updates (52 s). Measured:
+    success 0.53 over 64 held-out episodes vs 0.08 for uniform random moves (0.31 with the
+    "scale" input instead of one-hot)."""
     cfg = _small_grid_cfg()
     result, parts = train_dqn(cfg)
     learned, random = success_rate(parts.policy, cfg, 777), success_rate(UniformPolicy(0), cfg, 777)
@@ -143,47 +144,46 @@ def test_demonstrations_flow_into_the_replay_buffer_at_the_configured_ratio(rati
 # motion control: PPO-Beta on PathFollow, DDPG and SAC on PointFollow
 # ----------------------------------------------------------------------------------------------
 def test_ppo_beta_improves_on_pathfollow():
-    """pathfollow_fast (8 envs, GAE 0.95, Beta policy), 40,960 frames."""
+    """pathfollow_fast (8 envs, GAE 0.95, Beta policy), 40,960 frames. Measured: eval return
+    -65 -> 309, first / last 10 training episodes -108 / 301, loop 21 s."""
     result, _ = train_ppo(load_config("pathfollow_fast", [*QUIET, *EVAL8, "collector.total_frames=40960"]))
     before, after = _gain(result)
     assert after >= before + 150, result.eval_returns
     assert result.mean_return(last=10) >= result.mean_return(first=10) + 100
 
 
-@pytest.fixture(scope="module")
-def ddpg_point_follower():
-    """pointfollow_fast (DDPG, 4 envs, 16 updates / 64 frames), cut to 10k frames."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    cfg = load_config("pointfollow_fast", [*QUIET, *EVAL8, "collector.total_frames=10048",
-                                           "exploration.annealing_frames=10000"])
-    result, parts = train_ddpg(cfg)
-    torch.set_num_threads(threads)
-    return cfg, result, parts
-
-
-def test_ddpg_improves_on_pointfollow(ddpg_point_follower):
-    """Measured: eval return -114 -> 195."""
-    _, result, _ = ddpg_point_follower
+def test_ddpg_improves_on_pointfollow():
+    """pointfollow_fast (DDPG, 4 envs, Gaussian noise annealed over the run), 20k frames with 8
+    updates of 256 per 64 frames (2.5k updates). Measured: eval return -113 -> 184, loop 45 s.
+    The same number of updates over 10k frames (16 per 64) was bimodal: -114 -> 195 in one run,
+    -113 -> -69 in another."""
+    result, _ = train_ddpg(load_config("pointfollow_fast", [*QUIET, *EVAL8, "collector.total_frames=20032",
+                                                            "exploration.annealing_frames=20000",
+                                                            "optim.updates_per_batch=8"]))
     before, after = _gain(result)
     assert after >= before + 180, result.eval_returns
 
 
-def test_thesis_point_follower_on_every_robot_keeps_the_formation(ddpg_point_follower):
-    """Thesis sec. 3.5: the PointFollow policy copied to every robot of the triangle
+def test_thesis_point_follower_on_every_robot_keeps_the_formation():
+    """Thesis sec. 3.5: a PointFollow policy copied to every robot of the triangle
     (mrt_train.marl.PerRobotPolicy; PointFollow's observation is the formation's "basic" one).
-    Measured (eval seed 123, 16 episodes): return 553, mean episode length 457 steps, success 0.19,
-    mean |line error| 27 mm; standing still: return -148, 19 steps; uniform random: return -128,
-    15 steps (both abort within 2 s)."""
-    cfg, _, parts = ddpg_point_follower
+    Measured: PointFollow eval return -118 -> 210; on the formation (eval seed 123, 16 episodes)
+    return 576, mean episode length 434 steps, success 0.25, mean |line error| 19 mm; standing
+    still: return -148, 19 steps; uniform random: return -128, 15 steps (both abort within 2 s).
+    (A DDPG follower trained for 20k frames reached success 1.0 at 12 mm, but costs 3x the time.)"""
+    cfg = load_config("pathfollow_fast", [*QUIET, *EVAL8, "env.id=mrt_envs/PointFollow-v0",
+                                          "collector.total_frames=40960"])  # PPO-Beta, fig. 3.16
+    result, parts = train_ppo(cfg)
+    before, after = _gain(result)
+    assert after >= before + 150, result.eval_returns
     ev = {name: evaluate_formation(policy, formation_env_for(cfg.env, seed=123, num_envs=8), 16)
-          for name, policy in [("ddpg", PerRobotPolicy(parts.policy)), ("zero", ConstantPolicy()),
+          for name, policy in [("ppo", PerRobotPolicy(parts.policy)), ("zero", ConstantPolicy()),
                                ("random", RandomPolicy(0))]}
     summary = {k: v.as_dict() for k, v in ev.items()}
     for baseline in ("zero", "random"):
-        assert ev["ddpg"].mean_return >= ev[baseline].mean_return + 400, summary
-        assert ev["ddpg"].mean_length >= 8 * ev[baseline].mean_length, summary
-    assert ev["ddpg"].line_error_mm < 60.0, summary  # far below the 170 mm abort distance, over ~450 steps
+        assert ev["ppo"].mean_return >= ev[baseline].mean_return + 400, summary
+        assert ev["ppo"].mean_length >= 8 * ev[baseline].mean_length, summary
+    assert ev["ppo"].line_error_mm < 40.0, summary  # far below the 170 mm abort distance, over ~430 steps
 
 
 def test_sac_improves_on_pointfollow():

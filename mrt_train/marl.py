@@ -1,0 +1,473 @@
+"""Formation training (thesis sec. 3.5; issue 3 part 1): n robots keep a formation around a
+virtual leader on ``mrt_envs/Formation-v0``.
+
+Two approaches, evaluated on the same formation metrics (:func:`evaluate_formation`: team return,
+mean |line error| [mm], success rate):
+
+* **The thesis's approach** - one point-following policy for every robot. :class:`PerRobotPolicy`
+  runs any single-agent ``mrt_train`` continuous policy (trained on PointFollow, whose
+  observation is the formation's "basic" observation: distance [mm], heading error [rad]) on each
+  robot's observation and writes the robots' actions. :func:`formation_env_for` builds the
+  formation env with the same observation scale and action scaling as the policy's training env.
+* **Multi-agent PPO with shared parameters** - IPPO (``experiment.algorithm: ippo``: each robot's
+  critic sees its own observation) and MAPPO (``mappo``: a centralised critic, on all robots'
+  observations through ``MultiAgentMLP(centralized=True)`` or on the env's global ``state``
+  broadcast to the agents). The actor is ``MultiAgentMLP(share_params=True, centralized=False)``
+  with a Beta head (``ScaledBeta``, fig. 3.16) or a TanhNormal head; ``ClipPPOLoss`` + ``GAE``
+  with per-agent reward and the root done / terminated expanded to the agent dim (TorchRL's
+  multi-agent PPO tutorial).
+
+    cfg -> make_formation_env -> make_marl_ppo(cfg, env) -> train_marl_loop -> MARLResult
+
+Presets: ``formation_ippo``, ``formation_mappo`` and their ``_fast`` variants (2-core CPU).
+Importing this module registers the ``ippo`` / ``mappo`` loss schema with ``mrt_train.config``;
+``python -m mrt_train.marl PRESET [key=value ...]`` trains one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+
+from torchrl.collectors import Collector
+from torchrl.envs import ActionScaling, Compose, EnvBase, ObservationNorm, RewardSum, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from mrt_train import config as _config
+from mrt_train.common import (EVAL_SEED_OFFSET, RunLogger, TrainResult, clip_and_step, make_base_env,
+                              make_replay_buffer, save_checkpoint, setup, total_loss)
+from mrt_train.config import ConfigError, PPOLossConfig
+from mrt_train.distributions import ScaledBeta
+from mrt_train.networks import BetaHead, mlp
+
+MARL_ALGORITHMS = ("ippo", "mappo")
+AGENTS = "agents"
+OBS_KEY = (AGENTS, "observation")
+ACTION_KEY = (AGENTS, "action")
+REWARD_KEY = (AGENTS, "reward")
+VALUE_KEY = (AGENTS, "state_value")
+EPISODE_REWARD_KEY = (AGENTS, "episode_reward")
+
+
+@dataclass
+class MARLLossConfig(PPOLossConfig):
+    """PPO loss fields (``config.PPOLossConfig``) plus the multi-agent choices."""
+
+    policy: str = "beta"  # action distribution: beta (ScaledBeta, fig. 3.16) or tanh_normal
+    critic_input: str = "observations"  # mappo: observations (all robots', MultiAgentMLP centralized) or state
+
+
+for _alg in MARL_ALGORITHMS:  # lets config.load_config / from_dict accept the formation presets
+    _config.LOSS_SCHEMAS.setdefault(_alg, MARLLossConfig)
+
+
+def validate_marl(cfg: DictConfig) -> None:
+    """The ``ppo`` range checks of ``config.validate`` (which only runs them for ``ppo``) and the
+    multi-agent fields; raises ConfigError naming the key."""
+    c, lc = cfg, cfg.loss
+    checks = [
+        (c.experiment.algorithm in MARL_ALGORITHMS, "experiment.algorithm", c.experiment.algorithm,
+         f"must be one of {MARL_ALGORITHMS}"),
+        (0 <= lc.lmbda <= 1, "loss.lmbda", lc.lmbda, "must be in [0, 1]"),
+        (lc.clip_epsilon > 0, "loss.clip_epsilon", lc.clip_epsilon, "must be > 0"),
+        (lc.epochs >= 1, "loss.epochs", lc.epochs, "must be >= 1"),
+        (lc.policy in ("beta", "tanh_normal"), "loss.policy", lc.policy, "must be beta or tanh_normal"),
+        (lc.critic_input in ("observations", "state"), "loss.critic_input", lc.critic_input,
+         "must be observations or state"),
+        (c.collector.frames_per_batch % c.env.num_envs == 0, "collector.frames_per_batch", c.collector.frames_per_batch,
+         f"must be a multiple of env.num_envs={c.env.num_envs}"),
+        (c.collector.frames_per_batch % c.buffer.batch_size == 0, "buffer.batch_size", c.buffer.batch_size,
+         f"must divide collector.frames_per_batch={c.collector.frames_per_batch}"),
+        (c.env.id.startswith("mrt_envs/Formation"), "env.id", c.env.id, "multi-agent training needs mrt_envs/Formation-v0"),
+    ]
+    for ok, key, value, rule in checks:
+        if not ok:
+            raise ConfigError(f"{key}: {rule}, got {value!r}")
+
+
+def load_marl_config(name_or_path: str, overrides: list[str] | None = None) -> DictConfig:
+    """``config.load_config`` for the formation presets, plus :func:`validate_marl`."""
+    cfg = _config.load_config(name_or_path, overrides)
+    validate_marl(cfg)
+    return cfg
+
+
+# ----------------------------------------------------------------------------------------------
+# env
+# ----------------------------------------------------------------------------------------------
+def make_formation_env(env_cfg: DictConfig | dict, seed: int, num_envs: int | None = None,
+                       device: str = "cpu") -> TransformedEnv:
+    """The batched formation env with the multi-agent forms of ``common.make_env``'s transforms:
+    RewardSum of the per-robot reward (``("agents", "episode_reward")``), the fixed observation
+    scale ``env.obs_scale`` on ``("agents", "observation")`` and ActionScaling of
+    ``("agents", "action")`` to [-1, 1], so a policy trained through ``common.make_env`` on
+    PointFollow sees the same units here."""
+    env_cfg = OmegaConf.create(env_cfg) if isinstance(env_cfg, dict) else env_cfg
+    n = env_cfg.num_envs if num_envs is None else num_envs
+    kwargs = OmegaConf.to_container(env_cfg.kwargs, resolve=True) if env_cfg.get("kwargs") else {}
+    base = make_base_env(env_cfg.id, n, kwargs, device)
+    transforms: list[Any] = [RewardSum(in_keys=[REWARD_KEY], out_keys=[EPISODE_REWARD_KEY])]
+    if env_cfg.get("obs_scale"):
+        scale = torch.tensor(list(env_cfg.obs_scale), dtype=torch.float32, device=device)
+        transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=scale, in_keys=[OBS_KEY],
+                                          standard_normal=False))
+    transforms.append(ActionScaling(in_keys_inv=[ACTION_KEY]))
+    env = TransformedEnv(base, Compose(*transforms))
+    env.set_seed(seed)
+    return env
+
+
+def formation_env_for(single_env_cfg: DictConfig, seed: int, num_envs: int = 8,
+                      formation_kwargs: dict[str, Any] | None = None) -> TransformedEnv:
+    """The formation env matching a single-robot training env config (its ``obs_scale``; the
+    action scaling is always on), with the "basic" observation the point follower was trained on."""
+    kwargs = {"num_robots": 3, "obs_mode": "basic", **(formation_kwargs or {})}
+    cfg = OmegaConf.create({"id": "mrt_envs/Formation-v0", "num_envs": num_envs, "kwargs": kwargs,
+                            "obs_scale": list(single_env_cfg.obs_scale) if single_env_cfg.get("obs_scale") else None})
+    return make_formation_env(cfg, seed)
+
+
+class PerRobotPolicy(TensorDictModuleBase):
+    """The thesis's formation controller: one single-agent policy applied to every robot.
+
+    Reads ``("agents", "observation")`` [*B, n, D], runs ``policy`` on it as ``"observation"``
+    (TorchRL modules accept the extra agent dim as a batch dim) and writes its ``"action"`` to
+    ``("agents", "action")`` [*B, n, A]. Exploration type (deterministic mean, or sampling) is
+    whatever the caller sets, as for the wrapped policy.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, obs_key: Any = OBS_KEY, action_key: Any = ACTION_KEY) -> None:
+        super().__init__()
+        self.policy = policy
+        self.obs_key, self.action_key = obs_key, action_key
+        self.in_keys, self.out_keys = [obs_key], [action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.obs_key)
+        td = TensorDict({"observation": obs}, batch_size=obs.shape[:-1], device=obs.device)
+        tensordict.set(self.action_key, self.policy(td).get("action"))
+        return tensordict
+
+
+class ConstantPolicy(TensorDictModuleBase):
+    """Plays one fixed (scaled) action on every robot: the "no control" baseline (zeros: stand still)."""
+
+    def __init__(self, action: torch.Tensor | None = None, action_dim: int = 2) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = [OBS_KEY], [ACTION_KEY]
+        self.register_buffer("action", torch.zeros(action_dim) if action is None else torch.as_tensor(action))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(OBS_KEY)
+        tensordict.set(ACTION_KEY, self.action.expand(*obs.shape[:-1], self.action.numel()).clone())
+        return tensordict
+
+
+class RandomPolicy(TensorDictModuleBase):
+    """Uniform random scaled actions in [-1, 1] on every robot, from its own generator."""
+
+    def __init__(self, seed: int = 0, action_dim: int = 2) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = [OBS_KEY], [ACTION_KEY]
+        self.gen = torch.Generator().manual_seed(seed)
+        self.action_dim = action_dim
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(OBS_KEY)
+        a = torch.rand(*obs.shape[:-1], self.action_dim, generator=self.gen) * 2 - 1
+        tensordict.set(ACTION_KEY, a.to(obs.device))
+        return tensordict
+
+
+# ----------------------------------------------------------------------------------------------
+# evaluation on formation metrics
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class FormationEval:
+    """Deterministic evaluation of a formation controller over complete episodes."""
+
+    returns: list[float]  # team return (sum over robots) per episode
+    line_error_mm: float  # mean over episodes of the per-episode mean |line error| over lines and steps [mm]
+    success_rate: float  # fraction of episodes ending with is_success
+    mean_length: float  # mean episode length [steps]
+
+    @property
+    def mean_return(self) -> float:
+        return float(torch.tensor(self.returns).mean()) if self.returns else float("nan")
+
+    def as_dict(self) -> dict[str, float]:
+        return {"return": self.mean_return, "line_error_mm": self.line_error_mm, "success_rate": self.success_rate,
+                "length": self.mean_length}
+
+
+def evaluate_formation(policy: TensorDictModuleBase, env: EnvBase, episodes: int, max_steps: int = 100_000,
+                       exploration: ExplorationType = ExplorationType.DETERMINISTIC) -> FormationEval:
+    """Runs ``policy`` on the batched formation env until every world has finished
+    ``ceil(episodes / B)`` episodes (its first ones count, so short episodes are not
+    over-represented); line errors are ``("next", "line_errors")`` [B, E] in mm."""
+    n_envs = max(1, env.batch_size.numel())
+    per_env = -(-episodes // n_envs)
+    rets: list[list[float]] = [[] for _ in range(n_envs)]
+    errs: list[list[float]] = [[] for _ in range(n_envs)]
+    succ: list[list[float]] = [[] for _ in range(n_envs)]
+    lens: list[list[int]] = [[] for _ in range(n_envs)]
+    err_sum = torch.zeros(n_envs)
+    steps = torch.zeros(n_envs)
+    with set_exploration_type(exploration), torch.no_grad():
+        td = env.reset()
+        for _ in range(max_steps):
+            td = policy(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            nxt = td.get("next")
+            err_sum += nxt.get("line_errors").abs().reshape(n_envs, -1).mean(-1)
+            steps += 1
+            done = nxt.get("done").reshape(n_envs)
+            if done.any():
+                team = nxt.get(EPISODE_REWARD_KEY).reshape(n_envs, -1).sum(-1)
+                success = nxt.get("is_success").reshape(n_envs)
+                for i in done.nonzero().squeeze(-1).tolist():
+                    rets[i].append(float(team[i]))
+                    errs[i].append(float(err_sum[i] / steps[i]))
+                    succ[i].append(float(success[i]))
+                    lens[i].append(int(steps[i]))
+                err_sum[done] = 0.0
+                steps[done] = 0.0
+            if all(len(r) >= per_env for r in rets):
+                break
+            td = td_next
+
+    def first(lists: list[list[float]]) -> list[float]:
+        return [x for per in lists for x in per[:per_env]][:episodes]
+
+    def mean(xs: list[float]) -> float:
+        return float(sum(xs) / len(xs)) if xs else float("nan")
+
+    return FormationEval(returns=first(rets), line_error_mm=mean(first(errs)), success_rate=mean(first(succ)),
+                         mean_length=mean(first(lens)))
+
+
+# ----------------------------------------------------------------------------------------------
+# IPPO / MAPPO
+# ----------------------------------------------------------------------------------------------
+class BroadcastValue(torch.nn.Module):
+    """A centralised V(state): an MLP on the global state [*B, S], its value copied to each of
+    the ``n_agents`` robots -> [*B, n, 1]. ``state_scale`` brings mm-sized entries near 1."""
+
+    def __init__(self, net: torch.nn.Module, n_agents: int, state_scale: float = 1e-3) -> None:
+        super().__init__()
+        self.net, self.n_agents, self.state_scale = net, n_agents, state_scale
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        v = self.net(state * self.state_scale)
+        return v.unsqueeze(-2).expand(*v.shape[:-1], self.n_agents, 1)
+
+
+@dataclass
+class MARLParts:
+    """What :func:`make_marl_ppo` returns."""
+
+    policy: ProbabilisticActor  # shared-parameter stochastic actor (deterministic under ExplorationType.DETERMINISTIC)
+    critic: TensorDictModule
+    loss: ClipPPOLoss
+    advantage: GAE
+    optimizer: torch.optim.Optimizer
+    update: Any  # update(minibatch) -> metrics
+    n_agents: int = 0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+def _depth_and_width(cells: list[int]) -> tuple[int, int]:
+    if len(set(cells)) > 1:
+        raise ConfigError(f"network cells: MultiAgentMLP takes one width for all layers, got {cells}")
+    return len(cells), (cells[0] if cells else 0)
+
+
+def make_marl_ppo(cfg: DictConfig, env: EnvBase) -> MARLParts:
+    """Shared actor (MultiAgentMLP, share_params=True, centralized=False) with a Beta or TanhNormal
+    head; critic per ``experiment.algorithm`` / ``loss.critic_input``; GAE; ClipPPOLoss; Adam."""
+    lc = cfg.loss
+    spec = env.full_action_spec_unbatched[ACTION_KEY]  # [n, A], already scaled to [-1, 1]
+    n_agents, act_dim = spec.shape[-2], spec.shape[-1]
+    obs_dim = env.observation_spec[OBS_KEY].shape[-1]
+    depth, width = _depth_and_width(list(cfg.network.actor_cells))
+    actor_mlp = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=2 * act_dim, n_agents=n_agents,
+                              centralized=False, share_params=True, depth=depth, num_cells=width,
+                              activation_class=torch.nn.ReLU)
+    low, high = spec.space.low[0].clone(), spec.space.high[0].clone()
+    if lc.policy == "beta":
+        params = [(AGENTS, "concentration1"), (AGENTS, "concentration0")]
+        head, dist_class, dist_kwargs = BetaHead(), ScaledBeta, {"low": low, "high": high}
+    else:
+        params = [(AGENTS, "loc"), (AGENTS, "scale")]
+        head, dist_class, dist_kwargs = NormalParamExtractor(), TanhNormal, {"low": low, "high": high}
+    actor_net = TensorDictModule(torch.nn.Sequential(actor_mlp, head), in_keys=[OBS_KEY], out_keys=params)
+    policy = ProbabilisticActor(actor_net, in_keys=params, out_keys=[ACTION_KEY], spec=spec,
+                                distribution_class=dist_class, distribution_kwargs=dist_kwargs,
+                                return_log_prob=True, log_prob_key=(AGENTS, "action_log_prob"))
+
+    c_depth, c_width = _depth_and_width(list(cfg.network.critic_cells))
+    centralized = cfg.experiment.algorithm == "mappo"
+    if centralized and lc.critic_input == "state":
+        state_dim = env.observation_spec["state"].shape[-1]
+        critic = TensorDictModule(BroadcastValue(mlp(state_dim, 1, list(cfg.network.critic_cells)), n_agents),
+                                  in_keys=["state"], out_keys=[VALUE_KEY])
+    else:
+        critic_mlp = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=1, n_agents=n_agents,
+                                   centralized=centralized, share_params=True, depth=c_depth, num_cells=c_width,
+                                   activation_class=torch.nn.ReLU)
+        critic = TensorDictModule(critic_mlp, in_keys=[OBS_KEY], out_keys=[VALUE_KEY])
+    with torch.no_grad():  # check the wiring on one reset
+        td = env.fake_tensordict()
+        policy(td)
+        critic(td)
+
+    loss = ClipPPOLoss(policy, critic, clip_epsilon=lc.clip_epsilon, entropy_bonus=lc.entropy_coeff > 0,
+                       entropy_coeff=lc.entropy_coeff if lc.entropy_coeff > 0 else None, critic_coeff=lc.critic_coeff,
+                       loss_critic_type=lc.loss_critic_type, normalize_advantage=lc.normalize_advantage)
+    # per-agent reward and value; done / terminated expanded to the agent dim in `add_agent_done`
+    loss.set_keys(reward=REWARD_KEY, action=ACTION_KEY, value=VALUE_KEY, sample_log_prob=(AGENTS, "action_log_prob"),
+                  done=(AGENTS, "done"), terminated=(AGENTS, "terminated"))
+    advantage = GAE(gamma=lc.gamma, lmbda=lc.lmbda, value_network=critic, average_gae=False)
+    advantage.set_keys(reward=REWARD_KEY, value=VALUE_KEY, done=(AGENTS, "done"), terminated=(AGENTS, "terminated"))
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+
+    def update(batch: TensorDictBase) -> dict[str, float]:
+        loss_td = loss(batch)
+        grad_norm = clip_and_step(optimizer, total_loss(loss_td), cfg.optim.max_grad_norm)
+        out = {f"loss/{k[5:]}": float(v.detach()) for k, v in loss_td.items() if isinstance(k, str) and k.startswith("loss_")}
+        out["loss/grad_norm"] = grad_norm
+        return out
+
+    return MARLParts(policy=policy, critic=critic, loss=loss, advantage=advantage, optimizer=optimizer, update=update,
+                     n_agents=n_agents)
+
+
+def add_agent_done(data: TensorDictBase) -> TensorDictBase:
+    """Copies the root ``("next", "done" | "terminated")`` [..., 1] to ``("next", "agents", ...)``
+    [..., n, 1] (the formation ends for all robots at once), as the value estimator needs per-agent
+    done flags beside per-agent rewards."""
+    shape = data.get(("next",) + REWARD_KEY).shape
+    for name in ("done", "terminated"):
+        data.set(("next", AGENTS, name), data.get(("next", name)).unsqueeze(-1).expand(shape))
+    return data
+
+
+@dataclass
+class MARLResult(TrainResult):
+    """``TrainResult`` plus the formation metrics of every evaluation."""
+
+    eval_line_errors: list[tuple[int, float]] = field(default_factory=list)  # (frames, mean |line error| mm)
+    eval_success: list[tuple[int, float]] = field(default_factory=list)  # (frames, success rate)
+
+
+def _eval(cfg: DictConfig, policy, eval_env: EnvBase, result: MARLResult, logger: RunLogger) -> None:
+    ev = evaluate_formation(policy, eval_env, cfg.logger.eval_episodes)
+    result.eval_returns.append((result.frames, ev.mean_return))
+    result.eval_line_errors.append((result.frames, ev.line_error_mm))
+    result.eval_success.append((result.frames, ev.success_rate))
+    logger.log({"eval/episode_return": ev.mean_return, "eval/line_error_mm": ev.line_error_mm,
+                "eval/success_rate": ev.success_rate}, result.frames)
+
+
+def train_marl_loop(cfg: DictConfig, env: EnvBase, parts: MARLParts, eval_env: EnvBase | None = None,
+                    progress: bool = False) -> MARLResult:
+    """Collector -> per-agent done -> GAE -> ``loss.epochs`` x minibatches, until
+    ``collector.total_frames`` / ``total_episodes``. A frame is one formation step of one world."""
+    c = cfg.collector
+    logger = RunLogger(cfg)
+    collector = Collector(env, parts.policy, frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
+                          auto_register_policy_transforms=False)
+    memory = make_replay_buffer(c.frames_per_batch, cfg.buffer.batch_size, without_replacement=True)
+    minibatches = c.frames_per_batch // cfg.buffer.batch_size
+    result = MARLResult(run_dir=logger.run_dir)
+    next_eval = cfg.logger.eval_interval_frames or None
+    next_ckpt = cfg.checkpoint.interval_frames or None
+    if eval_env is not None:  # the untrained policy: the baseline of the learning curve
+        _eval(cfg, parts.policy, eval_env, result, logger)
+    start = time.perf_counter()
+    try:
+        for data in collector:
+            result.frames += data.numel()
+            done = data.get(("next", "done"))
+            returns = data.get(("next",) + EPISODE_REWARD_KEY).sum(-2)[done].reshape(-1)  # team returns
+            result.episode_returns += returns.tolist()
+            metrics: dict[str, float] = {"train/line_error_mm": float(data.get(("next", "line_errors")).abs().mean())}
+            if len(returns):
+                metrics["train/episode_return"] = float(returns.mean())
+            add_agent_done(data)
+            with torch.no_grad():
+                parts.advantage(data)  # once per batch, as algorithm 3
+            memory.empty()
+            flat = data.reshape(-1)
+            flat.names = None
+            memory.extend(flat)
+            for _ in range(cfg.loss.epochs):
+                for _ in range(minibatches):
+                    metrics.update(parts.update(memory.sample()))
+                    result.updates += 1
+            collector.update_policy_weights_()
+            metrics["time/fps"] = result.frames / max(time.perf_counter() - start, 1e-9)
+            logger.log(metrics, result.frames)
+            if next_eval is not None and eval_env is not None and result.frames >= next_eval:
+                _eval(cfg, parts.policy, eval_env, result, logger)
+                next_eval += cfg.logger.eval_interval_frames
+            if next_ckpt is not None and cfg.checkpoint.dir and result.frames >= next_ckpt:
+                save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,
+                                optimizer=parts.optimizer)
+                next_ckpt += cfg.checkpoint.interval_frames
+            if progress:
+                ret = f"{float(returns.mean()):9.2f}" if len(returns) else "      n/a"
+                print(f"frames {result.frames:8d} return {ret} line_error_mm "
+                      f"{metrics['train/line_error_mm']:7.1f}", flush=True)
+            if 0 < c.total_episodes <= len(result.episode_returns):
+                break
+    finally:
+        collector.shutdown()
+    result.seconds = time.perf_counter() - start
+    if eval_env is not None and result.eval_returns[-1][0] != result.frames:  # once more at the end
+        _eval(cfg, parts.policy, eval_env, result, logger)
+    if cfg.checkpoint.dir:
+        save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,
+                        optimizer=parts.optimizer)
+    return result
+
+
+def train_marl(cfg: DictConfig, progress: bool = False) -> tuple[MARLResult, MARLParts]:
+    """IPPO / MAPPO on the formation: seeds, builds the train and (held-out seed) eval envs, trains."""
+    validate_marl(cfg)
+    setup(cfg)
+    env = make_formation_env(cfg.env, cfg.experiment.seed)
+    eval_env = make_formation_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
+    parts = make_marl_ppo(cfg, env)
+    return train_marl_loop(cfg, env, parts, eval_env, progress=progress), parts
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="IPPO / MAPPO on the formation env: python -m mrt_train.marl "
+                                     "formation_mappo_fast [key=value ...]")
+    parser.add_argument("preset", help="formation_ippo, formation_mappo, *_fast, or a YAML path")
+    parser.add_argument("overrides", nargs="*", help="key=value config overrides")
+    parser.add_argument("--progress", action="store_true", help="print the return of every collector batch")
+    args = parser.parse_args(argv)
+    result, _ = train_marl(load_marl_config(args.preset, args.overrides), progress=args.progress)
+    print(json.dumps({"preset": args.preset, "frames": result.frames, "updates": result.updates,
+                      "seconds": round(result.seconds, 1), "episodes": len(result.episode_returns),
+                      "first10_return": result.mean_return(first=10), "last10_return": result.mean_return(last=10),
+                      "eval": result.eval_returns, "eval_line_error_mm": result.eval_line_errors,
+                      "eval_success": result.eval_success, "run_dir": result.run_dir}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
