@@ -140,7 +140,7 @@ def time_gym(env_id: str, steps: int, repeats: int) -> float:
 
 
 def steps_for(n: int, quick: bool) -> int:
-    budget = 2e5 if quick else 2e6  # env-steps per timed run
+    budget = 2e5 if quick else 1e6  # env-steps per timed run
     return int(max(10, min(2000, budget // n)))
 
 

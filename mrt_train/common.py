@@ -101,30 +101,94 @@ def finished_episode_returns(data: TensorDictBase, reward_key: Any = ("next", "e
 
 
 def evaluate(policy: TensorDictModuleBase, env: EnvBase, episodes: int, max_steps: int = 100_000) -> list[float]:
-    """Deterministic returns (the policy's mean / argmax action) of ``episodes`` complete episodes.
+    """Deterministic returns of ``episodes`` complete episodes (see :func:`evaluate_episodes`)."""
+    return [e["return"] for e in evaluate_episodes(policy, env, episodes, max_steps)]
 
-    Each of the env's ``B`` batched worlds contributes its first ``ceil(episodes / B)`` episodes, so
-    short episodes are not over-represented; stops after ``max_steps`` env steps at the latest.
+
+def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
+                      max_steps: int = 100_000) -> list[dict[str, float]]:
+    """Deterministic episodes (the policy's mean / argmax action), one dict per finished episode.
+
+    Keys: ``return``, ``length``; ``success`` (1.0 / 0.0) where the env reports ``is_success``
+    (PathFollow, PointFollow) or an A* ``optimal_return`` (GridPath: terminated = goal reached);
+    ``optimal_return`` (GridPath, A*'s return from the episode's start); ``distance_error_mm``
+    (mean over the episode's steps) and ``final_distance_error_mm`` where the env reports
+    ``distance_error``. Each of the env's ``B`` batched worlds contributes its first
+    ``ceil(episodes / B)`` episodes, so short episodes are not over-represented; stops after
+    ``max_steps`` env steps at the latest.
     """
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)
-    done_returns: list[list[float]] = [[] for _ in range(n_envs)]
+    done_eps: list[list[dict[str, float]]] = [[] for _ in range(n_envs)]
+    steps = torch.zeros(n_envs)
+    err_sum = torch.zeros(n_envs)
+    optimal = torch.full((n_envs,), float("nan"))
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         td = env.reset()
         for _ in range(max_steps):
+            if "optimal_return" in td.keys():  # A*'s return from the start of the episode
+                start = td.get("is_init").reshape(n_envs, -1).any(-1) if "is_init" in td.keys() else steps == 0
+                optimal = torch.where(start, td.get("optimal_return").reshape(n_envs, -1)[:, 0].float(), optimal)
             td = policy(td)
             td, td_next = env.step_and_maybe_reset(td)
-            done = td.get(("next", "done")).reshape(n_envs, -1).any(-1)
+            nxt = td.get("next")
+            steps += 1
+            if "distance_error" in nxt.keys():
+                err = nxt.get("distance_error").reshape(n_envs, -1)[:, 0].float()
+                err_sum += err
+            done = nxt.get("done").reshape(n_envs, -1).any(-1)
             if done.any():
-                ret = td.get(("next", "episode_reward"))
-                ret = (ret.sum(-2) if ret.dim() > td.get(("next", "done")).dim() else ret).reshape(n_envs, -1)[:, 0]
+                ret = nxt.get("episode_reward")
+                ret = (ret.sum(-2) if ret.dim() > nxt.get("done").dim() else ret).reshape(n_envs, -1)[:, 0]
+                success = None
+                if "is_success" in nxt.keys():
+                    success = nxt.get("is_success").reshape(n_envs, -1).any(-1)
+                elif "optimal_return" in td.keys():
+                    success = nxt.get("terminated").reshape(n_envs, -1).any(-1)
                 for i in done.nonzero().squeeze(-1).tolist():
-                    done_returns[i].append(float(ret[i]))
-            if all(len(r) >= per_env for r in done_returns):
+                    ep = {"return": float(ret[i]), "length": float(steps[i])}
+                    if success is not None:
+                        ep["success"] = float(success[i])
+                    if "optimal_return" in td.keys():
+                        ep["optimal_return"] = float(optimal[i])
+                    if "distance_error" in nxt.keys():
+                        ep["distance_error_mm"] = float(err_sum[i] / steps[i])
+                        ep["final_distance_error_mm"] = float(err[i])
+                    done_eps[i].append(ep)
+                steps[done] = 0
+                err_sum[done] = 0
+            if all(len(r) >= per_env for r in done_eps):
                 break
             td = td_next
-    returns = [r for env_returns in done_returns for r in env_returns[:per_env]]
-    return returns[:episodes]
+    eps = [e for env_eps in done_eps for e in env_eps[:per_env]]
+    return eps[:episodes]
+
+
+def summarize_episodes(episodes: list[dict[str, float]]) -> dict[str, float]:
+    """The thesis's evaluation figures over ``episodes`` (from :func:`evaluate_episodes`):
+    mean/max/min episode reward, mean length, success rate, mean/max/min distance error (motion
+    control) and the optimality gap to A* (GridPath): ``optimality_gap`` = mean(R* - R) and
+    ``optimal_rate``, the fraction of episodes whose return matched A*'s (gap <= 1e-3)."""
+    if not episodes:
+        return {"episodes": 0}
+    r = np.array([e["return"] for e in episodes])
+    out = {"episodes": len(episodes), "reward_mean": float(r.mean()), "reward_max": float(r.max()),
+           "reward_min": float(r.min()), "reward_std": float(r.std()),
+           "length_mean": float(np.mean([e["length"] for e in episodes]))}
+    if "success" in episodes[0]:
+        out["success_rate"] = float(np.mean([e["success"] for e in episodes]))
+    if "distance_error_mm" in episodes[0]:
+        d = np.array([e["distance_error_mm"] for e in episodes])
+        out.update(distance_error_mean_mm=float(d.mean()), distance_error_max_mm=float(d.max()),
+                   distance_error_min_mm=float(d.min()),
+                   final_distance_error_mean_mm=float(np.mean([e["final_distance_error_mm"] for e in episodes])))
+    if "optimal_return" in episodes[0]:
+        opt = np.array([e["optimal_return"] for e in episodes])
+        gap = opt - r
+        out["optimal_return_mean"] = float(np.nanmean(opt))
+        out["optimality_gap"] = float(np.nanmean(gap))
+        out["optimal_rate"] = float(np.nanmean(gap <= 1e-3))  # episodes that matched A*'s return
+    return out
 
 
 @dataclass
@@ -138,6 +202,9 @@ class TrainResult:
     seconds: float = 0.0
     counts: dict[str, int] = field(default_factory=dict)  # e.g. agent/demo transitions and episodes
     run_dir: str | None = None
+    final_eval: dict[str, Any] = field(default_factory=dict)  # thesis figures of the final evaluation (summarize_episodes)
+    resumed_from: str | None = None  # the checkpoint this run continued from
+    start_frames: int = 0  # frames already done when this process started (the resumed checkpoint's)
 
     def mean_return(self, first: int | None = None, last: int | None = None) -> float:
         r = self.episode_returns
@@ -147,16 +214,22 @@ class TrainResult:
 
 class RunLogger:
     """TorchRL logger wrapper with the project's namespaces (train/, eval/, loss/, time/);
-    ``backend=""`` switches logging off. Logs the hyperparameters at start."""
+    ``backend=""`` switches logging off. Logs the hyperparameters at start. The run name is
+    env + experiment + seed + time; the run folder is ``logger.log_dir/<run name>``."""
 
     def __init__(self, cfg: DictConfig) -> None:
         self.logger = None
-        self.run_name = f"{cfg.env.id.replace('/', '_')}_{cfg.experiment.name}_s{cfg.experiment.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+        self.run_name = (f"{cfg.env.id.replace('/', '_')}_{cfg.experiment.name}_s{cfg.experiment.seed}_"
+                         f"{time.strftime('%Y%m%d-%H%M%S')}")
         self.run_dir: str | None = None
         if cfg.logger.backend:
             from torchrl.record.loggers import get_logger
 
-            self.logger = get_logger(cfg.logger.backend, logger_name=cfg.logger.log_dir, experiment_name=self.run_name)
+            kwargs: dict[str, Any] = {}
+            if cfg.logger.backend == "wandb":
+                kwargs = {"project": "mrt", "offline": False}
+            self.logger = get_logger(cfg.logger.backend, logger_name=cfg.logger.log_dir,
+                                     experiment_name=self.run_name, **kwargs)
             self.logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
             self.run_dir = str(Path(cfg.logger.log_dir) / self.run_name)
 
@@ -164,7 +237,15 @@ class RunLogger:
         if self.logger is None:
             return
         for key, value in metrics.items():
-            self.logger.log_scalar(key, float(value), step=step)
+            if isinstance(value, (int, float)):
+                self.logger.log_scalar(key, float(value), step=step)
+
+    def close(self) -> None:
+        experiment = getattr(self.logger, "experiment", None)
+        for name in ("flush", "close"):
+            fn = getattr(experiment, name, None)
+            if callable(fn):
+                fn()
 
 
 def save_checkpoint(directory: str, frames: int, **objects: Any) -> Path:

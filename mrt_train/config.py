@@ -10,6 +10,7 @@ schema (unknown keys and wrong types fail with the full key name), applies dot-l
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +50,8 @@ class CollectorConfig:
     total_frames: int = -1  # stop after this many frames (-1: no frame limit)
     total_episodes: int = -1  # stop after this many finished training episodes (-1: no limit); the thesis's "Episode number"
     learning_starts: int = 0  # frames stored before the first gradient step (off-policy)
+    backend: str = "local"  # local (one in-process Collector) or ray (remote collectors on a Ray cluster, see ray.*)
+    num_collectors: int = 2  # remote collectors (backend=ray); each steps its own env.num_envs batched envs
 
 
 @dataclass
@@ -139,7 +142,8 @@ class DemoConfig:
 
 @dataclass
 class LoggerConfig:
-    backend: str = ""  # "" (off), csv or tensorboard
+    backend: str = ""  # "" (off), csv, tensorboard or wandb (torchrl.record.loggers)
+    progress_bar: bool = True  # tqdm bar with frames/s and the mean return of the last 100 episodes
     log_dir: str = "runs"  # root folder of the run folders
     eval_interval_frames: int = 0  # frames between deterministic evaluations (0: only at the end)
     eval_episodes: int = 10  # episodes per evaluation
@@ -150,6 +154,24 @@ class LoggerConfig:
 class CheckpointConfig:
     dir: str = ""  # "" (off) or a folder for checkpoints
     interval_frames: int = 0  # frames between checkpoints (0: only at the end)
+    keep_last: int = 3  # newest checkpoints kept by torchrl.checkpoint.CheckpointRotation
+    save_buffer: bool = False  # also store the replay buffer (large) so a resume keeps the transitions
+    resume: str = ""  # "" (fresh run), "auto" (latest checkpoint in dir, if any) or a checkpoint path
+    best_window: int = 100  # the best model is kept by the moving average of the last N episodes' reward (thesis)
+
+
+@dataclass
+class RayConfig:
+    address: str = ""  # "" starts a local Ray instance; "auto" or "ray://host:10001" joins an existing cluster
+    num_cpus: int | None = None  # CPUs of a local instance (None: all)
+    collector_cpus: float = 1.0  # CPUs reserved per remote collector
+    collector_memory_mb: int = 1024  # memory reserved per remote collector [MiB]
+
+
+@dataclass
+class EvalConfig:
+    final_episodes: int = 100  # episodes of the final deterministic evaluation with the thesis figures (0: none)
+    final_num_envs: int = 25  # batched envs of the final evaluation (fresh instances, seeds experiment.seed + 20000)
 
 
 @dataclass
@@ -165,6 +187,8 @@ class Config:
     demo: DemoConfig = field(default_factory=DemoConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
 
 
 def available_presets() -> list[str]:
@@ -270,7 +294,22 @@ def validate(cfg: DictConfig) -> None:
     _check(c.network.encoder in ("compact", "conv", "resnet18", "resnet50"), "network.encoder", c.network.encoder,
            "must be compact, conv, resnet18 or resnet50")
     _check(c.network.preprocess in ("onehot", "scale"), "network.preprocess", c.network.preprocess, "must be onehot or scale")
-    _check(c.logger.backend in ("", "csv", "tensorboard"), "logger.backend", c.logger.backend, "must be '', csv or tensorboard")
+    _check(c.logger.backend in ("", "csv", "tensorboard", "wandb"), "logger.backend", c.logger.backend,
+           "must be '', csv, tensorboard or wandb")
+    for backend, module in (("tensorboard", "tensorboard"), ("wandb", "wandb")):
+        _check(c.logger.backend != backend or importlib.util.find_spec(module) is not None, "logger.backend",
+               c.logger.backend, f"needs the {module} package (pip install {module})")
+    _check(c.collector.backend != "ray" or importlib.util.find_spec("ray") is not None, "collector.backend",
+           c.collector.backend, 'needs ray (pip install -e ".[cluster]")')
+    _check(c.collector.backend in ("local", "ray"), "collector.backend", c.collector.backend, "must be local or ray")
+    _check(c.collector.num_collectors >= 1, "collector.num_collectors", c.collector.num_collectors, "must be >= 1")
+    _check(c.checkpoint.keep_last >= 1, "checkpoint.keep_last", c.checkpoint.keep_last, "must be >= 1")
+    _check(c.checkpoint.best_window >= 1, "checkpoint.best_window", c.checkpoint.best_window, "must be >= 1")
+    _check(c.checkpoint.interval_frames >= 0, "checkpoint.interval_frames", c.checkpoint.interval_frames, "must be >= 0")
+    _check(not c.checkpoint.resume or bool(c.checkpoint.dir) or c.checkpoint.resume != "auto", "checkpoint.resume",
+           c.checkpoint.resume, "'auto' needs checkpoint.dir")
+    _check(c.eval.final_num_envs >= 1, "eval.final_num_envs", c.eval.final_num_envs, "must be >= 1")
+    _check(c.eval.final_episodes >= 0, "eval.final_episodes", c.eval.final_episodes, "must be >= 0")
     _check(c.logger.eval_episodes >= 1, "logger.eval_episodes", c.logger.eval_episodes, "must be >= 1")
 
 

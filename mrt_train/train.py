@@ -1,4 +1,6 @@
-"""Command line entry point: ``python -m mrt_train.train PRESET [key=value ...]``.
+"""Command line entry point: ``python -m mrt_train.train PRESET [key=value ...]`` (the plain
+argparse front end; ``mrt-train experiment=PRESET key=value`` is the Hydra app, ``mrt_train.app``,
+with sweeps and launchers; both run :func:`train`).
 
 PRESET is a name from ``mrt_train/configs`` (``gridpath_ddqn``, ``pathfollow_ppo_dist``,
 ``standin/cartpole_dqn``, ...) or a YAML path; ``key=value`` pairs override it
@@ -11,12 +13,13 @@ import argparse
 import json
 
 from omegaconf import DictConfig
+from torchrl.envs import EnvBase
 
 from mrt_train.common import TrainResult
-from mrt_train.config import available_presets, load_config
+from mrt_train.config import ConfigError, available_presets, load_config
 
 
-def train(cfg: DictConfig, progress: bool = False) -> TrainResult:
+def train(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> TrainResult:
     """Dispatches on ``experiment.algorithm`` to the algorithm's ``train_*``."""
     alg = cfg.experiment.algorithm
     if alg == "dqn":
@@ -27,8 +30,18 @@ def train(cfg: DictConfig, progress: bool = False) -> TrainResult:
         from mrt_train.algorithms.ddpg import train_ddpg as run
     else:
         from mrt_train.algorithms.sac import train_sac as run
-    result, _ = run(cfg, progress=progress)
+    result, _ = run(cfg, progress=progress, env=env)
     return result
+
+
+def summary(preset: str, result: TrainResult) -> dict:
+    """The JSON line both entry points print at the end of a run."""
+    return {
+        "preset": preset, "frames": result.frames, "updates": result.updates, "seconds": round(result.seconds, 1),
+        "episodes": len(result.episode_returns), "first10_return": result.mean_return(first=10),
+        "last10_return": result.mean_return(last=10), "eval": result.eval_returns, "counts": result.counts,
+        "final_eval": result.final_eval, "run_dir": result.run_dir, "resumed_from": result.resumed_from,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,15 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("overrides", nargs="*", help="key=value config overrides")
     parser.add_argument("--progress", action="store_true", help="print the return of every collector batch")
     args = parser.parse_args(argv)
-    cfg = load_config(args.preset, args.overrides)
-    result = train(cfg, progress=args.progress)
-    summary = {
-        "preset": args.preset, "frames": result.frames, "updates": result.updates, "seconds": round(result.seconds, 1),
-        "episodes": len(result.episode_returns), "first10_return": result.mean_return(first=10),
-        "last10_return": result.mean_return(last=10), "eval": result.eval_returns, "counts": result.counts,
-        "run_dir": result.run_dir,
-    }
-    print(json.dumps(summary))
+    try:
+        cfg = load_config(args.preset, args.overrides)
+        result = train(cfg, progress=args.progress)
+    except ConfigError as err:
+        parser.exit(2, f"config error: {err}\n")
+    out = summary(args.preset, result)
+    print(json.dumps(out))
     return 0
 
 

@@ -10,7 +10,8 @@ pytest.importorskip("mrt_envs.torchrl_envs")
 from mrt_train.config import available_presets, load_config  # noqa: E402
 from mrt_train.train import train  # noqa: E402
 
-MRT_PRESETS = [p for p in available_presets() if not p.startswith("standin/")]
+# formation_* presets are multi-agent: trained by mrt_train.marl and tested in test_train_marl.py
+MRT_PRESETS = [p for p in available_presets() if not p.startswith(("standin/", "formation_"))]
 
 
 def _tiny(name: str) -> list[str]:

@@ -21,7 +21,7 @@ from mrt_train.algorithms.dqn import make_dqn, train_dqn
 from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch, RunCheckpointer, TrainState, read_metadata
 from mrt_train.common import evaluate_episodes, make_env, setup, summarize_episodes
 from mrt_train.config import load_config
-from mrt_train.evaluate import evaluate_checkpoint, main as eval_main, plot_run
+from mrt_train.evaluate import main as eval_main, plot_run
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -133,7 +133,8 @@ def test_best_model_by_moving_average_and_mrt_eval_and_plot(tmp_path, capsys):
     assert best_ma == pytest.approx(max(sum(returns[i - 10:i]) / 10 for i in range(10, len(returns) + 1)), abs=50)
     assert result.final_eval["episodes"] == 8
     last = read_metadata(_ckpt(tmp_path / "ckpt", 960))
-    assert last["eval"]["episodes"] == 8 and last["signature"]["env_id"] == "fake/ToyGridPath"
+    assert last["eval"]["final"]["episodes"] == 8 and last["eval"]["episodes"] == 4  # final and periodic eval
+    assert last["signature"]["env_id"] == "fake/ToyGridPath"
 
     assert eval_main([str(best), "--episodes", "6", "--json"]) == 0
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -154,7 +155,7 @@ def test_thesis_eval_figures_on_gridpath_and_pointfollow():
     env = make_env(cfg.env, 10_000, num_envs=4)
     fig = summarize_episodes(evaluate_episodes(ExpertPolicy(), env, 8))
     assert fig["episodes"] == 8 and fig["success_rate"] == 1.0
-    assert abs(fig["optimality_gap"]) < 1e-3  # A* itself reaches A*'s return
+    assert abs(fig["optimality_gap"]) < 1e-3 and fig["optimal_rate"] == 1.0  # A* itself reaches A*'s return
     cfg = load_config("pointfollow_fast", ["env.kwargs.max_steps=50"])
     env = make_env(cfg.env, 10_000, num_envs=2)
     setup(cfg)

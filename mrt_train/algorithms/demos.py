@@ -46,6 +46,12 @@ class ExpertMixer(TensorDictModuleBase):
     def _is_demo_episode(self, k: int) -> bool:
         return math.floor(k * self.ratio) > math.floor((k - 1) * self.ratio)
 
+    def get_extra_state(self) -> dict[str, int]:  # the episode counter travels with state_dict (checkpoints)
+        return {"episodes_started": self.episodes_started}
+
+    def set_extra_state(self, state: dict[str, int]) -> None:
+        self.episodes_started = int(state["episodes_started"])
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         init = tensordict.get(self.init_key).reshape(tensordict.batch_size)
         if self._active.shape != init.shape:

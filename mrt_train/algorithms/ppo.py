@@ -23,15 +23,15 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import distributions as D
 
-from torchrl.collectors import Collector
 from torchrl.data import Categorical as CategoricalSpec
 from torchrl.envs import EnvBase
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from mrt_train.common import (RunLogger, TrainResult, clip_and_step, evaluate, finished_episode_returns, is_image_obs,
-                              make_env, make_replay_buffer, obs_shape, save_checkpoint, setup, total_loss)
+from mrt_train.common import (EVAL_SEED_OFFSET, TrainResult, clip_and_step, finished_episode_returns, is_image_obs, make_env,
+                              make_replay_buffer, obs_shape, setup, total_loss)
+from mrt_train.runner import RunTracker, make_collector
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, make_grid_net, mlp, ppo_beta_actor_net, value_net
 
@@ -122,67 +122,50 @@ def make_ppo(cfg: DictConfig, env: EnvBase) -> OnPolicyParts:
 
 def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_env: EnvBase | None = None,
                     progress: bool = False) -> TrainResult:
-    """Collector -> GAE -> ``loss.epochs`` x minibatches, until total_frames / total_episodes."""
+    """Collector -> GAE -> ``loss.epochs`` x minibatches, until total_frames / total_episodes.
+    Evaluation, checkpoints, resume, the best model and logging: :class:`mrt_train.runner.RunTracker`."""
     c = cfg.collector
-    logger = RunLogger(cfg)
-    collector = Collector(env, parts.policy, frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
-                          auto_register_policy_transforms=False)
     memory = make_replay_buffer(c.frames_per_batch, cfg.buffer.batch_size, without_replacement=True)
-    minibatches = c.frames_per_batch // cfg.buffer.batch_size
-    result = TrainResult(run_dir=logger.run_dir)
-    next_eval = cfg.logger.eval_interval_frames or None
-    if eval_env is not None:  # the untrained policy's return: the baseline of the learning curve
-        _eval(cfg, parts.policy, eval_env, result, logger)
+    tracker = RunTracker(cfg, env, eval_env, parts.policy,
+                         {"policy": parts.policy, "loss": parts.loss, "optimizer": parts.optimizer})
+    tracker.start()
+    if tracker.done():  # resumed from a checkpoint of a finished run
+        return tracker.finish(0.0)
+    collector = make_collector(cfg, env, parts.policy, tracker.remaining_frames())
+    tracker.begin()
     start = time.perf_counter()
     try:
         for data in collector:
-            result.frames += data.numel()
             returns = finished_episode_returns(data)
-            result.episode_returns += returns.tolist()
             metrics: dict[str, float] = {}
-            if len(returns):
-                metrics["train/episode_return"] = float(returns.mean())
             with torch.no_grad():
                 data = parts.advantage(data)  # advantages once per batch, as algorithm 3
             memory.empty()
             flat = data.reshape(-1)
             flat.names = None
             memory.extend(flat)
+            updates = 0
             for _ in range(cfg.loss.epochs):
-                for _ in range(minibatches):
+                for _ in range(max(1, flat.numel() // cfg.buffer.batch_size)):
                     metrics.update(parts.update(memory.sample()))
-                    result.updates += 1
-            collector.update_policy_weights_()
-            metrics["time/fps"] = result.frames / max(time.perf_counter() - start, 1e-9)
-            logger.log(metrics, result.frames)
-            if next_eval is not None and eval_env is not None and result.frames >= next_eval:
-                _eval(cfg, parts.policy, eval_env, result, logger)
-                next_eval += cfg.logger.eval_interval_frames
+                    updates += 1
+            if c.backend == "local":
+                collector.update_policy_weights_()
+            else:  # remote collectors run a copy of the policy
+                collector.update_policy_weights_(parts.policy)
             if progress and len(returns):
-                print(f"frames {result.frames:8d} return {float(returns.mean()):9.2f}", flush=True)
-            if 0 < c.total_episodes <= len(result.episode_returns):
+                print(f"frames {tracker.state.frames + data.numel():8d} return {float(returns.mean()):9.2f}",
+                      flush=True)
+            if tracker.step(data.numel(), returns, metrics, updates):
                 break
     finally:
         collector.shutdown()
-    result.seconds = time.perf_counter() - start
-    if eval_env is not None and result.eval_returns[-1][0] != result.frames:  # once more at the end
-        _eval(cfg, parts.policy, eval_env, result, logger)
-    if cfg.checkpoint.dir:
-        save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,
-                        optimizer=parts.optimizer)
-    return result
+    return tracker.finish(time.perf_counter() - start)
 
 
-def _eval(cfg: DictConfig, policy, eval_env: EnvBase, result: TrainResult, logger: RunLogger) -> None:
-    returns = evaluate(policy, eval_env, cfg.logger.eval_episodes)
-    mean = float(torch.tensor(returns).mean()) if returns else float("nan")
-    result.eval_returns.append((result.frames, mean))
-    logger.log({"eval/episode_return": mean}, result.frames)
-
-
-def train_ppo(cfg: DictConfig, progress: bool = False) -> tuple[TrainResult, OnPolicyParts]:
+def train_ppo(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> tuple[TrainResult, OnPolicyParts]:
     setup(cfg)
-    env = make_env(cfg.env, cfg.experiment.seed)
-    eval_env = make_env(cfg.env, cfg.experiment.seed + 10_000, num_envs=cfg.logger.eval_num_envs)
+    env = make_env(cfg.env, cfg.experiment.seed) if env is None else env  # the Hydra app passes its own
+    eval_env = make_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
     parts = make_ppo(cfg, env)
     return train_on_policy(cfg, env, parts, eval_env, progress=progress), parts

@@ -9,3 +9,4 @@ loss: {gamma: 0.99, double_dqn: true, delay_value: true, target_update_period: 2
 exploration: {eps_start: 1.0, eps_min: 0.05, eps_decay: 0.9995}
 network: {head_cells: [64, 64]}
 logger: {backend: "", eval_episodes: 5}
+eval: {final_episodes: 0}   # stand-in: the end-of-run eval uses logger.eval_episodes

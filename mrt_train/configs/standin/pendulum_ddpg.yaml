@@ -8,3 +8,4 @@ loss: {gamma: 0.99, tau: 0.005}
 exploration: {noise: gaussian, sigma_init: 0.3, sigma_end: 0.1, annealing_frames: 4000}
 network: {actor_cells: [64, 64], critic_cells: [64, 64]}
 logger: {backend: "", eval_episodes: 4}
+eval: {final_episodes: 0}   # stand-in: the end-of-run eval uses logger.eval_episodes

@@ -8,3 +8,4 @@ optim: {lr: 0.001, actor_lr: 0.001, critic_lr: 0.001, updates_per_batch: 30}
 loss: {gamma: 0.99, tau: 0.005, version: 2}
 network: {actor_cells: [64, 64], critic_cells: [64, 64]}
 logger: {backend: "", eval_episodes: 4}
+eval: {final_episodes: 0}   # stand-in: the end-of-run eval uses logger.eval_episodes

@@ -10,3 +10,4 @@ exploration: {eps_start: 1.0, eps_min: 0.05, eps_decay: 0.999}
 network: {encoder: compact, preprocess: onehot, head_cells: [128]}
 demo: {ratio: 0.5, margin_loss: false}
 logger: {backend: "", eval_episodes: 8, eval_num_envs: 4}
+eval: {final_episodes: 0}   # stand-in: the end-of-run eval uses logger.eval_episodes

@@ -1,0 +1,170 @@
+"""Checkpoints through ``torchrl.checkpoint``: save every N frames, resume exactly, load safely.
+
+A training checkpoint is one ZIP archive ``<checkpoint.dir>/checkpoint-<frames>.torchrl``
+(``Checkpoint(format="archive")``, rotated by ``CheckpointRotation(keep_last=k)``) holding
+
+* ``policy``, ``loss`` (every network of the loss, target networks included), ``optimizer``,
+  ``target_updater`` (HardUpdate's step counter), ``exploration`` (epsilon / noise scale and, with
+  A* demos, the episode counter of ``ExpertMixer``), ``state`` (:class:`TrainState`: frames,
+  updates, episode returns, best moving average, eval history), ``rng`` (python, numpy, torch),
+  and optionally ``replay_buffer``;
+* a JSON manifest whose metadata holds the run's signature (env id, observation and action
+  shapes, algorithm, network), the resolved config and the latest evaluation figures.
+
+The best model (moving average of the last ``checkpoint.best_window`` training episodes' reward,
+the thesis's rule) is ``<checkpoint.dir>/best.torchrl`` beside them: policy only, same metadata.
+
+Loading never unpickles: payloads are TensorDict archives plus JSON (the ``torch`` payload format
+of torchrl.checkpoint is read with ``weights_only=True``). The signature is compared before any
+tensor is read, so a checkpoint of another env or network fails with :class:`CheckpointMismatch`
+naming the field; an unreadable file fails with :class:`CheckpointCorrupt`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
+from torchrl.envs import EnvBase
+
+from mrt_train.common import obs_shape
+
+BEST_NAME = "best.torchrl"
+
+
+class CheckpointCorrupt(RuntimeError):
+    """The file is not a readable torchrl checkpoint."""
+
+
+class CheckpointMismatch(ValueError):
+    """The checkpoint was written for another env, action space or network; the message names the field."""
+
+
+@dataclass
+class TrainState:
+    """The counters of a training run (a ``state_dict`` / ``load_state_dict`` component)."""
+
+    frames: int = 0
+    updates: int = 0
+    episode_returns: list[float] = field(default_factory=list)
+    best_ma: float | None = None  # best moving average of the training episode returns
+    best_frames: int = -1  # frames when it was reached
+    eval_history: list[list[float]] = field(default_factory=list)  # [frames, mean deterministic return]
+    counts: dict[str, int] = field(default_factory=dict)
+    next_eval: int = 0
+    next_ckpt: int = 0
+
+    def state_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for key, value in state.items():
+            setattr(self, key, value)
+        self.episode_returns = [float(v) for v in self.episode_returns]
+        self.eval_history = [list(v) for v in self.eval_history]
+        self.counts = {k: int(v) for k, v in self.counts.items()}
+
+
+def network_name(cfg: DictConfig) -> str:
+    """A string that changes whenever the parameter shapes of the algorithm's networks change."""
+    n = cfg.network
+    if cfg.experiment.algorithm == "dqn" or cfg.env.id.endswith("GridPath-v0"):
+        return f"{cfg.experiment.algorithm}:{n.encoder}/{n.preprocess}/head{list(n.head_cells)}"
+    extra = "/v1" if cfg.experiment.algorithm == "sac" and cfg.loss.version == 1 else ""
+    shared = "/shared" if cfg.experiment.algorithm == "ppo" and n.shared_critic else ""
+    return f"{cfg.experiment.algorithm}:actor{list(n.actor_cells)}/critic{list(n.critic_cells)}{shared}{extra}"
+
+
+def run_signature(cfg: DictConfig, env: EnvBase) -> dict[str, Any]:
+    """What a checkpoint must match to be loaded into this run."""
+    spec = env.action_spec_unbatched
+    n = getattr(getattr(spec, "space", None), "n", None)
+    return {"env_id": str(cfg.env.id), "observation_shape": list(obs_shape(env)),
+            "action_shape": list(spec.shape), "action_n": int(n) if n is not None else None,
+            "algorithm": str(cfg.experiment.algorithm), "network": network_name(cfg)}
+
+
+def check_signature(path: str | Path, saved: dict[str, Any] | None, current: dict[str, Any]) -> None:
+    if not saved:
+        raise CheckpointMismatch(f"{path}: no run signature in the checkpoint metadata (not written by mrt_train?)")
+    for key, value in current.items():
+        if saved.get(key) != value:
+            raise CheckpointMismatch(f"{path}: {key} mismatch: checkpoint has {saved.get(key)!r}, this run has "
+                                     f"{value!r}")
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The manifest metadata (signature, config, eval figures) without reading any tensor."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointCorrupt(f"{path}: no such checkpoint")
+    try:
+        manifest = Checkpoint.manifest(path)
+    except Exception as err:  # noqa: BLE001 - any parse failure means the file is not a checkpoint
+        raise CheckpointCorrupt(f"{path}: not a readable torchrl checkpoint ({type(err).__name__}: {err})") from err
+    return dict(manifest.get("metadata") or {})
+
+
+def load_components(path: str | Path, components: dict[str, Any], signature: dict[str, Any]) -> dict[str, Any]:
+    """Checks the signature, then restores ``components`` in place; returns the metadata."""
+    meta = read_metadata(path)
+    check_signature(path, meta.get("signature"), signature)
+    try:
+        result = Checkpoint(**components).load(path, components=list(components), strict="error")
+    except CheckpointMismatch:
+        raise
+    except Exception as err:  # noqa: BLE001
+        raise CheckpointCorrupt(f"{path}: cannot restore {sorted(components)} ({type(err).__name__}: {err})") from err
+    if set(components) - result.loaded:
+        raise CheckpointCorrupt(f"{path}: components not restored: {sorted(set(components) - result.loaded)}")
+    return meta
+
+
+class RunCheckpointer:
+    """Saves and restores one run's components under ``checkpoint.dir``."""
+
+    def __init__(self, cfg: DictConfig, env: EnvBase, components: dict[str, Any], policy: Any,
+                 replay_buffer: Any | None = None) -> None:
+        self.cfg = cfg
+        self.dir = Path(cfg.checkpoint.dir) if cfg.checkpoint.dir else None
+        self.signature = run_signature(cfg, env)
+        self.components = {k: v for k, v in components.items() if v is not None}
+        self.components["rng"] = GlobalRNGState()
+        if replay_buffer is not None and cfg.checkpoint.save_buffer:
+            self.components["replay_buffer"] = replay_buffer
+        self.policy = policy
+        self.rotation = (CheckpointRotation(self.dir, keep_last=cfg.checkpoint.keep_last)
+                         if self.dir is not None else None)
+
+    def metadata(self, frames: int, eval_figures: dict[str, Any] | None) -> dict[str, Any]:
+        return {"signature": self.signature, "frames": int(frames),
+                "config": OmegaConf.to_container(self.cfg, resolve=True), "eval": eval_figures or {}}
+
+    def save(self, frames: int, eval_figures: dict[str, Any] | None = None) -> Path | None:
+        if self.rotation is None:
+            return None
+        ckpt = Checkpoint(format="archive", **self.components)
+        return self.rotation.save(ckpt, step=int(frames), metadata=self.metadata(frames, eval_figures))
+
+    def save_best(self, frames: int, eval_figures: dict[str, Any] | None = None) -> Path | None:
+        if self.dir is None:
+            return None
+        self.dir.mkdir(parents=True, exist_ok=True)
+        return Checkpoint(format="archive", policy=self.policy).save(self.dir / BEST_NAME,
+                                                                     metadata=self.metadata(frames, eval_figures))
+
+    def resume_path(self) -> Path | None:
+        """``checkpoint.resume``: "" -> None, "auto" -> the latest in ``checkpoint.dir`` (or None), else the path."""
+        resume = self.cfg.checkpoint.resume
+        if not resume:
+            return None
+        if resume == "auto":
+            return self.rotation.latest() if self.rotation is not None else None
+        return Path(resume)
+
+    def load(self, path: str | Path) -> dict[str, Any]:
+        return load_components(path, self.components, self.signature)
