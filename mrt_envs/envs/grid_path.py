@@ -92,11 +92,15 @@ class GridPathEnv(gym.Env):
         self._cpu = self.core.device.type == "cpu"
 
     def _obs(self) -> np.ndarray:
-        obs = self.core.observation()[0]
-        return obs.numpy() if self._cpu else obs.cpu().numpy()
+        obs = self.core.observation()
+        return obs.numpy()[0] if self._cpu else obs[0].cpu().numpy()
 
     def _info(self) -> dict[str, Any]:
-        return {"expert_action": int(self.core.expert_action()[0]), **self._episode_info}
+        if self._cpu:  # one env on the CPU: read the expert table through numpy, no torch op
+            expert = int(self.core.expert.numpy()[0, self.core.cell.item()])
+        else:
+            expert = self.core.expert_action().item()
+        return {"expert_action": expert, **self._episode_info}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -131,10 +135,11 @@ class GridPathEnv(gym.Env):
         action = torch.tensor([int(action)])
         reward, terminated, truncated = self.core.step(action, checked=True)
         info = self._info()
-        info["is_success"] = bool(terminated[0])
+        term = bool(terminated.item())
+        info["is_success"] = term
         if self.render_mode is not None:
             self._trail.append(tuple(int(v) for v in self.core.pos[0]))
-        return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+        return self._obs(), reward.item(), term, bool(truncated.item()), info
 
     def render(self):
         if self.render_mode != "rgb_array":
