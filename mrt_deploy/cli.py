@@ -12,13 +12,19 @@ Subcommands::
     mrt-deploy run --camera 0 --port /dev/ttyACM0 --calibration C --homography H
                    --loading 700,600 --delivery 1500,600 [--planner astar|checkpoint:PATH]
                    [--path-follower purepursuit|checkpoint:PATH]
-                   [--point-follower kanayama|checkpoint:PATH] [--out DIR]
+                   [--point-follower kanayama|checkpoint:PATH] [--planner-fallback none|astar]
+                   [--out DIR]
     mrt-deploy sim [--seed 0 | --short] [--disturbance] [--camera-width 1920] --out out/sil
     mrt-deploy replay out/sil/run.jsonl [--out DIR] [--no-video]
 
+A checkpoint is an mrt_train ``.torchrl`` file (``runs/checkpoints/<preset>/best.torchrl``) of the
+role's env: GridPath for the planner, PathFollow for the path follower, PointFollow for the
+point follower (``mrt_deploy.policies``).
+
 Exit status: 0 success, 2 bad input or unreachable hardware (the message says what to fix);
 ``run`` and ``sim`` return 1 when the run stopped before the mission succeeded (the cars are
-stopped and the log says why).
+stopped and the log says why), or when a learned planner found no path and no
+``--planner-fallback`` was given.
 
 Adding a subcommand: write a function
 ``add_<name>_command(subparsers)`` that calls ``subparsers.add_parser(...)``, adds its
@@ -343,6 +349,10 @@ def _policy_arguments(p) -> None:
                    help="purepursuit | checkpoint:PATH (default purepursuit)")
     p.add_argument("--point-follower", default="kanayama",
                    help="kanayama | checkpoint:PATH (default kanayama)")
+    p.add_argument("--planner-fallback", choices=("none", "astar"), default="none",
+                   help="a learned planner (--planner checkpoint:PATH) that does not reach the goal: "
+                        "none = stop with an error before anything moves, astar = plan that query "
+                        "with A* and log an event (default none)")
 
 
 def _loop_arguments(p) -> None:
@@ -365,7 +375,8 @@ def _policies(args, robot):
     from mrt_deploy.policies import Policies, PolicyLoadError
 
     try:
-        return Policies.from_specs(args.planner, args.path_follower, args.point_follower, robot)
+        return Policies.from_specs(args.planner, args.path_follower, args.point_follower, robot,
+                                   planner_fallback=args.planner_fallback)
     except PolicyLoadError as err:
         raise CliError(str(err)) from err
 
@@ -403,6 +414,7 @@ def add_run_command(sub) -> None:
 
 def _cmd_run(args) -> int:
     from mrt_deploy.loop import CameraError, DeployLoop, OpenCvCamera
+    from mrt_deploy.policies import PlanningError
     from mrt_envs.dynamics import RobotConfig
 
     if args.fps <= 0:
@@ -437,6 +449,9 @@ def _cmd_run(args) -> int:
                                        "fps": camera.fps, "port": args.port,
                                        "dry_run": bool(args.dry_run)})
         result = loop.run()
+    except PlanningError as err:  # before anything moved; the cars were stopped anyway
+        print(f"mrt-deploy run: {err}", file=sys.stderr)
+        return 1
     except ValueError as err:  # e.g. a loading point on an obstacle (the cars were stopped)
         if isinstance(err, USER_ERRORS):
             raise
@@ -465,6 +480,7 @@ def add_sim_command(sub) -> None:
 
 
 def _cmd_sim(args) -> int:
+    from mrt_deploy.policies import PlanningError
     from mrt_deploy.replay import pose_errors
     from mrt_deploy.runlog import read_log
     from mrt_deploy.sil import run_sil, short_scenario
@@ -473,11 +489,15 @@ def _cmd_sim(args) -> int:
     if args.camera_width < 160:
         raise CliError("--camera-width must be at least 160 px")
     robot = RobotConfig()
-    run = run_sil(short_scenario() if args.short else None, seed=args.seed, out_dir=args.out,
-                  disturbance=args.disturbance, camera_width_px=args.camera_width,
-                  render_px_per_mm=1.0 if args.camera_width > 1000 else 0.5,
-                  top_view_px_per_mm=args.top_view_px_per_mm,
-                  policies=_policies(args, robot), robot=robot, loop=_loop_config(args))
+    try:
+        run = run_sil(short_scenario() if args.short else None, seed=args.seed, out_dir=args.out,
+                      disturbance=args.disturbance, camera_width_px=args.camera_width,
+                      render_px_per_mm=1.0 if args.camera_width > 1000 else 0.5,
+                      top_view_px_per_mm=args.top_view_px_per_mm,
+                      policies=_policies(args, robot), robot=robot, loop=_loop_config(args))
+    except PlanningError as err:
+        print(f"mrt-deploy sim: {err}", file=sys.stderr)
+        return 1
     status = _report(run.result)
     err = pose_errors(read_log(run.result.log_path))
     print(f"vision vs truth over {err['samples']} poses: position median "

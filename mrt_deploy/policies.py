@@ -8,36 +8,81 @@ A spec is either a classical controller from ``mrt_envs`` or ``checkpoint:PATH``
     | path_follower  | purepursuit            | obs [n, 7] "extended" -> (v mm/s, w rad/s) [n, 2]  |
     | point_follower | kanayama               | obs [1, n, 7] "extended" -> [1, n, 2]              |
 
-Checkpoints are read with ``torch.load(path, weights_only=True)`` only (no pickle code runs).
-A state dict alone does not say which network it belongs to, so a policy file needs a small
-JSON metadata file beside it (``policy.pt`` -> ``policy.json``)::
+Two checkpoint formats are read, told apart by the file itself:
+
+1. **mrt_train checkpoints** (``*.torchrl``: a torchrl.checkpoint ZIP archive with a
+   ``manifest.json``; ``best.torchrl`` or any ``checkpoint-<frames>.torchrl``). The manifest holds
+   the resolved run config and the run signature; :func:`load_trainer_checkpoint` rebuilds the
+   deterministic policy from that config (``mrt_train.evaluate.build_policy`` on the run's own
+   ``make_env`` env, so the observation scale ``env.obs_scale`` and the action scaling are the
+   training env's transforms), compares the signature, and reads the ``policy`` tensors only
+   (TensorDict archive + JSON, no unpickling). Which env a checkpoint may serve::
+
+    | role           | trained on                 | mission obs -> policy obs                      |
+    |----------------|----------------------------|------------------------------------------------|
+    | planner        | mrt_envs/GridPath-v0       | (a rollout on the mission grid, see below)     |
+    | path_follower  | mrt_envs/PathFollow-v0     | "extended" [n, 7] as is; "basic": columns 0, 1 |
+    | point_follower | mrt_envs/PointFollow-v0    | per robot, [1, n, 7] -> [n, D] -> [1, n, 2]    |
+
+   ("basic" = distance [mm] and heading error [rad], the first two columns of "extended" in both
+   cores.) Anything else fails with :class:`PolicyLoadError` naming the mismatch: a checkpoint of
+   another env (a GridPath policy given as a follower, a PathFollow policy as the planner, a
+   Formation-v0 or stand-in env), an observation the mission cannot build (a shape or obs_mode
+   other than these), a signature mismatch, a corrupted archive. Formation (IPPO / MAPPO)
+   policies are not deployable yet: ``mrt_train.marl`` writes bare ``.pt`` state dicts.
+
+   **Learned planner.** A GridPath (DQN / DDQN / PPO) checkpoint as ``--planner`` becomes a
+   :class:`LearnedGridPlanner`: for each ``plan(free, start, goal)`` it loads the mission grid into
+   a one-world ``mrt_envs.core.grid.GridPathCore`` (the env's own crop-and-stack observation and
+   move rules) and rolls the policy greedily from start to goal. The visited cells, with the
+   detours the robot later crossed again cut out, are the path. It fails when the policy has not
+   reached the goal after ``R x C`` moves or repeats a state (the last 4 cells, which fix the
+   observation, so a deterministic policy would loop for ever); then it raises
+   :class:`PlanningError` (before anything moves: the sequencer plans before it drives), or,
+   with ``--planner-fallback astar``, plans that query with A* and records an event
+   (``planner.events``; the hardware loop writes them to the run log).
+
+2. **A plain MLP state dict** (``policy.pt``, read with ``torch.load(weights_only=True)``) with a
+   JSON metadata file beside it (``policy.pt`` -> ``policy.json``), for followers trained
+   elsewhere::
 
     {"format": "mrt-policy", "version": 1, "role": "path_follower",
      "loader": "mlp_state_dict", "obs_mode": "extended", "obs_dim": 7, "act_dim": 2,
      "hidden": [256, 256], "activation": "relu", "squash": "tanh",
      "action_scale": [200.0, 2.0], "state_dict_key": "policy", "key_prefix": ""}
 
-``loader`` picks a function from ``CHECKPOINT_LOADERS`` (add one with
-``@register_loader("name")``). The trainers' (``mrt_train``) deployment format is not settled
-yet: ``mrt_train.common.save_checkpoint`` stores bare state dicts of the training modules, and
-a file without metadata is refused with a message that says so. No learned planner loader
-exists yet (a GridPath policy needs a rollout wrapper around the env's observation).
+   ``loader`` picks a function from ``CHECKPOINT_LOADERS`` (add one with
+   ``@register_loader("name")``).
+
+Deploying a trained checkpoint::
+
+    mrt-deploy sim --planner checkpoint:runs/checkpoints/gridpath_fast/best.torchrl \
+        --planner-fallback astar \
+        --path-follower checkpoint:runs/checkpoints/pathfollow_fast/best.torchrl \
+        --point-follower checkpoint:runs/checkpoints/pointfollow_fast/best.torchrl
+
+The follower's actions are in the training env's units (v mm/s, w rad/s); the sequencer clips
+them to the deployed robot's bounds (``RobotConfig``).
 """
 
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
+import numpy as np
 import torch
+from tensordict import TensorDict
 from torch import nn
 
 from mrt_envs.baselines import Kanayama, PurePursuit
 from mrt_envs.dynamics import RobotConfig
-from mrt_envs.mission import AStarPlanner
+from mrt_envs.mission import AStarPlanner, Planner
 
 ROLES = ("planner", "path_follower", "point_follower")
 METADATA_FORMAT = "mrt-policy"
@@ -46,6 +91,14 @@ METADATA_FORMAT = "mrt-policy"
 ROLE_OBS_MODE = {"path_follower": "extended", "point_follower": "extended"}
 ROLE_OBS_DIM = {"path_follower": 7, "point_follower": 7}
 ROLE_ACT_DIM = {"path_follower": 2, "point_follower": 2}
+# mrt_train checkpoints: the env each role's policy must have been trained on, and which columns
+# of the mission's "extended" observation make each trained obs_mode (both cores put distance
+# and heading error first).
+ROLE_ENV = {"planner": "mrt_envs/GridPath-v0", "path_follower": "mrt_envs/PathFollow-v0",
+            "point_follower": "mrt_envs/PointFollow-v0"}
+ENV_DEFAULT_OBS_MODE = {"mrt_envs/PathFollow-v0": "basic", "mrt_envs/PointFollow-v0": "basic"}
+OBS_COLUMNS = {"basic": (0, 1), "extended": (0, 1, 2, 3, 4, 5, 6)}
+PLANNER_FALLBACKS = ("none", "astar")
 
 CLASSICAL: dict[str, dict[str, Callable[[RobotConfig], Any]]] = {
     "planner": {"astar": lambda robot: AStarPlanner()},
@@ -56,6 +109,10 @@ CLASSICAL: dict[str, dict[str, Callable[[RobotConfig], Any]]] = {
 
 class PolicyLoadError(ValueError):
     """A policy spec or checkpoint that cannot be used for its role (the message names the file)."""
+
+
+class PlanningError(RuntimeError):
+    """The learned planner did not reach the goal (and no fallback was asked for)."""
 
 
 Loader = Callable[[Path, dict, str, RobotConfig], Any]
@@ -76,19 +133,35 @@ def metadata_path(path: Path) -> Path:
     return path.with_suffix(".json")
 
 
-def load_checkpoint(role: str, path: str | Path, robot: RobotConfig) -> Any:
-    """The policy for ``role`` stored at ``path`` (+ its metadata JSON); PolicyLoadError if not."""
+def is_torchrl_archive(path: Path) -> bool:
+    """A ``.torchrl`` file, or any ZIP archive with a torchrl.checkpoint ``manifest.json``."""
+    if path.suffix == ".torchrl":
+        return True
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return "manifest.json" in archive.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def load_checkpoint(role: str, path: str | Path, robot: RobotConfig,
+                    planner_fallback: str = "none") -> Any:
+    """The policy for ``role`` stored at ``path``: an mrt_train ``.torchrl`` checkpoint, or a state
+    dict with its metadata JSON; PolicyLoadError if it cannot serve the role."""
     path = Path(path)
     if not path.is_file():
         raise PolicyLoadError(f"--{role.replace('_', '-')} checkpoint {path} does not exist")
+    if is_torchrl_archive(path):
+        return load_trainer_checkpoint(role, path, planner_fallback=planner_fallback)
     meta_file = metadata_path(path)
     if not meta_file.is_file():
         hint = _describe_torch_file(path)
         raise PolicyLoadError(
-            f"checkpoint {path} has no metadata file {meta_file}. The deployment format of "
-            "trained policies is not settled yet (mrt_train saves bare state dicts), so the "
-            "network cannot be rebuilt from the weights alone; write the metadata JSON "
-            f"described in mrt_deploy/policies.py beside it. {hint}")
+            f"checkpoint {path} is neither an mrt_train checkpoint (a .torchrl archive: "
+            "runs/checkpoints/<preset>/best.torchrl) nor a state dict with a metadata file "
+            f"{meta_file}; a bare state dict (e.g. the .pt files of mrt_train.marl) does not say "
+            "which network it belongs to. Write the metadata JSON described in "
+            f"mrt_deploy/policies.py beside it. {hint}")
     try:
         meta = json.loads(meta_file.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -102,7 +175,8 @@ def load_checkpoint(role: str, path: str | Path, robot: RobotConfig) -> Any:
     name = meta.get("loader")
     if name not in CHECKPOINT_LOADERS:
         raise PolicyLoadError(f"{meta_file}: loader {name!r} is unknown; known loaders: "
-                              f"{sorted(CHECKPOINT_LOADERS)} (none exists yet for the planner)")
+                              f"{sorted(CHECKPOINT_LOADERS)} (a learned planner comes as an "
+                              "mrt_train GridPath .torchrl checkpoint)")
     return CHECKPOINT_LOADERS[name](path, meta, role, robot)
 
 
@@ -197,13 +271,268 @@ def load_mlp_state_dict(path: Path, meta: dict, role: str, robot: RobotConfig) -
     return MlpPolicy(net, squash == "tanh", torch.tensor(scale, dtype=torch.float32))
 
 
-def make_policy(role: str, spec: str, robot: RobotConfig | None = None) -> Any:
-    """``spec`` (a classical name or ``checkpoint:PATH``) -> the object the sequencer calls."""
+# ----------------------------------------------------------------------------- mrt_train checkpoints
+
+
+class TrainedPolicy:
+    """An mrt_train policy module with its training env's transforms, deterministic.
+
+    ``__call__(obs [B, *obs_shape])`` -> action [B, *action_shape] in the env's own units: the
+    observation goes through the env's ``ObservationNorm`` (``env.obs_scale``), the policy runs
+    under ``ExplorationType.DETERMINISTIC`` (argmax Q, the Beta / Gaussian mean, the tanh of the
+    actor), and the action back through ``ActionScaling``'s inverse (continuous actions), exactly
+    as the training env's ``step`` does.
+    """
+
+    def __init__(self, policy: Any, env: Any, path: Path, meta: dict) -> None:
+        from torchrl.envs import ActionScaling, ObservationNorm
+
+        self.policy, self.env, self.path = policy, env, path
+        self.meta = meta
+        self.env_id = meta["signature"]["env_id"]
+        self.obs_shape = tuple(meta["signature"]["observation_shape"])
+        transforms = list(env.transform) if hasattr(env, "transform") else []
+        self.obs_transforms = [t for t in transforms if isinstance(t, ObservationNorm)]
+        self.action_transforms = [t for t in transforms if isinstance(t, ActionScaling)][::-1]
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        td = TensorDict({"observation": obs}, batch_size=obs.shape[:1])
+        for t in self.obs_transforms:
+            td = t(td)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = self.policy(td)
+        for t in self.action_transforms:
+            td = t.inv(td)
+        return td.get("action")
+
+
+def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str = "none") -> Any:
+    """An mrt_train ``.torchrl`` checkpoint -> the object the sequencer calls for ``role``
+    (see the module docstring); PolicyLoadError naming the mismatch if it cannot serve it."""
+    from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch, load_components, read_metadata, run_signature
+    from mrt_train.common import make_env
+    from mrt_train.config import ConfigError, from_dict
+    from mrt_train.evaluate import build_policy
+
+    path = Path(path)
+    flag = f"--{role.replace('_', '-')}"
+    try:
+        meta = read_metadata(path)
+    except CheckpointCorrupt as err:
+        raise PolicyLoadError(f"{flag} checkpoint {path} is corrupted or not a torchrl checkpoint: {err}") from err
+    if "config" not in meta or "signature" not in meta:
+        raise PolicyLoadError(f"{flag} checkpoint {path} has no run config or signature in its manifest "
+                              "(not written by mrt_train?)")
+    env_id = str(meta["signature"].get("env_id"))
+    if env_id != ROLE_ENV[role]:
+        serves = [r for r, e in ROLE_ENV.items() if e == env_id]
+        what = f"a {serves[0].replace('_', ' ')} checkpoint" if serves else "no mission role"
+        raise PolicyLoadError(f"{flag} checkpoint {path} was trained on {env_id} ({what}); the {role.replace('_', ' ')} "
+                              f"needs a {ROLE_ENV[role]} checkpoint")
+    try:
+        cfg = from_dict(meta["config"])
+    except ConfigError as err:
+        raise PolicyLoadError(f"{flag} checkpoint {path}: its run config does not validate ({err})") from err
+    obs_mode = _check_observation(role, path, cfg, meta["signature"])
+    env = make_env(cfg.env, int(cfg.experiment.seed), num_envs=1)
+    policy = build_policy(cfg, env)
+    try:
+        load_components(path, {"policy": policy}, run_signature(cfg, env))
+    except (CheckpointMismatch, CheckpointCorrupt) as err:
+        raise PolicyLoadError(f"{flag} checkpoint {path} cannot be loaded: {err}") from err
+    policy.eval()
+    trained = TrainedPolicy(policy, env, path, meta)
+    if role == "planner":
+        fallback = AStarPlanner() if planner_fallback == "astar" else None
+        return LearnedGridPlanner(trained, obs_mode=obs_mode, fallback=fallback)
+    return TrainedFollower(trained, role, OBS_COLUMNS[obs_mode])
+
+
+def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
+    """The trained obs_mode, if the mission can build that observation for ``role``."""
+    kwargs = dict(cfg.env.kwargs or {})
+    shape = list(signature.get("observation_shape") or [])
+    flag = f"--{role.replace('_', '-')}"
+    if role == "planner":
+        mode = str(kwargs.get("obs_mode", "compact"))
+        if mode not in ("compact", "thesis"):
+            raise PolicyLoadError(f"{flag} checkpoint {path}: GridPath obs_mode {mode!r} is unknown")
+        return mode
+    mode = str(kwargs.get("obs_mode", ENV_DEFAULT_OBS_MODE[ROLE_ENV[role]]))
+    if mode not in OBS_COLUMNS:
+        raise PolicyLoadError(f"{flag} checkpoint {path}: trained on obs_mode {mode!r}; the mission builds the "
+                              f"{sorted(OBS_COLUMNS)} observations only")
+    if shape != [len(OBS_COLUMNS[mode])]:
+        raise PolicyLoadError(f"{flag} checkpoint {path}: observation shape {shape} does not match obs_mode "
+                              f"{mode!r} ({len(OBS_COLUMNS[mode])} values), which the mission builds")
+    if list(signature.get("action_shape") or []) != [2]:
+        raise PolicyLoadError(f"{flag} checkpoint {path}: action shape {signature.get('action_shape')}; the "
+                              f"{role.replace('_', ' ')} must output (v, w)")
+    scale = cfg.env.get("obs_scale")
+    if scale and len(scale) not in (1, len(OBS_COLUMNS[mode])):
+        raise PolicyLoadError(f"{flag} checkpoint {path}: env.obs_scale has {len(scale)} entries for a "
+                              f"{len(OBS_COLUMNS[mode])}-value observation")
+    return mode
+
+
+class TrainedFollower:
+    """A PathFollow / PointFollow checkpoint as the sequencer's path or point follower.
+
+    Takes the mission's "extended" observation [..., 7] (``[n, 7]`` for the path follower,
+    ``[1, n, 7]`` for the point follower), keeps the trained obs_mode's columns, runs every robot
+    through the single-robot policy as one batch, and returns (v mm/s, w rad/s) [..., 2].
+    """
+
+    def __init__(self, trained: TrainedPolicy, role: str, columns: tuple[int, ...]) -> None:
+        self.trained, self.role = trained, role
+        self.columns = torch.tensor(columns, dtype=torch.long)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        obs = torch.as_tensor(obs, dtype=torch.float32)
+        if obs.shape[-1] != len(OBS_COLUMNS["extended"]):
+            raise ValueError(f"{self.role}: expected the mission's extended observation [..., 7], got "
+                             f"{tuple(obs.shape)}")
+        lead = obs.shape[:-1]
+        x = obs.reshape(-1, obs.shape[-1]).index_select(1, self.columns)
+        return self.trained(x).float().reshape(*lead, 2)
+
+
+class LearnedGridPlanner:
+    """A GridPath checkpoint as the mission's ``Planner`` (see the module docstring).
+
+    Args:
+        trained: the loaded policy.
+        obs_mode: the GridPath observation it was trained on ("compact" | "thesis").
+        fallback: the planner for the queries the policy fails (None: raise PlanningError).
+        max_moves: rollout limit (None: rows x cols of the queried grid).
+
+    ``events`` collects one message per fallback (the hardware loop logs and drains them);
+    ``last_rollout`` says how the last query went ({"moves", "reached", "why"}).
+    """
+
+    def __init__(self, trained: TrainedPolicy, obs_mode: str = "compact", fallback: Planner | None = None,
+                 max_moves: int | None = None) -> None:
+        self.trained, self.obs_mode, self.fallback, self.max_moves = trained, obs_mode, fallback, max_moves
+        self.name = trained.path.name
+        self.events: list[str] = []
+        self.last_rollout: dict[str, Any] = {}
+        self._cores: dict[tuple[int, int], Any] = {}
+
+    def plan(self, free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]] | None:
+        free = np.asarray(free, dtype=bool)
+        start, goal = (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1]))
+        if not (_inside(free, start) and _inside(free, goal) and free[start] and free[goal]):
+            return None
+        if start == goal:
+            return [start]
+        core = self._core(free.shape)
+        if not _load_grid(core, free, start, goal):
+            return None  # unreachable: the same answer as A*
+        path, why = self._rollout(core, start, int(self.max_moves or free.size))
+        if path is not None:
+            return path
+        msg = (f"learned planner {self.name}: no path from {start} to {goal}: {why}")
+        if self.fallback is None:
+            raise PlanningError(f"{msg}; train it longer, or pass --planner-fallback astar to plan such "
+                                "queries with A*")
+        self.events.append(f"{msg}; planned with A* instead")
+        return self.fallback.plan(free, start, goal)
+
+    def _core(self, shape: tuple[int, int]) -> Any:
+        from mrt_envs.envs.factories import grid_core
+
+        if shape not in self._cores:
+            self._cores[shape] = grid_core(1, rows=int(shape[0]), cols=int(shape[1]), num_obstacles=0,
+                                           min_start_goal_cells=1.0, obs_mode=self.obs_mode)
+        return self._cores[shape]
+
+    def _rollout(self, core: Any, start: tuple[int, int], limit: int) -> tuple[list | None, str]:
+        from mrt_envs.core.grid import FRAMES, NUM_ACTIONS
+
+        cells = [start] * FRAMES  # the observation stacks the crops of the last FRAMES cells
+        seen = {tuple(cells)}
+        for move in range(1, limit + 1):
+            action = self.trained(core.observation())
+            if action.ndim == 2 and action.shape[-1] == NUM_ACTIONS:  # one-hot
+                action = action.argmax(-1)
+            _, terminated, _ = core.step(action.reshape(1).long())
+            cells.append(tuple(int(v) for v in core.pos[0]))
+            if bool(terminated[0]):
+                self.last_rollout = {"moves": move, "reached": True, "why": None}
+                return _without_detours(cells[FRAMES - 1:]), ""
+            state = tuple(cells[-FRAMES:])
+            if state in seen:
+                why = f"the policy loops (state repeated after {move} moves)"
+                self.last_rollout = {"moves": move, "reached": False, "why": why}
+                return None, why
+            seen.add(state)
+        why = f"goal not reached within {limit} moves"
+        self.last_rollout = {"moves": limit, "reached": False, "why": why}
+        return None, why
+
+
+def _inside(free: np.ndarray, cell: tuple[int, int]) -> bool:
+    return 0 <= cell[0] < free.shape[0] and 0 <= cell[1] < free.shape[1]
+
+
+def _without_detours(cells: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Visited cells -> a path: bumps (staying put) dropped, and every loop the robot closed cut."""
+    path: list[tuple[int, int]] = []
+    where: dict[tuple[int, int], int] = {}
+    for cell in cells:
+        if cell in where:
+            for dropped in path[where[cell] + 1:]:
+                del where[dropped]
+            del path[where[cell] + 1:]
+        else:
+            where[cell] = len(path)
+            path.append(cell)
+    return path
+
+
+def _load_grid(core: Any, free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> bool:
+    """Put the mission grid, start and goal into the one-world ``GridPathCore`` (False: unreachable).
+
+    The core has no public "load this map" call: its ``reset`` draws a map with ``sample_maps`` and
+    builds everything else (transition tables, labels, the stacked crops) from it. So ``reset``
+    runs with ``sample_maps`` answering the mission's map, which reuses all of that code unchanged;
+    the result is checked, so a core that stops drawing through ``sample_maps`` fails loudly here.
+    """
+    import mrt_envs.core.grid as grid_module
+    from mrt_envs.maps import MapBatch, cost_to_go
+
+    free_t = torch.from_numpy(free.copy()).unsqueeze(0)
+    start_t, goal_t = torch.tensor([start]), torch.tensor([goal])
+    cost = cost_to_go(free_t, goal_t)
+    if not bool(torch.isfinite(cost[0, start[0], start[1]])):
+        return False
+    batch = MapBatch(free=free_t, obstacles=torch.zeros(1, core.cfg.num_obstacles, 4, dtype=torch.long),
+                     start=start_t, goal=goal_t, cost_to_go=cost)
+    with mock.patch.object(grid_module, "sample_maps", lambda *args, **kwargs: batch):
+        core.reset()
+    if not (torch.equal(core.free[0], free_t[0]) and core.start[0].tolist() == list(start)
+            and core.goal[0].tolist() == list(goal)):
+        raise RuntimeError("mrt_envs.core.grid.GridPathCore.reset no longer draws its map through sample_maps; "
+                           "mrt_deploy.policies._load_grid must load the mission grid another way")
+    return True
+
+
+def make_policy(role: str, spec: str, robot: RobotConfig | None = None,
+                planner_fallback: str = "none") -> Any:
+    """``spec`` (a classical name or ``checkpoint:PATH``) -> the object the sequencer calls.
+
+    ``planner_fallback`` ("none" | "astar") is what a learned planner does when its rollout
+    fails: raise PlanningError, or plan that query with A* (logged as an event)."""
     robot = robot or RobotConfig()
     if role not in ROLES:
         raise PolicyLoadError(f"unknown role {role!r}; roles: {ROLES}")
+    if planner_fallback not in PLANNER_FALLBACKS:
+        raise PolicyLoadError(f"--planner-fallback {planner_fallback!r}: use one of {PLANNER_FALLBACKS}")
     if spec.startswith("checkpoint:"):
-        return load_checkpoint(role, spec[len("checkpoint:"):], robot)
+        return load_checkpoint(role, spec[len("checkpoint:"):], robot, planner_fallback)
     factory = CLASSICAL[role].get(spec)
     if factory is None:
         raise PolicyLoadError(f"--{role.replace('_', '-')} {spec!r}: use one of "
@@ -222,8 +551,11 @@ class Policies:
 
     @classmethod
     def from_specs(cls, planner: str = "astar", path_follower: str = "purepursuit",
-                   point_follower: str = "kanayama", robot: RobotConfig | None = None) -> Policies:
+                   point_follower: str = "kanayama", robot: RobotConfig | None = None,
+                   planner_fallback: str = "none") -> Policies:
         specs = {"planner": planner, "path_follower": path_follower,
                  "point_follower": point_follower}
-        made = {role: make_policy(role, spec, robot) for role, spec in specs.items()}
+        made = {role: make_policy(role, spec, robot, planner_fallback) for role, spec in specs.items()}
+        if planner.startswith("checkpoint:"):
+            specs["planner_fallback"] = planner_fallback
         return cls(specs=specs, **made)

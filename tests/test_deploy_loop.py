@@ -277,7 +277,7 @@ def test_checkpoint_errors_name_the_file(tmp_path):
         make_policy("path_follower", f"checkpoint:{tmp_path / 'nope.pt'}")
     bare = tmp_path / "bare.pt"
     torch.save({"policy": {"0.weight": torch.zeros(2, 7)}, "frames": 5}, bare)
-    with pytest.raises(PolicyLoadError, match="not settled") as err:
+    with pytest.raises(PolicyLoadError, match="neither an mrt_train checkpoint") as err:
         make_policy("path_follower", f"checkpoint:{bare}")
     assert str(bare) in str(err.value)
     path = _mlp_files(tmp_path)

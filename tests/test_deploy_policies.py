@@ -1,0 +1,204 @@
+"""Deploying what mrt_train writes: tiny real checkpoints (a few hundred frames) of each role, the
+deploy wrappers against the trainer's own policy on the same observation, the learned planner's
+rollout and fallback, the refusals, and ``mrt-deploy sim`` with a checkpoint per role."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from mrt_deploy import cli
+from mrt_deploy.policies import (
+    LearnedGridPlanner,
+    PlanningError,
+    PolicyLoadError,
+    Policies,
+    TrainedFollower,
+    make_policy,
+)
+from mrt_deploy.runlog import read_log
+from mrt_envs.maps import astar, path_cost
+from mrt_train.checkpointing import BEST_NAME, load_components, read_metadata, run_signature
+from mrt_train.common import make_env
+from mrt_train.config import from_dict, load_config
+from mrt_train.evaluate import build_policy
+from mrt_train.train import train
+
+QUICK = ["logger.backend=''", "logger.eval_episodes=1", "logger.eval_num_envs=1", "eval.final_episodes=0",
+         "logger.progress_bar=false", "checkpoint.interval_frames=0", "env.num_envs=2"]
+RUNS = {  # role: (preset, overrides) -- a few hundred frames each, ~3 s together
+    "planner": ("gridpath_fast", ["collector.total_frames=128"]),
+    "path_follower": ("pathfollow_fast", ["collector.total_frames=256", "collector.frames_per_batch=256",
+                                          "buffer.batch_size=64", "loss.epochs=1"]),
+    # the point follower on the extended observation, so both obs mappings are exercised
+    "point_follower": ("pointfollow_fast", ["collector.total_frames=256", "collector.learning_starts=128",
+                                            "optim.updates_per_batch=1", "buffer.batch_size=32",
+                                            "env.kwargs.obs_mode=extended",
+                                            "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0]"]),
+}
+
+
+@pytest.fixture(scope="module")
+def ckpts(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ckpt")
+    out = {}
+    for role, (preset, extra) in RUNS.items():
+        train(load_config(preset, QUICK + extra + [f"checkpoint.dir={root / role}"]))
+        out[role] = root / role / BEST_NAME
+        assert out[role].is_file()
+    return out
+
+
+def _trainer(path, num_envs=4, seed=123):
+    """The trainer's side: the run's env (its transforms) and its policy, loaded as mrt-eval does."""
+    cfg = from_dict(read_metadata(path)["config"])
+    env = make_env(cfg.env, seed, num_envs=num_envs)
+    policy = build_policy(cfg, env)
+    load_components(path, {"policy": policy}, run_signature(cfg, env))
+    return env, policy
+
+
+def _trainer_actions(env, policy):
+    """Reset, and the env-unit actions the trainer's policy takes there (the env's own inverse transforms)."""
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        td = policy(td.clone())
+    return env.transform.inv(td).get("action")
+
+
+def _extended(core):
+    """The mission's "extended" observation of the core's current state."""
+    mode = core.obs_mode
+    core.obs_mode = "extended"
+    try:
+        return core.observation()
+    finally:
+        core.obs_mode = mode
+
+
+def test_path_follower_wrapper_equals_the_trainer_policy(ckpts):
+    env, policy = _trainer(ckpts["path_follower"])
+    ref = _trainer_actions(env, policy)
+    core = env.base_env.core
+    assert core.obs_mode == "basic"  # trained on 2 values, deployed on the mission's 7
+    deployed = make_policy("path_follower", f"checkpoint:{ckpts['path_follower']}")
+    assert isinstance(deployed, TrainedFollower)
+    out = deployed(_extended(core))
+    assert out.shape == (4, 2)
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-5)
+    assert not torch.allclose(ref[0], ref[1])  # a real policy, not a constant
+
+
+def test_point_follower_wrapper_equals_the_trainer_policy_per_robot(ckpts):
+    env, policy = _trainer(ckpts["point_follower"])
+    ref = _trainer_actions(env, policy)
+    core = env.base_env.core
+    assert core.obs_mode == "extended"
+    deployed = make_policy("point_follower", f"checkpoint:{ckpts['point_follower']}")
+    obs = _extended(core)[:, 0]  # [4 worlds, 7]: used here as one formation of 4 robots
+    out = deployed(obs.unsqueeze(0))
+    assert out.shape == (1, 4, 2)
+    torch.testing.assert_close(out[0], ref, rtol=0, atol=1e-5)
+
+
+def test_planner_policy_equals_the_trainer_policy(ckpts):
+    env, policy = _trainer(ckpts["planner"])
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        ref = policy(td.clone()).get("action")
+    planner = make_policy("planner", f"checkpoint:{ckpts['planner']}")
+    assert isinstance(planner, LearnedGridPlanner)
+    assert torch.equal(planner.trained(td.get("observation")), ref)
+
+
+def _expert_planner(planner, shape):
+    """The planner's rollout with its policy replaced by the env's A* expert move."""
+    core = planner._core(shape)
+    planner.trained = lambda obs: core.expert_action()
+    return planner
+
+
+def test_learned_planner_rollout_reaches_the_goal_on_the_mission_grid(ckpts):
+    free = np.ones((24, 40), bool)
+    free[4:18, 12:15] = False
+    start, goal = (10, 3), (12, 30)
+    planner = _expert_planner(make_policy("planner", f"checkpoint:{ckpts['planner']}"), free.shape)
+    path = planner.plan(free, start, goal)
+    assert path[0] == start and path[-1] == goal
+    assert all(free[c] for c in path)
+    assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in zip(path, path[1:]))
+    assert path_cost(path) == pytest.approx(path_cost(astar(free, start, goal)))
+    assert planner.last_rollout["reached"] and not planner.events
+    assert planner.plan(free, start, start) == [start]
+    assert planner.plan(free, start, (10, 13)) is None  # goal on an obstacle, as A* answers
+    walled = free.copy()
+    walled[:, 20] = False
+    assert planner.plan(walled, start, goal) is None  # unreachable
+
+
+def test_learned_planner_that_loops_raises_or_falls_back_to_astar(ckpts):
+    free = np.ones((24, 40), bool)
+    spec = f"checkpoint:{ckpts['planner']}"
+    stuck = make_policy("planner", spec)
+    stuck.trained = lambda obs: torch.tensor([1])  # always "up": bumps into the wall and stays
+    with pytest.raises(PlanningError, match="--planner-fallback astar"):
+        stuck.plan(free, (5, 5), (20, 30))
+    assert "loops" in stuck.last_rollout["why"]
+    rescued = Policies.from_specs(planner=spec, planner_fallback="astar").planner
+    rescued.trained = stuck.trained
+    path = rescued.plan(free, (5, 5), (20, 30))
+    assert path == astar(free, (5, 5), (20, 30))
+    assert len(rescued.events) == 1 and "A*" in rescued.events[0]
+
+
+def test_role_mismatch_and_corrupted_checkpoints_are_refused(ckpts, tmp_path):
+    with pytest.raises(PolicyLoadError, match="GridPath-v0.*path follower needs a mrt_envs/PathFollow-v0"):
+        make_policy("path_follower", f"checkpoint:{ckpts['planner']}")
+    with pytest.raises(PolicyLoadError, match="PathFollow-v0.*planner needs a mrt_envs/GridPath-v0"):
+        make_policy("planner", f"checkpoint:{ckpts['path_follower']}")
+    with pytest.raises(PolicyLoadError, match="point follower needs"):
+        make_policy("point_follower", f"checkpoint:{ckpts['path_follower']}")
+    bad = tmp_path / "bad.torchrl"
+    bad.write_bytes(ckpts["path_follower"].read_bytes()[:3000])
+    with pytest.raises(PolicyLoadError, match="corrupted") as err:
+        make_policy("path_follower", f"checkpoint:{bad}")
+    assert str(bad) in str(err.value)
+    with pytest.raises(PolicyLoadError, match="planner-fallback"):
+        make_policy("planner", f"checkpoint:{ckpts['planner']}", planner_fallback="dijkstra")
+
+
+def test_cli_refuses_a_role_mismatch_before_anything_runs(ckpts, tmp_path, capsys):
+    rc = cli.main(["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video",
+                   "--path-follower", f"checkpoint:{ckpts['planner']}", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "GridPath-v0" in capsys.readouterr().err
+    assert not (tmp_path / "run.jsonl").exists()
+
+
+def test_sim_runs_with_a_checkpoint_per_role(ckpts, tmp_path, capsys):
+    """Barely trained followers need not finish: the loop must run them without crashing."""
+    rc = cli.main(["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video",
+                   "--max-steps", "25", "--planner", f"checkpoint:{ckpts['planner']}", "--planner-fallback",
+                   "astar", "--path-follower", f"checkpoint:{ckpts['path_follower']}",
+                   "--point-follower", f"checkpoint:{ckpts['point_follower']}", "--out", str(tmp_path)])
+    assert rc in (0, 1), capsys.readouterr().err
+    log = read_log(tmp_path / "run.jsonl")
+    assert log.end is not None and log.end["reason_kind"] in (None, "max_steps", "too_close", "out_of_arena")
+    assert log.header["policies"]["path_follower"].endswith(BEST_NAME)
+    assert log.header["policies"]["planner_fallback"] == "astar"
+    assert len(log.steps) > 1
+
+
+def test_sim_mission_completes_with_the_learned_planner_and_astar_fallback(ckpts, tmp_path, capsys):
+    rc = cli.main(["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video",
+                   "--planner", f"checkpoint:{ckpts['planner']}", "--planner-fallback", "astar",
+                   "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    log = read_log(tmp_path / "run.jsonl")
+    assert log.end["success"]
+    fallbacks = [e["message"] for e in log.events if e["message"].startswith("planner:")]
+    assert all("planned with A* instead" in m for m in fallbacks)
