@@ -63,11 +63,15 @@ def saturate_wheels(v_left: torch.Tensor, v_right: torch.Tensor, wheel_max_mm_s:
 
 def step_pose(pose: torch.Tensor, v: torch.Tensor, w: torch.Tensor, dt_s: float) -> torch.Tensor:
     """Eq. 3.5: x' = x + v dt cos(theta + w dt / 2), y' = ..., theta' = theta + w dt."""
-    dtheta = w * dt_s
-    mid = pose[..., 2] + 0.5 * dtheta
-    ds = v * dt_s
+    theta = pose[..., 2]
+    mid = torch.add(theta, w, alpha=0.5 * dt_s)
+    # addcmul(x, v, cos, value=dt) = x + dt v cos(mid): one pass instead of three
     return torch.stack(
-        (pose[..., 0] + ds * torch.cos(mid), pose[..., 1] + ds * torch.sin(mid), wrap_angle(pose[..., 2] + dtheta)),
+        (
+            torch.addcmul(pose[..., 0], v, torch.cos(mid), value=dt_s),
+            torch.addcmul(pose[..., 1], v, torch.sin(mid), value=dt_s),
+            wrap_angle(torch.add(theta, w, alpha=dt_s)),
+        ),
         dim=-1,
     )
 

@@ -47,7 +47,8 @@ def mm_to_cells(xy: torch.Tensor, cell_mm: float = CELL_MM) -> torch.Tensor:
 def to_local(dx: torch.Tensor, dy: torch.Tensor, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """World offset (dx, dy) [mm] -> the robot frame of heading theta (x forward, y to the right)."""
     c, s = torch.cos(theta), torch.sin(theta)
-    return c * dx + s * dy, -s * dx + c * dy
+    # addcmul fuses a multiply and an add: fewer passes over batched tensors
+    return torch.addcmul(c * dx, s, dy), torch.addcmul(c * dy, s, dx, value=-1.0)
 
 
 def compose(pose: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:

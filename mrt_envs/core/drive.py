@@ -114,7 +114,7 @@ class PathSource:
                 self.bank = tuple(_cat_padded(a, b) for a, b in zip(self.bank, keep))
             return fresh
         ids = torch.randint(0, self.cfg.bank_size, (n,), generator=gen, device=self.device)
-        return tuple(t[ids] for t in self.bank)
+        return tuple(t.index_select(0, ids) for t in self.bank)
 
 
 def _cat_padded(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -134,7 +134,9 @@ class Paths:
         self.count = torch.ones(b, dtype=torch.long, device=device)
         self.row0 = torch.arange(b, device=device)  # first flat row of each env (P = 1 so far)
 
-    def load(self, idx: torch.Tensor, wp: torch.Tensor, count: torch.Tensor) -> None:
+    def load(self, idx: torch.Tensor, wp: torch.Tensor, count: torch.Tensor, goal_padded: bool = False) -> None:
+        """Store paths `wp` [m, P', 2] (counts [m]) for envs `idx` [m]; `goal_padded`: the rows
+        already repeat their goal after `count` (PathSource rows do), which skips that pass."""
         p = max(self.wp.shape[1], wp.shape[1])
         if p > self.wp.shape[1]:
             pad = self.wp[:, -1:].expand(-1, p - self.wp.shape[1], -1)
@@ -142,11 +144,12 @@ class Paths:
             self.row0 = torch.arange(self.wp.shape[0], device=self.wp.device) * p
         if wp.shape[1] < p:
             wp = torch.cat((wp, wp[:, -1:].expand(-1, p - wp.shape[1], -1)), dim=1)
-        # pad each new row by its own goal
-        last = wp[torch.arange(wp.shape[0], device=wp.device), count - 1]
-        keep = torch.arange(p, device=wp.device).unsqueeze(0) < count.unsqueeze(1)
-        self.wp[idx] = torch.where(keep.unsqueeze(-1), wp, last.unsqueeze(1))
-        self.count[idx] = count
+        if not goal_padded:  # pad each new row by its own goal
+            last = wp[torch.arange(wp.shape[0], device=wp.device), count - 1]
+            keep = torch.arange(p, device=wp.device).unsqueeze(0) < count.unsqueeze(1)
+            wp = torch.where(keep.unsqueeze(-1), wp, last.unsqueeze(1))
+        self.wp.index_copy_(0, idx, wp.to(self.wp))
+        self.count.index_copy_(0, idx, count.to(self.count))
 
     def point(self, k: torch.Tensor) -> torch.Tensor:
         """Waypoint k [B] of every env -> [B, 2]."""
@@ -172,14 +175,22 @@ def advance_waypoints(paths: Paths, k: torch.Tensor, target: torch.Tensor, xy: t
     are new tensors.
     """
     last = paths.count - 1
+    # per-component subtraction then hypot: on CPU, ops on the strided columns of [B, 2]
+    # tensors (linalg.vector_norm over dim 1, atan2 of views) run several times slower
+    dist = torch.hypot(target[:, 0] - xy[:, 0], target[:, 1] - xy[:, 1])
+    ids = ((dist < radius_mm) & (k < last)).nonzero().squeeze(1)
     for _ in range(rounds):
-        dist = torch.linalg.vector_norm(target - xy, dim=1)
-        ids = ((dist < radius_mm) & (k < last)).nonzero().squeeze(1)
         if ids.numel() == 0:
-            return k, target, dist
+            break
         k = k.index_add(0, ids, torch.ones_like(ids))
-        target = target.index_copy(0, ids, paths.point_at(ids, k.index_select(0, ids)))
-    return k, target, torch.linalg.vector_norm(target - xy, dim=1)
+        k_ids = k.index_select(0, ids)
+        new = paths.point_at(ids, k_ids)
+        target = target.index_copy(0, ids, new)
+        xy_ids = xy.index_select(0, ids)
+        d_ids = torch.hypot(new[:, 0] - xy_ids[:, 0], new[:, 1] - xy_ids[:, 1])
+        dist = dist.index_copy(0, ids, d_ids)
+        ids = ids[(d_ids < radius_mm) & (k_ids < last.index_select(0, ids))]
+    return k, target, dist
 
 
 @dataclass(frozen=True)
@@ -224,41 +235,42 @@ class Leader:
         self.finished = torch.zeros(b, dtype=torch.bool, device=device)
         self.twist = torch.zeros(b, 2, device=device)  # last (v, w)
 
-    def reset(self, idx: torch.Tensor, start: torch.Tensor, wp: torch.Tensor, count: torch.Tensor) -> None:
-        self.paths.load(idx, wp, count)
-        first = wp[:, 0]
+    def reset(self, idx: torch.Tensor, start: torch.Tensor, wp: torch.Tensor, count: torch.Tensor,
+              goal_padded: bool = False) -> None:
+        self.paths.load(idx, wp, count, goal_padded)
+        first = wp[:, 0].to(self.target)
         heading = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
-        self.pose[idx] = torch.cat((start, heading.unsqueeze(1)), dim=1)
-        self.k[idx] = 0
-        self.target[idx] = first
-        self.integral[idx] = 0.0
-        self.prev_err[idx] = 0.0
-        self.finished[idx] = False
-        self.twist[idx] = 0.0
+        self.pose.index_copy_(0, idx, torch.cat((start.to(first), heading.unsqueeze(1)), dim=1))
+        self.k.index_fill_(0, idx, 0)
+        self.target.index_copy_(0, idx, first)
+        for t in (self.integral, self.prev_err, self.twist):
+            t.index_fill_(0, idx, 0.0)
+        self.finished.index_fill_(0, idx, False)
 
     def progress(self) -> torch.Tensor:
         """Fraction of waypoints passed [B] in [0, 1]."""
         return torch.where(self.finished, 1.0, self.k.float() / self.paths.count.float())
 
     def step(self) -> None:
-        c = self.cfg
-        last = self.paths.count - 1
+        c, dt = self.cfg, self.dt
         self.k, self.target, dist = advance_waypoints(self.paths, self.k, self.target, self.pose[:, :2], c.waypoint_radius_mm, 3)
-        delta = self.target - self.pose[:, :2]
-        at_last = self.k == last
+        at_last = self.k == self.paths.count - 1
         self.finished = self.finished | (at_last & (dist < c.goal_tolerance_mm))
-        err = wrap_angle(torch.atan2(delta[:, 1], delta[:, 0]) - self.pose[:, 2])
-        self.integral = (self.integral + err * self.dt).clamp(-1.0, 1.0)
-        deriv = (err - self.prev_err) / self.dt
+        heading = torch.atan2(self.target[:, 1] - self.pose[:, 1], self.target[:, 0] - self.pose[:, 0])
+        err = wrap_angle(heading - self.pose[:, 2])
+        self.integral = torch.add(self.integral, err, alpha=dt).clamp(-1.0, 1.0)
+        # kp e + ki I + kd (e - e_prev) / dt
+        w = torch.add(err * (c.kp + c.kd / dt), self.integral, alpha=c.ki)
+        w = w.sub_(self.prev_err, alpha=c.kd / dt).clamp_(-c.turn_max_rad_s, c.turn_max_rad_s)
         self.prev_err = err
-        w = (c.kp * err + c.ki * self.integral + c.kd * deriv).clamp(-c.turn_max_rad_s, c.turn_max_rad_s)
-        slow = torch.where(at_last, (dist / c.slow_radius_mm).clamp(max=1.0), torch.ones_like(dist))
-        v = c.speed_mm_s * slow * torch.cos(err).clamp_min(0.0)
-        v = torch.minimum(v, torch.where(at_last, dist / self.dt, torch.full_like(dist, math.inf)))
-        stop = self.finished
-        v, w = torch.where(stop, 0.0, v), torch.where(stop, 0.0, w)
+        # on the last segment: slow down inside slow_radius_mm and never overshoot the goal
+        remaining = torch.where(at_last, dist, math.inf)
+        slow = (remaining / c.slow_radius_mm).clamp_(max=1.0)
+        v = torch.cos(err).clamp_(min=0.0).mul_(slow).mul_(c.speed_mm_s)
+        v = torch.minimum(v, remaining / dt)
+        v, w = v.masked_fill_(self.finished, 0.0), w.masked_fill_(self.finished, 0.0)
         self.twist = torch.stack((v, w), dim=1)
-        self.pose = step_pose(self.pose, v, w, self.dt)
+        self.pose = step_pose(self.pose, v, w, dt)
 
 
 def regular_offsets(n: int, radius_mm: float) -> torch.Tensor:
@@ -314,8 +326,9 @@ class TrackConfig:
 def _check_action(action: torch.Tensor, low: torch.Tensor, high: torch.Tensor, shape: tuple, name: str) -> None:
     if tuple(action.shape) != shape:
         raise ValueError(f"{name}: action shape {tuple(action.shape)} != {shape}; actions are (v mm/s, w rad/s)")
-    # one clamp and one comparison on the happy path: NaN != NaN, so NaN fails it too
-    if torch.equal(torch.minimum(torch.maximum(action, low), high), action):
+    # one reduction on the happy path; min and max propagate NaN, so NaN fails it too
+    lo, hi = torch.aminmax(action.reshape(-1, action.shape[-1]), dim=0)
+    if bool(((lo >= low) & (hi <= high)).all()):
         return
     if not bool(torch.isfinite(action).all()):
         raise ValueError(f"{name}: action contains NaN or inf: {action.flatten()[:6].tolist()}")
@@ -383,6 +396,7 @@ class TrackCore:
         if offsets_mm.shape != (num_robots, 2) or not bool(torch.isfinite(offsets_mm).all()):
             raise ValueError(f"offsets_mm must be finite with shape ({num_robots}, 2), got {tuple(offsets_mm.shape)}")
         self.offsets = offsets_mm.to(dev)
+        self.zero_offsets = not bool(offsets_mm.any())
         self.source = PathSource(source or PathSourceConfig(), dev)
         self.leader = Leader(num_envs, leader or LeaderConfig(), self.robot.dt_s, dev)
         self.act = Actuation((num_envs, num_robots), self.robot, self.dist_cfg, dev)
@@ -423,12 +437,16 @@ class TrackCore:
     def references(self) -> torch.Tensor:
         """Each robot's reference point [B, n, 2]: the leader's pose composed with its offset."""
         if self._refs is None:
-            self._refs = compose(self.leader.pose.unsqueeze(1), self.offsets.unsqueeze(0))
+            if self.zero_offsets:  # PointFollow: the reference is the leader itself
+                self._refs = self.leader.pose[:, None, :2].expand(self.num_envs, self.n, 2)
+            else:
+                self._refs = compose(self.leader.pose.unsqueeze(1), self.offsets.unsqueeze(0))
         return self._refs
 
     def errors(self) -> torch.Tensor:
         """[B, n] true distance of each robot to its reference [mm]."""
-        return torch.linalg.vector_norm(self.references() - self.pose[..., :2], dim=-1)
+        ref = self.references()
+        return torch.hypot(ref[..., 0] - self.pose[..., 0], ref[..., 1] - self.pose[..., 1])
 
     def reference_motion(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each reference point's speed [mm/s], direction of motion [rad] and turn rate [rad/s], [B, n].
@@ -446,20 +464,22 @@ class TrackCore:
         return speed, heading, w.expand_as(speed)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
-        idx = self.env_idx if mask is None else self.env_idx[mask.to(self.device)]
+        idx = self.env_idx if mask is None else mask.to(self.device).nonzero().squeeze(1)
         n = idx.numel()
         if n == 0:
             return
         obstacles, _, wp, count, start = self.source.draw(n, self.gen)
-        self.load(idx, wp, count, start, obstacles=obstacles)
+        self.load(idx, wp, count, start, obstacles=obstacles, goal_padded=True)
 
-    def load(self, idx, wp, count, start, obstacles=None, robot_poses: torch.Tensor | None = None) -> None:
-        """Start envs `idx` on given leader paths; robots at `robot_poses` [n, N, 3] or around their references."""
+    def load(self, idx, wp, count, start, obstacles=None, robot_poses: torch.Tensor | None = None,
+             goal_padded: bool = False) -> None:
+        """Start envs `idx` on given leader paths; robots at `robot_poses` [n, N, 3] or around their
+        references. `goal_padded`: see `Paths.load`."""
         m = idx.numel()
-        self.leader.reset(idx, start, wp, count)
+        self.leader.reset(idx, start, wp, count, goal_padded)
         self._refs = None
         if obstacles is not None:
-            self.obstacles[idx] = obstacles
+            self.obstacles.index_copy_(0, idx, obstacles.to(self.obstacles))
         if robot_poses is None:
             lp = self.leader.pose[idx].unsqueeze(1)
             ref = compose(lp, self.offsets.unsqueeze(0)).expand(m, self.n, 2)
@@ -467,15 +487,16 @@ class TrackCore:
             xy = ref + self.track.init_pos_noise_mm * noise[..., :2]
             th = lp[..., 2] + self.track.init_heading_noise_rad * noise[..., 2]
             robot_poses = torch.cat((xy, wrap_angle(th).unsqueeze(-1)), dim=-1)
-        self.pose[idx] = robot_poses.to(self.pose)
-        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        mask[idx] = True
-        self.act.reset(mask, self.gen)
+        self.pose.index_copy_(0, idx, robot_poses.to(self.pose))
+        if self.dist_cfg.enabled:
+            mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+            mask[idx] = True
+            self.act.reset(mask, self.gen)
         self.measured = self.act.measure(self.pose, self.gen)
-        self.steps[idx] = 0
-        self.err_sum[idx] = 0.0
-        self.err_max[idx] = 0.0
-        self.err_min[idx] = math.inf
+        self.steps.index_fill_(0, idx, 0)
+        self.err_sum.index_fill_(0, idx, 0.0)
+        self.err_max.index_fill_(0, idx, 0.0)
+        self.err_min.index_fill_(0, idx, math.inf)
         self.initialised = True
 
     def step(self, action: torch.Tensor):
@@ -510,13 +531,14 @@ class TrackCore:
         self.err_max = torch.maximum(self.err_max, err)
         self.err_min = torch.minimum(self.err_min, err)
         t = self.track
-        reward = (1.0 - err / t.error_scale_mm).clamp_min(-3.0)
+        reward = err.mul(-1.0 / t.error_scale_mm).add_(1.0).clamp_(min=-3.0)  # 1 - e / scale, floored
         collide = self.collisions()
         if collide is not None:
-            reward = reward - t.collision_penalty * collide.float()
-        abort = (err > t.abort_error_mm).any(dim=1)
+            reward = reward.sub_(collide.float(), alpha=t.collision_penalty)
+        over = err > t.abort_error_mm
+        abort = over.any(dim=1)
+        reward = reward.sub_(over.float(), alpha=t.abort_penalty)
         success = self.leader.finished & (err < t.done_tolerance_mm).all(dim=1) & ~abort
-        reward = reward - t.abort_penalty * (err > t.abort_error_mm).float()
         terminated = abort | success
         if self.max_steps is None:
             truncated = torch.zeros_like(terminated)
@@ -669,16 +691,18 @@ class PathFollowCore:
         self.source.reseed()
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
-        idx = self.env_idx if mask is None else self.env_idx[mask.to(self.device)]
+        idx = self.env_idx if mask is None else mask.to(self.device).nonzero().squeeze(1)
         if idx.numel() == 0:
             return
         obstacles, _, wp, count, start = self.source.draw(idx.numel(), self.gen)
-        self.load(idx, wp, count, start, obstacles=obstacles)
+        self.load(idx, wp, count, start, obstacles=obstacles, goal_padded=True)
 
-    def load(self, idx, wp, count, start, obstacles=None, heading: torch.Tensor | None = None) -> None:
-        """Start envs `idx` at `start` [n, 2] mm on waypoints `wp` [n, P, 2] (counts [n])."""
+    def load(self, idx, wp, count, start, obstacles=None, heading: torch.Tensor | None = None,
+             goal_padded: bool = False) -> None:
+        """Start envs `idx` at `start` [n, 2] mm on waypoints `wp` [n, P, 2] (counts [n]);
+        `goal_padded`: see `Paths.load`."""
         m = idx.numel()
-        self.paths.load(idx, wp, count)
+        self.paths.load(idx, wp, count, goal_padded)
         if obstacles is not None:
             self.obstacles[idx] = obstacles
         if heading is None:
