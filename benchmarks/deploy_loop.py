@@ -13,8 +13,13 @@ perspective and noise) and reads the per-step stage latencies from the run log:
 - vision error = vision-measured poses against the simulator's true poses at the frame's
   instant (every robot, every step).
 
-A second line splits the vision stage (CPU time of ``TopViewWarper.warp``, one remap, of the
-loop's robots-only vision, and of the whole ``Detector.detect``) over 30 frames. Results go to
+Set-ups: the default (1.0 px/mm top view; each frame warps and searches only a 200 mm window
+around each robot's last pose, ``LoopConfig.robot_window_mm``, with a full-frame search for a
+robot not found there), and the full-frame search every frame at 1.0 and 0.5 px/mm.
+
+A second line splits the vision stage (CPU time of ``TopViewWarper.warp``, one remap of the whole
+top view, of the loop's per-frame vision ``RobotsOnly``, and of the whole ``Detector.detect``)
+over 30 frames. Results go to
 benchmarks/results/deploy_loop.json and the section of benchmarks/RESULTS.md between the
 deploy markers.
 """
@@ -38,7 +43,10 @@ HERE = Path(__file__).resolve().parent
 GOAL_COMPUTE_MS = 10.0
 GOAL_POSITION_MM = 5.0
 GOAL_HEADING_DEG = 3.0
-SETUPS = {"top view 1.0 px/mm (default config)": 1.0, "top view 0.5 px/mm": 0.5}
+# name: (top-view scale [px/mm], LoopConfig.robot_window_mm; 0 = full-frame search every frame)
+SETUPS = {"top view 1.0 px/mm, robot windows 200 mm (default)": (1.0, 200.0),
+          "top view 1.0 px/mm, full frame": (1.0, 0.0),
+          "top view 0.5 px/mm, full frame": (0.5, 0.0)}
 
 
 def machine() -> str:
@@ -60,7 +68,7 @@ def stats(values) -> dict[str, float]:
             "max": float(v.max()), "n": int(v.size)}
 
 
-def mission(seed: int, px_per_mm: float, max_steps: int) -> dict:
+def mission(seed: int, px_per_mm: float, window_mm: float, max_steps: int) -> dict:
     from mrt_deploy.loop import LoopConfig
     from mrt_deploy.replay import pose_errors
     from mrt_deploy.runlog import read_log
@@ -70,7 +78,7 @@ def mission(seed: int, px_per_mm: float, max_steps: int) -> dict:
         t0 = time.perf_counter()
         run = run_sil(seed=seed, out_dir=out, disturbance=True, camera_width_px=1920,
                       render_px_per_mm=1.0, top_view_px_per_mm=px_per_mm,
-                      loop=LoopConfig(video=False, max_steps=max_steps))
+                      loop=LoopConfig(video=False, max_steps=max_steps, robot_window_mm=window_mm))
         wall = time.perf_counter() - t0
         log = read_log(run.result.log_path)
     steps = log.steps[1:]  # step 0 reuses the start-up frame (no capture / vision time)
@@ -83,7 +91,7 @@ def mission(seed: int, px_per_mm: float, max_steps: int) -> dict:
             "vision_error": pose_errors(log)}
 
 
-def vision_split(px_per_mm: float, frames: int = 30) -> dict:
+def vision_split(px_per_mm: float, window_mm: float, frames: int = 30) -> dict:
     from mrt_deploy.loop import RobotsOnly
     from mrt_deploy.sil import SimBridge, SimCamera, scaled_camera, short_scenario
     from mrt_deploy.vision import ArenaHomography, Detector, load_config
@@ -98,7 +106,7 @@ def vision_split(px_per_mm: float, frames: int = 30) -> dict:
     bridge.close()
     det = Detector(config, camera.calibration,
                    ArenaHomography.from_markers(images[0], camera.calibration, config))
-    robots_only = RobotsOnly(det)
+    robots_only = RobotsOnly(det, window_mm)
     start = det.detect(images[0])
     warp, robots, full = [], [], []
     for img in images:
@@ -127,10 +135,10 @@ def main() -> None:
     torch.set_num_threads(1)
     record = {"machine": machine(), "seed": args.seed, "load_before": os.getloadavg()[0],
               "setups": {}}
-    for name, px in SETUPS.items():
+    for name, (px, window_mm) in SETUPS.items():
         print(f"{name}: SIL mission seed {args.seed} at 1080p ...", flush=True)
-        r = mission(args.seed, px, args.max_steps)
-        r["vision_split"] = vision_split(px)
+        r = mission(args.seed, px, window_mm, args.max_steps)
+        r["vision_split"] = vision_split(px, window_mm)
         record["setups"][name] = r
         c, e = r["compute_ms"], r["vision_error"]
         print(f"  {r['steps']} steps, success {r['success']}; compute median {c['median']:.1f} "
@@ -189,7 +197,7 @@ def write_results_md(record: dict) -> None:
         for r in record["setups"].values()) + ".", "",
         "Vision stage split (CPU time, median of 30 frames): " + "; ".join(
             f"{n}: undistort + top-view remap {r['vision_split']['warp_cpu_ms']:.1f} ms, the "
-            f"loop's per-frame vision (remap + robots) {r['vision_split']['robots_only_cpu_ms']:.1f}"
+            f"loop's per-frame vision (RobotsOnly) {r['vision_split']['robots_only_cpu_ms']:.1f}"
             f" ms, the full Detector.detect (+ obstacles, grid; start-up frame only) "
             f"{r['vision_split']['detect_cpu_ms']:.1f} ms (top view "
             f"{r['vision_split']['top_view_px'][0]} x {r['vision_split']['top_view_px'][1]} px)"

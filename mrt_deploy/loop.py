@@ -5,8 +5,9 @@ One control period per camera frame (thesis 3.5)::
     | stage   | what                                                                 |
     |---------|----------------------------------------------------------------------|
     | capture | wait for and read the next frame (``FrameSource.read``)              |
-    | vision  | undistort + top view + robot poses (``TopViewWarper.warp`` and the   |
-    |         | config's robot detector; obstacles only in the start-up frame)      |
+    | vision  | undistort + top view + robot poses (``TopViewWarper``, the config's  |
+    |         | robot detector; obstacles only in the start-up frame; later frames  |
+    |         | warp and search only a window around each robot, ``RobotsOnly``)    |
     | policy  | ``MissionSequencer.update(poses)`` -> (v, w) per robot               |
     | send    | ``wheels_from_twist`` + saturation + 8-byte frames to the bridge     |
     | log     | one JSON line (``mrt_deploy.runlog``)                                |
@@ -45,7 +46,8 @@ import torch
 from mrt_deploy.policies import Policies
 from mrt_deploy.runlog import RunLog
 from mrt_deploy.safety import CAMERA_TIMEOUT, SafetySupervisor, StopReason, guarded
-from mrt_deploy.vision import OBSTACLE, Detections, Detector, annotate, detect_robots_hsv
+from mrt_deploy.vision import (OBSTACLE, Detections, Detector, RobotPose, TopView, TopViewWarper, annotate,
+                               detect_robots_hsv)
 from mrt_envs.dynamics import RobotConfig, saturate_wheels, wheels_from_twist
 from mrt_envs.maps import MapConfig
 from mrt_envs.mission import MissionConfig, MissionMap, MissionSequencer
@@ -154,6 +156,11 @@ class LoopConfig:
         video: write the annotated run video.
         video_width_px: its width [px] (height from the top view's aspect ratio).
         retry_sleep_s: pause after a failed camera read [s].
+        robot_window_mm: side of the square of the top view searched around each robot's last
+            pose in every frame (``RobotsOnly``); a robot not found whole in it is searched in
+            the full frame. 200 mm leaves ~45 mm of travel per frame beyond the 70 mm mark pair
+            and the marks' radius (a car at 200 mm/s moves 20 mm per 0.1 s frame). 0: search
+            the full frame every frame.
     """
 
     min_separation_mm: float = 100.0
@@ -165,6 +172,7 @@ class LoopConfig:
     video: bool = True
     video_width_px: int = 1000
     retry_sleep_s: float = 0.005
+    robot_window_mm: float = 200.0
 
 
 @dataclass
@@ -193,19 +201,39 @@ def latency_summary(samples: dict[str, list[float]]) -> dict[str, dict[str, floa
 class RobotsOnly:
     """Per-frame vision after the start: the robots only (the map is fixed at the start), with
     the same top view and robot detector as ``Detector.detect`` and the start-up frame's
-    obstacles and grid."""
+    obstacles and grid.
 
-    def __init__(self, detector: Detector) -> None:
+    HSV detector, ``window_mm > 0``: each robot is first looked for in a ``window_mm`` square of
+    the top view around its last seen pose (``Detector.robots_near``: only those windows are
+    warped, a few percent of the frame); the robots not found there whole (moved too far, marks
+    at the window's edge, not seen yet) are looked for in the full top view, as with
+    ``window_mm = 0``. The windowed frames carry no ``top_view`` (None); the run video warps its
+    own. ArUco detector: always the full raw frame.
+    """
+
+    def __init__(self, detector: Detector, window_mm: float = 0.0) -> None:
         self.detector = detector
+        self.window_mm = float(window_mm)
+        self.last: dict[int, RobotPose] = {}
+        self.full_frames = 0  # frames that needed the full-frame search (a statistic)
 
     def __call__(self, image: np.ndarray, start: Detections) -> Detections:
         d = self.detector
-        top = d.warper.warp(image)
+        wanted = [s.robot_id for s in d.config.robots]
+        top = None
         if d.config.robot_detector == "aruco":
             robots = d.robots_aruco(image)
         else:
-            robots = detect_robots_hsv(top, d.view, d.config)
-        missing = [s.robot_id for s in d.config.robots if s.robot_id not in robots]
+            if not self.last:
+                self.last = dict(start.robots)
+            robots = d.robots_near(image, self.last, self.window_mm) if self.window_mm > 0 else {}
+            if any(rid not in robots for rid in wanted):
+                self.full_frames += 1
+                top = d.warper.warp(image)
+                full = detect_robots_hsv(top, d.view, d.config)
+                robots = {**full, **robots}
+            self.last.update(robots)
+        missing = [rid for rid in wanted if rid not in robots]
         return Detections(robots, start.obstacles, start.grid, top, missing)
 
 
@@ -261,7 +289,9 @@ class DeployLoop:
         self.out_dir = Path(out_dir)
         self.clock = clock
         self.source_info = source_info or {}
-        self.robot_detector = robot_detector or RobotsOnly(detector)
+        self.robot_detector = robot_detector or RobotsOnly(detector, self.cfg.robot_window_mm)
+        self._video_view: TopView | None = None
+        self._video_warper: TopViewWarper | None = None
         self.robot_ids = tuple(s.robot_id for s in detector.config.robots)
         self.seq: MissionSequencer | None = None
         self.log: RunLog | None = None
@@ -352,9 +382,19 @@ class DeployLoop:
                                message=f"planner: {message}")
             planner_events.clear()
 
-    def _draw(self, det: Detections, commands: torch.Tensor) -> np.ndarray:
-        view = self.detector.view
-        img = annotate(det.top_view, view, det, self.detector.config.cell_mm)
+    def _draw(self, det: Detections, image: np.ndarray, commands: torch.Tensor) -> np.ndarray:
+        if det.top_view is not None:
+            view, top = self.detector.view, det.top_view
+        else:  # a windowed frame: warp the frame at the video's own (smaller) scale
+            if self._video_warper is None:
+                v = self.detector.view
+                self._video_view = TopView(v.arena_w_mm, v.arena_h_mm,
+                                           self.video_size[0] / (v.arena_w_mm + 2 * v.margin_mm),
+                                           v.margin_mm)
+                w = self.detector.warper
+                self._video_warper = TopViewWarper(w.calibration, w.homography, self._video_view)
+            view, top = self._video_view, self._video_warper.warp(image)
+        img = annotate(top, view, det, self.detector.config.cell_mm)
         seq = self.seq
         thick = max(1, int(round(2 * view.px_per_mm)))
         cell = self.detector.config.cell_mm
@@ -476,7 +516,7 @@ class DeployLoop:
             t5 = time.perf_counter()
             lat["log"] = (t5 - t4) * 1e3
             if self.video is not None:
-                self.video.write(self._draw(det, commands))
+                self.video.write(self._draw(det, frame.image, commands))
             lat["video"] = (time.perf_counter() - t5) * 1e3
             for s, v in lat.items():
                 self.latency[s].append(v)

@@ -11,7 +11,7 @@ from mrt_deploy.link import SerialLink
 from mrt_deploy.replay import pose_errors, replay
 from mrt_deploy.runlog import read_log
 from mrt_deploy.sil import SimBridge, SimCamera, run_sil, scaled_camera, short_scenario
-from mrt_deploy.vision import load_config
+from mrt_deploy.vision import RobotPose, load_config
 from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
 
 SMALL = {"camera_width_px": 960, "render_px_per_mm": 0.5, "top_view_px_per_mm": 0.5}
@@ -160,3 +160,20 @@ def test_robots_only_vision_matches_the_full_detector(recorded):
     fast = RobotsOnly(detector)(frame, full)
     assert fast.robots == full.robots and fast.missing == full.missing == []
     assert fast.obstacles == full.obstacles and len(full.obstacles) == 1
+
+    # windows around the last poses: the same poses (up to float rounding), without a full warp
+    windowed = RobotsOnly(detector, window_mm=200.0)
+    near = windowed(frame, full)
+    assert near.top_view is None and windowed.full_frames == 0 and near.missing == []
+    for rid, pose in full.robots.items():
+        assert near.robots[rid] == pytest.approx(pose, abs=1e-9)
+    # a robot far from its last pose (moved while unseen): found again by the full-frame search
+    moved = RobotPose(full.robots[1].x_mm + 300.0, full.robots[1].y_mm, 0.0)
+    windowed.last[1] = moved
+    again = windowed(frame, full)
+    assert windowed.full_frames == 1 and again.top_view is not None
+    assert again.robots[1] == pytest.approx(full.robots[1], abs=1e-9)
+    assert windowed.last[1] == again.robots[1]
+    # a window cutting a mark is not trusted: the full frame decides
+    shifted = RobotPose(full.robots[0].x_mm + 70.0, full.robots[0].y_mm, 0.0)
+    assert 0 not in detector.robots_near(frame, {0: shifted}, 200.0)

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from mrt_deploy.vision.calibration import CameraCalibration
-from mrt_deploy.vision.config import HsvRange, VisionConfig
+from mrt_deploy.vision.config import HsvRange, RobotSpec, VisionConfig
 from mrt_deploy.vision.geometry import TopView
 from mrt_deploy.vision.homography import ArenaHomography, TopViewWarper
 from mrt_deploy.vision.markers import detect_markers, make_detector, marker_center, marker_heading
@@ -78,14 +78,37 @@ def hsv_mask(hsv: np.ndarray, rng: HsvRange) -> np.ndarray:
 _KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 
 
-def find_blobs(mask: np.ndarray, view: TopView, min_area_mm2: float,
-               max_area_mm2: float = float("inf")) -> list[Blob]:
-    """Connected regions of a top-view mask within an area window, largest first."""
+class WindowView:
+    """The pixel geometry of a window cut from a top view: window pixel (u, v) is top-view pixel
+    (u0 + u, v0 + v). Has the two ``TopView`` methods the blob functions use."""
+
+    def __init__(self, view: TopView, u0: int, v0: int) -> None:
+        self.view, self.u0, self.v0 = view, int(u0), int(v0)
+        self.px_per_mm = view.px_per_mm
+
+    def px_to_mm(self, points_px) -> np.ndarray:
+        return self.view.px_to_mm(np.asarray(points_px, dtype=np.float64) + (self.u0, self.v0))
+
+    def mm2_per_px2(self) -> float:
+        return self.view.mm2_per_px2()
+
+
+def find_blobs(mask: np.ndarray, view: TopView | WindowView, min_area_mm2: float,
+               max_area_mm2: float = float("inf"), whole_only: bool = False) -> list[Blob]:
+    """Connected regions of a top-view mask within an area window, largest first.
+
+    ``whole_only`` drops regions that touch the image border (in a window cut from the top view,
+    a region cut by the window's edge would have a shifted centroid)."""
     clean = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _KERNEL)
     contours, _ = cv2.findContours(clean, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     k = view.mm2_per_px2()
+    h, w = mask.shape[:2]
     blobs = []
     for c in contours:
+        if whole_only:
+            x, y, bw, bh = cv2.boundingRect(c)
+            if x == 0 or y == 0 or x + bw >= w or y + bh >= h:
+                continue
         m = cv2.moments(c)
         area_mm2 = m["m00"] * k
         if m["m00"] <= 0 or not min_area_mm2 <= area_mm2 <= max_area_mm2:
@@ -96,19 +119,24 @@ def find_blobs(mask: np.ndarray, view: TopView, min_area_mm2: float,
     return blobs
 
 
-def detect_robots_hsv(top_bgr: np.ndarray, view: TopView, config: VisionConfig,
-                      hsv: np.ndarray | None = None) -> dict[int, RobotPose]:
+def detect_robots_hsv(top_bgr: np.ndarray, view: TopView | WindowView, config: VisionConfig,
+                      hsv: np.ndarray | None = None, robots: tuple[RobotSpec, ...] | None = None,
+                      whole_only: bool = False) -> dict[int, RobotPose]:
     """Each robot = (front blob of its front colour, back blob of its back colour) whose
     distance is closest to ``marks.separation_mm``; pairs are assigned greedily by that error,
-    each blob used once. Position = midpoint, heading = back -> front."""
+    each blob used once. Position = midpoint, heading = back -> front.
+
+    ``robots`` limits the search to these specs (default: all of the config);
+    ``whole_only`` ignores marks cut by the image border (see ``find_blobs``)."""
+    specs = config.robots if robots is None else robots
     if hsv is None:
         hsv = cv2.cvtColor(top_bgr, cv2.COLOR_BGR2HSV)
     blobs: dict[str, list[Blob]] = {}
-    for colour in {c for s in config.robots for c in (s.front, s.back)}:
+    for colour in {c for s in specs for c in (s.front, s.back)}:
         blobs[colour] = find_blobs(hsv_mask(hsv, config.hsv[colour]), view,
-                                   config.mark_min_area_mm2, config.mark_max_area_mm2)
+                                   config.mark_min_area_mm2, config.mark_max_area_mm2, whole_only)
     candidates = []
-    for spec in config.robots:
+    for spec in specs:
         for fi, f in enumerate(blobs[spec.front]):
             for bi, b in enumerate(blobs[spec.back]):
                 d = float(np.hypot(f.x_mm - b.x_mm, f.y_mm - b.y_mm))
@@ -199,6 +227,32 @@ class Detector:
         wanted = {s.aruco_id for s in self.config.robots}
         markers_mm = {i: self.warper.raw_px_to_mm(c) for i, c in found.items() if i in wanted}
         return robot_poses_from_markers(markers_mm, self.config)
+
+    def robots_near(self, frame: np.ndarray, last: dict[int, RobotPose], window_mm: float
+                    ) -> dict[int, RobotPose]:
+        """HSV robot poses found in a ``window_mm`` square around each robot's ``last`` pose:
+        only those windows of the top view are warped and searched (``TopViewWarper.warp_window``).
+        A robot is returned only when both its marks lie wholly inside its window, so each pose
+        equals what the full-frame search finds; the others (and robots without a last pose) are
+        left out, for the caller to look for in the full frame."""
+        view, half = self.view, 0.5 * window_mm * self.view.px_per_mm
+        w, h = view.size_px
+        poses: dict[int, RobotPose] = {}
+        for spec in self.config.robots:
+            p = last.get(spec.robot_id)
+            if p is None:
+                continue
+            u, v = view.mm_to_px([p.x_mm, p.y_mm])
+            u0, v0 = max(0, int(u - half)), max(0, int(v - half))
+            u1, v1 = min(w, int(u + half) + 1), min(h, int(v + half) + 1)
+            if u1 - u0 < 3 or v1 - v0 < 3:
+                continue  # the last pose is outside the top view
+            patch = self.warper.warp_window(frame, u0, v0, u1, v1)
+            found = detect_robots_hsv(patch, WindowView(view, u0, v0), self.config, robots=(spec,),
+                                      whole_only=True)
+            if spec.robot_id in found:
+                poses[spec.robot_id] = found[spec.robot_id]
+        return poses
 
     def detect(self, frame: np.ndarray) -> Detections:
         top = self.warper.warp(frame)

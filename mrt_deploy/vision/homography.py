@@ -9,7 +9,8 @@ bottom-left). Saved as JSON:
      "matrix_px_to_mm": [[...], [...], [...]], "image_points_px": [...], "arena_points_mm": [...]}
 
 ``TopViewWarper`` turns a raw frame into the rectified top view in one ``cv2.remap``
-(undistortion and homography folded into one lookup table, built once).
+(undistortion and homography folded into one lookup table, built once); ``warp_window`` warps
+only a rectangle of it (the hardware loop's per-frame robot search).
 """
 
 from __future__ import annotations
@@ -151,6 +152,13 @@ class TopViewWarper:
         self.calibration.check_frame(frame)
         return cv2.remap(frame, self._map1, self._map2, cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def warp_window(self, frame: np.ndarray, u0: int, v0: int, u1: int, v1: int) -> np.ndarray:
+        """Top-view pixels [v0:v1, u0:u1] only: the same lookup table, sliced, so every pixel
+        equals the one ``warp`` gives (the per-frame robot search warps a few such windows)."""
+        self.calibration.check_frame(frame)
+        return cv2.remap(frame, self._map1[v0:v1, u0:u1], self._map2[v0:v1, u0:u1],
+                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def raw_px_to_mm(self, raw_px) -> np.ndarray:
         """Raw (distorted) frame pixels -> arena mm."""
