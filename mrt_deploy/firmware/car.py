@@ -32,8 +32,26 @@ LEFT_BACKWARD_CH = 13
 RIGHT_FORWARD_CH = 15
 RIGHT_BACKWARD_CH = 14
 
-# Wheel speed [mm/s] reached at full duty. Measure it per car: drive at PWM_MAX for 2 s on the
-# floor and divide the distance by 2 s. 300 mm/s is a placeholder, not a measured value.
+# MAX_SPEED_MM_S [mm/s]: the wheel speed that maps to full duty (PWM_MAX). The motors run open
+# loop (no encoders; the thesis, sec. 4.4, notes that the car's speed "doesn't match exactly to
+# the command speed" for this reason), so a commanded speed s becomes the duty
+#     duty = PWM_MIN_MOVING + (PWM_MAX - PWM_MIN_MOVING) * |s| / MAX_SPEED_MM_S   (clipped to PWM_MAX)
+# and MAX_SPEED_MM_S is the one number that ties mm/s to duty. 300 mm/s is a PLACEHOLDER: neither
+# the thesis (sec. 3.2 names the car, not its speed; sec. 4.4 only says its normal speed is too
+# fast for the arena) nor Yahboom's extension publishes it.
+# Calibrate each car on the arena floor, battery charged:
+#   1. `mrt-deploy drive --port /dev/ttyACM0 --robot ID --left 150 --right 150 --seconds 2`
+#      (straight ahead at a mid-range speed), and measure the distance d [mm] it covered (tape
+#      or `mrt-deploy detect` on frames before and after); the real speed is d / 2 s.
+#   2. Under the duty formula above the real speed is s * (true full-duty speed) / MAX_SPEED_MM_S,
+#      so set MAX_SPEED_MM_S_new = MAX_SPEED_MM_S_old * (d / 2 s) / 150 mm/s (a car that went
+#      faster than commanded gets a larger value, hence less duty); flash, and repeat once to check.
+#      Check a low speed (e.g. 50 mm/s) as well: if it is far off, PWM_MIN_MOVING (the duty at
+#      which the wheels start to turn) needs adjusting for this car.
+#   3. Drive with --left 150 --right -150: a car that turns in place with equal wheel speeds
+#      has matched motors; otherwise calibrate per wheel (give YahboomMotors a max_speed per side).
+# Keep the host's wheel saturation (mrt_envs.dynamics.RobotConfig.wheel_max_mm_s, 300 mm/s) at or
+# below the calibrated MAX_SPEED_MM_S, or commands above it all map to full duty.
 MAX_SPEED_MM_S = 300
 WATCHDOG_TIMEOUT_MS = 300
 DEFAULT_ROBOT_ID = 0
