@@ -290,3 +290,26 @@ def test_held_observations_never_change_while_buffers_are_reused():
     assert pool_hits > len(core._pool)  # pooled buffers were handed out more than once
     for h, c in zip(held, copies):
         assert torch.equal(h, c)
+
+
+def test_grid_numpy_and_torch_moves_agree():
+    """Small CPU batches move through numpy views; both paths give identical rollouts."""
+    cores = [GridPathCore(6, max_steps=40) for _ in range(2)]
+    cores[1].numpy_step = False
+    assert cores[0].numpy_step
+    for core in cores:
+        core.seed(3)
+        core.reset()
+    g = torch.Generator().manual_seed(0)
+    for _ in range(120):
+        action = torch.randint(0, 8, (6,), generator=g)
+        a, b = (core.step(action) for core in cores)
+        for x, y in zip(a, b):
+            assert x.dtype == y.dtype
+            torch.testing.assert_close(x, y, rtol=0, atol=0)
+        assert torch.equal(cores[0].observation(), cores[1].observation())
+        assert torch.equal(cores[0].steps, cores[1].steps)
+        done = a[1] | a[2]
+        if bool(done.any()):
+            for core in cores:
+                core.reset(done)

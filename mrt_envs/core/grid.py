@@ -93,6 +93,10 @@ class GridPathCore:
         # Crop gathers: torch's CPU advanced indexing over this strided view is ~100x slower
         # than numpy's (measured: 8 ms vs 7 us for one env), so the CPU path indexes a numpy
         # view sharing the tensor's memory; other devices use torch.
+        # Small CPU batches move through numpy views of the same tables (`_move_numpy`).
+        self.numpy_step = self.device.type == "cpu" and num_envs < 256
+        self._np = {name: getattr(self, name).numpy().reshape(-1) for name in (
+            "next_cell", "dist_goal", "row_nc", "row_c", "goal_cell", "steps", "costs")} if self.numpy_step else {}
         if self.device.type == "cpu":
             self._windows = np.lib.stride_tricks.sliding_window_view(self.labels.numpy(), crop, axis=(1, 2))
         else:
@@ -206,6 +210,24 @@ class GridPathCore:
             if lo < 0 or hi >= NUM_ACTIONS:
                 raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
             action = action.to(self.device, torch.long)
+        if self.numpy_step:
+            reward, terminated, truncated = self._move_numpy(action.numpy())
+        else:
+            reward, terminated, truncated = self._move_torch(action)
+        frame = self._window(self.env_idx, None)
+        new_frames = self._free_buffer()
+        if self.device.type == "cpu" and self.num_envs < 256:  # numpy's copies cost less per call
+            dst, src = new_frames.numpy(), self.frames.numpy()
+            dst[:, :-1] = src[:, 1:]
+            dst[:, -1] = frame.numpy()
+        else:  # torch copies large batches on every thread
+            new_frames[:, :-1] = self.frames[:, 1:]
+            new_frames[:, -1] = frame
+        self.frames = new_frames
+        return reward, terminated, truncated
+
+    def _move_torch(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Table 3.3 for every env: new cells, reward, terminated, truncated."""
         cell = self.cell
         # flat index_select: on CPU far cheaper than gather or advanced indexing (measured)
         new = self.next_cell.view(-1).index_select(0, self.row_nc + cell * NUM_ACTIONS + action)
@@ -221,17 +243,27 @@ class GridPathCore:
             truncated = torch.zeros_like(terminated)
         else:
             truncated = (self.steps >= self.max_steps) & ~terminated
-        frame = self._window(self.env_idx, None)
-        new_frames = self._free_buffer()
-        if self.device.type == "cpu" and self.num_envs < 256:  # numpy's copies cost less per call
-            dst, src = new_frames.numpy(), self.frames.numpy()
-            dst[:, :-1] = src[:, 1:]
-            dst[:, -1] = frame.numpy()
-        else:  # torch copies large batches on every thread
-            new_frames[:, :-1] = self.frames[:, 1:]
-            new_frames[:, -1] = frame
-        self.frames = new_frames
         return reward, terminated, truncated
+
+    def _move_numpy(self, action: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`_move_torch` through numpy views of the same tensors (CPU, small batches): one torch
+        op costs ~5-10 us of dispatch here against ~1 us for numpy on a handful of elements."""
+        t = self._np  # numpy views of tables that are only ever written in place
+        cell = self.cell.numpy()
+        new = t["next_cell"][t["row_nc"] + cell * NUM_ACTIONS + action]
+        s_prev = self.s_cur.numpy()
+        s_cur = t["dist_goal"][t["row_c"] + new]
+        terminated = new == t["goal_cell"]
+        reward = np.where(new != cell, s_prev - s_cur - t["costs"][action], np.float32(HIT_REWARD))
+        reward[terminated] = 0.0
+        self.s_cur, self.cell = torch.from_numpy(s_cur), torch.from_numpy(new)
+        steps = t["steps"]
+        steps += 1  # in place, as the torch path does
+        if self.max_steps is None:
+            truncated = np.zeros_like(terminated)
+        else:
+            truncated = (steps >= self.max_steps) & ~terminated
+        return torch.from_numpy(reward), torch.from_numpy(terminated), torch.from_numpy(truncated)
 
     def _free_buffer(self) -> torch.Tensor:
         """An observation buffer that nobody holds any more, or a new one.

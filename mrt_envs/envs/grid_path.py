@@ -90,6 +90,8 @@ class GridPathEnv(gym.Env):
         self._astar_path: list | None = None
         self._trail: list[tuple[int, int]] = []
         self._cpu = self.core.device.type == "cpu"
+        self._action = torch.zeros(1, dtype=torch.long, device=self.core.device)
+        self._action_np = self._action.numpy() if self._cpu else None
 
     def _obs(self) -> np.ndarray:
         obs = self.core.observation()
@@ -132,8 +134,11 @@ class GridPathEnv(gym.Env):
             action = action.reshape(()).item()
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)) or not 0 <= action < NUM_ACTIONS:
             raise ValueError(f"GridPath: action must be an integer in 0..7 (table 3.2), got {action!r}")
-        action = torch.tensor([int(action)])
-        reward, terminated, truncated = self.core.step(action, checked=True)
+        if self._cpu:  # a reused [1] buffer (the core reads it within step()), written through numpy
+            self._action_np[0] = action
+        else:
+            self._action.fill_(int(action))
+        reward, terminated, truncated = self.core.step(self._action, checked=True)
         info = self._info()
         term = bool(terminated.item())
         info["is_success"] = term
