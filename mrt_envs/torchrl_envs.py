@@ -127,6 +127,13 @@ class _MotionBatched(_CoreEnv):
         out = {**self._obs(), "is_success": zeros.unsqueeze(-1), **_flags(zeros, zeros)}
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # PathFollowCore takes [B, 2], the one-robot TrackCore of PointFollow [B, 1, 2]
+        reward, terminated, truncated, success = self.core.step(tensordict.get("action").reshape(self._core_action_shape))
+        out = {**self._obs(), "reward": reward.reshape(self.num_envs, 1), "is_success": success.unsqueeze(-1),
+               **_flags(terminated, truncated)}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
 
 class PathFollowBatched(_MotionBatched):
     """`mrt_envs/PathFollow-v0` with B robots (see `mrt_envs.envs.motion.PathFollowEnv`)."""
@@ -135,16 +142,12 @@ class PathFollowBatched(_MotionBatched):
         kwargs.setdefault("max_steps", 400)
         super().__init__(path_follow_core(num_envs, device=device, **kwargs), device)
         self._specs(self.core.obs_dim)
+        self._core_action_shape = (num_envs, 2)
 
     def _obs(self) -> dict[str, torch.Tensor]:
         c = self.core
-        err = torch.linalg.vector_norm(c.target - c.pose[:, :2], dim=1)
+        err = torch.hypot(c.target[:, 0] - c.pose[:, 0], c.target[:, 1] - c.pose[:, 1])
         return {"observation": c.observation(), "distance_error": err.unsqueeze(-1)}
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        reward, terminated, truncated, success = self.core.step(tensordict.get("action"))
-        out = {**self._obs(), "reward": reward.unsqueeze(-1), "is_success": success.unsqueeze(-1), **_flags(terminated, truncated)}
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
 
 class PointFollowBatched(_MotionBatched):
@@ -154,16 +157,12 @@ class PointFollowBatched(_MotionBatched):
         kwargs.setdefault("max_steps", 600)
         super().__init__(point_follow_core(num_envs, device=device, **kwargs), device)
         self._specs(self.core.obs_dim)
+        self._core_action_shape = (num_envs, 1, 2)
 
     def _obs(self) -> dict[str, torch.Tensor]:
         c = self.core
         err = c.errors()[:, 0]
         return {"observation": c.observation()[:, 0], "distance_error": err.unsqueeze(-1)}
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        reward, terminated, truncated, success = self.core.step(tensordict.get("action").unsqueeze(1))
-        out = {**self._obs(), "reward": reward, "is_success": success.unsqueeze(-1), **_flags(terminated, truncated)}
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
 
 class FormationBatched(_CoreEnv):
