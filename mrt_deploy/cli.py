@@ -480,7 +480,7 @@ def add_sim_command(sub) -> None:
 
 
 def _cmd_sim(args) -> int:
-    from mrt_deploy.policies import PlanningError
+    from mrt_deploy.policies import PlanningError, PolicyLoadError
     from mrt_deploy.replay import pose_errors
     from mrt_deploy.runlog import read_log
     from mrt_deploy.sil import run_sil, short_scenario
@@ -498,6 +498,8 @@ def _cmd_sim(args) -> int:
     except PlanningError as err:
         print(f"mrt-deploy sim: {err}", file=sys.stderr)
         return 1
+    except PolicyLoadError as err:  # e.g. a formation policy for another number of robots
+        raise CliError(str(err)) from err
     status = _report(run.result)
     err = pose_errors(read_log(run.result.log_path))
     print(f"vision vs truth over {err['samples']} poses: position median "

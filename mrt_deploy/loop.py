@@ -293,6 +293,7 @@ class DeployLoop:
         self._video_view: TopView | None = None
         self._video_warper: TopViewWarper | None = None
         self.robot_ids = tuple(s.robot_id for s in detector.config.robots)
+        self.policies.check_robots(len(self.robot_ids))
         self.seq: MissionSequencer | None = None
         self.log: RunLog | None = None
         self.video: cv2.VideoWriter | None = None
@@ -454,7 +455,8 @@ class DeployLoop:
                                                         "end_step": r.end_step,
                                                         "compute_s": r.compute_s}
                                                for p, r in seq.phases.items()},
-                frames_sent=getattr(self.link, "frames_sent", None), latency_ms=lat)
+                frames_sent=getattr(self.link, "frames_sent", None), latency_ms=lat,
+                vision_full_frames=getattr(self.robot_detector, "full_frames", None))
             self.log.close()
             if self.video is not None:
                 self.video.release()

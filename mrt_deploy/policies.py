@@ -23,13 +23,15 @@ Two checkpoint formats are read, told apart by the file itself:
     | planner        | mrt_envs/GridPath-v0       | (a rollout on the mission grid, see below)     |
     | path_follower  | mrt_envs/PathFollow-v0     | "extended" [n, 7] as is; "basic": columns 0, 1 |
     | point_follower | mrt_envs/PointFollow-v0    | per robot, [1, n, 7] -> [n, D] -> [1, n, 2]    |
+    |                | mrt_envs/Formation-v0      | the formation, [1, n, 7] -> [1, n, D]; the     |
+    |                | (ippo / mappo)             | trained n robots; no ``neighbours``            |
 
    ("basic" = distance [mm] and heading error [rad], the first two columns of "extended" in both
    cores.) Anything else fails with :class:`PolicyLoadError` naming the mismatch: a checkpoint of
    another env (a GridPath policy given as a follower, a PathFollow policy as the planner, a
-   Formation-v0 or stand-in env), an observation the mission cannot build (a shape or obs_mode
-   other than these), a signature mismatch, a corrupted archive. Formation (IPPO / MAPPO)
-   policies are not deployable yet: ``mrt_train.marl`` writes bare ``.pt`` state dicts.
+   stand-in env), an observation the mission cannot build (a shape or obs_mode other than these,
+   a formation policy with neighbour positions, one trained for another number of robots than
+   the vision config's: ``Policies.check_robots``), a signature mismatch, a corrupted archive.
 
    **Learned planner.** A GridPath (DQN / DDQN / PPO) checkpoint as ``--planner`` becomes a
    :class:`LearnedGridPlanner`: for each ``plan(free, start, goal)`` it loads the mission grid into
@@ -94,9 +96,10 @@ ROLE_ACT_DIM = {"path_follower": 2, "point_follower": 2}
 # mrt_train checkpoints: the env each role's policy must have been trained on, and which columns
 # of the mission's "extended" observation make each trained obs_mode (both cores put distance
 # and heading error first).
-ROLE_ENV = {"planner": "mrt_envs/GridPath-v0", "path_follower": "mrt_envs/PathFollow-v0",
-            "point_follower": "mrt_envs/PointFollow-v0"}
-ENV_DEFAULT_OBS_MODE = {"mrt_envs/PathFollow-v0": "basic", "mrt_envs/PointFollow-v0": "basic"}
+FORMATION_ENV = "mrt_envs/Formation-v0"
+ROLE_ENVS = {"planner": ("mrt_envs/GridPath-v0",), "path_follower": ("mrt_envs/PathFollow-v0",),
+             "point_follower": ("mrt_envs/PointFollow-v0", FORMATION_ENV)}
+ENV_DEFAULT_OBS_MODE = {"mrt_envs/PathFollow-v0": "basic", "mrt_envs/PointFollow-v0": "basic", FORMATION_ENV: "basic"}
 OBS_COLUMNS = {"basic": (0, 1), "extended": (0, 1, 2, 3, 4, 5, 6)}
 PLANNER_FALLBACKS = ("none", "astar")
 
@@ -159,7 +162,7 @@ def load_checkpoint(role: str, path: str | Path, robot: RobotConfig,
         raise PolicyLoadError(
             f"checkpoint {path} is neither an mrt_train checkpoint (a .torchrl archive: "
             "runs/checkpoints/<preset>/best.torchrl) nor a state dict with a metadata file "
-            f"{meta_file}; a bare state dict (e.g. the .pt files of mrt_train.marl) does not say "
+            f"{meta_file}; a bare state dict (a torch.save of module weights) does not say "
             "which network it belongs to. Write the metadata JSON described in "
             f"mrt_deploy/policies.py beside it. {hint}")
     try:
@@ -291,6 +294,8 @@ class TrainedPolicy:
         self.meta = meta
         self.env_id = meta["signature"]["env_id"]
         self.obs_shape = tuple(meta["signature"]["observation_shape"])
+        # multi-agent (Formation-v0): the robots' observations and actions live under "agents"
+        self.agents = self.env_id == FORMATION_ENV
         transforms = list(env.transform) if hasattr(env, "transform") else []
         self.obs_transforms = [t for t in transforms if isinstance(t, ObservationNorm)]
         self.action_transforms = [t for t in transforms if isinstance(t, ActionScaling)][::-1]
@@ -299,14 +304,18 @@ class TrainedPolicy:
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-        td = TensorDict({"observation": obs}, batch_size=obs.shape[:1])
+        if self.agents:
+            agents = TensorDict({"observation": obs}, batch_size=obs.shape[:2])
+            td = TensorDict({"agents": agents}, batch_size=obs.shape[:1])
+        else:
+            td = TensorDict({"observation": obs}, batch_size=obs.shape[:1])
         for t in self.obs_transforms:
             td = t(td)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = self.policy(td)
         for t in self.action_transforms:
             td = t.inv(td)
-        return td.get("action")
+        return td.get(("agents", "action") if self.agents else "action")
 
 
 def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str = "none") -> Any:
@@ -327,17 +336,21 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
         raise PolicyLoadError(f"{flag} checkpoint {path} has no run config or signature in its manifest "
                               "(not written by mrt_train?)")
     env_id = str(meta["signature"].get("env_id"))
-    if env_id != ROLE_ENV[role]:
-        serves = [r for r, e in ROLE_ENV.items() if e == env_id]
+    if env_id not in ROLE_ENVS[role]:
+        serves = [r for r, ids in ROLE_ENVS.items() if env_id in ids]
         what = f"a {serves[0].replace('_', ' ')} checkpoint" if serves else "no mission role"
         raise PolicyLoadError(f"{flag} checkpoint {path} was trained on {env_id} ({what}); the {role.replace('_', ' ')} "
-                              f"needs a {ROLE_ENV[role]} checkpoint")
+                              f"needs a {' or '.join(ROLE_ENVS[role])} checkpoint")
     try:
         cfg = from_dict(meta["config"])
     except ConfigError as err:
         raise PolicyLoadError(f"{flag} checkpoint {path}: its run config does not validate ({err})") from err
     obs_mode = _check_observation(role, path, cfg, meta["signature"])
-    env = make_env(cfg.env, int(cfg.experiment.seed), num_envs=1)
+    if env_id == FORMATION_ENV:
+        from mrt_train.marl import make_formation_env as env_factory
+    else:
+        env_factory = make_env
+    env = env_factory(cfg.env, int(cfg.experiment.seed), num_envs=1)
     policy = build_policy(cfg, env)
     try:
         load_components(path, {"policy": policy}, run_signature(cfg, env))
@@ -361,16 +374,24 @@ def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
         if mode not in ("compact", "thesis"):
             raise PolicyLoadError(f"{flag} checkpoint {path}: GridPath obs_mode {mode!r} is unknown")
         return mode
-    mode = str(kwargs.get("obs_mode", ENV_DEFAULT_OBS_MODE[ROLE_ENV[role]]))
+    env_id = str(signature.get("env_id"))
+    mode = str(kwargs.get("obs_mode", ENV_DEFAULT_OBS_MODE[env_id]))
     if mode not in OBS_COLUMNS:
         raise PolicyLoadError(f"{flag} checkpoint {path}: trained on obs_mode {mode!r}; the mission builds the "
                               f"{sorted(OBS_COLUMNS)} observations only")
+    robots: list[int] = []
+    if env_id == FORMATION_ENV:  # [n robots, D] per world
+        if kwargs.get("neighbours"):
+            raise PolicyLoadError(f"{flag} checkpoint {path}: trained with neighbours=True (the other robots' "
+                                  "positions in the observation); the mission's formation observation has no "
+                                  "neighbour positions, so this policy cannot be deployed")
+        robots, shape = shape[:1], shape[1:]
     if shape != [len(OBS_COLUMNS[mode])]:
-        raise PolicyLoadError(f"{flag} checkpoint {path}: observation shape {shape} does not match obs_mode "
-                              f"{mode!r} ({len(OBS_COLUMNS[mode])} values), which the mission builds")
-    if list(signature.get("action_shape") or []) != [2]:
+        raise PolicyLoadError(f"{flag} checkpoint {path}: observation shape {robots + shape} does not match "
+                              f"obs_mode {mode!r} ({len(OBS_COLUMNS[mode])} values), which the mission builds")
+    if list(signature.get("action_shape") or []) != [*robots, 2]:
         raise PolicyLoadError(f"{flag} checkpoint {path}: action shape {signature.get('action_shape')}; the "
-                              f"{role.replace('_', ' ')} must output (v, w)")
+                              f"{role.replace('_', ' ')} must output (v, w) per robot")
     scale = cfg.env.get("obs_scale")
     if scale and len(scale) not in (1, len(OBS_COLUMNS[mode])):
         raise PolicyLoadError(f"{flag} checkpoint {path}: env.obs_scale has {len(scale)} entries for a "
@@ -379,16 +400,20 @@ def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
 
 
 class TrainedFollower:
-    """A PathFollow / PointFollow checkpoint as the sequencer's path or point follower.
+    """A PathFollow / PointFollow / Formation checkpoint as the sequencer's path or point follower.
 
     Takes the mission's "extended" observation [..., 7] (``[n, 7]`` for the path follower,
     ``[1, n, 7]`` for the point follower), keeps the trained obs_mode's columns, runs every robot
-    through the single-robot policy as one batch, and returns (v mm/s, w rad/s) [..., 2].
+    through the single-robot policy as one batch (a Formation-v0 policy: the formation of n
+    robots as one world, so n must be the number it was trained with), and returns
+    (v mm/s, w rad/s) [..., 2].
     """
 
     def __init__(self, trained: TrainedPolicy, role: str, columns: tuple[int, ...]) -> None:
         self.trained, self.role = trained, role
         self.columns = torch.tensor(columns, dtype=torch.long)
+        # robots per formation a Formation-v0 policy was trained for (None: any number)
+        self.num_robots: int | None = int(trained.obs_shape[0]) if trained.agents else None
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         obs = torch.as_tensor(obs, dtype=torch.float32)
@@ -396,6 +421,12 @@ class TrainedFollower:
             raise ValueError(f"{self.role}: expected the mission's extended observation [..., 7], got "
                              f"{tuple(obs.shape)}")
         lead = obs.shape[:-1]
+        if self.trained.agents:
+            n = self.trained.obs_shape[0]
+            if obs.ndim != 3 or obs.shape[1] != n:
+                raise ValueError(f"{self.role}: {self.trained.path} is a formation policy of {n} robots; the "
+                                 f"observation {tuple(obs.shape)} is not [1, {n}, 7]")
+            return self.trained(obs.index_select(2, self.columns)).float().reshape(*lead, 2)
         x = obs.reshape(-1, obs.shape[-1]).index_select(1, self.columns)
         return self.trained(x).float().reshape(*lead, 2)
 
@@ -548,6 +579,15 @@ class Policies:
     path_follower: Any
     point_follower: Any
     specs: dict[str, str]
+
+    def check_robots(self, n: int) -> None:
+        """PolicyLoadError if a policy was trained for formations of another size than ``n`` robots."""
+        for role in ("path_follower", "point_follower"):
+            trained_n = getattr(getattr(self, role), "num_robots", None)
+            if trained_n is not None and trained_n != n:
+                raise PolicyLoadError(f"--{role.replace('_', '-')} {self.specs[role]}: a formation policy of "
+                                      f"{trained_n} robots, but the vision config has {n}; deploy a PointFollow "
+                                      "checkpoint (any number of robots) or one trained for this formation")
 
     @classmethod
     def from_specs(cls, planner: str = "astar", path_follower: str = "purepursuit",
