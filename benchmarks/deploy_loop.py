@@ -87,6 +87,7 @@ def mission(seed: int, px_per_mm: float, window_mm: float, max_steps: int) -> di
     cpu = [st["lat_ms"]["compute_cpu"] for st in steps]
     return {"success": run.result.success, "reason": None if run.result.reason is None
             else str(run.result.reason), "steps": run.result.steps, "wall_s": wall,
+            "vision_full_frames": log.end.get("vision_full_frames"),
             "compute_ms": stats(compute), "compute_cpu_ms": stats(cpu), **{f"{k}_ms": stats(v) for k, v in lat.items()},
             "vision_error": pose_errors(log)}
 
@@ -141,7 +142,8 @@ def main() -> None:
         r["vision_split"] = vision_split(px, window_mm)
         record["setups"][name] = r
         c, e = r["compute_ms"], r["vision_error"]
-        print(f"  {r['steps']} steps, success {r['success']}; compute median {c['median']:.1f} "
+        print(f"  {r['steps']} steps ({r['vision_full_frames']} searched in the full frame), success "
+              f"{r['success']}; compute median {c['median']:.1f} "
               f"ms p90 {c['p90']:.1f} ms, CPU time median {r['compute_cpu_ms']['median']:.1f} "
               f"ms p90 {r['compute_cpu_ms']['p90']:.1f} ms (vision {r['vision_ms']['median']:.1f}, policy "
               f"{r['policy_ms']['median']:.2f}, send {r['send_ms']['median']:.2f}); position "
@@ -174,14 +176,17 @@ def write_results_md(record: dict) -> None:
              "frame (camera rendering excluded), as wall clock and as the CPU time of the same "
              "stages (thread time: it leaves out the waits for a core that other jobs hold); "
              "median and p90 over the mission's steps. Vision error = measured against true "
-             "poses, all robots, all steps.", "",
-             "| set-up | steps | success | compute median [ms] | compute p90 [ms] | CPU time "
-             "median / p90 [ms] | vision / policy / send median [ms] | position error median "
-             "[mm] | heading error median [deg] |", "|---|---:|---|---:|---:|---|---|---:|---:|"]
+             "poses, all robots, all steps. Full-frame searches: the frames (after the start-up "
+             "frame) in which a robot was not found in its window and the whole top view was "
+             "searched.", "",
+             "| set-up | steps | full-frame searches | success | compute median [ms] | compute p90 [ms] | "
+             "CPU time median / p90 [ms] | vision / policy / send median [ms] | position error "
+             "median [mm] | heading error median [deg] |", "|---|---:|---:|---|---:|---:|---|---|---:|---:|"]
     for name, r in record["setups"].items():
         c, e = r["compute_ms"], r["vision_error"]
         lines.append(
-            f"| {name} | {r['steps']} | {r['success']} | {c['median']:.1f} | {c['p90']:.1f} | "
+            f"| {name} | {r['steps']} | {r.get('vision_full_frames')} | {r['success']} | "
+            f"{c['median']:.1f} | {c['p90']:.1f} | "
             f"{r['compute_cpu_ms']['median']:.1f} / {r['compute_cpu_ms']['p90']:.1f} | "
             f"{r['vision_ms']['median']:.1f} / {r['policy_ms']['median']:.2f} / "
             f"{r['send_ms']['median']:.2f} | {e['position_mm']['median']:.2f} | "
