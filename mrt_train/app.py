@@ -8,13 +8,12 @@
 
 How the config is composed (TorchRL's Hydra config system, ``torchrl.trainers.algorithms.configs``):
 
-* group ``experiment``: the single-agent YAML presets of ``mrt_train/configs`` (``gridpath_fast``,
-  ``standin/cartpole_dqn``, ...; the multi-agent ``formation_*`` ones train with ``mrt_train.marl``),
-  stored at the config root (package ``_global_``), so the keys are
+* group ``experiment``: the YAML presets of ``mrt_train/configs`` (``gridpath_fast``,
+  ``formation_mappo_fast``, ``standin/cartpole_dqn``, ...), stored at the config root (package ``_global_``), so the keys are
   the preset's (``optim.lr``, ``collector.total_frames``, ...);
 * group ``env`` (TorchRL's env group): the project's envs as custom ``EnvConfig`` entries
-  (``mrt``, ``mrt_gridpath``, ``mrt_pathfollow``, ``mrt_pointfollow``) whose ``_target_`` is
-  :func:`make_training_env`; the app composes ``env@training_env: mrt`` with fields interpolated
+  (``mrt``, ``mrt_gridpath``, ``mrt_pathfollow``, ``mrt_pointfollow``, ``mrt_formation``) whose
+  ``_target_`` is :func:`make_training_env`; the app composes ``env@training_env: mrt`` with fields interpolated
   from the experiment (``env.id``, ``env.num_envs``, ``env.kwargs``, ``env.obs_scale``, ``seed``)
   and builds the training env with ``hydra.utils.instantiate(cfg.training_env)``;
 * ``seed`` (default 0) is ``experiment.seed``.
@@ -51,11 +50,16 @@ APP_ONLY_KEYS = ("training_env", "seed")  # keys of the Hydra config that are no
 
 def make_training_env(env_id: str, num_envs: int = 1, kwargs: dict[str, Any] | None = None,
                       obs_scale: list[float] | None = None, seed: int = 0, device: str = "cpu") -> EnvBase:
-    """``_target_`` of the env configs: ``mrt_train.common.make_env`` (base env + the trainers' transforms)."""
-    from mrt_train.common import make_env
-
+    """``_target_`` of the env configs: ``mrt_train.common.make_env`` (base env + the trainers'
+    transforms), or for ``mrt_envs/Formation-*`` its multi-agent form ``mrt_train.marl.make_formation_env``."""
     env_cfg = OmegaConf.create({"id": env_id, "num_envs": int(num_envs), "kwargs": dict(kwargs or {}),
                                 "obs_scale": list(obs_scale) if obs_scale else None})
+    if env_id.startswith("mrt_envs/Formation"):
+        from mrt_train.marl import make_formation_env
+
+        return make_formation_env(env_cfg, int(seed), device=device)
+    from mrt_train.common import make_env
+
     return make_env(env_cfg, int(seed), device=device)
 
 
@@ -87,6 +91,11 @@ class PointFollowEnvConfig(MRTEnvConfig):
     env_id: str = "mrt_envs/PointFollow-v0"
 
 
+@dataclass
+class FormationEnvConfig(MRTEnvConfig):
+    env_id: str = "mrt_envs/Formation-v0"
+
+
 HELP_TEMPLATE = """mrt-train: train a thesis experiment (TorchRL + Hydra).
 
 Usage:
@@ -107,8 +116,8 @@ Hydra: --cfg job shows the composed config, -m runs a sweep, --hydra-help shows 
 
 
 def experiments() -> list[str]:
-    """The presets the app trains: all but the multi-agent ``formation_*`` ones (``mrt_train.marl``)."""
-    return [name for name in available_presets() if not name.startswith("formation_")]
+    """The presets the app trains: every YAML preset (single-agent and the formation's ippo / mappo)."""
+    return available_presets()
 
 
 def _help_text() -> str:
@@ -126,6 +135,7 @@ def register_configs() -> None:
     cs.store(group="env", name="mrt_gridpath", node=GridPathEnvConfig)
     cs.store(group="env", name="mrt_pathfollow", node=PathFollowEnvConfig)
     cs.store(group="env", name="mrt_pointfollow", node=PointFollowEnvConfig)
+    cs.store(group="env", name="mrt_formation", node=FormationEnvConfig)
     try:  # the SLURM preset needs hydra-submitit-launcher (the "cluster" extra)
         from hydra_plugins.hydra_submitit_launcher.config import SlurmQueueConf
 

@@ -32,6 +32,7 @@ from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
 from torchrl.envs import EnvBase
 
 from mrt_train.common import obs_shape
+from mrt_train.config import MARL_ALGORITHMS
 
 BEST_NAME = "best.torchrl"
 
@@ -72,6 +73,9 @@ class TrainState:
 def network_name(cfg: DictConfig) -> str:
     """A string that changes whenever the parameter shapes of the algorithm's networks change."""
     n = cfg.network
+    if cfg.experiment.algorithm in MARL_ALGORITHMS:
+        return (f"{cfg.experiment.algorithm}:actor{list(n.actor_cells)}/critic{list(n.critic_cells)}/{cfg.loss.policy}/"
+                f"{cfg.loss.critic_input}")
     if cfg.experiment.algorithm == "dqn" or cfg.env.id.endswith("GridPath-v0"):
         return f"{cfg.experiment.algorithm}:{n.encoder}/{n.preprocess}/head{list(n.head_cells)}"
     extra = "/v1" if cfg.experiment.algorithm == "sac" and cfg.loss.version == 1 else ""
@@ -80,10 +84,13 @@ def network_name(cfg: DictConfig) -> str:
 
 
 def run_signature(cfg: DictConfig, env: EnvBase) -> dict[str, Any]:
-    """What a checkpoint must match to be loaded into this run."""
-    spec = env.action_spec_unbatched
+    """What a checkpoint must match to be loaded into this run (multi-agent: the per-world
+    ``("agents", ...)`` shapes, robots first)."""
+    marl = cfg.experiment.algorithm in MARL_ALGORITHMS
+    obs_key, action_key = (("agents", "observation"), ("agents", "action")) if marl else ("observation", "action")
+    spec = env.full_action_spec_unbatched[action_key]
     n = getattr(getattr(spec, "space", None), "n", None)
-    return {"env_id": str(cfg.env.id), "observation_shape": list(obs_shape(env)),
+    return {"env_id": str(cfg.env.id), "observation_shape": list(obs_shape(env, obs_key)),
             "action_shape": list(spec.shape), "action_n": int(n) if n is not None else None,
             "algorithm": str(cfg.experiment.algorithm), "network": network_name(cfg)}
 

@@ -199,7 +199,8 @@ class TrainResult:
     eval_returns: list[tuple[int, float]] = field(default_factory=list)  # (frames, mean deterministic return)
     frames: int = 0
     updates: int = 0
-    seconds: float = 0.0
+    seconds: float = 0.0  # wall-clock seconds of the training loop (collection + buffer writes + updates)
+    cpu_seconds: float = 0.0  # CPU time of this process over the same loop (all its threads; local collection only)
     counts: dict[str, int] = field(default_factory=dict)  # e.g. agent/demo transitions and episodes
     run_dir: str | None = None
     final_eval: dict[str, Any] = field(default_factory=dict)  # thesis figures of the final evaluation (summarize_episodes)
@@ -212,10 +213,27 @@ class TrainResult:
         return float(np.mean(r)) if r else float("nan")
 
 
+def flat_hparams(tree: dict[str, Any], prefix: str = "") -> dict[str, int | float | str | bool]:
+    """``{"optim": {"lr": 1e-3}, "env": {"obs_scale": None}}`` -> ``{"optim.lr": 1e-3, "env.obs_scale": "None"}``:
+    nested keys joined by dots, values that are not int/float/str/bool written as their str."""
+    out: dict[str, int | float | str | bool] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            out.update(flat_hparams(value, f"{name}."))
+        else:
+            out[name] = value if isinstance(value, (int, float, str, bool)) else str(value)
+    return out
+
+
 class RunLogger:
-    """TorchRL logger wrapper with the project's namespaces (train/, eval/, loss/, time/);
-    ``backend=""`` switches logging off. Logs the hyperparameters at start. The run name is
-    env + experiment + seed + time; the run folder is ``logger.log_dir/<run name>``."""
+    """TorchRL logger (``torchrl.record.loggers.get_logger``) with the project's namespaces
+    (train/, eval/, loss/, time/); ``backend=""`` switches logging off. Logs the hyperparameters
+    at start. The run name is env + experiment + seed + time; the run folder is
+    ``logger.log_dir/<run name>`` (csv: ``scalars/<namespace>/<key>.csv``; tensorboard: the event
+    file, tags ``<namespace>/<key>``), for wandb the run folder is wandb's
+    (``logger.log_dir/wandb/<run>``; W&B project ``logger.wandb_project``, offline with
+    ``logger.wandb_offline`` or the usual ``WANDB_MODE=offline``)."""
 
     def __init__(self, cfg: DictConfig) -> None:
         self.logger = None
@@ -226,12 +244,18 @@ class RunLogger:
             from torchrl.record.loggers import get_logger
 
             kwargs: dict[str, Any] = {}
-            if cfg.logger.backend == "wandb":
-                kwargs = {"project": "mrt", "offline": False}
+            if cfg.logger.backend == "wandb":  # get_logger passes only wandb_kwargs on to WandbLogger
+                kwargs = {"wandb_kwargs": {"project": cfg.logger.wandb_project, "offline": cfg.logger.wandb_offline,
+                                           "log_env_packages": False}}
             self.logger = get_logger(cfg.logger.backend, logger_name=cfg.logger.log_dir,
                                      experiment_name=self.run_name, **kwargs)
-            self.logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
+            hparams = OmegaConf.to_container(cfg, resolve=True)
+            if cfg.logger.backend == "tensorboard":  # add_hparams takes one level of int/float/str/bool values
+                hparams = flat_hparams(hparams)
+            self.logger.log_hparams(hparams)
             self.run_dir = str(Path(cfg.logger.log_dir) / self.run_name)
+            if cfg.logger.backend == "wandb":
+                self.run_dir = str(Path(self.logger.experiment.dir).parent)  # <log_dir>/wandb/<offline-run-...>
 
     def log(self, metrics: dict[str, float], step: int) -> None:
         if self.logger is None:
@@ -241,11 +265,9 @@ class RunLogger:
                 self.logger.log_scalar(key, float(value), step=step)
 
     def close(self) -> None:
-        experiment = getattr(self.logger, "experiment", None)
-        for name in ("flush", "close"):
-            fn = getattr(experiment, name, None)
-            if callable(fn):
-                fn()
+        """Flushes and closes the backend (TensorBoard writer closed, W&B run finished)."""
+        if self.logger is not None:
+            self.logger.close()
 
 
 def save_checkpoint(directory: str, frames: int, **objects: Any) -> Path:

@@ -20,7 +20,8 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 CONFIG_DIR = Path(__file__).parent / "configs"
-ALGORITHMS = ("dqn", "ppo", "ddpg", "sac")
+ALGORITHMS = ("dqn", "ppo", "ddpg", "sac", "ippo", "mappo")
+MARL_ALGORITHMS = ("ippo", "mappo")  # multi-agent PPO on mrt_envs/Formation-v0 (mrt_train.marl)
 
 
 class ConfigError(ValueError):
@@ -30,7 +31,7 @@ class ConfigError(ValueError):
 @dataclass
 class ExperimentConfig:
     name: str = "unnamed"  # run name prefix; the run name is env + name + seed + time
-    algorithm: str = "dqn"  # one of dqn, ppo, ddpg, sac
+    algorithm: str = "dqn"  # one of dqn, ppo, ddpg, sac (single agent), ippo, mappo (formation, mrt_train.marl)
     source: str = ""  # where the values come from, e.g. "thesis table 3.4" or "fast preset"
     seed: int = 0  # seeds python, numpy, torch and the envs (eval envs use seed + 10_000)
     torch_threads: int = 1  # torch intra-op threads (0: torch's default); 1 is fastest for these small nets on a loaded CPU
@@ -108,7 +109,16 @@ class SACLossConfig:
     target_entropy: str | float = "auto"  # "auto" = -action_dim
 
 
-LOSS_SCHEMAS = {"dqn": DQNLossConfig, "ppo": PPOLossConfig, "ddpg": DDPGLossConfig, "sac": SACLossConfig}
+@dataclass
+class MARLLossConfig(PPOLossConfig):
+    """The PPO loss fields plus the multi-agent choices (ippo, mappo)."""
+
+    policy: str = "beta"  # action distribution: beta (ScaledBeta, fig. 3.16) or tanh_normal
+    critic_input: str = "observations"  # mappo: observations (all robots', MultiAgentMLP centralized) or state
+
+
+LOSS_SCHEMAS = {"dqn": DQNLossConfig, "ppo": PPOLossConfig, "ddpg": DDPGLossConfig, "sac": SACLossConfig,
+                "ippo": MARLLossConfig, "mappo": MARLLossConfig}
 
 
 @dataclass
@@ -148,6 +158,8 @@ class LoggerConfig:
     eval_interval_frames: int = 0  # frames between deterministic evaluations (0: only at the end)
     eval_episodes: int = 10  # episodes per evaluation
     eval_num_envs: int = 1  # batched eval envs
+    wandb_project: str = "mrt"  # W&B project (backend=wandb)
+    wandb_offline: bool = False  # W&B offline run (synced later with `wandb sync`); WANDB_MODE=offline does the same
 
 
 @dataclass
@@ -274,7 +286,7 @@ def validate(cfg: DictConfig) -> None:
         e = c.exploration
         _check(0 <= e.eps_min <= e.eps_start <= 1, "exploration.eps_min", e.eps_min, "need 0 <= eps_min <= eps_start <= 1")
         _check(0 < e.eps_decay < 1, "exploration.eps_decay", e.eps_decay, "must be in (0, 1)")
-    if alg == "ppo":
+    if alg in ("ppo", *MARL_ALGORITHMS):
         _check(0 <= c.loss.lmbda <= 1, "loss.lmbda", c.loss.lmbda, "must be in [0, 1]")
         _check(c.loss.clip_epsilon > 0, "loss.clip_epsilon", c.loss.clip_epsilon, "must be > 0")
         _check(c.loss.epochs >= 1, "loss.epochs", c.loss.epochs, "must be >= 1")
@@ -282,6 +294,16 @@ def validate(cfg: DictConfig) -> None:
                f"must divide collector.frames_per_batch={c.collector.frames_per_batch}")
         _check(c.collector.frames_per_batch % c.env.num_envs == 0, "collector.frames_per_batch",
                c.collector.frames_per_batch, f"must be a multiple of env.num_envs={c.env.num_envs}")
+    if alg in MARL_ALGORITHMS:
+        _check(c.loss.policy in ("beta", "tanh_normal"), "loss.policy", c.loss.policy, "must be beta or tanh_normal")
+        _check(c.loss.critic_input in ("observations", "state"), "loss.critic_input", c.loss.critic_input,
+               "must be observations or state")
+        _check(c.env.id.startswith("mrt_envs/Formation"), "env.id", c.env.id,
+               "multi-agent training (ippo, mappo) needs mrt_envs/Formation-v0")
+    else:
+        _check(not c.env.id.startswith("mrt_envs/Formation"), "experiment.algorithm", alg,
+               "the formation env is multi-agent: train it with ippo or mappo (or train a PointFollow policy and "
+               "apply it per robot, mrt_train.marl.PerRobotPolicy)")
     if alg in ("ddpg", "sac"):
         _check(0 < c.loss.tau <= 1, "loss.tau", c.loss.tau, "must be in (0, 1]")
     if alg == "sac":
@@ -298,7 +320,7 @@ def validate(cfg: DictConfig) -> None:
            "must be '', csv, tensorboard or wandb")
     for backend, module in (("tensorboard", "tensorboard"), ("wandb", "wandb")):
         _check(c.logger.backend != backend or importlib.util.find_spec(module) is not None, "logger.backend",
-               c.logger.backend, f"needs the {module} package (pip install {module})")
+               c.logger.backend, f"needs the {module} package (pip install -e '.[logging]')")
     _check(c.collector.backend != "ray" or importlib.util.find_spec("ray") is not None, "collector.backend",
            c.collector.backend, 'needs ray (pip install -e ".[cluster]")')
     _check(c.collector.backend in ("local", "ray"), "collector.backend", c.collector.backend, "must be local or ray")

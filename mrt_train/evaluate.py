@@ -10,7 +10,8 @@ signature (id, observation / action shapes, network) is compared, and only the `
 are read (TensorDict archive + JSON, no unpickling). The evaluation is deterministic, on
 ``--num-envs`` fresh env instances seeded with ``--seed`` (default: the run's held-out eval seed
 ``experiment.seed + 10000``), and prints the thesis figures: mean / max / min episode reward,
-success rate, distance error (PathFollow / PointFollow) and the optimality gap to A* (GridPath).
+success rate, distance error (PathFollow / PointFollow), the optimality gap to A* (GridPath) and
+the formation line errors (ippo / mappo checkpoints on the formation: team return, line errors).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch, load_components, read_metadata, run_signature
-from mrt_train.config import ConfigError, from_dict
+from mrt_train.config import MARL_ALGORITHMS, ConfigError, from_dict
 
 ROWS = [  # (key, label, unit)
     ("episodes", "episodes", ""), ("reward_mean", "mean episode reward", ""), ("reward_max", "max episode reward", ""),
@@ -35,12 +36,18 @@ ROWS = [  # (key, label, unit)
     ("final_distance_error_mean_mm", "mean final distance error", "mm"),
     ("optimal_return_mean", "mean A* return", ""), ("optimality_gap", "optimality gap R* - R", ""),
     ("optimal_rate", "episodes as good as A*", ""),
+    ("line_error_mean_mm", "mean formation line error", "mm"), ("line_error_max_mm", "max formation line error", "mm"),
+    ("line_error_min_mm", "min formation line error", "mm"),
 ]
 
 
 def build_policy(cfg, env):
     """The deterministic policy module of ``cfg.experiment.algorithm``, untrained, for ``env``."""
     alg = cfg.experiment.algorithm
+    if alg in MARL_ALGORITHMS:
+        from mrt_train.marl import make_marl_ppo
+
+        return make_marl_ppo(cfg, env).policy
     if alg == "dqn":
         from mrt_train.algorithms.dqn import make_dqn as make
     elif alg == "ppo":
@@ -55,7 +62,8 @@ def build_policy(cfg, env):
 def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None = None,
                         num_envs: int | None = None) -> dict[str, Any]:
     """Loads ``path`` safely and returns the thesis figures of ``episodes`` deterministic episodes."""
-    from mrt_train.common import EVAL_SEED_OFFSET, evaluate_episodes, make_env, setup, summarize_episodes
+    from mrt_train.common import EVAL_SEED_OFFSET, make_env, setup
+    from mrt_train.runner import evaluate_figures
 
     meta = read_metadata(path)
     if "config" not in meta:
@@ -63,10 +71,15 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     cfg = from_dict(meta["config"])
     setup(cfg)
     seed = cfg.experiment.seed + EVAL_SEED_OFFSET if seed is None else seed
-    env = make_env(cfg.env, seed, num_envs=num_envs or max(cfg.logger.eval_num_envs, 1))
+    marl = cfg.experiment.algorithm in MARL_ALGORITHMS
+    if marl:
+        from mrt_train.marl import formation_figures as evaluate_fn, make_formation_env as env_factory
+    else:
+        evaluate_fn, env_factory = evaluate_figures, make_env
+    env = env_factory(cfg.env, seed, num_envs=num_envs or max(cfg.logger.eval_num_envs, 1))
     policy = build_policy(cfg, env)
     load_components(path, {"policy": policy}, run_signature(cfg, env))
-    figures = summarize_episodes(evaluate_episodes(policy, env, episodes))
+    figures = evaluate_fn(policy, env, episodes)
     figures.update(env_id=cfg.env.id, experiment=cfg.experiment.name, checkpoint_frames=meta.get("frames"),
                    seed=seed)
     return figures

@@ -19,15 +19,17 @@ mean |line error| [mm], success rate):
 
     cfg -> make_formation_env -> make_marl_ppo(cfg, env) -> train_marl_loop -> MARLResult
 
-Presets: ``formation_ippo``, ``formation_mappo`` and their ``_fast`` variants (2-core CPU).
-Importing this module registers the ``ippo`` / ``mappo`` loss schema with ``mrt_train.config``;
-``python -m mrt_train.marl PRESET [key=value ...]`` trains one.
+Presets: ``formation_ippo``, ``formation_mappo`` and their ``_fast`` variants (2-core CPU); their
+loss schema is ``config.MARLLossConfig``. They train like every other experiment:
+``mrt-train experiment=formation_mappo_fast seed=1`` (or ``python -m mrt_train.train PRESET``), with
+the shared run machinery of ``mrt_train.runner`` (checkpoints, resume, the best model by the moving
+average of the team return, periodic and final evaluation with the formation figures, logging);
+``mrt-eval`` evaluates their checkpoints. ``python -m mrt_train.marl PRESET [key=value ...]`` is
+the same training.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,21 +39,20 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 
-from torchrl.collectors import Collector
 from torchrl.envs import ActionScaling, Compose, EnvBase, ObservationNorm, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from mrt_train import config as _config
-from mrt_train.common import (EVAL_SEED_OFFSET, RunLogger, TrainResult, clip_and_step, make_base_env,
-                              make_replay_buffer, save_checkpoint, setup, total_loss)
-from mrt_train.config import ConfigError, PPOLossConfig
+from mrt_train.common import (EVAL_SEED_OFFSET, TrainResult, clip_and_step, finished_episode_returns, make_base_env,
+                              make_replay_buffer, setup, total_loss)
+from mrt_train.config import MARL_ALGORITHMS, MARLLossConfig, ConfigError, load_config, validate
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, mlp
+from mrt_train.runner import RunTracker, make_collector
 
-MARL_ALGORITHMS = ("ippo", "mappo")
+__all__ = ["MARL_ALGORITHMS", "MARLLossConfig"]  # re-exported from mrt_train.config
 AGENTS = "agents"
 OBS_KEY = (AGENTS, "observation")
 ACTION_KEY = (AGENTS, "action")
@@ -60,45 +61,16 @@ VALUE_KEY = (AGENTS, "state_value")
 EPISODE_REWARD_KEY = (AGENTS, "episode_reward")
 
 
-@dataclass
-class MARLLossConfig(PPOLossConfig):
-    """PPO loss fields (``config.PPOLossConfig``) plus the multi-agent choices."""
-
-    policy: str = "beta"  # action distribution: beta (ScaledBeta, fig. 3.16) or tanh_normal
-    critic_input: str = "observations"  # mappo: observations (all robots', MultiAgentMLP centralized) or state
-
-
-for _alg in MARL_ALGORITHMS:  # lets config.load_config / from_dict accept the formation presets
-    _config.LOSS_SCHEMAS.setdefault(_alg, MARLLossConfig)
-
-
 def validate_marl(cfg: DictConfig) -> None:
-    """The ``ppo`` range checks of ``config.validate`` (which only runs them for ``ppo``) and the
-    multi-agent fields; raises ConfigError naming the key."""
-    c, lc = cfg, cfg.loss
-    checks = [
-        (c.experiment.algorithm in MARL_ALGORITHMS, "experiment.algorithm", c.experiment.algorithm,
-         f"must be one of {MARL_ALGORITHMS}"),
-        (0 <= lc.lmbda <= 1, "loss.lmbda", lc.lmbda, "must be in [0, 1]"),
-        (lc.clip_epsilon > 0, "loss.clip_epsilon", lc.clip_epsilon, "must be > 0"),
-        (lc.epochs >= 1, "loss.epochs", lc.epochs, "must be >= 1"),
-        (lc.policy in ("beta", "tanh_normal"), "loss.policy", lc.policy, "must be beta or tanh_normal"),
-        (lc.critic_input in ("observations", "state"), "loss.critic_input", lc.critic_input,
-         "must be observations or state"),
-        (c.collector.frames_per_batch % c.env.num_envs == 0, "collector.frames_per_batch", c.collector.frames_per_batch,
-         f"must be a multiple of env.num_envs={c.env.num_envs}"),
-        (c.collector.frames_per_batch % c.buffer.batch_size == 0, "buffer.batch_size", c.buffer.batch_size,
-         f"must divide collector.frames_per_batch={c.collector.frames_per_batch}"),
-        (c.env.id.startswith("mrt_envs/Formation"), "env.id", c.env.id, "multi-agent training needs mrt_envs/Formation-v0"),
-    ]
-    for ok, key, value, rule in checks:
-        if not ok:
-            raise ConfigError(f"{key}: {rule}, got {value!r}")
+    """``config.validate`` (which holds the ippo / mappo checks) plus: the algorithm is multi-agent."""
+    if cfg.experiment.algorithm not in MARL_ALGORITHMS:
+        raise ConfigError(f"experiment.algorithm: must be one of {MARL_ALGORITHMS}, got {cfg.experiment.algorithm!r}")
+    validate(cfg)
 
 
 def load_marl_config(name_or_path: str, overrides: list[str] | None = None) -> DictConfig:
     """``config.load_config`` for the formation presets, plus :func:`validate_marl`."""
-    cfg = _config.load_config(name_or_path, overrides)
+    cfg = load_config(name_or_path, overrides)
     validate_marl(cfg)
     return cfg
 
@@ -201,6 +173,8 @@ class FormationEval:
     line_error_mm: float  # mean over episodes of the per-episode mean |line error| over lines and steps [mm]
     success_rate: float  # fraction of episodes ending with is_success
     mean_length: float  # mean episode length [steps]
+    line_errors: list[float] = field(default_factory=list)  # per-episode mean |line error| [mm]
+    lengths: list[float] = field(default_factory=list)  # per-episode length [steps]
 
     @property
     def mean_return(self) -> float:
@@ -254,7 +228,22 @@ def evaluate_formation(policy: TensorDictModuleBase, env: EnvBase, episodes: int
         return float(sum(xs) / len(xs)) if xs else float("nan")
 
     return FormationEval(returns=first(rets), line_error_mm=mean(first(errs)), success_rate=mean(first(succ)),
-                         mean_length=mean(first(lens)))
+                         mean_length=mean(first(lens)), line_errors=first(errs), lengths=[float(n) for n in first(lens)])
+
+
+def formation_figures(policy: TensorDictModuleBase, env: EnvBase, episodes: int) -> dict[str, Any]:
+    """The run tracker's evaluation (``runner.RunTracker(evaluate_fn=...)``) on the formation: the
+    keys of ``common.summarize_episodes`` (team return mean / max / min / std, mean length,
+    success rate) plus the formation line errors, mean / max / min over episodes of each
+    episode's mean |line error| [mm]."""
+    ev = evaluate_formation(policy, env, episodes)
+    if not ev.returns:
+        return {"episodes": 0}
+    r, e = torch.tensor(ev.returns), torch.tensor(ev.line_errors)
+    return {"episodes": len(ev.returns), "reward_mean": float(r.mean()), "reward_max": float(r.max()),
+            "reward_min": float(r.min()), "reward_std": float(r.std(unbiased=False)), "length_mean": ev.mean_length,
+            "success_rate": ev.success_rate, "line_error_mean_mm": float(e.mean()),
+            "line_error_max_mm": float(e.max()), "line_error_min_mm": float(e.min())}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -365,46 +354,41 @@ def add_agent_done(data: TensorDictBase) -> TensorDictBase:
 
 @dataclass
 class MARLResult(TrainResult):
-    """``TrainResult`` plus the formation metrics of every evaluation."""
+    """``TrainResult`` plus the formation metrics of every evaluation of this process."""
 
     eval_line_errors: list[tuple[int, float]] = field(default_factory=list)  # (frames, mean |line error| mm)
     eval_success: list[tuple[int, float]] = field(default_factory=list)  # (frames, success rate)
 
 
-def _eval(cfg: DictConfig, policy, eval_env: EnvBase, result: MARLResult, logger: RunLogger) -> None:
-    ev = evaluate_formation(policy, eval_env, cfg.logger.eval_episodes)
-    result.eval_returns.append((result.frames, ev.mean_return))
-    result.eval_line_errors.append((result.frames, ev.line_error_mm))
-    result.eval_success.append((result.frames, ev.success_rate))
-    logger.log({"eval/episode_return": ev.mean_return, "eval/line_error_mm": ev.line_error_mm,
-                "eval/success_rate": ev.success_rate}, result.frames)
+def _marl_result(result: TrainResult, tracker: RunTracker) -> MARLResult:
+    figs = [f for f in tracker.eval_figures if f.get("episodes")]
+    return MARLResult(**vars(result),
+                      eval_line_errors=[(int(f["frames"]), float(f["line_error_mean_mm"])) for f in figs],
+                      eval_success=[(int(f["frames"]), float(f["success_rate"])) for f in figs])
 
 
 def train_marl_loop(cfg: DictConfig, env: EnvBase, parts: MARLParts, eval_env: EnvBase | None = None,
                     progress: bool = False) -> MARLResult:
     """Collector -> per-agent done -> GAE -> ``loss.epochs`` x minibatches, until
-    ``collector.total_frames`` / ``total_episodes``. A frame is one formation step of one world."""
+    ``collector.total_frames`` / ``total_episodes``. A frame is one formation step of one world.
+    Evaluation (:func:`formation_figures`), checkpoints, resume, the best model and logging:
+    :class:`mrt_train.runner.RunTracker`, as for the single-agent trainers."""
     c = cfg.collector
-    logger = RunLogger(cfg)
-    collector = Collector(env, parts.policy, frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
-                          auto_register_policy_transforms=False)
     memory = make_replay_buffer(c.frames_per_batch, cfg.buffer.batch_size, without_replacement=True)
     minibatches = c.frames_per_batch // cfg.buffer.batch_size
-    result = MARLResult(run_dir=logger.run_dir)
-    next_eval = cfg.logger.eval_interval_frames or None
-    next_ckpt = cfg.checkpoint.interval_frames or None
-    if eval_env is not None:  # the untrained policy: the baseline of the learning curve
-        _eval(cfg, parts.policy, eval_env, result, logger)
+    tracker = RunTracker(cfg, env, eval_env, parts.policy,
+                         {"policy": parts.policy, "loss": parts.loss, "optimizer": parts.optimizer},
+                         evaluate_fn=formation_figures, env_factory=make_formation_env)
+    tracker.start()
+    if tracker.done():  # resumed from a checkpoint of a finished run
+        return _marl_result(tracker.finish(0.0), tracker)
+    collector = make_collector(cfg, env, parts.policy, tracker.remaining_frames(), env_factory=make_formation_env)
+    tracker.begin()
     start = time.perf_counter()
     try:
         for data in collector:
-            result.frames += data.numel()
-            done = data.get(("next", "done"))
-            returns = data.get(("next",) + EPISODE_REWARD_KEY).sum(-2)[done].reshape(-1)  # team returns
-            result.episode_returns += returns.tolist()
+            returns = finished_episode_returns(data, reward_key=("next",) + EPISODE_REWARD_KEY)  # team returns
             metrics: dict[str, float] = {"train/line_error_mm": float(data.get(("next", "line_errors")).abs().mean())}
-            if len(returns):
-                metrics["train/episode_return"] = float(returns.mean())
             add_agent_done(data)
             with torch.no_grad():
                 parts.advantage(data)  # once per batch, as algorithm 3
@@ -412,61 +396,42 @@ def train_marl_loop(cfg: DictConfig, env: EnvBase, parts: MARLParts, eval_env: E
             flat = data.reshape(-1)
             flat.names = None
             memory.extend(flat)
+            updates = 0
             for _ in range(cfg.loss.epochs):
                 for _ in range(minibatches):
                     metrics.update(parts.update(memory.sample()))
-                    result.updates += 1
-            collector.update_policy_weights_()
-            metrics["time/fps"] = result.frames / max(time.perf_counter() - start, 1e-9)
-            logger.log(metrics, result.frames)
-            if next_eval is not None and eval_env is not None and result.frames >= next_eval:
-                _eval(cfg, parts.policy, eval_env, result, logger)
-                next_eval += cfg.logger.eval_interval_frames
-            if next_ckpt is not None and cfg.checkpoint.dir and result.frames >= next_ckpt:
-                save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,
-                                optimizer=parts.optimizer)
-                next_ckpt += cfg.checkpoint.interval_frames
+                    updates += 1
+            if c.backend == "local":
+                collector.update_policy_weights_()
+            else:  # remote collectors run a copy of the policy
+                collector.update_policy_weights_(parts.policy)
             if progress:
                 ret = f"{float(returns.mean()):9.2f}" if len(returns) else "      n/a"
-                print(f"frames {result.frames:8d} return {ret} line_error_mm "
+                print(f"frames {tracker.state.frames + data.numel():8d} return {ret} line_error_mm "
                       f"{metrics['train/line_error_mm']:7.1f}", flush=True)
-            if 0 < c.total_episodes <= len(result.episode_returns):
+            if tracker.step(data.numel(), returns, metrics, updates):
                 break
     finally:
         collector.shutdown()
-    result.seconds = time.perf_counter() - start
-    if eval_env is not None and result.eval_returns[-1][0] != result.frames:  # once more at the end
-        _eval(cfg, parts.policy, eval_env, result, logger)
-    if cfg.checkpoint.dir:
-        save_checkpoint(cfg.checkpoint.dir, result.frames, policy=parts.policy, loss=parts.loss,
-                        optimizer=parts.optimizer)
-    return result
+    return _marl_result(tracker.finish(time.perf_counter() - start), tracker)
 
 
-def train_marl(cfg: DictConfig, progress: bool = False) -> tuple[MARLResult, MARLParts]:
-    """IPPO / MAPPO on the formation: seeds, builds the train and (held-out seed) eval envs, trains."""
+def train_marl(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> tuple[MARLResult, MARLParts]:
+    """IPPO / MAPPO on the formation: seeds, builds the train (unless given) and held-out-seed
+    eval envs, trains (``mrt_train.train.train`` dispatches here for ippo / mappo)."""
     validate_marl(cfg)
     setup(cfg)
-    env = make_formation_env(cfg.env, cfg.experiment.seed)
+    env = make_formation_env(cfg.env, cfg.experiment.seed) if env is None else env  # the Hydra app passes its own
     eval_env = make_formation_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
     parts = make_marl_ppo(cfg, env)
     return train_marl_loop(cfg, env, parts, eval_env, progress=progress), parts
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="IPPO / MAPPO on the formation env: python -m mrt_train.marl "
-                                     "formation_mappo_fast [key=value ...]")
-    parser.add_argument("preset", help="formation_ippo, formation_mappo, *_fast, or a YAML path")
-    parser.add_argument("overrides", nargs="*", help="key=value config overrides")
-    parser.add_argument("--progress", action="store_true", help="print the return of every collector batch")
-    args = parser.parse_args(argv)
-    result, _ = train_marl(load_marl_config(args.preset, args.overrides), progress=args.progress)
-    print(json.dumps({"preset": args.preset, "frames": result.frames, "updates": result.updates,
-                      "seconds": round(result.seconds, 1), "episodes": len(result.episode_returns),
-                      "first10_return": result.mean_return(first=10), "last10_return": result.mean_return(last=10),
-                      "eval": result.eval_returns, "eval_line_error_mm": result.eval_line_errors,
-                      "eval_success": result.eval_success, "run_dir": result.run_dir}))
-    return 0
+    """``python -m mrt_train.marl PRESET [key=value ...]``: the same as ``python -m mrt_train.train``."""
+    from mrt_train.train import main as train_main
+
+    return train_main(argv)
 
 
 if __name__ == "__main__":

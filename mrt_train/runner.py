@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -29,11 +30,22 @@ from mrt_train.common import RunLogger, TrainResult, evaluate_episodes, make_env
 FINAL_EVAL_SEED_OFFSET = 20_000  # the final evaluation's envs: seed + 20000 (periodic eval: + 10000)
 
 
-def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, total_frames: int) -> Any:
+EvalFn = Callable[[TensorDictModuleBase, EnvBase, int], dict[str, Any]]  # (policy, env, episodes) -> figures
+EnvFactory = Callable[..., EnvBase]  # (env_cfg, seed, num_envs=None) -> env, as common.make_env
+
+
+def evaluate_figures(policy: TensorDictModuleBase, env: EnvBase, episodes: int) -> dict[str, Any]:
+    """The single-agent evaluation: ``summarize_episodes(evaluate_episodes(...))``."""
+    return summarize_episodes(evaluate_episodes(policy, env, episodes))
+
+
+def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, total_frames: int,
+                   env_factory: EnvFactory = make_env) -> Any:
     """``collector.backend=local``: one in-process ``Collector`` over ``env``. ``ray``: TorchRL's
     Ray backend (``Collector(..., backend="ray")`` -> ``RayCollector``) with
-    ``collector.num_collectors`` remote collectors, each building its own env with seed
-    ``experiment.seed + 1000 * (i + 1)``, on the cluster at ``ray.address`` (or a local instance)."""
+    ``collector.num_collectors`` remote collectors, each building its own env with
+    ``env_factory(cfg.env, experiment.seed + 1000 * (i + 1))``, on the cluster at ``ray.address``
+    (or a local instance)."""
     c = cfg.collector
     if c.backend == "local":
         return Collector(env, policy, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
@@ -47,7 +59,7 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, 
         elif cfg.ray.num_cpus is not None:
             init["num_cpus"] = cfg.ray.num_cpus
         ray.init(**init)
-    env_fns = [functools.partial(make_env, cfg.env, cfg.experiment.seed + 1000 * (i + 1))
+    env_fns = [functools.partial(env_factory, cfg.env, cfg.experiment.seed + 1000 * (i + 1))
                for i in range(c.num_collectors)]
     remote = {"num_cpus": cfg.ray.collector_cpus, "memory": cfg.ray.collector_memory_mb * 1024**2}
     # frames_per_batch is per remote batch; sync=True gathers one batch from every collector
@@ -61,11 +73,18 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, 
 
 
 class RunTracker:
-    """Counters, schedules, evaluation, checkpoints, the best model, logging and progress of one run."""
+    """Counters, schedules, evaluation, checkpoints, the best model, logging and progress of one run.
+
+    ``evaluate_fn(policy, env, episodes)`` gives the figures of a deterministic evaluation (default:
+    :func:`evaluate_figures`; the formation's: ``mrt_train.marl.formation_figures``), and
+    ``env_factory`` builds the final evaluation's envs (default: ``common.make_env``)."""
 
     def __init__(self, cfg: DictConfig, env: EnvBase, eval_env: EnvBase | None, policy: TensorDictModuleBase,
-                 components: dict[str, Any], replay_buffer: Any | None = None) -> None:
+                 components: dict[str, Any], replay_buffer: Any | None = None,
+                 evaluate_fn: EvalFn = evaluate_figures, env_factory: EnvFactory = make_env) -> None:
         self.cfg, self.env, self.eval_env, self.policy = cfg, env, eval_env, policy
+        self.evaluate_fn, self.env_factory = evaluate_fn, env_factory
+        self.eval_figures: list[dict[str, Any]] = []  # every evaluation's figures of this process, with "frames"
         self.logger = RunLogger(cfg)
         self.state = TrainState(next_eval=cfg.logger.eval_interval_frames, next_ckpt=cfg.checkpoint.interval_frames)
         self.ckpt = RunCheckpointer(cfg, env, {**components, "state": self.state}, policy, replay_buffer)
@@ -74,6 +93,7 @@ class RunTracker:
         self.resumed_from: str | None = None
         self.bar = None
         self.start_time = time.perf_counter()
+        self.start_cpu = time.process_time()
         self.start_frames = 0
 
     # -- start / resume -------------------------------------------------------------------------
@@ -101,6 +121,7 @@ class RunTracker:
             self.bar = tqdm(total=total, initial=self.state.frames, unit="frame", dynamic_ncols=True,
                             desc=self.logger.run_name, mininterval=1.0)
         self.start_time = time.perf_counter()
+        self.start_cpu = time.process_time()
 
     def remaining_frames(self) -> int:
         """Frames left in ``collector.total_frames`` (-1: no frame budget)."""
@@ -156,9 +177,9 @@ class RunTracker:
 
     # -- evaluation and the end -----------------------------------------------------------------
     def _evaluate(self, episodes: int, prefix: str = "eval") -> dict[str, Any]:
-        eps = evaluate_episodes(self.policy, self.eval_env, episodes)
-        figures = summarize_episodes(eps)
+        figures = self.evaluate_fn(self.policy, self.eval_env, episodes)
         figures["frames"] = self.state.frames
+        self.eval_figures.append(dict(figures))
         self.state.eval_history.append([self.state.frames, figures.get("reward_mean", float("nan"))])
         self.logger.log({f"{prefix}/{k}": v for k, v in figures.items() if k != "frames"}, self.state.frames)
         self.logger.log({f"{prefix}/episode_return": figures.get("reward_mean", float("nan"))}, self.state.frames)
@@ -173,11 +194,13 @@ class RunTracker:
             self.bar.close()
         s, cfg = self.state, self.cfg
         seconds = time.perf_counter() - self.start_time if seconds is None else seconds
+        cpu_seconds = time.process_time() - self.start_cpu if seconds > 0 else 0.0
         if self.eval_env is not None and (not s.eval_history or s.eval_history[-1][0] != s.frames):
             self._evaluate(cfg.logger.eval_episodes)
         if cfg.eval.final_episodes > 0:
-            final_env = make_env(cfg.env, cfg.experiment.seed + FINAL_EVAL_SEED_OFFSET, num_envs=cfg.eval.final_num_envs)
-            self.final_eval = summarize_episodes(evaluate_episodes(self.policy, final_env, cfg.eval.final_episodes))
+            final_env = self.env_factory(cfg.env, cfg.experiment.seed + FINAL_EVAL_SEED_OFFSET,
+                                         num_envs=cfg.eval.final_num_envs)
+            self.final_eval = self.evaluate_fn(self.policy, final_env, cfg.eval.final_episodes)
             self.final_eval["frames"] = s.frames
             final_env.close()
             self.logger.log({f"eval_final/{k}": v for k, v in self.final_eval.items() if k != "frames"}, s.frames)
@@ -189,6 +212,6 @@ class RunTracker:
         self.logger.close()
         return TrainResult(episode_returns=list(s.episode_returns),
                            eval_returns=[(int(f), float(r)) for f, r in s.eval_history], frames=s.frames,
-                           updates=s.updates, seconds=seconds, counts=dict(s.counts), run_dir=self.logger.run_dir,
+                           updates=s.updates, seconds=seconds, cpu_seconds=cpu_seconds, counts=dict(s.counts), run_dir=self.logger.run_dir,
                            final_eval=dict(self.final_eval), resumed_from=self.resumed_from,
                            start_frames=self.start_frames)

@@ -28,20 +28,26 @@ def train(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -
         from mrt_train.algorithms.ppo import train_ppo as run
     elif alg == "ddpg":
         from mrt_train.algorithms.ddpg import train_ddpg as run
-    else:
+    elif alg == "sac":
         from mrt_train.algorithms.sac import train_sac as run
+    else:  # ippo, mappo (config.MARL_ALGORITHMS): the formation
+        from mrt_train.marl import train_marl as run
     result, _ = run(cfg, progress=progress, env=env)
     return result
 
 
 def summary(preset: str, result: TrainResult) -> dict:
     """The JSON line both entry points print at the end of a run."""
-    return {
+    out = {
         "preset": preset, "frames": result.frames, "updates": result.updates, "seconds": round(result.seconds, 1),
         "episodes": len(result.episode_returns), "first10_return": result.mean_return(first=10),
         "last10_return": result.mean_return(last=10), "eval": result.eval_returns, "counts": result.counts,
         "final_eval": result.final_eval, "run_dir": result.run_dir, "resumed_from": result.resumed_from,
     }
+    for key in ("eval_line_errors", "eval_success"):  # the formation's (marl.MARLResult)
+        if hasattr(result, key):
+            out[key] = getattr(result, key)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

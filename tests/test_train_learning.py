@@ -106,36 +106,42 @@ def test_ddqn_with_astar_demos_beats_random_on_a_small_gridpath():
 
 
 
-@pytest.mark.parametrize("ratio", [0.25, 0.5])
-def test_demonstrations_flow_into_the_replay_buffer_at_the_configured_ratio(ratio):
+@pytest.mark.parametrize("ratio,num_envs", [(0.25, 16), (0.5, 16), (0.25, 6), (1 / 3, 5)])
+def test_demonstrations_flow_into_the_replay_buffer_at_the_configured_ratio(ratio, num_envs):
     """The exploration policy of make_dqn (with ExpertMixer) through a Collector into the replay
-    buffer, no updates: of the K episodes started in the buffer exactly floor(K p) are demos, the
+    buffer, no updates: the k-th episode started (in step order, then env order) is a demo iff
+    floor(k p) > floor((k - 1) p), so of the K episodes started exactly floor(K p) are demos; the
+    mixer's own count is K (the Collector's probe call on its first reset is not counted: with
+    6 or 5 envs and p = 1/4 or 1/3, counting it shifted the pattern and the count was off); the
     finished ones match p up to the episodes still running, and every demo transition is A*'s
     move (the buffer stores the expert's action, not the agent's)."""
-    cfg = _small_grid_cfg(demo={"ratio": ratio}, collector={"total_frames": 3200})
+    cfg = _small_grid_cfg(demo={"ratio": ratio}, collector={"total_frames": 3200}, env={"num_envs": num_envs})
     setup(cfg)
     env = make_env(cfg.env, cfg.experiment.seed)
     parts = make_dqn(cfg, env)
+    mixer = parts.exploration_policy.module[-1]
     buffer = make_replay_buffer(cfg.buffer.capacity, cfg.buffer.batch_size)
-    collector = Collector(env, parts.exploration_policy, frames_per_batch=64, total_frames=3200,
-                          auto_register_policy_transforms=False)
-    for data in collector:
+    frames_per_batch = 64 - 64 % num_envs
+    collector = Collector(env, parts.exploration_policy, frames_per_batch=frames_per_batch,
+                          total_frames=50 * frames_per_batch, auto_register_policy_transforms=False)
+    flags: list[bool] = []  # demo flag of each episode start, in the order the mixer saw them
+    for data in collector:  # [envs, time]
+        start, demo = data["is_init"].squeeze(-1).T, data["demo"].squeeze(-1).T  # [time, envs]
+        flags += demo[start].tolist()  # row-major: time first, then env index
         data = data.reshape(-1)
         data.names = None
         buffer.extend(data)
     collector.shutdown()
+    assert len(flags) >= 60, len(flags)  # measured: 85 (p = 0.25, 16 envs), 111 (p = 0.5)
+    assert flags == [mixer._is_demo_episode(k) for k in range(1, len(flags) + 1)]
+    assert mixer.episodes_started == len(flags)
     stored = buffer[: len(buffer)]
     demo, done = stored["demo"].reshape(-1), stored["next", "done"].reshape(-1)
     start = stored["is_init"].reshape(-1)
     started, demo_started = int(start.sum()), int((start & demo).sum())
-    assert len(buffer) == 3200 and started >= 60, started  # measured: 85 (p = 0.25), 111 (p = 0.5)
-    # the k-th episode started is a demo iff floor(k p) > floor((k - 1) p): floor(K p) of K exactly
-    assert demo_started == math.floor(started * ratio), (demo_started, started)
-    # the ExpertMixer's own count also holds the num_envs starts of the reset that the Collector
-    # runs the policy on once at construction (a probe whose output it discards)
-    assert parts.exploration_policy.module[-1].episodes_started == started + cfg.env.num_envs
+    assert started == len(flags) and demo_started == math.floor(started * ratio + 1e-9), (demo_started, started)
     episodes, demo_episodes = int(done.sum()), int((done & demo).sum())  # finished ones: within the running ones
-    assert abs(demo_episodes - ratio * episodes) <= cfg.env.num_envs, (demo_episodes, episodes)
+    assert abs(demo_episodes - ratio * episodes) <= num_envs, (demo_episodes, episodes)
     assert torch.equal(stored["action"][demo], stored["expert_action"][demo].to(stored["action"].dtype))
     assert 0 < int(demo.sum()) < len(buffer)
 

@@ -7,6 +7,9 @@ trains that follower anyway."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,10 +17,16 @@ from torchrl.modules import MultiAgentMLP
 
 from mrt_train.config import ConfigError, load_config
 from mrt_train.distributions import ScaledBeta
+from mrt_train.evaluate import main as eval_main
 from mrt_train.marl import (PerRobotPolicy, formation_env_for, load_marl_config, main, make_formation_env,
                             make_marl_ppo, train_marl)
 
 QUIET = ["logger.backend=''", "checkpoint.dir=''"]
+
+
+def _app(cwd: Path, *args: str, timeout: int = 180) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mrt_train.app", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
 
 
 @pytest.fixture(autouse=True)
@@ -76,7 +85,58 @@ def test_marl_cli_prints_a_summary(capsys):
                  "collector.total_frames=128", "buffer.batch_size=64", "loss.epochs=1", "logger.eval_episodes=2",
                  "logger.eval_num_envs=2", "env.kwargs.max_steps=50"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["frames"] == 128 and len(summary["eval_line_error_mm"]) == 2
+    assert summary["frames"] == 128 and len(summary["eval_line_errors"]) == 2
+
+
+def test_formation_presets_need_no_marl_import():
+    """ippo / mappo are config.ALGORITHMS with their loss schema in config.LOSS_SCHEMAS: a fresh
+    interpreter loads a formation preset without importing mrt_train.marl; a single-agent
+    algorithm on the formation env fails, naming the key."""
+    code = ("import sys; from mrt_train.config import load_config; c = load_config('formation_ippo_fast'); "
+            "assert c.loss.policy == 'beta' and 'mrt_train.marl' not in sys.modules; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "ok", out.stderr[-2000:]
+    with pytest.raises(ConfigError, match="experiment.algorithm"):
+        load_config("pointfollow_fast", ["env.id=mrt_envs/Formation-v0"])
+    with pytest.raises(ConfigError, match="env.id"):
+        load_config("formation_mappo_fast", ["env.id=mrt_envs/PointFollow-v0"])
+
+
+def test_mrt_train_app_trains_mappo_then_resumes_and_mrt_eval_reports_line_errors(tmp_path, capsys):
+    """The Hydra entry point on a formation preset, tiny budget: summary, CSV log in the four
+    namespaces, checkpoints and the best model; a resume through the app continues from the saved
+    frames; mrt-eval on the best model prints the thesis figures with the formation line errors."""
+    tiny = ["env.num_envs=4", "collector.frames_per_batch=128", "buffer.batch_size=64", "loss.epochs=1",
+            "logger.eval_episodes=2", "logger.eval_num_envs=2", "env.kwargs.max_steps=50", "eval.final_episodes=4",
+            "eval.final_num_envs=2", "logger.progress_bar=false", f"checkpoint.dir={tmp_path / 'ck'}",
+            "checkpoint.interval_frames=128", f"logger.log_dir={tmp_path / 'runs'}"]
+    out = _app(tmp_path, "experiment=formation_mappo_fast", "seed=1", "collector.total_frames=256", *tiny)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["frames"] == 256 and summary["updates"] == 4 and len(summary["eval_line_errors"]) == 2
+    assert {"reward_mean", "success_rate", "line_error_mean_mm"} <= set(summary["final_eval"])
+    run_dir = Path(summary["run_dir"])
+    for ns in ("train", "eval", "loss", "time", "eval_final"):
+        assert (run_dir / "scalars" / ns).is_dir(), ns
+    assert (run_dir / "scalars" / "eval" / "line_error_mean_mm.csv").exists()
+    ckpts = sorted((tmp_path / "ck").glob("checkpoint-*.torchrl"))
+    assert [p.name for p in ckpts] == ["checkpoint-000000000128.torchrl", "checkpoint-000000000256.torchrl"]
+    assert (tmp_path / "ck" / "best.torchrl").exists()
+
+    out = _app(tmp_path, "experiment=formation_mappo_fast", "seed=1", "collector.total_frames=384",
+               "checkpoint.resume=auto", *tiny)
+    assert out.returncode == 0, out.stderr[-3000:]
+    resumed = json.loads(out.stdout.strip().splitlines()[-1])
+    assert resumed["resumed_from"].endswith("checkpoint-000000000256.torchrl") and resumed["frames"] == 384
+    assert resumed["updates"] == 6 and resumed["episodes"] > summary["episodes"]
+
+    capsys.readouterr()
+    assert eval_main([str(tmp_path / "ck" / "best.torchrl"), "--episodes", "4", "--num-envs", "2"]) == 0
+    table = capsys.readouterr().out
+    assert "formation_mappo_fast on mrt_envs/Formation-v0" in table and "mean formation line error" in table
+    assert eval_main([str(tmp_path / "ck" / "checkpoint-000000000384.torchrl"), "--episodes", "4", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert figures["episodes"] == 4 and figures["line_error_min_mm"] <= figures["line_error_mean_mm"]
 
 
 def test_per_robot_policy_runs_a_single_agent_policy_on_every_robot():

@@ -10,15 +10,16 @@ pytest.importorskip("mrt_envs.torchrl_envs")
 from mrt_train.config import available_presets, load_config  # noqa: E402
 from mrt_train.train import train  # noqa: E402
 
-# formation_* presets are multi-agent: trained by mrt_train.marl and tested in test_train_marl.py
-MRT_PRESETS = [p for p in available_presets() if not p.startswith(("standin/", "formation_"))]
+# every preset on the project's envs, the multi-agent formation_* ones (ippo / mappo) included:
+# train() dispatches them like the others (their learning test is in test_train_marl.py)
+MRT_PRESETS = [p for p in available_presets() if not p.startswith("standin/")]
 
 
 def _tiny(name: str) -> list[str]:
     cfg = load_config(name)
     over = ["logger.backend=''", "checkpoint.dir=''", "logger.eval_episodes=1", "logger.eval_interval_frames=0",
             "collector.total_episodes=-1", "env.num_envs=2", "eval.final_episodes=0"]
-    if cfg.experiment.algorithm == "ppo":
+    if cfg.experiment.algorithm in ("ppo", "ippo", "mappo"):
         over += ["collector.frames_per_batch=64", "collector.total_frames=64", "buffer.batch_size=32", "loss.epochs=1"]
     else:
         over += ["collector.frames_per_batch=32", "collector.total_frames=64", "collector.learning_starts=32",

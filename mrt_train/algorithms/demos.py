@@ -9,12 +9,17 @@ and a loss can tell them apart (DQfD-style margin loss, :func:`large_margin_loss
 
 Which episodes are demos is deterministic: the k-th episode started (counted over all envs) is a
 demo iff ``floor(k * p) > floor((k - 1) * p)``, so after ``n`` episodes exactly ``floor(n * p)``
-were demos.
+were demos. A policy call on the very same, unmodified ``is_init`` tensor as the previous call
+is the same env step seen again and starts no episode: TorchRL's ``Collector`` runs its policy
+once on a shallow copy of its first reset (a probe of the output keys, whose output it
+discards) and then on the reset itself, which would otherwise count the first ``num_envs``
+episodes twice and shift the demo pattern by ``num_envs`` episodes.
 """
 
 from __future__ import annotations
 
 import math
+import weakref
 
 import torch
 from tensordict import TensorDictBase
@@ -42,6 +47,8 @@ class ExpertMixer(TensorDictModuleBase):
         self.out_keys = [action_key, demo_key]
         self.episodes_started = 0
         self.register_buffer("_active", torch.zeros(0, dtype=torch.bool), persistent=False)
+        self._last_init: weakref.ref | None = None  # the is_init tensor of the previous call ...
+        self._last_version = -1  # ... and its in-place version counter then
 
     def _is_demo_episode(self, k: int) -> bool:
         return math.floor(k * self.ratio) > math.floor((k - 1) * self.ratio)
@@ -52,13 +59,21 @@ class ExpertMixer(TensorDictModuleBase):
     def set_extra_state(self, state: dict[str, int]) -> None:
         self.episodes_started = int(state["episodes_started"])
 
+    def _seen_before(self, init: torch.Tensor) -> bool:
+        """True if ``init`` is the previous call's tensor, unchanged since (the same env step)."""
+        same = self._last_init is not None and self._last_init() is init and init._version == self._last_version
+        self._last_init, self._last_version = weakref.ref(init), init._version
+        return same
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        init = tensordict.get(self.init_key).reshape(tensordict.batch_size)
+        raw_init = tensordict.get(self.init_key)
+        init = raw_init.reshape(tensordict.batch_size)
         if self._active.shape != init.shape:
             self._active = torch.zeros(init.shape, dtype=torch.bool, device=init.device)
-        for idx in init.reshape(-1).nonzero().squeeze(-1).tolist():
-            self.episodes_started += 1
-            self._active.view(-1)[idx] = self._is_demo_episode(self.episodes_started)
+        if not self._seen_before(raw_init):
+            for idx in init.reshape(-1).nonzero().squeeze(-1).tolist():
+                self.episodes_started += 1
+                self._active.view(-1)[idx] = self._is_demo_episode(self.episodes_started)
         action = tensordict.get(self.action_key)
         expert = tensordict.get(self.expert_key).to(action.dtype).reshape(action.shape)
         mask = self._active.reshape(*self._active.shape, *([1] * (action.dim() - self._active.dim())))
