@@ -178,6 +178,17 @@ def test_cli_refuses_a_role_mismatch_before_anything_runs(ckpts, tmp_path, capsy
     assert not (tmp_path / "run.jsonl").exists()
 
 
+def test_sim_stops_before_anything_moves_when_the_learned_planner_fails(ckpts, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, start, limit: (None, "stub failure"))
+    rc = cli.main(["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video",
+                   "--planner", f"checkpoint:{ckpts['planner']}", "--out", str(tmp_path)])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "stub failure" in err and "--planner-fallback astar" in err
+    log = read_log(tmp_path / "run.jsonl")
+    assert log.end["reason_kind"] == "exception" and not log.steps  # no command was ever sent
+
+
 def test_sim_runs_with_a_checkpoint_per_role(ckpts, tmp_path, capsys):
     """Barely trained followers need not finish: the loop must run them without crashing."""
     rc = cli.main(["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video",
@@ -202,3 +213,4 @@ def test_sim_mission_completes_with_the_learned_planner_and_astar_fallback(ckpts
     assert log.end["success"]
     fallbacks = [e["message"] for e in log.events if e["message"].startswith("planner:")]
     assert all("planned with A* instead" in m for m in fallbacks)
+
