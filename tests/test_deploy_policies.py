@@ -214,3 +214,32 @@ def test_sim_mission_completes_with_the_learned_planner_and_astar_fallback(ckpts
     fallbacks = [e["message"] for e in log.events if e["message"].startswith("planner:")]
     assert all("planned with A* instead" in m for m in fallbacks)
 
+
+def test_formation_checkpoint_as_point_follower_equals_the_trainer_policy(tmp_path):
+    """An IPPO checkpoint of Formation-v0 serves the mission's formation phase as one world."""
+    from mrt_train.marl import load_marl_config, make_formation_env, train_marl
+
+    cfg = load_marl_config("formation_ippo_fast", QUICK + [
+        "collector.total_frames=256", "collector.frames_per_batch=256", "buffer.batch_size=64", "loss.epochs=1",
+        f"checkpoint.dir={tmp_path}"])
+    train_marl(cfg)
+    path = tmp_path / BEST_NAME
+    cfg = from_dict(read_metadata(path)["config"])
+    env = make_formation_env(cfg.env, 7, num_envs=1)
+    policy = build_policy(cfg, env)
+    load_components(path, {"policy": policy}, run_signature(cfg, env))
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        td = policy(td.clone())
+    ref = env.transform.inv(td).get(("agents", "action"))  # [1, 3, 2]
+    deployed = make_policy("point_follower", f"checkpoint:{path}")
+    assert deployed.num_robots == 3
+    obs = env.base_env.core.observation()  # the same TrackCore observation the sequencer builds
+    torch.testing.assert_close(deployed(obs), ref, rtol=0, atol=1e-5)
+    policies = Policies(planner=None, path_follower=None, point_follower=deployed,
+                        specs={"point_follower": f"checkpoint:{path}"})
+    policies.check_robots(3)
+    with pytest.raises(PolicyLoadError, match="formation policy of 3 robots"):
+        policies.check_robots(4)
+    with pytest.raises(PolicyLoadError, match="Formation-v0.*path follower needs"):
+        make_policy("path_follower", f"checkpoint:{path}")
