@@ -321,7 +321,8 @@ class TrainedPolicy:
 def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str = "none") -> Any:
     """An mrt_train ``.torchrl`` checkpoint -> the object the sequencer calls for ``role``
     (see the module docstring); PolicyLoadError naming the mismatch if it cannot serve it."""
-    from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch, load_components, read_metadata, run_signature
+    from mrt_train.checkpointing import (CheckpointCorrupt, CheckpointMismatch, load_components, read_metadata,
+                                         run_signature)
     from mrt_train.common import make_env
     from mrt_train.config import ConfigError, from_dict
     from mrt_train.evaluate import build_policy
@@ -339,8 +340,8 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
     if env_id not in ROLE_ENVS[role]:
         serves = [r for r, ids in ROLE_ENVS.items() if env_id in ids]
         what = f"a {serves[0].replace('_', ' ')} checkpoint" if serves else "no mission role"
-        raise PolicyLoadError(f"{flag} checkpoint {path} was trained on {env_id} ({what}); the {role.replace('_', ' ')} "
-                              f"needs a {' or '.join(ROLE_ENVS[role])} checkpoint")
+        raise PolicyLoadError(f"{flag} checkpoint {path} was trained on {env_id} ({what}); the "
+                              f"{role.replace('_', ' ')} needs a {' or '.join(ROLE_ENVS[role])} checkpoint")
     try:
         cfg = from_dict(meta["config"])
     except ConfigError as err:
