@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
-import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -28,7 +27,8 @@ import mrt_envs
 from mrt_envs.envs.factories import grid_core, path_follow_core, point_follow_core
 from mrt_envs.formation_v0 import build_formation_core
 
-HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
 GOALS = {  # issue 2, part 5
     "GridPath compact, 4096 envs (core)": 300_000,
     "GridPath single Gymnasium env": 10_000,
@@ -36,18 +36,6 @@ GOALS = {  # issue 2, part 5
     "PointFollow batched (robot-steps/s)": 5_000_000,
     "Formation batched (env-steps/s)": 1_000_000,
 }
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {torch.get_num_threads()} torch threads, torch {torch.__version__}, Python {platform.python_version()}"
 
 
 def make_core(family: str, n: int):
@@ -69,6 +57,16 @@ def random_actions(core, family: str, k: int = 8) -> list[torch.Tensor]:
     return [a * core.high for a in u]
 
 
+def median_rate(run, steps: int, n: int, repeats: int) -> float:
+    """Median of `repeats` timings of `run(steps)`, as env-steps per second (n envs per step)."""
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        run(steps)
+        rates.append(n * steps / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
 def time_core(family: str, n: int, steps: int, repeats: int) -> float:
     """Median env-steps/s of the core with auto-reset."""
     core = make_core(family, n)
@@ -82,18 +80,10 @@ def time_core(family: str, n: int, steps: int, repeats: int) -> float:
             done = out[1] | out[2]
             if bool(done.any()):
                 core.reset(done)
-            if family == "grid":
-                core.observation()
-            else:
-                core.observation()
+            core.observation()
 
     run(max(steps // 2, 5))  # warm-up (fills the map bank)
-    rates = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        run(steps)
-        rates.append(n * steps / (time.perf_counter() - t))
-    return statistics.median(rates)
+    return median_rate(run, steps, n, repeats)
 
 
 def time_torchrl(env_id: str, n: int, steps: int, repeats: int) -> float:
@@ -110,12 +100,7 @@ def time_torchrl(env_id: str, n: int, steps: int, repeats: int) -> float:
             _, td = env.step_and_maybe_reset(td)
 
     run(max(steps // 2, 5))
-    rates = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        run(steps)
-        rates.append(n * steps / (time.perf_counter() - t))
-    return statistics.median(rates)
+    return median_rate(run, steps, n, repeats)
 
 
 def time_gym(env_id: str, steps: int, repeats: int) -> float:
@@ -131,12 +116,7 @@ def time_gym(env_id: str, steps: int, repeats: int) -> float:
                 env.reset()
 
     run(steps // 4)
-    rates = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        run(steps)
-        rates.append(steps / (time.perf_counter() - t))
-    return statistics.median(rates)
+    return median_rate(run, steps, 1, repeats)
 
 
 def steps_for(n: int, quick: bool) -> int:
@@ -157,6 +137,7 @@ def main(argv=None) -> None:
     sizes = [1, 16, 256, 4096] if args.quick else [1, 4, 16, 64, 256, 1024, 4096, 16384]
     families = {"grid": "GridPath", "path": "PathFollow", "point": "PointFollow", "formation": "Formation"}
     print(f"machine: {machine()}")
+    load_before = load_average()
 
     scaling: dict[str, dict[int, float]] = {f: {} for f in families}
     for fam, name in families.items():
@@ -185,7 +166,7 @@ def main(argv=None) -> None:
         print(f"{k:42s} {v:14,.0f}{mark}")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    record = {"machine": machine(), "threads": args.threads, "repeats": rep, "quick": args.quick,
+    record = {"machine": machine(), "load_before": load_before, "load_after": load_average(), "threads": args.threads, "repeats": rep, "quick": args.quick,
               "scaling": {families[f]: scaling[f] for f in families}, "headline": headline, "best_at": best_at}
     (args.out / "env_throughput.json").write_text(json.dumps(record, indent=2))
     png = args.out / "env_scaling.png"
@@ -217,15 +198,9 @@ def plot(scaling, families, png: Path) -> None:
 
 
 def write_results_md(record, families, sizes, best_at) -> None:
-    path = HERE / "RESULTS.md"
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    start, end = "<!-- env-throughput:start -->", "<!-- env-throughput:end -->"
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
-    except OSError:
-        commit = "?"
-    lines = [start, "## Env throughput (`benchmarks/env_throughput.py`)", ""]
-    lines.append(f"Machine: {record['machine']}; commit {commit}; median of {record['repeats']} runs.")
+    lines = ["## Env throughput (`benchmarks/env_throughput.py`)", ""]
+    lines.append(f"Machine: {record['machine']}; commit {git_commit()}; median of {record['repeats']} runs; "
+                 f"1-minute load average {record['load_before']:.1f} before, {record['load_after']:.1f} after.")
     lines.append("")
     lines.append("| figure | steps/s | goal |")
     lines.append("|---|---:|---|")
@@ -245,13 +220,7 @@ def write_results_md(record, families, sizes, best_at) -> None:
         lines.append(f"| {n} | " + " | ".join(f"{record['scaling'][families[f]][n]:,.0f}" for f in families) + " |")
     lines.append("")
     lines.append("![scaling](results/env_scaling.png)")
-    lines.append(end)
-    block = "\n".join(lines)
-    if start in text and end in text:
-        text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
-    else:
-        text = text.rstrip() + "\n\n" + block + "\n"
-    path.write_text(text)
+    write_section("env-throughput", lines)
 
 
 if __name__ == "__main__":
