@@ -59,15 +59,24 @@ class _CoreEnv(EnvBase):
         if seed is not None:
             self.core.seed(seed)
 
-    def _do_reset(self, tensordict) -> None:
+    reports_success = True  # an `is_success` key beside the done flags
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = _reset_mask(tensordict, self.num_envs)
         if not self.core.initialised:
             mask = None  # the first reset initialises every world
         self.core.reset(mask)
+        zeros = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        out = {**self._obs(), **_flags(zeros, zeros)}
+        if self.reports_success:
+            out["is_success"] = zeros.unsqueeze(-1)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
 
 class GridPathBatched(_CoreEnv):
     """`mrt_envs/GridPath-v0` with B worlds (see `mrt_envs.envs.grid_path.GridPathEnv`)."""
+
+    reports_success = False
 
     def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
         kwargs.setdefault("max_steps", 1000)
@@ -90,11 +99,6 @@ class GridPathBatched(_CoreEnv):
             "expert_action": c.expert_action(),
             "optimal_return": c.optimal_return.unsqueeze(-1).clone(),
         }
-
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        self._do_reset(tensordict)
-        zeros = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        return TensorDict({**self._obs(), **_flags(zeros, zeros)}, batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         reward, terminated, truncated = self.core.step(tensordict.get("action"))
@@ -120,12 +124,6 @@ class _MotionBatched(_CoreEnv):
         )
         self.reward_spec = Unbounded(shape=(*b, 1), device=self.device)
         self.done_spec = _done_spec(b)
-
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        self._do_reset(tensordict)
-        zeros = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        out = {**self._obs(), "is_success": zeros.unsqueeze(-1), **_flags(zeros, zeros)}
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         # PathFollowCore takes [B, 2], the one-robot TrackCore of PointFollow [B, 1, 2]
@@ -221,12 +219,6 @@ class FormationBatched(_CoreEnv):
             "state": c.state(),
             "line_errors": c.line_errors(),
         }
-
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        self._do_reset(tensordict)
-        zeros = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        out = {**self._obs(), "is_success": zeros.unsqueeze(-1), **_flags(zeros, zeros)}
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         reward, terminated, truncated, success = self.core.step(tensordict.get(("agents", "action")))
