@@ -75,7 +75,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-from unittest import mock
 
 import numpy as np
 import torch
@@ -526,14 +525,7 @@ def _without_detours(cells: list[tuple[int, int]]) -> list[tuple[int, int]]:
 
 
 def _load_grid(core: Any, free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> bool:
-    """Put the mission grid, start and goal into the one-world ``GridPathCore`` (False: unreachable).
-
-    The core has no public "load this map" call: its ``reset`` draws a map with ``sample_maps`` and
-    builds everything else (transition tables, labels, the stacked crops) from it. So ``reset``
-    runs with ``sample_maps`` answering the mission's map, which reuses all of that code unchanged;
-    the result is checked, so a core that stops drawing through ``sample_maps`` fails loudly here.
-    """
-    import mrt_envs.core.grid as grid_module
+    """Put the mission grid, start and goal into the one-world ``GridPathCore`` (False: unreachable)."""
     from mrt_envs.maps import MapBatch, cost_to_go
 
     free_t = torch.from_numpy(free.copy()).unsqueeze(0)
@@ -541,14 +533,9 @@ def _load_grid(core: Any, free: np.ndarray, start: tuple[int, int], goal: tuple[
     cost = cost_to_go(free_t, goal_t)
     if not bool(torch.isfinite(cost[0, start[0], start[1]])):
         return False
-    batch = MapBatch(free=free_t, obstacles=torch.zeros(1, core.cfg.num_obstacles, 4, dtype=torch.long),
-                     start=start_t, goal=goal_t, cost_to_go=cost)
-    with mock.patch.object(grid_module, "sample_maps", lambda *args, **kwargs: batch):
-        core.reset()
-    if not (torch.equal(core.free[0], free_t[0]) and core.start[0].tolist() == list(start)
-            and core.goal[0].tolist() == list(goal)):
-        raise RuntimeError("mrt_envs.core.grid.GridPathCore.reset no longer draws its map through sample_maps; "
-                           "mrt_deploy.policies._load_grid must load the mission grid another way")
+    core.load(torch.zeros(1, dtype=torch.long), MapBatch(
+        free=free_t, obstacles=torch.zeros(1, core.cfg.num_obstacles, 4, dtype=torch.long),
+        start=start_t, goal=goal_t, cost_to_go=cost))
     return True
 
 

@@ -313,3 +313,33 @@ def test_grid_numpy_and_torch_moves_agree():
         if bool(done.any()):
             for core in cores:
                 core.reset(done)
+
+
+def test_grid_core_loads_a_given_map():
+    from mrt_envs.maps import MapBatch, cost_to_go
+
+    core = GridPathCore(2)
+    free = torch.ones(2, 24, 40, dtype=torch.bool)
+    free[:, 5:15, 20] = False
+    start, goal = torch.tensor([[10, 2], [0, 0]]), torch.tensor([[10, 37], [23, 39]])
+    maps = MapBatch(free, torch.zeros(2, 3, 4, dtype=torch.long), start, goal, cost_to_go(free, goal))
+    core.load(torch.arange(2), maps)
+    assert torch.equal(core.free, free) and torch.equal(core.start, start) and torch.equal(core.goal, goal)
+    # the expert walks the given map to its goal with exactly the A* return
+    for b in range(2):
+        total, done = 0.0, False
+        for _ in range(200):
+            action = core.expert_action()
+            reward, terminated, _ = core.step(action)
+            total += float(reward[b])
+            if bool(terminated[b]):
+                done = True
+                break
+        assert done and abs(total - float(core.optimal_return[b])) < 1e-4
+        core.load(torch.arange(2), maps)
+    blocked = free.clone()
+    blocked[0, :, 20] = False
+    with pytest.raises(ValueError, match="unreachable"):
+        core.load(torch.arange(2), MapBatch(blocked, maps.obstacles, start, goal, cost_to_go(blocked, goal)))
+    with pytest.raises(ValueError, match="shape"):
+        core.load(torch.arange(1), maps)

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS
-from mrt_envs.maps import MapConfig, sample_maps
+from mrt_envs.maps import MapBatch, MapConfig, sample_maps
 
 FREE, OBSTACLE, GOAL, ROBOT = 0, -1, 1, 2  # table 3.1
 NUM_ACTIONS = 8
@@ -138,9 +138,20 @@ class GridPathCore:
         n = idx.numel()
         if n == 0:
             return
+        self.load(idx, sample_maps(self.cfg, n, self.gen, self.device))
+
+    def load(self, idx: torch.Tensor, maps: MapBatch) -> None:
+        """Start envs `idx` [n] on given maps (n of them, this core's grid shape), e.g. a map
+        seen by the camera; `reset` loads freshly sampled ones through here."""
+        n = idx.numel()
         dev = self.device
         rows, cols = self.cfg.rows, self.cfg.cols
-        maps = sample_maps(self.cfg, n, self.gen, dev)
+        if maps.free.shape != (n, rows, cols):
+            raise ValueError(f"GridPath.load: maps.free has shape {tuple(maps.free.shape)}, expected {(n, rows, cols)}")
+        unreachable = ~torch.isfinite(maps.cost_to_go[torch.arange(n), maps.start[:, 0], maps.start[:, 1]])
+        if bool(unreachable.any()):
+            raise ValueError(f"GridPath.load: the goal is unreachable from the start in maps {unreachable.nonzero().flatten().tolist()}")
+        maps = MapBatch(*(t.to(dev) for t in (maps.free, maps.obstacles, maps.start, maps.goal, maps.cost_to_go)))
         ar = torch.arange(n, device=dev)
         self.free[idx], self.obstacles[idx], self.cost[idx] = maps.free, maps.obstacles, maps.cost_to_go
         self.start[idx], self.goal[idx] = maps.start, maps.goal
