@@ -29,8 +29,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -39,7 +39,10 @@ import cv2
 import numpy as np
 import torch
 
-HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+from _common import HERE  # noqa: E402
+
 GOAL_COMPUTE_MS = 10.0
 GOAL_POSITION_MM = 5.0
 GOAL_HEADING_DEG = 3.0
@@ -50,16 +53,7 @@ SETUPS = {"top view 1.0 px/mm, robot windows 200 mm (default)": (1.0, 200.0),
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{cpu} ({os.cpu_count()} logical CPUs, pinned to 1), OpenCV {cv2.__version__}, "
-            f"torch {torch.__version__}, Python {platform.python_version()}")
+    return f"{_common.machine()}, pinned to 1 core, OpenCV {cv2.__version__}"
 
 
 def stats(values) -> dict[str, float]:
@@ -164,10 +158,7 @@ def _goal(value: float, goal: float) -> str:
 
 
 def write_results_md(record: dict) -> None:
-    path = HERE / "RESULTS.md"
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    start, end = "<!-- deploy:start -->", "<!-- deploy:end -->"
-    lines = [start, "## Hardware loop (`benchmarks/deploy_loop.py`)", "",
+    lines = ["## Hardware loop (`benchmarks/deploy_loop.py`)", "",
              f"Machine: {record['machine']}; 1-minute load average {record['load_before']:.1f} "
              f"before, {record['load_after']:.1f} after (a shared machine: other jobs ran beside "
              "this one, so the wall-clock times are upper bounds). One SIL mission per row "
@@ -206,13 +197,8 @@ def write_results_md(record: dict) -> None:
             f" ms, the full Detector.detect (+ obstacles, grid; start-up frame only) "
             f"{r['vision_split']['detect_cpu_ms']:.1f} ms (top view "
             f"{r['vision_split']['top_view_px'][0]} x {r['vision_split']['top_view_px'][1]} px)"
-            for n, r in record["setups"].items()) + ".", end]
-    block = "\n".join(lines)
-    if start in text and end in text:
-        text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
-    else:
-        text = text.rstrip() + "\n\n" + block + "\n"
-    path.write_text(text)
+            for n, r in record["setups"].items()) + "."]
+    _common.write_section("deploy", lines)
 
 
 if __name__ == "__main__":
