@@ -1,5 +1,5 @@
 """mrt_train: TorchRL trainers for the thesis's tasks (GridPath path planning, PathFollow /
-PointFollow motion control).
+PointFollow motion control, the formation).
 
     mrt-train experiment=PRESET [seed=N] [key=value ...]  # the Hydra app (sweeps: -m), mrt_train.app
     python -m mrt_train.train PRESET [key=value ...]      # the plain CLI; presets: mrt_train/configs/*.yaml
@@ -8,7 +8,7 @@ PointFollow motion control).
 
 Modules: ``networks`` (figs 3.8-3.13, 3.16-3.18), ``distributions`` (ScaledBeta), ``config``
 (presets + validation), ``common`` (envs, buffers, eval, logging), ``algorithms.{dqn, ppo, ddpg,
-sac, demos, off_policy}``, ``runner`` (collector backends, evaluation schedule, best model,
+sac, demos, off_policy}``, ``marl`` (the formation: per-robot follower, IPPO / MAPPO), ``runner`` (collector backends, evaluation schedule, best model,
 checkpoint schedule, progress), ``checkpointing`` (torchrl.checkpoint save / safe load / resume),
 ``evaluate`` (mrt-eval, mrt-train-plot), ``fakes`` (a tiny GridPath stand-in), ``train`` (CLI),
 ``app`` (Hydra app; cluster use: docs/cluster.md).

@@ -33,6 +33,7 @@ from torchrl.envs import EnvBase
 
 from mrt_train.common import obs_shape
 from mrt_train.config import MARL_ALGORITHMS
+from mrt_train.networks import COMPACT_CHANNELS
 
 BEST_NAME = "best.torchrl"
 
@@ -77,7 +78,8 @@ def network_name(cfg: DictConfig) -> str:
         return (f"{cfg.experiment.algorithm}:actor{list(n.actor_cells)}/critic{list(n.critic_cells)}/{cfg.loss.policy}/"
                 f"{cfg.loss.critic_input}")
     if cfg.experiment.algorithm == "dqn" or cfg.env.id.endswith("GridPath-v0"):
-        return f"{cfg.experiment.algorithm}:{n.encoder}/{n.preprocess}/head{list(n.head_cells)}"
+        encoder = f"compact{list(COMPACT_CHANNELS)}" if n.encoder == "compact" else n.encoder
+        return f"{cfg.experiment.algorithm}:{encoder}/{n.preprocess}/head{list(n.head_cells)}"
     extra = "/v1" if cfg.experiment.algorithm == "sac" and cfg.loss.version == 1 else ""
     shared = "/shared" if cfg.experiment.algorithm == "ppo" and n.shared_critic else ""
     return f"{cfg.experiment.algorithm}:actor{list(n.actor_cells)}/critic{list(n.critic_cells)}{shared}{extra}"

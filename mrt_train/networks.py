@@ -54,11 +54,11 @@ class GridPreprocess(nn.Module):
         return frames * len(GRID_LABELS) if self.mode == "onehot" else frames
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x = obs.to(torch.float32)
         if self.mode == "scale":
-            return x / 2.0
-        # [*B, F, H, W] -> [*B, F, L, H, W] -> [*B, F*L, H, W]
-        onehot = (x.unsqueeze(-3) == self.labels.view(-1, 1, 1)).to(torch.float32)
+            return obs.to(torch.float32) / 2.0
+        # [*B, F, H, W] -> [*B, F, L, H, W] -> [*B, F*L, H, W]; compared in the observation's own
+        # dtype (int8): no float copy of the label map first
+        onehot = (obs.unsqueeze(-3) == self.labels.to(obs.dtype).view(-1, 1, 1)).to(torch.float32)
         return onehot.flatten(-4, -3)
 
 
@@ -237,7 +237,10 @@ def resnet50(in_shape: Sequence[int] = (4, 172, 300), num_actions: int = 8,
 # ----------------------------------------------------------------------------------------------
 # compact default encoder for the 4x43x75 observation
 # ----------------------------------------------------------------------------------------------
-def compact_body(in_channels: int, channels: Sequence[int] = (32, 32, 64)) -> nn.Sequential:
+COMPACT_CHANNELS = (16, 32, 32)  # conv widths of the compact encoder (see compact_qnet for why these)
+
+
+def compact_body(in_channels: int, channels: Sequence[int] = COMPACT_CHANNELS) -> nn.Sequential:
     """Three 3x3 stride-2 convs: 43x75 -> 22x38 -> 11x19 -> 6x10."""
     layers: list[nn.Module] = []
     width = in_channels
@@ -248,9 +251,16 @@ def compact_body(in_channels: int, channels: Sequence[int] = (32, 32, 64)) -> nn
 
 
 def compact_qnet(in_shape: Sequence[int] = (4, 43, 75), num_actions: int = 8,
-                 head_cells: Sequence[int] = (256,), channels: Sequence[int] = (32, 32, 64),
+                 head_cells: Sequence[int] = (256,), channels: Sequence[int] = COMPACT_CHANNELS,
                  preprocess: str = "onehot") -> ImageNet:
-    """The project's CPU default for the compact GridPath observation (not in the thesis)."""
+    """The project's CPU default for the compact GridPath observation (not in the thesis).
+
+    Widths 16-32-32 (before: 32-32-64): on one CPU thread a forward pass costs ~0.22 ms per
+    observation against ~0.33 ms, forward + backward of a 64-batch ~30 ms against ~50-60 ms,
+    and DDQN on the small GridPath of tests/test_train_learning.py reached a success rate of
+    0.48 against 0.53 on the same budget (random moves: 0.08). A stride-3 first layer was
+    cheaper still (~0.18 ms) but reached only 0.34; the "scale" input (4 channels, ~0.09 ms)
+    learned worse with the old widths (0.31)."""
     pre = GridPreprocess(preprocess)
     c_in = pre.out_channels(in_shape[0])
     return ImageNet(compact_body(c_in, channels), (c_in, *in_shape[1:]), head_cells, num_actions, pre)

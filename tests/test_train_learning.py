@@ -91,19 +91,28 @@ def success_rate(policy, cfg, seed: int, episodes: int = 64) -> float:
     return sum(sum(o[:per_env]) for o in outcomes) / (per_env * n)
 
 
+# the gridpath_fast preset's collection and replay ratio: 128 envs, 12 updates of 32 per 1,024 frames
+PRESET_RATIO = {"env": {"num_envs": 128}, "collector": {"frames_per_batch": 1024, "total_frames": 40960,
+                                                        "learning_starts": 2000},
+                "optim": {"updates_per_batch": 12}, "exploration": {"eps_decay": 1 - 3.0 / 40960}}
+
+
 def test_ddqn_with_astar_demos_beats_random_on_a_small_gridpath():
     """8 x 12 map, 2 obstacles, start-goal >= 5 cells, 60 steps; DDQN, compact encoder, half the
-    episodes driven by A* with the DQfD margin loss, 10k frames / 450 updates (52 s). Measured:
-    success 0.53 over 64 held-out episodes vs 0.08 for uniform random moves (0.31 with the
-    "scale" input instead of one-hot)."""
-    cfg = _small_grid_cfg()
+    episodes driven by A* with the DQfD margin loss, at the gridpath_fast preset's collection and
+    replay ratio (128 envs, one update of 32 per ~85 frames): 40k frames / 468 updates (47-53 CPU-s).
+    Measured, seeds 0 / 1: success 0.48 / 0.56 over 128 held-out episodes (one per env) vs 0.16 for
+    uniform random moves; eval return -175 -> -73 / -157 -> -45. (The earlier budget, 16 envs and
+    3 updates of 32 per 64 frames, reached 0.48 over 64 episodes with this encoder and 0.53 with
+    the former 32-32-64 one; 64 envs with 2 updates of 64 per 256 frames, 178 updates in 24k
+    frames, stayed at random's level.)"""
+    cfg = _small_grid_cfg(**PRESET_RATIO)
     result, parts = train_dqn(cfg)
-    learned, random = success_rate(parts.policy, cfg, 777), success_rate(UniformPolicy(0), cfg, 777)
-    assert random < 0.2, random
-    assert learned >= random + 0.25, (learned, random, result.eval_returns)
+    learned, random = success_rate(parts.policy, cfg, 777, 128), success_rate(UniformPolicy(0), cfg, 777, 128)
+    assert random < 0.25, random
+    assert learned >= max(random + 0.2, 2 * random), (learned, random, result.eval_returns)
     before, after = _gain(result)
     assert after >= before + 50, result.eval_returns
-
 
 
 @pytest.mark.parametrize("ratio,num_envs", [(0.25, 16), (0.5, 16), (0.25, 6), (1 / 3, 5)])
