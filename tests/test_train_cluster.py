@@ -10,9 +10,11 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from mrt_train import runner
 from mrt_train.algorithms.dqn import train_dqn
+from mrt_train.algorithms.ppo import train_ppo
 from mrt_train.config import load_config
 
 PY = sys.executable
@@ -70,3 +72,27 @@ def test_slurm_launcher_preset_composes(tmp_path):
                "experiment=gridpath_fast", "--cfg", "hydra")
     assert out.returncode == 0, out.stderr[-3000:]
     assert "SlurmLauncher" in out.stdout and "cpus_per_task: 4" in out.stdout and "partition: cpu" in out.stdout
+
+
+def test_ppo_trains_with_two_remote_ray_collectors(local_ray, monkeypatch):
+    """On-policy PPO-Beta (pathfollow_fast) on the Ray backend: each iteration gathers one batch
+    from both remote collectors (sync), GAE and the epochs run on the learner, the new weights
+    go back to the collectors."""
+    from torchrl.collectors.distributed import RayCollector
+
+    made, real = [], runner.make_collector
+
+    def spy(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr("mrt_train.algorithms.ppo.make_collector", spy)
+    cfg = load_config("pathfollow_fast", ["collector.backend=ray", "collector.num_collectors=2",
+                                          "collector.frames_per_batch=512", "collector.total_frames=1024",
+                                          "loss.epochs=1", "ray.collector_memory_mb=512", "logger.backend=''",
+                                          "checkpoint.dir=''", "eval.final_episodes=0", "env.kwargs.max_steps=100",
+                                          *TINY[2:]])
+    result, parts = train_ppo(cfg)
+    assert isinstance(made[0], RayCollector) and made[0].num_collectors == 2
+    assert result.frames == 1024 and result.updates == 2 * 512 // cfg.buffer.batch_size
+    assert len(result.episode_returns) > 0 and all(torch.isfinite(p).all() for p in parts.loss.parameters())
