@@ -270,17 +270,6 @@ class RunLogger:
             self.logger.close()
 
 
-def save_checkpoint(directory: str, frames: int, **objects: Any) -> Path:
-    """``torch.save`` of the state dicts of ``objects`` (modules, optimisers, updaters)."""
-    path = Path(directory)
-    path.mkdir(parents=True, exist_ok=True)
-    state = {name: obj.state_dict() for name, obj in objects.items() if obj is not None}
-    state["frames"] = frames
-    file = path / f"checkpoint_{frames:09d}.pt"
-    torch.save(state, file)
-    return file
-
-
 def total_loss(loss_td: TensorDictBase) -> torch.Tensor:
     """Sum of the ``loss_*`` entries (loss outputs also hold diagnostics such as td_error)."""
     return sum(v for k, v in loss_td.items() if isinstance(k, str) and k.startswith("loss"))
