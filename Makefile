@@ -21,8 +21,12 @@ $(STAMP): pyproject.toml Makefile
 
 install: $(STAMP)
 
+# One pytest worker per core (pytest-xdist), each torch op single-threaded: the suite is
+# mostly small single-threaded training runs, so this halves its time on 2 cores.
+PYTEST_ARGS ?= -n auto --dist loadfile
+
 test: $(STAMP)
-	$(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_ARGS)
 
 demo: $(STAMP)
 	$(VENV)/bin/mrt demo --seed $(SEED) --out $(OUT)
