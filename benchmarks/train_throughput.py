@@ -25,16 +25,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
+import sys
 import time
 import warnings
 from pathlib import Path
 
 import torch
 
-HERE = Path(__file__).resolve().parent
-START, END = "<!-- train-throughput:start -->", "<!-- train-throughput:end -->"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import HERE, load_average, machine, write_section  # noqa: E402
+
 GOAL_CASE = "DDQN GridPath compact, gridpath_fast preset"
 GOAL_FPS = 1_000  # issue 3 part 7: DDQN on GridPath compact with the default encoder
 
@@ -74,21 +75,6 @@ CASES: list[tuple[str, str, list[str], int]] = [
     ("IPPO Formation, 16 worlds x 3 robots, 2048 fr x 4 epochs (formation_ippo_fast)", "formation_ippo_fast",
      ["collector.total_frames=12288"], 6144),
 ]
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    cores = len(__import__("os").sched_getaffinity(0))
-    threads = torch.get_num_threads()
-    return (f"{cpu}, {cores} cores, {threads} torch thread{'s' * (threads != 1)}, torch {torch.__version__}, "
-            f"Python {platform.python_version()}")
 
 
 def run_case(preset: str, overrides: list[str], threads: int) -> dict[str, float]:
@@ -134,15 +120,8 @@ def encoder_costs(repeats: int = 5) -> dict[str, dict[str, float]]:
     return out
 
 
-def load_average() -> float:
-    try:
-        return float(Path("/proc/loadavg").read_text().split()[0])
-    except OSError:
-        return float("nan")
-
-
 def record(results: dict) -> None:
-    lines = [START, "", "## Training throughput (`benchmarks/train_throughput.py`)", "",
+    lines = ["", "## Training throughput (`benchmarks/train_throughput.py`)", "",
              f"Machine: {results['machine']}. Median of {results['repeats']} runs per case, cases interleaved"
              f"{' (quick budgets)' if results['quick'] else ''}, {results['date']}; 1-minute load average "
              f"{results.get('load_before', float('nan')):.1f} before, {results.get('load_after', float('nan')):.1f} after. "
@@ -173,15 +152,7 @@ def record(results: dict) -> None:
                   f"{g['cpu_fps']:,.0f} per CPU-second "
                   f"({'reached' if g['reached'] else 'not reached'} on wall-clock time; "
                   f"{'reached' if g['cpu_fps'] >= GOAL_FPS else 'not reached'} on CPU time)."]
-    lines += ["", END]
-    path = HERE / "RESULTS.md"
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    block = "\n".join(lines)
-    if START in text and END in text:
-        text = text[:text.index(START)] + block + text[text.index(END) + len(END):]
-    else:
-        text = text.rstrip("\n") + "\n\n" + block + "\n"
-    path.write_text(text)
+    write_section("train-throughput", [*lines, ""])
 
 
 def main(argv: list[str] | None = None) -> int:
