@@ -127,14 +127,16 @@ def steps_for(n: int, quick: bool) -> int:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (the issue's goals use 2)")
-    p.add_argument("--repeats", type=int, default=3, help="timed runs per figure; the median is reported")
+    p.add_argument("--repeats", type=int, default=5,
+                   help="timed runs per figure; the median is reported (this shared VM varies up to 2x run to run)")
     p.add_argument("--quick", action="store_true", help="short runs and a short scaling curve (smoke test)")
     p.add_argument("--out", type=Path, default=HERE / "results", help="folder for the JSON and PNG")
     p.add_argument("--no-record", action="store_true", help="do not rewrite benchmarks/RESULTS.md")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     rep = 2 if args.quick else args.repeats
-    sizes = [1, 16, 256, 4096] if args.quick else [1, 4, 16, 64, 256, 1024, 4096, 16384]
+    # the issue asks for the curve from 1 to 16384; 65536 shows where the motion cores saturate
+    sizes = [1, 16, 256, 4096] if args.quick else [1, 4, 16, 64, 256, 1024, 4096, 16384, 65536]
     families = {"grid": "GridPath", "path": "PathFollow", "point": "PointFollow", "formation": "Formation"}
     print(f"machine: {machine()}")
     load_before = load_average()
@@ -142,13 +144,15 @@ def main(argv=None) -> None:
     scaling: dict[str, dict[int, float]] = {f: {} for f in families}
     for fam, name in families.items():
         for n in sizes:
+            if fam == "grid" and n > 16384:
+                continue  # 65536 GridPath observation stacks alone would take ~4 GB
             rate = time_core(fam, n, steps_for(n, args.quick), rep)
             scaling[fam][n] = rate
             print(f"  {name:12s} core  num_envs={n:6d}  {rate:14,.0f} env-steps/s")
 
     big = 16384 if not args.quick else 4096
     headline = {
-        "GridPath compact, 4096 envs (core)": time_core("grid", 4096, steps_for(4096, args.quick), rep),
+        "GridPath compact, 4096 envs (core)": scaling["grid"][4096],  # the curve's point, not a second run
         "GridPath compact, 4096 envs (torchrl)": time_torchrl("mrt_envs/GridPath-v0", 4096, steps_for(4096, args.quick), rep),
         "GridPath single Gymnasium env": time_gym("mrt_envs/GridPath-v0", 2000 if args.quick else 20000, rep),
         "PathFollow single Gymnasium env": time_gym("mrt_envs/PathFollow-v0", 1000 if args.quick else 10000, rep),
@@ -217,7 +221,8 @@ def write_results_md(record, families, sizes, best_at) -> None:
     lines.append("| num_envs | " + " | ".join(families.values()) + " |")
     lines.append("|---:|" + "---:|" * len(families))
     for n in sizes:
-        lines.append(f"| {n} | " + " | ".join(f"{record['scaling'][families[f]][n]:,.0f}" for f in families) + " |")
+        cells = [record["scaling"][families[f]].get(n) for f in families]
+        lines.append(f"| {n} | " + " | ".join("-" if c is None else f"{c:,.0f}" for c in cells) + " |")
     lines.append("")
     lines.append("![scaling](results/env_scaling.png)")
     write_section("env-throughput", lines)
