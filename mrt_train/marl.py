@@ -45,6 +45,7 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from mrt_train.algorithms.ppo import ppo_epochs, sync_policy
 from mrt_train.common import (EVAL_SEED_OFFSET, TrainResult, clip_and_step, finished_episode_returns, make_base_env,
                               make_replay_buffer, setup, total_loss)
 from mrt_train.config import MARL_ALGORITHMS, MARLLossConfig, ConfigError, load_config, validate
@@ -392,19 +393,8 @@ def train_marl_loop(cfg: DictConfig, env: EnvBase, parts: MARLParts, eval_env: E
             add_agent_done(data)
             with torch.no_grad():
                 parts.advantage(data)  # once per batch, as algorithm 3
-            memory.empty()
-            flat = data.reshape(-1)
-            flat.names = None
-            memory.extend(flat)
-            updates = 0
-            for _ in range(cfg.loss.epochs):
-                for _ in range(minibatches):
-                    metrics.update(parts.update(memory.sample()))
-                    updates += 1
-            if c.backend == "local":
-                collector.update_policy_weights_()
-            else:  # remote collectors run a copy of the policy
-                collector.update_policy_weights_(parts.policy)
+            updates = ppo_epochs(parts, memory, data, cfg.loss.epochs, minibatches, metrics)
+            sync_policy(collector, c.backend, parts.policy)
             if progress:
                 ret = f"{float(returns.mean()):9.2f}" if len(returns) else "      n/a"
                 print(f"frames {tracker.state.frames + data.numel():8d} return {ret} line_error_mm "

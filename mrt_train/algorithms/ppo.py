@@ -140,19 +140,9 @@ def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_en
             metrics: dict[str, float] = {}
             with torch.no_grad():
                 data = parts.advantage(data)  # advantages once per batch, as algorithm 3
-            memory.empty()
-            flat = data.reshape(-1)
-            flat.names = None
-            memory.extend(flat)
-            updates = 0
-            for _ in range(cfg.loss.epochs):
-                for _ in range(max(1, flat.numel() // cfg.buffer.batch_size)):
-                    metrics.update(parts.update(memory.sample()))
-                    updates += 1
-            if c.backend == "local":
-                collector.update_policy_weights_()
-            else:  # remote collectors run a copy of the policy
-                collector.update_policy_weights_(parts.policy)
+            updates = ppo_epochs(parts, memory, data, cfg.loss.epochs, max(1, data.numel() // cfg.buffer.batch_size),
+                                 metrics)
+            sync_policy(collector, c.backend, parts.policy)
             if progress and len(returns):
                 print(f"frames {tracker.state.frames + data.numel():8d} return {float(returns.mean()):9.2f}",
                       flush=True)
@@ -169,3 +159,23 @@ def train_ppo(cfg: DictConfig, progress: bool = False, env: EnvBase | None = Non
     eval_env = make_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
     parts = make_ppo(cfg, env)
     return train_on_policy(cfg, env, parts, eval_env, progress=progress), parts
+
+
+def ppo_epochs(parts, memory, data, epochs: int, minibatches: int, metrics: dict[str, float]) -> int:
+    """Algorithm 3's inner loop: store the batch (advantages already set), then ``epochs`` passes of
+    ``minibatches`` minibatch updates; the updates' metrics go into ``metrics``. Returns the update count."""
+    memory.empty()
+    flat = data.reshape(-1)
+    flat.names = None
+    memory.extend(flat)
+    for _ in range(epochs * minibatches):
+        metrics.update(parts.update(memory.sample()))
+    return epochs * minibatches
+
+
+def sync_policy(collector, backend: str, policy) -> None:
+    """Hand the updated weights to the collector (remote collectors run a copy of the policy)."""
+    if backend == "local":
+        collector.update_policy_weights_()
+    else:
+        collector.update_policy_weights_(policy)
