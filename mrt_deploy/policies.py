@@ -360,7 +360,8 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
     trained = TrainedPolicy(policy, env, path, meta)
     if role == "planner":
         fallback = AStarPlanner() if planner_fallback == "astar" else None
-        return LearnedGridPlanner(trained, obs_mode=obs_mode, fallback=fallback)
+        crop = tuple((cfg.env.kwargs or {}).get("crop", (43, 75)))
+        return LearnedGridPlanner(trained, obs_mode=obs_mode, fallback=fallback, crop=crop)
     return TrainedFollower(trained, role, OBS_COLUMNS[obs_mode])
 
 
@@ -437,6 +438,7 @@ class LearnedGridPlanner:
     Args:
         trained: the loaded policy.
         obs_mode: the GridPath observation it was trained on ("compact" | "thesis").
+        crop: the robot-centred crop (rows, cols) it was trained on (env kwarg ``crop``).
         fallback: the planner for the queries the policy fails (None: raise PlanningError).
         max_moves: rollout limit (None: rows x cols of the queried grid).
 
@@ -445,8 +447,9 @@ class LearnedGridPlanner:
     """
 
     def __init__(self, trained: TrainedPolicy, obs_mode: str = "compact", fallback: Planner | None = None,
-                 max_moves: int | None = None) -> None:
+                 max_moves: int | None = None, crop: tuple[int, int] = (43, 75)) -> None:
         self.trained, self.obs_mode, self.fallback, self.max_moves = trained, obs_mode, fallback, max_moves
+        self.crop = crop
         self.name = trained.path.name
         self.events: list[str] = []
         self.last_rollout: dict[str, Any] = {}
@@ -477,7 +480,7 @@ class LearnedGridPlanner:
 
         if shape not in self._cores:
             self._cores[shape] = grid_core(1, rows=int(shape[0]), cols=int(shape[1]), num_obstacles=0,
-                                           min_start_goal_cells=1.0, obs_mode=self.obs_mode)
+                                           min_start_goal_cells=1.0, obs_mode=self.obs_mode, crop=self.crop)
         return self._cores[shape]
 
     def _rollout(self, core: Any, start: tuple[int, int], limit: int) -> tuple[list | None, str]:

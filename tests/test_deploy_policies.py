@@ -29,8 +29,9 @@ from mrt_train.train import train
 
 QUICK = ["logger.backend=''", "logger.eval_episodes=1", "logger.eval_num_envs=1", "eval.final_episodes=0",
          "logger.progress_bar=false", "checkpoint.interval_frames=0", "env.num_envs=2"]
-RUNS = {  # role: (preset, overrides) -- a few hundred frames each, ~3 s together
+RUNS = {  # name: (preset, overrides) -- a few hundred frames each, ~3 s together
     "planner": ("gridpath_fast", ["collector.total_frames=128"]),
+    "planner_crop": ("gridpath_fast", ["collector.total_frames=128", "env.kwargs.crop=[31,51]"]),  # not 43 x 75
     "path_follower": ("pathfollow_fast", ["collector.total_frames=256", "collector.frames_per_batch=256",
                                           "buffer.batch_size=64", "loss.epochs=1"]),
     # the point follower on the extended observation, so both obs mappings are exercised
@@ -104,14 +105,16 @@ def test_point_follower_wrapper_equals_the_trainer_policy_per_robot(ckpts):
     torch.testing.assert_close(out[0], ref, rtol=0, atol=1e-5)
 
 
-def test_planner_policy_equals_the_trainer_policy(ckpts):
-    env, policy = _trainer(ckpts["planner"])
+@pytest.mark.parametrize("name,crop", [("planner", (43, 75)), ("planner_crop", (31, 51))])
+def test_planner_policy_equals_the_trainer_policy(ckpts, name, crop):
+    env, policy = _trainer(ckpts[name])
     td = env.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         ref = policy(td.clone()).get("action")
-    planner = make_policy("planner", f"checkpoint:{ckpts['planner']}")
+    planner = make_policy("planner", f"checkpoint:{ckpts[name]}")
     assert isinstance(planner, LearnedGridPlanner)
     assert torch.equal(planner.trained(td.get("observation")), ref)
+    assert planner._core((24, 40)).obs_shape == (4, *crop)  # the mission grid seen through the trained crop
 
 
 def _expert_planner(planner, shape):

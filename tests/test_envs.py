@@ -105,6 +105,22 @@ def test_grid_path_thesis_observation_is_upscaled():
     assert np.array_equal(obs[:, ::4, ::4], small)
 
 
+def test_grid_path_crop_option_is_the_centre_of_the_default_crop():
+    """`crop=(15, 23)` on an 8 x 12 map: the robot-centred window sees the whole map (the goal is in
+    every frame), and equals the middle of the default 43 x 75 crop."""
+    small = gym.make("mrt_envs/GridPath-v0", rows=8, cols=12, num_obstacles=2, min_start_goal_cells=5, crop=(15, 23))
+    full = gym.make("mrt_envs/GridPath-v0", rows=8, cols=12, num_obstacles=2, min_start_goal_cells=5)
+    assert small.observation_space.shape == (4, 15, 23)
+    for seed in range(5):
+        a, _ = small.reset(seed=seed)
+        b, _ = full.reset(seed=seed)
+        assert small.observation_space.contains(a)
+        assert a[3, 7, 11] == 2 and (a[3] == 1).sum() == 1
+        assert np.array_equal(a, b[:, 21 - 7:21 + 8, 37 - 11:37 + 12])
+    with pytest.raises(ValueError, match="crop"):
+        GridPathCore(1, crop=(14, 23))
+
+
 def test_pure_pursuit_completes_path_following():
     env = gym.make("mrt_envs/PathFollow-v0", obs_mode="extended")
     pp = PurePursuit()

@@ -63,7 +63,7 @@ def test_astar_presets_set_the_demo_ratio_and_resnet_encoders():
 
 
 def test_fast_presets_exist_per_task():
-    for name in ("gridpath_fast", "pathfollow_fast", "pointfollow_fast"):
+    for name in ("gridpath_fast", "gridpath_ppo_fast", "pathfollow_fast", "pointfollow_fast"):
         cfg = load_config(name)
         assert cfg.experiment.source.startswith("fast")
 

@@ -19,6 +19,7 @@ from mrt_train.algorithms.ppo import train_ppo
 from mrt_train.algorithms.sac import train_sac
 from mrt_train.common import make_env, make_replay_buffer, setup
 from mrt_train.config import from_dict, load_config
+from mrt_train.train import train
 from mrt_train.marl import ConstantPolicy, PerRobotPolicy, RandomPolicy, evaluate_formation, formation_env_for
 
 QUIET = ["logger.backend=''", "checkpoint.dir=''", "logger.eval_interval_frames=0"]
@@ -95,24 +96,57 @@ def success_rate(policy, cfg, seed: int, episodes: int = 64) -> float:
 PRESET_RATIO = {"env": {"num_envs": 128}, "collector": {"frames_per_batch": 1024, "total_frames": 40960,
                                                         "learning_starts": 2000},
                 "optim": {"updates_per_batch": 12}, "exploration": {"eps_decay": 1 - 3.0 / 40960}}
+# a 15 x 23 crop already sees the whole 8 x 12 map from any cell, at ~1/9 of the 43 x 75 crop's conv cost
+SMALL_CROP = {**SMALL_GRID, "crop": [15, 23]}
+THESIS_DQN = {"double_dqn": False, "delay_value": False, "target_update_period": 0}  # algorithm 1: no target net
 
 
-def test_ddqn_with_astar_demos_beats_random_on_a_small_gridpath():
-    """8 x 12 map, 2 obstacles, start-goal >= 5 cells, 60 steps; DDQN, compact encoder, half the
-    episodes driven by A* with the DQfD margin loss, at the gridpath_fast preset's collection and
-    replay ratio (128 envs, one update of 32 per ~85 frames): 40k frames / 468 updates (47-53 CPU-s).
-    Measured, seeds 0 / 1: success 0.48 / 0.56 over 128 held-out episodes (one per env) vs 0.16 for
-    uniform random moves; eval return -175 -> -73 / -157 -> -45. (The earlier budget, 16 envs and
-    3 updates of 32 per 64 frames, reached 0.48 over 64 episodes with this encoder and 0.53 with
-    the former 32-32-64 one; 64 envs with 2 updates of 64 per 256 frames, 178 updates in 24k
-    frames, stayed at random's level.)"""
-    cfg = _small_grid_cfg(**PRESET_RATIO)
+@pytest.mark.parametrize("algorithm", ["ddqn", "dqn"])
+def test_dqn_and_ddqn_with_astar_demos_beat_random_on_a_small_gridpath(algorithm):
+    """8 x 12 map, 2 obstacles, start-goal >= 5 cells, 60 steps, 15 x 23 crop; DDQN, or the
+    thesis's DQN without a target network (algorithm 1); compact encoder; half the episodes driven
+    by A* with the DQfD margin loss; at the gridpath_fast preset's collection and replay ratio
+    (128 envs, one update of 32 per ~85 frames), 82k frames / 948 updates, ~20 s on one thread.
+    Measured, seeds 0 / 1 / 2, success over 128 held-out episodes (one per env): DDQN
+    0.73 / 0.70 / 0.70, DQN 0.70 / 0.49 / 0.55, uniform random moves 0.16; eval return DDQN
+    -177 -> -30 / -174 -> -44 / -173 -> -66, DQN -177 -> -25 / -174 -> -76 / -173 -> -70.
+    (With half the frames DQN reached 0.30 / 0.10: it needs the longer run. The earlier 43 x 75
+    crop took ~50 s for 41k frames, DDQN 0.48 / 0.56.)"""
+    frames = 81920
+    sections = {**PRESET_RATIO, "env": {**PRESET_RATIO["env"], "kwargs": SMALL_CROP},
+                "collector": {**PRESET_RATIO["collector"], "total_frames": frames},
+                "exploration": {"eps_decay": 1 - 3.0 / frames}}
+    if algorithm == "dqn":
+        sections["loss"] = THESIS_DQN
+    cfg = _small_grid_cfg(**sections)
     result, parts = train_dqn(cfg)
+    if algorithm == "dqn":
+        assert parts.target_updater is None and not parts.loss.delay_value
     learned, random = success_rate(parts.policy, cfg, 777, 128), success_rate(UniformPolicy(0), cfg, 777, 128)
     assert random < 0.25, random
-    assert learned >= max(random + 0.2, 2 * random), (learned, random, result.eval_returns)
+    assert learned >= max(random + 0.25, 2.5 * random), (learned, random, result.eval_returns)
     before, after = _gain(result)
-    assert after >= before + 50, result.eval_returns
+    assert after >= before + 75, result.eval_returns
+
+
+def test_ppo_shared_trunk_beats_random_on_a_small_gridpath():
+    """The gridpath_ppo_fast preset (fig. 3.13: one trunk, softmax actor and value heads; 16 envs,
+    memory 512, 4 epochs of 64, critic weight 0.01) on the map above with gamma 0.95, 41k frames
+    (2,560 updates, ~50 s on one thread). Measured, seeds 0 / 1: success 0.69 / 0.67 over 128
+    held-out episodes vs 0.11 for random moves (this env seed's draw), eval return -178 -> -34 /
+    -174 -> -65, training return of the first / last 50 episodes -92 / -26 and -101 / -13. With
+    critic weight 0.5 the shared trunk learnt the value only: 0.04 at 20k frames (see the preset)."""
+    cfg = load_config("gridpath_ppo_fast", [*QUIET, *EVAL8, *[f"env.kwargs.{k}={v}" for k, v in SMALL_GRID.items()],
+                                            "env.kwargs.crop=[15,23]", "loss.gamma=0.95",
+                                            "collector.total_frames=40960", "eval.final_episodes=0"])
+    result, parts = train_ppo(cfg)
+    assert parts.policy.module[0] is parts.critic.module[0]  # the shared trunk
+    learned, random = success_rate(parts.policy, cfg, 777, 128), success_rate(UniformPolicy(0), cfg, 777, 128)
+    assert random < 0.25, random
+    assert learned >= max(random + 0.25, 2.5 * random), (learned, random, result.eval_returns)
+    before, after = _gain(result)
+    assert after >= before + 75, result.eval_returns
+    assert result.mean_return(last=50) >= result.mean_return(first=50) + 30
 
 
 @pytest.mark.parametrize("ratio,num_envs", [(0.25, 16), (0.5, 16), (0.25, 6), (1 / 3, 5)])
@@ -160,8 +194,9 @@ def test_demonstrations_flow_into_the_replay_buffer_at_the_configured_ratio(rati
 # ----------------------------------------------------------------------------------------------
 def test_ppo_beta_improves_on_pathfollow():
     """pathfollow_fast (8 envs, GAE 0.95, Beta policy), 40,960 frames. Measured: eval return
-    -65 -> 309, first / last 10 training episodes -108 / 301, loop 21 s."""
-    result, _ = train_ppo(load_config("pathfollow_fast", [*QUIET, *EVAL8, "collector.total_frames=40960"]))
+    -65 -> 309, first / last 10 training episodes -108 / 301, loop 21 s. Through
+    mrt_train.train.train, the dispatcher mrt-train runs."""
+    result = train(load_config("pathfollow_fast", [*QUIET, *EVAL8, "collector.total_frames=40960"]))
     before, after = _gain(result)
     assert after >= before + 150, result.eval_returns
     assert result.mean_return(last=10) >= result.mean_return(first=10) + 100
@@ -216,3 +251,32 @@ def test_sac_improves_on_pointfollow():
                                                            "optim.updates_per_batch=8", "buffer.batch_size=128"]))
     before, after = _gain(result)
     assert after >= before + 150, result.eval_returns
+
+
+# the three off-policy learners on PathFollow, through mrt_train.train.train (what mrt-train runs);
+# pointfollow_fast's env settings and buffer, evaluated on 16 held-out episodes (8 envs x 2)
+EVAL16 = ["logger.eval_episodes=16", "logger.eval_num_envs=8", "eval.final_episodes=0"]
+SAC_SMALL = ["experiment.algorithm=sac", "collector.total_frames=10048", "network.actor_cells=[64,64]",
+             "network.critic_cells=[64,64]", "optim.updates_per_batch=8", "buffer.batch_size=128",
+             "logger.eval_interval_frames=2500"]
+OFF_POLICY_PATHFOLLOW = {
+    # 20k frames, 2.4k updates, ~30 s. Measured, seeds 0 / 1 / 2: eval return -112 -> 55 (best 90),
+    # -22 -> 146 (best 283), -27 -> 270 (DDPG's first evaluations swing; see the PointFollow test)
+    "ddpg": (["collector.total_frames=20032", "exploration.annealing_frames=20000", "optim.updates_per_batch=8",
+              "logger.eval_interval_frames=5000"], 120),
+    # 10k frames, 1.1k updates, ~20 s. Measured, seeds 0 / 1 / 2 / 3: -103 -> 217, -112 -> 213,
+    # -31 -> 216, -112 -> 303
+    "sac_v2": (SAC_SMALL, 150),
+    # the thesis's SAC with V and target V, same budget. Measured, seeds 0 / 1 / 2 / 3: -103 -> 203,
+    # -112 -> 108, -31 -> 68, -112 -> 241 (seed 2 gains only 99: v1 is the less steady of the two here)
+    "sac_v1": ([*SAC_SMALL, "loss.version=1"], 150),
+}
+
+
+@pytest.mark.parametrize("name", sorted(OFF_POLICY_PATHFOLLOW))
+def test_ddpg_and_sac_improve_on_pathfollow(name):
+    overrides, gain = OFF_POLICY_PATHFOLLOW[name]
+    cfg = load_config("pointfollow_fast", [*QUIET, *EVAL16, "env.id=mrt_envs/PathFollow-v0", *overrides])
+    result = train(cfg)
+    before, after = _gain(result)
+    assert after >= before + gain, result.eval_returns

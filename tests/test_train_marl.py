@@ -167,3 +167,16 @@ def test_mappo_learns_the_formation():
     assert result.eval_success[-1][1] >= 0.4 > result.eval_success[0][1], result.eval_success
     assert result.eval_line_errors[-1][1] < 15.0, result.eval_line_errors
     assert result.mean_return(last=20) >= result.mean_return(first=20) + 200
+
+
+def test_ippo_learns_the_formation():
+    """IPPO (one shared actor, a decentralised critic on each robot's own observation), the fast
+    preset cut to 61,440 frames (~30 s alone). Measured, seeds 0 / 1 / 2: eval return -139 -> 504,
+    -154 -> 521, -168 -> 536 (16 episodes at 0, 20k, 41k, 61k frames; the first 20k frames stay
+    at the untrained level: -174, -261 at 20k for seeds 1 and 2)."""
+    result, parts = train_marl(load_marl_config("formation_ippo_fast", [*QUIET, "collector.total_frames=61440"]))
+    assert not parts.critic.module.centralized
+    (_, before), (_, after) = result.eval_returns[0], result.eval_returns[-1]
+    assert after >= before + 300, result.eval_returns
+    assert result.eval_success[-1][1] >= 0.4 > result.eval_success[0][1], result.eval_success
+    assert result.mean_return(last=20) >= result.mean_return(first=20) + 200

@@ -1,5 +1,5 @@
 """The trainers on the project's own envs (mrt_envs): every preset builds and takes a gradient
-step, and the fast PathFollow preset learns."""
+step (the learning tests are in test_train_learning.py and test_train_marl.py)."""
 
 from __future__ import annotations
 
@@ -40,14 +40,6 @@ def test_every_preset_builds_and_updates_on_its_env(name):
     result = train(cfg)
     assert result.frames >= 64 and result.updates >= 1
     assert len(result.eval_returns) >= 1
-
-
-def test_pathfollow_fast_ppo_learns():
-    cfg = load_config("pathfollow_fast", ["collector.total_frames=40960", "logger.backend=''", "checkpoint.dir=''",
-                                          "logger.eval_interval_frames=0", "eval.final_episodes=0"])
-    result = train(cfg)
-    before, after = result.eval_returns[0][1], result.eval_returns[-1][1]
-    assert after >= before + 150, result.eval_returns
 
 
 def test_gridpath_thesis_obs_with_the_fig_3_8_net():

@@ -53,6 +53,7 @@ class GridPathCore:
             raise ValueError(f"obs_mode={obs_mode!r}: choose one of {OBS_MODES}")
         if num_envs < 1:
             raise ValueError(f"num_envs={num_envs} must be >= 1")
+        crop = tuple(int(n) for n in crop)
         if len(crop) != 2 or crop[0] % 2 == 0 or crop[1] % 2 == 0 or min(crop) < 1:
             raise ValueError(f"crop={crop} must be two odd positive sizes (rows, cols)")
         if max_steps is not None and max_steps < 1:

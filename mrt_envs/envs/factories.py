@@ -30,11 +30,12 @@ def _pop_disturbance(kwargs: dict[str, Any]) -> DisturbanceConfig:
 
 
 def grid_core(num_envs: int, device="cpu", **kwargs) -> GridPathCore:
-    """GridPath: map fields of `MapConfig`, plus obs_mode and max_steps."""
+    """GridPath: map fields of `MapConfig`, plus obs_mode, crop (rows, cols) and max_steps."""
     configs, opts = split_kwargs(
-        "mrt_envs/GridPath", kwargs, {"map": MapConfig}, {"obs_mode": "compact", "max_steps": None}
+        "mrt_envs/GridPath", kwargs, {"map": MapConfig}, {"obs_mode": "compact", "crop": (43, 75), "max_steps": None}
     )
-    return GridPathCore(num_envs, configs["map"], obs_mode=opts["obs_mode"], max_steps=opts["max_steps"], device=device)
+    return GridPathCore(num_envs, configs["map"], obs_mode=opts["obs_mode"], crop=tuple(opts["crop"]),
+                        max_steps=opts["max_steps"], device=device)
 
 
 def path_follow_core(num_envs: int, device="cpu", **kwargs) -> PathFollowCore:

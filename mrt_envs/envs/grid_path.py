@@ -69,7 +69,9 @@ class GridPathEnv(gym.Env):
     int8 labels without the robot), `start` and `goal` (row, col).
 
     ## Arguments
-    `obs_mode` ("compact" | "thesis"), and any field of `mrt_envs.maps.MapConfig`:
+    `obs_mode` ("compact" | "thesis"), `crop` (odd rows, cols of the robot-centred crop; default
+    the thesis's (43, 75); a crop of (2 rows - 1, 2 cols - 1) already sees the whole map, e.g.
+    (15, 23) on an 8 x 12 map, and makes the image nets several times cheaper), and any field of `mrt_envs.maps.MapConfig`:
     `rows`, `cols`, `num_obstacles`, `obstacle_min_cells`, `obstacle_max_cells`,
     `min_start_goal_cells`, `inflate_cells`; `render_mode="rgb_array"`; `device`.
 
