@@ -68,6 +68,11 @@ CASES: list[tuple[str, str, list[str], int]] = [
     ("SAC PointFollow, 4 envs, 16 upd / 64 fr", "pointfollow_fast",
      ["experiment.algorithm=sac", "collector.total_frames=4096", "collector.learning_starts=256",
       "network.actor_cells=[64,64]", "network.critic_cells=[64,64]"], 2048),
+    ("SAC v1 (with V) PointFollow, 4 envs, 16 upd / 64 fr", "pointfollow_fast",
+     ["experiment.algorithm=sac", "loss.version=1", "collector.total_frames=4096", "collector.learning_starts=256",
+      "network.actor_cells=[64,64]", "network.critic_cells=[64,64]"], 2048),
+    ("PPO GridPath compact, 16 envs, 512 fr x 4 epochs of 64 (gridpath_ppo_fast)", "gridpath_ppo_fast",
+     ["collector.total_frames=8192"], 4096),
     ("PPO-Beta PathFollow, 8 envs, 2048 fr x 5 epochs (pathfollow_fast)", "pathfollow_fast",
      ["collector.total_frames=12288"], 6144),
     ("MAPPO Formation, 16 worlds x 3 robots, 2048 fr x 4 epochs (formation_mappo_fast)", "formation_mappo_fast",
@@ -179,14 +184,17 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     results = {"machine": machine(), "threads": args.threads, "repeats": args.repeats, "quick": args.quick,
                "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "note": args.note, "cases": {}}
-    if args.only and out.exists():  # a partial run updates the recorded cases
+    if args.only and out.exists():  # a partial run updates the recorded cases and keeps the rest of the record
         previous = json.loads(out.read_text())
         results["cases"] = previous["cases"]
-        results["date"] = f"{previous['date']}; partly {results['date']}"
+        results["date"] = f"{previous['date']}; partly {results['date']} (load {load_average():.1f})"
+        for key in ("encoders", "note", "load_before", "load_after"):
+            if key in previous and not results.get(key):
+                results[key] = previous[key]
     cases = [(label, preset, [*overrides, f"collector.total_frames={quick}"] if args.quick else overrides)
              for label, preset, overrides, quick in CASES if not args.only or args.only in label]
     runs: dict[str, list[dict[str, float]]] = {label: [] for label, _, _ in cases}
-    results["load_before"] = load_average()
+    results.setdefault("load_before", load_average())
     for _ in range(args.repeats):  # interleaved: run 1 of every case, then run 2, ...
         for label, preset, overrides in cases:
             if label in results["cases"] and "error" in results["cases"][label]:
@@ -200,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             r = runs[label][-1]
             print(f"{label:90s} {r['fps']:9.0f} frames/s wall {r['cpu_fps']:9.0f} per CPU-s {r['ups']:8.1f} updates/s",
                   flush=True)
-    results["load_after"] = load_average()
+    results.setdefault("load_after", load_average())
     if not args.only or "encoder" in args.only:
         results["encoders"] = encoder_costs()
     for label, preset, overrides in cases:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -76,24 +76,13 @@ class MRTEnvConfig(EnvConfig):
     _target_: str = "mrt_train.app.make_training_env"
 
 
-@dataclass
-class GridPathEnvConfig(MRTEnvConfig):
-    env_id: str = "mrt_envs/GridPath-v0"
-
-
-@dataclass
-class PathFollowEnvConfig(MRTEnvConfig):
-    env_id: str = "mrt_envs/PathFollow-v0"
-
-
-@dataclass
-class PointFollowEnvConfig(MRTEnvConfig):
-    env_id: str = "mrt_envs/PointFollow-v0"
-
-
-@dataclass
-class FormationEnvConfig(MRTEnvConfig):
-    env_id: str = "mrt_envs/Formation-v0"
+# one registered env config per project env: the same fields, their own default env_id
+# (Hydra's ConfigStore wants one dataclass per entry: env=mrt_gridpath, env=mrt_pathfollow, ...)
+FAMILY_ENV_CONFIGS: dict[str, type[MRTEnvConfig]] = {
+    f"mrt_{family.lower()}": make_dataclass(f"{family}EnvConfig", [("env_id", str, field(default=f"mrt_envs/{family}-v0"))],
+                                            bases=(MRTEnvConfig,))
+    for family in ("GridPath", "PathFollow", "PointFollow", "Formation")
+}
 
 
 HELP_TEMPLATE = """mrt-train: train a thesis experiment (TorchRL + Hydra).
@@ -132,10 +121,8 @@ def register_configs() -> None:
         group, _, leaf = f"experiment/{name}".rpartition("/")
         cs.store(group=group, name=leaf, node=OmegaConf.load(CONFIG_DIR / f"{name}.yaml"), package="_global_")
     cs.store(group="env", name="mrt", node=MRTEnvConfig)
-    cs.store(group="env", name="mrt_gridpath", node=GridPathEnvConfig)
-    cs.store(group="env", name="mrt_pathfollow", node=PathFollowEnvConfig)
-    cs.store(group="env", name="mrt_pointfollow", node=PointFollowEnvConfig)
-    cs.store(group="env", name="mrt_formation", node=FormationEnvConfig)
+    for name, node in FAMILY_ENV_CONFIGS.items():
+        cs.store(group="env", name=name, node=node)
     try:  # the SLURM preset needs hydra-submitit-launcher (the "cluster" extra)
         from hydra_plugins.hydra_submitit_launcher.config import SlurmQueueConf
 

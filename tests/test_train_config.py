@@ -104,3 +104,20 @@ def test_overrides_and_unknown_preset():
 def test_from_dict_needs_a_stopping_rule():
     with pytest.raises(ConfigError, match="^collector.total_frames"):
         from_dict({"experiment": {"algorithm": "dqn"}, "collector": {"total_frames": -1, "total_episodes": -1}})
+
+
+def test_family_env_configs_instantiate_their_env():
+    """The custom TorchRL EnvConfig entries (env=mrt_gridpath, ...) build their env through
+    hydra.utils.instantiate, as the app builds its training env."""
+    import hydra
+    from omegaconf import OmegaConf
+
+    from mrt_train.app import FAMILY_ENV_CONFIGS
+
+    assert sorted(FAMILY_ENV_CONFIGS) == ["mrt_formation", "mrt_gridpath", "mrt_pathfollow", "mrt_pointfollow"]
+    node = OmegaConf.structured(FAMILY_ENV_CONFIGS["mrt_pointfollow"](num_envs=2, kwargs={"max_steps": 10}))
+    assert node.env_id == "mrt_envs/PointFollow-v0"
+    env = hydra.utils.instantiate(node)
+    assert env.batch_size == (2,) and env.rollout(3).shape == (2, 3)
+    grid = hydra.utils.instantiate(OmegaConf.structured(FAMILY_ENV_CONFIGS["mrt_gridpath"](num_envs=1)))
+    assert grid.reset()["observation"].shape[-3:] == (4, 43, 75)
