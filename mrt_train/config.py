@@ -51,8 +51,9 @@ class CollectorConfig:
     total_frames: int = -1  # stop after this many frames (-1: no frame limit)
     total_episodes: int = -1  # stop after this many finished training episodes (-1: no limit); the thesis's "Episode number"
     learning_starts: int = 0  # frames stored before the first gradient step (off-policy)
-    backend: str = "local"  # local (one in-process Collector) or ray (remote collectors on a Ray cluster, see ray.*)
-    num_collectors: int = 2  # remote collectors (backend=ray); each steps its own env.num_envs batched envs
+    backend: str = "local"  # local (one in-process Collector), multiprocess (worker processes on this machine)
+    # or ray (remote collectors on a Ray cluster, see ray.*)
+    num_collectors: int = 2  # worker / remote collectors (multiprocess, ray); each steps its own env.num_envs envs
 
 
 @dataclass
@@ -323,7 +324,8 @@ def validate(cfg: DictConfig) -> None:
                c.logger.backend, f"needs the {module} package (pip install -e '.[logging]')")
     _check(c.collector.backend != "ray" or importlib.util.find_spec("ray") is not None, "collector.backend",
            c.collector.backend, 'needs ray (pip install -e ".[cluster]")')
-    _check(c.collector.backend in ("local", "ray"), "collector.backend", c.collector.backend, "must be local or ray")
+    _check(c.collector.backend in ("local", "multiprocess", "ray"), "collector.backend", c.collector.backend,
+           "must be local, multiprocess or ray")
     _check(c.collector.num_collectors >= 1, "collector.num_collectors", c.collector.num_collectors, "must be >= 1")
     _check(c.checkpoint.keep_last >= 1, "checkpoint.keep_last", c.checkpoint.keep_last, "must be >= 1")
     _check(c.checkpoint.best_window >= 1, "checkpoint.best_window", c.checkpoint.best_window, "must be >= 1")

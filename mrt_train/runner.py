@@ -41,7 +41,9 @@ def evaluate_figures(policy: TensorDictModuleBase, env: EnvBase, episodes: int) 
 
 def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, total_frames: int,
                    env_factory: EnvFactory = make_env) -> Any:
-    """``collector.backend=local``: one in-process ``Collector`` over ``env``. ``ray``: TorchRL's
+    """``collector.backend=local``: one in-process ``Collector`` over ``env``. ``multiprocess``:
+    ``collector.num_collectors`` worker processes on this machine (TorchRL's ``MultiSyncCollector``),
+    each building its env as the Ray collectors do (below). ``ray``: TorchRL's
     Ray backend (``Collector(..., backend="ray")`` -> ``RayCollector``) with
     ``collector.num_collectors`` remote collectors, each building its own env with
     ``env_factory(cfg.env, experiment.seed + 1000 * (i + 1))``, on the cluster at ``ray.address``
@@ -50,6 +52,15 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, 
     if c.backend == "local":
         return Collector(env, policy, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
                          auto_register_policy_transforms=False)
+    env_fns = [functools.partial(env_factory, cfg.env, cfg.experiment.seed + 1000 * (i + 1))
+               for i in range(c.num_collectors)]
+    if c.backend == "multiprocess":
+        # TorchRL's MultiSyncCollector: one worker process per collector, each with its own env
+        # batch; one batch of frames_per_batch frames gathered from all of them per iteration
+        collector = Collector(env_fns, policy, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+                              num_collectors=c.num_collectors, sync=True, auto_register_policy_transforms=False)
+        collector.update_policy_weights_(policy)
+        return collector
     import ray
 
     if not ray.is_initialized():
@@ -59,8 +70,6 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, 
         elif cfg.ray.num_cpus is not None:
             init["num_cpus"] = cfg.ray.num_cpus
         ray.init(**init)
-    env_fns = [functools.partial(env_factory, cfg.env, cfg.experiment.seed + 1000 * (i + 1))
-               for i in range(c.num_collectors)]
     remote = {"num_cpus": cfg.ray.collector_cpus, "memory": cfg.ray.collector_memory_mb * 1024**2}
     # frames_per_batch is per remote batch; sync=True gathers one batch from every collector
     per_collector = max(1, c.frames_per_batch // c.num_collectors)

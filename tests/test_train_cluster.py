@@ -96,3 +96,48 @@ def test_ppo_trains_with_two_remote_ray_collectors(local_ray, monkeypatch):
     assert isinstance(made[0], RayCollector) and made[0].num_collectors == 2
     assert result.frames == 1024 and result.updates == 2 * 512 // cfg.buffer.batch_size
     assert len(result.episode_returns) > 0 and all(torch.isfinite(p).all() for p in parts.loss.parameters())
+
+
+@pytest.mark.parametrize("case", ["ddqn_demos", "ppo_beta", "mappo"])
+def test_training_with_two_worker_process_collectors(case, monkeypatch):
+    """collector.backend=multiprocess: TorchRL's MultiSyncCollector with two worker processes, each
+    stepping its own envs (seed + 1000 (i + 1)); one batch of frames_per_batch from both per
+    iteration, the learner's weights (and epsilon) shared back after each update. With A* demos
+    the mixer runs in each worker (its running-episode mask is per process, not a synced weight:
+    as a buffer it broke the shared-memory weight sync, and the run hung)."""
+    from torchrl.collectors import MultiSyncCollector
+
+    from mrt_train.marl import load_marl_config, train_marl
+
+    made, real = [], runner.make_collector
+
+    def spy(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
+
+    mp = ["collector.backend=multiprocess", "collector.num_collectors=2", "logger.backend=''", "checkpoint.dir=''",
+          "eval.final_episodes=0", "logger.eval_episodes=2", "logger.progress_bar=false"]
+    if case == "ddqn_demos":
+        monkeypatch.setattr("mrt_train.algorithms.off_policy.make_collector", spy)
+        cfg = load_config("standin/toygrid_ddqn_astar", [*mp, "collector.total_frames=384",
+                                                         "collector.learning_starts=64"])
+        result, _ = train_dqn(cfg)
+        assert result.frames == 384 and result.updates > 0
+        assert result.counts["demo_transitions"] > 0 and result.counts["agent_transitions"] > 0
+    elif case == "ppo_beta":
+        monkeypatch.setattr("mrt_train.algorithms.ppo.make_collector", spy)
+        cfg = load_config("pathfollow_fast", [*mp, "collector.frames_per_batch=512", "collector.total_frames=1024",
+                                              "loss.epochs=1", "env.kwargs.max_steps=100"])
+        result, parts = train_ppo(cfg)
+        assert result.frames == 1024 and result.updates == 2 * 512 // cfg.buffer.batch_size
+        assert all(torch.isfinite(p).all() for p in parts.loss.parameters())
+    else:
+        monkeypatch.setattr("mrt_train.marl.make_collector", spy)
+        cfg = load_marl_config("formation_mappo_fast", [*mp, "env.num_envs=4", "collector.frames_per_batch=256",
+                                                        "collector.total_frames=512", "buffer.batch_size=128",
+                                                        "loss.epochs=1", "logger.eval_num_envs=2",
+                                                        "env.kwargs.max_steps=50"])
+        result, _ = train_marl(cfg)
+        assert result.frames == 512 and result.updates == 2 * 2
+    assert isinstance(made[0], MultiSyncCollector) and made[0].num_workers == 2
+    assert len(result.episode_returns) > 0

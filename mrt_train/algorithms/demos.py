@@ -46,7 +46,9 @@ class ExpertMixer(TensorDictModuleBase):
         self.in_keys = [action_key, expert_key, init_key]
         self.out_keys = [action_key, demo_key]
         self.episodes_started = 0
-        self.register_buffer("_active", torch.zeros(0, dtype=torch.bool), persistent=False)
+        # which running episodes are demos: per-process state sized by the env batch, a plain
+        # attribute (not a buffer) so that weight syncs to collector workers leave it alone
+        self._active = torch.zeros(0, dtype=torch.bool)
         self._last_init: weakref.ref | None = None  # the is_init tensor of the previous call ...
         self._last_version = -1  # ... and its in-place version counter then
 
