@@ -70,7 +70,7 @@ class ExpertMixer(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         raw_init = tensordict.get(self.init_key)
         init = raw_init.reshape(tensordict.batch_size)
-        if self._active.shape != init.shape:
+        if self._active.shape != init.shape or self._active.device != init.device:  # not moved by .to(): no buffer
             self._active = torch.zeros(init.shape, dtype=torch.bool, device=init.device)
         if not self._seen_before(raw_init):
             for idx in init.reshape(-1).nonzero().squeeze(-1).tolist():
