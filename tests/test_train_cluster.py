@@ -30,16 +30,23 @@ def local_ray():
     ray.shutdown()
 
 
-def test_dqn_trains_with_two_remote_ray_collectors(local_ray, monkeypatch):
-    from torchrl.collectors.distributed import RayCollector
-
-    made, real = [], runner.make_collector
+@pytest.fixture
+def made(monkeypatch):
+    """The collectors the trainers build, in order (runner.make_collector, wrapped where each trainer imports it)."""
+    built, real = [], runner.make_collector
 
     def spy(*args, **kwargs):
-        made.append(real(*args, **kwargs))
-        return made[-1]
+        built.append(real(*args, **kwargs))
+        return built[-1]
 
-    monkeypatch.setattr("mrt_train.algorithms.off_policy.make_collector", spy)
+    for module in ("mrt_train.algorithms.off_policy", "mrt_train.algorithms.ppo", "mrt_train.marl"):
+        monkeypatch.setattr(f"{module}.make_collector", spy)
+    return built
+
+
+def test_dqn_trains_with_two_remote_ray_collectors(local_ray, made):
+    from torchrl.collectors.distributed import RayCollector
+
     cfg = load_config("standin/toygrid_ddqn_astar", ["collector.backend=ray", "collector.num_collectors=2",
                                                      "collector.total_frames=384", "ray.collector_memory_mb=512",
                                                      *TINY[1:]])
@@ -74,19 +81,12 @@ def test_slurm_launcher_preset_composes(tmp_path):
     assert "SlurmLauncher" in out.stdout and "cpus_per_task: 4" in out.stdout and "partition: cpu" in out.stdout
 
 
-def test_ppo_trains_with_two_remote_ray_collectors(local_ray, monkeypatch):
+def test_ppo_trains_with_two_remote_ray_collectors(local_ray, made):
     """On-policy PPO-Beta (pathfollow_fast) on the Ray backend: each iteration gathers one batch
     from both remote collectors (sync), GAE and the epochs run on the learner, the new weights
     go back to the collectors."""
     from torchrl.collectors.distributed import RayCollector
 
-    made, real = [], runner.make_collector
-
-    def spy(*args, **kwargs):
-        made.append(real(*args, **kwargs))
-        return made[-1]
-
-    monkeypatch.setattr("mrt_train.algorithms.ppo.make_collector", spy)
     cfg = load_config("pathfollow_fast", ["collector.backend=ray", "collector.num_collectors=2",
                                           "collector.frames_per_batch=512", "collector.total_frames=1024",
                                           "loss.epochs=1", "ray.collector_memory_mb=512", "logger.backend=''",
@@ -99,7 +99,7 @@ def test_ppo_trains_with_two_remote_ray_collectors(local_ray, monkeypatch):
 
 
 @pytest.mark.parametrize("case", ["ddqn_demos", "ppo_beta", "mappo"])
-def test_training_with_two_worker_process_collectors(case, monkeypatch):
+def test_training_with_two_worker_process_collectors(case, made):
     """collector.backend=multiprocess: TorchRL's MultiSyncCollector with two worker processes, each
     stepping its own envs (seed + 1000 (i + 1)); one batch of frames_per_batch from both per
     iteration, the learner's weights (and epsilon) shared back after each update. With A* demos
@@ -109,30 +109,21 @@ def test_training_with_two_worker_process_collectors(case, monkeypatch):
 
     from mrt_train.marl import load_marl_config, train_marl
 
-    made, real = [], runner.make_collector
-
-    def spy(*args, **kwargs):
-        made.append(real(*args, **kwargs))
-        return made[-1]
-
     mp = ["collector.backend=multiprocess", "collector.num_collectors=2", "logger.backend=''", "checkpoint.dir=''",
           "eval.final_episodes=0", "logger.eval_episodes=2", "logger.progress_bar=false"]
     if case == "ddqn_demos":
-        monkeypatch.setattr("mrt_train.algorithms.off_policy.make_collector", spy)
         cfg = load_config("standin/toygrid_ddqn_astar", [*mp, "collector.total_frames=384",
                                                          "collector.learning_starts=64"])
         result, _ = train_dqn(cfg)
         assert result.frames == 384 and result.updates > 0
         assert result.counts["demo_transitions"] > 0 and result.counts["agent_transitions"] > 0
     elif case == "ppo_beta":
-        monkeypatch.setattr("mrt_train.algorithms.ppo.make_collector", spy)
         cfg = load_config("pathfollow_fast", [*mp, "collector.frames_per_batch=512", "collector.total_frames=1024",
                                               "loss.epochs=1", "env.kwargs.max_steps=100"])
         result, parts = train_ppo(cfg)
         assert result.frames == 1024 and result.updates == 2 * 512 // cfg.buffer.batch_size
         assert all(torch.isfinite(p).all() for p in parts.loss.parameters())
     else:
-        monkeypatch.setattr("mrt_train.marl.make_collector", spy)
         cfg = load_marl_config("formation_mappo_fast", [*mp, "env.num_envs=4", "collector.frames_per_batch=256",
                                                         "collector.total_frames=512", "buffer.batch_size=128",
                                                         "loss.epochs=1", "logger.eval_num_envs=2",
