@@ -7,12 +7,13 @@ faster than the right: w = (v_l - v_r) / l.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
+from typing import ClassVar
 
 import torch
 
 from mrt_envs.geometry import wrap_angle
+from mrt_envs.validation import NON_NEGATIVE, POSITIVE, ArgumentTypeError, Range, UnknownArgumentError, check_fields
 
 
 @dataclass(frozen=True)
@@ -36,11 +37,12 @@ class RobotConfig:
     wheel_max_mm_s: float = 300.0
     radius_mm: float = 50.0
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        name: POSITIVE for name in ("wheel_base_mm", "dt_s", "v_max_mm_s", "w_max_rad_s", "wheel_max_mm_s", "radius_mm")
+    }
+
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"RobotConfig.{f.name}={value!r} must be a positive finite number")
+        check_fields(self)
 
 
 def wheels_from_twist(v: torch.Tensor, w: torch.Tensor, wheel_base_mm: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -103,15 +105,13 @@ class DisturbanceConfig:
     heading_noise_rad: float = 0.02
     slip_std: float = 0.02
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        name: NON_NEGATIVE
+        for name in ("wheel_gain_std", "wheel_bias_std_mm_s", "delay_steps", "pose_noise_mm", "heading_noise_rad", "slip_std")
+    }
+
     def __post_init__(self) -> None:
-        for f in fields(self):
-            if f.name == "enabled":
-                continue
-            value = getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"DisturbanceConfig.{f.name}={value!r} must be a finite number >= 0")
-        if int(self.delay_steps) != self.delay_steps:
-            raise ValueError(f"DisturbanceConfig.delay_steps={self.delay_steps!r} must be an integer")
+        check_fields(self)
 
     @classmethod
     def default_on(cls, **overrides) -> "DisturbanceConfig":
@@ -127,8 +127,15 @@ class DisturbanceConfig:
         if isinstance(value, cls):
             return value
         if isinstance(value, dict):
+            unknown = sorted(set(value) - {f.name for f in fields(cls)})
+            if unknown:
+                valid = ", ".join(f.name for f in fields(cls))
+                raise UnknownArgumentError(f"disturbance: unknown field(s) {unknown}; valid ones: {valid}")
             return cls(**{"enabled": True, **value})
-        raise TypeError(f"disturbance must be a bool, a dict or a DisturbanceConfig, not {type(value).__name__}")
+        raise ArgumentTypeError(
+            f"disturbance={value!r} must be a bool, a dict of DisturbanceConfig fields or a DisturbanceConfig,"
+            f" not {type(value).__name__}"
+        )
 
 
 class Actuation:

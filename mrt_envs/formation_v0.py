@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium
@@ -41,6 +41,7 @@ from mrt_envs.geometry import ARENA_HEIGHT_MM, ARENA_WIDTH_MM, CELL_MM
 from mrt_envs.maps import rasterise
 from mrt_envs.options import split_kwargs
 from mrt_envs.render import draw_scene
+from mrt_envs.validation import ArgumentTypeError, UnknownArgumentError, check_real_array, check_seed, check_time_limit
 
 OWNER = "formation_v0"  # the name in error messages
 NEIGHBOUR_SPACING_RADII = 2.4  # default polygon: neighbouring robots' centres >= 2.4 body radii apart
@@ -140,16 +141,16 @@ def build_formation_core(num_envs, num_robots, offsets_mm, formation_radius_mm, 
     if "source" not in kwargs:
         defaults.update(border_cells=inflate)
     if not {"leader", "turn_max_rad_s"} & set(kwargs):
-        speed_mm_s = kwargs.get("speed_mm_s", LeaderConfig.speed_mm_s)
+        speed_mm_s = LeaderConfig(speed_mm_s=kwargs.get("speed_mm_s", LeaderConfig.speed_mm_s)).speed_mm_s  # validated
         defaults["turn_max_rad_s"] = leader_turn_limit(robot, speed_mm_s, footprint_mm)
     try:
         core = track_core(
             OWNER, num_envs, n, device=device, defaults=defaults,
             offsets_mm=torch.as_tensor(offsets, dtype=torch.float32), max_steps=max_steps, **kwargs,
         )
-    except TypeError as e:  # unknown keywords: add this env's own to the list
+    except UnknownArgumentError as e:  # add this env's own keywords to the list
         own = "num_robots, offsets_mm, formation_radius_mm, max_cycles, render_mode, device"
-        raise TypeError(f"{e}; and {OWNER}'s own: {own}") from None
+        raise UnknownArgumentError(f"{e}; and {OWNER}'s own: {own}") from None
     src = core.source.cfg
     free_rows, free_cols = src.map.rows - 2 * src.border_cells, src.map.cols - 2 * src.border_cells
     if free_rows < 1 or free_cols < 1:
@@ -310,6 +311,7 @@ class FormationEnv(ParallelEnv):
             modes = self.metadata["render_modes"]
             raise ValueError(f"{OWNER}: render_mode={render_mode!r}; choose None or one of {modes}")
         self.render_mode = render_mode
+        check_time_limit(max_cycles, f"{OWNER}: max_cycles", allow_none=False)
         self.core, footprint_mm, inflate = build_formation_core(
             1, num_robots, offsets_mm, formation_radius_mm, max_cycles, device, kwargs
         )
@@ -367,15 +369,13 @@ class FormationEnv(ParallelEnv):
 
     @max_cycles.setter
     def max_cycles(self, value: int) -> None:
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{OWNER}: max_cycles={value!r} must be an integer >= 1")
-        self.core.max_steps = int(value)
+        self.core.max_steps = check_time_limit(value, f"{OWNER}: max_cycles", allow_none=False)
 
     # ----------------------------------------------------------------------------- episode
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self.core.seed(int(seed))
+        if check_seed(seed, OWNER) is not None:
+            self.core.seed(seed)
             self._seeded = True
         elif not self._seeded:
             self.core.seed(int(np.random.SeedSequence().entropy) % 2**63)  # OS entropy, as Gymnasium does
@@ -390,19 +390,20 @@ class FormationEnv(ParallelEnv):
             raise RuntimeError(f"{OWNER}: step() called before reset(); call env.reset(seed=...) first")
         if not self.agents:
             raise RuntimeError(f"{OWNER}: the episode is over (env.agents is empty); call env.reset() before stepping")
+        if not isinstance(actions, Mapping):
+            raise ArgumentTypeError(
+                f"{OWNER}: actions must be a dict {{agent: (v mm/s, w rad/s)}} keyed by {self.agents},"
+                f" not {type(actions).__name__}"
+            )
         missing = [a for a in self.agents if a not in actions]
         extra = [a for a in actions if a not in self.agents]
         if missing or extra:
             raise ValueError(
                 f"{OWNER}: actions must have one entry per live agent {self.agents}; missing {missing}, unknown {extra}"
             )
-        rows = []
-        for a in self.agents:
-            act = np.asarray(actions[a], dtype=np.float32)
-            if act.shape != (2,):
-                raise ValueError(f"{OWNER}: action of {a} has shape {act.shape}; expected (2,) = (v mm/s, w rad/s)")
-            rows.append(act)
-        act = np.stack(rows)
+        with np.errstate(over="ignore"):  # beyond float32: inf, refused by the core
+            act = np.stack([check_real_array(actions[a], f"{OWNER}: action of {a}", (2,)) for a in self.agents])
+            act = act.astype(np.float32)
         try:
             reward, terminated, truncated, success = self.core.step(torch.from_numpy(act).unsqueeze(0))
         except ValueError as e:

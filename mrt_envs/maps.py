@@ -15,12 +15,14 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS, GRID_COLS, GRID_ROWS, SQRT2
+from mrt_envs.validation import NON_NEGATIVE, Range, at_least, check_fields
 
 
 @dataclass(frozen=True)
@@ -49,14 +51,23 @@ class MapConfig:
     inflate_cells: int = 1
     max_tries: int = 200
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        "rows": at_least(2, "the grid needs at least 2 x 2 cells"),
+        "cols": at_least(2, "the grid needs at least 2 x 2 cells"),
+        "num_obstacles": NON_NEGATIVE,
+        "obstacle_min_cells": at_least(1),
+        "obstacle_max_cells": at_least(1),
+        "min_start_goal_cells": NON_NEGATIVE,
+        "inflate_cells": NON_NEGATIVE,
+        "max_tries": at_least(1),
+    }
+
     def __post_init__(self) -> None:
+        check_fields(self)
+
         def bad(msg: str) -> None:
             raise ValueError(f"MapConfig: {msg}")
 
-        if self.rows < 2 or self.cols < 2:
-            bad(f"rows={self.rows}, cols={self.cols}: the grid needs at least 2 x 2 cells")
-        if self.num_obstacles < 0:
-            bad(f"num_obstacles={self.num_obstacles} must be >= 0")
         if not 1 <= self.obstacle_min_cells <= self.obstacle_max_cells:
             bad(
                 f"obstacle sides must satisfy 1 <= obstacle_min_cells ({self.obstacle_min_cells})"
@@ -66,8 +77,6 @@ class MapConfig:
             bad(
                 f"obstacle_max_cells={self.obstacle_max_cells} does not fit a {self.rows} x {self.cols} grid"
             )
-        if self.inflate_cells < 0:
-            bad(f"inflate_cells={self.inflate_cells} must be >= 0")
         # Obstacles are placed without overlap: if even the smallest ones cannot all fit,
         # sampling would loop forever. Half the grid area is a safe bound for rejection sampling.
         min_area = self.num_obstacles * self.obstacle_min_cells**2
@@ -83,8 +92,6 @@ class MapConfig:
                 f"min_start_goal_cells={self.min_start_goal_cells} exceeds the grid diagonal"
                 f" ({diag:.1f} cells); no start/goal pair can satisfy it"
             )
-        if self.max_tries < 1:
-            bad(f"max_tries={self.max_tries} must be >= 1")
 
 
 @dataclass

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from mrt_envs.validation import ArgumentTypeError, UnknownArgumentError
+
 
 def split_kwargs(
     owner: str, kwargs: dict[str, Any], configs: dict[str, type], extra: dict[str, Any]
@@ -25,14 +27,15 @@ def split_kwargs(
     Returns:
         ({config name: instance}, {option: value}).
     Raises:
-        TypeError naming unknown keywords and listing the valid ones.
+        UnknownArgumentError (a TypeError) naming unknown keywords and listing the valid ones;
+        ArgumentTypeError when a whole config is not an instance of its class.
     """
     kwargs = dict(kwargs)
     out: dict[str, Any] = {}
     for name, cls in configs.items():
         base = kwargs.pop(name, None)
         if base is not None and not isinstance(base, cls):
-            raise TypeError(f"{owner}: {name}= must be a {cls.__name__}, not {type(base).__name__}")
+            raise ArgumentTypeError(f"{owner}: {name}= must be a {cls.__name__}, not {type(base).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
         picked = {k: kwargs.pop(k) for k in list(kwargs) if k in names}
         base = base or cls()
@@ -40,5 +43,5 @@ def split_kwargs(
     options = {k: kwargs.pop(k, v) for k, v in extra.items()}
     if kwargs:
         valid = sorted(set(extra) | set(configs) | {f.name for c in configs.values() for f in dataclasses.fields(c)})
-        raise TypeError(f"{owner}: unknown keyword argument(s) {sorted(kwargs)}; valid ones: {', '.join(valid)}")
+        raise UnknownArgumentError(f"{owner}: unknown keyword argument(s) {sorted(kwargs)}; valid ones: {', '.join(valid)}")
     return out, options

@@ -22,6 +22,7 @@ from torchrl.envs import EnvBase
 
 from mrt_envs.core.grid import NUM_ACTIONS
 from mrt_envs.envs.factories import grid_core, path_follow_core, point_follow_core
+from mrt_envs.validation import ArgumentError, at_least, check_int, check_real_dtype
 
 
 def _done_spec(shape) -> Composite:
@@ -44,7 +45,12 @@ def _flags(terminated: torch.Tensor, truncated: torch.Tensor) -> dict[str, torch
 def _reset_mask(tensordict: TensorDictBase | None, num_envs: int) -> torch.Tensor | None:
     if tensordict is None or "_reset" not in tensordict.keys():
         return None
-    return tensordict.get("_reset").reshape(num_envs)
+    mask = tensordict.get("_reset")
+    if mask.dtype != torch.bool or mask.numel() != num_envs:
+        raise ArgumentError(
+            f"'_reset' must be a bool mask of {num_envs} entries (one per env), got {mask.dtype} of shape {tuple(mask.shape)}"
+        )
+    return mask.reshape(num_envs)
 
 
 class _CoreEnv(EnvBase):
@@ -59,7 +65,29 @@ class _CoreEnv(EnvBase):
         if seed is not None:
             self.core.seed(seed)
 
+    def get_extra_state(self) -> dict:
+        """The core's simulation state (``core.state_dict()``: plain tensors), so that
+        ``env.state_dict()`` / ``env.load_state_dict()`` (torch.nn.Module's) save and restore the
+        worlds, episodes in flight and the generator, not only the transforms' buffers."""
+        return self.core.state_dict()
+
+    def set_extra_state(self, state: dict) -> None:
+        self.core.load_state_dict(state)
+
     reports_success = True  # an `is_success` key beside the done flags
+
+    def _action(self, tensordict: TensorDictBase, key) -> torch.Tensor:
+        """The action entry `key`, of the action spec's shape and a real dtype (before any reshape,
+        which would hide a wrong shape of the same size)."""
+        name = f"{type(self).__name__}: action {key!r}"
+        if key not in tensordict.keys(include_nested=True):
+            raise ArgumentError(f"{name} is missing from the tensordict; set it, e.g. td = env.rand_action(td)")
+        action = tensordict.get(key)
+        check_real_dtype(action.dtype, name)
+        expected = tuple(self.full_action_spec[key].shape)
+        if tuple(action.shape) != expected:
+            raise ArgumentError(f"{name} has shape {tuple(action.shape)}; expected {expected} (see env.action_spec)")
+        return action
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = _reset_mask(tensordict, self.num_envs)
@@ -101,7 +129,7 @@ class GridPathBatched(_CoreEnv):
         }
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        reward, terminated, truncated = self.core.step(tensordict.get("action"))
+        reward, terminated, truncated = self.core.step(self._action(tensordict, "action"))
         out = {**self._obs(), "reward": reward.unsqueeze(-1), **_flags(terminated, truncated)}
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
@@ -127,7 +155,8 @@ class _MotionBatched(_CoreEnv):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         # PathFollowCore takes [B, 2], the one-robot TrackCore of PointFollow [B, 1, 2]
-        reward, terminated, truncated, success = self.core.step(tensordict.get("action").reshape(self._core_action_shape))
+        action = self._action(tensordict, "action").reshape(self._core_action_shape)
+        reward, terminated, truncated, success = self.core.step(action)
         out = {**self._obs(), "reward": reward.reshape(self.num_envs, 1), "is_success": success.unsqueeze(-1),
                **_flags(terminated, truncated)}
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
@@ -221,7 +250,7 @@ class FormationBatched(_CoreEnv):
         }
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        reward, terminated, truncated, success = self.core.step(tensordict.get(("agents", "action")))
+        reward, terminated, truncated, success = self.core.step(self._action(tensordict, ("agents", "action")))
         obs = self._obs()
         obs["agents"].set("reward", reward.unsqueeze(-1))
         out = {**obs, "is_success": success.unsqueeze(-1), **_flags(terminated, truncated)}
@@ -242,8 +271,7 @@ def make_batched(env_id: str, num_envs: int, device="cpu", **kwargs) -> EnvBase:
     Keyword arguments are the same as the Gymnasium / PettingZoo env's, plus `max_steps`
     (the truncation the registration applies there; defaults 1000 / 400 / 600 / 600).
     """
-    if env_id not in BATCHED:
+    if not isinstance(env_id, str) or env_id not in BATCHED:
         raise ValueError(f"make_batched: unknown env id {env_id!r}; known ids: {', '.join(BATCHED)}")
-    if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
-        raise ValueError(f"make_batched: num_envs must be a positive integer, got {num_envs!r}")
+    check_int(num_envs, "make_batched: num_envs", at_least(1))
     return BATCHED[env_id](num_envs, device=device, **kwargs)

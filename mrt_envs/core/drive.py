@@ -15,20 +15,29 @@ fresh: nothing returned is written to later.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import torch
 
 from mrt_envs.dynamics import Actuation, DisturbanceConfig, RobotConfig, step_pose
 from mrt_envs.geometry import CELL_MM, compose, to_local, wrap_angle
 from mrt_envs.maps import MapConfig, descend, sample_maps
-
-
-def _check_positive(obj, names) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{type(obj).__name__}.{name}={value!r} must be a positive finite number")
+from mrt_envs.validation import (
+    NON_NEGATIVE,
+    POSITIVE,
+    ArgumentTypeError,
+    Range,
+    at_least,
+    check_bool,
+    check_choice,
+    check_device,
+    check_fields,
+    check_int,
+    check_real_dtype,
+    check_seed,
+    check_time_limit,
+)
 
 
 def cells_path_to_waypoints(paths: torch.Tensor, lengths: torch.Tensor, stride: int, cell_mm: float = CELL_MM):
@@ -69,13 +78,40 @@ class PathSourceConfig:
     waypoint_stride: int = 1
     border_cells: int = 0
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        "bank_size": at_least(0, "0: fresh maps"),
+        "waypoint_stride": at_least(1),
+        "border_cells": NON_NEGATIVE,
+    }
+
     def __post_init__(self) -> None:
-        if self.bank_size < 0:
-            raise ValueError(f"PathSourceConfig.bank_size={self.bank_size} must be >= 0 (0: fresh maps)")
-        if self.waypoint_stride < 1:
-            raise ValueError(f"PathSourceConfig.waypoint_stride={self.waypoint_stride} must be >= 1")
-        if self.border_cells < 0:
-            raise ValueError(f"PathSourceConfig.border_cells={self.border_cells} must be >= 0")
+        if not isinstance(self.map, MapConfig):
+            raise ArgumentTypeError(f"PathSourceConfig.map={self.map!r} must be a MapConfig")
+        check_fields(self)
+
+
+# What a reset or a step changes in the classes below: their state_dict. The constructor's
+# arguments (configs, offsets, batch size, device) are not part of it.
+ACTUATION_STATE = ("gain", "bias", "queue")  # mrt_envs.dynamics.Actuation
+
+
+def copy_tensors(obj, names: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    """``{name: a copy of obj.name}`` for the tensor attributes ``names``."""
+    return {name: getattr(obj, name).clone() for name in names}
+
+
+def set_tensors(obj, state: dict, names: tuple[str, ...]) -> None:
+    """The inverse of :func:`copy_tensors`: each attribute becomes a copy of its entry, on its device.
+    Dtypes and ranks are checked; sizes are not (waypoint tables grow with the longest path so far)."""
+    missing = [name for name in names if name not in state]
+    if missing:
+        raise KeyError(f"{type(obj).__name__}.load_state_dict: missing entries {missing}")
+    for name in names:
+        live, value = getattr(obj, name), state[name]
+        if value.dtype != live.dtype or value.dim() != live.dim():
+            raise ValueError(f"{type(obj).__name__}.load_state_dict: {name} is {tuple(value.shape)} {value.dtype}, "
+                             f"expected {live.dim()} dims of {live.dtype}")
+        setattr(obj, name, value.to(live.device).clone())
 
 
 class PathSource:
@@ -94,6 +130,14 @@ class PathSource:
 
     def reseed(self) -> None:
         self.bank = None
+
+    def state_dict(self) -> dict:
+        """The bank of planned maps so far (None right after a seed), as copies."""
+        return {"bank": None if self.bank is None else [t.clone() for t in self.bank]}
+
+    def load_state_dict(self, state: dict) -> None:
+        bank = state["bank"]
+        self.bank = None if bank is None else tuple(t.to(self.device).clone() for t in bank)
 
     def draw(self, n: int, gen: torch.Generator):
         """n (obstacles, free, waypoints, counts, starts) rows.
@@ -133,6 +177,14 @@ class Paths:
         self.wp = torch.zeros(b, 1, 2, device=device)
         self.count = torch.ones(b, dtype=torch.long, device=device)
         self.row0 = torch.arange(b, device=device)  # first flat row of each env (P = 1 so far)
+
+    STATE = ("wp", "count", "row0")
+
+    def state_dict(self) -> dict:
+        return copy_tensors(self, self.STATE)
+
+    def load_state_dict(self, state: dict) -> None:
+        set_tensors(self, state, self.STATE)
 
     def load(self, idx: torch.Tensor, wp: torch.Tensor, count: torch.Tensor, goal_padded: bool = False) -> None:
         """Store paths `wp` [m, P', 2] (counts [m]) for envs `idx` [m]; `goal_padded`: the rows
@@ -215,10 +267,15 @@ class LeaderConfig:
     goal_tolerance_mm: float = 3.0
     slow_radius_mm: float = 100.0
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        **{name: POSITIVE for name in ("speed_mm_s", "kp", "turn_max_rad_s", "waypoint_radius_mm", "goal_tolerance_mm",
+                                        "slow_radius_mm")},
+        "ki": NON_NEGATIVE,
+        "kd": NON_NEGATIVE,
+    }
+
     def __post_init__(self) -> None:
-        _check_positive(self, ("speed_mm_s", "kp", "turn_max_rad_s", "waypoint_radius_mm", "goal_tolerance_mm", "slow_radius_mm"))
-        if self.ki < 0 or self.kd < 0:
-            raise ValueError("LeaderConfig: ki and kd must be >= 0")
+        check_fields(self)
 
 
 class Leader:
@@ -234,6 +291,15 @@ class Leader:
         self.prev_err = torch.zeros(b, device=device)
         self.finished = torch.zeros(b, dtype=torch.bool, device=device)
         self.twist = torch.zeros(b, 2, device=device)  # last (v, w)
+
+    STATE = ("pose", "k", "target", "integral", "prev_err", "finished", "twist")
+
+    def state_dict(self) -> dict:
+        return {**copy_tensors(self, self.STATE), "paths": self.paths.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        set_tensors(self, state, self.STATE)
+        self.paths.load_state_dict(state["paths"])
 
     def reset(self, idx: torch.Tensor, start: torch.Tensor, wp: torch.Tensor, count: torch.Tensor,
               goal_padded: bool = False) -> None:
@@ -315,15 +381,24 @@ class TrackConfig:
     abort_penalty: float = 100.0
     error_scale_mm: float = 50.0
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        "abort_error_mm": POSITIVE,
+        "done_tolerance_mm": POSITIVE,
+        "init_pos_noise_mm": NON_NEGATIVE,
+        "init_heading_noise_rad": NON_NEGATIVE,
+        "collision_penalty": NON_NEGATIVE,
+        "abort_penalty": NON_NEGATIVE,
+        "error_scale_mm": POSITIVE,
+    }
+
     def __post_init__(self) -> None:
-        _check_positive(self, ("abort_error_mm", "done_tolerance_mm", "error_scale_mm"))
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not math.isfinite(v) or v < 0:
-                raise ValueError(f"TrackConfig.{f.name}={v!r} must be finite and >= 0")
+        check_fields(self)
 
 
 def _check_action(action: torch.Tensor, low: torch.Tensor, high: torch.Tensor, shape: tuple, name: str) -> None:
+    if not isinstance(action, torch.Tensor):
+        raise ArgumentTypeError(f"{name}: action must be a torch.Tensor of shape {shape}, not {type(action).__name__}")
+    check_real_dtype(action.dtype, f"{name}: action")
     if tuple(action.shape) != shape:
         raise ValueError(f"{name}: action shape {tuple(action.shape)} != {shape}; actions are (v mm/s, w rad/s)")
     # one reduction on the happy path; min and max propagate NaN, so NaN fails it too
@@ -379,11 +454,13 @@ class TrackCore:
         max_steps: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
-        if obs_mode not in self.OBS_MODES:
-            raise ValueError(f"obs_mode={obs_mode!r}: choose one of {self.OBS_MODES}")
-        if num_envs < 1 or num_robots < 1:
-            raise ValueError(f"num_envs={num_envs} and num_robots={num_robots} must be >= 1")
-        self.device = torch.device(device)
+        owner = "PointFollow/formation"
+        check_choice(obs_mode, f"{owner}: obs_mode", self.OBS_MODES)
+        num_envs = check_int(num_envs, f"{owner}: num_envs", at_least(1))
+        num_robots = check_int(num_robots, f"{owner}: num_robots", at_least(1))
+        neighbours = check_bool(neighbours, f"{owner}: neighbours")
+        max_steps = check_time_limit(max_steps, f"{owner}: max_steps")
+        self.device = check_device(device, owner)
         dev = self.device
         self.num_envs, self.n = num_envs, num_robots
         self.robot = robot or RobotConfig()
@@ -431,8 +508,27 @@ class TrackCore:
         return 3 + 5 * self.n + 2  # leader pose, robot poses and references, leader twist
 
     def seed(self, seed: int) -> None:
-        self.gen.manual_seed(int(seed))
+        self.gen.manual_seed(check_seed(seed, "PointFollow/formation", allow_none=False))
         self.source.reseed()
+
+    STATE = ("pose", "measured", "steps", "err_sum", "err_max", "err_min", "obstacles")
+
+    def state_dict(self) -> dict:
+        """The whole simulation state as plain tensors (copies) plus a bool: robots, leader, paths,
+        map bank, actuation terms and the generator. ``load_state_dict`` of it on a core built with
+        the same arguments continues bit for bit, episodes in flight included."""
+        return {**copy_tensors(self, self.STATE), "leader": self.leader.state_dict(), "source": self.source.state_dict(),
+                "actuation": copy_tensors(self.act, ACTUATION_STATE), "generator": self.gen.get_state(),
+                "initialised": bool(self.initialised)}
+
+    def load_state_dict(self, state: dict) -> None:
+        set_tensors(self, state, self.STATE)
+        self.leader.load_state_dict(state["leader"])
+        self.source.load_state_dict(state["source"])
+        set_tensors(self.act, state["actuation"], ACTUATION_STATE)
+        self.gen.set_state(state["generator"])
+        self.initialised = bool(state["initialised"])
+        self._refs = None  # a cache of the leader's pose
 
     def references(self) -> torch.Tensor:
         """Each robot's reference point [B, n, 2]: the leader's pose composed with its offset."""
@@ -620,12 +716,16 @@ class FollowConfig:
     success_bonus: float = 100.0
     abort_penalty: float = 100.0
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        "waypoint_radius_mm": POSITIVE,
+        "goal_tolerance_mm": POSITIVE,
+        "abort_error_mm": POSITIVE,
+        **{name: NON_NEGATIVE for name in ("init_heading_noise_rad", "progress_per_mm", "heading_weight", "waypoint_bonus",
+                                            "success_bonus", "abort_penalty")},
+    }
+
     def __post_init__(self) -> None:
-        _check_positive(self, ("waypoint_radius_mm", "goal_tolerance_mm", "abort_error_mm"))
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not math.isfinite(v) or v < 0:
-                raise ValueError(f"FollowConfig.{f.name}={v!r} must be finite and >= 0")
+        check_fields(self)
 
 
 class PathFollowCore:
@@ -654,11 +754,10 @@ class PathFollowCore:
         max_steps: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
-        if obs_mode not in self.OBS_MODES:
-            raise ValueError(f"obs_mode={obs_mode!r}: choose one of {self.OBS_MODES}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs={num_envs} must be >= 1")
-        self.device = torch.device(device)
+        check_choice(obs_mode, "PathFollow: obs_mode", self.OBS_MODES)
+        num_envs = check_int(num_envs, "PathFollow: num_envs", at_least(1))
+        max_steps = check_time_limit(max_steps, "PathFollow: max_steps")
+        self.device = check_device(device, "PathFollow")
         dev = self.device
         self.num_envs, self.obs_mode, self.max_steps = num_envs, obs_mode, max_steps
         self.robot = robot or RobotConfig()
@@ -687,8 +786,24 @@ class PathFollowCore:
         return 2 if self.obs_mode == "basic" else 7
 
     def seed(self, seed: int) -> None:
-        self.gen.manual_seed(int(seed))
+        self.gen.manual_seed(check_seed(seed, "PathFollow", allow_none=False))
         self.source.reseed()
+
+    STATE = ("pose", "measured", "start", "k", "target", "steps", "obstacles")
+
+    def state_dict(self) -> dict:
+        """The whole simulation state as plain tensors (copies) plus a bool (see `TrackCore.state_dict`)."""
+        return {**copy_tensors(self, self.STATE), "paths": self.paths.state_dict(), "source": self.source.state_dict(),
+                "actuation": copy_tensors(self.act, ACTUATION_STATE), "generator": self.gen.get_state(),
+                "initialised": bool(self.initialised)}
+
+    def load_state_dict(self, state: dict) -> None:
+        set_tensors(self, state, self.STATE)
+        self.paths.load_state_dict(state["paths"])
+        self.source.load_state_dict(state["source"])
+        set_tensors(self.act, state["actuation"], ACTUATION_STATE)
+        self.gen.set_state(state["generator"])
+        self.initialised = bool(state["initialised"])
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         idx = self.env_idx if mask is None else mask.to(self.device).nonzero().squeeze(1)

@@ -18,6 +18,17 @@ import torch.nn.functional as F
 
 from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS
 from mrt_envs.maps import MapBatch, MapConfig, sample_maps
+from mrt_envs.validation import (
+    POSITIVE,
+    ArgumentError,
+    at_least,
+    check_choice,
+    check_device,
+    check_int,
+    check_seed,
+    check_sizes,
+    check_time_limit,
+)
 
 FREE, OBSTACLE, GOAL, ROBOT = 0, -1, 1, 2  # table 3.1
 NUM_ACTIONS = 8
@@ -49,18 +60,15 @@ class GridPathCore:
         max_steps: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
-        if obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode={obs_mode!r}: choose one of {OBS_MODES}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs={num_envs} must be >= 1")
-        crop = tuple(int(n) for n in crop)
-        if len(crop) != 2 or crop[0] % 2 == 0 or crop[1] % 2 == 0 or min(crop) < 1:
-            raise ValueError(f"crop={crop} must be two odd positive sizes (rows, cols)")
-        if max_steps is not None and max_steps < 1:
-            raise ValueError(f"max_steps={max_steps} must be >= 1 or None")
+        check_choice(obs_mode, "GridPath: obs_mode", OBS_MODES)
+        num_envs = check_int(num_envs, "GridPath: num_envs", at_least(1))
+        crop = check_sizes(crop, "GridPath: crop", 2, POSITIVE)
+        if crop[0] % 2 == 0 or crop[1] % 2 == 0:
+            raise ArgumentError(f"GridPath: crop={crop} must be two odd positive sizes (rows, cols), e.g. (43, 75)")
+        max_steps = check_time_limit(max_steps, "GridPath: max_steps")
         self.cfg = map_cfg or MapConfig()
         self.num_envs, self.obs_mode, self.max_steps = num_envs, obs_mode, max_steps
-        self.device = torch.device(device)
+        self.device = check_device(device, "GridPath")
         self.crop = crop
         self.half = (crop[0] // 2, crop[1] // 2)
         b, r, c = num_envs, self.cfg.rows, self.cfg.cols
@@ -110,7 +118,37 @@ class GridPathCore:
         return (FRAMES, self.crop[0] * k, self.crop[1] * k)
 
     def seed(self, seed: int) -> None:
-        self.gen.manual_seed(int(seed))
+        self.gen.manual_seed(check_seed(seed, "GridPath", allow_none=False))
+
+    # every tensor that a reset or a step changes; the others are fixed by the constructor
+    STATE = ("free", "obstacles", "cost", "start", "goal", "cell", "goal_cell", "next_cell", "dist_goal", "expert",
+             "s_cur", "steps", "optimal_length", "optimal_return", "labels", "frames")
+
+    def state_dict(self) -> dict:
+        """The whole simulation state as plain tensors (copies) plus a bool: the worlds, the robots,
+        the transition tables and the generator. ``load_state_dict`` of it on a core built with the
+        same arguments continues bit for bit, episodes in flight included."""
+        state = {name: getattr(self, name).clone() for name in self.STATE}
+        return {**state, "generator": self.gen.get_state(), "initialised": bool(self.initialised)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict`; fails naming the entry if a shape or dtype differs (another
+        batch size, map size or crop)."""
+        missing = [name for name in (*self.STATE, "generator", "initialised") if name not in state]
+        if missing:
+            raise KeyError(f"GridPath.load_state_dict: missing entries {missing}")
+        for name in self.STATE:
+            live, value = getattr(self, name), state[name]
+            if value.shape != live.shape or value.dtype != live.dtype:
+                raise ValueError(f"GridPath.load_state_dict: {name} is {tuple(value.shape)} {value.dtype}, this core "
+                                 f"has {tuple(live.shape)} {live.dtype}")
+        for name in self.STATE:
+            if name == "frames":  # handed out by observation(): replace, never write into it
+                self.frames = state[name].to(self.device).clone()
+            else:  # in place: numpy views (the CPU step, the crop windows) share these tensors' memory
+                getattr(self, name).copy_(state[name])
+        self.gen.set_state(state["generator"])
+        self.initialised = bool(state["initialised"])
 
     def _window(self, idx: torch.Tensor, pos: torch.Tensor | None) -> torch.Tensor:
         """The robot-centred crop [n, h, w] of envs `idx` at cells `pos` [n, 2] (None: every

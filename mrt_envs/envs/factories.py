@@ -34,7 +34,7 @@ def grid_core(num_envs: int, device="cpu", **kwargs) -> GridPathCore:
     configs, opts = split_kwargs(
         "mrt_envs/GridPath", kwargs, {"map": MapConfig}, {"obs_mode": "compact", "crop": (43, 75), "max_steps": None}
     )
-    return GridPathCore(num_envs, configs["map"], obs_mode=opts["obs_mode"], crop=tuple(opts["crop"]),
+    return GridPathCore(num_envs, configs["map"], obs_mode=opts["obs_mode"], crop=opts["crop"],
                         max_steps=opts["max_steps"], device=device)
 
 

@@ -13,6 +13,7 @@ from mrt_envs.core.grid import NUM_ACTIONS
 from mrt_envs.envs.factories import grid_core
 from mrt_envs.maps import descend
 from mrt_envs.render import draw_grid_labels
+from mrt_envs.validation import check_seed
 
 
 class GridPathEnv(gym.Env):
@@ -107,7 +108,7 @@ class GridPathEnv(gym.Env):
         return {"expert_action": expert, **self._episode_info}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed, "GridPath"))
         if seed is not None:
             self.core.seed(seed)
         elif not self._started:

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from mrt_envs.envs.factories import path_follow_core, point_follow_core
 from mrt_envs.render import draw_scene
+from mrt_envs.validation import check_real_array, check_seed
 
 # Observation bound for distances and offsets [mm]: beyond the arena diagonal (2332 mm) with margin.
 DIST_BOUND_MM = 3000.0
@@ -30,9 +31,8 @@ def _box(low: list[float], high: list[float]) -> spaces.Box:
 
 
 def _to_action(action, space: spaces.Box, name: str) -> torch.Tensor:
-    a = np.asarray(action, dtype=np.float32)
-    if a.shape != space.shape:
-        raise ValueError(f"{name}: action shape {a.shape} != {space.shape}; actions are (v mm/s, w rad/s)")
+    with np.errstate(over="ignore"):  # beyond float32: inf, refused below
+        a = check_real_array(action, f"{name}: action (v mm/s, w rad/s)", space.shape).astype(np.float32)
     if not np.isfinite(a).all():
         raise ValueError(f"{name}: action contains NaN or inf: {a.tolist()}")
     if not space.contains(a):
@@ -141,7 +141,7 @@ class PathFollowEnv(_MotionEnv):
         }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed, self.name))
         self._seed_core(seed)
         self.core.reset()
         self._started = True
@@ -235,7 +235,7 @@ class PointFollowEnv(_MotionEnv):
         return {"distance_error_mm": float(err), "leader_progress": float(c.leader.progress()[0])}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed, self.name))
         self._seed_core(seed)
         self.core.reset()
         self._started = True
