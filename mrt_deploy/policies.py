@@ -16,7 +16,8 @@ Two checkpoint formats are read, told apart by the file itself:
    deterministic policy from that config (``mrt_train.evaluate.build_policy`` on the run's own
    ``make_env`` env, so the observation scale ``env.obs_scale`` and the action scaling are the
    training env's transforms), compares the signature, and reads the ``policy`` tensors only
-   (TensorDict archive + JSON, no unpickling). Which env a checkpoint may serve::
+   (``mrt_train.archive``: plain tensors + JSON, anything else refused; no unpickling, no code
+   from the file; NaN / inf weights refused). Which env a checkpoint may serve::
 
     | role           | trained on                 | mission obs -> policy obs                      |
     |----------------|----------------------------|------------------------------------------------|
@@ -323,8 +324,7 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
     from mrt_train.checkpointing import (CheckpointCorrupt, CheckpointMismatch, load_components, read_metadata,
                                          run_signature)
     from mrt_train.common import make_env
-    from mrt_train.config import ConfigError, from_dict
-    from mrt_train.evaluate import build_policy
+    from mrt_train.evaluate import build_policy, checkpoint_config
 
     path = Path(path)
     flag = f"--{role.replace('_', '-')}"
@@ -332,7 +332,7 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
         meta = read_metadata(path)
     except CheckpointCorrupt as err:
         raise PolicyLoadError(f"{flag} checkpoint {path} is corrupted or not a torchrl checkpoint: {err}") from err
-    if "config" not in meta or "signature" not in meta:
+    if not isinstance(meta.get("config"), dict) or not isinstance(meta.get("signature"), dict):
         raise PolicyLoadError(f"{flag} checkpoint {path} has no run config or signature in its manifest "
                               "(not written by mrt_train?)")
     env_id = str(meta["signature"].get("env_id"))
@@ -342,16 +342,20 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
         raise PolicyLoadError(f"{flag} checkpoint {path} was trained on {env_id} ({what}); the "
                               f"{role.replace('_', ' ')} needs a {' or '.join(ROLE_ENVS[role])} checkpoint")
     try:
-        cfg = from_dict(meta["config"])
-    except ConfigError as err:
-        raise PolicyLoadError(f"{flag} checkpoint {path}: its run config does not validate ({err})") from err
+        cfg = checkpoint_config(path, meta)
+    except CheckpointMismatch as err:
+        raise PolicyLoadError(f"{flag} checkpoint {err}") from err
     obs_mode = _check_observation(role, path, cfg, meta["signature"])
     if env_id == FORMATION_ENV:
         from mrt_train.marl import make_formation_env as env_factory
     else:
         env_factory = make_env
-    env = env_factory(cfg.env, int(cfg.experiment.seed), num_envs=1)
-    policy = build_policy(cfg, env)
+    try:  # the config came from the file: an env or network it cannot build is the file's fault
+        env = env_factory(cfg.env, int(cfg.experiment.seed), num_envs=1)
+        policy = build_policy(cfg, env)
+    except (ValueError, TypeError, KeyError) as err:
+        raise PolicyLoadError(f"{flag} checkpoint {path}: its run config does not build an env and policy "
+                              f"({type(err).__name__}: {err})") from err
     try:
         load_components(path, {"policy": policy}, run_signature(cfg, env))
     except (CheckpointMismatch, CheckpointCorrupt) as err:

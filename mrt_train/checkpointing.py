@@ -14,23 +14,34 @@ A training checkpoint is one ZIP archive ``<checkpoint.dir>/checkpoint-<frames>.
 The best model (moving average of the last ``checkpoint.best_window`` training episodes' reward,
 the thesis's rule) is ``<checkpoint.dir>/best.torchrl`` beside them: policy only, same metadata.
 
-Loading never unpickles: payloads are TensorDict archives plus JSON (the ``torch`` payload format
-of torchrl.checkpoint is read with ``weights_only=True``). The signature is compared before any
-tensor is read, so a checkpoint of another env or network fails with :class:`CheckpointMismatch`
-naming the field; an unreadable file fails with :class:`CheckpointCorrupt`.
+Loading never unpickles and never runs code from the file: :mod:`mrt_train.archive` reads the ZIP
+itself, accepts only plain tensors (``state/tensor_<n>.memmap`` of a numeric dtype, sizes checked)
+and a JSON schema per component, and refuses anything else (a ``NonTensorData`` pickle, a nested
+TensorDict, a ``torch.save`` payload) naming the entry, before any byte becomes an object. The
+run signature is compared before any tensor is read, so a checkpoint of another env or network
+fails with :class:`CheckpointMismatch` naming the field; a module's entries must then match the
+live network's names, shapes and dtypes, and NaN / inf weights are refused. An unreadable file,
+or one holding anything but tensors and JSON, fails with :class:`CheckpointCorrupt`. Saving goes
+through ``torchrl.checkpoint`` with ``StateDictCheckpointAdapter`` for every component (the replay
+buffer too: its default dump adapter writes a pickle), so what this module writes it can read.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
+import zipfile
+
+import torch
+
+from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState, StateDictCheckpointAdapter
 from torchrl.envs import EnvBase
 
+from mrt_train.archive import ArchiveRefused, check_against, check_finite, read_component, read_manifest
 from mrt_train.common import obs_shape
 from mrt_train.config import MARL_ALGORITHMS
 from mrt_train.networks import COMPACT_CHANNELS
@@ -64,11 +75,20 @@ class TrainState:
         return asdict(self)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores the known counters only; an unknown key or a value of the wrong type is an error."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(state) - names)
+        if unknown:
+            raise ValueError(f"unknown training-state fields {unknown[:3]}")
+        for key in ("frames", "updates", "best_frames", "next_eval", "next_ckpt"):
+            if key in state and (not isinstance(state[key], int) or isinstance(state[key], bool)):
+                raise ValueError(f"training-state field {key!r} must be an integer, got {state[key]!r}")
         for key, value in state.items():
             setattr(self, key, value)
+        self.best_ma = None if self.best_ma is None else float(self.best_ma)
         self.episode_returns = [float(v) for v in self.episode_returns]
-        self.eval_history = [list(v) for v in self.eval_history]
-        self.counts = {k: int(v) for k, v in self.counts.items()}
+        self.eval_history = [[float(x) for x in v] for v in self.eval_history]
+        self.counts = {str(k): int(v) for k, v in self.counts.items()}
 
 
 def network_name(cfg: DictConfig) -> str:
@@ -109,28 +129,66 @@ def check_signature(path: str | Path, saved: dict[str, Any] | None, current: dic
 def read_metadata(path: str | Path) -> dict[str, Any]:
     """The manifest metadata (signature, config, eval figures) without reading any tensor."""
     path = Path(path)
-    if not path.exists():
-        raise CheckpointCorrupt(f"{path}: no such checkpoint")
+    if not path.is_file():
+        what = "a folder, not a .torchrl archive" if path.is_dir() else "no such checkpoint"
+        raise CheckpointCorrupt(f"{path}: {what}")
     try:
-        manifest = Checkpoint.manifest(path)
-    except Exception as err:  # noqa: BLE001 - any parse failure means the file is not a checkpoint
+        with zipfile.ZipFile(path) as zf:
+            manifest = read_manifest(zf, path)
+    except ArchiveRefused as err:
+        raise CheckpointCorrupt(str(err)) from err
+    except (OSError, zipfile.BadZipFile, ValueError) as err:
         raise CheckpointCorrupt(f"{path}: not a readable torchrl checkpoint ({type(err).__name__}: {err})") from err
-    return dict(manifest.get("metadata") or {})
+    meta = manifest.get("metadata") or {}
+    if not isinstance(meta, dict):
+        raise CheckpointCorrupt(f"{path}: the manifest metadata is not a JSON object")
+    return dict(meta)
+
+
+def read_states(path: str | Path, names: list[str]) -> dict[str, Any]:
+    """The decoded state dicts of components ``names`` (plain tensors and JSON values only)."""
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            manifest = read_manifest(zf, path)
+            return {name: read_component(zf, manifest, name, path) for name in names}
+    except ArchiveRefused as err:
+        raise CheckpointCorrupt(str(err)) from err
+    except (OSError, zipfile.BadZipFile, ValueError, RuntimeError) as err:
+        raise CheckpointCorrupt(f"{path}: cannot read {names} ({type(err).__name__}: {err})") from err
 
 
 def load_components(path: str | Path, components: dict[str, Any], signature: dict[str, Any]) -> dict[str, Any]:
-    """Checks the signature, then restores ``components`` in place; returns the metadata."""
+    """Checks the signature, reads and checks every component's state (see the module docstring),
+    then restores ``components`` in place; returns the metadata. Nothing is restored unless every
+    component passed the checks."""
     meta = read_metadata(path)
     check_signature(path, meta.get("signature"), signature)
+    states = read_states(path, list(components))
     try:
-        result = Checkpoint(**components).load(path, components=list(components), strict="error")
-    except CheckpointMismatch:
-        raise
-    except Exception as err:  # noqa: BLE001
-        raise CheckpointCorrupt(f"{path}: cannot restore {sorted(components)} ({type(err).__name__}: {err})") from err
-    if set(components) - result.loaded:
-        raise CheckpointCorrupt(f"{path}: components not restored: {sorted(set(components) - result.loaded)}")
+        for name, component in components.items():
+            where = f"{path}: component {name!r}"
+            if isinstance(component, torch.nn.Module):
+                check_against(states[name], component.state_dict(), where)
+            if isinstance(component, (torch.nn.Module, torch.optim.Optimizer)):
+                check_finite(states[name], where)
+    except ArchiveRefused as err:
+        raise CheckpointCorrupt(str(err)) from err
+    for name, component in components.items():
+        try:
+            component.load_state_dict(states[name])
+        except Exception as err:  # noqa: BLE001 - whatever the component's own check raises
+            raise CheckpointCorrupt(f"{path}: cannot restore component {name!r} ({type(err).__name__}: {err})") from err
     return meta
+
+
+def state_dict_checkpoint(**components: Any) -> Checkpoint:
+    """A ``Checkpoint`` archive with every component stored as a state dict (tensors + JSON), the
+    only layout :func:`load_components` reads."""
+    ckpt = Checkpoint(format="archive")
+    for name, component in components.items():
+        ckpt.register(name, component, adapter=StateDictCheckpointAdapter())
+    return ckpt
 
 
 class RunCheckpointer:
@@ -156,14 +214,14 @@ class RunCheckpointer:
     def save(self, frames: int, eval_figures: dict[str, Any] | None = None) -> Path | None:
         if self.rotation is None:
             return None
-        ckpt = Checkpoint(format="archive", **self.components)
+        ckpt = state_dict_checkpoint(**self.components)
         return self.rotation.save(ckpt, step=int(frames), metadata=self.metadata(frames, eval_figures))
 
     def save_best(self, frames: int, eval_figures: dict[str, Any] | None = None) -> Path | None:
         if self.dir is None:
             return None
         self.dir.mkdir(parents=True, exist_ok=True)
-        return Checkpoint(format="archive", policy=self.policy).save(self.dir / BEST_NAME,
+        return state_dict_checkpoint(policy=self.policy).save(self.dir / BEST_NAME,
                                                                      metadata=self.metadata(frames, eval_figures))
 
     def resume_path(self) -> Path | None:

@@ -37,9 +37,22 @@ class ExperimentConfig:
     torch_threads: int = 1  # torch intra-op threads (0: torch's default); 1 is fastest for these small nets on a loaded CPU
 
 
+# The documented stand-in tasks (configs/standin/): two gymnasium classics and mrt_train.fakes.
+STANDIN_ENV_IDS = ("CartPole-v1", "Pendulum-v1", "fake/ToyGridPath")
+
+
+def known_env_ids() -> tuple[str, ...]:
+    """Every ``env.id`` a config may name: the project's registered envs and the stand-ins. A
+    gymnasium id of the form ``module:Name`` imports ``module``, so an id read from a file (a
+    checkpoint's config) must be one of these before anything is built."""
+    from mrt_envs.torchrl_envs import BATCHED
+
+    return (*BATCHED, *STANDIN_ENV_IDS)
+
+
 @dataclass
 class EnvConfig:
-    id: str = "CartPole-v1"  # mrt_envs/<Name>-v0, a gymnasium id (stand-in) or fake/ToyGridPath
+    id: str = "CartPole-v1"  # one of known_env_ids(): mrt_envs/<Name>-v0 or a stand-in (STANDIN_ENV_IDS)
     num_envs: int = 1  # batched environments stepped together
     kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env constructor (max_steps, obs_mode, ...)
     obs_scale: list[float] | None = None  # multiply the observation by this, per entry (e.g. mm -> m); None: raw
@@ -222,7 +235,12 @@ def _resolve_path(name_or_path: str | Path) -> Path:
 
 def from_dict(raw: dict | DictConfig, overrides: list[str] | None = None) -> DictConfig:
     """Merges ``raw`` (and dot-list ``overrides``) over the schema and validates the result."""
-    raw = OmegaConf.create(raw) if not isinstance(raw, DictConfig) else raw
+    if not isinstance(raw, (dict, DictConfig)):
+        raise ConfigError(f"a config must be a mapping of sections, got {type(raw).__name__}")
+    try:
+        raw = OmegaConf.create(raw) if not isinstance(raw, DictConfig) else raw
+    except OmegaConfBaseException as err:
+        raise ConfigError(f"not a valid config ({err})") from err
     if overrides:
         raw = OmegaConf.merge(raw, OmegaConf.from_dotlist(list(overrides)))
     algorithm = OmegaConf.select(raw, "experiment.algorithm", default="dqn")
@@ -259,6 +277,7 @@ def _check(ok: bool, key: str, value: Any, rule: str) -> None:
 def validate(cfg: DictConfig) -> None:
     """Range checks that a schema's types cannot express; raises ConfigError naming the key."""
     c = cfg
+    _check(c.env.id in known_env_ids(), "env.id", c.env.id, f"must be one of {list(known_env_ids())}")
     _check(c.experiment.torch_threads >= 0, "experiment.torch_threads", c.experiment.torch_threads, "must be >= 0")
     _check(c.env.num_envs >= 1, "env.num_envs", c.env.num_envs, "must be >= 1")
     _check(c.collector.frames_per_batch >= 1, "collector.frames_per_batch", c.collector.frames_per_batch, "must be >= 1")

@@ -59,6 +59,17 @@ def build_policy(cfg, env):
     return make(cfg, env).policy
 
 
+def checkpoint_config(path: str | Path, meta: dict[str, Any]) -> Any:
+    """The validated run config stored in a checkpoint's metadata (``env.id`` among the project's
+    ids, every key known) - checked before anything is built from it."""
+    if not isinstance(meta.get("config"), dict):
+        raise CheckpointMismatch(f"{path}: no run config in the checkpoint metadata (not written by mrt_train?)")
+    try:
+        return from_dict(meta["config"])
+    except ConfigError as err:
+        raise CheckpointMismatch(f"{path}: its run config does not validate ({err})") from err
+
+
 def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None = None,
                         num_envs: int | None = None) -> dict[str, Any]:
     """Loads ``path`` safely and returns the thesis figures of ``episodes`` deterministic episodes."""
@@ -66,9 +77,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     from mrt_train.runner import evaluate_figures
 
     meta = read_metadata(path)
-    if "config" not in meta:
-        raise CheckpointMismatch(f"{path}: no run config in the checkpoint metadata (not written by mrt_train?)")
-    cfg = from_dict(meta["config"])
+    cfg = checkpoint_config(path, meta)
     setup(cfg)
     seed = cfg.experiment.seed + EVAL_SEED_OFFSET if seed is None else seed
     marl = cfg.experiment.algorithm in MARL_ALGORITHMS
@@ -76,8 +85,12 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
         from mrt_train.marl import formation_figures as evaluate_fn, make_formation_env as env_factory
     else:
         evaluate_fn, env_factory = evaluate_figures, make_env
-    env = env_factory(cfg.env, seed, num_envs=num_envs or max(cfg.logger.eval_num_envs, 1))
-    policy = build_policy(cfg, env)
+    try:  # the config came from the file: an env or network it cannot build is the file's fault
+        env = env_factory(cfg.env, seed, num_envs=num_envs or max(cfg.logger.eval_num_envs, 1))
+        policy = build_policy(cfg, env)
+    except (ValueError, TypeError, KeyError) as err:
+        raise CheckpointMismatch(f"{path}: its run config does not build an env and policy "
+                                 f"({type(err).__name__}: {err})") from err
     load_components(path, {"policy": policy}, run_signature(cfg, env))
     figures = evaluate_fn(policy, env, episodes)
     figures.update(env_id=cfg.env.id, experiment=cfg.experiment.name, checkpoint_frames=meta.get("frames"),
