@@ -7,7 +7,7 @@
 
 The checkpoint's metadata holds the run config; the policy network is rebuilt from it, the env's
 signature (id, observation / action shapes, network) is compared, and only the ``policy`` tensors
-are read (TensorDict archive + JSON, no unpickling). The evaluation is deterministic, on
+are read (``mrt_train.archive``: plain tensors + JSON, no unpickling; NaN / inf weights refused). The evaluation is deterministic, on
 ``--num-envs`` fresh env instances seeded with ``--seed`` (default: the run's held-out eval seed
 ``experiment.seed + 10000``), and prints the thesis figures: mean / max / min episode reward,
 success rate, distance error (PathFollow / PointFollow), the optimality gap to A* (GridPath) and
