@@ -43,6 +43,7 @@ import torchrl.trainers.algorithms.configs  # noqa: F401  (registers TorchRL's c
 from torchrl.envs import EnvBase
 from torchrl.trainers.algorithms.configs.envs import EnvConfig
 
+from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch
 from mrt_train.config import CONFIG_DIR, Config, ConfigError, available_presets, from_dict
 
 APP_ONLY_KEYS = ("training_env", "seed")  # keys of the Hydra config that are not part of the run config
@@ -203,6 +204,9 @@ def _hydra_main(cfg: DictConfig) -> Any:
         return train_job(cfg)
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr, flush=True)
+        sys.exit(2)
+    except (CheckpointCorrupt, CheckpointMismatch) as err:  # checkpoint.resume=PATH of a bad file
+        print(f"checkpoint error: {err}", file=sys.stderr, flush=True)
         sys.exit(2)
 
 

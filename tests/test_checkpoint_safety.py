@@ -293,3 +293,13 @@ def test_the_clis_print_no_traceback_on_a_bad_checkpoint(runs, tmp_path):
         assert proc.returncode == 2, (argv[0], proc.stderr[-2000:])
         assert "Traceback" not in proc.stderr + proc.stdout and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert not (tmp_path / "ran").exists()
+
+
+def test_mrt_train_resume_from_a_bad_file_ends_with_exit_2(runs, tmp_path):
+    bad = tmp_path / "random.torchrl"
+    bad.write_bytes(os.urandom(3000))
+    proc = subprocess.run([str(Path(sys.executable).parent / "mrt-train"), "experiment=standin/toygrid_ddqn_astar",
+                           f"checkpoint.resume={bad}", f"checkpoint.dir={tmp_path / 'ck'}", "logger.backend=''"],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "checkpoint error:" in proc.stderr and str(bad) in proc.stderr
