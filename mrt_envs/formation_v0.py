@@ -102,7 +102,7 @@ def formation_offsets(num_robots, offsets_mm, formation_radius_mm, robot_radius_
     i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
     if gaps[i, j] < 2.0 * robot_radius_mm:
         raise ValueError(
-            f"{OWNER}: offsets of robot_{i} and robot_{j} are {gaps[i, j]:.1f} mm apart; robots of radius"
+            f"{OWNER}: offsets_mm of robot_{i} and robot_{j} are {gaps[i, j]:.1f} mm apart; robots of radius"
             f" {robot_radius_mm:g} mm would overlap on their references (need >= {2 * robot_radius_mm:g} mm)"
         )
     return offsets
