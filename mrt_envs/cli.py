@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mrt_envs.mission import MissionResult, Phase, run_mission
+from mrt_envs.validation import ArgumentError, check_seed
 
 EDGE_LABELS = ("line1 (robot 0-1)", "line2 (robot 1-2)", "line3 (robot 2-0)")
 
@@ -226,6 +227,14 @@ def _nonneg_int(text: str) -> int:
     return value
 
 
+def _seed(text: str) -> int:
+    value = _nonneg_int(text)
+    try:
+        return check_seed(value, "", allow_none=False)
+    except ArgumentError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -244,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run one seeded transport mission in simulation and write a video, figures and metrics",
         description="Run one seeded transport mission (thesis 4.4) with A*, pure pursuit, the PID leader and Kanayama.",
     )
-    demo.add_argument("--seed", type=_nonneg_int, default=0, help="mission seed (map, points, starts, disturbance); default 0")
+    demo.add_argument("--seed", type=_seed, default=0, help="mission seed (map, points, starts, disturbance); default 0")
     demo.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
     demo.add_argument("--disturbance", action="store_true", help="simulate the real rig's disturbance (DisturbanceConfig.default_on)")
     demo.add_argument("--no-video", action="store_true", help="skip the video (the figures and metrics are still written)")
@@ -259,7 +268,10 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        parser.error(f"--out {out}: cannot create the folder ({e.strerror or e})")
 
     bar = tqdm(desc=f"mission seed {args.seed}", unit="step", disable=args.quiet)
 

@@ -67,6 +67,7 @@ from mrt_envs.core.drive import (
 from mrt_envs.dynamics import Actuation, DisturbanceConfig, RobotConfig, step_pose
 from mrt_envs.geometry import CELL_MM, compose, wrap_angle
 from mrt_envs.maps import MapConfig, astar, path_cost, rasterise, sample_maps
+from mrt_envs.validation import SEED_LIMIT, check_seed
 
 Cell = tuple[int, int]
 Policy = Callable[[torch.Tensor], torch.Tensor]
@@ -840,7 +841,7 @@ def sample_scenario(
     n = offsets.shape[0]
     k, border = footprint_cells(offsets, robot, cfg.group_clearance_mm)
     group_cfg = replace(map_cfg, inflate_cells=k, min_start_goal_cells=cfg.min_group_distance_cells, max_tries=20)
-    gen = torch.Generator().manual_seed(int(seed))
+    gen = torch.Generator().manual_seed(check_seed(seed, "sample_scenario", allow_none=False))
     reach_cells = (float(torch.linalg.vector_norm(offsets, dim=1).max()) + 2.0 * robot.radius_mm) / CELL_MM
     for _ in range(cfg.max_scenario_tries):
         try:
@@ -928,7 +929,8 @@ def run_mission(
         scen.arena, scen.loading_xy, scen.delivery_xy, offsets_mm=offsets, planner=planner, path_follower=path_follower,
         point_follower=point_follower, robot=robot, leader=leader, follow=follow, track=track, config=cfg,
     )
-    gen = torch.Generator().manual_seed(int(seed) + 1)  # the disturbance's own stream
+    seed = check_seed(seed, "run_mission", allow_none=False)
+    gen = torch.Generator().manual_seed((seed + 1) % SEED_LIMIT)  # the disturbance's own stream
     sim = SimRobots(scen.starts, robot, dist, gen)
     rec = MissionRecorder(seq, sim.pose, seed=int(seed), disturbance=dist.enabled)
     while not seq.done:

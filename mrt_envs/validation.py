@@ -152,12 +152,13 @@ def check_seed(seed: Any, owner: str, allow_none: bool = True) -> int | None:
     """An integer in [0, 2**64) (what numpy and torch generators both take), or None where allowed."""
     if seed is None and allow_none:
         return None
+    who = f"{owner}: " if owner else ""
     if not is_int(seed):
         alt = " or None" if allow_none else ""
-        raise ArgumentTypeError(f"{owner}: seed={_shown(seed)} must be an integer in [0, 2**64){alt}")
+        raise ArgumentTypeError(f"{who}seed={_shown(seed)} must be an integer in [0, 2**64){alt}")
     if not 0 <= seed < SEED_LIMIT:
         raise ArgumentError(
-            f"{owner}: seed={seed} is outside [0, 2**64); torch generators take 64-bit seeds (e.g. seed % 2**64)"
+            f"{who}seed={seed} is outside [0, 2**64); torch generators take 64-bit seeds (e.g. seed % 2**64)"
         )
     return int(seed)
 
