@@ -1,13 +1,16 @@
-"""Checkpoints through ``torchrl.checkpoint``: save every N frames, resume exactly, load safely.
+"""Checkpoints through ``torchrl.checkpoint``: save every N frames, resume, load safely.
 
 A training checkpoint is one ZIP archive ``<checkpoint.dir>/checkpoint-<frames>.torchrl``
 (``Checkpoint(format="archive")``, rotated by ``CheckpointRotation(keep_last=k)``) holding
 
 * ``policy``, ``loss`` (every network of the loss, target networks included), ``optimizer``,
-  ``target_updater`` (HardUpdate's step counter), ``exploration`` (epsilon / noise scale and, with
-  A* demos, the episode counter of ``ExpertMixer``), ``state`` (:class:`TrainState`: frames,
-  updates, episode returns, best moving average, eval history), ``rng`` (python, numpy, torch),
-  and optionally ``replay_buffer``;
+  ``target_updater`` (HardUpdate's step counter), ``exploration`` (epsilon / noise scale),
+  ``expert_mixer`` (with A* demos: ``ExpertMixer``'s episode counter and running-episode mask),
+  ``state`` (:class:`TrainState`: frames, updates, episode returns, best moving average, eval
+  history), ``rng`` (python, numpy, torch), ``env`` / ``eval_env`` (the simulation state of the
+  training and eval envs) and ``collector`` (the TensorDict the collector carries between
+  batches; ``env`` and ``collector`` with ``collector.backend=local`` only), and optionally
+  ``replay_buffer``. Which resumes are bit-exact, and what the others lose: :mod:`mrt_train.runner`;
 * a JSON manifest whose metadata holds the run's signature (env id, observation and action
   shapes, algorithm, network), the resolved config and the latest evaluation figures.
 
@@ -28,6 +31,9 @@ buffer too: its default dump adapter writes a pickle), so what this module write
 
 from __future__ import annotations
 
+import os
+import re
+import shutil
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -208,8 +214,37 @@ class RunCheckpointer:
                          if self.dir is not None else None)
 
     def metadata(self, frames: int, eval_figures: dict[str, Any] | None) -> dict[str, Any]:
-        return {"signature": self.signature, "frames": int(frames),
+        return {"signature": self.signature, "frames": int(frames), "components": sorted(self.components),
                 "config": OmegaConf.to_container(self.cfg, resolve=True), "eval": eval_figures or {}}
+
+    # what torchrl.checkpoint writes beside a destination while saving (Checkpoint.save, its
+    # _publish_path, CheckpointRotation's removals): ".<name>.<kind>-<uuid4 hex>"
+    LEFTOVER = re.compile(r"\.(?P<name>.+)\.(?P<kind>stage|archive|backup|delete)-[0-9a-f]{32}")
+
+    def remove_leftovers(self) -> list[str]:
+        """Cleans what a save killed midway left in ``checkpoint.dir`` (torchrl.checkpoint's
+        staging folders and temporary archives; nothing else is touched). A ``backup`` is the
+        previous file at a destination that the kill left empty: it is put back. Returns one line
+        per entry handled, for the log. Call it before this run saves (no save of its own is in
+        flight then); two runs sharing one ``checkpoint.dir`` are not supported anyway."""
+        if self.dir is None or not self.dir.is_dir():
+            return []
+        done = []
+        for entry in sorted(self.dir.iterdir()):
+            m = self.LEFTOVER.fullmatch(entry.name)
+            if m is None:
+                continue
+            destination = self.dir / m["name"]
+            if m["kind"] == "backup" and not destination.exists():
+                os.replace(entry, destination)
+                done.append(f"restored {destination.name} from the backup {entry.name} of an interrupted save")
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+            done.append(f"removed {entry.name}, left by an interrupted save")
+        return done
 
     def save(self, frames: int, eval_figures: dict[str, Any] | None = None) -> Path | None:
         if self.rotation is None:
@@ -233,5 +268,7 @@ class RunCheckpointer:
             return self.rotation.latest() if self.rotation is not None else None
         return Path(resume)
 
-    def load(self, path: str | Path) -> dict[str, Any]:
-        return load_components(path, self.components, self.signature)
+    def load(self, path: str | Path, names: list[str] | None = None) -> dict[str, Any]:
+        """Restores the components ``names`` (default: all) from ``path``; returns its metadata."""
+        components = self.components if names is None else {name: self.components[name] for name in names}
+        return load_components(path, components, self.signature)

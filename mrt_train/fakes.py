@@ -70,6 +70,20 @@ class ToyGridPath(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(int(seed) if seed is not None else 0)
 
+    def get_extra_state(self) -> dict[str, torch.Tensor]:
+        """The simulation state (plain tensor copies: cells, step counts, frames, the generator),
+        so that ``env.state_dict()`` / ``load_state_dict()`` continue episodes in flight bit for bit."""
+        return {"generator": self.rng.get_state(), "pos": self.pos.clone(), "goal": self.goal.clone(),
+                "steps": self.steps.clone(), "frames": self.frames.clone()}
+
+    def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
+        for name in ("pos", "goal", "steps", "frames"):
+            if state[name].shape != getattr(self, name).shape:
+                raise ValueError(f"ToyGridPath: saved {name} has shape {tuple(state[name].shape)}, this env "
+                                 f"{tuple(getattr(self, name).shape)} (another num_envs or grid size)")
+            setattr(self, name, state[name].clone())
+        self.rng.set_state(state["generator"])
+
     def _map(self, idx: torch.Tensor) -> torch.Tensor:
         grid = torch.zeros(len(idx), self.height, self.width, dtype=torch.int8)
         rows = torch.arange(len(idx))

@@ -384,7 +384,7 @@ def train_marl_loop(cfg: DictConfig, env: EnvBase, parts: MARLParts, eval_env: E
     if tracker.done():  # resumed from a checkpoint of a finished run
         return _marl_result(tracker.finish(0.0), tracker)
     collector = make_collector(cfg, env, parts.policy, tracker.remaining_frames(), env_factory=make_formation_env)
-    tracker.begin()
+    tracker.begin(collector)
     start = time.perf_counter()
     try:
         for data in collector:
@@ -402,7 +402,7 @@ def train_marl_loop(cfg: DictConfig, env: EnvBase, parts: MARLParts, eval_env: E
             if tracker.step(data.numel(), returns, metrics, updates):
                 break
     finally:
-        collector.shutdown()
+        tracker.release(collector)
     return _marl_result(tracker.finish(time.perf_counter() - start), tracker)
 
 

@@ -5,13 +5,42 @@
   episodes and the best model by it (thesis rule),
 * deterministic evaluation every ``logger.eval_interval_frames`` on the held-out eval env, and the
   final ``eval.final_episodes``-episode evaluation with the thesis figures,
-* checkpoints every ``checkpoint.interval_frames`` and an exact resume (``checkpoint.resume``),
+* checkpoints every ``checkpoint.interval_frames`` and the resume (``checkpoint.resume``, below),
 * logging (``train/``, ``eval/``, ``loss/``, ``time/``) and a tqdm progress bar.
+
+Resume. A checkpoint holds, besides the networks, optimiser, target updater, exploration
+modules, counters and the global RNGs (python, numpy, torch): the training env's simulation
+state (``env``: :class:`EnvState`, the worlds with their episodes in flight and the env's torch
+Generator), the eval env's (``eval_env``), the TensorDict the collector carries from one batch to
+the next (``collector``: :class:`CollectorState`, the current observation, ``is_init`` and the
+``RewardSum`` accumulators), the state of stateful modules of the collector's policy (the A*
+``ExpertMixer``'s episode counter and running-episode mask) and, with
+``checkpoint.save_buffer=true``, the replay buffer with its writer cursor. With
+``collector.backend=local`` (the default), an env whose ``state_dict()`` holds its simulation
+(the ``mrt_envs`` batched envs and the ``fake/ToyGridPath`` stand-in) and, for the off-policy
+algorithms, ``checkpoint.save_buffer=true``, a run stopped after a checkpoint and resumed with
+``checkpoint.resume=auto`` is bit-identical to the uninterrupted run: the same batches, updates,
+evaluations and final weights (``tests/test_train_runs.py`` checks DQN/DDQN with A* demos, PPO,
+SAC, DDPG and MAPPO). Where one of these conditions fails, the resume says so in the log and
+restores what it has; what is then lost:
+
+* ``collector.backend=multiprocess`` / ``ray``: the envs live in worker processes (or remote
+  actors) that the checkpoint does not reach: resumed workers build fresh envs with a fresh
+  start's seeds (``experiment.seed + 1000 * (i + 1)``, so they replay the run's opening
+  episodes), episodes in flight are dropped, and the workers' RNG streams (exploration noise,
+  action sampling) restart. The learner's state is restored as above.
+* an env without simulation state (a gymnasium ``GymEnv`` / ``SerialEnv`` stand-in such as
+  CartPole): the envs are reseeded with ``experiment.seed + frames`` and start new episodes.
+* ``checkpoint.save_buffer=false`` (off-policy): the replay buffer starts empty.
+* checkpoints written before the env and collector components existed: envs reseeded as above.
+
+The resumed run's wall-clock figures (``time/*``) and logs of course differ.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 import time
 from collections.abc import Callable
 from typing import Any
@@ -19,15 +48,18 @@ from typing import Any
 import numpy as np
 import torch
 from omegaconf import DictConfig
+from tensordict import TensorDict, TensorDictBase, is_tensor_collection
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl.collectors import Collector
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, TransformedEnv
 
-from mrt_train.checkpointing import RunCheckpointer, TrainState
+from mrt_train.checkpointing import RunCheckpointer, TrainState, read_metadata
 from mrt_train.common import RunLogger, TrainResult, evaluate_episodes, make_env, summarize_episodes
 
 FINAL_EVAL_SEED_OFFSET = 20_000  # the final evaluation's envs: seed + 20000 (periodic eval: + 10000)
+LOG = logging.getLogger(__name__)
+RESUME_STATE_COMPONENTS = ("env", "eval_env", "collector")  # what checkpoints written before them lack
 
 
 EvalFn = Callable[[TensorDictModuleBase, EnvBase, int], dict[str, Any]]  # (policy, env, episodes) -> figures
@@ -50,8 +82,10 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, 
     (or a local instance)."""
     c = cfg.collector
     if c.backend == "local":
+        # no trajectory ids: nothing here reads them, and TorchRL's Collector.load_state_dict
+        # draws fresh ones, which a bit-exact resume (CollectorState) would have to undo
         return Collector(env, policy, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                         auto_register_policy_transforms=False)
+                         track_traj_ids=False, auto_register_policy_transforms=False)
     env_fns = [functools.partial(env_factory, cfg.env, cfg.experiment.seed + 1000 * (i + 1))
                for i in range(c.num_collectors)]
     if c.backend == "multiprocess":
@@ -81,22 +115,146 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, 
     return collector
 
 
+def has_sim_state(env: EnvBase) -> bool:
+    """True if ``env``'s base env puts its simulation into ``state_dict()`` (torch.nn.Module's
+    extra-state protocol, the test ``Module.state_dict`` itself applies)."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    return type(base).get_extra_state is not torch.nn.Module.get_extra_state
+
+
+class EnvState:
+    """Checkpoint component: the simulation state of ``env``'s base env (``base_env.state_dict()``,
+    plain tensors and JSON values), which TorchRL's ``TransformedEnv.state_dict()`` leaves out (it
+    holds the transforms' buffers only). The transforms are not saved: this project's
+    (InitTracker, RewardSum, ObservationNorm, ActionScaling) keep their running values in the
+    collector's carried TensorDict (:class:`CollectorState`) and their constants come from the
+    config. The base env must pass :func:`has_sim_state`."""
+
+    def __init__(self, env: EnvBase) -> None:
+        if not has_sim_state(env):
+            raise TypeError(f"{type(env).__name__}: its base env keeps no simulation state in state_dict()")
+        self.base_env = env.base_env if isinstance(env, TransformedEnv) else env
+
+    def state_dict(self) -> dict[str, Any]:
+        return dict(self.base_env.state_dict())
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.base_env.load_state_dict(state)
+
+
+def tensordict_state(td: TensorDictBase) -> dict[str, Any]:
+    """A TensorDict of tensors as plain values: batch sizes, device and ``[key path, tensor copy]``
+    pairs (:func:`tensordict_from_state` inverts it). Non-tensor entries are refused."""
+    entries, nested = [], []
+    for key in td.keys(include_nested=True):
+        path = [key] if isinstance(key, str) else list(key)
+        value = td.get(key)
+        if is_tensor_collection(value):
+            if not isinstance(value, TensorDict):
+                raise TypeError(f"tensordict_state: entry {key!r} is a {type(value).__name__}, not a tensor")
+            nested.append([path, list(value.batch_size)])
+        elif isinstance(value, torch.Tensor):
+            entries.append([path, value.clone()])
+        else:
+            raise TypeError(f"tensordict_state: entry {key!r} is a {type(value).__name__}, not a tensor")
+    return {"batch_size": list(td.batch_size), "device": None if td.device is None else str(td.device),
+            "nested": nested, "entries": entries}
+
+
+def tensordict_from_state(state: dict[str, Any]) -> TensorDict:
+    device = state["device"]
+    td = TensorDict({}, batch_size=state["batch_size"], device=device)
+    for path, batch_size in sorted(state["nested"], key=lambda item: len(item[0])):
+        td.set(tuple(path), TensorDict({}, batch_size=batch_size, device=device))
+    for path, value in state["entries"]:
+        td.set(tuple(path), value.clone() if device is None else value.to(device))
+    return td
+
+
+class CollectorState:
+    """Checkpoint component: the TensorDict that a local TorchRL ``Collector`` carries from one
+    batch to the next (the current observation, ``is_init``, the ``RewardSum`` accumulators, the
+    OU noise state of DDPG): what its next batch starts from.
+
+    TorchRL 0.14's public ``Collector.state_dict()`` holds the transforms' buffers, the policy's
+    weights and the frame / iteration counters, not this TensorDict (its ``load_state_dict`` notes
+    that "runtime environment state is not generally serializable" and starts fresh
+    trajectories), and no public method sets it. It lives in ``Collector._carrier``; this class is
+    the one place that reads and replaces it, and the bit-exact resume tests of
+    ``tests/test_train_runs.py`` fail if a TorchRL release changes that. ``attach(collector)``
+    first: the collector is built after the checkpoint's other components are restored."""
+
+    def __init__(self) -> None:
+        self.collector: Collector | None = None
+        self.pending: dict[str, Any] | None = None  # loaded before attach: applied by attach
+
+    def attach(self, collector: Collector) -> None:
+        if not isinstance(collector, Collector) or not hasattr(collector, "_carrier"):
+            raise TypeError(f"CollectorState needs a local torchrl Collector with a carried TensorDict, got "
+                            f"{type(collector).__name__}")
+        self.collector = collector
+        if self.pending is not None:
+            self.load_state_dict(self.pending)
+            self.pending = None
+
+    def detach(self) -> None:
+        """Keeps the carried TensorDict (for the final checkpoint) and lets go of the collector,
+        before it is shut down (which deletes it)."""
+        if self.collector is not None:
+            self.pending = self.state_dict()
+            self.collector = None
+
+    def state_dict(self) -> dict[str, Any]:
+        if self.collector is None:  # detached, or a resumed run that had nothing left to collect
+            if self.pending is None:
+                raise RuntimeError("CollectorState.state_dict: no collector attached and nothing loaded")
+            return self.pending
+        return {"carrier": tensordict_state(self.collector._carrier)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if self.collector is None:
+            self.pending = state
+            return
+        carrier = tensordict_from_state(state["carrier"])
+        if carrier.batch_size != self.collector._carrier.batch_size:
+            raise ValueError(f"the checkpoint's collector carries a batch of {tuple(carrier.batch_size)}, this "
+                             f"collector {tuple(self.collector._carrier.batch_size)} (another env.num_envs)")
+        self.collector._carrier = carrier
+
+
 class RunTracker:
     """Counters, schedules, evaluation, checkpoints, the best model, logging and progress of one run.
 
     ``evaluate_fn(policy, env, episodes)`` gives the figures of a deterministic evaluation (default:
     :func:`evaluate_figures`; the formation's: ``mrt_train.marl.formation_figures``), and
-    ``env_factory`` builds the final evaluation's envs (default: ``common.make_env``)."""
+    ``env_factory`` builds the final evaluation's envs (default: ``common.make_env``).
+
+    ``components`` are the checkpointed parts of the learner; ``collector_components`` names
+    those of them that the collector's construction changes (stateful modules of its policy,
+    which TorchRL runs once to probe its outputs): they are restored after it, in :meth:`begin`,
+    with the global RNGs, the training env and the collector's carried TensorDict (see the
+    module docstring for what a resume restores)."""
 
     def __init__(self, cfg: DictConfig, env: EnvBase, eval_env: EnvBase | None, policy: TensorDictModuleBase,
                  components: dict[str, Any], replay_buffer: Any | None = None,
-                 evaluate_fn: EvalFn = evaluate_figures, env_factory: EnvFactory = make_env) -> None:
+                 evaluate_fn: EvalFn = evaluate_figures, env_factory: EnvFactory = make_env,
+                 collector_components: tuple[str, ...] = ()) -> None:
         self.cfg, self.env, self.eval_env, self.policy = cfg, env, eval_env, policy
         self.evaluate_fn, self.env_factory = evaluate_fn, env_factory
         self.eval_figures: list[dict[str, Any]] = []  # every evaluation's figures of this process, with "frames"
         self.logger = RunLogger(cfg)
         self.state = TrainState(next_eval=cfg.logger.eval_interval_frames, next_ckpt=cfg.checkpoint.interval_frames)
-        self.ckpt = RunCheckpointer(cfg, env, {**components, "state": self.state}, policy, replay_buffer)
+        components = {**components, "state": self.state}
+        self.collector_state: CollectorState | None = None
+        if cfg.collector.backend == "local" and has_sim_state(env):
+            self.collector_state = CollectorState()
+            components.update(env=EnvState(env), collector=self.collector_state)
+        if eval_env is not None and has_sim_state(eval_env):
+            components["eval_env"] = EnvState(eval_env)
+        self.late_components = ("rng", "env", "collector", *collector_components)
+        self.replay_buffer = replay_buffer
+        self.ckpt = RunCheckpointer(cfg, env, components, policy, replay_buffer)
+        self._late_resume: tuple[Any, list[str]] | None = None  # (checkpoint, components) left for begin()
         self.last_eval: dict[str, Any] = {}
         self.final_eval: dict[str, Any] = {}
         self.resumed_from: str | None = None
@@ -107,20 +265,57 @@ class RunTracker:
 
     # -- start / resume -------------------------------------------------------------------------
     def start(self) -> int:
-        """Resumes from ``checkpoint.resume`` if set; returns the frames already done (0 for a fresh run)."""
+        """Removes what interrupted saves left in ``checkpoint.dir``, then resumes from
+        ``checkpoint.resume`` if set: restores every component but those of
+        ``late_components`` (restored by :meth:`begin`, once the collector exists). Returns the
+        frames already done (0 for a fresh run)."""
+        for line in self.ckpt.remove_leftovers():
+            LOG.warning("checkpoint.dir: %s", line)
         path = self.ckpt.resume_path()
         if path is not None:
-            meta = self.ckpt.load(path)
+            saved = read_metadata(path).get("components")
+            # checkpoints written before the env / collector components: everything else they hold
+            names = [n for n in self.ckpt.components if n in saved] if saved is not None else \
+                [n for n in self.ckpt.components if n not in RESUME_STATE_COMPONENTS]
+            meta = self.ckpt.load(path, [n for n in names if n not in self.late_components])
+            self._late_resume = (path, [n for n in names if n in self.late_components])
             self.resumed_from = str(path)
             self.last_eval = dict(meta.get("eval") or {})
-            # the envs restart: episodes in flight at the checkpoint are dropped, reseeded from the frames
-            self.env.set_seed(int(self.cfg.experiment.seed) + int(self.state.frames))
+            lost = self._not_restored(names)
+            if "env" not in names:  # the envs restart: episodes in flight are dropped, reseeded from the frames
+                self.env.set_seed(int(self.cfg.experiment.seed) + int(self.state.frames))
+            if lost:
+                LOG.warning("resuming from %s at %d frames, not bit-exact: %s", path, self.state.frames,
+                            "; ".join(lost))
         self.start_frames = self.state.frames
         return self.state.frames
 
-    def begin(self) -> None:
-        """Call once the collector exists: evaluates the untrained policy of a fresh run (the
-        baseline of the learning curve) and opens the progress bar."""
+    def _not_restored(self, names: list[str]) -> list[str]:
+        """What a resume from a checkpoint holding ``names`` cannot restore (empty: bit-exact)."""
+        backend = self.cfg.collector.backend
+        lost = []
+        if backend != "local":
+            lost.append(f"collector.backend={backend}: the workers' envs and RNG streams start afresh")
+        elif "env" not in names:
+            why = ("its base env keeps no simulation state" if self.collector_state is None
+                   else "the checkpoint holds no env state")
+            lost.append(f"the envs are reseeded ({why}); episodes in flight are dropped")
+        if self.replay_buffer is not None and "replay_buffer" not in names:
+            lost.append("the replay buffer starts empty (checkpoint.save_buffer=false)")
+        return lost
+
+    def _restore_late(self) -> None:
+        if self._late_resume is not None:
+            path, names = self._late_resume
+            self._late_resume = None
+            self.ckpt.load(path, names)
+
+    def begin(self, collector: Any) -> None:
+        """Call once the collector exists: restores the resumed checkpoint's ``late_components``
+        (what the collector's construction changed), evaluates the untrained policy of a fresh
+        run (the baseline of the learning curve) and opens the progress bar."""
+        if self.collector_state is not None:
+            self.collector_state.attach(collector)
         if self.resumed_from is None and self.eval_env is not None:
             self._evaluate(self.cfg.logger.eval_episodes)
         if self.cfg.logger.progress_bar:
@@ -129,8 +324,16 @@ class RunTracker:
             total = self.cfg.collector.total_frames if self.cfg.collector.total_frames > 0 else None
             self.bar = tqdm(total=total, initial=self.state.frames, unit="frame", dynamic_ncols=True,
                             desc=self.logger.run_name, mininterval=1.0)
+        self._restore_late()  # last: nothing between here and the first batch draws a random number
         self.start_time = time.perf_counter()
         self.start_cpu = time.process_time()
+
+    def release(self, collector: Any) -> None:
+        """Call once collection ends, instead of ``collector.shutdown()``: keeps what the final
+        checkpoint needs of the collector, then shuts it down."""
+        if self.collector_state is not None:
+            self.collector_state.detach()
+        collector.shutdown()
 
     def remaining_frames(self) -> int:
         """Frames left in ``collector.total_frames`` (-1: no frame budget)."""
@@ -201,6 +404,7 @@ class RunTracker:
         fresh envs with held-out seeds; ``result.final_eval``, ``eval_final/*``), the last checkpoint."""
         if self.bar is not None:
             self.bar.close()
+        self._restore_late()  # a resume with nothing left to collect re-saves what it loaded
         s, cfg = self.state, self.cfg
         seconds = time.perf_counter() - self.start_time if seconds is None else seconds
         cpu_seconds = time.process_time() - self.start_cpu if seconds > 0 else 0.0

@@ -95,9 +95,10 @@ class PathSourceConfig:
 ACTUATION_STATE = ("gain", "bias", "queue")  # mrt_envs.dynamics.Actuation
 
 
-def copy_tensors(obj, names: tuple[str, ...]) -> dict[str, torch.Tensor]:
-    """``{name: a copy of obj.name}`` for the tensor attributes ``names``."""
-    return {name: getattr(obj, name).clone() for name in names}
+def copy_tensors(obj, names: tuple[str, ...]) -> dict[str, torch.Tensor | None]:
+    """``{name: a copy of obj.name}`` for the tensor attributes ``names``; an empty tensor (no
+    delay line, no obstacles: its shape comes from the config) is None."""
+    return {name: getattr(obj, name).clone() if getattr(obj, name).numel() else None for name in names}
 
 
 def set_tensors(obj, state: dict, names: tuple[str, ...]) -> None:
@@ -108,6 +109,11 @@ def set_tensors(obj, state: dict, names: tuple[str, ...]) -> None:
         raise KeyError(f"{type(obj).__name__}.load_state_dict: missing entries {missing}")
     for name in names:
         live, value = getattr(obj, name), state[name]
+        if value is None:  # empty when saved: it must be empty here too (same config)
+            if live.numel():
+                raise ValueError(f"{type(obj).__name__}.load_state_dict: {name} was empty when saved, this one has "
+                                 f"shape {tuple(live.shape)} (another config)")
+            continue
         if value.dtype != live.dtype or value.dim() != live.dim():
             raise ValueError(f"{type(obj).__name__}.load_state_dict: {name} is {tuple(value.shape)} {value.dtype}, "
                              f"expected {live.dim()} dims of {live.dtype}")

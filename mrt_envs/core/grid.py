@@ -125,10 +125,10 @@ class GridPathCore:
              "s_cur", "steps", "optimal_length", "optimal_return", "labels", "frames")
 
     def state_dict(self) -> dict:
-        """The whole simulation state as plain tensors (copies) plus a bool: the worlds, the robots,
-        the transition tables and the generator. ``load_state_dict`` of it on a core built with the
-        same arguments continues bit for bit, episodes in flight included."""
-        state = {name: getattr(self, name).clone() for name in self.STATE}
+        """The whole simulation state as plain tensors (copies; None for an empty one) plus a bool:
+        the worlds, the robots, the transition tables and the generator. ``load_state_dict`` of it
+        on a core built with the same arguments continues bit for bit, episodes in flight included."""
+        state = {name: getattr(self, name).clone() if getattr(self, name).numel() else None for name in self.STATE}
         return {**state, "generator": self.gen.get_state(), "initialised": bool(self.initialised)}
 
     def load_state_dict(self, state: dict) -> None:
@@ -139,10 +139,15 @@ class GridPathCore:
             raise KeyError(f"GridPath.load_state_dict: missing entries {missing}")
         for name in self.STATE:
             live, value = getattr(self, name), state[name]
-            if value.shape != live.shape or value.dtype != live.dtype:
-                raise ValueError(f"GridPath.load_state_dict: {name} is {tuple(value.shape)} {value.dtype}, this core "
-                                 f"has {tuple(live.shape)} {live.dtype}")
+            if value is None and live.numel() == 0:  # empty when saved (no obstacles): nothing to restore
+                continue
+            if value is None or value.shape != live.shape or value.dtype != live.dtype:
+                saved = "empty" if value is None else f"{tuple(value.shape)} {value.dtype}"
+                raise ValueError(f"GridPath.load_state_dict: {name} is {saved}, this core has {tuple(live.shape)} "
+                                 f"{live.dtype}")
         for name in self.STATE:
+            if state[name] is None:
+                continue
             if name == "frames":  # handed out by observation(): replace, never write into it
                 self.frames = state[name].to(self.device).clone()
             else:  # in place: numpy views (the CPU step, the crop windows) share these tensors' memory

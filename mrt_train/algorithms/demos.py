@@ -55,11 +55,17 @@ class ExpertMixer(TensorDictModuleBase):
     def _is_demo_episode(self, k: int) -> bool:
         return math.floor(k * self.ratio) > math.floor((k - 1) * self.ratio)
 
-    def get_extra_state(self) -> dict[str, int]:  # the episode counter travels with state_dict (checkpoints)
-        return {"episodes_started": self.episodes_started}
+    def get_extra_state(self) -> dict[str, int | torch.Tensor]:
+        """The episode counter and which running episodes are demos: with them in ``state_dict``
+        a checkpoint resumes the demo pattern mid-episode (the ``active`` mask is absent from
+        checkpoints written before it; they restore the counter only)."""
+        return {"episodes_started": self.episodes_started, "active": self._active.clone()}
 
-    def set_extra_state(self, state: dict[str, int]) -> None:
+    def set_extra_state(self, state: dict[str, int | torch.Tensor]) -> None:
         self.episodes_started = int(state["episodes_started"])
+        if "active" in state:
+            self._active = state["active"].to(torch.bool).clone()
+        self._last_init, self._last_version = None, -1  # the next call is a new env step
 
     def _seen_before(self, init: torch.Tensor) -> bool:
         """True if ``init`` is the previous call's tensor, unchanged since (the same env step)."""

@@ -55,14 +55,15 @@ def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_
     mixer = next((m for m in parts.exploration_policy.modules() if isinstance(m, ExpertMixer)), None)
     if mixer is not None:
         components["expert_mixer"] = mixer
-    tracker = RunTracker(cfg, env, eval_env, parts.policy, components, replay_buffer=buffer)
+    tracker = RunTracker(cfg, env, eval_env, parts.policy, components, replay_buffer=buffer,
+                         collector_components=("expert_mixer",) if mixer is not None else ())
     tracker.state.counts = dict(agent_transitions=0, demo_transitions=0, agent_episodes=0, demo_episodes=0)
     tracker.start()
     counts = tracker.state.counts
     if tracker.done():  # resumed from a checkpoint of a finished run
         return tracker.finish(0.0)
     collector = make_collector(cfg, env, parts.exploration_policy, tracker.remaining_frames())
-    tracker.begin()
+    tracker.begin(collector)
     remote = c.backend != "local"
     start = time.perf_counter()
     try:
@@ -97,5 +98,5 @@ def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_
             if tracker.step(data.numel(), returns, metrics, updates):
                 break
     finally:
-        collector.shutdown()
+        tracker.release(collector)
     return tracker.finish(time.perf_counter() - start)

@@ -132,7 +132,7 @@ def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_en
     if tracker.done():  # resumed from a checkpoint of a finished run
         return tracker.finish(0.0)
     collector = make_collector(cfg, env, parts.policy, tracker.remaining_frames())
-    tracker.begin()
+    tracker.begin(collector)
     start = time.perf_counter()
     try:
         for data in collector:
@@ -149,7 +149,7 @@ def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_en
             if tracker.step(data.numel(), returns, metrics, updates):
                 break
     finally:
-        collector.shutdown()
+        tracker.release(collector)
     return tracker.finish(time.perf_counter() - start)
 
 
