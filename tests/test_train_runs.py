@@ -1,6 +1,6 @@
-"""Runs users can trust: checkpoints and an exact resume after SIGKILL, safe loading with named
-mismatches, the best model, thesis evaluation figures, mrt-eval / mrt-train-plot, seeding, and the
-Hydra app (mrt-train)."""
+"""Runs users can trust: checkpoints and a bit-exact resume after SIGKILL (or a stop), leftovers of
+killed saves cleaned, safe loading with named mismatches, the best model, thesis evaluation
+figures, mrt-eval / mrt-train-plot, seeding, and the Hydra app (mrt-train)."""
 
 from __future__ import annotations
 
@@ -75,20 +75,155 @@ def test_resume_after_sigkill_continues_from_the_saved_frames(tmp_path):
     result, _ = train_dqn(cfg)
     assert result.resumed_from == str(saved[-1]) and result.start_frames == frames and result.frames == total
 
-    # the uninterrupted run of the same seed: identical checkpoint at the kill, same counters and
-    # epsilon one checkpoint later (the envs restart at a resume, so the episodes differ)
+    # the uninterrupted run of the same seed: identical checkpoint at the kill, and bit for bit the
+    # same run after it (episodes in flight, demo pattern, buffer, RNG streams all continue)
     ref_dir = tmp_path / "ref"
     ref_cfg = load_config(TOY, common + [f"checkpoint.dir={ref_dir}", f"collector.total_frames={total}"])
-    train_dqn(ref_cfg)
+    ref, _ = train_dqn(ref_cfg)
     s_kill, eps_kill, pol_kill = _restore(cfg, _ckpt(killed_dir, frames))
     s_ref, eps_ref, pol_ref = _restore(ref_cfg, _ckpt(ref_dir, frames))
     assert s_kill.frames == s_ref.frames and s_kill.updates == s_ref.updates and eps_kill == eps_ref
     assert s_kill.episode_returns == s_ref.episode_returns
     assert all(torch.equal(pol_kill[k], pol_ref[k]) for k in pol_ref)
-    s_res, eps_res, _ = _restore(cfg, _ckpt(killed_dir, frames + 320))
-    s_ref, eps_ref, _ = _restore(ref_cfg, _ckpt(ref_dir, frames + 320))
-    assert (s_res.frames, s_res.updates, eps_res) == (s_ref.frames, s_ref.updates, eps_ref)
+    for at in (frames + 320, total):
+        s_res, eps_res, pol_res = _restore(cfg, _ckpt(killed_dir, at))
+        s_ref, eps_ref, pol_ref = _restore(ref_cfg, _ckpt(ref_dir, at))
+        assert (s_res.frames, s_res.updates, eps_res, s_res.counts) == (s_ref.frames, s_ref.updates, eps_ref, s_ref.counts)
+        assert s_res.episode_returns == s_ref.episode_returns and s_res.eval_history == s_ref.eval_history
+        assert all(torch.equal(pol_res[k], pol_ref[k]) for k in pol_ref), f"policy differs at {at} frames"
     assert eps_res < eps_kill
+    assert result.episode_returns == ref.episode_returns and result.counts == ref.counts
+
+
+# Tiny budgets (2 checkpoints, a few updates) of one algorithm x task each, all on envs whose
+# state_dict holds their simulation: (preset, overrides, total frames).
+TINY_MOTION = ["env.kwargs.max_steps=60", "collector.frames_per_batch=64", "collector.learning_starts=128",
+               "optim.updates_per_batch=4", "buffer.batch_size=32"]
+TINY_ONPOLICY = ["env.num_envs=4", "env.kwargs.max_steps=40", "collector.frames_per_batch=64", "buffer.capacity=64",
+                 "buffer.batch_size=32", "loss.epochs=2"]
+TINY_GRID = ["env.num_envs=4", "env.kwargs.max_steps=30", "env.kwargs.rows=8", "env.kwargs.cols=12",
+             "env.kwargs.crop=[15,23]", "env.kwargs.min_start_goal_cells=3"]
+RESUME_CASES = {
+    "ddqn_astar": (TOY, ["collector.learning_starts=128"], 640),
+    "ppo_gridpath": ("gridpath_ppo_fast", TINY_ONPOLICY + TINY_GRID[2:], 256),
+    "ddpg": ("pointfollow_fast", TINY_MOTION, 512),
+    "sac": ("pointfollow_fast", ["experiment.algorithm=sac", *TINY_MOTION], 512),
+    "mappo": ("formation_mappo_fast", TINY_ONPOLICY, 256),
+}
+
+
+def _tiny_run(name: str, directory: Path, total: int, *overrides: str):
+    """Trains RESUME_CASES[name] for ``total`` frames with checkpoints every half of its budget and
+    evaluations every quarter; returns (result, parts)."""
+    from mrt_train.algorithms.ddpg import train_ddpg
+    from mrt_train.algorithms.ppo import train_ppo
+    from mrt_train.algorithms.sac import train_sac
+    from mrt_train.marl import train_marl
+
+    preset, case, budget = RESUME_CASES[name]
+    cfg = load_config(preset, [*case, f"checkpoint.dir={directory}", f"checkpoint.interval_frames={budget // 2}",
+                               "checkpoint.save_buffer=true", "checkpoint.keep_last=10", "logger.backend=''",
+                               "logger.progress_bar=false", f"logger.eval_interval_frames={budget // 4}",
+                               "logger.eval_episodes=2", "logger.eval_num_envs=2", "eval.final_episodes=0",
+                               f"collector.total_frames={total}", *overrides])
+    run = {"dqn": train_dqn, "ppo": train_ppo, "ddpg": train_ddpg, "sac": train_sac}.get(cfg.experiment.algorithm,
+                                                                                     train_marl)
+    return run(cfg)
+
+
+def _weights(parts) -> dict[str, torch.Tensor]:
+    """Every network of the run: the policy and the loss module (critics, target networks)."""
+    return {**{f"policy.{k}": v for k, v in parts.policy.state_dict().items()},
+            **{f"loss.{k}": v for k, v in parts.loss.state_dict().items() if isinstance(v, torch.Tensor)}}
+
+
+@pytest.mark.parametrize("name", list(RESUME_CASES))
+def test_resume_is_bit_identical_to_the_uninterrupted_run(tmp_path, name):
+    """A run stopped at its checkpoint halfway and resumed with checkpoint.resume=auto ends with the
+    uninterrupted run's weights, episodes, evaluations and counters, bit for bit."""
+    budget = RESUME_CASES[name][2]
+    ref, ref_parts = _tiny_run(name, tmp_path / "ref", budget)
+    _tiny_run(name, tmp_path / "cut", budget // 2)  # stops (and saves) halfway
+    res, res_parts = _tiny_run(name, tmp_path / "cut", budget, "checkpoint.resume=auto")
+    assert res.start_frames == budget // 2 and res.frames == ref.frames == budget
+    assert res.updates == ref.updates > 0 and res.counts == ref.counts
+    assert res.episode_returns == ref.episode_returns and res.eval_returns == ref.eval_returns
+    want, got = _weights(ref_parts), _weights(res_parts)
+    assert want.keys() == got.keys()
+    differ = [k for k in want if not torch.equal(want[k], got[k])]
+    assert not differ, f"{len(differ)} tensors differ after the resume, e.g. {differ[:3]}"
+
+
+def test_env_state_dict_continues_episodes_in_flight_bit_for_bit():
+    """Every batched env's state_dict (the simulation, through nn.Module's extra state) restored
+    into a fresh env of the same arguments continues the same steps, resets included."""
+    import mrt_envs
+    from mrt_train.fakes import ToyGridPath
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    makers = {"toy": lambda: ToyGridPath(num_envs=3, max_steps=12)}
+    for env_id, kwargs in (("mrt_envs/GridPath-v0", {"max_steps": 20, "rows": 8, "cols": 12, "crop": [15, 23],
+                                                    "min_start_goal_cells": 3}),
+                           ("mrt_envs/PathFollow-v0", {"disturbance": True, "max_steps": 30}),
+                           ("mrt_envs/PointFollow-v0", {"disturbance": True, "max_steps": 30}),
+                           ("mrt_envs/Formation-v0", {"max_steps": 30})):
+        makers[env_id] = lambda env_id=env_id, kwargs=kwargs: mrt_envs.make_batched(env_id, 3, **kwargs)
+    for env_id, make in makers.items():
+        env = TransformedEnv(make(), InitTracker())
+        env.set_seed(3)
+        td = env.rollout(25, break_when_any_done=False, return_contiguous=False)[..., -1]["next"].clone()
+        state, carried = env.base_env.state_dict(), td.clone()
+        torch.manual_seed(1)
+        actions = [env.rand_action(td.clone()).get(env.action_key) for _ in range(40)]
+
+        def steps(e, td):
+            out = []
+            for action in actions:
+                td.set(e.action_key, action)
+                _, td = e.step_and_maybe_reset(td)
+                out.append(td.clone())
+            return out
+
+        want = steps(env, td)
+        other = TransformedEnv(make(), InitTracker())
+        other.set_seed(99)
+        other.rollout(7, break_when_any_done=False)
+        other.base_env.load_state_dict(state)
+        got = steps(other, carried)
+        for i, (a, b) in enumerate(zip(want, got)):
+            for key in a.keys(True, True):
+                assert torch.equal(a[key], b[key]), f"{env_id}: {key} differs at step {i}"
+
+
+def test_leftovers_of_a_killed_save_are_removed_at_the_next_start(tmp_path, caplog):
+    """torchrl.checkpoint's staging folder, temporary archive and tombstone that a SIGKILL during a
+    save leaves in checkpoint.dir are removed when a run starts there (a backup whose destination
+    the kill left missing is put back); nothing else is touched; the log says so."""
+    import logging
+
+    ckpt = tmp_path / "ckpt"
+    hexes = iter(f"{i:032x}" for i in range(1, 10))
+    stage = ckpt / f".checkpoint-000000000320.torchrl.stage-{next(hexes)}"
+    (stage / "components" / "0000-policy").mkdir(parents=True)
+    (stage / "components" / "0000-policy" / "state.json").write_text("{}")
+    archive = ckpt / f".checkpoint-000000000320.torchrl.archive-{next(hexes)}"
+    archive.write_bytes(b"PK partial")
+    tombstone = ckpt / f".checkpoint-000000000000.torchrl.delete-{next(hexes)}"
+    tombstone.write_bytes(b"old")
+    backup = ckpt / f".best.torchrl.backup-{next(hexes)}"
+    backup.write_bytes(b"the previous best")
+    keep = [ckpt / "notes.stage-1234", ckpt / ".gitignore", ckpt / f".x.stage-{'z' * 32}"]
+    for path in keep:
+        path.write_text("mine")
+    with caplog.at_level(logging.WARNING, logger="mrt_train.runner"):
+        train_dqn(_toy(tmp_path, "collector.total_frames=32", "logger.eval_episodes=1"))
+    assert not stage.exists() and not archive.exists() and not tombstone.exists() and not backup.exists()
+    assert all(path.read_text() == "mine" for path in keep)
+    assert (ckpt / "best.torchrl").exists()  # put back, then replaced by this run's best
+    log = caplog.text
+    for path in (stage, archive, tombstone):
+        assert f"removed {path.name}" in log
+    assert f"restored best.torchrl from the backup {backup.name}" in log
 
 
 def test_a_checkpoint_of_another_network_or_env_or_a_corrupt_file_is_refused(tmp_path):
