@@ -18,11 +18,15 @@ the next (``collector``: :class:`CollectorState`, the current observation, ``is_
 ``checkpoint.save_buffer=true``, the replay buffer with its writer cursor. With
 ``collector.backend=local`` (the default), an env whose ``state_dict()`` holds its simulation
 (the ``mrt_envs`` batched envs and the ``fake/ToyGridPath`` stand-in) and, for the off-policy
-algorithms, ``checkpoint.save_buffer=true``, a run stopped after a checkpoint and resumed with
-``checkpoint.resume=auto`` is bit-identical to the uninterrupted run: the same batches, updates,
-evaluations and final weights (``tests/test_train_runs.py`` checks DQN/DDQN with A* demos, PPO,
-SAC, DDPG and MAPPO). Where one of these conditions fails, the resume says so in the log and
-restores what it has; what is then lost:
+algorithms, ``checkpoint.save_buffer=true``, a run killed (or stopped) after a checkpoint and
+resumed with ``checkpoint.resume=auto`` is bit-identical to the uninterrupted run: the same
+batches, updates, evaluations and final weights (``tests/test_train_runs.py`` checks DQN/DDQN
+with A* demos, PPO, SAC, DDPG and MAPPO). A run that ends by its budget evaluates once more
+before its last checkpoint unless an evaluation falls on those frames; resumed from that
+checkpoint, training still continues bit for bit, but the evaluation history holds that extra
+evaluation and later evaluations see other eval episodes (it advanced the eval env). Where one
+of the conditions fails, the resume says so in the log and restores what it has; what is then
+lost:
 
 * ``collector.backend=multiprocess`` / ``ray``: the envs live in worker processes (or remote
   actors) that the checkpoint does not reach: resumed workers build fresh envs with a fresh
