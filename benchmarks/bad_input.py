@@ -123,6 +123,7 @@ def _files(scratch: Path) -> dict[str, Path]:
         "empty_json": scratch / "empty.json",
         "random_json": scratch / "random.json",
         "no_photos": scratch / "no_photos",
+        "blank_png": scratch / "blank.png",
     }
     f["empty"].write_bytes(b"")
     f["random"].write_bytes(rng.randbytes(4096))
@@ -137,6 +138,10 @@ def _files(scratch: Path) -> dict[str, Path]:
     f["empty_json"].write_text("")
     f["random_json"].write_bytes(rng.randbytes(512))
     f["no_photos"].mkdir()
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(f["blank_png"]), np.full((480, 640, 3), 255, dtype=np.uint8))  # readable, but no arena
     return f
 
 
@@ -178,7 +183,7 @@ def cli_cases(f: dict[str, Path], ckpt: Path | None, scratch: Path) -> list[CliC
         CliCase("mrt", "demo --fps nan", ("demo", "--fps", "nan", "--out", out, "--quiet")),
         CliCase("mrt", "demo --out an existing file", ("demo", "--out", str(f["empty_png"]), "--no-video", "--quiet")),
         CliCase("mrt", "demo --out under a file", ("demo", "--out", str(f["empty_png"] / "x"), "--no-video", "--quiet")),
-        CliCase("mrt-train", "no experiment", ()),
+        CliCase("mrt-train", "unknown flag", ("--no-such-flag",)),
         CliCase("mrt-train", "unknown experiment", ("experiment=no_such_preset",)),
         CliCase("mrt-train", "seed=-1", (TOY, "seed=-1", *TINY_TRAIN)),
         CliCase("mrt-train", "seed=abc", (TOY, "seed=abc", *TINY_TRAIN)),
@@ -216,9 +221,12 @@ def cli_cases(f: dict[str, Path], ckpt: Path | None, scratch: Path) -> list[CliC
         CliCase("mrt-deploy", "detect empty frame", ("detect", str(f["empty_png"]))),
         CliCase("mrt-deploy", "detect random-bytes frame", ("detect", str(f["random_png"]))),
         CliCase("mrt-deploy", "detect --calibration random bytes",
-                ("detect", str(f["random_png"]), "--calibration", str(f["random_json"]))),
+                ("detect", str(f["blank_png"]), "--calibration", str(f["random_json"]))),
+        CliCase("mrt-deploy", "detect a frame without an arena", ("detect", str(f["blank_png"]))),
         CliCase("mrt-deploy", "homography random-bytes frame", ("homography", str(f["random_png"]), "--out", out + ".json")),
-        CliCase("mrt-deploy", "tune --config empty", ("tune", str(f["random_png"]), "--config", str(f["empty_json"]),
+        CliCase("mrt-deploy", "homography a frame without markers", ("homography", str(f["blank_png"]), "--out",
+                                                                     out + ".json")),
+        CliCase("mrt-deploy", "tune --config empty", ("tune", str(f["blank_png"]), "--config", str(f["empty_json"]),
                                                       "--out", out + ".png")),
         CliCase("mrt-deploy", "calibrate folder without photos", ("calibrate", str(f["no_photos"]), "--out", out + ".json")),
         CliCase("mrt-deploy", "calibrate missing folder", ("calibrate", str(scratch / "nope"), "--out", out + ".json")),

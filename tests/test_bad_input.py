@@ -150,3 +150,32 @@ def test_any_value_of_a_numeric_argument(env, data):
     elif exc is not None:
         assert isinstance(exc, (ValueError, TypeError, RuntimeError)) and raised_by_package(exc), repr(exc)
         assert any(arg in str(exc) for arg in ALL_ARGUMENTS), f"{env}: {name}={value!r}: {exc!r} names no argument"
+
+
+# ----------------------------------------------------------------------------- the mrt command line
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--seed", str(2**70), "--out", "{out}"], "seed="),
+    (["--seed", "-1", "--out", "{out}"], "--seed"),
+    (["--out", "{file}/x"], "--out"),
+    (["--out", "{file}"], "--out"),
+])
+def test_mrt_demo_refuses_bad_arguments(argv, fragment, tmp_path, capsys):
+    from mrt_envs.cli import main
+
+    file = tmp_path / "a_file"
+    file.write_text("")
+    argv = ["demo", *(a.format(out=tmp_path / "out", file=file) for a in argv), "--no-video", "--quiet"]
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and fragment in err.splitlines()[-1] and "Traceback" not in err
+
+
+def test_the_mission_checks_its_seed():
+    from mrt_envs.mission import sample_scenario
+    from mrt_envs.validation import ArgumentError
+
+    with pytest.raises(ArgumentError, match="seed="):
+        sample_scenario(2**70)
