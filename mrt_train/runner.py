@@ -278,9 +278,11 @@ class RunTracker:
         path = self.ckpt.resume_path()
         if path is not None:
             saved = read_metadata(path).get("components")
-            # checkpoints written before the env / collector components: everything else they hold
-            names = [n for n in self.ckpt.components if n in saved] if saved is not None else \
-                [n for n in self.ckpt.components if n not in RESUME_STATE_COMPONENTS]
+            if saved is None:  # written before the env / collector components: everything else
+                saved = [n for n in self.ckpt.components if n not in RESUME_STATE_COMPONENTS]
+            # a component the checkpoint may lack; any other one missing is an error of the load
+            optional = (*RESUME_STATE_COMPONENTS, "replay_buffer")
+            names = [n for n in self.ckpt.components if n in saved or n not in optional]
             meta = self.ckpt.load(path, [n for n in names if n not in self.late_components])
             self._late_resume = (path, [n for n in names if n in self.late_components])
             self.resumed_from = str(path)
@@ -305,7 +307,7 @@ class RunTracker:
                    else "the checkpoint holds no env state")
             lost.append(f"the envs are reseeded ({why}); episodes in flight are dropped")
         if self.replay_buffer is not None and "replay_buffer" not in names:
-            lost.append("the replay buffer starts empty (checkpoint.save_buffer=false)")
+            lost.append("the replay buffer starts empty (checkpoint.save_buffer=false, now or when it was saved)")
         return lost
 
     def _restore_late(self) -> None:
