@@ -121,9 +121,8 @@ def check_sizes(value: Any, name: str, count: int, limit: Range | None = None) -
         raise ArgumentTypeError(f"{name}={_shown(value)} must be a sequence of {count} integers")
     for v in value:
         if not is_int(v) or (limit is not None and not limit.admits(v)):
-            raise ArgumentTypeError(
-                f"{name}={value!r} must be {count} integers{f' {limit}' if limit else ''}; {v!r} is not"
-            )
+            error = ArgumentError if is_int(v) else ArgumentTypeError
+            raise error(f"{name}={value!r} must be {count} integers{f' {limit}' if limit else ''}; {v!r} is not")
     return tuple(int(v) for v in value)
 
 
