@@ -100,7 +100,7 @@ def read_component(zf: zipfile.ZipFile, manifest: Mapping[str, Any], name: str, 
         if key in ("_type", "shape", "device"):
             continue
         tensors[key] = _read_tensor(zf, tensor_files, key, spec, where)
-    if set(tensor_files) != set(tensors):
+    if set(tensor_files) - set(tensors):
         raise ArchiveRefused(f"{where}: tensor files {sorted(set(tensor_files) - set(tensors))[:3]} are not in "
                              "state/meta.json")
     used: set[str] = set()
@@ -121,7 +121,7 @@ def _json_member(zf: zipfile.ZipFile, member: str, where: str) -> Any:
 
 def _read_tensor(zf: zipfile.ZipFile, files: dict[str, zipfile.ZipInfo], key: str, spec: Any,
                  where: str) -> torch.Tensor:
-    if not re.fullmatch(r"tensor_\d{8}", key) or key not in files:
+    if not re.fullmatch(r"tensor_\d{8}", key):
         kind = spec.get("_type", "a nested entry") if isinstance(spec, dict) else type(spec).__name__
         raise ArchiveRefused(f"{where}: entry {key!r} is not a plain tensor ({kind}); refused")
     if (not isinstance(spec, dict) or set(spec) != {"device", "shape", "dtype", "is_nested"}
@@ -131,6 +131,10 @@ def _read_tensor(zf: zipfile.ZipFile, files: dict[str, zipfile.ZipInfo], key: st
     dtype = DTYPES[spec["dtype"]]
     numel = int(np.prod(spec["shape"], dtype=np.int64)) if spec["shape"] else 1
     nbytes = numel * torch.empty((), dtype=dtype).element_size()
+    if key not in files:
+        if numel == 0:  # tensordict writes no file for an empty tensor
+            return torch.empty(spec["shape"], dtype=dtype)
+        raise ArchiveRefused(f"{where}: entry {key!r} has no tensor file")
     info = files[key]
     if info.file_size != nbytes or nbytes > MAX_MEMBER_BYTES:
         raise ArchiveRefused(f"{where}: entry {key!r} holds {info.file_size} bytes, its shape {spec['shape']} of "

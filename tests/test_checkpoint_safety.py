@@ -303,3 +303,18 @@ def test_mrt_train_resume_from_a_bad_file_ends_with_exit_2(runs, tmp_path):
                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr and "checkpoint error:" in proc.stderr and str(bad) in proc.stderr
+
+
+def test_empty_tensors_round_trip(tmp_path):
+    """tensordict writes no file for a zero-element tensor (e.g. OU noise's empty device buffer)."""
+    from mrt_train.checkpointing import load_components, state_dict_checkpoint
+
+    saved = torch.nn.Module()
+    saved.register_buffer("empty", torch.zeros(0))
+    saved.register_buffer("w", torch.arange(3.0))
+    path = state_dict_checkpoint(m=saved).save(tmp_path / "e.torchrl", metadata={"signature": {"k": 1}})
+    loaded = torch.nn.Module()
+    loaded.register_buffer("empty", torch.ones(0))
+    loaded.register_buffer("w", torch.zeros(3))
+    load_components(path, {"m": loaded}, {"k": 1})
+    assert loaded.empty.shape == (0,) and torch.equal(loaded.w, saved.w)
