@@ -34,7 +34,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Protocol
@@ -359,7 +359,7 @@ class DeployLoop:
             occupancy=(det.grid == OBSTACLE).astype(int).tolist(),
             obstacles_mm=[list(r) for r in det.obstacles], obstacle_cells=seq.arena.obstacles,
             offsets_mm=seq.offsets, goals=seq.goals, formation_heading=seq.formation_heading,
-            robot={k: getattr(self.robot, k) for k in self.robot.__dataclass_fields__},
+            robot=asdict(self.robot),
             policies=self.policies.specs, source=self.source_info,
             started_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"))
         if self.cfg.video:
