@@ -21,10 +21,12 @@ A checkpoint is an mrt_train ``.torchrl`` file (``runs/checkpoints/<preset>/best
 role's env: GridPath for the planner, PathFollow for the path follower, PointFollow for the
 point follower (``mrt_deploy.policies``).
 
-Exit status: 0 success, 2 bad input or unreachable hardware (the message says what to fix);
-``run`` and ``sim`` return 1 when the run stopped before the mission succeeded (the cars are
-stopped and the log says why), or when a learned planner found no path and no
-``--planner-fallback`` was given.
+Exit status: 0 success, 2 bad input or unreachable hardware (one line on stderr says what to
+fix; a missing, empty or malformed file is bad input, never a traceback); ``run`` and ``sim``
+return 1 when the run stopped before the mission succeeded (the cars are stopped, the last line
+on stderr and the log say why), or when a learned planner found no path and no
+``--planner-fallback`` was given. ``sim`` also writes the figures of ``replay`` beside the log,
+unless the run stopped before its first control step.
 
 Adding a subcommand: write a function
 ``add_<name>_command(subparsers)`` that calls ``subparsers.add_parser(...)``, adds its
@@ -118,7 +120,11 @@ def _load_calibration(path: str | None, frame: np.ndarray) -> CameraCalibration:
 
 def _write_image(path: Path, image: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), image):
+    try:
+        written = cv2.imwrite(str(path), image)
+    except cv2.error:  # no encoder for the suffix
+        written = False
+    if not written:
         raise CliError(f"could not write {path}; use a .png/.jpg path in a writable folder")
 
 
@@ -382,6 +388,7 @@ def _policies(args, robot):
 
 
 def _report(result) -> int:
+    """The run's summary on stdout; 0 when the mission succeeded, else 1 (see ``_stopped``)."""
     why = "mission finished" if result.reason is None else f"stopped: {result.reason}"
     state = "success" if result.success else f"no success ({result.failure or why})"
     print(f"{why}; {result.steps} steps; {state}; all cars stopped")
@@ -390,6 +397,14 @@ def _report(result) -> int:
     print(f"log -> {result.log_path}" + (f", video -> {result.video_path}"
                                          if result.video_path else ""))
     return 0 if result.success else 1
+
+
+def _stopped(command: str, result) -> None:
+    """The one line on stderr, last, of a run that ended without the mission's success."""
+    why = (f"the loop stopped the cars after {result.steps} steps: {result.reason}"
+           if result.reason is not None else f"the mission failed: {result.failure}")
+    print(f"mrt-deploy {command}: {why} (all cars stopped; log {result.log_path})",
+          file=sys.stderr)
 
 
 def add_run_command(sub) -> None:
@@ -458,7 +473,10 @@ def _cmd_run(args) -> int:
         raise CliError(str(err)) from err
     finally:
         camera.close()
-    return _report(result)
+    status = _report(result)
+    if status:
+        _stopped("run", result)
+    return status
 
 
 def add_sim_command(sub) -> None:
@@ -481,7 +499,7 @@ def add_sim_command(sub) -> None:
 
 def _cmd_sim(args) -> int:
     from mrt_deploy.policies import PlanningError, PolicyLoadError
-    from mrt_deploy.replay import pose_errors
+    from mrt_deploy.replay import pose_errors, replay
     from mrt_deploy.runlog import read_log
     from mrt_deploy.sil import run_sil, short_scenario
     from mrt_envs.dynamics import RobotConfig
@@ -501,11 +519,21 @@ def _cmd_sim(args) -> int:
     except PolicyLoadError as err:  # e.g. a formation policy for another number of robots
         raise CliError(str(err)) from err
     status = _report(run.result)
-    err = pose_errors(read_log(run.result.log_path))
-    print(f"vision vs truth over {err['samples']} poses: position median "
-          f"{err['position_mm']['median']:.2f} mm (p90 {err['position_mm']['p90']:.2f}), heading "
-          f"median {err['heading_deg']['median']:.2f} deg (p90 {err['heading_deg']['p90']:.2f})")
+    log = read_log(run.result.log_path)
+    if log.steps:
+        err = pose_errors(log)
+        print(f"vision vs truth over {err['samples']} poses: position median "
+              f"{err['position_mm']['median']:.2f} mm (p90 {err['position_mm']['p90']:.2f}), "
+              f"heading median {err['heading_deg']['median']:.2f} deg "
+              f"(p90 {err['heading_deg']['p90']:.2f})")
+        files = replay(run.result.log_path, args.out, video=False)
+        print("figures -> " + ", ".join(str(p) for p in files.values()))
+    else:
+        print("no control step was logged (the run stopped at start-up): no vision-vs-truth "
+              "figures and no replay")
     print(f"bridge decoded {len(run.bridge.frames)} frames from the pty")
+    if status:
+        _stopped("sim", run.result)
     return status
 
 
@@ -553,6 +581,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.handler(args))
     except USER_ERRORS as err:
+        print(f"mrt-deploy {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # an output path that is a folder, a read-only disk, ...
         print(f"mrt-deploy {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -43,6 +43,64 @@ def _filled(rows: list, n: int, width: int) -> np.ndarray:
 
 
 def result_from_log(run: RunRecord, use_truth: bool = False) -> MissionResult:
+    """The run as a ``MissionResult``; RunLogError for a log without control steps (a run that
+    stopped at start-up) or whose records lack or garble a field."""
+    try:
+        _check_header(run)
+        return _result_from_log(run, use_truth)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as err:
+        if isinstance(err, RunLogError):
+            raise
+        raise RunLogError(f"run log {run.path} has a record that lacks or garbles a field "
+                          f"({type(err).__name__}: {err}); is it a complete mrt-deploy run log?"
+                          ) from err
+
+
+def _array(run: RunRecord, key: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Header field ``key`` as a finite float array of ``shape`` (-1: any length >= 0)."""
+    try:
+        a = np.array(run.header.get(key), dtype=np.float64)
+    except (TypeError, ValueError):
+        a = np.zeros(0)
+    ok = a.ndim == len(shape) and all(s in (-1, n) for s, n in zip(shape, a.shape))
+    if not ok or not np.isfinite(a).all():
+        want = " x ".join("n" if s == -1 else str(s) for s in shape)
+        raise RunLogError(f"run log {run.path}: header field {key!r} must be {want} finite "
+                          f"numbers, got {str(run.header.get(key))[:80]}")
+    return a
+
+
+def _cells(run: RunRecord, path) -> list[tuple[int, int]]:
+    """A path of the end record: [[row, col], ...] -> [(row, col), ...]."""
+    if not isinstance(path, list) or not all(isinstance(c, list) and len(c) == 2 for c in path):
+        raise RunLogError(f"run log {run.path}: a path of the end record must be a list of "
+                          f"[row, col] cells, got {str(path)[:80]}")
+    return [(int(r), int(c)) for r, c in path]
+
+
+def _check_header(run: RunRecord) -> None:
+    """The header fields the replay reads have their shapes (a log written by another tool or
+    edited by hand fails here with the field named, not deep inside the figure code)."""
+    if not run.steps or "occupancy" not in run.header:
+        return  # _result_from_log says that the run stopped before its first step
+    ids = run.header.get("robot_ids")
+    if not isinstance(ids, list) or not ids:
+        raise RunLogError(f"run log {run.path}: header field 'robot_ids' must be a non-empty list")
+    n = len(ids)
+    for key, shape in (("loading_xy_mm", (2,)), ("delivery_xy_mm", (2,)),
+                       ("offsets_mm", (n, 2)), ("goals", (n, 3)), ("formation_heading", ())):
+        _array(run, key, shape)
+    grid = _array(run, "occupancy", (-1, -1))
+    if grid.size == 0:
+        raise RunLogError(f"run log {run.path}: header field 'occupancy' is an empty grid")
+    if run.header.get("obstacle_cells"):
+        _array(run, "obstacle_cells", (-1, 4))
+    if not isinstance(run.header.get("robot"), dict):
+        raise RunLogError(f"run log {run.path}: header field 'robot' must be the RobotConfig "
+                          "fields (an object)")
+
+
+def _result_from_log(run: RunRecord, use_truth: bool) -> MissionResult:
     h, end = run.header, run.end or {}
     if not run.steps or "occupancy" not in h:
         raise RunLogError(f"run log {run.path} has no control steps (the run stopped before the "
@@ -72,8 +130,8 @@ def result_from_log(run: RunRecord, use_truth: bool = False) -> MissionResult:
         delivery_xy=tuple(h["delivery_xy_mm"]), offsets_mm=offsets,
         goals=torch.tensor(h["goals"], dtype=torch.float32),
         formation_heading=float(h["formation_heading"]),
-        paths=[[tuple(c) for c in p] for p in end.get("paths", [])],
-        group_path=[tuple(c) for c in end.get("group_path", [])], phases=phases,
+        paths=[_cells(run, p) for p in end.get("paths", [])],
+        group_path=_cells(run, end.get("group_path", [])), phases=phases,
         events=[MissionEvent(e["step"], e["phase"], e["message"]) for e in run.events],
         poses=poses_t, measured=torch.from_numpy(measured), commands=torch.from_numpy(commands),
         phase=torch.tensor([int(Phase[s["phase"]]) for s in run.steps], dtype=torch.long),
@@ -86,15 +144,19 @@ def pose_errors(run: RunRecord) -> dict[str, float | int]:
     """Vision-measured poses against the simulator's truth (SIL logs): median / p90 / max of
     the position error [mm] and the absolute heading error [deg], over every seen robot pose."""
     pos, head = [], []
-    for s in run.steps:
-        truth = s.get("truth")
-        if truth is None:
-            continue
-        for p, t in zip(s["poses"], truth):
-            if p is None:
+    try:
+        for s in run.steps:
+            truth = s.get("truth")
+            if truth is None:
                 continue
-            pos.append(math.hypot(p[0] - t[0], p[1] - t[1]))
-            head.append(abs(math.degrees((p[2] - t[2] + math.pi) % (2 * math.pi) - math.pi)))
+            for p, t in zip(s["poses"], truth):
+                if p is None or t is None:
+                    continue
+                pos.append(math.hypot(p[0] - t[0], p[1] - t[1]))
+                head.append(abs(math.degrees((p[2] - t[2] + math.pi) % (2 * math.pi) - math.pi)))
+    except (KeyError, TypeError, IndexError) as err:
+        raise RunLogError(f"run log {run.path} has a step record that lacks or garbles its poses "
+                          f"or truth ({type(err).__name__}: {err})") from err
     if not pos:
         raise RunLogError(f"run log {run.path} holds no true poses (only SIL runs do)")
     p, h = np.array(pos), np.array(head)

@@ -103,17 +103,24 @@ def read_log(path: str | Path) -> RunRecord:
     path = Path(path)
     if not path.is_file():
         raise RunLogError(f"run log {path} does not exist (a run writes DIR/run.jsonl)")
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as err:
+        raise RunLogError(f"run log {path} cannot be read ({err})") from err
     records = []
     for i, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:
-            records.append(json.loads(line))
+            record = json.loads(line)
         except json.JSONDecodeError as err:
             if i == len(lines):  # the run was killed while writing its last line
                 break
             raise RunLogError(f"run log {path} line {i} is not JSON ({err})") from err
+        if not isinstance(record, dict):
+            raise RunLogError(f"run log {path} line {i} is not a record (a JSON object with "
+                              "\"type\")")
+        records.append(record)
     if not records or records[0].get("type") != "header" or records[0].get("format") != FORMAT:
         raise RunLogError(f"{path} is not an mrt-deploy run log (its first line must be the "
                           f"header record with \"format\": \"{FORMAT}\")")

@@ -77,7 +77,8 @@ def test_homography_markers_and_points_then_detect(scene, tmp_path, capsys):
     h_markers = tmp_path / "h_markers.json"
     assert cli.main(["homography", frame, "--calibration", calib, "--out", str(h_markers),
                      "--preview", str(tmp_path / "top.png")]) == 0
-    assert cv2.imread(str(tmp_path / "top.png")).shape == (1200, 2000, 3)
+    margin = load_config().margin_mm  # the top view reaches past the arena edge by this much
+    assert cv2.imread(str(tmp_path / "top.png")).shape == (1200 + 2 * margin, 2000 + 2 * margin, 3)
     corners = camera.mm_to_raw_px(arena_corners_mm(2000, 1200))
     h_points = tmp_path / "h_points.json"
     assert cli.main(["homography", frame, "--calibration", calib, "--out", str(h_points),

@@ -133,17 +133,20 @@ class CameraCalibration:
             k = np.array(raw["camera_matrix"], dtype=np.float64)
             d = np.array(raw["dist_coeffs"], dtype=np.float64).ravel()
             w, h = (int(v) for v in raw["image_size"])
-        except (KeyError, TypeError, ValueError) as err:
+            extra = (float(raw.get("rms_px", float("nan"))), int(raw.get("views", 0)),
+                     tuple(int(v) for v in raw.get("pattern_size", (0, 0))),
+                     float(raw.get("square_mm", 0.0)))
+        except (KeyError, TypeError, ValueError, OverflowError) as err:
             raise CalibrationError(f"camera calibration {path} lacks or garbles field {err}; "
-                                   "needs camera_matrix (3x3), dist_coeffs, image_size [w, h]") from err
+                                   "needs camera_matrix (3x3), dist_coeffs, image_size [w, h] (and "
+                                   "numbers for rms_px, views, pattern_size, square_mm)") from err
         if k.shape != (3, 3) or d.size not in (4, 5, 8, 12, 14) or w <= 0 or h <= 0:
             raise CalibrationError(f"camera calibration {path}: camera_matrix must be 3x3, "
                                    "dist_coeffs 4/5/8/12/14 numbers, image_size positive; got "
                                    f"{k.shape}, {d.size}, {(w, h)}")
         if not (np.all(np.isfinite(k)) and np.all(np.isfinite(d))):
             raise CalibrationError(f"camera calibration {path} contains non-finite numbers")
-        return cls(k, d, (w, h), float(raw.get("rms_px", float("nan"))), int(raw.get("views", 0)),
-                   tuple(raw.get("pattern_size", (0, 0))), float(raw.get("square_mm", 0.0)))
+        return cls(k, d, (w, h), *extra)
 
 
 def find_chessboard(image: np.ndarray, pattern_size: tuple[int, int],

@@ -218,7 +218,7 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         raw = _merge(raw, overrides, "", source)
     try:
         return _build(raw, source)
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
         if isinstance(err, ConfigError):
             raise
         raise ConfigError(f"{source}: bad field ({type(err).__name__}: {err})") from err

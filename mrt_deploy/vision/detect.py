@@ -349,7 +349,11 @@ def tune(image_bgr: np.ndarray, config: VisionConfig, out_path, panel_width_px: 
     sheet = np.vstack(rows)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out_path), sheet):
+    try:
+        written = cv2.imwrite(str(out_path), sheet)
+    except cv2.error:  # no encoder for the suffix
+        written = False
+    if not written:
         raise OSError(f"could not write {out_path}; use a .png path in a writable folder")
     return summary
 

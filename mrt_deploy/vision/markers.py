@@ -10,7 +10,7 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     """``cv2.aruco.getPredefinedDictionary`` by name, e.g. ``"DICT_4X4_50"``."""
     from mrt_deploy.vision.config import ConfigError
 
-    value = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
+    value = getattr(cv2.aruco, name, None) if str(name).startswith("DICT_") else None
     if not isinstance(value, int):
         names = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
         raise ConfigError(f"unknown ArUco dictionary {name!r}; use one of {', '.join(names)}")
