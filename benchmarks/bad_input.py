@@ -272,9 +272,16 @@ def run_cli(case: CliCase, cwd: Path, timeout_s: int) -> dict:
         rc, output = p.returncode, p.stdout + p.stderr
     except subprocess.TimeoutExpired as e:
         rc, output = None, (e.stdout or b"").decode(errors="replace") + (e.stderr or b"").decode(errors="replace")
-    lines = [line for line in output.splitlines() if line.strip()]
     return {"cli": case.cli, "case": case.label, "verdict": classify_cli(rc, output), "exit": rc,
-            "last_line": lines[-1][:300] if lines else "", "seconds": round(time.perf_counter() - t0, 1)}
+            "last_line": _message(output)[:300], "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def _message(output: str) -> str:
+    """The line that says what went wrong: the last "...Error: ..." / "error:" line, else the last line
+    (Hydra ends with a hint about HYDRA_FULL_ERROR after the message)."""
+    lines = [line.strip() for line in output.splitlines() if line.strip() and "HYDRA_FULL_ERROR" not in line]
+    errors = [line for line in lines if "Error" in line.split(":", 1)[0] or "error:" in line]
+    return (errors or lines or [""])[-1]
 
 
 def run_cli_cases(timeout_s: int) -> tuple[dict, list[dict]]:
