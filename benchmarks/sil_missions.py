@@ -114,9 +114,16 @@ def main() -> None:
     p.add_argument("--camera-width", type=int, default=1920,
                    help="synthetic webcam width [px], as `mrt-deploy sim --camera-width`")
     p.add_argument("--no-record", action="store_true", help="do not rewrite RESULTS.md")
+    p.add_argument("--from-json", action="store_true",
+                   help="only rewrite RESULTS.md from benchmarks/results/sil_missions.json (a run "
+                        "cut short keeps the seeds it finished)")
     args = p.parse_args()
     if args.seeds < 1:
         p.error("--seeds must be >= 1")
+    out = HERE / "results" / "sil_missions.json"
+    if args.from_json:
+        finish(json.loads(out.read_text()), out, record_md=True)
+        return
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
@@ -125,6 +132,7 @@ def main() -> None:
               "commit": _common.git_commit(), "load_before": _common.load_average(),
               "camera_px": [args.camera_width, args.camera_width * 9 // 16],
               "seeds": [seeds[0], seeds[-1]], "runs": {row: [] for row in ROWS}}
+    out.parent.mkdir(exist_ok=True)
     with tqdm(total=4 * len(seeds), unit="mission") as bar:
         for seed in seeds:
             for row, disturbance in (("SIL", False), ("SIL, disturbance", True)):
@@ -134,7 +142,16 @@ def main() -> None:
             for row, disturbance in (("mrt demo", False), ("mrt demo, disturbance", True)):
                 record["runs"][row].append(demo_mission(seed, disturbance, loop, robot))
                 bar.update()
-    record["load_after"] = _common.load_average()
+            record["load_after"] = _common.load_average()
+            out.write_text(json.dumps(record, indent=2))  # a run cut short keeps its seeds
+    finish(record, out, record_md=not args.no_record)
+
+
+def finish(record: dict, out: Path, record_md: bool) -> None:
+    """Summaries of the seeds every row finished; the JSON, and RESULTS.md if ``record_md``."""
+    done = min(len(runs) for runs in record["runs"].values())
+    record["runs"] = {row: runs[:done] for row, runs in record["runs"].items()}
+    record["seeds_done"] = done
     record["summary"] = {row: summary(runs) for row, runs in record["runs"].items()}
     for row in ("mrt demo", "mrt demo, disturbance"):
         record["summary"][row]["accepted"] = summary(record["runs"][row], "accepted")
@@ -143,11 +160,9 @@ def main() -> None:
         print(f"{row}: {s['successes']}/{s['seeds']} ({100 * s['rate']:.0f} %, 95 % interval "
               f"{100 * lo:.0f}-{100 * hi:.0f} %), failures {s['failures_by_kind']} "
               f"{s['failed_seeds']}")
-    out = HERE / "results" / "sil_missions.json"
-    out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(record, indent=2))
     print(f"-> {out}")
-    if not args.no_record:
+    if record_md:
         write_results_md(record)
         print(f"updated {HERE / 'RESULTS.md'}")
 
@@ -166,7 +181,11 @@ def write_results_md(record: dict) -> None:
     lines = ["## SIL missions (`benchmarks/sil_missions.py`)", "",
              f"Machine: {record['machine']}; commit {record['commit']}; 1-minute load average "
              f"{record['load_before']:.1f} before, {record['load_after']:.1f} after. Seeds "
-             f"{record['seeds'][0]}-{record['seeds'][1]}, the default scenario of each seed, A*, "
+             f"{record['seeds'][0]}-{record['seeds'][0] + record['seeds_done'] - 1}"
+             + ("" if record["seeds_done"] == record["seeds"][1] - record["seeds"][0] + 1
+                else f" (cut short: {record['seeds_done']} of "
+                     f"{record['seeds'][1] - record['seeds'][0] + 1} seeds)")
+             + ", the default scenario of each seed, A*, "
              "pure pursuit, Kanayama. SIL = `mrt-deploy sim --seed S --no-video "
              f"[--disturbance]` ({w} x {h} synthetic webcam); mrt demo = `mrt demo --seed S "
              "[--disturbance]`'s simulated mission on the same scenario, which has no safety "
