@@ -150,6 +150,25 @@ def test_hsv_pipeline_recovers_poses_obstacles_and_grid(config, camera, hsv_fram
         assert np.abs(np.array(got) - np.array(want)).max() < 3.0
 
 
+@pytest.mark.parametrize("heading", [k * math.pi / 2 for k in range(-1, 3)])
+def test_robots_at_the_arena_edge_are_seen_at_every_heading(config, camera, renderer, heading):
+    """A robot whose centre is on an edge cell (25 mm inside the arena, where the planners let it
+    stand) has its marks up to 55 mm beyond the edge: the top view must reach that far (issue 13:
+    seeds 206 and 212 were not seen at start-up, 209 was lost, with the top view cut at the edge)."""
+    robots = {0: (25.0, 600.0, heading), 1: (1000.0, 25.0, heading + 2.0),
+              2: (1975.0, 1175.0, heading - 2.0)}
+    empty = renderer.render(render_top_view(VIEW, config, {}), rng=np.random.default_rng(1))
+    homography = ArenaHomography.from_markers(empty, camera.calibration, config)
+    top = render_top_view(VIEW, config, robots)  # robot 2 may hide a corner marker
+    frame = renderer.render(top, noise_std=2.0, rng=np.random.default_rng(1))
+    det = Detector(config, camera.calibration, homography).detect(frame)
+    assert det.missing == []
+    for rid, (x, y, theta) in robots.items():
+        pose = det.robots[rid]
+        assert math.hypot(pose.x_mm - x, pose.y_mm - y) < 3.0, (rid, pose)
+        assert angle_error_deg(pose.theta_rad, theta) < 2.0, (rid, pose)
+
+
 def test_pipeline_with_estimated_calibration(config, camera, hsv_frame):
     """Calibrate the 1080p camera from its own chessboard views, then detect."""
     render = ChessboardRenderer(camera.calibration, (9, 6), 40.0, supersample=1)

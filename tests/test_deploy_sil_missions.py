@@ -1,0 +1,112 @@
+"""The SIL twin on seeded missions (issue 13): the seeds that failed, at the default 1080p camera,
+and ``mrt-deploy sim`` ending with one line when the loop stops the cars.
+
+The statistical version (>= 100 seeds, with and without the disturbance, beside ``mrt demo``)
+is ``benchmarks/sil_missions.py``.
+"""
+
+import math
+
+import pytest
+import torch
+
+from mrt_deploy import cli
+from mrt_deploy.loop import LoopConfig
+from mrt_deploy.sil import SimBridge, SimCamera, run_sil, scaled_camera
+from mrt_deploy.vision import ArenaHomography, Detector, load_config
+from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
+from mrt_envs.mission import MissionSequencer, run_mission, sample_scenario
+
+# Seeds whose `mrt demo` mission itself drives two robots into each other (centres 26 and 40 mm
+# apart, two body radii = 100 mm) or a robot's centre to the arena edge (0.2 mm inside): the SIL
+# loop's supervisor rightly stops them. The fault is in mrt_envs.mission (phase 2's yielding
+# lets the robot with the right of way drive into the one that yields; the robot grid has no
+# wall border, so starts and paths lie 25 mm from the edge); see test_mission_faults_are_in_demo.
+MISSION_FAULT = {200: "robots 1 and 2 collide (robot 1 keeps the right of way)",
+                 206: "robot 1 drives into robot 0 holding its slot",
+                 209: "robot 1 starts 25 mm from the edge and drives out of the arena"}
+
+
+@pytest.mark.parametrize("seed", [200, 206, 209, 212])
+def test_start_up_frame_shows_every_robot(seed):
+    """1080p, as `mrt-deploy sim --seed S`: seeds 206 and 212 stopped at start-up ("robots [0]
+    / [2] not seen") while the top view ended at the arena edge, cutting the marks of a robot
+    standing on an edge cell."""
+    config, robot = load_config(), RobotConfig()
+    scenario = sample_scenario(seed, robot=robot)
+    bridge = SimBridge()
+    try:
+        cam = SimCamera(scenario, bridge, config=config, camera=scaled_camera(1920), robot=robot,
+                        disturbance=DisturbanceConfig(), seed=seed)
+        frame = cam.render()
+    finally:
+        bridge.close()
+    calib = cam.camera.calibration
+    det = Detector(config, calib, ArenaHomography.from_markers(frame, calib, config)).detect(frame)
+    assert det.missing == []
+    for rid, (x, y, _theta) in cam.truth().items():
+        pose = det.robots[rid]
+        assert math.hypot(pose.x_mm - x, pose.y_mm - y) < 3.0, (rid, pose, (x, y))
+
+
+@pytest.mark.parametrize("seed", [
+    212, *(pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=f"mrt_envs: {why}"))
+           for s, why in MISSION_FAULT.items())])
+def test_sil_seeded_mission_succeeds(seed, tmp_path):
+    run = run_sil(None, seed=seed, out_dir=tmp_path, disturbance=False,
+                  loop=LoopConfig(video=False))
+    r = run.result
+    assert r.reason is None and r.success, (r.reason, r.failure)
+
+
+def test_mission_faults_are_in_demo():
+    """The xfail seeds above fail in `mrt demo`'s own mission too, once its poses are held to the
+    loop's rules (it reports success: collisions are a metric there, not a stop)."""
+    loop = LoopConfig()
+    for seed in MISSION_FAULT:
+        xy = run_mission(seed).poses[..., :2]
+        sep = float((torch.cdist(xy, xy) + torch.eye(xy.shape[1]) * 1e9).min())
+        edge = float(torch.stack((xy[..., 0], 2000 - xy[..., 0], xy[..., 1],
+                                  1200 - xy[..., 1])).min())
+        assert sep < loop.min_separation_mm or edge < 1.0, (seed, sep, edge)
+
+
+def _one_error_line(err: str) -> str:
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+SIM_SMALL = ["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5",
+             "--no-video"]
+
+
+def test_cli_sim_stopped_by_the_loop_ends_with_one_line(tmp_path, capsys):
+    assert cli.main([*SIM_SMALL, "--max-steps", "15", "--out", str(tmp_path)]) == 1
+    out, err = capsys.readouterr()
+    line = _one_error_line(err)
+    assert line.startswith("mrt-deploy sim: the loop stopped the cars after 15 steps: max_steps")
+    assert "vision vs truth" in out and (tmp_path / "phases.png").stat().st_size > 0
+
+
+def test_cli_sim_stopped_at_start_up_writes_no_replay(tmp_path, capsys, monkeypatch):
+    """No robot seen: the loop stops before its first control step, the log has no step record
+    (issue 13's RunLogError traceback from the replay helpers)."""
+    monkeypatch.setattr("mrt_deploy.vision.detect.detect_robots_hsv", lambda *a, **k: {})
+    assert cli.main([*SIM_SMALL, "--out", str(tmp_path)]) == 1
+    out, err = capsys.readouterr()
+    assert "startup" in _one_error_line(err) and "no control step was logged" in out
+    assert not (tmp_path / "phases.png").exists()
+
+
+def test_cli_sim_nan_command_stops_before_the_first_step(tmp_path, capsys, monkeypatch):
+    """A policy that outputs NaN (issue 9: NaN weights) is stopped before anything is sent, so
+    the log has a header but no step record; sim says so instead of crashing in the replay."""
+    monkeypatch.setattr(MissionSequencer, "update",
+                        lambda self, poses: torch.full((poses.shape[0], 2), math.nan))
+    assert cli.main([*SIM_SMALL, "--out", str(tmp_path)]) == 1
+    out, err = capsys.readouterr()
+    assert "bad_command" in _one_error_line(err) and "no control step was logged" in out
+    assert cli.main(["replay", str(tmp_path / "run.jsonl"), "--no-video"]) == 2
+    assert "no control steps" in _one_error_line(capsys.readouterr().err)
