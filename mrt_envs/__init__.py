@@ -10,15 +10,22 @@ from __future__ import annotations
 from gymnasium.envs.registration import register, registry
 
 ENV_IDS = ("mrt_envs/GridPath-v0", "mrt_envs/PathFollow-v0", "mrt_envs/PointFollow-v0")
-# Time limits live in the registration (thesis 3.3: 1000 steps; 3.5: 400 steps).
-_REGISTRATIONS = {
-    "mrt_envs/GridPath-v0": ("mrt_envs.envs.grid_path:GridPathEnv", 1000),
-    "mrt_envs/PathFollow-v0": ("mrt_envs.envs.motion:PathFollowEnv", 400),
-    "mrt_envs/PointFollow-v0": ("mrt_envs.envs.motion:PointFollowEnv", 600),
+# Time limits live in the registration, and only here (the batched views of
+# `mrt_envs.torchrl_envs` read them): "Max step" of thesis tables 3.4-3.6 (path planning: 1000)
+# and 3.7-3.9 (motion control, both path following and point following: 400).
+TIME_LIMITS = {
+    "mrt_envs/GridPath-v0": 1000,
+    "mrt_envs/PathFollow-v0": 400,
+    "mrt_envs/PointFollow-v0": 400,
 }
-for _id, (_entry, _steps) in _REGISTRATIONS.items():
+_ENTRY_POINTS = {
+    "mrt_envs/GridPath-v0": "mrt_envs.envs.grid_path:GridPathEnv",
+    "mrt_envs/PathFollow-v0": "mrt_envs.envs.motion:PathFollowEnv",
+    "mrt_envs/PointFollow-v0": "mrt_envs.envs.motion:PointFollowEnv",
+}
+for _id, _entry in _ENTRY_POINTS.items():
     if _id not in registry:
-        register(id=_id, entry_point=_entry, max_episode_steps=_steps)
+        register(id=_id, entry_point=_entry, max_episode_steps=TIME_LIMITS[_id])
 
 
 def make_batched(env_id: str, num_envs: int, device="cpu", **kwargs):
@@ -36,4 +43,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'mrt_envs' has no attribute {name!r}")
 
 
-__all__ = ["ENV_IDS", "make_batched", "formation_v0"]
+__all__ = ["ENV_IDS", "TIME_LIMITS", "make_batched", "formation_v0"]

@@ -20,6 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from mrt_envs import TIME_LIMITS
 from mrt_envs.core.grid import NUM_ACTIONS
 from mrt_envs.envs.factories import grid_core, path_follow_core, point_follow_core
 from mrt_envs.validation import ArgumentError, at_least, check_int, check_real_dtype
@@ -107,7 +108,7 @@ class GridPathBatched(_CoreEnv):
     reports_success = False
 
     def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
-        kwargs.setdefault("max_steps", 1000)
+        kwargs.setdefault("max_steps", TIME_LIMITS["mrt_envs/GridPath-v0"])
         super().__init__(grid_core(num_envs, device=device, **kwargs), device)
         b = (num_envs,)
         self.observation_spec = Composite(
@@ -166,7 +167,7 @@ class PathFollowBatched(_MotionBatched):
     """`mrt_envs/PathFollow-v0` with B robots (see `mrt_envs.envs.motion.PathFollowEnv`)."""
 
     def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
-        kwargs.setdefault("max_steps", 400)
+        kwargs.setdefault("max_steps", TIME_LIMITS["mrt_envs/PathFollow-v0"])
         super().__init__(path_follow_core(num_envs, device=device, **kwargs), device)
         self._specs(self.core.obs_dim)
         self._core_action_shape = (num_envs, 2)
@@ -181,7 +182,7 @@ class PointFollowBatched(_MotionBatched):
     """`mrt_envs/PointFollow-v0` with B robots (see `mrt_envs.envs.motion.PointFollowEnv`)."""
 
     def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
-        kwargs.setdefault("max_steps", 600)
+        kwargs.setdefault("max_steps", TIME_LIMITS["mrt_envs/PointFollow-v0"])
         super().__init__(point_follow_core(num_envs, device=device, **kwargs), device)
         self._specs(self.core.obs_dim)
         self._core_action_shape = (num_envs, 1, 2)
@@ -269,7 +270,8 @@ def make_batched(env_id: str, num_envs: int, device="cpu", **kwargs) -> EnvBase:
     """A TorchRL env of batch size [num_envs] for one of `BATCHED`'s ids.
 
     Keyword arguments are the same as the Gymnasium / PettingZoo env's, plus `max_steps`
-    (the truncation the registration applies there; defaults 1000 / 400 / 600 / 600).
+    (the truncation the registration applies there: `mrt_envs.TIME_LIMITS`, 1000 / 400 / 400;
+    the formation's `max_cycles`, 600).
     """
     if not isinstance(env_id, str) or env_id not in BATCHED:
         raise ValueError(f"make_batched: unknown env id {env_id!r}; known ids: {', '.join(BATCHED)}")

@@ -54,6 +54,15 @@ def test_same_seed_same_rollout(env_id):
     assert not all(np.array_equal(x, y) for x, y in zip(a, c))
 
 
+@pytest.mark.parametrize("env_id, steps", [("mrt_envs/GridPath-v0", 1000), ("mrt_envs/PathFollow-v0", 400),
+                                           ("mrt_envs/PointFollow-v0", 400)])
+def test_time_limits_are_the_thesis_max_steps(env_id, steps):
+    """"Max step" of tables 3.4-3.6 (1000) and 3.7-3.9 (400, path and point following), the same
+    in the Gymnasium registration and the batched view."""
+    assert gym.spec(env_id).max_episode_steps == steps == mrt_envs.TIME_LIMITS[env_id]
+    assert mrt_envs.make_batched(env_id, 2).core.max_steps == steps
+
+
 def test_grid_path_reward_table_3_3_and_time_limit():
     env = gym.make("mrt_envs/GridPath-v0")
     assert env.spec.max_episode_steps == 1000

@@ -369,6 +369,10 @@ def ring_edges(n: int) -> list[tuple[int, int]]:
 class TrackConfig:
     """Point-following task parameters (PointFollow and the formation).
 
+    The thesis states no threshold for point following: `abort_error_mm` (170) and
+    `error_scale_mm` (50) reuse its path-following thresholds, given there in pixels (thesis 3.5:
+    50 and 170 px) and read here as mm; `done_tolerance_mm` is this project's choice.
+
     Attributes:
         abort_error_mm: an episode fails when a robot is farther than this from its reference [mm].
         done_tolerance_mm: success once the leader has stopped and every robot is this close [mm].
@@ -701,10 +705,13 @@ class TrackCore:
 class FollowConfig:
     """Path-following thresholds (thesis 3.5) and reward weights (the thesis publishes none).
 
+    The thesis gives the three thresholds in pixels of its camera's top view (50, 2, 170 px)
+    and no pixel-to-mm scale; they are read here as mm (see `mrt_envs.envs.motion.PathFollowEnv`).
+
     Attributes:
-        waypoint_radius_mm: move on to the next waypoint inside this distance (50).
-        goal_tolerance_mm: success within this distance of the last waypoint (2).
-        abort_error_mm: fail when the distance to the current waypoint exceeds this (170).
+        waypoint_radius_mm: move on to the next waypoint inside this distance (thesis: 50 px).
+        goal_tolerance_mm: success within this distance of the last waypoint (thesis: 2 px).
+        abort_error_mm: fail when the distance to the current waypoint exceeds this (thesis: 170 px).
         init_heading_noise_rad: start heading = direction of the first waypoint +- this (uniform).
         progress_per_mm: reward per mm of approach to the current waypoint.
         heading_weight: reward per step per rad of |heading error|, subtracted.

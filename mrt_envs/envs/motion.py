@@ -72,8 +72,14 @@ class PathFollowEnv(_MotionEnv):
     A differential-drive robot (thesis eq. 3.1 to 3.5) follows the waypoints of an A* path
     on a random map. It aims at the current waypoint and moves on to the next one inside
     50 mm; it succeeds within 2 mm of the last one and fails when farther than 170 mm from
-    the current one (thesis 3.5). Paths come from a seeded bank of 1024 random maps
-    (`bank_size`, 0 plans a fresh map per reset). A view over
+    the current one (thesis 3.5). The thesis gives these three thresholds in pixels of its
+    top-view camera image (50, 2 and 170 px) and states no pixel-to-mm scale (a 1920 x 1080 px
+    camera over the 2000 x 1200 mm arena; the size of its homography's top view is not given);
+    this project reads them as mm, the unit of everything else here. That is exact for the
+    project's own top view (`mrt_deploy` vision config: `top_view.px_per_mm` = 1.0); had the
+    thesis's top view filled its camera frame, 1 px would be 1.04-1.11 mm there (an inference,
+    not a figure of the thesis), so converting would change them by about 10 %. Paths come from a
+    seeded bank of 1024 random maps (`bank_size`, 0 plans a fresh map per reset). A view over
     `mrt_envs.core.drive.PathFollowCore` with a batch of one.
 
     ## Action Space
@@ -194,7 +200,9 @@ class PointFollowEnv(_MotionEnv):
 
     ## Rewards
     Per step 1 - e / 50 mm (floored at -3), e the distance to the reference; -100 on abort
-    (`mrt_envs.core.drive.TrackConfig`).
+    (`mrt_envs.core.drive.TrackConfig`). The thesis states no threshold for point following:
+    the 50 mm reward scale and the 170 mm abort reuse its path-following thresholds (thesis
+    3.5, given there as 50 and 170 pixels, read here as mm; see `PathFollowEnv`).
 
     ## Starting State
     The leader on the path's start, heading at its first waypoint; the robot within
@@ -202,7 +210,8 @@ class PointFollowEnv(_MotionEnv):
 
     ## Episode End
     Terminated on success (the leader has stopped at the goal and the robot is within 10 mm)
-    or abort (error > 170 mm); truncated after 600 steps (registration).
+    or abort (error > 170 mm); truncated after 400 steps (registration; "Max step" of thesis
+    tables 3.7-3.9).
 
     ## Info
     Every step `distance_error_mm`, `leader_progress`, `is_success`; when the episode ends
@@ -214,7 +223,10 @@ class PointFollowEnv(_MotionEnv):
     `TrackConfig`; `render_mode="rgb_array"`; `device`.
 
     ## Version History
-    - v0: initial release.
+    - v0: initial release. The registration's time limit was 600 steps until it was corrected
+      to the thesis's 400 (tables 3.7-3.9) without a version bump: a bug fix of a default that
+      contradicted the spec, before any published result used it (the training presets
+      already passed `max_steps: 400`); `max_episode_steps=600` gives the old limit.
     """
 
     name = "PointFollow"
