@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -91,6 +92,47 @@ def _point(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"a point is X,Y (e.g. 212.5,140); got {text!r}") from None
     return x, y
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"a seed is an integer in 0..2**63-1, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _robot_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 254:
+        raise argparse.ArgumentTypeError(f"a robot id is an integer in 0..254 (255 is the "
+                                         f"broadcast id), got {text!r}")
+    return value
 
 
 def _ids(text: str) -> tuple[int, ...]:
@@ -307,9 +349,9 @@ def _add_link_arguments(p) -> None:
 def add_drive_command(sub) -> None:
     p = sub.add_parser("drive", help="drive one car at fixed wheel speeds, then stop all")
     _add_link_arguments(p)
-    p.add_argument("--robot", type=int, required=True, help="robot id (0..254)")
-    p.add_argument("--left", type=float, required=True, help="left wheel speed [mm/s]")
-    p.add_argument("--right", type=float, required=True, help="right wheel speed [mm/s]")
+    p.add_argument("--robot", type=_robot_id, required=True, help="robot id (0..254)")
+    p.add_argument("--left", type=_finite, required=True, help="left wheel speed [mm/s]")
+    p.add_argument("--right", type=_finite, required=True, help="right wheel speed [mm/s]")
     p.add_argument("--seconds", type=float, default=1.0, help="how long [s] (default 1)")
     p.add_argument("--rate-hz", type=float, default=20.0, help="command rate [Hz] (default 20)")
     p.set_defaults(handler=_cmd_drive)
@@ -482,14 +524,14 @@ def _cmd_run(args) -> int:
 def add_sim_command(sub) -> None:
     p = sub.add_parser("sim", help="software in the loop: the run loop on simulated cars, "
                                    "synthetic camera frames and a pseudo-terminal bridge")
-    p.add_argument("--seed", type=int, default=0, help="mission scenario seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="mission scenario seed (default 0)")
     p.add_argument("--short", action="store_true",
                    help="the compact built-in scenario (~170 steps) instead of a seeded one")
     p.add_argument("--disturbance", action="store_true",
                    help="wheel gain/bias, delay and slip (DisturbanceConfig.default_on())")
     p.add_argument("--camera-width", type=int, default=1920,
                    help="synthetic webcam width [px], 16:9 (default 1920: 1080p)")
-    p.add_argument("--top-view-px-per-mm", type=float,
+    p.add_argument("--top-view-px-per-mm", type=_positive,
                    help="detector top-view scale (default: the vision config's, 1.0)")
     p.add_argument("--out", default="out/sil", help="folder for the log, video and figures")
     _policy_arguments(p)

@@ -136,3 +136,37 @@ def test_bad_pattern_is_an_argparse_error(capsys):
     with pytest.raises(SystemExit) as info:
         cli.main(["calibrate", "x", "--pattern", "9by6", "--out", "c.json"])
     assert info.value.code == 2 and "COLSxROWS" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["sim", "--seed", "-1"], ["sim", "--seed", str(2**70)], ["sim", "--top-view-px-per-mm", "nan"],
+    ["drive", "--robot", "999", "--left", "1", "--right", "1", "--dry-run"],
+    ["drive", "--robot", "0", "--left", "nan", "--right", "1", "--dry-run"]])
+def test_bad_numbers_are_argparse_errors(argv, capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "Traceback" not in err and "error: argument --" in err
+
+
+@pytest.mark.parametrize("content", ["", "{not json", "[1, 2]", '{"format": "other"}'])
+@pytest.mark.parametrize("option", ["--config", "--calibration", "--homography", "replay"])
+def test_bad_files_exit_2_with_one_line(scene, tmp_path, capsys, content, option):
+    folder, _ = scene
+    bad = tmp_path / "bad.json"
+    bad.write_text(content)
+    if option == "replay":
+        argv = ["replay", str(bad), "--no-video"]
+    else:
+        argv = ["detect", str(folder / "frame.png"), "--calibration", str(folder / "calib.json"),
+                option, str(bad)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert "Traceback" not in err and len(lines) == 1 and str(bad) in lines[0], lines
+
+
+def test_unwritable_output_exits_2(scene, tmp_path, capsys):
+    folder, _ = scene
+    assert cli.main(["tune", str(folder / "frame.png"), "--out", str(tmp_path)]) == 2
+    assert str(tmp_path) in capsys.readouterr().err
