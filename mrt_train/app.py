@@ -38,6 +38,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 import torchrl.trainers.algorithms.configs  # noqa: F401  (registers TorchRL's config groups, "env" among them)
 from torchrl.envs import EnvBase
@@ -169,7 +170,11 @@ def register_configs() -> None:
 
 def run_config(cfg: DictConfig, output_dir: str | Path | None = None) -> DictConfig:
     """The validated run config (``mrt_train.config`` schema) of a composed Hydra config."""
-    raw = OmegaConf.to_container(cfg, resolve=True)
+    try:
+        raw = OmegaConf.to_container(cfg, resolve=True)
+    except OmegaConfBaseException as err:  # e.g. seed=abc, interpolated into experiment.seed
+        first = str(getattr(err, "msg", err)).splitlines()[0]
+        raise ConfigError(f"{getattr(err, 'full_key', None) or '?'}: {first}") from err
     for key in APP_ONLY_KEYS:
         raw.pop(key, None)
     run = from_dict(raw)

@@ -285,6 +285,8 @@ def validate(cfg: DictConfig) -> None:
            c.collector.total_frames, "must be -1 or > 0")
     _check(c.collector.total_episodes == -1 or c.collector.total_episodes > 0, "collector.total_episodes",
            c.collector.total_episodes, "must be -1 or > 0")
+    # numpy's legacy seeding takes [0, 2**32); the eval / worker envs add up to 20_000 + 1000 * collectors
+    _check(0 <= c.experiment.seed < 2**31, "experiment.seed", c.experiment.seed, "must be in [0, 2**31)")
     _check(c.collector.total_frames > 0 or c.collector.total_episodes > 0, "collector.total_frames",
            c.collector.total_frames, "set total_frames or total_episodes, or training never ends")
     _check(c.collector.learning_starts >= 0, "collector.learning_starts", c.collector.learning_starts, "must be >= 0")

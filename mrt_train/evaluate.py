@@ -1,6 +1,8 @@
 """``mrt-eval CHECKPOINT``: evaluate a saved policy; ``mrt-train-plot RUN_DIR``: its reward curve.
 
     mrt-eval runs/checkpoints/gridpath_fast/best.torchrl --episodes 100 --seed 20000
+    mrt-eval CHECKPOINT --env disturbance=true   # another variant of the task (env keyword arguments)
+    mrt-eval CHECKPOINT --seeds 1,2,3 --episodes 20   # 20 episodes on envs seeded 1, 2 and 3 each
     mrt-eval CHECKPOINT --json                   # the figures as one JSON line
     mrt-train-plot runs/<run name>               # -> <run dir>/reward_curve.png
     mrt-eval --plot runs/<run name>              # the same
@@ -11,7 +13,15 @@ are read (``mrt_train.archive``: plain tensors + JSON, no unpickling; NaN / inf 
 ``--num-envs`` fresh env instances seeded with ``--seed`` (default: the run's held-out eval seed
 ``experiment.seed + 10000``), and prints the thesis figures: mean / max / min episode reward,
 success rate, distance error (PathFollow / PointFollow), the optimality gap to A* (GridPath) and
-the formation line errors (ippo / mappo checkpoints on the formation: team return, line errors).
+the formation line errors (ippo / mappo checkpoints on the formation: team return, line errors),
+with 95 % intervals (bootstrap of the mean reward, Wilson for the success rate).
+
+``--env KEY=VALUE`` (repeatable) overrides a keyword argument of the run's env (``env.kwargs``:
+``disturbance=true``, ``max_steps=600``, ``obs_mode=...``; values are YAML), so a policy trained
+on one variant is evaluated on another; a change of the observation or action shape is refused
+by the signature check. ``--seeds S1,S2,...`` evaluates ``--episodes`` episodes on fresh envs of
+each seed (figures over all of them, plus ``per_seed``). A progress bar counts the episodes on
+stderr (``--no-progress`` hides it).
 """
 
 from __future__ import annotations
@@ -38,6 +48,8 @@ ROWS = [  # (key, label, unit)
     ("optimal_rate", "episodes as good as A*", ""),
     ("line_error_mean_mm", "mean formation line error", "mm"), ("line_error_max_mm", "max formation line error", "mm"),
     ("line_error_min_mm", "min formation line error", "mm"),
+    ("reward_ci_low", "mean reward, 95 % low", ""), ("reward_ci_high", "mean reward, 95 % high", ""),
+    ("success_ci_low", "success rate, 95 % low", ""), ("success_ci_high", "success rate, 95 % high", ""),
 ]
 
 
@@ -70,31 +82,86 @@ def checkpoint_config(path: str | Path, meta: dict[str, Any]) -> Any:
         raise CheckpointMismatch(f"{path}: its run config does not validate ({err})") from err
 
 
+def parse_env_overrides(items: list[str] | None) -> dict[str, Any]:
+    """``["disturbance=true", "max_steps=600"]`` -> ``{"disturbance": True, "max_steps": 600}`` (YAML values)."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--env: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as err:
+            raise ConfigError(f"--env {key.strip()}: not a YAML value ({err})") from err
+    return out
+
+
 def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None = None,
-                        num_envs: int | None = None) -> dict[str, Any]:
-    """Loads ``path`` safely and returns the thesis figures of ``episodes`` deterministic episodes."""
-    from mrt_train.common import EVAL_SEED_OFFSET, make_env, setup
-    from mrt_train.runner import evaluate_figures
+                        num_envs: int | None = None, env_kwargs: dict[str, Any] | None = None,
+                        seeds: list[int] | None = None, progress: bool = False) -> dict[str, Any]:
+    """Loads ``path`` safely and returns the thesis figures of ``episodes`` deterministic episodes
+    on envs seeded ``seed`` (default: the run's held-out eval seed), or of ``episodes`` episodes
+    for each of ``seeds``; ``env_kwargs`` override the run's ``env.kwargs`` (another variant of
+    the task). ``progress``: a tqdm bar of the episodes on stderr."""
+    from mrt_train.common import EVAL_SEED_OFFSET, evaluate_episodes, make_env, setup, summarize_episodes
 
     meta = read_metadata(path)
     cfg = checkpoint_config(path, meta)
     setup(cfg)
-    seed = cfg.experiment.seed + EVAL_SEED_OFFSET if seed is None else seed
+    if env_kwargs:
+        for key, value in env_kwargs.items():
+            cfg.env.kwargs[key] = value
+    seeds = list(seeds) if seeds else [cfg.experiment.seed + EVAL_SEED_OFFSET if seed is None else seed]
     marl = cfg.experiment.algorithm in MARL_ALGORITHMS
     if marl:
         from mrt_train.marl import formation_figures as evaluate_fn, make_formation_env as env_factory
     else:
-        evaluate_fn, env_factory = evaluate_figures, make_env
-    try:  # the config came from the file: an env or network it cannot build is the file's fault
-        env = env_factory(cfg.env, seed, num_envs=num_envs or max(cfg.logger.eval_num_envs, 1))
-        policy = build_policy(cfg, env)
-    except (ValueError, TypeError, KeyError) as err:
-        raise CheckpointMismatch(f"{path}: its run config does not build an env and policy "
-                                 f"({type(err).__name__}: {err})") from err
-    load_components(path, {"policy": policy}, run_signature(cfg, env))
-    figures = evaluate_fn(policy, env, episodes)
+        evaluate_fn, env_factory = None, make_env
+    n_envs = num_envs or max(cfg.logger.eval_num_envs, 1)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=episodes * len(seeds), unit="episode", desc=Path(path).name, file=sys.stderr,
+                   dynamic_ncols=True)
+    per_seed: dict[str, Any] = {}
+    all_episodes: list[dict[str, float]] = []
+    policy = None
+    for s in seeds:
+        try:  # the config came from the file: an env or network it cannot build is the file's fault
+            env = env_factory(cfg.env, s, num_envs=n_envs)
+            if policy is None:
+                policy = build_policy(cfg, env)
+                load_components(path, {"policy": policy}, run_signature(cfg, env))
+        except (ValueError, TypeError, KeyError) as err:
+            raise CheckpointMismatch(f"{path}: its run config{' with --env ' + str(env_kwargs) if env_kwargs else ''} "
+                                     f"does not build an env and policy ({type(err).__name__}: {err})") from err
+        if marl:
+            figures = evaluate_fn(policy, env, episodes)
+            if bar is not None:
+                bar.update(episodes)
+        else:
+            eps = evaluate_episodes(policy, env, episodes, on_episode=bar.update if bar is not None else None)
+            all_episodes += eps
+            figures = summarize_episodes(eps)
+        per_seed[str(s)] = figures
+        env.close()
+    if bar is not None:
+        bar.close()
+    if len(seeds) == 1:
+        figures = per_seed[str(seeds[0])]
+    elif marl:  # the formation's figures do not pool: their per-seed means and the per_seed table
+        figures = {k: float(np.mean([f[k] for f in per_seed.values()])) for k in per_seed[str(seeds[0])]
+                   if isinstance(per_seed[str(seeds[0])][k], (int, float))}
+        figures["per_seed"] = per_seed
+    else:
+        figures = {**summarize_episodes(all_episodes),
+                   "per_seed": {k: {"episodes": f["episodes"], "reward_mean": f.get("reward_mean")}
+                                for k, f in per_seed.items()}}
     figures.update(env_id=cfg.env.id, experiment=cfg.experiment.name, checkpoint_frames=meta.get("frames"),
-                   seed=seed)
+                   seed=seeds[0] if len(seeds) == 1 else seeds, env_kwargs=dict(cfg.env.kwargs))
     return figures
 
 
@@ -154,17 +221,35 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("checkpoint", nargs="?", help="a checkpoint-*.torchrl or best.torchrl file")
     parser.add_argument("--episodes", type=int, default=100, help="deterministic episodes (thesis: 100)")
     parser.add_argument("--seed", type=int, default=None, help="eval env seed (default: the run's seed + 10000)")
+    parser.add_argument("--seeds", default=None, help="comma-separated eval env seeds, --episodes on each")
+    parser.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                        help="override an env keyword argument (repeatable): another variant of the task")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.add_argument("--num-envs", type=int, default=None, help="batched eval envs (default: logger.eval_num_envs)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON line instead of a table")
     parser.add_argument("--plot", metavar="RUN_DIR", help="write the reward curve PNG of a run's CSV log instead")
     args = parser.parse_args(argv)
     if args.plot:
-        print(plot_run(args.plot))
+        try:
+            print(plot_run(args.plot))
+        except (FileNotFoundError, ValueError) as err:
+            print(f"mrt-eval: {err}", file=sys.stderr)
+            return 2
         return 0
     if not args.checkpoint:
         parser.error("give a CHECKPOINT (or --plot RUN_DIR)")
+    seeds = None
+    if args.seeds is not None:
+        try:
+            seeds = [int(t) for t in args.seeds.split(",") if t.strip()]
+        except ValueError:
+            parser.error(f"--seeds: integers separated by commas, got {args.seeds!r}")
+        if not seeds or args.seed is not None:
+            parser.error("--seeds: give at least one seed, and not together with --seed")
     try:
-        figures = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, args.num_envs)
+        figures = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, args.num_envs,
+                                      env_kwargs=parse_env_overrides(args.env), seeds=seeds,
+                                      progress=not args.no_progress)
     except (CheckpointCorrupt, CheckpointMismatch, ConfigError) as err:
         print(f"mrt-eval: {err}", file=sys.stderr)
         return 2
@@ -178,7 +263,11 @@ def plot_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="PNG path (default: <run dir>/reward_curve.png)")
     parser.add_argument("--window", type=int, default=100, help="moving-average window [episodes] (thesis: 100)")
     args = parser.parse_args(argv)
-    print(plot_run(args.run_dir, args.out, args.window))
+    try:
+        print(plot_run(args.run_dir, args.out, args.window))
+    except (FileNotFoundError, ValueError) as err:
+        print(f"mrt-train-plot: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

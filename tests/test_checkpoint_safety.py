@@ -303,6 +303,18 @@ def test_mrt_train_resume_from_a_bad_file_ends_with_exit_2(runs, tmp_path):
                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr and "checkpoint error:" in proc.stderr and str(bad) in proc.stderr
+    proc = subprocess.run([str(Path(sys.executable).parent / "mrt-train"), "experiment=standin/toygrid_ddqn_astar",
+                           "seed=abc", "logger.backend=''"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()] and "seed" in proc.stderr
+
+
+def test_plotting_a_run_that_is_not_there_ends_with_exit_2(tmp_path, capsys):
+    from mrt_train.evaluate import plot_main
+
+    assert eval_main(["--plot", str(tmp_path / "nothing")]) == 2
+    assert plot_main([str(tmp_path / "nothing")]) == 2
+    assert "episode_reward.csv" in capsys.readouterr().err
 
 
 def test_empty_tensors_round_trip(tmp_path):

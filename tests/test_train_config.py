@@ -82,6 +82,9 @@ def test_epsilon_decay_of_table_3_4_becomes_the_same_number_of_linear_steps():
     (["network.encoder=vgg"], "network.encoder"),
     (["loss.delay_value=false"], "loss.double_dqn"),
     (["experiment.algorithm=a3c"], "experiment.algorithm"),
+    (["experiment.seed=-1"], "experiment.seed"),  # numpy's seeding refused these with a traceback
+    ([f"experiment.seed={2**70}"], "experiment.seed"),
+    (["env.id=this:Nope-v0"], "env.id"),  # a gymnasium id module:Name would import the module
 ])
 def test_loader_fails_naming_the_bad_key(override, key):
     with pytest.raises(ConfigError) as err:
