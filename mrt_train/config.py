@@ -154,6 +154,7 @@ class NetworkConfig:
     actor_cells: list[int] = field(default_factory=lambda: [64, 64])  # control policy MLP widths
     critic_cells: list[int] = field(default_factory=lambda: [64, 64])  # control Q / V MLP widths
     shared_critic: bool = False  # PPO control: critic shares the actor's trunk
+    dueling: bool = False  # DQN on GridPath: dueling head Q = V + A - mean(A) (Wang et al., 2016) after head_cells
 
 
 @dataclass
@@ -162,6 +163,8 @@ class DemoConfig:
     margin_loss: bool = False  # add the DQfD large-margin loss on demo transitions
     margin: float = 0.8  # DQfD margin l(a_E, a) for a != a_E
     margin_weight: float = 1.0  # weight of the margin loss
+    margin_states: str = "demo"  # where the margin loss applies: demo (A*-driven transitions only, DQfD) or
+    # all (every sampled transition, against its stored expert_action: A*'s move is known in every state)
 
 
 @dataclass
@@ -335,6 +338,9 @@ def validate(cfg: DictConfig) -> None:
     _check(0 <= c.demo.ratio <= 1, "demo.ratio", c.demo.ratio, "must be in [0, 1]")
     _check(c.demo.ratio == 0 or alg == "dqn", "demo.ratio", c.demo.ratio, "demonstrations need an off-policy discrete "
            "algorithm (dqn)")
+    _check(c.demo.margin_states in ("demo", "all"), "demo.margin_states", c.demo.margin_states, "must be demo or all")
+    _check(c.demo.margin >= 0, "demo.margin", c.demo.margin, "must be >= 0")
+    _check(c.demo.margin_weight >= 0, "demo.margin_weight", c.demo.margin_weight, "must be >= 0")
     _check(c.network.encoder in ("compact", "conv", "resnet18", "resnet50"), "network.encoder", c.network.encoder,
            "must be compact, conv, resnet18 or resnet50")
     _check(c.network.preprocess in ("onehot", "scale"), "network.preprocess", c.network.preprocess, "must be onehot or scale")

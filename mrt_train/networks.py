@@ -14,6 +14,7 @@ are this project's choice and are constructor arguments:
   (1x1 projection shortcut); the final FC layer replaced by five FC layers.
 * :class:`CompactGridEncoder` - the project's default for the compact 4x43x75 GridPath
   observation, picked for CPU speed (see ``encoder_timings``).
+* :class:`DuelingQNet` - a dueling Q head over any of these encoders (not in the thesis).
 * :class:`GridPathActorCritic` - fig. 3.13, a shared trunk with a softmax actor head and a value head.
 * control MLPs for figs 3.16-3.18 (PPO Beta actor and critic, DDPG actor/critic, SAC actor/Q/V).
 """
@@ -274,6 +275,23 @@ def make_grid_net(name: str, in_shape: Sequence[int], out_features: int | None, 
     if name not in ENCODERS:
         raise ValueError(f"network.encoder must be one of {sorted(ENCODERS)}, got {name!r}")
     return ENCODERS[name](in_shape, out_features, **kwargs)
+
+
+class DuelingQNet(nn.Module):
+    """Dueling Q head (Wang et al., 2016, eq. 9) over an encoder's last hidden layer:
+    ``Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a')``. Not in the thesis; TorchRL's
+    ``DuelingCnnDQNet`` brings its own conv body, this one keeps the project's encoders."""
+
+    def __init__(self, trunk: ImageNet, num_actions: int) -> None:
+        super().__init__()
+        self.trunk = trunk
+        self.value = nn.Linear(trunk.out_features, 1)
+        self.advantage = nn.Linear(trunk.out_features, num_actions)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        h = self.trunk(obs)
+        adv = self.advantage(h)
+        return self.value(h) + adv - adv.mean(-1, keepdim=True)
 
 
 class GridPathActorCritic(nn.Module):

@@ -1,5 +1,6 @@
 """DQN (thesis algorithm 1, table 3.4) and Double DQN (algorithm 2, table 3.5), with optional
-A* demonstration episodes (table 4.3) and a DQfD large-margin loss on them.
+A* demonstration episodes (table 4.3) and a DQfD large-margin loss on them (``demo.margin_states=demo``)
+or on every sampled transition against its stored ``expert_action`` (``all``).
 
     cfg -> make_dqn(cfg, env) -> train_off_policy(cfg, env, parts)
 
@@ -25,12 +26,17 @@ from mrt_train.algorithms.demos import ExpertMixer, large_margin_loss
 from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
 from mrt_train.common import EVAL_SEED_OFFSET, TrainResult, clip_and_step, is_image_obs, make_env, obs_shape, setup
 from mrt_train.config import eps_annealing_steps
-from mrt_train.networks import make_grid_net, mlp
+from mrt_train.networks import DuelingQNet, make_grid_net, mlp
 
 
 def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
-    """Image observation -> ``network.encoder`` (figs 3.8-3.12 or compact); vector -> MLP."""
+    """Image observation -> ``network.encoder`` (figs 3.8-3.12 or compact), with a dueling head
+    when ``network.dueling``; vector -> MLP."""
     n_actions = env.action_spec.space.n
+    if is_image_obs(env) and cfg.network.get("dueling", False):
+        trunk = make_grid_net(cfg.network.encoder, obs_shape(env), None, head_cells=list(cfg.network.head_cells),
+                              preprocess=cfg.network.preprocess)
+        return DuelingQNet(trunk, n_actions)
     if is_image_obs(env):
         return make_grid_net(cfg.network.encoder, obs_shape(env), n_actions,
                              head_cells=list(cfg.network.head_cells), preprocess=cfg.network.preprocess)
@@ -57,7 +63,8 @@ def make_dqn(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
     target_updater = (HardUpdate(loss, value_network_update_interval=cfg.loss.target_update_period)
                       if cfg.loss.delay_value else None)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
-    use_margin = cfg.demo.margin_loss and cfg.demo.ratio > 0
+    margin_all = cfg.demo.get("margin_states", "demo") == "all"
+    use_margin = cfg.demo.margin_loss and (cfg.demo.ratio > 0 or margin_all)
 
     def update(batch: TensorDictBase) -> dict[str, float]:
         loss_td = loss(batch)
@@ -65,7 +72,11 @@ def make_dqn(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
         metrics = {"loss/q": float(total.detach())}
         if use_margin:
             q = policy(batch.select("observation").clone())["action_value"]
-            margin = large_margin_loss(q, batch["action"], batch["demo"], cfg.demo.margin)
+            if margin_all:  # every sampled state, labelled with A*'s move stored beside it
+                expert, states = batch["expert_action"], torch.ones(batch.shape, dtype=torch.bool)
+            else:  # DQfD: demo transitions, whose action is A*'s
+                expert, states = batch["action"], batch["demo"]
+            margin = large_margin_loss(q, expert, states, cfg.demo.margin)
             total = total + cfg.demo.margin_weight * margin
             metrics["loss/margin"] = float(margin.detach())
         metrics["loss/grad_norm"] = clip_and_step(optimizer, total, cfg.optim.max_grad_norm)
