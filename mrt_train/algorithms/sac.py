@@ -1,7 +1,31 @@
 """SAC (thesis algorithm 5, table 3.9, fig. 3.18).
 
-``loss.version=1`` is the thesis's variant: policy, two Q-functions, a value function V and a
-target V (``SACLoss(..., value_network=V)``); ``version=2`` is SAC v2 (twin target Qs, no V).
+``loss.version=1`` is the thesis's algorithm 5: policy pi, two Q-functions, a value function V
+and a target V, and no other target network:
+
+    V*  = min(Q1, Q2)(s, a~) - alpha log pi(a~|s),  a~ ~ pi(.|s)   (the current Q1, Q2)
+    Q*  = r + gamma V'(s') (1 - terminal)                          (the target V')
+    L_V = mean (V(s) - V*)^2;  L_Q = (L_Q1 + L_Q2) / 2 (each Q on one half of the minibatch, below)
+    L_pi = mean (alpha log pi(a~|s) - min(Q1, Q2)(s, a~))
+    V' <- tau V + (1 - tau) V'
+
+with alpha = 1 in the thesis presets (``loss.fixed_alpha=true``, ``alpha_init=1``: algorithm 5 has
+no temperature). This is TorchRL's ``SACLoss`` with a value network, ``delay_value=True`` and
+``delay_qvalue=False``: without a Q target, ``target_qvalue_network_params`` is the detached
+current Q parameters, so V* reads the current Q1, Q2 (``delay_qvalue=True``, this module's setting
+before, built V* from soft-updated target Qs, a sixth and seventh network algorithm 5 does not
+have). One optimiser step on the sum of the losses is algorithm 5's three sequential updates:
+each loss reads only networks the earlier steps leave unchanged (V* reads pi, Q1, Q2, detached;
+L_pi reads Q1, Q2, detached; L_Q reads V') and each gradient reaches one network (with
+``optim.max_grad_norm`` null, as in the presets; a clip would couple them).
+
+One deviation is kept: TorchRL's v1 fits Q1 on one half of the minibatch and Q2 on the other
+(``SACLoss.qvalue_v1_loss``), where algorithm 5 fits both on all N samples. Fitting both on the
+whole batch was tried (a subclass overriding that method): on the PathFollow learning test's
+budget it learned less (eval return -103 -> 15 and -112 -> -12 for seeds 0, 1, against -103 -> 188
+for the split at seed 0), so the library's split stays. ``version=2`` is SAC v2 (twin
+soft-updated target Qs, no V).
+
 Actor: FC+ReLU layers with parallel mean / std heads -> ``TanhNormal`` over the action box.
 Policy and critics get the learning rates alpha, beta of table 3.9; the temperature uses optim.lr.
 """
@@ -42,9 +66,11 @@ def make_sac(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
         if vnet is not None:
             vnet(td)
     lc = cfg.loss
+    # v1 (algorithm 5): only V has a target net; without a Q target TorchRL's V target reads the
+    # current (detached) Q1, Q2. v2: twin soft-updated target Qs.
     loss = SACLoss(actor, qnet, value_network=vnet, num_qvalue_nets=2, loss_function=lc.loss_function,
                    alpha_init=lc.alpha_init, fixed_alpha=lc.fixed_alpha, target_entropy=lc.target_entropy,
-                   action_spec=spec, delay_qvalue=True, delay_value=True)
+                   action_spec=spec, delay_qvalue=vnet is None, delay_value=True)
     loss.make_value_estimator(gamma=lc.gamma)
     target_updater = SoftUpdate(loss, tau=lc.tau)
     o = cfg.optim
