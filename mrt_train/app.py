@@ -37,6 +37,7 @@ from typing import Any
 import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
@@ -194,7 +195,13 @@ def train_job(cfg: DictConfig) -> dict[str, Any]:
     output_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else None
     run = run_config(cfg, output_dir)
     setup(run)
-    env = hydra.utils.instantiate(cfg.training_env)
+    try:
+        env = hydra.utils.instantiate(cfg.training_env)
+    except InstantiationException as err:  # the env refused its keyword arguments (mrt_envs.validation)
+        cause = err.__cause__
+        if isinstance(cause, (ValueError, TypeError)):
+            raise ConfigError(f"env.kwargs: {cause}") from err
+        raise
     result = train(run, env=env)
     out = summary(run.experiment.name, result)
     if output_dir is not None:

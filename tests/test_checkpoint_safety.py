@@ -330,3 +330,18 @@ def test_empty_tensors_round_trip(tmp_path):
     loaded.register_buffer("w", torch.zeros(3))
     load_components(path, {"m": loaded}, {"k": 1})
     assert loaded.empty.shape == (0,) and torch.equal(loaded.w, saved.w)
+
+
+def test_mrt_train_names_an_env_keyword_the_env_refuses():
+    """The env's own refusal (mrt_envs.validation) reaches the user as a config error, not as
+    Hydra's instantiation failure (exit 1)."""
+    from hydra import compose, initialize
+
+    from mrt_train.app import register_configs, train_job
+    from mrt_train.config import ConfigError
+
+    register_configs()
+    with initialize(version_base=None):
+        cfg = compose(config_name="mrt_train", overrides=["experiment=gridpath_fast", "+env.kwargs.rows=10.5"])
+    with pytest.raises(ConfigError, match=r"env.kwargs: MapConfig.rows=10.5"):
+        train_job(cfg)
