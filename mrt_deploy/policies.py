@@ -153,7 +153,8 @@ def load_checkpoint(role: str, path: str | Path, robot: RobotConfig,
     dict with its metadata JSON; PolicyLoadError if it cannot serve the role."""
     path = Path(path)
     if not path.is_file():
-        raise PolicyLoadError(f"--{role.replace('_', '-')} checkpoint {path} does not exist")
+        what = "is a folder, not a checkpoint file" if path.is_dir() else "does not exist"
+        raise PolicyLoadError(f"--{role.replace('_', '-')} checkpoint {path} {what}")
     if is_torchrl_archive(path):
         return load_trainer_checkpoint(role, path, planner_fallback=planner_fallback)
     meta_file = metadata_path(path)

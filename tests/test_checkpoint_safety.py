@@ -129,6 +129,8 @@ def test_a_pickled_entry_in_the_policy_never_runs(runs, tmp_path, capsys):
     with pytest.raises(PolicyLoadError, match="evil"):
         make_policy("planner", f"checkpoint:{evil}")
     assert not marker.exists()
+    with pytest.raises(PolicyLoadError, match="is a folder"):
+        make_policy("planner", f"checkpoint:{tmp_path}")
 
 
 @pytest.mark.parametrize("component", ["optimizer", "state", "replay_buffer", "rng"])
