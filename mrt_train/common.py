@@ -4,8 +4,10 @@ and losses and own their short training loop."""
 
 from __future__ import annotations
 
+import math
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -106,7 +108,7 @@ def evaluate(policy: TensorDictModuleBase, env: EnvBase, episodes: int, max_step
 
 
 def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
-                      max_steps: int = 100_000) -> list[dict[str, float]]:
+                      max_steps: int = 100_000, on_episode: Callable[[int], None] | None = None) -> list[dict[str, float]]:
     """Deterministic episodes (the policy's mean / argmax action), one dict per finished episode.
 
     Keys: ``return``, ``length``; ``success`` (1.0 / 0.0) where the env reports ``is_success``
@@ -115,7 +117,8 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     (mean over the episode's steps) and ``final_distance_error_mm`` where the env reports
     ``distance_error``. Each of the env's ``B`` batched worlds contributes its first
     ``ceil(episodes / B)`` episodes, so short episodes are not over-represented; stops after
-    ``max_steps`` env steps at the latest.
+    ``max_steps`` env steps at the latest. ``on_episode(n)`` is called with the number of
+    episodes that count and have just ended (a progress bar's ``update``).
     """
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)
@@ -154,6 +157,8 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                     if "distance_error" in nxt.keys():
                         ep["distance_error_mm"] = float(err_sum[i] / steps[i])
                         ep["final_distance_error_mm"] = float(err[i])
+                    if len(done_eps[i]) < per_env and on_episode is not None:
+                        on_episode(1)
                     done_eps[i].append(ep)
                 steps[done] = 0
                 err_sum[done] = 0
@@ -164,19 +169,53 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     return eps[:episodes]
 
 
+def bootstrap_ci(values: Any, level: float = 0.95, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the mean of ``values`` (``level`` two-sided). Its own
+    ``numpy`` Generator (``seed``): the global RNGs, which a bit-exact resume restores, are not
+    touched. One value gives (v, v); none gives (nan, nan)."""
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if v.size == 0:
+        return float("nan"), float("nan")
+    if v.size == 1:
+        return float(v[0]), float(v[0])
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, v.size, size=(resamples, v.size))].mean(axis=1)
+    tail = (1.0 - level) / 2 * 100
+    low, high = np.percentile(means, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+def wilson_interval(successes: float, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a success rate (z = 1.96: 95 %); (nan, nan) for n = 0. Unlike the
+    normal approximation it stays inside [0, 1] and is not empty at 0 / n or n / n."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    low = 0.0 if successes <= 0 else max(0.0, centre - half)  # exact at the ends (no rounding residue)
+    high = 1.0 if successes >= n else min(1.0, centre + half)
+    return low, high
+
+
 def summarize_episodes(episodes: list[dict[str, float]]) -> dict[str, float]:
     """The thesis's evaluation figures over ``episodes`` (from :func:`evaluate_episodes`):
     mean/max/min episode reward, mean length, success rate, mean/max/min distance error (motion
     control) and the optimality gap to A* (GridPath): ``optimality_gap`` = mean(R* - R) and
-    ``optimal_rate``, the fraction of episodes whose return matched A*'s (gap <= 1e-3)."""
+    ``optimal_rate``, the fraction of episodes whose return matched A*'s (gap <= 1e-3). With them
+    the 95 % intervals: ``reward_ci_low`` / ``reward_ci_high`` (bootstrap of the mean return over
+    the episodes, :func:`bootstrap_ci`) and ``success_ci_low`` / ``success_ci_high`` (Wilson)."""
     if not episodes:
         return {"episodes": 0}
     r = np.array([e["return"] for e in episodes])
+    low, high = bootstrap_ci(r)
     out = {"episodes": len(episodes), "reward_mean": float(r.mean()), "reward_max": float(r.max()),
-           "reward_min": float(r.min()), "reward_std": float(r.std()),
+           "reward_min": float(r.min()), "reward_std": float(r.std()), "reward_ci_low": low, "reward_ci_high": high,
            "length_mean": float(np.mean([e["length"] for e in episodes]))}
     if "success" in episodes[0]:
-        out["success_rate"] = float(np.mean([e["success"] for e in episodes]))
+        wins = float(np.sum([e["success"] for e in episodes]))
+        out["success_rate"] = wins / len(episodes)
+        out["success_ci_low"], out["success_ci_high"] = wilson_interval(wins, len(episodes))
     if "distance_error_mm" in episodes[0]:
         d = np.array([e["distance_error_mm"] for e in episodes])
         out.update(distance_error_mean_mm=float(d.mean()), distance_error_max_mm=float(d.max()),
@@ -206,6 +245,10 @@ class TrainResult:
     final_eval: dict[str, Any] = field(default_factory=dict)  # thesis figures of the final evaluation (summarize_episodes)
     resumed_from: str | None = None  # the checkpoint this run continued from
     start_frames: int = 0  # frames already done when this process started (the resumed checkpoint's)
+    # this process's periodic evaluations: summarize_episodes figures + "frames" and "elapsed_s" (training
+    # loop seconds when the evaluation began; 0 for the untrained baseline)
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    stop_reason: str = "frames"  # what ended the loop: frames (or nothing left to do), episodes or max_seconds
 
     def mean_return(self, first: int | None = None, last: int | None = None) -> float:
         r = self.episode_returns

@@ -67,6 +67,8 @@ class CollectorConfig:
     backend: str = "local"  # local (one in-process Collector), multiprocess (worker processes on this machine)
     # or ray (remote collectors on a Ray cluster, see ray.*)
     num_collectors: int = 2  # worker / remote collectors (multiprocess, ray); each steps its own env.num_envs envs
+    max_seconds: float = 0.0  # wall-clock budget [s] of the training loop, checked after each batch (0: none);
+    # periodic evaluations and checkpoints count; a resumed run gets the budget afresh
 
 
 @dataclass
@@ -186,7 +188,9 @@ class CheckpointConfig:
     keep_last: int = 3  # newest checkpoints kept by torchrl.checkpoint.CheckpointRotation
     save_buffer: bool = False  # also store the replay buffer (large) so a resume keeps the transitions
     resume: str = ""  # "" (fresh run), "auto" (latest checkpoint in dir, if any) or a checkpoint path
-    best_window: int = 100  # the best model is kept by the moving average of the last N episodes' reward (thesis)
+    best_window: int = 100  # moving average window [episodes] of train/reward_ma (and of best_by=train_ma)
+    best_by: str = "eval"  # best.torchrl: eval (highest mean return of the periodic held-out evaluations) or
+    # train_ma (the thesis's rule: highest moving average of the last best_window training episodes' reward)
 
 
 @dataclass
@@ -356,6 +360,10 @@ def validate(cfg: DictConfig) -> None:
     _check(c.collector.num_collectors >= 1, "collector.num_collectors", c.collector.num_collectors, "must be >= 1")
     _check(c.checkpoint.keep_last >= 1, "checkpoint.keep_last", c.checkpoint.keep_last, "must be >= 1")
     _check(c.checkpoint.best_window >= 1, "checkpoint.best_window", c.checkpoint.best_window, "must be >= 1")
+    _check(c.checkpoint.best_by in ("eval", "train_ma"), "checkpoint.best_by", c.checkpoint.best_by,
+           "must be eval or train_ma")
+    _check(math.isfinite(c.collector.max_seconds) and c.collector.max_seconds >= 0, "collector.max_seconds",
+           c.collector.max_seconds, "must be >= 0 (0: no wall-clock budget)")
     _check(c.checkpoint.interval_frames >= 0, "checkpoint.interval_frames", c.checkpoint.interval_frames, "must be >= 0")
     _check(not c.checkpoint.resume or bool(c.checkpoint.dir) or c.checkpoint.resume != "auto", "checkpoint.resume",
            c.checkpoint.resume, "'auto' needs checkpoint.dir")

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from omegaconf import OmegaConf
 
 from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch, load_components, read_metadata, run_signature
 from mrt_train.config import MARL_ALGORITHMS, ConfigError, from_dict
@@ -135,7 +136,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
             if policy is None:
                 policy = build_policy(cfg, env)
                 load_components(path, {"policy": policy}, run_signature(cfg, env))
-        except (ValueError, TypeError, KeyError) as err:
+        except (ValueError, TypeError, KeyError, RuntimeError) as err:  # RuntimeError: a transform's shape
             raise CheckpointMismatch(f"{path}: its run config{' with --env ' + str(env_kwargs) if env_kwargs else ''} "
                                      f"does not build an env and policy ({type(err).__name__}: {err})") from err
         if marl:
@@ -161,7 +162,8 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
                    "per_seed": {k: {"episodes": f["episodes"], "reward_mean": f.get("reward_mean")}
                                 for k, f in per_seed.items()}}
     figures.update(env_id=cfg.env.id, experiment=cfg.experiment.name, checkpoint_frames=meta.get("frames"),
-                   seed=seeds[0] if len(seeds) == 1 else seeds, env_kwargs=dict(cfg.env.kwargs))
+                   seed=seeds[0] if len(seeds) == 1 else seeds,
+                   env_kwargs=OmegaConf.to_container(cfg.env.kwargs, resolve=True))
     return figures
 
 

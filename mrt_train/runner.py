@@ -2,9 +2,17 @@
 
 * the collector (``collector.backend``: local, or ``ray`` remote collectors),
 * counters and training episode returns, the moving average of the last ``checkpoint.best_window``
-  episodes and the best model by it (thesis rule),
-* deterministic evaluation every ``logger.eval_interval_frames`` on the held-out eval env, and the
-  final ``eval.final_episodes``-episode evaluation with the thesis figures,
+  episodes,
+* deterministic evaluation every ``logger.eval_interval_frames`` on the held-out eval env (its
+  figures with a 95 % interval: ``eval/reward_ci_low`` / ``_high``, a bootstrap over the episodes,
+  and the Wilson interval ``eval/success_ci_low`` / ``_high``), and the final
+  ``eval.final_episodes``-episode evaluation with the thesis figures,
+* the best model ``best.torchrl``, chosen by ``checkpoint.best_by``: ``eval`` (default) keeps the
+  policy of the periodic held-out evaluation with the highest mean return (the untrained
+  baseline and the end-of-run evaluation included), ``train_ma`` the thesis's rule (the highest
+  moving average of the training episodes' return, which rewards exploration luck and lags),
+* the wall-clock budget ``collector.max_seconds``: checked after every collector batch; a run
+  that reaches it ends like one that spent its frames (final evaluation, last checkpoint),
 * checkpoints every ``checkpoint.interval_frames`` and the resume (``checkpoint.resume``, below),
 * logging (``train/``, ``eval/``, ``loss/``, ``time/``) and a tqdm progress bar.
 
@@ -45,6 +53,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -266,6 +275,8 @@ class RunTracker:
         self.start_time = time.perf_counter()
         self.start_cpu = time.process_time()
         self.start_frames = 0
+        self.training = False  # begin() ran: evaluations then carry the training loop's elapsed time
+        self.stop_reason = ""  # why the loop ended early: "episodes" or "max_seconds" ("" = the frame budget)
 
     # -- start / resume -------------------------------------------------------------------------
     def start(self) -> int:
@@ -333,6 +344,7 @@ class RunTracker:
         self._restore_late()  # last: nothing between here and the first batch draws a random number
         self.start_time = time.perf_counter()
         self.start_cpu = time.process_time()
+        self.training = True
 
     def release(self, collector: Any) -> None:
         """Call once collection ends, instead of ``collector.shutdown()``: keeps what the final
@@ -357,7 +369,8 @@ class RunTracker:
         return float(np.mean(r)) if r else float("nan")
 
     def step(self, frames: int, returns: torch.Tensor, metrics: dict[str, float], updates: int) -> bool:
-        """Books one collector batch; returns True when training should stop (episode budget)."""
+        """Books one collector batch; returns True when training should stop (the episode budget
+        or the wall-clock budget ``collector.max_seconds`` is spent)."""
         s, cfg = self.state, self.cfg
         s.frames += frames
         s.updates += updates
@@ -371,8 +384,11 @@ class RunTracker:
             metrics["train/reward_ma"] = self.moving_average()
             if len(s.episode_returns) >= cfg.checkpoint.best_window and (s.best_ma is None
                                                                           or self.moving_average() > s.best_ma):
-                s.best_ma, s.best_frames = self.moving_average(), s.frames
-                self.ckpt.save_best(s.frames, {**self.last_eval, "train_reward_ma": s.best_ma})
+                s.best_ma = self.moving_average()
+                if cfg.checkpoint.best_by == "train_ma":
+                    s.best_frames = s.frames
+                    self.ckpt.save_best(s.frames, {**self.last_eval, "train_reward_ma": s.best_ma,
+                                                   "best_by": "train_ma"})
         elapsed = max(time.perf_counter() - self.start_time, 1e-9)
         metrics["time/fps"] = (s.frames - self.start_frames) / elapsed
         metrics["time/elapsed_s"] = elapsed
@@ -391,17 +407,33 @@ class RunTracker:
             self.bar.update(frames)
             self.bar.set_postfix(fps=f"{metrics['time/fps']:.0f}", ma_return=f"{self.moving_average():.2f}",
                                  refresh=False)
-        return 0 < cfg.collector.total_episodes <= len(s.episode_returns)
+        if 0 < cfg.collector.total_episodes <= len(s.episode_returns):
+            self.stop_reason = "episodes"
+        elif cfg.collector.max_seconds > 0 and time.perf_counter() - self.start_time >= cfg.collector.max_seconds:
+            self.stop_reason = "max_seconds"
+        return bool(self.stop_reason)
 
     # -- evaluation and the end -----------------------------------------------------------------
+    def best_eval(self) -> float | None:
+        """The highest mean return of this run's periodic evaluations so far (a resumed run's
+        included: ``state.eval_history``), None before the first."""
+        returns = [r for _, r in self.state.eval_history if not math.isnan(r)]
+        return max(returns) if returns else None
+
     def _evaluate(self, episodes: int, prefix: str = "eval") -> dict[str, Any]:
+        elapsed_s = time.perf_counter() - self.start_time if self.training else 0.0  # when it began
+        best = self.best_eval()
         figures = self.evaluate_fn(self.policy, self.eval_env, episodes)
         figures["frames"] = self.state.frames
-        self.eval_figures.append(dict(figures))
-        self.state.eval_history.append([self.state.frames, figures.get("reward_mean", float("nan"))])
+        self.eval_figures.append({**figures, "elapsed_s": elapsed_s})
+        reward = float(figures.get("reward_mean", float("nan")))
+        self.state.eval_history.append([self.state.frames, reward])
         self.logger.log({f"{prefix}/{k}": v for k, v in figures.items() if k != "frames"}, self.state.frames)
-        self.logger.log({f"{prefix}/episode_return": figures.get("reward_mean", float("nan"))}, self.state.frames)
+        self.logger.log({f"{prefix}/episode_return": reward}, self.state.frames)
         self.last_eval = figures
+        if self.cfg.checkpoint.best_by == "eval" and not math.isnan(reward) and (best is None or reward > best):
+            self.state.best_frames = self.state.frames
+            self.ckpt.save_best(self.state.frames, {**figures, "best_by": "eval"})
         return figures
 
     def finish(self, seconds: float | None = None) -> TrainResult:
@@ -426,11 +458,14 @@ class RunTracker:
         if cfg.checkpoint.dir:
             figures = {**self.last_eval, "final": self.final_eval} if self.final_eval else self.last_eval
             self.ckpt.save(s.frames, figures)
-            if s.best_ma is None:  # fewer episodes than the window: the last policy is the best we know
+            # no best yet (fewer episodes than the window, or no evaluation): the last policy is the best we know
+            by_ma = cfg.checkpoint.best_by == "train_ma"
+            if (s.best_ma if by_ma else self.best_eval()) is None:
                 self.ckpt.save_best(s.frames, figures)
         self.logger.close()
         return TrainResult(episode_returns=list(s.episode_returns),
                            eval_returns=[(int(f), float(r)) for f, r in s.eval_history], frames=s.frames,
                            updates=s.updates, seconds=seconds, cpu_seconds=cpu_seconds, counts=dict(s.counts), run_dir=self.logger.run_dir,
                            final_eval=dict(self.final_eval), resumed_from=self.resumed_from,
-                           start_frames=self.start_frames)
+                           start_frames=self.start_frames, evaluations=[dict(e) for e in self.eval_figures],
+                           stop_reason=self.stop_reason or "frames")

@@ -253,7 +253,8 @@ def test_no_pickle_in_checkpoints(tmp_path):
 
 
 def test_best_model_by_moving_average_and_mrt_eval_and_plot(tmp_path, capsys):
-    cfg = _toy(tmp_path, "collector.total_frames=960", "checkpoint.best_window=10", "logger.backend=csv",
+    cfg = _toy(tmp_path, "collector.total_frames=960", "checkpoint.best_window=10", "checkpoint.best_by=train_ma",
+               "logger.backend=csv",
                f"logger.log_dir={tmp_path / 'runs'}", "eval.final_episodes=8")
     result, _ = train_dqn(cfg)
     best = tmp_path / "ckpt" / "best.torchrl"
