@@ -159,12 +159,22 @@ def rasterise(cfg: MapConfig, rects: torch.Tensor, border_cells: int = 0) -> tor
     r, c, h, w = (rects[..., i].view(n, -1, 1, 1) for i in range(4))
     inside = (rows >= r) & (rows < r + h) & (cols >= c) & (cols < c + w)
     occ = inside.any(dim=1) if rects.shape[1] else torch.zeros(n, cfg.rows, cfg.cols, dtype=torch.bool, device=device)
-    if cfg.inflate_cells > 0:
-        k = 2 * cfg.inflate_cells + 1
-        occ = F.max_pool2d(occ.float().unsqueeze(1), k, stride=1, padding=cfg.inflate_cells).squeeze(1) > 0
+    return inflate_mask(occ, cfg.inflate_cells, border_cells)
+
+
+def inflate_mask(occupied: torch.Tensor, cells: int, border_cells: int = 0) -> torch.Tensor:
+    """Blocked cells [n, R, C] bool -> the same grown by `cells` (Chebyshev: a square of
+    2 * cells + 1), plus the `border_cells` next to the arena wall; what `rasterise` does to its
+    rectangles, for a mask from elsewhere (the camera's occupancy grid)."""
+    occ = occupied.bool()
+    if cells > 0:
+        k = 2 * cells + 1
+        occ = F.max_pool2d(occ.float().unsqueeze(1), k, stride=1, padding=cells).squeeze(1) > 0
     if border_cells > 0:
-        rr, cc = rows.view(1, -1, 1), cols.view(1, 1, -1)
-        near = (rr < border_cells) | (rr >= cfg.rows - border_cells) | (cc < border_cells) | (cc >= cfg.cols - border_cells)
+        rows, cols = occ.shape[-2:]
+        rr = torch.arange(rows, device=occ.device).view(1, -1, 1)
+        cc = torch.arange(cols, device=occ.device).view(1, 1, -1)
+        near = (rr < border_cells) | (rr >= rows - border_cells) | (cc < border_cells) | (cc >= cols - border_cells)
         occ = occ | near
     return occ
 

@@ -7,9 +7,9 @@ delivery point:
    loading point (the planner is pluggable: A* by default, a learned GridPath policy later);
 2. FOLLOW_TO_LOADING: every robot follows its path with the path follower (pure pursuit by
    default, a learned PathFollow policy later); a robot that has arrived holds its slot and
-   turns to the formation heading. The paths keep clear of the other robots' slots, and a
-   moving robot waits while another is close in front of it (no other coordination: the
-   thesis has none, and the result counts the robot-robot collisions that remain);
+   turns to the formation heading. The paths keep clear of the other robots' slots, and no
+   robot drives closer to another than `MissionConfig.yield_distance_mm` (the thesis has no
+   such coordination); a robot kept waiting plans again around the robots in its way;
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
    inflated for the whole formation;
@@ -51,7 +51,6 @@ from typing import Protocol
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from mrt_envs.baselines import Kanayama, PurePursuit
 from mrt_envs.core.drive import (
@@ -66,7 +65,7 @@ from mrt_envs.core.drive import (
 )
 from mrt_envs.dynamics import Actuation, DisturbanceConfig, RobotConfig, step_pose
 from mrt_envs.geometry import CELL_MM, compose, wrap_angle
-from mrt_envs.maps import MapConfig, astar, path_cost, rasterise, sample_maps
+from mrt_envs.maps import MapConfig, astar, cost_to_go, inflate_mask, path_cost, rasterise, sample_maps
 from mrt_envs.validation import SEED_LIMIT, check_seed
 
 Cell = tuple[int, int]
@@ -112,12 +111,18 @@ class MissionConfig:
         waypoint_stride: keep every k-th cell of a robot's path as a waypoint (`cells_path_to_waypoints`).
         group_waypoint_stride: the same for the leader's path; a sparser path turns the leader
             less often, which keeps the formation tighter.
-        yield_distance_mm: in phase 2 a moving robot stops while another moving robot is this
-            close and in front of it (within `yield_cone_rad` of its heading); when two robots
-            have each other in front, the lower index drives on. 0 disables it. Robots holding
-            their slots are not waited for (the paths already keep clear of the slots).
-        yield_cone_rad: half-angle of that front cone [rad].
-        yield_max_s: a robot that has waited this long drives on regardless (no deadlock) [s].
+        yield_distance_mm: phase 2's keep-apart rule: no robot drives closer than this to
+            another robot's centre, moving or holding its slot (a robot closer than this may still
+            drive away). Robots decide in turn, the holding ones first, then by index: each checks
+            its position `yield_lookahead_s` ahead against where the robots decided before it will
+            be and where the others stand, and stops (v = w = 0) if it would come closer. So a
+            distance under this never shrinks. The default keeps 30 mm above the deploy loop's
+            too-close stop, two body radii (`LoopConfig.min_separation_mm`), for the camera's
+            noise and the radio's delay [mm]. 0 disables it.
+        yield_lookahead_s: how far ahead that check looks, at the commanded speed: one period
+            plus the radio's one-period delay (`DisturbanceConfig.delay_steps`) [s].
+        yield_max_s: a robot stopped this long by the rule plans its path again around the robots
+            standing in its way (and waits on if there is none) [s].
         arrive_tolerance_mm: a robot has reached its slot inside this distance [mm].
         hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
         align_tolerance_rad: a holding robot is aligned within this heading error [rad].
@@ -135,8 +140,8 @@ class MissionConfig:
     avoid_goal_cells: int = 2
     waypoint_stride: int = 1
     group_waypoint_stride: int = 3
-    yield_distance_mm: float = 140.0
-    yield_cone_rad: float = 1.2
+    yield_distance_mm: float = 130.0
+    yield_lookahead_s: float = 0.2
     yield_max_s: float = 3.0
     arrive_tolerance_mm: float = 10.0
     hold_tolerance_mm: float = 30.0
@@ -172,24 +177,20 @@ class MissionConfig:
 
 
 def inflate(occupied: np.ndarray | torch.Tensor, cells: int, border_cells: int = 0) -> np.ndarray:
-    """Raw obstacle cells [R, C] -> blocked cells [R, C] bool: grown by `cells` (Chebyshev, as
-    `rasterise`), plus `border_cells` next to the arena wall."""
-    occ = torch.as_tensor(np.asarray(occupied, dtype=bool)).float()[None, None]
-    if cells > 0:
-        occ = F.max_pool2d(occ, 2 * cells + 1, stride=1, padding=cells)
-    out = occ[0, 0].numpy() > 0
-    if border_cells > 0:
-        out[:border_cells], out[-border_cells:] = True, True
-        out[:, :border_cells], out[:, -border_cells:] = True, True
-    return out
+    """Raw obstacle cells [R, C] -> blocked cells [R, C] bool (`mrt_envs.maps.inflate_mask`)."""
+    occ = torch.as_tensor(np.asarray(occupied, dtype=bool))
+    return inflate_mask(occ.unsqueeze(0), cells, border_cells)[0].numpy()
 
 
 def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: float, cell_mm: float = CELL_MM) -> tuple[int, int]:
-    """(obstacle inflation, wall border) [cells] for the virtual leader's grid.
+    """(obstacle inflation, wall border) [cells] for the virtual leader's grid; with one zero
+    offset, for one robot's grid (`MissionMap.free_robot`): 1 and 1 for the 50 mm body radius.
 
     A leader on a free cell centre is at least (k + 1/2) cells from a cell blocked before an
     inflation of k, so every robot (offset + radius from the leader) clears the obstacles when
     (k + 1/2) * cell >= footprint + clearance, and the wall when the same holds for the border.
+    A robot anywhere inside a free cell of its own grid is at least k cells from an obstacle
+    and `border` cells from the wall, so its body (k = border = 1 >= 50 mm) at most touches them.
     """
     reach = float(torch.linalg.vector_norm(offsets_mm, dim=-1).max()) + robot.radius_mm
     inflate_k = max(0, math.ceil((reach + clearance_mm) / cell_mm - 0.5))
@@ -201,7 +202,8 @@ def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: 
 class MissionMap:
     """The arena as the planners see it.
 
-    free_robot: [R, C] bool, where one robot may stand (obstacles inflated by its radius).
+    free_robot: [R, C] bool, where one robot may stand: obstacles inflated and the wall kept
+        clear by its body radius (`footprint_cells` of one robot), so its body stays in the arena.
     free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear.
     obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing; may be [0, 4].
     """
@@ -216,17 +218,24 @@ class MissionMap:
         occupied: np.ndarray | torch.Tensor,
         offsets_mm: torch.Tensor | None = None,
         robot: RobotConfig | None = None,
-        robot_inflate_cells: int = 1,
+        robot_inflate_cells: int | None = None,
         clearance_mm: float = 0.0,
         obstacles: torch.Tensor | None = None,
     ) -> "MissionMap":
-        """From raw obstacle cells [R, C] bool (e.g. the camera's mask on the planning grid)."""
+        """From raw obstacle cells [R, C] bool (e.g. the camera's mask on the planning grid).
+
+        `robot_inflate_cells` overrides the robot grid's obstacle inflation (None: the body
+        radius's, `footprint_cells` of one robot); its wall border is always the body radius's.
+        """
         robot = robot or RobotConfig()
         offsets = default_offsets(offsets_mm)
         k, border = footprint_cells(offsets, robot, clearance_mm)
+        k_robot, border_robot = footprint_cells(torch.zeros(1, 2), robot, 0.0)
+        if robot_inflate_cells is not None:
+            k_robot = robot_inflate_cells
         occ = np.asarray(occupied, dtype=bool)
         rects = torch.zeros(0, 4, dtype=torch.long) if obstacles is None else torch.as_tensor(obstacles).long().reshape(-1, 4)
-        return cls(free_robot=~inflate(occ, robot_inflate_cells), free_group=~inflate(occ, k, border), obstacles=rects)
+        return cls(free_robot=~inflate(occ, k_robot, border_robot), free_group=~inflate(occ, k, border), obstacles=rects)
 
     @classmethod
     def from_obstacles(
@@ -237,11 +246,12 @@ class MissionMap:
         robot: RobotConfig | None = None,
         clearance_mm: float = 0.0,
     ) -> "MissionMap":
-        """From rectangles [K, 4] (row, col, height, width) in cells, as `sample_maps` draws them."""
+        """From rectangles [K, 4] (row, col, height, width) in cells, as `sample_maps` draws them
+        (the grid size from `map_cfg`; both inflations from the footprints, as `from_occupancy`)."""
         cfg = map_cfg or MapConfig()
         rects = torch.as_tensor(rects).long().reshape(-1, 4)
         occ = rasterise(replace(cfg, inflate_cells=0), rects.unsqueeze(0))[0].numpy()
-        return cls.from_occupancy(occ, offsets_mm, robot, cfg.inflate_cells, clearance_mm, obstacles=rects)
+        return cls.from_occupancy(occ, offsets_mm, robot, None, clearance_mm, obstacles=rects)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -331,6 +341,41 @@ def collisions(poses: torch.Tensor, radius_mm: float) -> torch.Tensor:
     return (d < 2.0 * radius_mm).any(dim=-1)
 
 
+def safety_rules(poses: torch.Tensor, radius_mm: float, arena_mm: tuple[float, float]) -> dict:
+    """The deploy loop's stop rules held to poses [T, n, 3] in an arena (width, height) [mm]: a
+    run it would have stopped is one in which two robot centres came closer than two body radii
+    (its too_close, `LoopConfig.min_separation_mm`) or a centre left the arena (its out_of_arena).
+
+    Returns {min_robot_distance_mm, too_close_steps, min_wall_distance_mm (centre to the
+    nearest edge, < 0 outside), outside_steps, wall_contact_steps (a body over the edge: centre
+    closer than one radius, not a stop), broken: the first rule broken (a sentence) or None}.
+    """
+    xy = poses[..., :2]
+    n = xy.shape[-2]
+    d = torch.cdist(xy, xy) + torch.eye(n) * 1e9
+    close = (d < 2.0 * radius_mm).any(dim=-1).any(dim=-1)
+    w, h = arena_mm
+    edge = torch.minimum(torch.minimum(xy[..., 0], w - xy[..., 0]), torch.minimum(xy[..., 1], h - xy[..., 1]))
+    outside = (edge < 0).any(dim=-1)
+    broken = None
+    if bool(close.any()):
+        k = int(torch.nonzero(close)[0])
+        i, j = divmod(int(d[k].argmin()), n)
+        broken = f"robots {i} and {j} came {float(d[k].min()):.0f} mm apart at step {k} (the deploy loop stops the cars below {2.0 * radius_mm:g} mm)"
+    elif bool(outside.any()):
+        k = int(torch.nonzero(outside)[0])
+        i = int(edge[k].argmin())
+        broken = f"robot {i}'s centre left the arena at step {k} (the deploy loop stops the cars there)"
+    return {
+        "min_robot_distance_mm": round(float(d.min()), 1),
+        "too_close_steps": int(close.sum()),
+        "min_wall_distance_mm": round(float(edge.min()), 1),
+        "outside_steps": int(outside.sum()),
+        "wall_contact_steps": int((edge < radius_mm).any(dim=-1).sum()),
+        "broken": broken,
+    }
+
+
 # ----------------------------------------------------------------------------- the sequencer
 
 
@@ -371,6 +416,7 @@ class MissionEvent:
 class _Motion(enum.Enum):
     MOVING = "moving"
     HOLDING = "holding"
+    ASIDE = "aside"  # left its slot to let another robot by; back once that one holds its slot
 
 
 class MissionSequencer:
@@ -460,6 +506,7 @@ class MissionSequencer:
         self.group_path: list[Cell] = []
         self.motion = [_Motion.MOVING] * self.n
         self._waited = torch.zeros(self.n, dtype=torch.long)  # consecutive updates spent yielding
+        self._aside: dict[int, tuple[int, torch.Tensor]] = {}  # robot aside -> (the robot it lets by, where it waits [2] mm)
         self.follow_core: PathFollowCore | None = None
         self.track_core: TrackCore | None = None
         self._phase_step = 0
@@ -534,29 +581,39 @@ class MissionSequencer:
     def _plan_to_loading(self, poses: torch.Tensor) -> None:
         t0 = time.perf_counter()
         free = self.arena.free_robot
-        goal_cells = [cell_of(g) for g in self.goals]
-        k = int(self.cfg.avoid_goal_cells)
         self.paths = []
         for i in range(self.n):
             start = nearest_free(free, cell_of(poses[i]))
-            path = None
-            if k > 0:  # keep clear of the slots the others will hold
-                grid = free.copy()
-                for j, (r, c) in enumerate(goal_cells):
-                    if j != i:
-                        grid[max(0, r - k) : r + k + 1, max(0, c - k) : c + k + 1] = False
-                if grid[start] and grid[goal_cells[i]]:
-                    path = self.planner.plan(grid, start, goal_cells[i])
-            if path is None:
-                path = self.planner.plan(free, start, goal_cells[i])
+            path = self._plan_path(i, start)
             if path is None:
                 self.phases[self.phase].compute_s = time.perf_counter() - t0
-                return self._fail(f"no path for robot {i} from cell {start} to its slot {goal_cells[i]}")
-            self.paths.append([tuple(map(int, c)) for c in path])
+                return self._fail(f"no path for robot {i} from cell {start} to its slot {cell_of(self.goals[i])}")
+            self.paths.append(path)
         self.phases[self.phase].compute_s = time.perf_counter() - t0
         self._event("planned " + ", ".join(f"robot {i}: {len(p)} cells" for i, p in enumerate(self.paths)))
         self._enter(Phase.FOLLOW_TO_LOADING)
         return None
+
+    def _plan_path(self, i: int, start: Cell, blocked: np.ndarray | None = None) -> list[Cell] | None:
+        """Robot i's cell path from `start` to its slot on the robot grid, less the `blocked`
+        cells [R, C] bool: around the other robots' slots (`MissionConfig.avoid_goal_cells`) when
+        that leaves a path, else without them."""
+        free = self.arena.free_robot if blocked is None else self.arena.free_robot & ~blocked
+        goal, k = cell_of(self.goals[i]), int(self.cfg.avoid_goal_cells)
+        if not (free[start] and free[goal]):
+            return None
+        path = None
+        if k > 0:  # keep clear of the slots the others will hold
+            grid = free.copy()
+            for j, g in enumerate(self.goals):
+                if j != i:
+                    r, c = cell_of(g)
+                    grid[max(0, r - k) : r + k + 1, max(0, c - k) : c + k + 1] = False
+            if grid[start] and grid[goal]:
+                path = self.planner.plan(grid, start, goal)
+        if path is None:
+            path = self.planner.plan(free, start, goal)
+        return None if path is None else [tuple(map(int, c)) for c in path]
 
     def _load_follow(self, idx: list[int], poses: torch.Tensor, paths: list[list[Cell]]) -> None:
         wp, count = stack_waypoints([cells_to_waypoints(p, self.goals[i, :2], self.cfg.waypoint_stride) for i, p in zip(idx, paths)])
@@ -574,12 +631,19 @@ class MissionSequencer:
         dist = torch.linalg.vector_norm(poses[:, :2] - self.goals[:, :2], dim=1)
         herr = wrap_angle(self.goals[:, 2] - poses[:, 2])
         for i in range(self.n):
+            if self.motion[i] is not _Motion.HOLDING and bool(terminated[i]):
+                return self._fail(f"robot {i} lost its path (more than {self.follow_cfg.abort_error_mm:g} mm from its waypoint)")
             if self.motion[i] is _Motion.MOVING:
                 if dist[i] < c.arrive_tolerance_mm or bool(success[i]):
                     self.motion[i] = _Motion.HOLDING
                     self._event(f"robot {i} arrived at its slot ({dist[i]:.1f} mm)")
-                elif bool(terminated[i]):
-                    return self._fail(f"robot {i} lost its path (more than {self.follow_cfg.abort_error_mm:g} mm from its waypoint)")
+            elif self.motion[i] is _Motion.ASIDE:
+                if self.motion[self._aside[i][0]] is _Motion.HOLDING:  # the other one is in: back to the slot
+                    del self._aside[i]
+                    self.motion[i] = _Motion.MOVING
+                    path = self._plan_path(i, nearest_free(self.arena.free_robot, cell_of(poses[i])))
+                    self._load_follow([i], poses, [path or [self.paths[i][-1]]])
+                    self._event(f"robot {i} returns to its slot")
             elif dist[i] > c.hold_tolerance_mm:  # drifted off the slot: approach it again
                 self.motion[i] = _Motion.MOVING
                 self._load_follow([i], poses, [[self.paths[i][-1]]])
@@ -593,26 +657,103 @@ class MissionSequencer:
             late = [f"robot {i} ({dist[i]:.0f} mm, {math.degrees(herr[i]):.0f} deg)" for i in range(self.n) if not (holding[i] and herr[i].abs() < c.align_tolerance_rad)]
             return self._fail(f"not at the loading point within {c.follow_max_s:g} s: " + ", ".join(late))
         action = self.path_follower(self.follow_core.observation()).detach().float().reshape(self.n, 2)
-        action = torch.where(self._must_yield(poses, holding).unsqueeze(1), 0.0, action)
         turn = (c.align_gain * herr).clamp(-self.robot.w_max_rad_s, self.robot.w_max_rad_s)
         hold = torch.stack((torch.zeros(self.n), turn), dim=1)
-        return torch.where(holding.unsqueeze(1), hold, action)
+        commands = torch.where(holding.unsqueeze(1), hold, action)
+        for i, (_, wait_xy) in self._aside.items():  # aside and there: wait
+            if float(torch.linalg.vector_norm(poses[i, :2] - wait_xy)) < c.arrive_tolerance_mm:
+                commands[i] = 0.0
+        commands, stopped = self._keep_apart(poses, commands, holding)
+        self._waited = torch.where(stopped, self._waited + 1, torch.zeros_like(self._waited))
+        for i in torch.nonzero(self._waited * self.dt >= c.yield_max_s).flatten().tolist():
+            self._waited[i] = 0
+            self._replan_around_robots(i, poses)
+        return commands
 
-    def _must_yield(self, poses: torch.Tensor, holding: torch.Tensor) -> torch.Tensor:
-        """[n] bool: the moving robot has another one close in front and lacks the right of way."""
+    def _keep_apart(self, poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Phase 2's keep-apart rule (`MissionConfig.yield_distance_mm`) on the commands [n, 2]:
+        (commands with the robots that must wait stopped, [n] bool which ones)."""
         c = self.cfg
+        stopped = torch.zeros(self.n, dtype=torch.bool)
         if c.yield_distance_mm <= 0:
-            return torch.zeros(self.n, dtype=torch.bool)
-        dx = poses[None, :, 0] - poses[:, None, 0]  # [i, j]: j relative to i
-        dy = poses[None, :, 1] - poses[:, None, 1]
-        bearing = wrap_angle(torch.atan2(dy, dx) - poses[:, None, 2])
-        ahead = (torch.hypot(dx, dy) < c.yield_distance_mm) & (bearing.abs() < c.yield_cone_rad)
-        ahead &= ~torch.eye(self.n, dtype=torch.bool) & ~holding[None, :]
-        idx = torch.arange(self.n)
-        right_of_way = ahead.T & (idx[:, None] < idx[None, :])  # both see each other: lower index goes
-        blocked = (ahead & ~right_of_way).any(dim=1) & ~holding
-        self._waited = torch.where(blocked, self._waited + 1, torch.zeros_like(self._waited))
-        return blocked & (self._waited * self.dt <= c.yield_max_s)
+            return commands, stopped
+        commands = commands.clone()
+        v = commands[:, 0].clamp(-self.robot.v_max_mm_s, self.robot.v_max_mm_s)
+        xy = poses[:, :2]
+        ahead = xy + (v * c.yield_lookahead_s).unsqueeze(1) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
+        will_be = xy.clone()  # where each robot will be: its look-ahead once it may drive, else where it stands
+        for i in sorted(range(self.n), key=lambda k: (not bool(holding[k]), k)):
+            if float(v[i]) == 0.0:
+                continue
+            others = torch.arange(self.n) != i
+            d_now = torch.linalg.vector_norm(will_be[others] - xy[i], dim=1)
+            d_next = torch.linalg.vector_norm(will_be[others] - ahead[i], dim=1)
+            if bool(((d_next < c.yield_distance_mm) & (d_next < d_now)).any()):
+                commands[i] = 0.0
+                stopped[i] = True
+            else:
+                will_be[i] = ahead[i]
+        return commands, stopped
+
+    def _near(self, xy: torch.Tensor, radius_mm: float) -> np.ndarray:
+        """[R, C] bool: the cells whose centres lie within `radius_mm` of one of the points [m, 2] mm."""
+        rows, cols = self.arena.shape
+        cy, cx = torch.meshgrid((torch.arange(rows) + 0.5) * CELL_MM, (torch.arange(cols) + 0.5) * CELL_MM, indexing="ij")
+        centres = torch.stack((cx, cy), dim=-1)
+        if xy.shape[0] == 0:
+            return np.zeros((rows, cols), dtype=bool)
+        return (torch.linalg.vector_norm(centres[None] - xy.reshape(-1, 1, 1, 2), dim=-1) < radius_mm).any(0).numpy()
+
+    def _replan_around_robots(self, i: int, poses: torch.Tensor) -> None:
+        """Robot i's path again, from where it stands, around the other robots (cells within
+        `yield_distance_mm` plus half a cell of their centres blocked). No such path (the others'
+        slots close the way in): a robot holding its slot steps aside (`_make_room`), else i waits on."""
+        keep_mm = self.cfg.yield_distance_mm + 0.5 * CELL_MM
+        blocked = self._near(poses[torch.arange(self.n) != i, :2], keep_mm)
+        start, goal = nearest_free(self.arena.free_robot, cell_of(poses[i])), cell_of(self.goals[i])
+        blocked[start] = False
+        if blocked[goal]:
+            return  # a robot stands at the slot: wait until it has gone
+        path = self._plan_path(i, start, blocked)
+        if path is None:
+            self._make_room(i, poses, start)
+            return
+        self.paths[i] = path
+        self._load_follow([i], poses, [path])
+        self._event(f"robot {i} waited {self.cfg.yield_max_s:g} s for the others; planned again around them ({len(path)} cells)")
+
+    def _make_room(self, i: int, poses: torch.Tensor, start: Cell) -> None:
+        """The holding robot nearest to robot i whose absence opens i's way in moves to the nearest
+        cell it can reach that is clear of that way and of the others; back once i holds its slot."""
+        keep_mm = self.cfg.yield_distance_mm + 0.5 * CELL_MM
+        holders = [j for j in range(self.n) if self.motion[j] is _Motion.HOLDING]
+        for j in sorted(holders, key=lambda k: float(torch.linalg.vector_norm(poses[k, :2] - poses[i, :2]))):
+            rest = torch.tensor([k for k in range(self.n) if k not in (i, j)], dtype=torch.long)
+            blocked = self._near(poses[rest, :2], keep_mm)
+            blocked[start] = False
+            path = self._plan_path(i, start, blocked)
+            if path is None:
+                continue
+            way = torch.tensor([cell_centre(cell) for cell in path])
+            reach = self.arena.free_robot & ~self._near(poses[torch.arange(self.n) != j, :2], keep_mm)
+            j_cell = nearest_free(self.arena.free_robot, cell_of(poses[j]))
+            reach[j_cell] = True
+            cost = cost_to_go(torch.as_tensor(reach)[None], torch.tensor([j_cell]))[0].numpy()
+            wait = reach & ~self._near(way, keep_mm + 0.5 * CELL_MM) & np.isfinite(cost)
+            if not wait.any():
+                continue
+            target = np.unravel_index(int(np.where(wait, cost, np.inf).argmin()), cost.shape)
+            aside = self.planner.plan(reach, j_cell, (int(target[0]), int(target[1])))
+            if aside is None:
+                continue
+            wait_xy = torch.tensor(cell_centre(aside[-1]))
+            wp, count = stack_waypoints([cells_to_waypoints(aside, wait_xy, self.cfg.waypoint_stride)])
+            self.follow_core.load(torch.tensor([j]), wp, count, poses[[j], :2], heading=poses[[j], 2])
+            self.motion[j], self._aside[j] = _Motion.ASIDE, (i, wait_xy)
+            self.paths[i] = path
+            self._load_follow([i], poses, [path])
+            self._event(f"robot {j} steps aside from its slot to {tuple(wait_xy.tolist())} mm to let robot {i} in")
+            return
 
     def _load_object(self, poses: torch.Tensor) -> torch.Tensor | None:
         if self._phase_step * self.dt >= self.cfg.loading_pause_s:
@@ -669,6 +810,9 @@ class MissionResult:
     references: [T, n, 2] the references after step k (NaN outside phase 4).
     line_errors: [T + 1, E] formation line errors of the true poses [mm] (`line_errors`).
     collisions: [T + 1, n] bool, robot overlaps another (true poses).
+
+    `success` from `MissionRecorder` also asks that the true poses keep the deploy loop's stop
+    rules (`safety_rules`): a mission the hardware loop would have stopped is a failure here too.
     """
 
     success: bool
@@ -713,6 +857,11 @@ class MissionResult:
         k = self.phase_steps(Phase.FORMATION)
         return self.line_errors[k + 1] if k.numel() else torch.zeros(0, self.line_errors.shape[1])
 
+    def safety(self) -> dict:
+        """`safety_rules` of the true poses: distances between robots and to the wall [mm]."""
+        rows, cols = self.arena.shape
+        return safety_rules(self.poses, self.robot_radius_mm, (cols * CELL_MM, rows * CELL_MM))
+
     def metrics(self) -> dict:
         """JSON-ready summary: success, phase durations, formation errors, collisions, path lengths."""
         err = self.formation_line_errors().abs()
@@ -742,6 +891,7 @@ class MissionResult:
                 "per_line_mean_abs": [float(v) for v in err.mean(0)] if err.numel() else None,
             },
             "collisions": {"steps": int(coll_any.sum()), "events": onsets, "steps_by_phase": by_phase},
+            "safety": self.safety(),
             "path_length_mm": {
                 "robots": [round(path_cost(p) * CELL_MM, 1) for p in self.paths],
                 "group": round(path_cost(self.group_path) * CELL_MM, 1) if self.group_path else None,
@@ -781,9 +931,14 @@ class MissionRecorder:
         s = self.seq
         poses = torch.stack(self.poses)
         t = len(self.commands)
+        rows, cols = s.arena.shape
+        broken = safety_rules(poses, s.robot.radius_mm, (cols * CELL_MM, rows * CELL_MM))["broken"]
+        success, failure = s.success, s.failure
+        if success and broken is not None:  # the hardware loop would have stopped it
+            success, failure = False, f"SAFETY: {broken}"
         return MissionResult(
-            success=s.success,
-            failure=s.failure,
+            success=success,
+            failure=failure,
             dt_s=s.dt,
             arena=s.arena,
             loading_xy=s.loading,
@@ -840,6 +995,7 @@ def sample_scenario(
     offsets = default_offsets(offsets_mm, cfg.formation_radius_mm)
     n = offsets.shape[0]
     k, border = footprint_cells(offsets, robot, cfg.group_clearance_mm)
+    k_robot = footprint_cells(torch.zeros(1, 2), robot, 0.0)[0]
     group_cfg = replace(map_cfg, inflate_cells=k, min_start_goal_cells=cfg.min_group_distance_cells, max_tries=20)
     gen = torch.Generator().manual_seed(check_seed(seed, "sample_scenario", allow_none=False))
     reach_cells = (float(torch.linalg.vector_norm(offsets, dim=1).max()) + 2.0 * robot.radius_mm) / CELL_MM
@@ -854,13 +1010,18 @@ def sample_scenario(
         goals = formation_slots(cell_centre(loading), path_heading(group), offsets)
         goal_cells = [cell_of(g) for g in goals]
         free = arena.free_robot
-        cand_r, cand_c = np.nonzero(free)
+        # Candidates on the robot grid without its wall border, whose cells are then refused: the
+        # draws of the grid before it had a border, so every seed keeps its scenario (issue 13).
+        cand = ~rasterise(replace(map_cfg, inflate_cells=k_robot), maps.obstacles[:1])[0].numpy()
+        cand_r, cand_c = np.nonzero(cand)
         cells: list[Cell] = []
         for _ in range(200):
             if len(cells) == n:
                 break
             j = int(torch.randint(0, cand_r.size, (1,), generator=gen))
             cell = (int(cand_r[j]), int(cand_c[j]))
+            if not free[cell]:
+                continue
             if math.dist(cell, loading) < reach_cells + cfg.min_start_separation_cells:
                 continue
             if any(math.dist(cell, o) < cfg.min_start_separation_cells for o in cells):
