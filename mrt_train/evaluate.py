@@ -121,6 +121,20 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     else:
         evaluate_fn, env_factory = None, make_env
     n_envs = num_envs or max(cfg.logger.eval_num_envs, 1)
+
+    def build_env(env_seed: int) -> Any:
+        try:  # the config came from the file: an env or network it cannot build is the file's fault
+            return env_factory(cfg.env, env_seed, num_envs=n_envs)
+        except (ValueError, TypeError, KeyError, RuntimeError) as err:  # RuntimeError: a transform's shape
+            raise CheckpointMismatch(f"{path}: its run config{' with --env ' + str(env_kwargs) if env_kwargs else ''} "
+                                     f"does not build an env ({type(err).__name__}: {err})") from err
+
+    env = build_env(seeds[0])
+    try:
+        policy = build_policy(cfg, env)
+    except (ValueError, TypeError, KeyError, RuntimeError) as err:
+        raise CheckpointMismatch(f"{path}: its run config does not build a policy ({type(err).__name__}: {err})") from err
+    load_components(path, {"policy": policy}, run_signature(cfg, env))  # before any output: a bad file says so alone
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -129,16 +143,9 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
                    dynamic_ncols=True)
     per_seed: dict[str, Any] = {}
     all_episodes: list[dict[str, float]] = []
-    policy = None
-    for s in seeds:
-        try:  # the config came from the file: an env or network it cannot build is the file's fault
-            env = env_factory(cfg.env, s, num_envs=n_envs)
-            if policy is None:
-                policy = build_policy(cfg, env)
-                load_components(path, {"policy": policy}, run_signature(cfg, env))
-        except (ValueError, TypeError, KeyError, RuntimeError) as err:  # RuntimeError: a transform's shape
-            raise CheckpointMismatch(f"{path}: its run config{' with --env ' + str(env_kwargs) if env_kwargs else ''} "
-                                     f"does not build an env and policy ({type(err).__name__}: {err})") from err
+    for i, s in enumerate(seeds):
+        if i > 0:
+            env = build_env(s)
         if marl:
             figures = evaluate_fn(policy, env, episodes)
             if bar is not None:

@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import warnings
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -264,7 +265,8 @@ def _bad_files(runs: dict, tmp_path: Path) -> dict[str, Path]:
     out["folder"].mkdir()
     out["missing"] = tmp_path / "missing.torchrl"
     out["manifest_not_json"] = _rewrite(runs["planner"], tmp_path / "mj.torchrl", lambda m, man: None)
-    with zipfile.ZipFile(out["manifest_not_json"], "a") as zf:
+    with warnings.catch_warnings(), zipfile.ZipFile(out["manifest_not_json"], "a") as zf:
+        warnings.simplefilter("ignore")  # zipfile warns about the second manifest member: the point here
         zf.writestr("manifest.json", "{not json")
     out["config_not_a_dict"] = _rewrite(runs["planner"], tmp_path / "cfg.torchrl",
                                         lambda m, man: man["metadata"].update(config=["a"]))
@@ -274,12 +276,10 @@ def _bad_files(runs: dict, tmp_path: Path) -> dict[str, Path]:
 
 
 def test_mrt_eval_ends_with_exit_2_and_one_line_on_every_bad_file(runs, tmp_path, capsys):
-    import warnings
-
-    for name, path in _bad_files(runs, tmp_path).items():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # zipfile warns about the duplicate manifest member
-            assert eval_main([str(path)]) == 2, name
+    files = _bad_files(runs, tmp_path)
+    capsys.readouterr()
+    for name, path in files.items():
+        assert eval_main([str(path)]) == 2, name
         err = capsys.readouterr().err.strip()
         assert err.startswith("mrt-eval:") and "\n" not in err, (name, err)
 
