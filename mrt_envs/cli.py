@@ -8,7 +8,10 @@ controllers and writes into the output folder:
 - `mission.mp4` (or `mission.gif` where no MP4 encoder works): one frame per control step;
 - `phases.png`: the four phases, as thesis fig. 4.41;
 - `formation_errors.png`: line1-3 errors over the formation phase, as thesis fig. 4.42;
-- `metrics.json`: success, phase durations, formation errors, collisions, path lengths, seed.
+- `metrics.json`: success, phase durations, formation errors, collisions, path lengths, seed,
+  and `safety`: the least distances between robot centres and to the wall, and the steps that
+  broke the deploy loop's stop rules (`mrt_envs.mission.safety_rules`); a mission that broke
+  them counts as failed (exit 1), as the hardware loop would have stopped it.
 
 The figure and video functions take a `MissionResult`, so the hardware loop can draw its own
 runs (recorded with `MissionRecorder`) the same way.
@@ -300,6 +303,8 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if fe["max_abs"] is not None:
         print(f"  formation line errors: max |e| {fe['max_abs']:.1f} mm, mean |e| {fe['mean_abs']:.1f} mm")
     print(f"  robot-robot collision steps: {metrics['collisions']['steps']}")
+    sf = metrics["safety"]
+    print(f"  min robot distance {sf['min_robot_distance_mm']:.0f} mm, min wall distance {sf['min_wall_distance_mm']:.0f} mm (robot centres)")
     for name, path in files.items():
         print(f"  {name:17s} {path}")
     if not result.success:

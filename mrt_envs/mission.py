@@ -115,10 +115,12 @@ class MissionConfig:
             another robot's centre, moving or holding its slot (a robot closer than this may still
             drive away). Robots decide in turn, the holding ones first, then by index: each checks
             its position `yield_lookahead_s` ahead against where the robots decided before it will
-            be and where the others stand, and stops (v = w = 0) if it would come closer. So a
+            be and where the others stand, and stops (v = 0; it may turn) if it would come closer. So a
             distance under this never shrinks. The default keeps 30 mm above the deploy loop's
             too-close stop, two body radii (`LoopConfig.min_separation_mm`), for the camera's
             noise and the radio's delay [mm]. 0 disables it.
+        yield_holding_mm: the same distance to a robot holding its slot: it stands still, so
+            only the camera's noise is to be covered (the slots' way in is narrow) [mm].
         yield_lookahead_s: how far ahead that check looks, at the commanded speed: one period
             plus the radio's one-period delay (`DisturbanceConfig.delay_steps`) [s].
         yield_max_s: a robot stopped this long by the rule plans its path again around the robots
@@ -141,6 +143,7 @@ class MissionConfig:
     waypoint_stride: int = 1
     group_waypoint_stride: int = 3
     yield_distance_mm: float = 130.0
+    yield_holding_mm: float = 115.0
     yield_lookahead_s: float = 0.2
     yield_max_s: float = 3.0
     arrive_tolerance_mm: float = 10.0
@@ -153,7 +156,7 @@ class MissionConfig:
     max_scenario_tries: int = 50
 
     def __post_init__(self) -> None:
-        nonneg = ("yield_distance_mm", "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells", "loading_pause_s")
+        nonneg = ("yield_distance_mm", "yield_holding_mm", "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells", "loading_pause_s")
         for f in fields(self):
             value = getattr(self, f.name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
@@ -631,13 +634,16 @@ class MissionSequencer:
         dist = torch.linalg.vector_norm(poses[:, :2] - self.goals[:, :2], dim=1)
         herr = wrap_angle(self.goals[:, 2] - poses[:, 2])
         for i in range(self.n):
-            if self.motion[i] is not _Motion.HOLDING and bool(terminated[i]):
-                return self._fail(f"robot {i} lost its path (more than {self.follow_cfg.abort_error_mm:g} mm from its waypoint)")
+            lost = bool(terminated[i]) and not bool(success[i])
             if self.motion[i] is _Motion.MOVING:
                 if dist[i] < c.arrive_tolerance_mm or bool(success[i]):
                     self.motion[i] = _Motion.HOLDING
                     self._event(f"robot {i} arrived at its slot ({dist[i]:.1f} mm)")
+                elif lost:
+                    return self._fail(f"robot {i} lost its path (more than {self.follow_cfg.abort_error_mm:g} mm from its waypoint)")
             elif self.motion[i] is _Motion.ASIDE:
+                if lost:
+                    return self._fail(f"robot {i} lost its way aside (more than {self.follow_cfg.abort_error_mm:g} mm from its waypoint)")
                 if self.motion[self._aside[i][0]] is _Motion.HOLDING:  # the other one is in: back to the slot
                     del self._aside[i]
                     self.motion[i] = _Motion.MOVING
@@ -682,34 +688,41 @@ class MissionSequencer:
         xy = poses[:, :2]
         ahead = xy + (v * c.yield_lookahead_s).unsqueeze(1) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
         will_be = xy.clone()  # where each robot will be: its look-ahead once it may drive, else where it stands
+        keep = self._keep_mm(holding)
         for i in sorted(range(self.n), key=lambda k: (not bool(holding[k]), k)):
             if float(v[i]) == 0.0:
                 continue
             others = torch.arange(self.n) != i
             d_now = torch.linalg.vector_norm(will_be[others] - xy[i], dim=1)
             d_next = torch.linalg.vector_norm(will_be[others] - ahead[i], dim=1)
-            if bool(((d_next < c.yield_distance_mm) & (d_next < d_now)).any()):
-                commands[i] = 0.0
+            if bool(((d_next < keep[others]) & (d_next < d_now)).any()):
+                commands[i, 0] = 0.0  # turning in place moves no centre
                 stopped[i] = True
             else:
                 will_be[i] = ahead[i]
         return commands, stopped
 
-    def _near(self, xy: torch.Tensor, radius_mm: float) -> np.ndarray:
-        """[R, C] bool: the cells whose centres lie within `radius_mm` of one of the points [m, 2] mm."""
+    def _keep_mm(self, holding: torch.Tensor) -> torch.Tensor:
+        """[n] the keep-apart distance to each robot [mm]: `yield_holding_mm` if it holds its slot."""
+        return torch.where(holding, self.cfg.yield_holding_mm, self.cfg.yield_distance_mm)
+
+    def _near(self, xy: torch.Tensor, radius_mm: float | torch.Tensor) -> np.ndarray:
+        """[R, C] bool: the cells whose centres lie within `radius_mm` (one, or one per point) of one of the points [m, 2] mm."""
         rows, cols = self.arena.shape
         cy, cx = torch.meshgrid((torch.arange(rows) + 0.5) * CELL_MM, (torch.arange(cols) + 0.5) * CELL_MM, indexing="ij")
         centres = torch.stack((cx, cy), dim=-1)
         if xy.shape[0] == 0:
             return np.zeros((rows, cols), dtype=bool)
-        return (torch.linalg.vector_norm(centres[None] - xy.reshape(-1, 1, 1, 2), dim=-1) < radius_mm).any(0).numpy()
+        radius = torch.as_tensor(radius_mm, dtype=torch.float32).reshape(-1, 1, 1)
+        return (torch.linalg.vector_norm(centres[None] - xy.reshape(-1, 1, 1, 2), dim=-1) < radius).any(0).numpy()
 
     def _replan_around_robots(self, i: int, poses: torch.Tensor) -> None:
         """Robot i's path again, from where it stands, around the other robots (cells within
         `yield_distance_mm` plus half a cell of their centres blocked). No such path (the others'
         slots close the way in): a robot holding its slot steps aside (`_make_room`), else i waits on."""
-        keep_mm = self.cfg.yield_distance_mm + 0.5 * CELL_MM
-        blocked = self._near(poses[torch.arange(self.n) != i, :2], keep_mm)
+        keep_mm = self._keep_mm(torch.tensor([m is _Motion.HOLDING for m in self.motion])) + 0.5 * CELL_MM
+        others = torch.arange(self.n) != i
+        blocked = self._near(poses[others, :2], keep_mm[others])
         start, goal = nearest_free(self.arena.free_robot, cell_of(poses[i])), cell_of(self.goals[i])
         blocked[start] = False
         if blocked[goal]:
@@ -725,21 +738,23 @@ class MissionSequencer:
     def _make_room(self, i: int, poses: torch.Tensor, start: Cell) -> None:
         """The holding robot nearest to robot i whose absence opens i's way in moves to the nearest
         cell it can reach that is clear of that way and of the others; back once i holds its slot."""
-        keep_mm = self.cfg.yield_distance_mm + 0.5 * CELL_MM
-        holders = [j for j in range(self.n) if self.motion[j] is _Motion.HOLDING]
+        holding = torch.tensor([m is _Motion.HOLDING for m in self.motion])
+        keep_mm = self._keep_mm(holding) + 0.5 * CELL_MM
+        holders = torch.nonzero(holding).flatten().tolist()
         for j in sorted(holders, key=lambda k: float(torch.linalg.vector_norm(poses[k, :2] - poses[i, :2]))):
             rest = torch.tensor([k for k in range(self.n) if k not in (i, j)], dtype=torch.long)
-            blocked = self._near(poses[rest, :2], keep_mm)
+            blocked = self._near(poses[rest, :2], keep_mm[rest])
             blocked[start] = False
             path = self._plan_path(i, start, blocked)
             if path is None:
                 continue
             way = torch.tensor([cell_centre(cell) for cell in path])
-            reach = self.arena.free_robot & ~self._near(poses[torch.arange(self.n) != j, :2], keep_mm)
+            not_j = torch.arange(self.n) != j
+            reach = self.arena.free_robot & ~self._near(poses[not_j, :2], keep_mm[not_j])
             j_cell = nearest_free(self.arena.free_robot, cell_of(poses[j]))
             reach[j_cell] = True
             cost = cost_to_go(torch.as_tensor(reach)[None], torch.tensor([j_cell]))[0].numpy()
-            wait = reach & ~self._near(way, keep_mm + 0.5 * CELL_MM) & np.isfinite(cost)
+            wait = reach & ~self._near(way, self.cfg.yield_distance_mm + CELL_MM) & np.isfinite(cost)
             if not wait.any():
                 continue
             target = np.unravel_index(int(np.where(wait, cost, np.inf).argmin()), cost.shape)

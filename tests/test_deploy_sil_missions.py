@@ -1,5 +1,5 @@
-"""The SIL twin on seeded missions (issue 13): the seeds that failed, at the default 1080p camera,
-and ``mrt-deploy sim`` ending with one line when the loop stops the cars.
+"""The SIL twin on seeded missions (issue 13): the seeds that failed, and ``mrt-deploy sim`` ending
+with one line when the loop stops the cars.
 
 The statistical version (>= 100 seeds, with and without the disturbance, beside ``mrt demo``)
 is ``benchmarks/sil_missions.py``.
@@ -17,14 +17,16 @@ from mrt_deploy.vision import ArenaHomography, Detector, load_config
 from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
 from mrt_envs.mission import MissionSequencer, run_mission, sample_scenario
 
-# Seeds whose `mrt demo` mission itself drives two robots into each other (centres 26 and 40 mm
-# apart, two body radii = 100 mm) or a robot's centre to the arena edge (0.2 mm inside): the SIL
-# loop's supervisor rightly stops them. The fault is in mrt_envs.mission (phase 2's yielding
-# lets the robot with the right of way drive into the one that yields; the robot grid has no
-# wall border, so starts and paths lie 25 mm from the edge); see test_mission_faults_are_in_demo.
-MISSION_FAULT = {200: "robots 1 and 2 collide (robot 1 keeps the right of way)",
-                 206: "robot 1 drives into robot 0 holding its slot",
-                 209: "robot 1 starts 25 mm from the edge and drives out of the arena"}
+# Seeds whose `mrt demo` mission drove two robots into each other (centres 26 and 40 mm apart, two
+# body radii = 100 mm) or a robot's centre to the arena edge (0.2 mm inside) until mrt_envs.mission
+# kept every pair apart in phase 2 (holding robots included) and the robot grid got a wall border;
+# the SIL loop's supervisor stopped them (robot_lost: a body covering another's marks, too_close,
+# out_of_arena). The camera width of each run is the smallest that still failed before the fix:
+# 960 px reproduced 200 (robot_lost) and 206 (too_close), 209's out_of_arena only at 1080p.
+MISSION_FAULT = {200: "robots 1 and 2 collided (robot 1 kept the right of way)",
+                 206: "robot 1 drove into robot 0 holding its slot",
+                 209: "robot 1 started 25 mm from the edge and drove out of the arena"}
+CAMERA_PX = {200: 960, 206: 960, 209: 1920, 212: 960}
 
 
 @pytest.mark.parametrize("seed", [200, 206, 209, 212])
@@ -49,26 +51,29 @@ def test_start_up_frame_shows_every_robot(seed):
         assert math.hypot(pose.x_mm - x, pose.y_mm - y) < 3.0, (rid, pose, (x, y))
 
 
-@pytest.mark.parametrize("seed", [
-    212, *(pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=f"mrt_envs: {why}"))
-           for s, why in MISSION_FAULT.items())])
+@pytest.mark.parametrize("seed", sorted(CAMERA_PX))
 def test_sil_seeded_mission_succeeds(seed, tmp_path):
-    run = run_sil(None, seed=seed, out_dir=tmp_path, disturbance=False,
-                  loop=LoopConfig(video=False))
+    width = CAMERA_PX[seed]
+    run = run_sil(None, seed=seed, out_dir=tmp_path, disturbance=False, camera_width_px=width,
+                  render_px_per_mm=1.0 if width > 1000 else 0.5, loop=LoopConfig(video=False))
     r = run.result
     assert r.reason is None and r.success, (r.reason, r.failure)
 
 
-def test_mission_faults_are_in_demo():
-    """The xfail seeds above fail in `mrt demo`'s own mission too, once its poses are held to the
-    loop's rules (it reports success: collisions are a metric there, not a stop)."""
-    loop = LoopConfig()
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_demo_keeps_the_loop_rules_on_the_fault_seeds(disturbance):
+    """`mrt demo`'s own mission on those seeds, held to the loop's rules on the true poses: no two
+    centres closer than the loop's too-close distance, every body inside the arena (it used to
+    report success with the robots overlapping: collisions were a metric there, not a failure)."""
+    loop, robot = LoopConfig(), RobotConfig()
     for seed in MISSION_FAULT:
-        xy = run_mission(seed).poses[..., :2]
+        r = run_mission(seed, disturbance=disturbance)
+        xy = r.poses[..., :2]
         sep = float((torch.cdist(xy, xy) + torch.eye(xy.shape[1]) * 1e9).min())
         edge = float(torch.stack((xy[..., 0], 2000 - xy[..., 0], xy[..., 1],
                                   1200 - xy[..., 1])).min())
-        assert sep < loop.min_separation_mm or edge < 1.0, (seed, sep, edge)
+        assert r.success, (seed, r.failure)
+        assert sep >= loop.min_separation_mm and edge >= robot.radius_mm, (seed, sep, edge)
 
 
 def _one_error_line(err: str) -> str:

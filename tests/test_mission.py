@@ -132,8 +132,45 @@ def test_mission_map_from_occupancy_blocks_walls_for_the_group():
     occ[10:12, 18:20] = True
     arena = MissionMap.from_occupancy(occ)
     assert not arena.free_robot[10, 17] and arena.free_robot[10, 16]
+    # the robot grid keeps one body radius (one cell) off the wall, as the group grid its footprint
+    assert not arena.free_robot[0, 20] and not arena.free_robot[10, 39] and arena.free_robot[1, 20] and arena.free_robot[10, 38]
     assert not arena.free_group[0, 20] and not arena.free_group[10, 15]
     assert arena.free_group[10, 5]
+
+
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_phase_two_keeps_robots_apart_and_off_the_wall(disturbance):
+    """Issue 13's seeds: 200 (a robot yielding on the path of the one with the right of way) and
+    206 (a robot driving into one holding its slot) collided, 209 started a robot on an edge cell
+    and drove its centre to 0.2 mm from the edge; 233 needs a holding robot to step aside (the
+    two others' slots and an obstacle close robot 1's way in)."""
+    for seed in (200, 206, 209, 233):
+        r = run_mission(seed, disturbance=disturbance)
+        safety = r.safety()
+        assert r.success, (seed, r.failure)
+        assert safety["min_robot_distance_mm"] >= MissionConfig().yield_holding_mm - 10.0, (seed, safety)
+        assert safety["min_wall_distance_mm"] >= r.robot_radius_mm, (seed, safety)
+        if seed == 233 and not disturbance:
+            assert any("steps aside" in e.message for e in r.events), r.events
+
+
+@pytest.mark.parametrize(
+    "robot, moved_to, failure",
+    [(1, (60.0, 0.0), "SAFETY: robots 0 and 1 came 60 mm apart at step 1"), (2, None, "SAFETY: robot 2's centre left the arena at step 1")],
+)
+def test_finished_mission_that_breaks_the_loop_rules_is_a_failure(robot, moved_to, failure):
+    """The deploy loop would have stopped it (too_close / out_of_arena), so `mrt demo` fails it too."""
+    scen = sample_scenario(SEED)
+    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy)
+    rec = MissionRecorder(seq, scen.starts)
+    after = scen.starts.clone()
+    after[robot, :2] = after[0, :2] + torch.tensor(moved_to) if moved_to else torch.tensor((-5.0, 600.0))
+    rec.record(scen.starts, torch.zeros(3, 2), after)
+    seq.phase = Phase.DONE  # as if the sequencer had finished the mission
+    r = rec.result()
+    assert not r.success and r.failure.startswith(failure), r.failure
+    safety = r.metrics()["safety"]
+    assert (safety["too_close_steps"], safety["outside_steps"]) == ((1, 0) if moved_to else (0, 1))
 
 
 def test_invalid_parameters_fail_clearly():
@@ -176,7 +213,11 @@ def test_cli_demo_writes_the_four_files(tmp_path, capsys):
     assert str(out / "metrics.json") in printed
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["success"] and metrics["seed"] == SEED
-    assert {"phases", "formation_line_error_mm", "collisions", "path_length_mm"} <= set(metrics)
+    assert {"phases", "formation_line_error_mm", "collisions", "safety", "path_length_mm"} <= set(metrics)
+    safety = metrics["safety"]
+    assert safety["broken"] is None and safety["too_close_steps"] == 0 and safety["outside_steps"] == 0
+    assert safety["min_robot_distance_mm"] >= 100.0 and safety["min_wall_distance_mm"] >= 50.0
+    assert "min robot distance" in printed
     assert _image_ok(out / "phases.png").shape[1] > 800
     _image_ok(out / "formation_errors.png")
     video = out / metrics["files"]["video"].split("/")[-1]
