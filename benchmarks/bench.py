@@ -12,7 +12,7 @@ preset's own budget otherwise), periodic held-out evaluations every ``--eval-eve
 final evaluation of ``--final-episodes`` episodes, plus any ``--set KEY=VALUE``. Runs go one after
 another, each in its own process on one torch thread (``OMP_NUM_THREADS=1``,
 ``experiment.torch_threads=1``), through ``mrt_train.train.train``. Each writes
-``<out>/runs/<task>_<algorithm>_s<seed>.json``: the config overrides, every evaluation (frames,
+``<out>/logs/<task>_<algorithm>_s<seed>.json``: the config overrides, every evaluation (frames,
 elapsed training seconds, mean return with its interval, success rate), the final evaluation, the
 stop reason, the machine and its load average before and after; its checkpoints (``best.torchrl``
 chosen by the held-out evaluations) are in ``<out>/checkpoints/<run>/`` for ``mrt-eval``.
@@ -153,7 +153,7 @@ def curves(logs: list[dict[str, Any]], axis: str) -> dict[str, np.ndarray]:
 
 
 def read_logs(out: Path) -> list[dict[str, Any]]:
-    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json")) if not p.name.endswith(".spec.json")]
+    return [json.loads(p.read_text()) for p in sorted((out / "logs").glob("*.json")) if not p.name.endswith(".spec.json")]
 
 
 def aggregate(logs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -209,7 +209,7 @@ def plot_task(task: str, rows: dict[str, Any], path: Path) -> Path:
 
 
 def report(out: Path, results_md: Path | None, label: str) -> dict[str, Any]:
-    """Tables, PNGs and ``<out>/summary.json`` from ``<out>/runs/*.json`` alone."""
+    """Tables, PNGs and ``<out>/summary.json`` from ``<out>/logs/*.json`` alone."""
     logs = read_logs(out)
     if not logs:
         raise SystemExit(f"bench: no run logs in {out / 'runs'} (train first, without --from-logs)")
@@ -295,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="the RESULTS.md whose 'bench' section is rewritten")
     parser.add_argument("--no-record", action="store_true", help="do not touch RESULTS.md")
     parser.add_argument("--label", default="Benchmark runner demonstration.", help="the first line of the section")
-    parser.add_argument("--from-logs", action="store_true", help="only regenerate tables and PNGs from --out/runs")
+    parser.add_argument("--from-logs", action="store_true", help="only regenerate tables and PNGs from --out/logs")
     parser.add_argument("--child", nargs=2, metavar=("SPEC", "LOG"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:  # one run, in this process
@@ -329,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
             spec = {"task": task, "algorithm": alg, "seed": seed, "preset": f"{task}_{alg}",
                     "max_seconds": args.max_seconds, "frames_budget": args.frames,
                     "overrides": run_overrides(args, seed, args.out / "checkpoints" / name)}
-            log = launch(spec, args.out / "runs" / f"{name}.json", timeout_s)
+            log = launch(spec, args.out / "logs" / f"{name}.json", timeout_s)
             bar.set_postfix(frames=log.get("frames", "-"), stop=log.get("stop_reason", "error"), refresh=False)
             if "error" in log:
                 tqdm.write(f"{name}: failed: {log['error'].strip().splitlines()[-1] if log['error'].strip() else '?'}")

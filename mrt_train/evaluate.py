@@ -135,17 +135,17 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     except (ValueError, TypeError, KeyError, RuntimeError) as err:
         raise CheckpointMismatch(f"{path}: its run config does not build a policy ({type(err).__name__}: {err})") from err
     load_components(path, {"policy": policy}, run_signature(cfg, env))  # before any output: a bad file says so alone
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=episodes * len(seeds), unit="episode", desc=Path(path).name, file=sys.stderr,
-                   dynamic_ncols=True)
+    bar = None  # opened once the policy has loaded: a refused file prints its one error line only
     per_seed: dict[str, Any] = {}
     all_episodes: list[dict[str, float]] = []
     for i, s in enumerate(seeds):
         if i > 0:
             env = build_env(s)
+        if progress and bar is None:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=episodes * len(seeds), unit="episode", desc=Path(path).name, file=sys.stderr,
+                       dynamic_ncols=True)
         if marl:
             figures = evaluate_fn(policy, env, episodes)
             if bar is not None:

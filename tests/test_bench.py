@@ -138,7 +138,7 @@ def test_bench_runs_aggregates_and_regenerates_from_logs(tmp_path):
                   "--eval-every", "100", "--eval-episodes", "2", "--final-episodes", "2",
                   "--set", "env.kwargs.max_steps=40", "--out", str(out), "--results-md", str(md))
     assert proc.returncode == 0, proc.stderr[-3000:]
-    logs = sorted((out / "runs").glob("*.json"))
+    logs = sorted((out / "logs").glob("*.json"))
     assert [p.name for p in logs] == ["pointfollow_ddpg_s0.json", "pointfollow_ddpg_s1.json"]
     for p in logs:
         log = json.loads(p.read_text())
