@@ -285,6 +285,8 @@ def validate(cfg: DictConfig) -> None:
     """Range checks that a schema's types cannot express; raises ConfigError naming the key."""
     c = cfg
     _check(c.env.id in known_env_ids(), "env.id", c.env.id, f"must be one of {list(known_env_ids())}")
+    # numpy's legacy seeding takes [0, 2**32); the eval / worker envs add up to 20_000 + 1000 * collectors
+    _check(0 <= c.experiment.seed < 2**31, "experiment.seed", c.experiment.seed, "must be in [0, 2**31)")
     _check(c.experiment.torch_threads >= 0, "experiment.torch_threads", c.experiment.torch_threads, "must be >= 0")
     _check(c.env.num_envs >= 1, "env.num_envs", c.env.num_envs, "must be >= 1")
     _check(c.collector.frames_per_batch >= 1, "collector.frames_per_batch", c.collector.frames_per_batch, "must be >= 1")
@@ -292,8 +294,6 @@ def validate(cfg: DictConfig) -> None:
            c.collector.total_frames, "must be -1 or > 0")
     _check(c.collector.total_episodes == -1 or c.collector.total_episodes > 0, "collector.total_episodes",
            c.collector.total_episodes, "must be -1 or > 0")
-    # numpy's legacy seeding takes [0, 2**32); the eval / worker envs add up to 20_000 + 1000 * collectors
-    _check(0 <= c.experiment.seed < 2**31, "experiment.seed", c.experiment.seed, "must be in [0, 2**31)")
     _check(c.collector.total_frames > 0 or c.collector.total_episodes > 0, "collector.total_frames",
            c.collector.total_frames, "set total_frames or total_episodes, or training never ends")
     _check(c.collector.learning_starts >= 0, "collector.learning_starts", c.collector.learning_starts, "must be >= 0")
