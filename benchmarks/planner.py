@@ -1,0 +1,320 @@
+"""The GridPath planner against A* on held-out maps, and what each of its ingredients contributes.
+
+Run:  .venv/bin/python benchmarks/planner.py --train                 # train gridpath_best, then evaluate
+      .venv/bin/python benchmarks/planner.py --checkpoint runs/checkpoints/gridpath_best/best.torchrl
+      .venv/bin/python benchmarks/planner.py --ablation-rows 0,4 --no-record   # rows 0 and 4 alone
+      .venv/bin/python benchmarks/planner.py --no-ablation            # only rewrite the table from saved rows
+      options: --episodes 1000 --ablation-frames 163840 --ablation-episodes 300 --no-record
+
+(a) The policy (the preset's best.torchrl, chosen by the periodic held-out evaluation) plays
+deterministically on held-out maps, and A* (the env's optimal return from the same start) is the
+reference on the same episodes: success rate with its 95 % Wilson interval, mean return beside
+A*'s, mean optimality gap R* - R with a 95 % bootstrap interval, the fraction of episodes exactly
+as good as A* (gap <= 1e-3) and the worst return. Three sets: the thesis task (24 x 40, 3
+obstacles of 2-4 cells, start-goal >= 32 cells, 1,000 steps) and two harder ones the planner never
+trained on (5 obstacles; obstacles of 2-6 cells).
+(b) The ablation: the preset with one ingredient removed at a time (and the thesis's 43 x 75 crop
+instead of 47 x 79), each trained on a shorter budget (``--ablation-frames``) and evaluated on
+``--ablation-episodes`` maps of its own seed.
+
+Seeds (a batched env seeded with s draws its maps from one stream; disjoint seeds, disjoint streams):
+  training           experiment.seed = 0 (worker collectors: + 1000 * (i + 1))
+  model selection    0 + 10_000 (the periodic held-out evaluation that picks best.torchrl)
+  runner's final     0 + 20_000 (eval.final_episodes)
+  ablation           740_000 (the ablation's own maps: it guided the choice of ingredients)
+  test (this table)  700_000 thesis task, 710_000 5 obstacles, 720_000 obstacles up to 6 cells
+Results: benchmarks/results/planner.json, planner_eval_curve.png and the ``planner`` section of
+RESULTS.md. Timings are CPU seconds of this process on one torch thread (``time.process_time``)
+and frames: wall-clock seconds on a machine shared with other jobs are not the figure to quote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
+
+PRESET = "gridpath_best"
+THESIS_TASK = {"max_steps": 1000, "min_start_goal_cells": 32}  # the preset's own task, stated for the test sets
+TEST_SETS: dict[str, tuple[dict[str, Any], int]] = {  # name -> (env kwargs over the preset's, seed)
+    "thesis task (3 obstacles of 2-4 cells)": ({**THESIS_TASK}, 700_000),
+    "harder: 5 obstacles": ({**THESIS_TASK, "num_obstacles": 5}, 710_000),
+    "harder: obstacles of 2-6 cells": ({**THESIS_TASK, "obstacle_max_cells": 6}, 720_000),
+}
+TARGETS = {"thesis task (3 obstacles of 2-4 cells)": 0.995, "harder: 5 obstacles": 0.97,
+           "harder: obstacles of 2-6 cells": 0.97}
+ABLATION_SEED = 740_000
+# (label, overrides of the preset); each row removes one ingredient
+ABLATION: list[tuple[str, list[str]]] = [
+    ("gridpath_best (all ingredients)", []),
+    ("- margin on every state (DQfD margin on the A* episodes only)", ["demo.margin_states=demo"]),
+    ("- margin loss altogether (TD loss only, A* episodes kept)", ["demo.margin_loss=false"]),
+    ("- A* demonstration episodes (demo.ratio=0)", ["demo.ratio=0.0"]),
+    ("- dueling head", ["network.dueling=false"]),
+    ("- double DQN (DQN target with the target net)", ["loss.double_dqn=false"]),
+    ("43 x 75 crop (thesis) instead of 47 x 79", ["env.kwargs.crop=[43,75]"]),
+]
+QUIET = ["logger.backend=csv", "logger.progress_bar=false"]
+
+
+def figures_vs_astar(episodes: list[dict[str, float]]) -> dict[str, Any]:
+    """``summarize_episodes`` plus the planner's figures: Wilson interval of the success rate,
+    bootstrap interval of the mean optimality gap, the worst return and its A* return."""
+    from mrt_train.common import bootstrap_ci, summarize_episodes, wilson_interval
+
+    out = summarize_episodes(episodes)
+    r = np.array([e["return"] for e in episodes])
+    opt = np.array([e["optimal_return"] for e in episodes])
+    gap = opt - r
+    out["success_ci"] = list(wilson_interval(float(np.sum([e["success"] for e in episodes])), len(episodes)))
+    out["gap_ci"] = list(bootstrap_ci(gap))
+    worst = int(np.argmin(r))
+    out["worst_return"], out["worst_optimal_return"] = float(r[worst]), float(opt[worst])
+    out["failures"] = int(len(episodes) - np.sum([e["success"] for e in episodes]))
+    return out
+
+
+def evaluate_on(policy, cfg, env_kwargs: dict[str, Any], seed: int, episodes: int, num_envs: int = 100) -> dict:
+    """``episodes`` deterministic episodes of ``policy`` on ``num_envs`` fresh envs of the
+    preset's env with ``env_kwargs`` over its kwargs, seeded ``seed`` (mrt_train's rollout)."""
+    from omegaconf import OmegaConf
+
+    from mrt_train.common import evaluate_episodes, make_env
+
+    env_cfg = OmegaConf.merge(cfg.env, {"kwargs": env_kwargs})
+    env = make_env(env_cfg, seed, num_envs=num_envs)
+    t = time.process_time()
+    eps = evaluate_episodes(policy, env, episodes)
+    out = figures_vs_astar(eps)
+    out.update(seed=seed, env_kwargs=dict(OmegaConf.to_container(env_cfg.kwargs)), eval_cpu_s=time.process_time() - t)
+    env.close()
+    return out
+
+
+def load_policy(path: str | Path):
+    """The checkpoint's config and deterministic policy, read through mrt-eval's safe loader."""
+    from mrt_train.checkpointing import load_components, read_metadata, run_signature
+    from mrt_train.common import make_env
+    from mrt_train.evaluate import build_policy, checkpoint_config
+
+    meta = read_metadata(path)
+    cfg = checkpoint_config(path, meta)
+    env = make_env(cfg.env, 0, num_envs=1)
+    policy = build_policy(cfg, env)
+    load_components(path, {"policy": policy}, run_signature(cfg, env))
+    env.close()
+    return cfg, policy, meta
+
+
+def train_preset(overrides: list[str], name: str) -> tuple[Any, dict[str, Any], Path]:
+    """Trains the preset (+ overrides) in this process; returns (cfg, run record, best checkpoint)."""
+    from mrt_train.config import load_config
+    from mrt_train.train import train
+
+    cfg = load_config(PRESET, [*QUIET, f"experiment.name={name}", f"checkpoint.dir=runs/checkpoints/{name}",
+                               *overrides])
+    torch.set_num_threads(1)
+    cpu = time.process_time()
+    wall = time.perf_counter()
+    result = train(cfg)
+    record = {"overrides": overrides, "frames": result.frames, "updates": result.updates,
+              "cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - wall,
+              "loop_cpu_s": result.cpu_seconds, "run_dir": result.run_dir,
+              "evaluations": [{k: v for k, v in e.items() if isinstance(v, (int, float))}
+                              for e in getattr(result, "evaluations", [])],
+              "counts": result.counts}
+    return cfg, record, Path(cfg.checkpoint.dir) / "best.torchrl"
+
+
+def plot_curve(evaluations: list[dict[str, Any]], out: Path, title: str) -> Path:
+    """Held-out success rate and mean return vs frames, with their 95 % intervals, best marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f = np.array([e["frames"] for e in evaluations], dtype=float)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    s = np.array([e["success_rate"] for e in evaluations])
+    a1.plot(f, s, "o-", color="tab:green", label="success rate")
+    a1.fill_between(f, [e["success_ci_low"] for e in evaluations], [e["success_ci_high"] for e in evaluations],
+                    color="tab:green", alpha=0.25, label="95 % Wilson interval")
+    a1.set_ylim(0, 1.02)
+    r = np.array([e["reward_mean"] for e in evaluations])
+    a2.plot(f, r, "o-", color="tab:blue", label="mean return")
+    a2.fill_between(f, [e["reward_ci_low"] for e in evaluations], [e["reward_ci_high"] for e in evaluations],
+                    color="tab:blue", alpha=0.25, label="95 % bootstrap interval")
+    if "optimal_return_mean" in evaluations[0]:
+        a2.plot(f, [e["optimal_return_mean"] for e in evaluations], "--", color="k", label="A* (optimal)")
+    best = int(np.argmax(r))
+    a2.plot(f[best], r[best], "r*", markersize=14, label=f"best (model selection): {r[best]:.2f}")
+    a2.set_yscale("symlog", linthresh=10)
+    for ax, label in ((a1, "success rate"), (a2, "return")):
+        ax.set_xlabel("frames")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+ABLATION_DIR = HERE / "results" / "planner_ablation"  # one JSON per row: rows may run in parallel processes
+
+
+def scaled_eps_decay(frames: int) -> float:
+    """The per-frame epsilon decay that reaches eps_min at the same fraction of ``frames`` as the
+    preset does of its own budget (a shorter run explores as long, relatively)."""
+    from mrt_train.config import eps_annealing_steps, load_config
+
+    cfg = load_config(PRESET)
+    e = cfg.exploration
+    fraction = min(1.0, eps_annealing_steps(e.eps_start, e.eps_min, e.eps_decay) / cfg.collector.total_frames)
+    return float((e.eps_min / e.eps_start) ** (1.0 / (fraction * frames)))
+
+
+def run_ablation(frames: int, episodes: int, rows: list[int] | None = None) -> None:
+    """Trains and evaluates the rows of ABLATION numbered ``rows`` (None: all); each lands in ABLATION_DIR."""
+    ABLATION_DIR.mkdir(parents=True, exist_ok=True)
+    for i, (label, overrides) in enumerate(ABLATION):
+        if rows is not None and i not in rows:
+            continue
+        print(f"ablation: {label} ...", flush=True)
+        budget = [f"collector.total_frames={frames}", f"logger.eval_interval_frames={max(frames // 4, 1024)}",
+                  f"exploration.eps_decay={scaled_eps_decay(frames)}", "logger.eval_episodes=100"]
+        cfg, record, best = train_preset([*budget, "eval.final_episodes=0", *overrides],
+                                         f"gridpath_best_ablation{i}")
+        _, policy, meta = load_policy(best)
+        held = evaluate_on(policy, cfg, {}, ABLATION_SEED, episodes)
+        row = {"label": label, **record, "best_frames": meta.get("frames"), "held_out": held,
+               "settings": {"frames": frames, "episodes": episodes}, "commit": git_commit()}
+        (ABLATION_DIR / f"row{i}.json").write_text(json.dumps(row, indent=2))
+        print(f"  success {held['success_rate']:.3f}, return {held['reward_mean']:.2f} (A* "
+              f"{held['optimal_return_mean']:.2f}), as good as A* {held['optimal_rate']:.3f}, "
+              f"{record['cpu_s']:.0f} CPU-s", flush=True)
+
+
+def ablation_rows() -> dict[str, dict[str, Any]]:
+    """The rows of ABLATION found in ABLATION_DIR, in table order."""
+    rows = {}
+    for i, (label, _) in enumerate(ABLATION):
+        path = ABLATION_DIR / f"row{i}.json"
+        if path.exists():
+            rows[label] = json.loads(path.read_text())
+    return rows
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f} %"
+
+
+def section_lines(record: dict[str, Any]) -> list[str]:
+    lines = ["## Planner: gridpath_best against A* (`benchmarks/planner.py`)", "",
+             f"Machine: {record['machine']}; commit {record['commit']}; 1-minute load average "
+             f"{record['load_before']:.1f} before, {record['load_after']:.1f} after (other jobs shared the 2 cores: "
+             "CPU seconds of the training process on one torch thread are the timing to quote; the 30-minute "
+             "wall-clock target still needs a quiet machine)."]
+    tr = record.get("training")
+    if tr:
+        lines += ["", f"Training: `mrt-train experiment={PRESET}` equivalent in-process, {tr['frames']:,} frames, "
+                      f"{tr['updates']:,} updates, {tr['cpu_s'] / 60:.1f} CPU-minutes ({tr['wall_s'] / 60:.1f} wall-"
+                      f"minutes on the loaded machine); best.torchrl picked by the periodic held-out evaluation at "
+                      f"{record.get('best_frames')} frames."]
+    if record.get("test"):
+        lines += ["", f"Held-out test maps ({record['episodes']} episodes per set, seeds in the table; never used in "
+                      "training or model selection), deterministic policy vs A* on the same episodes:", "",
+                  "| set (seed) | success [95 % CI] | target | mean return | A* mean return | gap R* - R [95 % CI] | "
+                  "as good as A* | worst return (its A*) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for name, f in record["test"].items():
+            lo, hi = f["success_ci"]
+            glo, ghi = f["gap_ci"]
+            lines.append(f"| {name} ({f['seed']}) | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | "
+                         f">= {_pct(TARGETS[name])} | {f['reward_mean']:.2f} | {f['optimal_return_mean']:.2f} | "
+                         f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
+                         f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
+        lines += ["", "Targets (issue 10) on the thesis task: success >= 99.5 %, mean return within 0.5 of A*'s, "
+                      ">= 90 % of the episodes as good as A*. Thesis table 4.3's best (DDQN, 25 % A*): test mean "
+                      "return -10.23 over 100 episodes, min -591.91."]
+    if record.get("ablation"):
+        settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
+        budgets = "; ".join(f"{f:,} frames, {e} episodes" for f, e in settings)
+        lines += ["", f"Ablation ({budgets}: shorter than the preset's budget): each row is the preset with one "
+                      "ingredient removed, trained on the thesis task (epsilon annealed over the same fraction of "
+                      "the budget, 100-episode periodic evaluations), best model by the periodic held-out "
+                      f"evaluation, then deterministic episodes on the ablation's own maps (seed {ABLATION_SEED}).",
+                  "", "| variant | success [95 % CI] | mean return | A* | as good as A* | worst | CPU-s | frames | "
+                      "best at frames |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for label, row in record["ablation"].items():
+            f = row["held_out"]
+            lo, hi = f["success_ci"]
+            lines.append(f"| {label} | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | {f['reward_mean']:.2f} | "
+                         f"{f['optimal_return_mean']:.2f} | {_pct(f['optimal_rate'])} | {f['worst_return']:.1f} | "
+                         f"{row['cpu_s']:.0f} | {row['frames']:,} | {row.get('best_frames')} |")
+    if record.get("curve_png"):
+        lines += ["", f"Held-out evaluation curve of the training run: `{record['curve_png']}`."]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--checkpoint", help="evaluate this checkpoint (a gridpath_best best.torchrl)")
+    src.add_argument("--train", action="store_true", help="train the preset in this process first")
+    p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
+    p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
+    p.add_argument("--no-ablation", action="store_true", help="train no ablation row (the table shows the saved rows)")
+    p.add_argument("--ablation-frames", type=int, default=163_840, help="training frames of each ablation row")
+    p.add_argument("--ablation-episodes", type=int, default=300, help="held-out episodes of each ablation row")
+    p.add_argument("--ablation-rows", default="", help="train only these ablation rows, e.g. 0,3 (0 = the preset)")
+    p.add_argument("--no-record", action="store_true", help="do not write the JSON, PNG or RESULTS.md")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    out = HERE / "results" / "planner.json"
+    record: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
+    record.update(machine=machine(), commit=git_commit(), load_before=load_average())
+    if args.train or args.checkpoint:
+        path = args.checkpoint
+        if args.train:
+            _, record["training"], path = train_preset(args.train_overrides, PRESET)
+        cfg, policy, meta = load_policy(path)
+        record["checkpoint"], record["best_frames"], record["episodes"] = str(path), meta.get("frames"), args.episodes
+        record["test"] = {}
+        for name, (kwargs, seed) in TEST_SETS.items():
+            print(f"test: {name} ...", flush=True)
+            f = evaluate_on(policy, cfg, kwargs, seed, args.episodes)
+            record["test"][name] = f
+            print(f"  success {f['success_rate']:.4f} {f['success_ci']}, return {f['reward_mean']:.3f} vs A* "
+                  f"{f['optimal_return_mean']:.3f}, as good as A* {f['optimal_rate']:.3f}, worst {f['worst_return']:.1f}",
+                  flush=True)
+        evaluations = (record.get("training") or {}).get("evaluations")
+        if evaluations and not args.no_record:
+            png = plot_curve(evaluations, HERE / "results" / "planner_eval_curve.png",
+                             f"{PRESET}: periodic held-out evaluation (seed 10000)")
+            record["curve_png"] = str(png.relative_to(HERE.parent))
+    if not args.no_ablation:
+        rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
+        run_ablation(args.ablation_frames, args.ablation_episodes, rows)
+    record["ablation"] = ablation_rows()
+    record["load_after"] = load_average()
+    if args.no_record:
+        return 0
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(record, indent=2))
+    write_section("planner", section_lines(record))
+    print(f"wrote {out} and the planner section of {HERE / 'RESULTS.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
