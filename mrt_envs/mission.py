@@ -115,7 +115,8 @@ class MissionConfig:
             another robot's centre, moving or holding its slot (a robot closer than this may still
             drive away). Robots decide in turn, the holding ones first, then by index: each checks
             its position `yield_lookahead_s` ahead against where the robots decided before it will
-            be and where the others stand, and stops (v = 0; it may turn) if it would come closer. So a
+            be and where the others stand, and stops (v = 0; it may turn in place faster than a
+            quarter of `RobotConfig.w_max_rad_s`) if it would come closer. So a
             distance under this never shrinks. The default keeps 30 mm above the deploy loop's
             too-close stop, two body radii (`LoopConfig.min_separation_mm`), for the camera's
             noise and the radio's delay [mm]. 0 disables it.
@@ -663,7 +664,10 @@ class MissionSequencer:
             late = [f"robot {i} ({dist[i]:.0f} mm, {math.degrees(herr[i]):.0f} deg)" for i in range(self.n) if not (holding[i] and herr[i].abs() < c.align_tolerance_rad)]
             return self._fail(f"not at the loading point within {c.follow_max_s:g} s: " + ", ".join(late))
         action = self.path_follower(self.follow_core.observation()).detach().float().reshape(self.n, 2)
-        turn = (c.align_gain * herr).clamp(-self.robot.w_max_rad_s, self.robot.w_max_rad_s)
+        # aligned within half the tolerance: no more turning, whose every twitch moves the centre
+        # on the real cars (wheel bias, slip) and let a holding robot drift into a waiting one
+        turn = torch.where(herr.abs() < 0.5 * c.align_tolerance_rad, 0.0, c.align_gain * herr)
+        turn = turn.clamp(-self.robot.w_max_rad_s, self.robot.w_max_rad_s)
         hold = torch.stack((torch.zeros(self.n), turn), dim=1)
         commands = torch.where(holding.unsqueeze(1), hold, action)
         for i, (_, wait_xy) in self._aside.items():  # aside and there: wait
@@ -690,15 +694,17 @@ class MissionSequencer:
         will_be = xy.clone()  # where each robot will be: its look-ahead once it may drive, else where it stands
         keep = self._keep_mm(holding)
         for i in sorted(range(self.n), key=lambda k: (not bool(holding[k]), k)):
-            if float(v[i]) == 0.0:
-                continue
             others = torch.arange(self.n) != i
             d_now = torch.linalg.vector_norm(will_be[others] - xy[i], dim=1)
             d_next = torch.linalg.vector_norm(will_be[others] - ahead[i], dim=1)
-            if bool(((d_next < keep[others]) & (d_next < d_now)).any()):
-                commands[i, 0] = 0.0  # turning in place moves no centre
+            if float(v[i]) != 0.0 and bool(((d_next < keep[others]) & (d_next < d_now)).any()):
+                commands[i, 0] = 0.0
                 stopped[i] = True
-            else:
+                # it may turn toward its way, but not twitch on the follower's noise: every small
+                # turn moves the centre on the real cars (wheel bias, slip), into the one it waits for
+                if abs(float(commands[i, 1])) < 0.25 * self.robot.w_max_rad_s:
+                    commands[i, 1] = 0.0
+            elif float(v[i]) != 0.0:
                 will_be[i] = ahead[i]
         return commands, stopped
 
@@ -1026,7 +1032,8 @@ def sample_scenario(
         goal_cells = [cell_of(g) for g in goals]
         free = arena.free_robot
         # Candidates on the robot grid without its wall border, whose cells are then refused: the
-        # draws of the grid before it had a border, so every seed keeps its scenario (issue 13).
+        # draws of the grid before it had a border, so a seed none of whose robots drew an edge
+        # cell keeps its scenario (issue 13); the others draw again from there.
         cand = ~rasterise(replace(map_cfg, inflate_cells=k_robot), maps.obstacles[:1])[0].numpy()
         cand_r, cand_c = np.nonzero(cand)
         cells: list[Cell] = []

@@ -5,6 +5,7 @@ The statistical version (>= 100 seeds, with and without the disturbance, beside 
 is ``benchmarks/sil_missions.py``.
 """
 
+import dataclasses
 import math
 
 import pytest
@@ -21,21 +22,31 @@ from mrt_envs.mission import MissionSequencer, run_mission, sample_scenario
 # body radii = 100 mm) or a robot's centre to the arena edge (0.2 mm inside) until mrt_envs.mission
 # kept every pair apart in phase 2 (holding robots included) and the robot grid got a wall border;
 # the SIL loop's supervisor stopped them (robot_lost: a body covering another's marks, too_close,
-# out_of_arena). The camera width of each run is the smallest that still failed before the fix:
-# 960 px reproduced 200 (robot_lost) and 206 (too_close), 209's out_of_arena only at 1080p.
+# out_of_arena). With the border `sample_scenario` refuses starts on an edge cell, which changed
+# these seeds' starts: ISSUE_STARTS are the (x mm, y mm, theta rad) they drew when the issue was
+# filed, the same arenas and points otherwise, so the tests replay the cases that failed.
 MISSION_FAULT = {200: "robots 1 and 2 collided (robot 1 kept the right of way)",
                  206: "robot 1 drove into robot 0 holding its slot",
                  209: "robot 1 started 25 mm from the edge and drove out of the arena"}
-CAMERA_PX = {200: 960, 206: 960, 209: 1920, 212: 960}
+ISSUE_STARTS = {200: [(925.0, 975.0, 0.2348), (1175.0, 675.0, -1.6718), (75.0, 1175.0, -2.9174)],
+                206: [(475.0, 1175.0, -1.7956), (25.0, 925.0, -0.5455), (1825.0, 475.0, 2.1838)],
+                209: [(1325.0, 875.0, 0.8373), (1175.0, 25.0, -2.9907), (375.0, 375.0, 2.8538)],
+                212: [(125.0, 775.0, 1.7963), (425.0, 925.0, 2.1709), (1625.0, 25.0, 1.6362)]}
+
+
+def issue_scenario(seed: int, robot: RobotConfig | None = None):
+    """`sample_scenario(seed)` with the starts it drew when issue 13 was filed."""
+    scenario = sample_scenario(seed, robot=robot)
+    return dataclasses.replace(scenario, starts=torch.tensor(ISSUE_STARTS[seed]))
 
 
 @pytest.mark.parametrize("seed", [200, 206, 209, 212])
 def test_start_up_frame_shows_every_robot(seed):
     """1080p, as `mrt-deploy sim --seed S`: seeds 206 and 212 stopped at start-up ("robots [0]
     / [2] not seen") while the top view ended at the arena edge, cutting the marks of a robot
-    standing on an edge cell."""
+    standing on an edge cell (the issue's starts: robots no longer start there)."""
     config, robot = load_config(), RobotConfig()
-    scenario = sample_scenario(seed, robot=robot)
+    scenario = issue_scenario(seed, robot)
     bridge = SimBridge()
     try:
         cam = SimCamera(scenario, bridge, config=config, camera=scaled_camera(1920), robot=robot,
@@ -51,11 +62,14 @@ def test_start_up_frame_shows_every_robot(seed):
         assert math.hypot(pose.x_mm - x, pose.y_mm - y) < 3.0, (rid, pose, (x, y))
 
 
-@pytest.mark.parametrize("seed", sorted(CAMERA_PX))
-def test_sil_seeded_mission_succeeds(seed, tmp_path):
-    width = CAMERA_PX[seed]
-    run = run_sil(None, seed=seed, out_dir=tmp_path, disturbance=False, camera_width_px=width,
-                  render_px_per_mm=1.0 if width > 1000 else 0.5, loop=LoopConfig(video=False))
+@pytest.mark.parametrize("seed, issue_starts", [(200, True), (206, True), (209, True), (212, False)])
+def test_sil_seeded_mission_succeeds(seed, issue_starts, tmp_path):
+    """At 960 px (`--camera-width 960`, top view 0.5 px/mm), which before the fix reproduced 200
+    (robot_lost) and 206 (too_close) but not 209's out_of_arena (1080p only, and ~4x the time);
+    209's wall fault is checked on the true poses below. 212: the scenario the seed draws now."""
+    scenario = issue_scenario(seed) if issue_starts else None
+    run = run_sil(scenario, seed=seed, out_dir=tmp_path, disturbance=False, camera_width_px=960,
+                  render_px_per_mm=0.5, loop=LoopConfig(video=False))
     r = run.result
     assert r.reason is None and r.success, (r.reason, r.failure)
 
@@ -67,13 +81,15 @@ def test_demo_keeps_the_loop_rules_on_the_fault_seeds(disturbance):
     report success with the robots overlapping: collisions were a metric there, not a failure)."""
     loop, robot = LoopConfig(), RobotConfig()
     for seed in MISSION_FAULT:
-        r = run_mission(seed, disturbance=disturbance)
-        xy = r.poses[..., :2]
-        sep = float((torch.cdist(xy, xy) + torch.eye(xy.shape[1]) * 1e9).min())
-        edge = float(torch.stack((xy[..., 0], 2000 - xy[..., 0], xy[..., 1],
-                                  1200 - xy[..., 1])).min())
-        assert r.success, (seed, r.failure)
-        assert sep >= loop.min_separation_mm and edge >= robot.radius_mm, (seed, sep, edge)
+        for scenario in (issue_scenario(seed), sample_scenario(seed)):
+            r = run_mission(seed, disturbance=disturbance, scenario=scenario)
+            xy = r.poses[..., :2]
+            sep = float((torch.cdist(xy, xy) + torch.eye(xy.shape[1]) * 1e9).min())
+            edge = torch.stack((xy[..., 0], 2000 - xy[..., 0], xy[..., 1], 1200 - xy[..., 1])).amin(dim=(0, 2))
+            assert r.success, (seed, r.failure)
+            assert sep >= loop.min_separation_mm, (seed, sep)
+            # the issue's starts lie 25 mm from the wall: from there on inward; drawn starts: a body radius
+            assert float(edge[1:].min()) >= min(float(edge[0]) - 2.0, robot.radius_mm), (seed, edge.min())
 
 
 def _one_error_line(err: str) -> str:
