@@ -10,10 +10,11 @@ Kanayama, the PID leader):
   --no-video`` runs (``mrt_deploy.sil.run_sil``: the hardware loop, its vision on synthetic
   1080p frames, its safety supervisor, the pty bridge);
 - ``mrt demo --seed S [--disturbance]``'s mission (``mrt_envs.mission.run_mission``), which
-  measures poses with noise instead of a camera and has no safety supervisor: it counts robots
-  overlapping (centres closer than two body radii) as a metric, not as a stop. Its row therefore
-  also says how many of its successes the hardware loop's supervisor would have accepted: no two
-  robot centres closer than ``LoopConfig.min_separation_mm`` and every centre inside the arena.
+  measures poses with noise instead of a camera and has no safety supervisor; its success holds
+  the true poses to the loop's stop rules (``mrt_envs.mission.safety_rules``). Its row also says,
+  computed here independently, how many of its missions the hardware loop's supervisor would have
+  accepted: no two robot centres closer than ``LoopConfig.min_separation_mm`` and every centre
+  inside the arena.
 
 Per row: success rate with its 95 % Wilson score interval, failures by kind (the loop's stop
 kind, ``mission_failed`` for the sequencer's own failure), steps of the successful missions.
@@ -189,7 +190,8 @@ def write_results_md(record: dict) -> None:
              "pure pursuit, Kanayama. SIL = `mrt-deploy sim --seed S --no-video "
              f"[--disturbance]` ({w} x {h} synthetic webcam); mrt demo = `mrt demo --seed S "
              "[--disturbance]`'s simulated mission on the same scenario, which has no safety "
-             "supervisor: 'accepted' counts its successes in which no two robot centres came "
+             "supervisor but counts a mission that broke the loop's stop rules as failed; "
+             "'accepted' checks it here: its successes in which no two robot centres came "
              "closer than the loop's 100 mm and no centre left the arena, the rules under which "
              "the SIL loop stops the cars. Success rates with their 95 % Wilson score interval; "
              "steps of the successful missions (median, min-max).", "",
