@@ -9,7 +9,9 @@ delivery point:
    default, a learned PathFollow policy later); a robot that has arrived holds its slot and
    turns to the formation heading. The paths keep clear of the other robots' slots, and no
    robot drives closer to another than `MissionConfig.yield_distance_mm` (the thesis has no
-   such coordination); a robot kept waiting plans again around the robots in its way;
+   such coordination); a robot kept waiting plans again around the robots in its way, or a
+   robot holding its slot steps aside to let it in. A mission whose robots break the deploy
+   loop's stop rules (`safety_rules`) fails, as on the hardware;
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
    inflated for the whole formation;
@@ -116,8 +118,9 @@ class MissionConfig:
             drive away). Robots decide in turn, the holding ones first, then by index: each checks
             its position `yield_lookahead_s` ahead against where the robots decided before it will
             be and where the others stand, and stops (v = 0; it may turn in place faster than a
-            quarter of `RobotConfig.w_max_rad_s`) if it would come closer. So a
-            distance under this never shrinks. The default keeps 30 mm above the deploy loop's
+            quarter of `RobotConfig.w_max_rad_s`) if it would come closer. So a distance under
+            this shrinks only by what the look-ahead mispredicts (the disturbance's delay, slip and
+            wheel bias; `tests/test_mission.py` holds it to 10 mm). The default keeps 30 mm above the deploy loop's
             too-close stop, two body radii (`LoopConfig.min_separation_mm`), for the camera's
             noise and the radio's delay [mm]. 0 disables it.
         yield_holding_mm: the same distance to a robot holding its slot: it stands still, so
@@ -125,7 +128,8 @@ class MissionConfig:
         yield_lookahead_s: how far ahead that check looks, at the commanded speed: one period
             plus the radio's one-period delay (`DisturbanceConfig.delay_steps`) [s].
         yield_max_s: a robot stopped this long by the rule plans its path again around the robots
-            standing in its way (and waits on if there is none) [s].
+            standing in its way; where their slots close its way in, the nearest holding robot
+            whose absence opens it steps aside until the robot holds its slot [s].
         arrive_tolerance_mm: a robot has reached its slot inside this distance [mm].
         hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
         align_tolerance_rad: a holding robot is aligned within this heading error [rad].
