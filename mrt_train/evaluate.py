@@ -122,18 +122,21 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
         evaluate_fn, env_factory = None, make_env
     n_envs = num_envs or max(cfg.logger.eval_num_envs, 1)
 
+    variant = f" with --env {env_kwargs}" if env_kwargs else ""
+
     def build_env(env_seed: int) -> Any:
         try:  # the config came from the file: an env or network it cannot build is the file's fault
             return env_factory(cfg.env, env_seed, num_envs=n_envs)
         except (ValueError, TypeError, KeyError, RuntimeError) as err:  # RuntimeError: a transform's shape
-            raise CheckpointMismatch(f"{path}: its run config{' with --env ' + str(env_kwargs) if env_kwargs else ''} "
-                                     f"does not build an env ({type(err).__name__}: {err})") from err
+            raise CheckpointMismatch(f"{path}: its run config{variant} does not build an env "
+                                     f"({type(err).__name__}: {err})") from err
 
     env = build_env(seeds[0])
     try:
         policy = build_policy(cfg, env)
     except (ValueError, TypeError, KeyError, RuntimeError) as err:
-        raise CheckpointMismatch(f"{path}: its run config does not build a policy ({type(err).__name__}: {err})") from err
+        raise CheckpointMismatch(f"{path}: its run config{variant} does not build a policy "
+                                 f"({type(err).__name__}: {err})") from err
     load_components(path, {"policy": policy}, run_signature(cfg, env))  # before any output: a bad file says so alone
     bar = None  # opened once the policy has loaded: a refused file prints its one error line only
     per_seed: dict[str, Any] = {}
