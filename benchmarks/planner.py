@@ -261,6 +261,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             lines.append(f"| {label} | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | {f['reward_mean']:.2f} | "
                          f"{f['optimal_return_mean']:.2f} | {_pct(f['optimal_rate'])} | {f['worst_return']:.1f} | "
                          f"{row['cpu_s']:.0f} | {row['frames']:,} | {row.get('best_frames')} |")
+        missing = [label for label, _ in ABLATION if label not in record["ablation"]]
+        if missing:
+            lines += ["", "Not measured yet (run `benchmarks/planner.py --ablation-rows N`): " + "; ".join(missing) + "."]
     if record.get("curve_png"):
         lines += ["", f"Held-out evaluation curve of the training run: `{record['curve_png']}`."]
     return lines
