@@ -27,12 +27,7 @@ EVAL8 = ["logger.eval_episodes=8", "logger.eval_num_envs=8"]  # one deterministi
 SMALL_GRID = {"rows": 8, "cols": 12, "min_start_goal_cells": 5, "num_obstacles": 2, "max_steps": 60}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _gain(result) -> tuple[float, float]:

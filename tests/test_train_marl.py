@@ -29,12 +29,7 @@ def _app(cwd: Path, *args: str, timeout: int = 180) -> subprocess.CompletedProce
                           timeout=timeout)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _tiny(preset: str, *overrides: str):

@@ -19,12 +19,7 @@ from test_train_learning import _small_grid_cfg
 ALL_STATES = {"ratio": 0.0, "margin_loss": True, "margin_states": "all"}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _random_transitions(cfg, seed: int, frames: int):
