@@ -231,6 +231,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       f"{tr['updates']:,} updates, {tr['cpu_s'] / 60:.1f} CPU-minutes ({tr['wall_s'] / 60:.1f} wall-"
                       f"minutes on the loaded machine); best.torchrl picked by the periodic held-out evaluation at "
                       f"{record.get('best_frames')} frames."]
+    if record.get("test") and not tr:
+        lines += ["", f"Checkpoint evaluated: `{record.get('checkpoint')}` (its best.torchrl at {record.get('best_frames')} "
+                      "frames; not a full-budget run of the preset when it names an ablation row)."]
     if record.get("test"):
         lines += ["", f"Held-out test maps ({record['episodes']} episodes per set, seeds in the table; never used in "
                       "training or model selection), deterministic policy vs A* on the same episodes:", "",
@@ -300,15 +303,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  success {f['success_rate']:.4f} {f['success_ci']}, return {f['reward_mean']:.3f} vs A* "
                   f"{f['optimal_return_mean']:.3f}, as good as A* {f['optimal_rate']:.3f}, worst {f['worst_return']:.1f}",
                   flush=True)
-        evaluations = (record.get("training") or {}).get("evaluations")
-        if evaluations and not args.no_record:
-            png = plot_curve(evaluations, HERE / "results" / "planner_eval_curve.png",
-                             f"{PRESET}: periodic held-out evaluation (seed 10000)")
-            record["curve_png"] = str(png.relative_to(HERE.parent))
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
         run_ablation(args.ablation_frames, args.ablation_episodes, rows)
     record["ablation"] = ablation_rows()
+    # the eval curve: the preset's training run, else the ablation's all-ingredients row (shorter budget)
+    source, evaluations = "the training run", (record.get("training") or {}).get("evaluations")
+    if not evaluations and ABLATION[0][0] in record["ablation"]:
+        source, evaluations = "ablation row 0, shorter budget", record["ablation"][ABLATION[0][0]].get("evaluations")
+    if evaluations and not args.no_record:
+        png = plot_curve(evaluations, HERE / "results" / "planner_eval_curve.png",
+                         f"{PRESET} ({source}): periodic held-out evaluation (seed 10000)")
+        record["curve_png"] = f"{png.relative_to(HERE.parent)} ({source})"
     record["load_after"] = load_average()
     if args.no_record:
         return 0
