@@ -347,3 +347,11 @@ def test_mrt_train_names_an_env_keyword_the_env_refuses():
         cfg = compose(config_name="mrt_train", overrides=["experiment=gridpath_fast", "+env.kwargs.rows=10.5"])
     with pytest.raises(ConfigError, match=r"env.kwargs: MapConfig.rows=10.5"):
         train_job(cfg)
+
+
+def test_a_dueling_network_has_its_own_signature():
+    from mrt_train.checkpointing import network_name
+
+    plain = load_config("gridpath_fast")
+    dueling = load_config("gridpath_fast", ["network.dueling=true"])
+    assert network_name(plain) != network_name(dueling) and network_name(dueling).endswith("/dueling")
