@@ -6,6 +6,7 @@ default, is checked in tests/test_train_runs.py."""
 from __future__ import annotations
 
 import struct
+import time
 from pathlib import Path
 
 import pytest
@@ -55,6 +56,8 @@ def _wandb_records(path: Path):
             pos += block - pos % block
             continue
         _, length, kind = struct.unpack("<IHB", raw[pos:pos + 7])
+        if pos + 7 + length > len(raw):  # a chunk still being written
+            return
         data, pos = raw[pos + 7:pos + 7 + length], pos + 7 + length
         if kind in (1, 4):  # full record, or the last chunk of one
             record = wandb_internal_pb2.Record()
@@ -75,8 +78,15 @@ def test_wandb_offline_run_holds_the_namespaced_keys(tmp_path, monkeypatch):
     run_dir = Path(result.run_dir)
     assert run_dir.name.startswith("offline-run-"), run_dir
     (store,) = run_dir.glob("run-*.wandb")
+    # wandb's service process writes the transaction log after run.finish() returns (a CI run once
+    # read it before the last history row): wait for the exit record, which it writes last
+    deadline, records = time.monotonic() + 60.0, []
+    while not any(r.WhichOneof("record_type") == "exit" for r in records) and time.monotonic() < deadline:
+        time.sleep(0.2 if records else 0.0)
+        records = list(_wandb_records(store))
+    assert any(r.WhichOneof("record_type") == "exit" for r in records), "no exit record 60 s after finish()"
     keys, config, runs = set(), "", []
-    for record in _wandb_records(store):
+    for record in records:
         kind = record.WhichOneof("record_type")
         if kind == "history":
             keys |= {item.key or "/".join(item.nested_key) for item in record.history.item}
