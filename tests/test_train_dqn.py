@@ -11,6 +11,7 @@ from tensordict import TensorDict
 
 from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import HardUpdate
 
 from mrt_train.algorithms.demos import ExpertMixer, ExpertPolicy, large_margin_loss
@@ -128,3 +129,34 @@ def test_checkpoint_and_csv_logger_write_files(tmp_path):
     assert {"policy", "loss", "optimizer", "target_updater", "state", "rng"} <= set(manifest["components"])
     assert manifest["metadata"]["frames"] == 300
     assert any((tmp_path / "runs").rglob("*.csv"))
+
+
+@pytest.mark.parametrize("eps", [1.0, 0.6, 0.1, 0.0])
+def test_epsilon_greedy_runs_q_only_where_it_exploits_and_acts_as_the_pair(eps):
+    """EpsilonGreedyQ (make_dqn's default) against TorchRL's QValueActor -> EGreedyModule: the same
+    actions from the same RNG state, and the Q-network sees only the exploiting rows."""
+    cfg = load_config("gridpath_fast", ["demo.ratio=0", "env.num_envs=64"])
+    setup(cfg)
+    env = make_env(cfg.env, 0)
+    new, old = make_dqn(cfg, env), make_dqn(cfg, env, skip_explored_q=False)
+    old.policy.load_state_dict(new.policy.state_dict())
+    rows = []
+    new.policy.module[0].register_forward_hook(lambda m, args, out: rows.append(args[0].shape[0]))
+    td = env.reset()
+    for _ in range(3):
+        for parts in (new, old):
+            parts.extras["egreedy"].eps.fill_(eps)
+        torch.manual_seed(7)
+        a = new.exploration_policy(td.clone())["action"]
+        after_new = torch.rand(1)
+        torch.manual_seed(7)
+        b = old.exploration_policy(td.clone())["action"]
+        assert torch.equal(a, b) and torch.equal(after_new, torch.rand(1))  # same draws, same order
+        torch.manual_seed(7)
+        exploit = int((torch.rand(64) >= eps).sum())
+        assert sum(rows) == exploit and (eps < 1.0 or not rows), (rows, exploit)
+        rows.clear()
+        td = env.step(td.set("action", a))["next"]
+    greedy = new.policy(td.clone())["action"]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert torch.equal(new.exploration_policy(td.clone())["action"], greedy)

@@ -8,7 +8,9 @@ or on every sampled transition against its stored ``expert_action`` (``all``).
 * DDQN: ``DQNLoss(double_dqn=True, delay_value=True)`` and ``HardUpdate`` every
   ``loss.target_update_period`` gradient steps.
 * epsilon-greedy: ``EGreedyModule`` anneals linearly from eps_start to eps_min over the number
-  of steps the thesis's multiplicative decay needs (``config.eps_annealing_steps``).
+  of steps the thesis's multiplicative decay needs (``config.eps_annealing_steps``);
+  :class:`EpsilonGreedyQ` draws its coins first and runs the Q-network only on the rows that
+  exploit (the same actions as ``QValueActor`` followed by ``EGreedyModule``, draw for draw).
 """
 
 from __future__ import annotations
@@ -16,9 +18,10 @@ from __future__ import annotations
 import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 
 from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
@@ -27,6 +30,44 @@ from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
 from mrt_train.common import EVAL_SEED_OFFSET, TrainResult, clip_and_step, is_image_obs, make_env, obs_shape, setup
 from mrt_train.config import eps_annealing_steps
 from mrt_train.networks import DuelingQNet, make_grid_net, mlp
+
+
+class EpsilonGreedyQ(TensorDictModuleBase):
+    """Epsilon-greedy over a ``QValueActor`` that computes Q only where the coin says exploit.
+
+    ``TensorDictSequential(actor, egreedy)`` runs the Q-network on the whole batch and then
+    replaces a fraction eps of the actions by random ones; this module draws the same coins
+    (``torch.rand(batch) < egreedy.eps``) and the same random actions (``spec.rand()``) in the
+    same order, then runs ``actor`` on the exploiting rows only: the actions are those of the
+    pair, draw for draw, and at eps = 1 the network is not run at all (Stable-Baselines3's DQN
+    skips it for the whole batch on its single coin). ``egreedy`` keeps eps, its annealing and its
+    checkpoint state. Writes ``action`` only (the pair also left ``action_value`` and
+    ``chosen_action_value`` in the collected data, which no loss reads). Outside
+    ``ExplorationType.RANDOM`` (an evaluation) every row exploits."""
+
+    def __init__(self, actor: QValueActor, egreedy: EGreedyModule) -> None:
+        super().__init__()
+        self.actor, self.egreedy = actor, egreedy
+        self.action_key = egreedy.action_key
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = [self.action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        shape = tensordict.batch_size
+        spec = self.egreedy.spec[self.action_key]
+        spec = spec.expand(*shape, *spec.shape)
+        if exploration_type() in (ExplorationType.RANDOM, None):  # EGreedyModule's draws, in its order
+            explore = torch.rand(shape, device=self.egreedy.eps.device) < self.egreedy.eps
+            action = spec.rand()
+        else:
+            explore = torch.zeros(shape, dtype=torch.bool)
+            action = spec.zero()
+        exploit = ~explore
+        if bool(exploit.any()):
+            greedy = self.actor(tensordict.select(*self.in_keys)[exploit])
+            action[exploit] = greedy.get(self.action_key).to(action.dtype)
+        tensordict.set(self.action_key, action)
+        return tensordict
 
 
 def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
@@ -43,8 +84,10 @@ def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
     return mlp(obs_shape(env)[-1], n_actions, list(cfg.network.head_cells))
 
 
-def make_dqn(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
-    """Q actor, epsilon-greedy (+ expert mixer when ``demo.ratio > 0``), DQNLoss, Adam, HardUpdate."""
+def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True) -> OffPolicyParts:
+    """Q actor, epsilon-greedy (+ expert mixer when ``demo.ratio > 0``), DQNLoss, Adam, HardUpdate.
+    ``skip_explored_q=False``: TorchRL's ``QValueActor`` -> ``EGreedyModule`` pair, Q on every row
+    (the same actions; kept for ``benchmarks/peers.py``'s before / after timing)."""
     qnet = make_q_network(cfg, env)
     spec = env.action_spec_unbatched  # per-sample spec: the modules see [B] or [T] batches
     policy = QValueActor(TensorDictModule(qnet, in_keys=["observation"], out_keys=["action_value"]),
@@ -52,7 +95,7 @@ def make_dqn(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
     e = cfg.exploration
     egreedy = EGreedyModule(spec, eps_init=e.eps_start, eps_end=e.eps_min,
                             annealing_num_steps=eps_annealing_steps(e.eps_start, e.eps_min, e.eps_decay))
-    modules = [policy, egreedy]
+    modules: list[TensorDictModuleBase] = [EpsilonGreedyQ(policy, egreedy)] if skip_explored_q else [policy, egreedy]
     if cfg.demo.ratio > 0:
         modules.append(ExpertMixer(cfg.demo.ratio))
     exploration_policy = TensorDictSequential(*modules)
