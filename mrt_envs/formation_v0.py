@@ -257,7 +257,10 @@ class FormationEnv(ParallelEnv):
       "is_success": the episode ended in success;
     - "episode_error_mean_mm", "episode_error_max_mm", "episode_error_min_mm": this robot's
       distance error over the steps so far (0 before the first), so on the final step the
-      episode's statistics (tables 4.6, 4.7).
+      episode's statistics (tables 4.6, 4.7);
+    - "rms_line_error_mm": the root mean square of this step's line errors
+      (`TrackCore.rms_line_errors`); "episode_rms_line_error_mm": the root mean square of every
+      line error over the steps so far (0 before the first): the formation's tracking error.
 
     ## Arguments
 
@@ -354,6 +357,7 @@ class FormationEnv(ParallelEnv):
 
         self._seeded = False
         self._trails: list[np.ndarray] = []
+        self._line_sq_sum, self._line_steps = 0.0, 0  # sum of squared RMS line errors, steps (episode)
 
     # ----------------------------------------------------------------------------- spaces
 
@@ -381,6 +385,7 @@ class FormationEnv(ParallelEnv):
             self.core.seed(int(np.random.SeedSequence().entropy) % 2**63)  # OS entropy, as Gymnasium does
             self._seeded = True
         self.core.reset()
+        self._line_sq_sum, self._line_steps = 0.0, 0
         self.agents = self.possible_agents[:]
         self._trails = [self.core.pose[0, :, :2].cpu().numpy()] if self.render_mode else []
         return self._observations(), self._infos(torch.zeros(1, dtype=torch.bool))
@@ -412,6 +417,8 @@ class FormationEnv(ParallelEnv):
             bad = [a for a, good in zip(self.agents, ok) if not good]
             raise ValueError(f"{OWNER}: invalid action for {bad}: {e}") from None
         obs = self._observations()
+        self._line_sq_sum += float(self.core.rms_line_errors()[0]) ** 2
+        self._line_steps += 1
         infos = self._infos(success)
         reward = reward[0].tolist()
         term, trunc = bool(terminated[0]), bool(truncated[0])
@@ -438,6 +445,8 @@ class FormationEnv(ParallelEnv):
         started = bool(c.steps[0] > 0)
         stats = {k: (ep[k][0].cpu().tolist() if started else [0.0] * c.n) for k in ("mean", "max", "min")}
         ok = bool(success[0])
+        rms = float(c.rms_line_errors()[0])
+        episode_rms = math.sqrt(self._line_sq_sum / self._line_steps) if self._line_steps else 0.0
         return {
             a: {
                 "formation_errors_mm": lines.copy(),
@@ -448,6 +457,8 @@ class FormationEnv(ParallelEnv):
                 "episode_error_mean_mm": stats["mean"][i],
                 "episode_error_max_mm": stats["max"][i],
                 "episode_error_min_mm": stats["min"][i],
+                "rms_line_error_mm": rms,
+                "episode_rms_line_error_mm": episode_rms,
             }
             for i, a in enumerate(self.possible_agents)
         }

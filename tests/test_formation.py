@@ -22,6 +22,8 @@ INFO_KEYS = {
     "episode_error_mean_mm",
     "episode_error_max_mm",
     "episode_error_min_mm",
+    "rms_line_error_mm",
+    "episode_rms_line_error_mm",
 }
 
 

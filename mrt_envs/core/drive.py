@@ -432,6 +432,40 @@ def target_features(pose: torch.Tensor, target: torch.Tensor) -> tuple[torch.Ten
     return dist, torch.atan2(ly, lx), lx, ly
 
 
+def polyline_distance(points: torch.Tensor, polyline: torch.Tensor, counts: torch.Tensor | None = None) -> torch.Tensor:
+    """Shortest distance [mm] from each point [B, 2] to its polyline [B, P, 2]: the cross-track error.
+
+    The polyline of row b is its first ``counts[b]`` vertices (all P when None) joined by straight
+    segments; a point's distance is the smallest over the segments of its distance to the segment
+    (the foot of the perpendicular, or the nearer end when the foot falls outside it). A polyline
+    of one vertex is that point. Vertices after ``counts[b]`` are ignored.
+    """
+    b, p, _ = polyline.shape
+    if counts is None:
+        counts = torch.full((b,), p, dtype=torch.long, device=polyline.device)
+    if p == 1:
+        d = points - polyline[:, 0]
+        return torch.hypot(d[:, 0], d[:, 1])
+    a, e = polyline[:, :-1], polyline[:, 1:]  # segment j runs from vertex j to vertex j + 1
+    ab = e - a
+    ap = points.unsqueeze(1) - a
+    t = ((ap * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)).clamp(0.0, 1.0)
+    off = ap - t.unsqueeze(-1) * ab
+    d = torch.hypot(off[..., 0], off[..., 1])  # [B, P - 1]
+    j = torch.arange(p - 1, device=polyline.device).unsqueeze(0)
+    valid = j + 1 < counts.unsqueeze(1)  # segment j exists when vertex j + 1 does
+    seg = d.masked_fill(~valid, math.inf).amin(dim=1)
+    first = points - polyline[:, 0]
+    return torch.where(counts <= 1, torch.hypot(first[:, 0], first[:, 1]), seg)
+
+
+def rms_line_error(line_errors: torch.Tensor) -> torch.Tensor:
+    """Root mean square [mm] of formation line errors [..., E] over the lines -> [...] (0 for E = 0)."""
+    if line_errors.shape[-1] == 0:
+        return line_errors.new_zeros(line_errors.shape[:-1])
+    return line_errors.square().mean(dim=-1).sqrt()
+
+
 class TrackCore:
     """B worlds, each with a leader and n robots tracking `offsets` around it.
 
@@ -668,6 +702,10 @@ class TrackCore:
         d = torch.linalg.vector_norm(p[:, self.edge_i] - p[:, self.edge_j], dim=-1)
         return d - self.edge_ideal
 
+    def rms_line_errors(self) -> torch.Tensor:
+        """[B] root mean square of this step's formation line errors [mm] (`rms_line_error`)."""
+        return rms_line_error(self.line_errors())
+
     def observation(self) -> torch.Tensor:
         """[B, n, D] float32, from the measured poses."""
         ref = self.references()
@@ -717,6 +755,9 @@ class FollowConfig:
         heading_weight: reward per step per rad of |heading error|, subtracted.
         waypoint_bonus: reward per waypoint passed.
         success_bonus / abort_penalty: terminal rewards.
+        cross_track_weight: reward per step per mm of cross-track error (the distance to the
+            reference path, `PathFollowCore.cross_track_errors`), subtracted; 0 (the default)
+            leaves the reward as it was and skips the computation.
     """
 
     waypoint_radius_mm: float = 50.0
@@ -728,13 +769,14 @@ class FollowConfig:
     waypoint_bonus: float = 1.0
     success_bonus: float = 100.0
     abort_penalty: float = 100.0
+    cross_track_weight: float = 0.0
 
     LIMITS: ClassVar[dict[str, Range]] = {
         "waypoint_radius_mm": POSITIVE,
         "goal_tolerance_mm": POSITIVE,
         "abort_error_mm": POSITIVE,
         **{name: NON_NEGATIVE for name in ("init_heading_noise_rad", "progress_per_mm", "heading_weight", "waypoint_bonus",
-                                            "success_bonus", "abort_penalty")},
+                                            "success_bonus", "abort_penalty", "cross_track_weight")},
     }
 
     def __post_init__(self) -> None:
@@ -750,8 +792,9 @@ class PathFollowCore:
     1.0 when the current waypoint is the last one.
 
     Reward per step: progress_per_mm x (approach to the current waypoint [mm])
-    - heading_weight x |heading error| + waypoint_bonus per waypoint passed; on success
-    + success_bonus, on abort - abort_penalty.
+    - heading_weight x |heading error| + waypoint_bonus per waypoint passed
+    [- cross_track_weight x cross-track error [mm], opt-in]; on success + success_bonus, on
+    abort - abort_penalty.
     """
 
     OBS_MODES = ("basic", "extended")
@@ -884,6 +927,8 @@ class PathFollowCore:
         abort = d > f.abort_error_mm
         reward = f.progress_per_mm * (d_prev - d) - f.heading_weight * herr.abs() + f.waypoint_bonus * (self.k - k0).float()
         reward = reward + f.success_bonus * success.float() - f.abort_penalty * abort.float()
+        if f.cross_track_weight > 0.0:
+            reward = reward - f.cross_track_weight * self.cross_track_errors()
         self.steps += 1
         terminated = success | abort
         if self.max_steps is None:
@@ -891,6 +936,17 @@ class PathFollowCore:
         else:
             truncated = (self.steps >= self.max_steps) & ~terminated
         return reward, terminated, truncated, success
+
+    def reference_path(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The polyline each robot should follow: its start point then its waypoints
+        ([B, 1 + P, 2] mm, goal-padded) and the vertex counts [B]."""
+        return torch.cat((self.start.unsqueeze(1), self.paths.wp), dim=1), self.paths.count + 1
+
+    def cross_track_errors(self) -> torch.Tensor:
+        """[B] true distance [mm] of each robot to its reference path polyline (start, waypoints),
+        not to the current waypoint (`polyline_distance`)."""
+        path, counts = self.reference_path()
+        return polyline_distance(self.pose[:, :2], path, counts)
 
     def observation(self) -> torch.Tensor:
         """[B, D] float32 from the measured pose."""

@@ -103,7 +103,8 @@ class PathFollowEnv(_MotionEnv):
     ## Rewards
     The thesis publishes none; per step: 0.1 x (mm of approach to the current waypoint)
     - 0.05 x |heading error| + 1 per waypoint passed, +100 on success, -100 on abort
-    (`mrt_envs.core.drive.FollowConfig`).
+    (`mrt_envs.core.drive.FollowConfig`); `cross_track_weight` (default 0, opt-in) also
+    subtracts that much per mm of cross-track error each step.
 
     ## Starting State
     On the path's start cell, heading at the first waypoint +- U(pi/4).
@@ -112,7 +113,11 @@ class PathFollowEnv(_MotionEnv):
     Terminated on success or abort; truncated after 400 steps (registration).
 
     ## Info
-    `is_success`, `waypoint` (index), `num_waypoints`, `distance_error_mm`.
+    `is_success`, `waypoint` (index), `num_waypoints`, `distance_error_mm` (to the current
+    waypoint: what the robot aims at), `cross_track_error_mm` (the tracking error: the robot's
+    distance to the reference path, the polyline from the start through every waypoint,
+    `PathFollowCore.cross_track_errors`); when the episode ends `episode_cross_track_error_mm`
+    with its `mean` and `max` over the episode's steps.
 
     ## Arguments
     `obs_mode` ("basic" | "extended"), `disturbance` (bool, dict or
@@ -122,13 +127,15 @@ class PathFollowEnv(_MotionEnv):
     weights); `render_mode="rgb_array"`; `device`.
 
     ## Version History
-    - v0: initial release.
+    - v0: initial release. `cross_track_weight` and the `cross_track_error_mm` infos were added
+      later, opt-in and informational: the default reward and dynamics are unchanged.
     """
 
     name = "PathFollow"
 
     def __init__(self, render_mode: str | None = None, device: str = "cpu", **kwargs: Any) -> None:
         super().__init__(path_follow_core(1, device=device, **kwargs), render_mode)
+        self._xte: list[float] = []  # cross-track error after each step of the episode [mm]
         low = [0, -math.pi, -DIST_BOUND_MM, -DIST_BOUND_MM, 0, -math.pi, 0]
         high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, 1]
         d = self.core.obs_dim
@@ -144,6 +151,7 @@ class PathFollowEnv(_MotionEnv):
             "waypoint": int(c.k[0]),
             "num_waypoints": int(c.paths.count[0]),
             "distance_error_mm": float(torch.linalg.vector_norm(target - c.pose[0, :2])),
+            "cross_track_error_mm": float(c.cross_track_errors()[0]),
         }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -152,6 +160,7 @@ class PathFollowEnv(_MotionEnv):
         self.core.reset()
         self._started = True
         self.trail = [tuple(self.core.pose[0, :2].tolist())]
+        self._xte = []
         return self._obs(), {**self._info(), "is_success": False}
 
     def step(self, action):
@@ -159,6 +168,9 @@ class PathFollowEnv(_MotionEnv):
         reward, terminated, truncated, success = self.core.step(_to_action(action, self.action_space, self.name))
         self.trail.append(tuple(self.core.pose[0, :2].tolist()))
         info = {**self._info(), "is_success": bool(success[0])}
+        self._xte.append(info["cross_track_error_mm"])
+        if bool(terminated[0] | truncated[0]):
+            info["episode_cross_track_error_mm"] = {"mean": float(np.mean(self._xte)), "max": float(np.max(self._xte))}
         return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def render(self):
@@ -214,7 +226,8 @@ class PointFollowEnv(_MotionEnv):
     tables 3.7-3.9).
 
     ## Info
-    Every step `distance_error_mm`, `leader_progress`, `is_success`; when the episode ends
+    Every step `distance_error_mm` (the tracking error: the distance to the moving reference
+    point itself), `leader_progress`, `is_success`; when the episode ends
     `episode_error_mm` with its `mean`, `max` and `min` (the metric of tables 4.6 and 4.7).
 
     ## Arguments

@@ -1,0 +1,120 @@
+"""Tracking errors measured against the reference itself (issue 10, part 2).
+
+PathFollow: the robot's distance to the reference path polyline (cross-track error), not to the
+next waypoint; PointFollow: the distance to the moving reference point; the formation: the root
+mean square of its line errors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mrt_envs import formation_v0
+from mrt_envs.core.drive import polyline_distance, rms_line_error
+from mrt_envs.envs.factories import path_follow_core
+from mrt_envs.envs.motion import PathFollowEnv, PointFollowEnv
+
+# an L-shaped path: (0, 0) -> (100, 0) -> (100, 100) [mm]
+L_PATH = torch.tensor([[[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]]])
+
+
+@pytest.mark.parametrize("point, expected", [
+    ((50.0, 0.0), 0.0),  # on the first segment
+    ((100.0, 40.0), 0.0),  # on the second
+    ((100.0, 0.0), 0.0),  # on the corner
+    ((50.0, 7.0), 7.0),  # 7 mm off the first segment, perpendicular
+    ((50.0, -12.5), 12.5),  # the other side
+    ((93.0, 60.0), 7.0),  # 7 mm inside the second segment
+    ((-30.0, 40.0), 50.0),  # before the start: the distance to the start vertex (3-4-5)
+    ((100.0, 130.0), 30.0),  # past the end: the distance to the last vertex
+    ((80.0, 10.0), 10.0),  # inside the corner: nearer to the first segment (10) than to the second (20)
+])
+def test_polyline_distance_is_the_cross_track_distance(point, expected):
+    d = polyline_distance(torch.tensor([point]), L_PATH)
+    assert d.shape == (1,)
+    assert float(d[0]) == pytest.approx(expected, abs=1e-4)
+
+
+def test_polyline_distance_ignores_vertices_past_the_count_and_handles_one_vertex():
+    poly = torch.tensor([[[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]]] * 2)
+    pts = torch.tensor([[100.0, 50.0], [3.0, 4.0]])
+    d = polyline_distance(pts, poly, torch.tensor([2, 1]))
+    # row 0 only has its first segment: (100, 50) is 50 mm from its end; row 1 is the point (0, 0)
+    assert d.tolist() == pytest.approx([50.0, 5.0])
+    padded = torch.tensor([[[0.0, 0.0], [100.0, 0.0], [100.0, 0.0]]])  # goal-padded rows: a zero-length segment
+    assert float(polyline_distance(torch.tensor([[100.0, 9.0]]), padded)[0]) == pytest.approx(9.0)
+
+
+def _core_on_l_path():
+    core = path_follow_core(2, max_steps=400)
+    core.seed(0)
+    core.reset()
+    wp = torch.tensor([[[100.0, 0.0], [100.0, 100.0]]] * 2) + 300.0
+    core.load(torch.arange(2), wp, torch.tensor([2, 2]), torch.tensor([[300.0, 300.0]] * 2))
+    return core
+
+
+def test_path_follow_core_cross_track_error_is_zero_on_the_path_and_d_off_it():
+    core = _core_on_l_path()
+    core.pose[:, :2] = torch.tensor([[350.0, 300.0], [400.0, 375.0]])  # on segment 1, on segment 2
+    assert core.cross_track_errors().tolist() == pytest.approx([0.0, 0.0], abs=1e-4)
+    core.pose[:, :2] = torch.tensor([[350.0, 300.0 + 17.0], [400.0 + 4.5, 375.0]])  # perpendicular offsets
+    assert core.cross_track_errors().tolist() == pytest.approx([17.0, 4.5], abs=1e-4)
+    # the distance to the current waypoint (what the robot aims at) is not the tracking error
+    assert float(torch.hypot(*(core.target[0] - core.pose[0, :2]))) > 50.0
+
+
+def test_path_follow_env_reports_cross_track_error_and_its_episode_statistics():
+    env = PathFollowEnv(obs_mode="extended")
+    _, info = env.reset(seed=3)
+    assert info["cross_track_error_mm"] == pytest.approx(0.0, abs=1e-4)  # it starts on the path's first vertex
+    errors = []
+    done = False
+    while not done:
+        _, _, term, trunc, info = env.step(np.array([150.0, 0.0], dtype=np.float32))  # straight on: drifts off
+        errors.append(info["cross_track_error_mm"])
+        # a polyline through the current waypoint is never farther than that waypoint
+        assert info["cross_track_error_mm"] <= info["distance_error_mm"] + 1e-3
+        done = term or trunc
+    assert max(errors) > 1.0  # driving straight does not follow an A* path with turns
+    ep = info["episode_cross_track_error_mm"]
+    assert ep["mean"] == pytest.approx(float(np.mean(errors)), rel=1e-6)
+    assert ep["max"] == pytest.approx(max(errors), rel=1e-6)
+
+
+def test_point_follow_error_is_the_distance_to_the_moving_reference():
+    env = PointFollowEnv(obs_mode="extended")
+    env.reset(seed=5)
+    for _ in range(30):
+        _, _, term, trunc, info = env.step(np.zeros(2, dtype=np.float32))  # stand still, the leader drives off
+        c = env.core
+        ref, pose = c.leader.pose[0, :2], c.pose[0, 0, :2]
+        assert info["distance_error_mm"] == pytest.approx(float(torch.hypot(*(ref - pose))), rel=1e-5)
+        if term or trunc:
+            break
+    assert info["distance_error_mm"] > 50.0  # the reference moved away from the robot
+
+
+def test_rms_line_error():
+    e = torch.tensor([[3.0, -4.0, 0.0], [0.0, 0.0, 0.0]])
+    assert rms_line_error(e).tolist() == pytest.approx([math.sqrt(25.0 / 3.0), 0.0])
+    assert rms_line_error(torch.zeros(2, 0)).tolist() == [0.0, 0.0]
+
+
+def test_formation_env_reports_rms_line_error_and_its_episode_rms():
+    env = formation_v0.parallel_env(obs_mode="extended", max_cycles=40)
+    env.reset(seed=7)
+    squares = []
+    while env.agents:
+        actions = {a: np.array([60.0, 0.3], dtype=np.float32) for a in env.agents}
+        _, _, _, _, infos = env.step(actions)
+        info = infos["robot_0"]
+        lines = info["formation_errors_mm"]
+        assert info["rms_line_error_mm"] == pytest.approx(float(np.sqrt(np.mean(lines ** 2))), rel=1e-4)
+        squares.append(info["rms_line_error_mm"] ** 2)
+    assert info["episode_rms_line_error_mm"] == pytest.approx(math.sqrt(np.mean(squares)), rel=1e-5)
+    assert info["episode_rms_line_error_mm"] > 1.0  # the start noise (10 mm per robot) already breaks the triangle
