@@ -7,13 +7,15 @@ mission runner and the hardware loop can swap one for the other:
 - `PurePursuit`: PathFollow, from the "extended" observation.
 - `Kanayama`: PointFollow and the formation, from the "extended" observation (Kanayama et
   al., "A stable tracking control method for an autonomous mobile robot", ICRA 1990).
-- The PID leader is `mrt_envs.core.drive.Leader`.
+- `HeadingPID`: the virtual leader's PID law (`mrt_envs.core.drive.Leader`) as a tracker, for
+  PathFollow (toward the current waypoint) and PointFollow / the formation (toward the reference,
+  at the reference's speed plus a distance term).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -74,4 +76,53 @@ class Kanayama:
         w = wr + vr * (self.k_y * ey + self.k_theta * torch.sin(eth))
         seek = (dist > 5.0) & (ex.abs() < dist)  # reference not dead ahead: also steer to it
         w = w + torch.where(seek, self.k_seek * torch.sin(herr) * (dist / (dist + 20.0)), torch.zeros_like(w))
+        return torch.stack((v.clamp(-r.v_max_mm_s, r.v_max_mm_s), w.clamp(-r.w_max_rad_s, r.w_max_rad_s)), dim=-1)
+
+
+@dataclass
+class HeadingPID:
+    """The leader's PID on the heading error (thesis 3.1: "controlled by PID control") as a tracker.
+
+    w = kp e + ki I + kd (e - e_prev) / dt with e the heading error to the target (observation
+    index 1), I its integral clamped to [-1, 1] rad s, as `mrt_envs.core.drive.Leader` steers;
+    v = cos+(e) x (cruise_mm_s, slowing to half the remaining distance per period on the last
+    waypoint) for `task="path"` (PathFollow "extended" observation), or
+    v = cos+(e) x (v_ref + k_dist x distance) for `task="point"` (PointFollow / formation
+    "extended": index 5 is the reference speed). Stateful: call `reset()` before a new batch of
+    episodes; the state follows the observation's batch shape.
+    """
+
+    robot: RobotConfig = RobotConfig()
+    task: str = "path"  # "path" or "point"
+    cruise_mm_s: float = 150.0  # path: speed away from the goal [mm/s]
+    kp: float = 3.0  # [1/s]
+    ki: float = 0.05  # [1/s^2]
+    kd: float = 0.1  # [1]
+    k_dist: float = 2.0  # point: speed per mm of distance to the reference [1/s]
+    obs_mode: str = "extended"
+    _integral: torch.Tensor | None = field(default=None, repr=False)
+    _prev: torch.Tensor | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.task not in ("path", "point"):
+            raise ValueError(f"HeadingPID: task={self.task!r}; choose 'path' or 'point'")
+
+    def reset(self) -> None:
+        self._integral = self._prev = None
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        r = self.robot
+        dt = r.dt_s
+        dist, herr = obs[..., 0], obs[..., 1]
+        if self._integral is None or self._integral.shape != herr.shape:
+            self._integral, self._prev = torch.zeros_like(herr), herr.clone()
+        self._integral = (self._integral + herr * dt).clamp(-1.0, 1.0)
+        w = self.kp * herr + self.ki * self._integral + self.kd * (herr - self._prev) / dt
+        self._prev = herr.clone()
+        ahead = torch.cos(herr).clamp_min(0.0)
+        if self.task == "path":
+            v = torch.where(obs[..., 6] > 0.5, torch.minimum(torch.full_like(dist, self.cruise_mm_s), 0.5 * dist / dt),
+                            torch.full_like(dist, self.cruise_mm_s)) * ahead
+        else:
+            v = (obs[..., 5] + self.k_dist * dist) * ahead
         return torch.stack((v.clamp(-r.v_max_mm_s, r.v_max_mm_s), w.clamp(-r.w_max_rad_s, r.w_max_rad_s)), dim=-1)
