@@ -28,8 +28,12 @@ PYTEST_ARGS ?= -n auto --dist loadfile
 test: $(STAMP)
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_ARGS)
 
+# The bundled policies where shipped (mrt_deploy/bundled/), beside the classical controllers on
+# the same seed; `make demo DEMO_ARGS=--classical` runs A*, pure pursuit and Kanayama only.
+DEMO_ARGS ?=
+
 demo: $(STAMP)
-	$(VENV)/bin/mrt demo --seed $(SEED) --out $(OUT)
+	$(VENV)/bin/mrt demo --seed $(SEED) --out $(OUT) $(DEMO_ARGS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py

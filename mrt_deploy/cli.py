@@ -10,16 +10,18 @@ Subcommands::
     mrt-deploy drive --port /dev/ttyACM0 --robot 0 --left 100 --right 100 --seconds 1
     mrt-deploy stop --port /dev/ttyACM0
     mrt-deploy run --camera 0 --port /dev/ttyACM0 --calibration C --homography H
-                   --loading 700,600 --delivery 1500,600 [--planner astar|checkpoint:PATH]
-                   [--path-follower purepursuit|checkpoint:PATH]
-                   [--point-follower kanayama|checkpoint:PATH] [--planner-fallback none|astar]
+                   --loading 700,600 --delivery 1500,600 [--planner astar|bundled|checkpoint:PATH]
+                   [--path-follower purepursuit|bundled|checkpoint:PATH]
+                   [--point-follower kanayama|bundled|checkpoint:PATH] [--planner-fallback none|astar]
                    [--out DIR]
     mrt-deploy sim [--seed 0 | --short] [--disturbance] [--camera-width 1920] --out out/sil
     mrt-deploy replay out/sil/run.jsonl [--out DIR] [--no-video]
 
 A checkpoint is an mrt_train ``.torchrl`` file (``runs/checkpoints/<preset>/best.torchrl``) of the
 role's env: GridPath for the planner, PathFollow for the path follower, PointFollow for the
-point follower (``mrt_deploy.policies``).
+point follower (``mrt_deploy.policies``); ``bundled`` is the role's policy shipped in
+``mrt_deploy/bundled/`` (for ``run`` and ``sim --disturbance`` the followers trained with the
+disturbance), ``bundled:NAME`` a named bundle (``python -m mrt_deploy.bundle --list``).
 
 Exit status: 0 success, 2 bad input or unreachable hardware (one line on stderr says what to
 fix; a missing, empty or malformed file is bad input, never a traceback); ``run`` and ``sim``
@@ -386,11 +388,13 @@ def _cmd_stop(args) -> int:
 
 # -- run / sim / replay ---------------------------------------------------------------------
 def _policy_arguments(p) -> None:
-    p.add_argument("--planner", default="astar", help="astar | checkpoint:PATH (default astar)")
+    p.add_argument("--planner", default="astar", help="astar | bundled[:NAME] | checkpoint:PATH (default astar)")
     p.add_argument("--path-follower", default="purepursuit",
-                   help="purepursuit | checkpoint:PATH (default purepursuit)")
+                   help="purepursuit | bundled[:NAME] | checkpoint:PATH (default purepursuit); bundled = the "
+                        "policy shipped in mrt_deploy/bundled/, trained with the disturbance for `run` and "
+                        "`sim --disturbance`")
     p.add_argument("--point-follower", default="kanayama",
-                   help="kanayama | checkpoint:PATH (default kanayama)")
+                   help="kanayama | bundled[:NAME] | checkpoint:PATH (default kanayama)")
     p.add_argument("--planner-fallback", choices=("none", "astar"), default="none",
                    help="a learned planner (--planner checkpoint:PATH) that does not reach the goal: "
                         "none = stop with an error before anything moves, astar = plan that query "
@@ -413,12 +417,13 @@ def _loop_config(args):
                       video=not args.no_video)
 
 
-def _policies(args, robot):
+def _policies(args, robot, disturbance: bool):
+    """The role policies of ``args`` (``disturbance``: ``bundled`` means the followers trained with it)."""
     from mrt_deploy.policies import Policies, PolicyLoadError
 
     try:
         return Policies.from_specs(args.planner, args.path_follower, args.point_follower, robot,
-                                   planner_fallback=args.planner_fallback)
+                                   planner_fallback=args.planner_fallback, disturbance=disturbance)
     except PolicyLoadError as err:
         raise CliError(str(err)) from err
 
@@ -480,7 +485,7 @@ def _cmd_run(args) -> int:
         raise CliError(str(err)) from err
     try:
         robot = RobotConfig(dt_s=1.0 / camera.fps)
-        policies = _policies(args, robot)
+        policies = _policies(args, robot, disturbance=True)  # the real rig's wheels, delay and slip
         first = camera.peek()
         if calib is None:
             calib = _load_calibration(None, first)
@@ -548,7 +553,8 @@ def _cmd_sim(args) -> int:
                       disturbance=args.disturbance, camera_width_px=args.camera_width,
                       render_px_per_mm=1.0 if args.camera_width > 1000 else 0.5,
                       top_view_px_per_mm=args.top_view_px_per_mm,
-                      policies=_policies(args, robot), robot=robot, loop=_loop_config(args))
+                      policies=_policies(args, robot, args.disturbance), robot=robot,
+                      loop=_loop_config(args))
     except PlanningError as err:
         print(f"mrt-deploy sim: {err}", file=sys.stderr)
         return 1

@@ -1,6 +1,12 @@
 """Pluggable policies per mission role: ``--planner``, ``--path-follower``, ``--point-follower``.
 
-A spec is either a classical controller from ``mrt_envs`` or ``checkpoint:PATH``::
+The one place that turns a policy spec into the object the ``MissionSequencer`` calls, for
+every role: ``mrt demo`` (the simulated mission, ``mrt_deploy.demo``), ``mrt-deploy sim`` and
+``mrt-deploy run`` (the hardware loop) all go through :func:`make_policy` / :meth:`Policies.from_specs`.
+A spec is a classical controller from ``mrt_envs``, ``checkpoint:PATH``, or ``bundled`` /
+``bundled:NAME``, a policy shipped in ``mrt_deploy/bundled/`` (loaded exactly like a
+checkpoint, after its SHA-256 is compared with its provenance's; ``bundled`` picks the role's
+bundle with the disturbance on or off, ``mrt_deploy.bundled.bundle_for``)::
 
     | role           | classical              | what the MissionSequencer calls                    |
     |----------------|------------------------|----------------------------------------------------|
@@ -82,6 +88,7 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
+from mrt_deploy import bundled as bundles
 from mrt_envs.baselines import Kanayama, PurePursuit
 from mrt_envs.dynamics import RobotConfig
 from mrt_envs.mission import AStarPlanner, Planner
@@ -448,7 +455,8 @@ class LearnedGridPlanner:
         max_moves: rollout limit (None: rows x cols of the queried grid).
 
     ``events`` collects one message per fallback (the hardware loop logs and drains them);
-    ``last_rollout`` says how the last query went ({"moves", "reached", "why"}).
+    ``queries`` and ``fallbacks`` count the queries and those planned by the fallback (never
+    drained); ``last_rollout`` says how the last query went ({"moves", "reached", "why"}).
     """
 
     def __init__(self, trained: TrainedPolicy, obs_mode: str = "compact", fallback: Planner | None = None,
@@ -457,12 +465,14 @@ class LearnedGridPlanner:
         self.crop = crop
         self.name = trained.path.name
         self.events: list[str] = []
+        self.queries = self.fallbacks = 0
         self.last_rollout: dict[str, Any] = {}
         self._cores: dict[tuple[int, int], Any] = {}
 
     def plan(self, free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]] | None:
         free = np.asarray(free, dtype=bool)
         start, goal = (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1]))
+        self.queries += 1
         if not (_inside(free, start) and _inside(free, goal) and free[start] and free[goal]):
             return None
         if start == goal:
@@ -477,6 +487,7 @@ class LearnedGridPlanner:
         if self.fallback is None:
             raise PlanningError(f"{msg}; train it longer, or pass --planner-fallback astar to plan such "
                                 "queries with A*")
+        self.fallbacks += 1
         self.events.append(f"{msg}; planned with A* instead")
         return self.fallback.plan(free, start, goal)
 
@@ -547,12 +558,49 @@ def _load_grid(core: Any, free: np.ndarray, start: tuple[int, int], goal: tuple[
     return True
 
 
+def resolve_bundle(role: str, spec: str, disturbance: bool = False) -> str:
+    """``bundled`` / ``bundled:NAME`` for ``role`` -> the bundle's name; PolicyLoadError if it does
+    not serve the role or is not shipped."""
+    flag = f"--{role.replace('_', '-')}"
+    name = spec.partition(":")[2] or bundles.bundle_for(role, disturbance)
+    if spec.startswith("bundled:") and not spec[len("bundled:"):]:
+        raise PolicyLoadError(f"{flag} {spec!r}: name the bundle, e.g. bundled:{bundles.bundle_for(role)}")
+    bundle = bundles.BUNDLES.get(name)
+    if bundle is None or bundle.role != role:
+        serves = [n for n, b in bundles.BUNDLES.items() if b.role == role]
+        raise PolicyLoadError(f"{flag} {spec!r}: the {role.replace('_', ' ')} bundles are {serves}")
+    if not bundles.is_bundled(name):
+        shipped = [n for n in bundles.available() if bundles.BUNDLES[n].role == role]
+        raise PolicyLoadError(
+            f"{flag} {spec}: no {name} policy is bundled ({bundles.policy_path(name)}; shipped for this role: "
+            f"{shipped or 'none'}); use a checkpoint:PATH, or bundle one with python -m mrt_deploy.bundle "
+            f"--role {name} --checkpoint PATH")
+    return name
+
+
+def load_bundled(role: str, name: str, planner_fallback: str = "none") -> Any:
+    """Bundle ``name`` for ``role``: its SHA-256 against its provenance's, then the checkpoint loader."""
+    path = bundles.policy_path(name)
+    flag = f"--{role.replace('_', '-')}"
+    try:
+        prov = bundles.read_provenance(name)
+    except ValueError as err:
+        raise PolicyLoadError(f"{flag} bundled:{name}: {err}") from err
+    if prov.get("sha256") != bundles.sha256(path):
+        raise PolicyLoadError(f"{flag} bundled:{name}: {path} is not the file its provenance "
+                              f"{bundles.provenance_path(name)} describes (SHA-256 differs); rebuild it with "
+                              f"python -m mrt_deploy.bundle --role {name} --checkpoint PATH")
+    return load_trainer_checkpoint(role, path, planner_fallback=planner_fallback)
+
+
 def make_policy(role: str, spec: str, robot: RobotConfig | None = None,
-                planner_fallback: str = "none") -> Any:
-    """``spec`` (a classical name or ``checkpoint:PATH``) -> the object the sequencer calls.
+                planner_fallback: str = "none", disturbance: bool = False) -> Any:
+    """``spec`` (a classical name, ``checkpoint:PATH``, ``bundled`` or ``bundled:NAME``) -> the
+    object the sequencer calls.
 
     ``planner_fallback`` ("none" | "astar") is what a learned planner does when its rollout
-    fails: raise PlanningError, or plan that query with A* (logged as an event)."""
+    fails: raise PlanningError, or plan that query with A* (logged as an event).
+    ``disturbance``: ``bundled`` means the follower bundle trained with the disturbance on."""
     robot = robot or RobotConfig()
     if role not in ROLES:
         raise PolicyLoadError(f"unknown role {role!r}; roles: {ROLES}")
@@ -560,11 +608,18 @@ def make_policy(role: str, spec: str, robot: RobotConfig | None = None,
         raise PolicyLoadError(f"--planner-fallback {planner_fallback!r}: use one of {PLANNER_FALLBACKS}")
     if spec.startswith("checkpoint:"):
         return load_checkpoint(role, spec[len("checkpoint:"):], robot, planner_fallback)
+    if spec == "bundled" or spec.startswith("bundled:"):
+        return load_bundled(role, resolve_bundle(role, spec, disturbance), planner_fallback)
     factory = CLASSICAL[role].get(spec)
     if factory is None:
         raise PolicyLoadError(f"--{role.replace('_', '-')} {spec!r}: use one of "
-                              f"{sorted(CLASSICAL[role])} or checkpoint:PATH")
+                              f"{sorted(CLASSICAL[role])}, bundled[:NAME] or checkpoint:PATH")
     return factory(robot)
+
+
+def is_learned(spec: str) -> bool:
+    """A checkpoint or bundled spec (not a classical controller)."""
+    return spec.startswith("checkpoint:") or spec == "bundled" or spec.startswith("bundled:")
 
 
 @dataclass
@@ -588,10 +643,15 @@ class Policies:
     @classmethod
     def from_specs(cls, planner: str = "astar", path_follower: str = "purepursuit",
                    point_follower: str = "kanayama", robot: RobotConfig | None = None,
-                   planner_fallback: str = "none") -> Policies:
+                   planner_fallback: str = "none", disturbance: bool = False) -> Policies:
+        """Every role's policy (``make_policy``); a ``bundled`` spec is recorded as the
+        ``bundled:NAME`` it resolved to (``disturbance``: the followers trained with it)."""
         specs = {"planner": planner, "path_follower": path_follower,
                  "point_follower": point_follower}
-        made = {role: make_policy(role, spec, robot, planner_fallback) for role, spec in specs.items()}
-        if planner.startswith("checkpoint:"):
+        for role, spec in specs.items():
+            if spec == "bundled":
+                specs[role] = f"bundled:{resolve_bundle(role, spec, disturbance)}"
+        made = {role: make_policy(role, spec, robot, planner_fallback, disturbance) for role, spec in specs.items()}
+        if is_learned(planner):
             specs["planner_fallback"] = planner_fallback
         return cls(specs=specs, **made)

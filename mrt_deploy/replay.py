@@ -1,5 +1,5 @@
 """A run log read back as the simulation's ``MissionResult``, so the figure and video helpers of
-``mrt demo`` (``mrt_envs.cli``) draw hardware and SIL runs the same way as simulated ones.
+``mrt demo`` (``mrt_deploy.figures``) draw hardware and SIL runs the same way as simulated ones.
 
 On hardware there is no true pose: ``poses[k + 1]`` is the camera's measurement after command
 ``k`` (the last one repeated at the end), and a robot the camera missed keeps its last pose.
@@ -170,7 +170,7 @@ def pose_errors(run: RunRecord) -> dict[str, float | int]:
 def replay(log_path: str | Path, out_dir: str | Path | None = None, *, video: bool = True,
            fps: float | None = None, use_truth: bool = False) -> dict[str, Path]:
     """Re-render a run log: phases.png, formation_errors.png, mission.mp4/.gif, metrics.json."""
-    from mrt_envs.cli import save_error_figure, save_phase_figure, write_video
+    from mrt_deploy.figures import save_error_figure, save_phase_figure, write_video
 
     run = read_log(log_path)
     result = result_from_log(run, use_truth)

@@ -162,7 +162,7 @@ def test_any_value_of_a_numeric_argument(env, data):
     (["--out", "{file}"], "--out"),
 ])
 def test_mrt_demo_refuses_bad_arguments(argv, fragment, tmp_path, capsys):
-    from mrt_envs.cli import main
+    from mrt_deploy.demo import main
 
     file = tmp_path / "a_file"
     file.write_text("")

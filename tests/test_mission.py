@@ -1,16 +1,13 @@
-"""The transport mission (thesis 4.4): sequencer, simulation runner and the `mrt demo` CLI."""
+"""The transport mission (thesis 4.4): sequencer and simulation runner (the `mrt demo` CLI: tests/test_demo.py)."""
 
 from __future__ import annotations
 
-import json
 import math
 
-import cv2
 import numpy as np
 import pytest
 import torch
 
-from mrt_envs.cli import main
 from mrt_envs.dynamics import step_pose
 from mrt_envs.mission import (
     MissionConfig,
@@ -198,75 +195,3 @@ def test_invalid_parameters_fail_clearly():
     r = run_mission(0, config=MissionConfig(follow_max_s=0.5))
     assert not r.success and "FOLLOW_TO_LOADING" in r.failure and "0.5 s" in r.failure
     assert r.steps <= 7 and int(r.phase[-1]) == Phase.FAILED
-
-
-def _image_ok(path) -> np.ndarray:
-    img = cv2.imread(str(path))
-    assert img is not None and img.size > 0 and img.std() > 1.0
-    return img
-
-
-def test_cli_demo_writes_the_four_files(tmp_path, capsys):
-    out = tmp_path / "demo"
-    assert main(["demo", "--seed", str(SEED), "--out", str(out), "--quiet", "--fps", "30"]) == 0
-    printed = capsys.readouterr().out
-    assert str(out / "metrics.json") in printed
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["success"] and metrics["seed"] == SEED
-    assert {"phases", "formation_line_error_mm", "collisions", "safety", "path_length_mm"} <= set(metrics)
-    safety = metrics["safety"]
-    assert safety["broken"] is None and safety["too_close_steps"] == 0 and safety["outside_steps"] == 0
-    assert safety["min_robot_distance_mm"] >= 100.0 and safety["min_wall_distance_mm"] >= 50.0
-    assert "min robot distance" in printed
-    assert _image_ok(out / "phases.png").shape[1] > 800
-    _image_ok(out / "formation_errors.png")
-    video = out / metrics["files"]["video"].split("/")[-1]
-    assert video.suffix in (".mp4", ".gif") and video.stat().st_size > 0
-    cap = cv2.VideoCapture(str(video))
-    ok, frame = cap.read()
-    cap.release()
-    assert ok and frame.size > 0
-
-
-def test_cli_demo_without_video_and_with_disturbance(tmp_path):
-    out = tmp_path / "d"
-    assert main(["demo", "--seed", "1", "--out", str(out), "--quiet", "--no-video", "--disturbance"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["formation_errors.png", "metrics.json", "phases.png"]
-    assert json.loads((out / "metrics.json").read_text())["disturbance"] is True
-
-
-@pytest.mark.parametrize(
-    "argv",
-    [
-        ["demo", "--out", "x", "--bogus"],
-        ["demo"],  # --out is required
-        ["demo", "--out", "x", "--seed", "-1"],
-        ["demo", "--out", "x", "--seed", "abc"],
-        ["demo", "--out", "x", "--fps", "0"],
-        ["fly"],
-        [],
-    ],
-)
-def test_cli_rejects_bad_input(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
-    assert "error" in capsys.readouterr().err
-
-
-def test_cli_out_must_be_a_folder(tmp_path, capsys):
-    f = tmp_path / "file"
-    f.write_text("")
-    with pytest.raises(SystemExit) as exc:
-        main(["demo", "--out", str(f), "--quiet"])
-    assert exc.value.code == 2 and "not a folder" in capsys.readouterr().err
-
-
-def test_video_falls_back_to_gif(tmp_path, monkeypatch, result):
-    import mrt_envs.cli as cli
-
-    readable = cli._video_readable
-    monkeypatch.setattr(cli, "_video_readable", lambda p: False if p.suffix == ".mp4" else readable(p))
-    path = cli.write_video(result, tmp_path, fps=20.0, progress=False)
-    assert path.name == "mission.gif" and path.stat().st_size > 0
-    assert not (tmp_path / "mission.mp4").exists()
