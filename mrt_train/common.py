@@ -23,6 +23,8 @@ from torchrl.data.replay_buffers.samplers import RandomSampler, SamplerWithoutRe
 from torchrl.envs import ActionScaling, Compose, EnvBase, GymEnv, InitTracker, ObservationNorm, RewardSum, SerialEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from mrt_train.cycles import CycleStopper
+
 EVAL_SEED_OFFSET = 10_000  # eval envs use held-out seeds: seed + EVAL_SEED_OFFSET
 
 
@@ -108,7 +110,8 @@ def evaluate(policy: TensorDictModuleBase, env: EnvBase, episodes: int, max_step
 
 
 def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
-                      max_steps: int = 100_000, on_episode: Callable[[int], None] | None = None) -> list[dict[str, float]]:
+                      max_steps: int = 100_000, on_episode: Callable[[int], None] | None = None,
+                      stop_loops: bool = True) -> list[dict[str, float]]:
     """Deterministic episodes (the policy's mean / argmax action), one dict per finished episode.
 
     Keys: ``return``, ``length``; ``success`` (1.0 / 0.0) where the env reports ``is_success``
@@ -119,6 +122,10 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     ``ceil(episodes / B)`` episodes, so short episodes are not over-represented; stops after
     ``max_steps`` env steps at the latest. ``on_episode(n)`` is called with the number of
     episodes that count and have just ended (a progress bar's ``update``).
+
+    GridPath: with ``stop_loops`` an episode whose robot has entered a loop ends there, with
+    the length, return and failure it would reach at the time limit (``mrt_train.cycles``); the
+    policy must then be deterministic and feed-forward (every policy built here is).
     """
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)
@@ -126,8 +133,11 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     steps = torch.zeros(n_envs)
     err_sum = torch.zeros(n_envs)
     optimal = torch.full((n_envs,), float("nan"))
+    stopper = CycleStopper.of(env) if stop_loops else None
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         td = env.reset()
+        if stopper is not None:
+            stopper.start()
         for _ in range(max_steps):
             if "optimal_return" in td.keys():  # A*'s return from the start of the episode
                 start = td.get("is_init").reshape(n_envs, -1).any(-1) if "is_init" in td.keys() else steps == 0
@@ -162,6 +172,27 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                     done_eps[i].append(ep)
                 steps[done] = 0
                 err_sum[done] = 0
+            if stopper is not None:
+                if done.any():
+                    stopper.start(done)
+                looped = stopper.step(nxt.get("reward").reshape(n_envs, -1)[:, 0], ~done)
+                for i in looped:
+                    ret_i, length = stopper.finish(i)
+                    ep = {"return": ret_i, "length": float(length), "success": 0.0, "optimal_return": float(optimal[i])}
+                    if len(done_eps[i]) < per_env and on_episode is not None:
+                        on_episode(1)
+                    done_eps[i].append(ep)
+                if looped:  # start new episodes there, as the time limit would have
+                    mask = torch.zeros(n_envs, dtype=torch.bool)
+                    mask[looped] = True
+                    shaped = mask.reshape(env.done_spec["done"].shape).to(env.device)
+                    init = td_next.get("is_init").clone() if "is_init" in td_next.keys() else None
+                    td_next.set("_reset", shaped)
+                    td_next = env.reset(td_next)
+                    if init is not None:  # InitTracker marks only the worlds reset here: keep the others' starts
+                        td_next.set("is_init", init | shaped)
+                    stopper.start(mask)
+                    steps[mask] = 0
             if all(len(r) >= per_env for r in done_eps):
                 break
             td = td_next
