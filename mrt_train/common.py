@@ -279,7 +279,7 @@ class TrainResult:
     # this process's periodic evaluations: summarize_episodes figures + "frames" and "elapsed_s" (training
     # loop seconds when the evaluation began; 0 for the untrained baseline)
     evaluations: list[dict[str, Any]] = field(default_factory=list)
-    stop_reason: str = "frames"  # what ended the loop: frames (or nothing left to do), episodes or max_seconds
+    stop_reason: str = "frames"  # what ended the loop: frames (or nothing left to do), episodes, max_seconds or max_cpu_seconds
 
     def mean_return(self, first: int | None = None, last: int | None = None) -> float:
         r = self.episode_returns

@@ -69,6 +69,8 @@ class CollectorConfig:
     num_collectors: int = 2  # worker / remote collectors (multiprocess, ray); each steps its own env.num_envs envs
     max_seconds: float = 0.0  # wall-clock budget [s] of the training loop, checked after each batch (0: none);
     # periodic evaluations and checkpoints count; a resumed run gets the budget afresh
+    max_cpu_seconds: float = 0.0  # the same as a CPU-time budget of this process (time.process_time, all its
+    # threads): runs compared on a shared machine get equal compute whatever the load (0: none)
 
 
 @dataclass
@@ -364,6 +366,8 @@ def validate(cfg: DictConfig) -> None:
            "must be eval or train_ma")
     _check(math.isfinite(c.collector.max_seconds) and c.collector.max_seconds >= 0, "collector.max_seconds",
            c.collector.max_seconds, "must be >= 0 (0: no wall-clock budget)")
+    _check(math.isfinite(c.collector.max_cpu_seconds) and c.collector.max_cpu_seconds >= 0, "collector.max_cpu_seconds",
+           c.collector.max_cpu_seconds, "must be >= 0 (0: no CPU-time budget)")
     _check(c.checkpoint.interval_frames >= 0, "checkpoint.interval_frames", c.checkpoint.interval_frames, "must be >= 0")
     _check(not c.checkpoint.resume or bool(c.checkpoint.dir) or c.checkpoint.resume != "auto", "checkpoint.resume",
            c.checkpoint.resume, "'auto' needs checkpoint.dir")

@@ -12,7 +12,9 @@
   baseline and the end-of-run evaluation included), ``train_ma`` the thesis's rule (the highest
   moving average of the training episodes' return, which rewards exploration luck and lags),
 * the wall-clock budget ``collector.max_seconds``: checked after every collector batch; a run
-  that reaches it ends like one that spent its frames (final evaluation, last checkpoint),
+  that reaches it ends like one that spent its frames (final evaluation, last checkpoint);
+  ``collector.max_cpu_seconds`` is the same budget in CPU seconds of this process (local
+  collection), for equal compute on a shared machine,
 * checkpoints every ``checkpoint.interval_frames`` and the resume (``checkpoint.resume``, below),
 * logging (``train/``, ``eval/``, ``loss/``, ``time/``) and a tqdm progress bar.
 
@@ -411,6 +413,8 @@ class RunTracker:
             self.stop_reason = "episodes"
         elif cfg.collector.max_seconds > 0 and time.perf_counter() - self.start_time >= cfg.collector.max_seconds:
             self.stop_reason = "max_seconds"
+        elif cfg.collector.max_cpu_seconds > 0 and time.process_time() - self.start_cpu >= cfg.collector.max_cpu_seconds:
+            self.stop_reason = "max_cpu_seconds"
         return bool(self.stop_reason)
 
     # -- evaluation and the end -----------------------------------------------------------------

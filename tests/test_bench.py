@@ -95,6 +95,18 @@ def test_max_seconds_stops_the_run_with_the_final_eval_and_checkpoint(tmp_path):
         load_config(TOY, ["collector.max_seconds=-1"])
 
 
+def test_max_cpu_seconds_stops_the_run_after_that_much_cpu_time(tmp_path):
+    import time
+
+    cpu = time.process_time()
+    result = train_dqn(_toy(tmp_path, "collector.total_frames=10000000", "collector.max_cpu_seconds=2",
+                            "eval.final_episodes=0", "logger.eval_interval_frames=0"))[0]
+    assert result.stop_reason == "max_cpu_seconds" and 0 < result.frames < 10_000_000
+    assert time.process_time() - cpu >= 2.0 and result.cpu_seconds >= 2.0
+    with pytest.raises(ConfigError, match="collector.max_cpu_seconds"):
+        load_config(TOY, ["collector.max_cpu_seconds=nan"])
+
+
 # -- mrt-eval on another variant and explicit seeds ----------------------------------------------
 def test_mrt_eval_other_variant_and_explicit_seeds(tmp_path, capsys):
     cfg = load_config("pointfollow_fast", [f"checkpoint.dir={tmp_path / 'ck'}", "logger.backend=''",
