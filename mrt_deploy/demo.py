@@ -150,40 +150,34 @@ def _policies(specs: dict[str, str], fallback: str, disturbance: bool) -> Any:
     return policies
 
 
-def _run(args: argparse.Namespace, policies: Any, label: str) -> tuple[MissionResult, list[dict]]:
-    """One mission with ``policies``; returns it and the learned planner's fallbacks ({step, phase, message})."""
+def _run(args: argparse.Namespace, policies: Any, label: str) -> MissionResult:
+    """One mission with ``policies``."""
     from tqdm import tqdm
 
-    planner = policies.planner
-    fallbacks: list[dict] = []
     bar = tqdm(desc=f"mission seed {args.seed} ({label})", unit="step", disable=args.quiet)
 
-    def drain(seq) -> None:
-        events = getattr(planner, "events", None)
-        if events:  # the step that planned it (the sequencer's first plan comes before step 0)
-            fallbacks.extend({"step": max(seq.step - 1, 0), "phase": seq.phase.name, "message": m} for m in events)
-            events.clear()
-
     def on_step(seq) -> None:
-        drain(seq)
         bar.update(1)
         bar.set_postfix_str(seq.phase.name, refresh=False)
 
     try:
-        result = run_mission(args.seed, disturbance=args.disturbance, planner=planner,
-                             path_follower=policies.path_follower, point_follower=policies.point_follower,
-                             on_step=on_step)
+        return run_mission(args.seed, disturbance=args.disturbance, planner=policies.planner,
+                           path_follower=policies.path_follower, point_follower=policies.point_follower,
+                           on_step=on_step)
     finally:
         bar.close()
-    return result, fallbacks
 
 
-def _planner_report(policies: Any, fallbacks: list[dict]) -> dict:
+def _planner_report(policies: Any, result: MissionResult) -> dict:
+    """A learned planner's queries and A* fallbacks; the sequencer put each fallback among the
+    mission's events as "planner: ..." with the step and phase of the query."""
     planner = policies.planner
     if not hasattr(planner, "queries"):
         return {"learned": False, "spec": policies.specs["planner"]}
+    events = [{"step": e.step, "phase": e.phase, "message": e.message[len("planner: "):]}
+              for e in result.events if e.message.startswith("planner: ")]
     return {"learned": True, "spec": policies.specs["planner"], "fallback": policies.specs.get("planner_fallback"),
-            "queries": planner.queries, "astar_fallbacks": planner.fallbacks, "fallback_events": fallbacks}
+            "queries": planner.queries, "astar_fallbacks": planner.fallbacks, "fallback_events": events}
 
 
 HEADLINE = (  # (label, metrics -> value, format)
@@ -223,7 +217,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from mrt_deploy.policies import PlanningError
 
     try:
-        result, fallbacks = _run(args, policies, "learned" if learned else "classical")
+        result = _run(args, policies, "learned" if learned else "classical")
     except PlanningError as err:  # --planner-fallback none: a rollout that missed the goal
         print(f"mrt demo: mission failed: {err}", file=sys.stderr)
         return 1
@@ -233,10 +227,10 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     }
     metrics = result.metrics()
     metrics["policies"] = {**policies.specs, "not_bundled": notes}
-    metrics["planner"] = _planner_report(policies, fallbacks)
+    metrics["planner"] = _planner_report(policies, result)
     baseline = None
     if learned and not args.no_compare:
-        baseline, _ = _run(args, _policies(CLASSICAL_SPECS, "none", args.disturbance), "classical")
+        baseline = _run(args, _policies(CLASSICAL_SPECS, "none", args.disturbance), "classical")
         (out / "classical").mkdir(exist_ok=True)
         files["classical_phases"] = save_phase_figure(baseline, out / "classical" / "phases.png", "classical")
         files["classical_formation_errors"] = save_error_figure(baseline, out / "classical" / "formation_errors.png", "classical")

@@ -374,14 +374,8 @@ class DeployLoop:
     def _log_events(self) -> None:
         for e in self.seq.events[self._events_logged:]:
             self.log.write("event", step=e.step, phase=e.phase, message=e.message)
+        # (a learned planner's fallbacks are among them: "planner: ...", moved there by the sequencer)
         self._events_logged = len(self.seq.events)
-        # a learned planner's fallbacks (mrt_deploy.policies.LearnedGridPlanner.events)
-        planner_events = getattr(self.policies.planner, "events", None)
-        if planner_events:
-            for message in planner_events:
-                self.log.write("event", step=self.seq.step, phase=self.seq.phase.name,
-                               message=f"planner: {message}")
-            planner_events.clear()
 
     def _draw(self, det: Detections, image: np.ndarray, commands: torch.Tensor) -> np.ndarray:
         if det.top_view is not None:

@@ -49,7 +49,8 @@ Two checkpoint formats are read, told apart by the file itself:
    observation, so a deterministic policy would loop for ever); then it raises
    :class:`PlanningError` (before anything moves: the sequencer plans before it drives), or,
    with ``--planner-fallback astar``, plans that query with A* and records an event
-   (``planner.events``; the hardware loop writes them to the run log).
+   (``planner.events``; the ``MissionSequencer`` moves each into its own events, which the run log and
+   ``mrt demo``'s metrics.json hold).
 
 2. **A plain MLP state dict** (``policy.pt``, read with ``torch.load(weights_only=True)``) with a
    JSON metadata file beside it (``policy.pt`` -> ``policy.json``), for followers trained
@@ -454,7 +455,7 @@ class LearnedGridPlanner:
         fallback: the planner for the queries the policy fails (None: raise PlanningError).
         max_moves: rollout limit (None: rows x cols of the queried grid).
 
-    ``events`` collects one message per fallback (the hardware loop logs and drains them);
+    ``events`` collects one message per fallback (the ``MissionSequencer`` moves them into its events);
     ``queries`` and ``fallbacks`` count the queries and those planned by the fallback (never
     drained); ``last_rollout`` says how the last query went ({"moves", "reached", "why"}).
     """

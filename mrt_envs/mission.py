@@ -78,7 +78,12 @@ Policy = Callable[[torch.Tensor], torch.Tensor]
 
 
 class Planner(Protocol):
-    """Anything that plans a cell path on a free grid; a learned GridPath policy wraps itself in this."""
+    """Anything that plans a cell path on a free grid; a learned GridPath policy wraps itself in this.
+
+    A planner may also keep an ``events`` list of messages (a learned planner's fallbacks to A*):
+    the sequencer moves them into its own events after each query, as ``"planner: <message>"``
+    with the step and phase of the query.
+    """
 
     def plan(self, free: np.ndarray, start: Cell, goal: Cell) -> list[Cell] | None:
         """Cells from `start` to `goal` inclusive on the [R, C] bool grid `free`, or None if unreachable."""
@@ -492,8 +497,11 @@ class MissionSequencer:
         self.loading, self.delivery = cell_centre(self.loading_cell), cell_centre(self.delivery_cell)
         if self.loading_cell == self.delivery_cell:
             raise ValueError(f"loading and delivery points share the cell {self.loading_cell}; move them apart")
+        self.phase = Phase.PLAN_TO_LOADING
+        self.step = 0  # updates so far
+        self.events: list[MissionEvent] = []
         # Fix the formation heading at loading from the group path's first move.
-        probe = self.planner.plan(arena.free_group, self.loading_cell, self.delivery_cell)
+        probe = self._plan(arena.free_group, self.loading_cell, self.delivery_cell)
         if probe is None:
             raise ValueError(f"no group path from loading {self.loading} to delivery {self.delivery} mm for the formation")
         self.formation_heading = path_heading(probe)
@@ -505,10 +513,7 @@ class MissionSequencer:
         r = self.robot
         self.low = torch.tensor((-r.v_max_mm_s, -r.w_max_rad_s))
         self.high = torch.tensor((r.v_max_mm_s, r.w_max_rad_s))
-        self.phase = Phase.PLAN_TO_LOADING
-        self.step = 0  # updates so far
         self.failure: str | None = None
-        self.events: list[MissionEvent] = []
         self.phases: dict[Phase, PhaseRecord] = {Phase.PLAN_TO_LOADING: PhaseRecord(0, dt_s=self.dt)}
         self.paths: list[list[Cell]] = []
         self.group_path: list[Cell] = []
@@ -574,6 +579,16 @@ class MissionSequencer:
     def _event(self, message: str) -> None:
         self.events.append(MissionEvent(self.step, self.phase.name, message))
 
+    def _plan(self, free: np.ndarray, start: Cell, goal: Cell) -> list[Cell] | None:
+        """`planner.plan`, then the messages it left in its `events` (see `Planner`) into ours."""
+        path = self.planner.plan(free, start, goal)
+        messages = getattr(self.planner, "events", None)
+        if messages:
+            for message in messages:
+                self._event(f"planner: {message}")
+            messages.clear()
+        return path
+
     def _enter(self, phase: Phase) -> None:
         self.phases[self.phase].end_step = self.step
         self.phase = phase
@@ -618,9 +633,9 @@ class MissionSequencer:
                     r, c = cell_of(g)
                     grid[max(0, r - k) : r + k + 1, max(0, c - k) : c + k + 1] = False
             if grid[start] and grid[goal]:
-                path = self.planner.plan(grid, start, goal)
+                path = self._plan(grid, start, goal)
         if path is None:
-            path = self.planner.plan(free, start, goal)
+            path = self._plan(free, start, goal)
         return None if path is None else [tuple(map(int, c)) for c in path]
 
     def _load_follow(self, idx: list[int], poses: torch.Tensor, paths: list[list[Cell]]) -> None:
@@ -768,7 +783,7 @@ class MissionSequencer:
             if not wait.any():
                 continue
             target = np.unravel_index(int(np.where(wait, cost, np.inf).argmin()), cost.shape)
-            aside = self.planner.plan(reach, j_cell, (int(target[0]), int(target[1])))
+            aside = self._plan(reach, j_cell, (int(target[0]), int(target[1])))
             if aside is None:
                 continue
             wait_xy = torch.tensor(cell_centre(aside[-1]))
@@ -788,7 +803,7 @@ class MissionSequencer:
 
     def _plan_group(self, poses: torch.Tensor) -> None:
         t0 = time.perf_counter()
-        path = self.planner.plan(self.arena.free_group, self.loading_cell, self.delivery_cell)
+        path = self._plan(self.arena.free_group, self.loading_cell, self.delivery_cell)
         self.phases[self.phase].compute_s = time.perf_counter() - t0
         if path is None or len(path) < 2:
             return self._fail(f"no group path from cell {self.loading_cell} to {self.delivery_cell}")

@@ -124,6 +124,29 @@ def test_sequencer_plugs_in_other_planner_and_controllers():
     assert r.success and len(seq.goals) == 3
 
 
+def test_sequencer_moves_a_planners_events_into_its_own_with_the_query_step_and_phase():
+    from mrt_envs.maps import astar
+
+    class Noting:
+        """A planner that leaves a message per query, as a learned planner does per A* fallback."""
+
+        def __init__(self):
+            self.events = []
+
+        def plan(self, free, start, goal):
+            self.events.append(f"query {start} -> {goal}")
+            return astar(free, start, goal)
+
+    planner = Noting()
+    r = run_mission(SEED, planner=planner)
+    assert r.success and planner.events == []  # every message moved
+    noted = [e for e in r.events if e.message.startswith("planner: query ")]
+    assert noted[0].step == 0 and noted[0].phase == "PLAN_TO_LOADING"  # the heading probe, before step 0
+    group = [e for e in noted if e.phase == "PLAN_GROUP"]
+    assert len(group) == 1 and group[0].step == r.phases["PLAN_GROUP"].start_step
+    assert len([e for e in noted if e.phase == "PLAN_TO_LOADING"]) >= 4  # the probe and one per robot at least
+
+
 def test_mission_map_from_occupancy_blocks_walls_for_the_group():
     occ = np.zeros((24, 40), dtype=bool)
     occ[10:12, 18:20] = True

@@ -1,0 +1,203 @@
+"""The bundled policies (mrt_deploy/bundled/): every shipped one loads through the safe loader and
+solves its seeded check episodes; the bundle builder (python -m mrt_deploy.bundle) on tiny real
+checkpoints, its refusals, and `mrt demo` with bundles (defaults, comparison run, planner fallbacks)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from omegaconf import OmegaConf
+
+import mrt_deploy.bundled as bundled
+from mrt_deploy import bundle, demo
+from mrt_deploy.policies import LearnedGridPlanner, Policies, TrainedFollower, make_policy
+from mrt_train.checkpointing import BEST_NAME
+from mrt_train.config import from_dict, load_config
+from mrt_train.evaluate import evaluate_checkpoint
+from mrt_train.train import train
+
+SHIPPED_DIR = bundled.BUNDLE_DIR
+
+
+# ----------------------------------------------------------------------------- what ships
+
+
+@pytest.mark.parametrize("name", list(bundled.BUNDLES))
+def test_shipped_bundle_loads_safely_and_solves_its_check_episodes(name):
+    if not bundled.is_bundled(name, SHIPPED_DIR):
+        pytest.skip(f"{name}: not bundled (no trained checkpoint of this role was bundled; mrt demo uses "
+                    "the classical controller for it and says so)")
+    b = bundled.BUNDLES[name]
+    path = bundled.policy_path(name, SHIPPED_DIR)
+    prov = bundled.read_provenance(name, SHIPPED_DIR)
+    assert prov["sha256"] == bundled.sha256(path) and prov["role"] == b.role and prov["env_id"] == b.env_id
+    for key in ("config", "seed", "commit", "retrain", "evaluation", "check", "signature"):
+        assert prov[key] not in (None, "", {}), key
+    assert prov["config"]["env"]["id"] == b.env_id
+    held_out = prov["evaluation"]
+    assert held_out["episodes"] >= 100 and held_out["success_rate"] >= 0.9
+    assert path.stat().st_size < 8 * 1024**2  # a few MB in all
+    # the deploy loader, as --planner / --path-follower / --point-follower bundled:NAME
+    policy = make_policy(b.role, f"bundled:{name}")
+    assert isinstance(policy, LearnedGridPlanner if b.role == "planner" else TrainedFollower)
+    # the trainer's deterministic evaluation on the check episodes: all solved, as when bundled
+    check = prov["check"]
+    figures = evaluate_checkpoint(path, episodes=check["episodes"], seed=check["seed"], num_envs=check["num_envs"])
+    assert figures["success_rate"] == 1.0
+    assert figures["reward_mean"] == pytest.approx(check["reward_mean"], rel=1e-5, abs=1e-5)
+
+
+def test_bundled_spec_picks_the_role_bundle_for_the_disturbance():
+    assert bundled.bundle_for("planner", True) == "planner"
+    assert bundled.bundle_for("path_follower") == "path_follower"
+    assert bundled.bundle_for("point_follower", disturbance=True) == "point_follower_dist"
+    assert {b.role for b in bundled.BUNDLES.values()} == {"planner", "path_follower", "point_follower"}
+
+
+def test_make_demo_default_runs_the_shipped_bundles_beside_the_classical_controllers(tmp_path, capsys):
+    if not bundled.available(SHIPPED_DIR):
+        pytest.skip("no policy is bundled (the demo then runs the classical controllers: tests/test_demo.py)")
+    out = tmp_path / "demo"
+    rc = demo.main(["demo", "--seed", "0", "--out", str(out), "--quiet", "--no-video"])
+    printed = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    for name in bundled.available(SHIPPED_DIR):
+        role = bundled.BUNDLES[name].role
+        if bundled.bundle_for(role) == name:
+            assert metrics["policies"][role] == f"bundled:{name}" and f"bundled:{name}" in printed
+    assert metrics["classical"]["success"], metrics["classical"]["failure"]
+    assert set(metrics["comparison"]["success"]) == {"learned", "classical"}
+    assert (out / "comparison.png").stat().st_size > 0 and (out / "classical" / "phases.png").is_file()
+    assert rc == 0 and metrics["success"], metrics["failure"]
+
+
+# ----------------------------------------------------------------------------- the builder, on tiny checkpoints
+
+QUICK = ["logger.backend=''", "logger.eval_episodes=1", "logger.eval_num_envs=1", "eval.final_episodes=0",
+         "logger.progress_bar=false", "checkpoint.interval_frames=0", "env.num_envs=2"]
+TINY = {  # a few hundred frames each: real checkpoints, not trained to solve anything
+    "planner": ("gridpath_fast", ["collector.total_frames=128"]),
+    "path_follower": ("pathfollow_fast", ["collector.total_frames=256", "collector.frames_per_batch=256",
+                                          "buffer.batch_size=64", "loss.epochs=1"]),
+    "point_follower_dist": ("pointfollow_fast", ["collector.total_frames=256", "collector.learning_starts=128",
+                                                 "optim.updates_per_batch=1", "buffer.batch_size=32",
+                                                 "env.kwargs.disturbance=true"]),
+}
+FAST = ["--episodes", "1", "--check-episodes", "1", "--missions", "0", "--min-success", "0", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    out = {}
+    for name, (preset, extra) in TINY.items():
+        train(load_config(preset, QUICK + extra + [f"checkpoint.dir={root / name}"]))
+        out[name] = root / name / BEST_NAME
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_bundles(tiny, tmp_path_factory):
+    """A bundle folder with the tiny planner and path follower (built with --min-success 0)."""
+    folder = tmp_path_factory.mktemp("bundled")
+    for name in ("planner", "path_follower"):
+        assert bundle.main(["--role", name, "--checkpoint", str(tiny[name]), "--out", str(folder), *FAST]) == 0
+    return folder
+
+
+def test_bundle_writes_the_policy_and_its_provenance(tiny, tmp_path, capsys):
+    out = tmp_path / "b"
+    argv = ["--role", "path_follower", "--checkpoint", str(tiny["path_follower"]), "--out", str(out),
+            "--episodes", "2", "--check-episodes", "1", "--missions", "1", "--min-success", "0", "--no-progress"]
+    assert bundle.main(argv) == 0
+    assert "bundled path_follower" in capsys.readouterr().out
+    prov = bundled.read_provenance("path_follower", out)
+    assert bundled.policy_path("path_follower", out).read_bytes() == tiny["path_follower"].read_bytes()
+    assert prov["sha256"] == bundled.sha256(tiny["path_follower"]) and prov["source"] == str(tiny["path_follower"])
+    assert prov["seed"] == 0 and prov["commit"] and prov["config"]["experiment"]["name"] == "pathfollow_fast"
+    assert prov["evaluation"]["episodes"] == 2 and prov["evaluation"]["seed"] == bundle.HELD_OUT_OFFSET
+    assert prov["check"]["seed"] == bundle.CHECK_SEED and len(prov["missions"]["per_seed"]) == 1
+    # the retrain command is the preset plus overrides that give back the checkpoint's config exactly
+    assert prov["retrain"] == " ".join(["mrt-train", "experiment=pathfollow_fast", *prov["retrain_overrides"]])
+    again = OmegaConf.to_container(load_config("pathfollow_fast", prov["retrain_overrides"]), resolve=True)
+    assert again == OmegaConf.to_container(from_dict(prov["config"]), resolve=True)
+    assert bundle.main(["--list", "--out", str(out)]) == 0
+    listing = capsys.readouterr().out
+    assert "path_follower " in listing and "planner " in listing and "not bundled" in listing
+
+
+@pytest.mark.parametrize("name, source, extra, fragment", [
+    ("path_follower", "path_follower", ["--min-success", "0.9"], "under --min-success 0.9; not bundled"),
+    ("path_follower", "planner", [], "trained on mrt_envs/GridPath-v0; bundle path_follower holds a mrt_envs/PathFollow-v0"),
+    ("point_follower", "point_follower_dist", [], "trained with the disturbance on; bundle point_follower holds one"),
+    ("planner", None, [], "no such file"),
+])
+def test_bundle_refuses_with_one_line_and_writes_nothing(name, source, extra, fragment, tiny, tmp_path, capsys):
+    out = tmp_path / "b"
+    ckpt = tiny[source] if source else tmp_path / "missing.torchrl"
+    argv = ["--role", name, "--checkpoint", str(ckpt), "--out", str(out), "--episodes", "1", "--check-episodes", "1",
+            "--missions", "0", "--no-progress", *extra]
+    assert bundle.main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mrt_deploy.bundle: error: ") and fragment in lines[0], lines
+    assert not out.exists()
+
+
+def test_demo_with_a_bundled_planner_reports_every_astar_fallback(tiny_bundles, monkeypatch, tmp_path, capsys):
+    """Every rollout of the bundled planner fails (stubbed), so A* plans every query: the run must say
+    so query by query, and plan exactly what the classical run plans."""
+    monkeypatch.setattr(bundled, "BUNDLE_DIR", tiny_bundles)
+    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, start, limit: (None, "stub failure"))
+    out = tmp_path / "d"
+    rc = demo.main(["demo", "--seed", "3", "--out", str(out), "--quiet", "--no-video", "--path-follower", "purepursuit"])
+    printed = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert rc == 0 and metrics["success"], metrics["failure"]
+    assert metrics["policies"]["planner"] == "bundled:planner" and metrics["policies"]["planner_fallback"] == "astar"
+    assert metrics["policies"]["path_follower"] == "purepursuit" and metrics["policies"]["point_follower"] == "kanayama"
+    assert metrics["policies"]["not_bundled"] == [
+        "no bundled point_follower policy is shipped: the point follower is kanayama (classical)"]
+    pl = metrics["planner"]
+    assert pl["learned"] and pl["queries"] >= 5 and pl["astar_fallbacks"] == pl["queries"] == len(pl["fallback_events"])
+    assert all("stub failure" in e["message"] and "A* instead" in e["message"] for e in pl["fallback_events"])
+    assert {e["phase"] for e in pl["fallback_events"]} >= {"PLAN_TO_LOADING", "PLAN_GROUP"}
+    assert f"{pl['queries']} queries, {pl['queries']} planned by A* instead" in printed
+    assert printed.count("stub failure") == pl["queries"]
+    comparison = metrics["comparison"]
+    for row in ("success", "planned robot paths [mm]", "group path [mm]", "mission time [s]"):
+        assert comparison[row]["learned"] == comparison[row]["classical"], row
+    assert (out / "comparison.png").stat().st_size > 0 and (out / "classical" / "formation_errors.png").is_file()
+
+
+def test_demo_runs_bundled_followers_and_the_planner_fallback_none_fails_the_run(tiny_bundles, monkeypatch, tmp_path,
+                                                                               capsys):
+    monkeypatch.setattr(bundled, "BUNDLE_DIR", tiny_bundles)
+    out = tmp_path / "d"
+    rc = demo.main(["demo", "--seed", "3", "--out", str(out), "--quiet", "--no-video", "--planner", "astar"])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["policies"]["path_follower"] == "bundled:path_follower"
+    assert rc == (0 if metrics["success"] else 1)  # a barely trained follower need not finish
+    assert metrics["classical"]["success"] and metrics["comparison"]["success"]["classical"] is True
+    capsys.readouterr()
+    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, start, limit: (None, "stub failure"))
+    rc = demo.main(["demo", "--seed", "3", "--out", str(tmp_path / "n"), "--quiet", "--no-video",
+                    "--planner-fallback", "none", "--path-follower", "purepursuit"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and err[-1].startswith("mrt demo: mission failed: learned planner") and "stub failure" in err[-1]
+
+
+def test_a_changed_bundle_file_is_refused(tiny_bundles, monkeypatch, tmp_path, capsys):
+    folder = tmp_path / "bundled"
+    folder.mkdir()
+    for suffix in (".torchrl", ".json"):
+        (folder / f"path_follower{suffix}").write_bytes((tiny_bundles / f"path_follower{suffix}").read_bytes())
+    data = bytearray((folder / "path_follower.torchrl").read_bytes())
+    data[-40] ^= 0xFF
+    (folder / "path_follower.torchrl").write_bytes(bytes(data))
+    monkeypatch.setattr(bundled, "BUNDLE_DIR", folder)
+    assert demo.main(["demo", "--seed", "3", "--out", str(tmp_path / "d"), "--quiet", "--no-video"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "SHA-256 differs" in lines[0] and "python -m mrt_deploy.bundle" in lines[0]
+    spec = Policies.from_specs(planner="astar", path_follower="purepursuit").specs
+    assert spec["path_follower"] == "purepursuit"
