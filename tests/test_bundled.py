@@ -201,3 +201,23 @@ def test_a_changed_bundle_file_is_refused(tiny_bundles, monkeypatch, tmp_path, c
     assert len(lines) == 1 and "SHA-256 differs" in lines[0] and "python -m mrt_deploy.bundle" in lines[0]
     spec = Policies.from_specs(planner="astar", path_follower="purepursuit").specs
     assert spec["path_follower"] == "purepursuit"
+
+
+def test_mrt_deploy_sim_takes_the_same_bundled_specs(tiny_bundles, monkeypatch, tmp_path, capsys):
+    from mrt_deploy import cli
+    from mrt_deploy.runlog import read_log
+
+    monkeypatch.setattr(bundled, "BUNDLE_DIR", tiny_bundles)
+    sim = ["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video"]
+    rc = cli.main([*sim, "--max-steps", "5", "--planner", "bundled", "--planner-fallback", "astar",
+                   "--path-follower", "bundled", "--out", str(tmp_path / "s")])
+    assert rc in (0, 1), capsys.readouterr().err
+    header = read_log(tmp_path / "s" / "run.jsonl").header["policies"]
+    assert header["planner"] == "bundled:planner" and header["path_follower"] == "bundled:path_follower"
+    assert header["planner_fallback"] == "astar"
+    capsys.readouterr()
+    # with the disturbance, `bundled` means the follower trained with it, which this folder lacks
+    assert cli.main([*sim, "--disturbance", "--path-follower", "bundled", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no path_follower_dist policy is bundled" in err[0]
+    assert not (tmp_path / "d" / "run.jsonl").exists()
