@@ -13,8 +13,8 @@ For bundle ``--role`` (a name of ``mrt_deploy.bundled.BUNDLES``) it
    safe reader as every ``checkpoint:PATH``, the run signature compared, the observation checked
    against what the mission builds; a formation policy must be for the mission's three robots);
 3. evaluates it, deterministically, on ``--episodes`` episodes of its own env seeded
-   ``experiment.seed + 20000`` (``HELD_OUT_OFFSET``: never a training seed, ``seed``, nor a
-   model-selection one, ``seed + 10000``), and on ``--check-episodes`` episodes seeded
+   ``experiment.seed + 20000`` (``HELD_OUT_OFFSET``: neither a training seed, ``seed``, nor the
+   model-selection one, ``seed + 10000``; the trainer's final report uses it too), and on ``--check-episodes`` episodes seeded
    ``CHECK_SEED`` that ``tests/test_bundled.py`` replays; it refuses a policy whose held-out
    success rate is under ``--min-success`` (default 0.9) or that fails a check episode, so an
    untrained policy is never bundled;
@@ -25,8 +25,8 @@ For bundle ``--role`` (a name of ``mrt_deploy.bundled.BUNDLES``) it
    seed, commit, the ``mrt-train`` command that retrains it (the preset plus the overrides that
    turn it into the checkpoint's config, verified to reproduce it), the figures of 3 and 4, the
    checkpoint's own manifest figures, the SHA-256 of the copied file, and ``--provenance``
-   (the trainer's provenance JSON, merged in as ``training``; its ``commit`` and ``command``
-   win over what this command can infer).
+   (the trainer's provenance JSON, e.g. ``runs/best/<role>/provenance.json``, kept as
+   ``training``; its ``commit`` and ``retrain`` (or ``command``) win over what this command infers).
 
 Exit status 0 written; 2 bad input or a refused checkpoint (one line on stderr says why).
 """
@@ -191,7 +191,7 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
             raise BundleError(f"--provenance {provenance}: not a readable JSON file ({err})") from err
         if not isinstance(training, dict):
             raise BundleError(f"--provenance {provenance}: expected a JSON object")
-    command = retrain or training.get("command")
+    command = retrain or training.get("retrain") or training.get("command")
     overrides = None
     if command is None:
         command, overrides = retrain_command(config)
