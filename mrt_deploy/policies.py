@@ -70,6 +70,8 @@ Deploying a trained checkpoint::
         --planner-fallback astar \
         --path-follower checkpoint:runs/checkpoints/pathfollow_fast/best.torchrl \
         --point-follower checkpoint:runs/checkpoints/pointfollow_fast/best.torchrl
+    mrt-deploy sim --planner bundled --planner-fallback astar --path-follower bundled   # the shipped ones
+    mrt demo --seed 0 --out out/demo --planner checkpoint:runs/checkpoints/gridpath_best/best.torchrl
 
 The follower's actions are in the training env's units (v mm/s, w rad/s); the sequencer clips
 them to the deployed robot's bounds (``RobotConfig``).
