@@ -4,7 +4,8 @@ Each class is a thin `EnvBase` over a core of batch size [num_envs]; per-env par
 come through the `_reset` key, as TorchRL collectors send them. Keys:
 
 - GridPath: `observation` int8 [B, 4, 43, 75], `action` int64 [B] (Categorical(8)),
-  `expert_action` int64 [B] (A*'s move), `optimal_return` [B, 1].
+  `expert_action` int64 [B] (A*'s move), `optimal_actions` bool [B, 8] (every move that starts a
+  shortest path; ties are common on an 8-connected grid), `optimal_return` [B, 1].
 - PathFollow / PointFollow: `observation` float32 [B, D], `action` float32 [B, 2] (v, w),
   `is_success` bool [B, 1], `distance_error` [B, 1] mm.
 - Formation: (`agents`, `observation`) [B, n, D], (`agents`, `action`) [B, n, 2],
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from mrt_envs import TIME_LIMITS
@@ -114,6 +115,7 @@ class GridPathBatched(_CoreEnv):
         self.observation_spec = Composite(
             observation=Bounded(-1, 2, shape=(*b, *self.core.obs_shape), dtype=torch.int8, device=self.device),
             expert_action=Categorical(NUM_ACTIONS, shape=b, dtype=torch.int64, device=self.device),
+            optimal_actions=Binary(NUM_ACTIONS, shape=(*b, NUM_ACTIONS), dtype=torch.bool, device=self.device),
             optimal_return=Unbounded(shape=(*b, 1), device=self.device),
             shape=b,
         )
@@ -126,6 +128,7 @@ class GridPathBatched(_CoreEnv):
         return {
             "observation": c.observation(),
             "expert_action": c.expert_action(),
+            "optimal_actions": c.optimal_actions(),
             "optimal_return": c.optimal_return.unsqueeze(-1).clone(),
         }
 

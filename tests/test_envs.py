@@ -221,6 +221,45 @@ def test_grid_batched_expert_and_optimal_return_keys():
     assert torch.allclose(ret, opt, atol=1e-3)
 
 
+def test_grid_optimal_actions_are_exactly_the_moves_on_shortest_paths():
+    """Any of the `optimal_actions` at every step reaches A*'s return; every other legal move
+    costs more (cost-to-go checked on the core's own table); `expert_action` is in the set."""
+    from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS
+
+    env = mrt_envs.make_batched("mrt_envs/GridPath-v0", 32)
+    env.set_seed(5)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    ret, finished = torch.zeros(32), torch.zeros(32, dtype=torch.bool)
+    opt = td["optimal_return"].squeeze(-1).clone()
+    ties = 0
+    core = env.core
+    for _ in range(120):
+        oa = td["optimal_actions"]
+        assert oa.any(-1).all() and oa.gather(-1, td["expert_action"].unsqueeze(-1)).all()
+        ties += int((oa.sum(-1) > 1).sum())
+        pos, cost = core.pos, core.cost
+        for i in range(0, 32, 8):  # the set against the cost-to-go of each neighbour
+            if finished[i]:  # at the goal: no move is asked for
+                continue
+            r, c = pos[i].tolist()
+            here = float(cost[i, r, c])
+            for a, ((dr, dc), step) in enumerate(zip(ACTION_DELTAS, ACTION_COSTS)):
+                rr, cc = r + dr, c + dc
+                inside = 0 <= rr < cost.shape[1] and 0 <= cc < cost.shape[2]
+                via = step + float(cost[i, rr, cc]) if inside and bool(core.free[i, rr, cc]) else float("inf")
+                assert bool(oa[i, a]) == (abs(via - here) < 1e-3), (i, a, via, here)
+        td["action"] = torch.multinomial(oa.float(), 1, generator=gen).squeeze(-1)
+        td = env.step(td)
+        ret += td["next", "reward"].squeeze(-1) * (~finished)
+        finished |= td["next", "terminated"].squeeze(-1)
+        td = td["next"].exclude("reward", "done", "terminated", "truncated")
+        if finished.all():
+            break
+    assert finished.all() and ties > 0
+    assert torch.allclose(ret, opt, atol=1e-3)
+
+
 # ---- bad input -------------------------------------------------------------------
 
 

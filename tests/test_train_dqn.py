@@ -101,6 +101,17 @@ def test_large_margin_loss_matches_dqfd_formula():
     assert float(large_margin_loss(q, a_e, torch.tensor([False, False]), 0.8)) == 0.0
 
 
+def test_large_margin_loss_over_a_set_of_expert_moves():
+    q = torch.tensor([[1.0, 2.0, 0.5], [0.0, 0.0, 3.0]])
+    experts = torch.tensor([[True, True, False], [True, False, False]])
+    # row 0: moves 0 and 1 both optimal: max(1, 2, 0.5 + 0.8) - max(1, 2) = 0 (no tie pushed down);
+    # row 1: max(0, 0.8, 3.8) - 0 = 3.8
+    assert math.isclose(float(large_margin_loss(q, experts, torch.tensor([True, True]), 0.8)), 1.9, rel_tol=1e-6)
+    one_hot = torch.tensor([[True, False, False], [False, False, True]])  # a set of one = the single move
+    assert math.isclose(float(large_margin_loss(q, one_hot, torch.tensor([True, True]), 0.8)),
+                        float(large_margin_loss(q, torch.tensor([0, 2]), torch.tensor([True, True]), 0.8)))
+
+
 def test_ddqn_with_astar_demos_and_margin_loss_learns_the_toy_grid():
     cfg = _toy_cfg("demo.margin_loss=true")
     result, parts = train_dqn(cfg)

@@ -89,6 +89,7 @@ class GridPathCore:
         self.next_cell = torch.zeros(b, r * c * NUM_ACTIONS, dtype=torch.long, device=dev)
         self.dist_goal = torch.zeros(b, r * c, device=dev)
         self.expert = torch.zeros(b, r * c, dtype=torch.long, device=dev)
+        self.optimal_moves = torch.zeros(b, r * c, dtype=torch.uint8, device=dev)  # bit a: move a is optimal
         self.row_c = torch.arange(b, device=dev) * (r * c)  # flat offsets of each env's tables
         self.row_nc = self.row_c * NUM_ACTIONS
         self.s_cur = torch.zeros(b, device=dev)
@@ -122,7 +123,7 @@ class GridPathCore:
 
     # every tensor that a reset or a step changes; the others are fixed by the constructor
     STATE = ("free", "obstacles", "cost", "start", "goal", "cell", "goal_cell", "next_cell", "dist_goal", "expert",
-             "s_cur", "steps", "optimal_length", "optimal_return", "labels", "frames")
+             "optimal_moves", "s_cur", "steps", "optimal_length", "optimal_return", "labels", "frames")
 
     def state_dict(self) -> dict:
         """The whole simulation state as plain tensors (copies; None for an empty one) plus a bool:
@@ -218,7 +219,7 @@ class GridPathCore:
         diff = (cells.unsqueeze(0) - maps.goal.unsqueeze(1)).float()
         self.dist_goal[idx] = torch.hypot(diff[..., 0], diff[..., 1])
         self.s_cur = self.dist_goal.view(-1).index_select(0, self.row_c + self.cell)  # S of table 3.3 now
-        self.expert[idx] = self._expert_table(maps.cost_to_go)
+        self.expert[idx], self.optimal_moves[idx] = self._expert_table(maps.cost_to_go)
         length = maps.cost_to_go[ar, maps.start[:, 0], maps.start[:, 1]]
         # Any successful path earns sum (S_prev - S_cur - d) over its moves but the last (which
         # earns 0): it telescopes to S_start - length, so the best return is S_start - A* length.
@@ -238,15 +239,24 @@ class GridPathCore:
         self.frames = frames
         self.initialised = True
 
-    def _expert_table(self, cost: torch.Tensor) -> torch.Tensor:
-        """[n, R*C] A* move from every cell (argmin over neighbours of move cost + cost-to-go)."""
+    # Two path costs a + b sqrt(2) with a, b below 64 differ by more than 0.01 unless equal
+    # (|29 sqrt(2) - 41| = 0.012 is the closest pair in range): this tolerance only absorbs rounding.
+    TIE_TOL = 1e-3
+
+    def _expert_table(self, cost: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A* from every cell: [n, R*C] int64 move (argmin over neighbours of move cost +
+        cost-to-go; the lowest action index among ties) and [n, R*C] uint8, bit a set where move a
+        is optimal too (every move that starts a shortest path)."""
         n, rows, cols = cost.shape
         p = F.pad(cost, (1, 1, 1, 1), value=math.inf)
         vals = torch.stack(
             [p[:, 1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] + c for (dr, dc), c in zip(ACTION_DELTAS, ACTION_COSTS)],
             dim=-1,
         )
-        return vals.argmin(dim=-1).view(n, -1)
+        best = vals.min(dim=-1, keepdim=True).values
+        optimal = torch.isfinite(vals) & (vals <= best + self.TIE_TOL)
+        bits = (optimal.to(torch.uint8) << torch.arange(NUM_ACTIONS, dtype=torch.uint8, device=cost.device)).sum(-1)
+        return vals.argmin(dim=-1).view(n, -1), bits.to(torch.uint8).view(n, -1)
 
     def step(self, action: torch.Tensor, checked: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Move every robot. Returns reward [B] float32, terminated [B], truncated [B] bool.
@@ -348,6 +358,13 @@ class GridPathCore:
     def expert_action(self) -> torch.Tensor:
         """[B] int64: A*'s optimal move from each robot's cell (arbitrary at the goal)."""
         return self.expert.view(-1).index_select(0, self.row_c + self.cell)
+
+    def optimal_actions(self) -> torch.Tensor:
+        """[B, 8] bool: the moves from each robot's cell that start a shortest path to the goal
+        (``expert_action`` is one of them; several where paths tie, as 8-connected grids often do)."""
+        bits = self.optimal_moves.view(-1).index_select(0, self.row_c + self.cell)
+        shifts = torch.arange(NUM_ACTIONS, dtype=torch.uint8, device=bits.device)
+        return ((bits.unsqueeze(-1) >> shifts) & 1).bool()
 
     def grid_labels(self) -> torch.Tensor:
         """[B, R, C] int8 map labels of table 3.1 without the robot (free 0, obstacle -1, goal 1)."""

@@ -108,14 +108,20 @@ def large_margin_loss(action_value: torch.Tensor, expert_action: torch.Tensor, i
 
         J_E(Q) = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E),   l = margin if a != a_E else 0
 
-    TorchRL has no such loss. ``action_value`` [N, A], ``expert_action`` int [N], ``is_demo``
+    TorchRL has no such loss. ``action_value`` [N, A], ``expert_action`` int [N] or a bool
+    [N, A] set of expert moves (then ``l = 0`` on the whole set and ``Q(s, a_E)`` is the set's
+    best: any optimal move may be the greedy one, none is pushed below another), ``is_demo``
     bool [N]; returns 0 when the batch holds no demo transition.
     """
     is_demo = is_demo.reshape(-1)
     if not bool(is_demo.any()):
         return action_value.sum() * 0.0
     q = action_value[is_demo]
-    a_e = expert_action.reshape(-1)[is_demo].long()
-    l = torch.full_like(q, margin).scatter(-1, a_e.unsqueeze(-1), 0.0)
-    q_e = q.gather(-1, a_e.unsqueeze(-1)).squeeze(-1)
+    if expert_action.dtype == torch.bool:
+        expert = expert_action.reshape(-1, q.shape[-1])[is_demo]
+    else:
+        a_e = expert_action.reshape(-1)[is_demo].long()
+        expert = torch.zeros_like(q, dtype=torch.bool).scatter(-1, a_e.unsqueeze(-1), True)
+    l = torch.where(expert, 0.0, margin)
+    q_e = q.masked_fill(~expert, -torch.inf).max(-1).values
     return ((q + l).max(-1).values - q_e).mean()

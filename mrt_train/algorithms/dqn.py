@@ -1,6 +1,7 @@
 """DQN (thesis algorithm 1, table 3.4) and Double DQN (algorithm 2, table 3.5), with optional
 A* demonstration episodes (table 4.3) and a DQfD large-margin loss on them (``demo.margin_states=demo``)
-or on every sampled transition against its stored ``expert_action`` (``all``).
+or on every sampled transition against its stored A* moves (``all``: GridPath's ``optimal_actions``,
+every move that starts a shortest path, so ties are not broken for the net).
 
     cfg -> make_dqn(cfg, env) -> train_off_policy(cfg, env, parts)
 
@@ -115,8 +116,10 @@ def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True) -> Off
         metrics = {"loss/q": float(total.detach())}
         if use_margin:
             q = policy(batch.select("observation").clone())["action_value"]
-            if margin_all:  # every sampled state, labelled with A*'s move stored beside it
-                expert, states = batch["expert_action"], torch.ones(batch.shape, dtype=torch.bool)
+            if margin_all:  # every sampled state, labelled with A*'s moves stored beside it: all of
+                # them where the env reports its shortest-path ties (GridPath), else its one move
+                key = "optimal_actions" if "optimal_actions" in batch.keys() else "expert_action"
+                expert, states = batch[key], torch.ones(batch.shape, dtype=torch.bool)
             else:  # DQfD: demo transitions, whose action is A*'s
                 expert, states = batch["action"], batch["demo"]
             margin = large_margin_loss(q, expert, states, cfg.demo.margin)
