@@ -445,7 +445,7 @@ def formation_stepper(n: int) -> Callable[[int], None]:
     return run
 
 
-def vmas_rates(worlds: list[int], repeats: int, budget: float = 2e5) -> dict[str, Any]:
+def vmas_rates(worlds: list[int], repeats: int, budget: float = 5e5) -> dict[str, Any]:
     out: dict[str, Any] = {"budget_env_steps_per_run": budget, "repeats": repeats, "worlds": {}}
     for n in worlds:
         steps = int(max(10, min(2000, budget // n)))
@@ -573,7 +573,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ours-sac", default=OURS_PATH["sac"], help="our PathFollow SAC preset")
     p.add_argument("--vmas-worlds", default="1024,16384", help="batch sizes of the VMAS comparison")
     p.add_argument("--vmas-repeats", type=int, default=5, help="timed runs per figure (median)")
-    p.add_argument("--vmas-budget", type=float, default=2e5, help="env-steps per timed run")
+    p.add_argument("--vmas-budget", type=float, default=5e5, help="env-steps per timed run")
     p.add_argument("--out", type=Path, default=RESULTS_JSON, help="the JSON record (a part replaces its entry)")
     p.add_argument("--no-record", action="store_true", help="do not write the JSON or RESULTS.md")
     args = p.parse_args(argv)
