@@ -18,9 +18,12 @@ For bundle ``--role`` (a name of ``mrt_deploy.bundled.BUNDLES``) it
    ``CHECK_SEED`` that ``tests/test_bundled.py`` replays; it refuses a policy whose held-out
    success rate is under ``--min-success`` (default 0.9) or that fails a check episode, so an
    untrained policy is never bundled;
-4. runs ``--missions`` simulated transport missions (seeds 0, 1, ...) with the policy in its role
-   and the classical controllers in the others (``mrt_envs.mission.run_mission``), and records
-   success, time, formation errors and, for the planner, its A* fallbacks;
+4. runs ``--missions`` simulated transport missions (seeds 0, 1, ...; with the disturbance for a
+   ``_dist`` bundle) with the policy in its role and, in the others, what ``mrt demo`` would put
+   there: the bundles already in ``--out`` for the same disturbance, else the classical
+   controllers (``mrt_envs.mission.run_mission``); it records success, time, formation errors and
+   the learned planner's A* fallbacks, and refuses the policy if fewer than
+   ``--min-mission-success`` (default all) of them succeed, so ``make demo`` keeps working;
 5. copies the file to ``<out>/<role>.torchrl`` and writes ``<out>/<role>.json``: the run config,
    seed, commit, the ``mrt-train`` command that retrains it (the preset plus the overrides that
    turn it into the checkpoint's config, verified to reproduce it), the figures of 3 and 4, the
@@ -110,31 +113,55 @@ def _git_commit() -> dict[str, Any]:
     return {"commit": head, "dirty": dirty}
 
 
-def _missions(name: str, policy: Any, count: int, disturbance: bool) -> dict[str, Any]:
+def _others(name: str, folder: Path) -> tuple[dict[str, Any], dict[str, str]]:
+    """The other roles as ``mrt demo`` fills them beside bundle ``name``: their bundle for its
+    disturbance where ``folder`` ships one, else the classical controller (policies, specs)."""
+    from mrt_deploy.policies import CLASSICAL_SPECS, PolicyLoadError, load_bundled
+
+    bundle = bundles.BUNDLES[name]
+    policies, specs = {}, {}
+    for role in CLASSICAL_SPECS:
+        other = bundles.bundle_for(role, bundle.disturbance)
+        if role == bundle.role:
+            continue
+        if bundles.is_bundled(other, folder):
+            try:
+                policies[role] = load_bundled(role, other, planner_fallback="astar", folder=folder)
+            except PolicyLoadError as err:
+                raise BundleError(f"the shipped {other} bundle, which the missions run beside it, does not load: {err}") from err
+            specs[role] = f"bundled:{other}"
+        else:
+            specs[role] = CLASSICAL_SPECS[role]
+    return policies, specs
+
+
+def _missions(name: str, policy: Any, count: int, folder: Path) -> dict[str, Any]:
     from mrt_envs.mission import run_mission
 
     bundle = bundles.BUNDLES[name]
+    others, specs = _others(name, folder)
+    planner = policy if bundle.role == "planner" else others.get("planner")
     rows = []
     for seed in range(count):
         t0 = time.perf_counter()
-        result = run_mission(seed, disturbance=disturbance, **{bundle.role: policy})
+        result = run_mission(seed, disturbance=bundle.disturbance, **others, **{bundle.role: policy})
         m = result.metrics()
         row = {"seed": seed, "success": m["success"], "failure": m["failure"], "duration_s": m["duration_s"],
                "formation_max_abs_mm": m["formation_line_error_mm"]["max_abs"],
                "formation_mean_abs_mm": m["formation_line_error_mm"]["mean_abs"],
                "wall_s": round(time.perf_counter() - t0, 1)}
-        if bundle.role == "planner":
-            row["planner_queries"], row["astar_fallbacks"] = policy.queries, policy.fallbacks
-            policy.queries = policy.fallbacks = 0
-            policy.events.clear()
+        if planner is not None:
+            row["planner_queries"], row["astar_fallbacks"] = planner.queries, planner.fallbacks
+            planner.queries = planner.fallbacks = 0
         rows.append(row)
     wins = sum(r["success"] for r in rows)
-    return {"seeds": list(range(count)), "disturbance": disturbance, "success": f"{wins}/{count}",
-            "others": "classical (A*, pure pursuit, Kanayama)", "per_seed": rows}
+    return {"seeds": list(range(count)), "disturbance": bundle.disturbance, "success": f"{wins}/{count}",
+            "success_rate": wins / count, "others": specs, "per_seed": rows}
 
 
 def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 100, check_episodes: int = 5,
-          missions: int = 3, min_success: float = 0.9, provenance: Path | None = None,
+          missions: int = 3, min_success: float = 0.9, min_mission_success: float = 1.0,
+          provenance: Path | None = None,
           retrain: str | None = None, progress: bool = True) -> dict[str, Any]:
     """Steps 1-5 of the module docstring; returns the provenance written."""
     from mrt_deploy.policies import PolicyLoadError, load_trainer_checkpoint
@@ -196,7 +223,12 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
     if command is None:
         command, overrides = retrain_command(config)
     git = _git_commit()
-    mission = _missions(name, policy, missions, bundle.disturbance) if missions else None
+    mission = _missions(name, policy, missions, out) if missions else None
+    if mission is not None and mission["success_rate"] < min_mission_success:
+        failed = [f"seed {r['seed']} ({r['failure']})" for r in mission["per_seed"] if not r["success"]]
+        raise BundleError(f"--checkpoint {checkpoint}: {mission['success']} missions succeeded beside "
+                          f"{mission['others']}, under --min-mission-success {min_mission_success}: "
+                          + "; ".join(failed) + "; not bundled")
     out.mkdir(parents=True, exist_ok=True)
     target = bundles.policy_path(name, out)
     shutil.copyfile(checkpoint, target)
@@ -242,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check-episodes", type=int, default=5, help="seeded episodes the tests replay (default 5)")
     p.add_argument("--missions", type=int, default=3, help="simulated missions with the policy in its role (default 3)")
     p.add_argument("--min-success", type=float, default=0.9, help="least held-out success rate to bundle (default 0.9)")
+    p.add_argument("--min-mission-success", type=float, default=1.0,
+                   help="least fraction of the --missions that must succeed (default 1: all)")
     p.add_argument("--out", type=Path, help="bundle folder (default: the package's, mrt_deploy/bundled/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the bundles and what is shipped, then exit")
@@ -263,11 +297,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.role is None or args.checkpoint is None:
         parser.error("give --role and --checkpoint (or --list)")
-    if args.episodes < 1 or args.check_episodes < 1 or args.missions < 0 or not 0.0 <= args.min_success <= 1.0:
-        parser.error("--episodes and --check-episodes must be >= 1, --missions >= 0, --min-success in [0, 1]")
+    if (args.episodes < 1 or args.check_episodes < 1 or args.missions < 0
+            or not 0.0 <= args.min_success <= 1.0 or not 0.0 <= args.min_mission_success <= 1.0):
+        parser.error("--episodes and --check-episodes must be >= 1, --missions >= 0, --min-success and "
+                     "--min-mission-success in [0, 1]")
     try:
         prov = build(args.role, args.checkpoint, args.out, args.episodes, args.check_episodes, args.missions,
-                     args.min_success, args.provenance, args.retrain, progress=not args.no_progress)
+                     args.min_success, args.min_mission_success, args.provenance, args.retrain,
+                     progress=not args.no_progress)
     except BundleError as err:
         print(f"mrt_deploy.bundle: error: {err}", file=sys.stderr)
         return 2

@@ -46,11 +46,10 @@ from pathlib import Path
 from typing import Any
 
 from mrt_deploy.figures import save_comparison_figure, save_error_figure, save_phase_figure, write_video
+from mrt_deploy.policies import CLASSICAL_SPECS
+from mrt_deploy.policies import ROLES as ROLE_OPTIONS
 from mrt_envs.mission import MissionResult, run_mission
 from mrt_envs.validation import ArgumentError, check_seed
-
-ROLE_OPTIONS = ("planner", "path_follower", "point_follower")
-CLASSICAL_SPECS = {"planner": "astar", "path_follower": "purepursuit", "point_follower": "kanayama"}
 
 
 class DemoError(ValueError):

@@ -120,6 +120,9 @@ CLASSICAL: dict[str, dict[str, Callable[[RobotConfig], Any]]] = {
 }
 
 
+CLASSICAL_SPECS = {role: next(iter(names)) for role, names in CLASSICAL.items()}  # the default of each role
+
+
 class PolicyLoadError(ValueError):
     """A policy spec or checkpoint that cannot be used for its role (the message names the file)."""
 
@@ -581,17 +584,18 @@ def resolve_bundle(role: str, spec: str, disturbance: bool = False) -> str:
     return name
 
 
-def load_bundled(role: str, name: str, planner_fallback: str = "none") -> Any:
-    """Bundle ``name`` for ``role``: its SHA-256 against its provenance's, then the checkpoint loader."""
-    path = bundles.policy_path(name)
+def load_bundled(role: str, name: str, planner_fallback: str = "none", folder: Path | None = None) -> Any:
+    """Bundle ``name`` for ``role`` (from ``folder``, default the package's): its SHA-256 against its
+    provenance's, then the checkpoint loader."""
+    path = bundles.policy_path(name, folder)
     flag = f"--{role.replace('_', '-')}"
     try:
-        prov = bundles.read_provenance(name)
+        prov = bundles.read_provenance(name, folder)
     except ValueError as err:
         raise PolicyLoadError(f"{flag} bundled:{name}: {err}") from err
     if prov.get("sha256") != bundles.sha256(path):
         raise PolicyLoadError(f"{flag} bundled:{name}: {path} is not the file its provenance "
-                              f"{bundles.provenance_path(name)} describes (SHA-256 differs); rebuild it with "
+                              f"{bundles.provenance_path(name, folder)} describes (SHA-256 differs); rebuild it with "
                               f"python -m mrt_deploy.bundle --role {name} --checkpoint PATH")
     return load_trainer_checkpoint(role, path, planner_fallback=planner_fallback)
 

@@ -26,8 +26,8 @@ SHIPPED_DIR = bundled.BUNDLE_DIR
 @pytest.mark.parametrize("name", list(bundled.BUNDLES))
 def test_shipped_bundle_loads_safely_and_solves_its_check_episodes(name):
     if not bundled.is_bundled(name, SHIPPED_DIR):
-        pytest.skip(f"{name}: not bundled (no trained checkpoint of this role was bundled; mrt demo uses "
-                    "the classical controller for it and says so)")
+        pytest.skip(f"{name}: not bundled (nothing shipped for it in mrt_deploy/bundled/; mrt demo uses the "
+                    "classical controller in its place and says so)")
     b = bundled.BUNDLES[name]
     path = bundled.policy_path(name, SHIPPED_DIR)
     prov = bundled.read_provenance(name, SHIPPED_DIR)
@@ -85,6 +85,7 @@ TINY = {  # a few hundred frames each: real checkpoints, not trained to solve an
                                                  "env.kwargs.disturbance=true"]),
 }
 FAST = ["--episodes", "1", "--check-episodes", "1", "--missions", "0", "--min-success", "0", "--no-progress"]
+ANY_MISSIONS = ["--min-mission-success", "0"]  # a tiny follower need not finish a mission
 
 
 @pytest.fixture(scope="module")
@@ -101,15 +102,20 @@ def tiny(tmp_path_factory):
 def tiny_bundles(tiny, tmp_path_factory):
     """A bundle folder with the tiny planner and path follower (built with --min-success 0)."""
     folder = tmp_path_factory.mktemp("bundled")
-    for name in ("planner", "path_follower"):
-        assert bundle.main(["--role", name, "--checkpoint", str(tiny[name]), "--out", str(folder), *FAST]) == 0
+    assert bundle.main(["--role", "planner", "--checkpoint", str(tiny["planner"]), "--out", str(folder), *FAST]) == 0
+    assert bundle.main(["--role", "path_follower", "--checkpoint", str(tiny["path_follower"]), "--out", str(folder),
+                        *FAST, "--missions", "1", *ANY_MISSIONS]) == 0
+    # its mission ran beside the planner bundled before it, as mrt demo would run them
+    others = bundled.read_provenance("path_follower", folder)["missions"]["others"]
+    assert others == {"planner": "bundled:planner", "point_follower": "kanayama"}
     return folder
 
 
 def test_bundle_writes_the_policy_and_its_provenance(tiny, tmp_path, capsys):
     out = tmp_path / "b"
     argv = ["--role", "path_follower", "--checkpoint", str(tiny["path_follower"]), "--out", str(out),
-            "--episodes", "2", "--check-episodes", "1", "--missions", "1", "--min-success", "0", "--no-progress"]
+            "--episodes", "2", "--check-episodes", "1", "--missions", "1", "--min-success", "0", "--no-progress",
+            *ANY_MISSIONS]
     assert bundle.main(argv) == 0
     assert "bundled path_follower" in capsys.readouterr().out
     prov = bundled.read_provenance("path_follower", out)
@@ -118,6 +124,7 @@ def test_bundle_writes_the_policy_and_its_provenance(tiny, tmp_path, capsys):
     assert prov["seed"] == 0 and prov["commit"] and prov["config"]["experiment"]["name"] == "pathfollow_fast"
     assert prov["evaluation"]["episodes"] == 2 and prov["evaluation"]["seed"] == bundle.HELD_OUT_OFFSET
     assert prov["check"]["seed"] == bundle.CHECK_SEED and len(prov["missions"]["per_seed"]) == 1
+    assert prov["missions"]["others"] == {"planner": "astar", "point_follower": "kanayama"}  # nothing else in out
     # the retrain command is the preset plus overrides that give back the checkpoint's config exactly
     assert prov["retrain"] == " ".join(["mrt-train", "experiment=pathfollow_fast", *prov["retrain_overrides"]])
     again = OmegaConf.to_container(load_config("pathfollow_fast", prov["retrain_overrides"]), resolve=True)
@@ -129,6 +136,8 @@ def test_bundle_writes_the_policy_and_its_provenance(tiny, tmp_path, capsys):
 
 @pytest.mark.parametrize("name, source, extra, fragment", [
     ("path_follower", "path_follower", ["--min-success", "0.9"], "under --min-success 0.9; not bundled"),
+    ("path_follower", "path_follower", ["--min-success", "0", "--missions", "1"],
+     "0/1 missions succeeded beside {'planner': 'astar', 'point_follower': 'kanayama'}, under --min-mission-success 1.0: seed 0"),
     ("path_follower", "planner", [], "trained on mrt_envs/GridPath-v0; bundle path_follower holds a mrt_envs/PathFollow-v0"),
     ("point_follower", "point_follower_dist", [], "trained with the disturbance on; bundle point_follower holds one"),
     ("planner", None, [], "no such file"),
