@@ -34,10 +34,11 @@ def _random_transitions(cfg, seed: int, frames: int):
 
 
 def _agreement(policy, data) -> float:
-    """Fraction of ``data``'s states where the greedy action is A*'s."""
+    """Fraction of ``data``'s states where the greedy action is one of A*'s (``optimal_actions``)."""
     with torch.no_grad():
         q = policy(data.select("observation").clone())["action_value"]
-    return float((q.argmax(-1) == data["expert_action"].reshape(-1)).float().mean())
+    greedy = q.argmax(-1).reshape(-1, 1)
+    return float(data["optimal_actions"].reshape(greedy.shape[0], -1).gather(-1, greedy).float().mean())
 
 
 def _agreement_after_updates(states: str, updates: int = 300) -> tuple[float, float, dict]:
@@ -60,20 +61,21 @@ def _agreement_after_updates(states: str, updates: int = 300) -> tuple[float, fl
 def test_margin_on_every_state_imitates_astar_where_the_agent_has_been():
     """No A* episode at all (demo.ratio=0): 2,048 states visited by random moves on the small map
     of tests/test_train_learning.py (15 x 23 crop), 300 updates of 64, same seed. Measured: the
-    greedy action agrees with A*'s on 0.16 -> 0.57 of 1,024 held-out states (another seed) with
-    margin_states=all, 0.16 -> 0.43 with the DQfD margin on demo transitions only (there are none:
-    the shaped TD loss alone, table 3.3's reward pointing at the goal, teaches that much). Ties
-    between equally short moves count as disagreement, so 1.0 is out of reach here."""
+    greedy action is one of A*'s shortest-path moves on 0.24 -> 0.78 of 1,024 held-out states
+    (another seed) with margin_states=all, 0.24 -> 0.58 with the DQfD margin on demo transitions
+    only (there are none: the shaped TD loss alone, table 3.3's reward pointing at the goal,
+    teaches that much)."""
     before, with_all, metrics = _agreement_after_updates("all")
     assert "loss/margin" in metrics
     _, with_demo, metrics = _agreement_after_updates("demo")
     assert "loss/margin" not in metrics  # no demo transitions: DQfD's margin never applies
-    assert before < 0.3 and with_all >= 0.5 and with_all >= with_demo + 0.07, (before, with_all, with_demo)
+    assert before < 0.35 and with_all >= 0.65 and with_all >= with_demo + 0.1, (before, with_all, with_demo)
 
 
 def test_margin_states_all_labels_each_transition_with_its_expert_action():
-    """The margin term reads ``expert_action``, not the (agent's) ``action``: zero where Q already
-    ranks the expert move first by more than the margin, positive for another expert move."""
+    """The margin term reads the stored A* moves (``optimal_actions``, the set of shortest-path
+    moves), not the (agent's) ``action``: positive when the greedy move is outside the set, zero
+    when the set holds every move."""
     cfg = _small_grid_cfg(demo=ALL_STATES)
     env = make_env(cfg.env, 0, num_envs=4)
     parts = make_dqn(cfg, env)
@@ -82,7 +84,10 @@ def test_margin_states_all_labels_each_transition_with_its_expert_action():
         q = parts.policy(td.select("observation").clone())["action_value"]
     td.set("action", q.argmax(-1))
     td.set("expert_action", (q.argmax(-1) + 1) % 8)
+    td.set("optimal_actions", torch.nn.functional.one_hot((q.argmax(-1) + 1) % 8, 8).bool())
     assert parts.update(td.clone())["loss/margin"] > 0.0
+    td.set("optimal_actions", torch.ones(4, 8, dtype=torch.bool))  # every move optimal: nothing to push
+    assert parts.update(td.clone())["loss/margin"] == pytest.approx(0.0, abs=1e-6)
 
 
 def test_margin_states_is_validated():

@@ -103,7 +103,11 @@ def make_ppo(cfg: DictConfig, env: EnvBase) -> OnPolicyParts:
         policy(td)
         critic(td)
     lc = cfg.loss
-    advantage = GAE(gamma=lc.gamma, lmbda=lc.lmbda, value_network=critic, average_gae=False)
+    # GAE calls the critic under torch.func.vmap, which BatchNorm's in-place running statistics
+    # refuse (the ResNet bodies of figs 3.10-3.12): those critics are called without vmap
+    batch_norm = any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in critic.modules())
+    advantage = GAE(gamma=lc.gamma, lmbda=lc.lmbda, value_network=critic, average_gae=False,
+                    deactivate_vmap=batch_norm)
     loss = ClipPPOLoss(policy, critic, clip_epsilon=lc.clip_epsilon, entropy_bonus=lc.entropy_coeff > 0,
                        entropy_coeff=lc.entropy_coeff if lc.entropy_coeff > 0 else None, critic_coeff=lc.critic_coeff,
                        loss_critic_type=lc.loss_critic_type, normalize_advantage=lc.normalize_advantage)
