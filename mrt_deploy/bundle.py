@@ -121,7 +121,7 @@ def _others(name: str, folder: Path) -> tuple[dict[str, Any], dict[str, str]]:
     bundle = bundles.BUNDLES[name]
     policies, specs = {}, {}
     for role in CLASSICAL_SPECS:
-        other = bundles.bundle_for(role, bundle.disturbance)
+        other = bundles.bundle_for(role, bundle.disturbance, folder)
         if role == bundle.role:
             continue
         if bundles.is_bundled(other, folder):

@@ -127,11 +127,11 @@ def choose_specs(args: argparse.Namespace) -> tuple[dict[str, str], list[str]]:
     for role in ROLE_OPTIONS:
         spec = getattr(args, role)
         if spec is None and not args.classical:
-            name = bundled.bundle_for(role, args.disturbance)
-            if bundled.is_bundled(name):
+            if bundled.is_bundled(bundled.bundle_for(role, args.disturbance)):
                 spec = "bundled"
             else:
-                notes.append(f"no bundled {name} policy is shipped: the {role.replace('_', ' ')} is "
+                names = " or ".join(bundled.PREFERENCE[(role, args.disturbance)])
+                notes.append(f"no bundled {names} policy is shipped: the {role.replace('_', ' ')} is "
                              f"{CLASSICAL_SPECS[role]} (classical)")
         specs[role] = spec or CLASSICAL_SPECS[role]
     return specs, notes

@@ -577,10 +577,11 @@ def resolve_bundle(role: str, spec: str, disturbance: bool = False) -> str:
         raise PolicyLoadError(f"{flag} {spec!r}: the {role.replace('_', ' ')} bundles are {serves}")
     if not bundles.is_bundled(name):
         shipped = [n for n in bundles.available() if bundles.BUNDLES[n].role == role]
+        wanted = bundles.PREFERENCE[(role, bool(disturbance))] if spec == "bundled" else (name,)
         raise PolicyLoadError(
-            f"{flag} {spec}: no {name} policy is bundled ({bundles.policy_path(name)}; shipped for this role: "
-            f"{shipped or 'none'}); use a checkpoint:PATH, or bundle one with python -m mrt_deploy.bundle "
-            f"--role {name} --checkpoint PATH")
+            f"{flag} {spec}: no {' or '.join(wanted)} policy is bundled (in {bundles.policy_path(name).parent}; "
+            f"shipped for this role: {shipped or 'none'}); use a checkpoint:PATH, or bundle one with "
+            f"python -m mrt_deploy.bundle --role {name} --checkpoint PATH")
     return name
 
 

@@ -48,11 +48,18 @@ def test_shipped_bundle_loads_safely_and_solves_its_check_episodes(name):
     assert figures["reward_mean"] == pytest.approx(check["reward_mean"], rel=1e-5, abs=1e-5)
 
 
-def test_bundled_spec_picks_the_role_bundle_for_the_disturbance():
-    assert bundled.bundle_for("planner", True) == "planner"
-    assert bundled.bundle_for("path_follower") == "path_follower"
-    assert bundled.bundle_for("point_follower", disturbance=True) == "point_follower_dist"
+def test_bundled_spec_picks_the_role_bundle_for_the_disturbance(tmp_path):
+    assert bundled.bundle_for("planner", True, tmp_path) == "planner"
+    assert bundled.bundle_for("path_follower", folder=tmp_path) == "path_follower"
+    assert bundled.bundle_for("path_follower", True, tmp_path) == "path_follower_dist"
+    assert bundled.bundle_for("point_follower", disturbance=True, folder=tmp_path) == "point_follower_dist"
+    assert bundled.bundle_for("point_follower", folder=tmp_path) == "formation"  # none shipped: the first choice
+    for suffix in (".torchrl", ".json"):
+        (tmp_path / f"point_follower{suffix}").write_text("")
+    assert bundled.bundle_for("point_follower", folder=tmp_path) == "point_follower"  # the one shipped
+    assert bundled.bundle_for("point_follower", True, tmp_path) == "point_follower_dist"  # only one trained with it
     assert {b.role for b in bundled.BUNDLES.values()} == {"planner", "path_follower", "point_follower"}
+    assert set(bundled.BUNDLES) == {n for names in bundled.PREFERENCE.values() for n in names}
 
 
 def test_make_demo_default_runs_the_shipped_bundles_beside_the_classical_controllers(tmp_path, capsys):
@@ -64,7 +71,7 @@ def test_make_demo_default_runs_the_shipped_bundles_beside_the_classical_control
     metrics = json.loads((out / "metrics.json").read_text())
     for name in bundled.available(SHIPPED_DIR):
         role = bundled.BUNDLES[name].role
-        if bundled.bundle_for(role) == name:
+        if bundled.bundle_for(role, folder=SHIPPED_DIR) == name:
             assert metrics["policies"][role] == f"bundled:{name}" and f"bundled:{name}" in printed
     assert metrics["classical"]["success"], metrics["classical"]["failure"]
     assert set(metrics["comparison"]["success"]) == {"learned", "classical"}
@@ -166,7 +173,7 @@ def test_demo_with_a_bundled_planner_reports_every_astar_fallback(tiny_bundles, 
     assert metrics["policies"]["planner"] == "bundled:planner" and metrics["policies"]["planner_fallback"] == "astar"
     assert metrics["policies"]["path_follower"] == "purepursuit" and metrics["policies"]["point_follower"] == "kanayama"
     assert metrics["policies"]["not_bundled"] == [
-        "no bundled point_follower policy is shipped: the point follower is kanayama (classical)"]
+        "no bundled formation or point_follower policy is shipped: the point follower is kanayama (classical)"]
     pl = metrics["planner"]
     assert pl["learned"] and pl["queries"] >= 5 and pl["astar_fallbacks"] == pl["queries"] == len(pl["fallback_events"])
     assert all("stub failure" in e["message"] and "A* instead" in e["message"] for e in pl["fallback_events"])

@@ -73,8 +73,9 @@ def test_demo_without_bundles_uses_the_classical_controllers_and_says_so(no_bund
     out = tmp_path / "d"
     assert main(["demo", "--seed", str(SEED), "--out", str(out), "--quiet", "--no-video"]) == 0
     printed = capsys.readouterr().out
-    for name, classical in (("planner", "astar"), ("path_follower", "purepursuit"), ("point_follower", "kanayama")):
-        assert f"no bundled {name} policy is shipped" in printed and classical in printed
+    for names, role, classical in (("planner", "planner", "astar"), ("path_follower", "path follower", "purepursuit"),
+                                   ("formation or point_follower", "point follower", "kanayama")):
+        assert f"no bundled {names} policy is shipped: the {role} is {classical} (classical)" in printed
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["policies"]["planner"] == "astar" and len(metrics["policies"]["not_bundled"]) == 3
     assert "comparison" not in metrics  # every role classical: nothing to compare with

@@ -14,7 +14,7 @@ A ``.torchrl`` file here is an ordinary mrt_train checkpoint (policy only) and i
 ``checkpoint:PATH``: ``mrt_deploy.policies.load_trainer_checkpoint`` (``mrt_train.archive``:
 plain tensors and JSON, nothing unpickled, NaN / inf refused), after its SHA-256 has been
 compared with the one its provenance recorded. The policy spec ``bundled`` picks a role's
-bundle for the run's conditions (:func:`bundle_for`), ``bundled:NAME`` a named one.
+bundle for the run's conditions (:func:`bundle_for`, ``PREFERENCE``), ``bundled:NAME`` a named one.
 
 The provenance (written by ``python -m mrt_deploy.bundle``, which is the only way a file gets
 here) holds: ``config`` (the run's resolved config), ``seed``, ``commit``, ``retrain`` (the
@@ -53,12 +53,24 @@ BUNDLES: dict[str, Bundle] = {
 }
 
 
-def bundle_for(role: str, disturbance: bool = False) -> str:
-    """The bundle that ``bundled`` means for ``role``: the planner's, or the follower trained with
-    the disturbance on (``disturbance``: a run with the real rig's disturbance) or off."""
-    if role == "planner":
-        return "planner"
-    return f"{role}_dist" if disturbance else role
+# What ``bundled`` means per (role, disturbance), in order of preference: phase 4 (the point
+# follower's only phase) prefers the formation policy, trained for exactly that; a run with the
+# disturbance takes the followers trained with it only.
+PREFERENCE: dict[tuple[str, bool], tuple[str, ...]] = {
+    ("planner", False): ("planner",),
+    ("planner", True): ("planner",),
+    ("path_follower", False): ("path_follower",),
+    ("path_follower", True): ("path_follower_dist",),
+    ("point_follower", False): ("formation", "point_follower"),
+    ("point_follower", True): ("point_follower_dist",),
+}
+
+
+def bundle_for(role: str, disturbance: bool = False, folder: Path | None = None) -> str:
+    """The bundle that ``bundled`` means for ``role`` (``disturbance``: a run with the real rig's
+    disturbance): the first of ``PREFERENCE`` that ``folder`` ships, else the first one."""
+    names = PREFERENCE[(role, bool(disturbance))]
+    return next((n for n in names if is_bundled(n, folder)), names[0])
 
 
 def policy_path(name: str, folder: Path | None = None) -> Path:
