@@ -66,6 +66,10 @@ GRID_PRESET = "gridpath_fast"
 GRID_TEST_SEED = 750_000  # held-out GridPath episodes (planner.py uses 700_000-740_000)
 PATH_TEST_SEED = 760_000  # held-out PathFollow episodes
 PATH_ENV_KWARGS = {"max_steps": 400}  # the task every PathFollow method trains and is tested on
+# what a PathFollow preset may set beside the task: kept at evaluation (what the policy sees) or
+# dropped there (a training-only reward term: every method's held-out return is in the task's reward)
+PATH_OBS_CHOICES = ("obs_mode",)
+PATH_REWARD_SHAPING = ("cross_track_weight",)
 SCALE_PRESET = "pathfollow_fast"  # SB3 sees the PathFollow observation scaled as this preset scales it
 OURS_PATH = {"ppo": "pathfollow_fast", "sac": "pathfollow_sac"}  # our best PathFollow preset per algorithm
 RESULTS_JSON = HERE / "results" / "peers.json"
@@ -371,16 +375,19 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
         preset = presets[alg]
         cfg0 = load_config(preset)
         kwargs = OmegaConf.to_container(cfg0.env.kwargs, resolve=True)
-        # the same task: obs_mode may differ (what the policy sees), the episodes and their end may not
-        task = {k: v for k, v in kwargs.items() if k != "obs_mode"}
+        # the same task: what the policy sees and a reward-shaping term may differ, the episodes may not
+        task = {k: v for k, v in kwargs.items() if k not in PATH_OBS_CHOICES + PATH_REWARD_SHAPING}
         if task != PATH_ENV_KWARGS or cfg0.env.id != env_id:
             raise ValueError(f"{preset}: env {cfg0.env.id} {kwargs}; the comparison's task is {env_id} {PATH_ENV_KWARGS}")
+        eval_kwargs = {**PATH_ENV_KWARGS, **{k: kwargs[k] for k in PATH_OBS_CHOICES if k in kwargs}}
         n_sb3 = 8 if alg == "ppo" else 1
         sb3_kwargs = {"n_steps": 256} if alg == "ppo" else {}
 
-        def ours(r: int, preset: str = preset) -> dict[str, Any]:
+        def ours(r: int, preset: str = preset, eval_kwargs: dict = eval_kwargs) -> dict[str, Any]:
             cfg, policy, rec = train_ours(preset, seconds, r)
-            return fps({"method": preset, **rec, **held_out(policy, cfg.env, PATH_TEST_SEED, episodes)})
+            test_env = {**OmegaConf.to_container(cfg.env, resolve=True), "kwargs": eval_kwargs}
+            return fps({"method": preset, **rec, "train_kwargs": OmegaConf.to_container(cfg.env.kwargs),
+                        "eval_kwargs": eval_kwargs, **held_out(policy, test_env, PATH_TEST_SEED, episodes)})
 
         def peer(r: int, alg: str = alg, n: int = n_sb3, extra: dict = sb3_kwargs) -> dict[str, Any]:
             torch.manual_seed(r)
@@ -540,7 +547,13 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             lines.append(f"\n{alg.upper()}: ours / SB3 frames per CPU-second {', '.join(f'{x:.2f}x' for x in a['fps_ratio_by_run'])}"
                          f"; mean return ours {mean_of(a['runs'], ours_m, 'reward_mean'):.1f}, SB3 "
                          f"{mean_of(a['runs'], peer_m, 'reward_mean'):.1f}; success ours "
-                         f"{mean_of(a['runs'], ours_m, 'success_rate'):.3f}, SB3 {mean_of(a['runs'], peer_m, 'success_rate'):.3f}.")
+                         f"{mean_of(a['runs'], ours_m, 'success_rate'):.3f}, SB3 {mean_of(a['runs'], peer_m, 'success_rate'):.3f}"
+                         f"; mean tracking error ours {mean_of(a['runs'], ours_m, 'distance_error_mean_mm'):.1f} mm, SB3 "
+                         f"{mean_of(a['runs'], peer_m, 'distance_error_mean_mm'):.1f} mm.")
+            first = next(r for r in a["runs"] if r["method"] == ours_m)
+            if first.get("train_kwargs") != first.get("eval_kwargs"):
+                lines.append(f"`{ours_m}` trains on {first['train_kwargs']} and is tested on {first['eval_kwargs']} "
+                             "(a reward-shaping term is training-only: every return above is in the task's reward).")
     v = record.get("vmas")
     if v:
         lines += ["", "### VMAS navigation (3 agents) vs our formation core: env-steps/s", "", _head(v), "",
