@@ -8,8 +8,9 @@
 runs `mrt_envs.mission.run_mission` with the policies of each role, made by the same module as
 the hardware loop's (`mrt_deploy.policies`, the `--planner / --path-follower /
 --point-follower` specs of `mrt-deploy sim`). A role left out uses its bundled policy
-(`mrt_deploy/bundled/`; with `--disturbance` the follower trained with the disturbance) where
-one is shipped, else its classical controller, and says so; `--classical` picks A*, pure
+(`mrt_deploy/bundled/`, `mrt_deploy.bundled.PREFERENCE`: phase 4 prefers the formation policy;
+with `--disturbance` only followers trained with it) where one is shipped, else its classical
+controller, and says so; `--classical` picks A*, pure
 pursuit and Kanayama for every role. A learned planner whose rollout does not reach the goal
 plans that query with A* (`--planner-fallback astar`, the default here; `none` fails the run)
 and every such fallback is printed and written to `metrics.json` (`planner`).
