@@ -57,6 +57,7 @@ ABLATION_SEED = 740_000
 ABLATION: list[tuple[str, list[str]]] = [
     ("gridpath_best (all ingredients)", []),
     ("- margin on every state (DQfD margin on the A* episodes only)", ["demo.margin_states=demo"]),
+    ("- A*'s tied moves (the margin against its one tie-broken move)", ["demo.margin_ties=false"]),
     ("- margin loss altogether (TD loss only, A* episodes kept)", ["demo.margin_loss=false"]),
     ("- A* demonstration episodes (demo.ratio=0)", ["demo.ratio=0.0"]),
     ("- dueling head", ["network.dueling=false"]),

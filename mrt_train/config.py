@@ -169,6 +169,8 @@ class DemoConfig:
     margin_weight: float = 1.0  # weight of the margin loss
     margin_states: str = "demo"  # where the margin loss applies: demo (A*-driven transitions only, DQfD) or
     # all (every sampled transition, against its stored expert_action: A*'s move is known in every state)
+    margin_ties: bool = True  # margin_states=all: every shortest-path move counts as A*'s (GridPath's
+    # optimal_actions; ties are common), false: only the one tie-broken expert_action
 
 
 @dataclass

@@ -118,7 +118,8 @@ def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True) -> Off
             q = policy(batch.select("observation").clone())["action_value"]
             if margin_all:  # every sampled state, labelled with A*'s moves stored beside it: all of
                 # them where the env reports its shortest-path ties (GridPath), else its one move
-                key = "optimal_actions" if "optimal_actions" in batch.keys() else "expert_action"
+                ties = cfg.demo.get("margin_ties", True) and "optimal_actions" in batch.keys()
+                key = "optimal_actions" if ties else "expert_action"
                 expert, states = batch[key], torch.ones(batch.shape, dtype=torch.bool)
             else:  # DQfD: demo transitions, whose action is A*'s
                 expert, states = batch["action"], batch["demo"]
