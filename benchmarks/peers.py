@@ -517,6 +517,11 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       f"{mean_of(g['runs'], 'sb3_dqn', 'success_rate'):.3f} ({ds[0]:+.3f}); mean return ours "
                       f"{mean_of(g['runs'], g['preset'], 'reward_mean'):.2f}, SB3 "
                       f"{mean_of(g['runs'], 'sb3_dqn', 'reward_mean'):.2f}."]
+        lines += ["", verdict(g["runs"], g["preset"], "sb3_dqn") + f" Ours is the preset as it stands: DDQN with "
+                      "25 % A*-driven episodes; SB3's DQN is plain DQN without demonstrations. Within a pair the CPU "
+                      "seconds differ (the same wall-clock on a shared machine buys unequal CPU time), so frames per "
+                      "CPU-second is the load-independent speed figure; time to a given quality was not traced as a "
+                      "curve, only the quality reached at the equal budget."]
     k = record.get("dqn_skip")
     if k:
         lines += ["", f"### mrt DQN exploration: Q on every row (before) vs `EpsilonGreedyQ` (after), "
@@ -550,6 +555,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"{mean_of(a['runs'], ours_m, 'success_rate'):.3f}, SB3 {mean_of(a['runs'], peer_m, 'success_rate'):.3f}"
                          f"; mean tracking error ours {mean_of(a['runs'], ours_m, 'distance_error_mean_mm'):.1f} mm, SB3 "
                          f"{mean_of(a['runs'], peer_m, 'distance_error_mean_mm'):.1f} mm.")
+            lines.append(verdict(a["runs"], ours_m, peer_m))
             first = next(r for r in a["runs"] if r["method"] == ours_m)
             if first.get("train_kwargs") != first.get("eval_kwargs"):
                 lines.append(f"`{ours_m}` trains on {first['train_kwargs']} and is tested on {first['eval_kwargs']} "
@@ -567,6 +573,29 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             lines.append(f"| {int(n):,} | {m['mrt formation core']:,.0f} | {m['vmas navigation (3 agents)']:,.0f} | "
                          f"{w['ratio_mrt_over_vmas']:.1f}x |")
     return lines
+
+
+def verdict(records: list[dict[str, Any]], ours: str, peer: str) -> str:
+    """Pair by pair (the runs that shared a slot of machine load): in how many ours had the higher
+    held-out success and mean return, whether the success intervals overlapped, and the speed ratio."""
+    pairs = []
+    for r in sorted({rec["run"] for rec in records}):
+        a = next((x for x in records if x["run"] == r and x["method"] == ours), None)
+        b = next((x for x in records if x["run"] == r and x["method"] == peer), None)
+        if a is not None and b is not None:
+            pairs.append((a, b))
+    if not pairs:
+        return ""
+    n = len(pairs)
+    succ = sum(a.get("success_rate", 0) > b.get("success_rate", 0) for a, b in pairs)
+    ties = sum(a.get("success_rate", 0) == b.get("success_rate", 0) for a, b in pairs)
+    ret = sum(a["reward_mean"] > b["reward_mean"] for a, b in pairs)
+    apart = sum(a["success_ci"][0] > b["success_ci"][1] or b["success_ci"][0] > a["success_ci"][1]
+                for a, b in pairs if "success_ci" in a and "success_ci" in b)
+    ratios = [a["fps_cpu"] / b["fps_cpu"] for a, b in pairs]
+    return (f"Side by side, {n} pair{'s' * (n != 1)}: ours had the higher held-out success in {succ} (equal in {ties}), "
+            f"the higher mean return in {ret}; the 95 % success intervals were apart in {apart} of {n}; ours ran at "
+            f"{min(ratios):.2f}-{max(ratios):.2f}x the peer's frames per CPU-second.")
 
 
 PARTS = ("gridpath", "dqn_skip", "pathfollow", "vmas")
