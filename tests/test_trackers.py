@@ -118,3 +118,91 @@ def test_formation_env_reports_rms_line_error_and_its_episode_rms():
         squares.append(info["rms_line_error_mm"] ** 2)
     assert info["episode_rms_line_error_mm"] == pytest.approx(math.sqrt(np.mean(squares)), rel=1e-5)
     assert info["episode_rms_line_error_mm"] > 1.0  # the start noise (10 mm per robot) already breaks the triangle
+
+
+def test_cross_track_weight_subtracts_the_cross_track_error_from_the_reward():
+    plain, weighted = (path_follow_core(1, max_steps=400, cross_track_weight=w) for w in (0.0, 0.5))
+    for core in (plain, weighted):
+        core.seed(11)
+        core.reset()
+    action = torch.tensor([[150.0, 0.6]])  # an arc: leaves the path
+    for _ in range(5):
+        r0, *_ = plain.step(action)
+        r1, *_ = weighted.step(action)
+    xte = float(weighted.cross_track_errors()[0])
+    assert xte > 1.0
+    assert float(r0[0] - r1[0]) == pytest.approx(0.5 * xte, rel=1e-5)
+
+
+@pytest.mark.parametrize("task", ["path", "point"])
+def test_heading_pid_baseline_solves_its_task(task):
+    from mrt_envs.baselines import HeadingPID
+    from mrt_envs.envs.factories import point_follow_core
+
+    make = path_follow_core if task == "path" else point_follow_core
+    core = make(16, obs_mode="extended", max_steps=400)
+    core.seed(1)
+    core.reset()
+    pid = HeadingPID(robot=core.robot, task=task)
+    done = torch.zeros(16, dtype=torch.bool)
+    success = torch.zeros(16, dtype=torch.bool)
+    for _ in range(400):
+        obs = core.observation()
+        action = pid(obs).reshape(*obs.shape[:-1], 2)
+        _, term, trunc, succ = core.step(action)
+        success |= succ & ~done
+        done |= term | trunc
+        if bool(done.all()):
+            break
+    assert int(success.sum()) >= 15
+    with pytest.raises(ValueError, match="task"):
+        HeadingPID(task="orbit")
+
+
+def _trackers_module():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import trackers
+
+    return trackers
+
+
+@pytest.mark.parametrize("task", ["pathfollow", "pointfollow_dist", "formation"])
+def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(task, tmp_path):
+    trackers = _trackers_module()
+    info, raw = trackers.run_task(task, episodes=6, seed=123, best_dir=tmp_path)  # no learned policy there
+    assert "learned" not in info["controllers"]
+    best = info["controllers"][info["best_classical"]]
+    assert best["success_rate"] >= 5 / 6
+    kind = trackers.TASKS[task][0]
+    for name, r in raw.items():
+        f = info["controllers"][name]
+        assert 0.0 <= f["err_mean_mm"] <= f["err_max_mean_mm"] <= f["err_max_worst_mm"]
+        assert f["err_mean_mm"] < 20.0  # every classical controller tracks within a few mm on average
+        # the episode mean is the mean (formation: RMS) of the per-step trace up to the episode's end
+        tr = r["trace"]
+        steps = np.isfinite(tr).sum(axis=0)
+        assert steps.tolist() == r["steps"].astype(int).tolist()
+        per_ep = np.sqrt(np.nanmean(tr ** 2, axis=0)) if kind == "formation" else np.nanmean(tr, axis=0)
+        assert per_ep == pytest.approx(r["err_mean"], rel=1e-4)
+    lines = trackers.section_lines({"machine": "m", "commit": "c", "load_before": 1.0, "load_after": 1.0,
+                                    "episodes": 6, "seed": 123, "tasks": {task: info}})
+    assert any(info["best_classical"] + " (best classical)" in line for line in lines)
+    assert any("no learned policy" in line for line in lines)
+
+
+@pytest.mark.parametrize("preset", ["pathfollow_best", "pathfollow_best_dist", "pointfollow_best",
+                                    "pointfollow_best_dist", "formation_best"])
+def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
+    from mrt_train.config import available_presets, load_config
+
+    assert preset in available_presets()
+    cfg = load_config(preset)
+    assert cfg.experiment.name == preset
+    assert 0 < cfg.collector.max_seconds <= 600  # issue 10: each trains in <= 10 minutes
+    assert cfg.experiment.torch_threads == 1
+    assert bool(cfg.env.kwargs.get("disturbance", False)) == preset.endswith("_dist")
+    assert cfg.env.kwargs.obs_mode == "extended"
+    assert len(cfg.env.obs_scale) == 7

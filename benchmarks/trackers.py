@@ -1,0 +1,509 @@
+"""Learned trackers and formation against the classical controllers on the same held-out episodes.
+
+Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py            # every task, record
+      OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --tasks pointfollow --no-record
+      options: --episodes 100 --best-dir runs/best --seed 900000
+
+Five tasks: PathFollow, PathFollow with disturbance, PointFollow, PointFollow with disturbance
+and the formation (3 robots, the triangle) with and without disturbance, each at its registered
+time limit (400, 400, 600 steps). On each task every controller drives the same episodes: one
+batched core of ``--episodes`` worlds seeded ``--seed``, the first episode of every world (same
+maps, start poses, wheel gains / biases, camera noise and slip draws for every controller: the
+disturbance draws do not depend on the actions).
+
+Seeds: training uses ``experiment.seed`` (0) and its workers, model selection the periodic
+evaluation at seed + 10_000, the runner's final evaluation seed + 20_000; the test episodes here
+use 900_000, which no preset, tuning run or model selection touched.
+
+Tracking error, measured against the reference itself:
+  PathFollow   the cross-track distance to the reference path polyline (start, waypoints;
+               `PathFollowCore.cross_track_errors`), not the distance to the next waypoint;
+  PointFollow  the distance to the moving reference point (`TrackCore.errors`);
+  formation    the RMS of the three line errors (`TrackCore.rms_line_errors`); per episode the
+               RMS over its steps and lines, and the largest |line error|.
+Per episode: mean and max of that error over the steps until the episode ends, success (the
+env's own rule: goal reached / leader stopped with every robot within 10 mm, no abort) and the
+time to goal (steps x 0.1 s, successful episodes). Figures: the mean over episodes with a 95 %
+bootstrap interval (success: Wilson), and the worst episode.
+
+Controllers: PurePursuit (PathFollow), Kanayama (PointFollow, formation), HeadingPID (the leader's
+PID law, every task) from `mrt_envs.baselines`, and the learned policy of each role under
+``--best-dir`` (``<role>/best.torchrl``, loaded by `mrt_deploy.policies.load_trainer_checkpoint`,
+the same safe loader and transforms as the mission). A learned policy trained on a "basic"
+observation gets those columns of the extended one.
+
+Results: benchmarks/results/trackers.json, trackers_error_over_time.png, formation_errors.png
+(thesis fig. 4.42: the three line errors of one episode) and the ``trackers`` section of
+RESULTS.md. Timings of training are not measured here (see each runs/best/<role>/provenance.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
+
+from mrt_envs.baselines import HeadingPID, Kanayama, PurePursuit  # noqa: E402
+from mrt_envs.envs.factories import path_follow_core, point_follow_core  # noqa: E402
+from mrt_envs.formation_v0 import build_formation_core  # noqa: E402
+
+TEST_SEED = 900_000
+ROOT = HERE.parent
+# task -> (kind, disturbance, learned role, time limit [steps])
+TASKS: dict[str, tuple[str, bool, str, int]] = {
+    "pathfollow": ("path", False, "path_follower", 400),
+    "pathfollow_dist": ("path", True, "path_follower_dist", 400),
+    "pointfollow": ("point", False, "point_follower", 400),
+    "pointfollow_dist": ("point", True, "point_follower_dist", 400),
+    "formation": ("formation", False, "formation", 600),
+    "formation_dist": ("formation", True, "formation", 600),
+}
+LABELS = {"pathfollow": "PathFollow", "pathfollow_dist": "PathFollow + disturbance", "pointfollow": "PointFollow",
+          "pointfollow_dist": "PointFollow + disturbance", "formation": "Formation (3 robots)",
+          "formation_dist": "Formation + disturbance"}
+ERROR_NAME = {"path": "cross-track error", "point": "distance to the reference", "formation": "RMS line error"}
+# issue 10: formation RMS line error targets [mm]
+FORMATION_TARGET_MM = {"formation": 5.0, "formation_dist": 30.0}
+
+Controller = Callable[[torch.Tensor], torch.Tensor]
+# What would close a gap, where the learned policy misses the best classical controller or a target
+# (an assessment written beside the measured figures, not a measurement)
+CLOSE_THE_GAP: dict[str, str] = {
+    "pointfollow_dist": (
+        "the disturbance delays every command by one period (`DisturbanceConfig.delay_steps`), and the "
+        "observation holds no record of the command still in flight, so the task is not Markov for a "
+        "memoryless policy: Kanayama tolerates the delay, the DDPG policy (trained 374 CPU-s, 187k frames, "
+        "the machine at load ~4) does not. Next steps: the previous action in the observation (or a two-frame "
+        "stack), then more than 10 minutes; the policy trained without disturbance does no better on the "
+        "model-selection seed 10000 (9.3 mm, 86 % success)."),
+    "formation": (
+        "the IPPO policy ties Kanayama on the RMS line error (both ~8 mm, set by the lag behind the offset "
+        "references in the leader's turns: the error is as large after the start transient as during it) and "
+        "is worse on the largest line error (its start transient). The 5 mm target asks for better than both: "
+        "a reward on the line errors themselves (the env rewards each robot's own distance to its reference), "
+        "the neighbours in the observation with a centralised critic (MAPPO), and a longer budget (399 CPU-s "
+        "here at load ~4)."),
+    "formation_dist": (
+        "the same as without disturbance plus the one-period command delay (see PointFollow + disturbance); the "
+        "30 mm RMS target itself is met."),
+}
+
+
+def build_core(kind: str, disturbance: bool, episodes: int, max_steps: int):
+    if kind == "path":
+        return path_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps)
+    if kind == "point":
+        return point_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps)
+    kwargs = {"obs_mode": "extended", "disturbance": disturbance}
+    return build_formation_core(episodes, 3, None, None, max_steps, "cpu", kwargs)[0]
+
+
+def classical(kind: str, robot) -> dict[str, Controller]:
+    if kind == "path":
+        return {"PurePursuit": PurePursuit(robot=robot), "HeadingPID": HeadingPID(robot=robot, task="path")}
+    return {"Kanayama": Kanayama(robot=robot), "HeadingPID": HeadingPID(robot=robot, task="point")}
+
+
+def load_learned(best_dir: Path, role: str) -> tuple[Controller, dict[str, Any]] | None:
+    path = best_dir / role / "best.torchrl"
+    if not path.exists():
+        return None
+    from mrt_deploy.policies import load_trainer_checkpoint
+
+    deploy_role = "path_follower" if role.startswith("path") else "point_follower"
+    follower = load_trainer_checkpoint(deploy_role, path)
+    prov_path = best_dir / role / "provenance.json"
+    prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
+    return follower, {"checkpoint": str(path.relative_to(ROOT) if path.is_relative_to(ROOT) else path),
+                      "config": prov.get("config"), "overrides": prov.get("overrides")}
+
+
+def rollout(core, controller: Controller, kind: str, max_steps: int) -> dict[str, np.ndarray]:
+    """The first episode of every world of a freshly seeded core under ``controller``.
+
+    Returns per-world arrays: err_mean, err_max, success, steps (episode length), time_to_goal_s
+    (NaN unless successful), return (the env's reward summed over the episode and the robots),
+    the per-step error trace [T, B] (NaN once a world's episode ended),
+    and for the formation the line errors of world 0 [T, 3] and the mean point error.
+    """
+    b = core.num_envs
+    if hasattr(controller, "reset"):
+        controller.reset()
+    done = torch.zeros(b, dtype=torch.bool)
+    success = torch.zeros(b, dtype=torch.bool)
+    steps = torch.zeros(b)
+    err_sum = torch.zeros(b)  # sum of the error (path, point) or of the squared RMS line error (formation)
+    err_max = torch.zeros(b)
+    point_sum = torch.zeros(b)
+    ret = torch.zeros(b)  # episode return (the formation: the team's, summed over robots)
+    trace, lines0 = [], []
+    low, high = core.low, core.high
+    with torch.no_grad():
+        for _ in range(max_steps):
+            obs = core.observation()
+            action = controller(obs).float()
+            action = torch.maximum(torch.minimum(action.reshape(*obs.shape[:-1], 2), high), low)
+            reward, term, trunc, succ = core.step(action)
+            live = ~done
+            ret += torch.where(live, reward.reshape(b, -1).sum(-1), 0.0)
+            if kind == "path":
+                err = core.cross_track_errors()
+                peak = err
+            elif kind == "point":
+                err = core.errors()[:, 0]
+                peak = err
+            else:
+                le = core.line_errors()
+                err = le.square().mean(-1)  # squared RMS of this step
+                peak = le.abs().amax(-1)
+                point_sum += torch.where(live, core.errors().mean(-1), 0.0)
+                lines0.append(le[0].clone() if bool(live[0]) else torch.full_like(le[0], float("nan")))
+            err_sum += torch.where(live, err, 0.0)
+            err_max = torch.where(live, torch.maximum(err_max, peak), err_max)
+            steps += live.float()
+            trace.append(torch.where(live, err.sqrt() if kind == "formation" else err, float("nan")))
+            success |= succ & live
+            done |= term | trunc
+            if bool(done.all()):
+                break
+    n = steps.clamp_min(1)
+    mean = err_sum / n
+    if kind == "formation":
+        mean = mean.sqrt()  # RMS over the episode's steps and lines
+    dt = core.robot.dt_s
+    out = {"err_mean": mean.numpy(), "err_max": err_max.numpy(), "success": success.numpy(), "steps": steps.numpy(),
+           "time_to_goal_s": torch.where(success, steps * dt, float("nan")).numpy(),
+           "trace": torch.stack(trace).numpy(), "return": ret.numpy()}
+    if kind == "formation":
+        out["lines0"] = torch.stack(lines0).numpy()
+        out["point_err_mean"] = (point_sum / n).numpy()
+    return out
+
+
+def _boot(values: np.ndarray) -> list[float]:
+    from mrt_train.common import bootstrap_ci
+
+    v = values[np.isfinite(values)]
+    return [float(x) for x in bootstrap_ci(v)] if len(v) else [float("nan"), float("nan")]
+
+
+def summarize(r: dict[str, np.ndarray]) -> dict[str, Any]:
+    from mrt_train.common import wilson_interval
+
+    n = len(r["success"])
+    s = int(r["success"].sum())
+    ttg = r["time_to_goal_s"]
+    f = {
+        "episodes": n,
+        "err_mean_mm": float(np.mean(r["err_mean"])), "err_mean_ci": _boot(r["err_mean"]),
+        "err_max_mean_mm": float(np.mean(r["err_max"])), "err_max_ci": _boot(r["err_max"]),
+        "err_max_worst_mm": float(np.max(r["err_max"])),
+        "success_rate": s / n, "success_ci": [float(x) for x in wilson_interval(s, n)],
+        "time_to_goal_s": float(np.nanmean(ttg)) if s else float("nan"), "time_to_goal_ci": _boot(ttg),
+        "length_mean": float(np.mean(r["steps"])),
+        "reward_mean": float(np.mean(r["return"])), "reward_max": float(np.max(r["return"])),
+        "reward_min": float(np.min(r["return"])),
+        "err_mean_max_mm": float(np.max(r["err_mean"])), "err_mean_min_mm": float(np.min(r["err_mean"])),
+    }
+    if "point_err_mean" in r:
+        f["point_err_mean_mm"] = float(np.mean(r["point_err_mean"]))
+    return f
+
+
+def paired_time(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Time to goal on the episodes both controllers completed (a fair comparison of speed)."""
+    both = a["success"] & b["success"]
+    if not both.any():
+        return {"episodes": 0}
+    d = a["time_to_goal_s"][both] - b["time_to_goal_s"][both]
+    return {"episodes": int(both.sum()), "mean_diff_s": float(d.mean()), "ci": _boot(d)}
+
+
+def run_task(task: str, episodes: int, seed: int, best_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    kind, dist, role, max_steps = TASKS[task]
+    probe = build_core(kind, dist, 1, max_steps)
+    controllers: dict[str, Controller] = classical(kind, probe.robot)
+    learned = load_learned(best_dir, role)
+    info: dict[str, Any] = {"kind": kind, "disturbance": dist, "max_steps": max_steps, "seed": seed,
+                            "error": ERROR_NAME[kind], "role": role}
+    if learned is not None:
+        controllers["learned"], info["learned"] = learned
+    raw, figures = {}, {}
+    for name, ctrl in controllers.items():
+        core = build_core(kind, dist, episodes, max_steps)
+        core.seed(seed)
+        core.reset()
+        t0 = time.process_time()
+        raw[name] = rollout(core, ctrl, kind, max_steps)
+        figures[name] = {**summarize(raw[name]), "cpu_s": round(time.process_time() - t0, 2)}
+        f = figures[name]
+        print(f"{task:18s} {name:12s} err {f['err_mean_mm']:7.2f} mm (max {f['err_max_mean_mm']:6.1f}, worst "
+              f"{f['err_max_worst_mm']:6.1f}) success {f['success_rate']:.2f} time {f['time_to_goal_s']:.1f} s", flush=True)
+    names = [n for n in controllers if n != "learned"]
+    best = min(names, key=lambda n: (-figures[n]["success_rate"], figures[n]["err_mean_mm"]))
+    info["best_classical"] = best
+    if "learned" in figures:
+        info["learned_vs_best_time"] = paired_time(raw["learned"], raw[best])
+    info["controllers"] = figures
+    return info, raw
+
+
+def plot_error_over_time(raws: dict[str, dict[str, Any]], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(raws)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        kind = TASKS[task][0]
+        for name, r in raws[task].items():
+            tr = r["trace"]
+            t = np.arange(1, tr.shape[0] + 1) * 0.1
+            with np.errstate(all="ignore"):
+                ax.plot(t, np.nanmean(tr, axis=1), label=name, linewidth=1.4)
+        ax.set_title(LABELS[task], fontsize=9)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(f"mean {ERROR_NAME[kind]} [mm]", fontsize=8)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Tracking error over time, mean over the episodes still running (seed {TEST_SEED})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_formation(raws: dict[str, dict[str, Any]], out: Path) -> Path:
+    """Thesis fig. 4.42: the three formation line errors of one episode (world 0), per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [(task, name, r) for task in raws for name, r in raws[task].items() if "lines0" in r]
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8, 2.2 * len(rows)), squeeze=False, sharex=True)
+    for ax, (task, name, r) in zip(axes[:, 0], rows):
+        le = r["lines0"]
+        t = np.arange(1, le.shape[0] + 1) * 0.1
+        for k in range(le.shape[1]):
+            ax.plot(t, le[:, k], linewidth=1.0, label=f"line{k + 1}")
+        ax.axhline(0.0, color="k", linewidth=0.5)
+        ax.set_ylabel("error [mm]")
+        ax.set_title(f"{LABELS[task]}: {name} (episode 0 of seed {TEST_SEED})", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3, loc="upper right")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _ci(f: dict[str, Any], key: str, ci: str, digits: int = 2) -> str:
+    lo, hi = f[ci]
+    return f"{f[key]:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def verdict(task: str, info: dict[str, Any]) -> str:
+    c = info["controllers"]
+    if "learned" not in c:
+        return "no learned policy in runs/best"
+    ln, cl = c["learned"], c[info["best_classical"]]
+    parts = []
+    for key, label in (("err_mean_mm", "mean error"), ("err_max_mean_mm", "max error")):
+        gap = ln[key] - cl[key]
+        parts.append(f"{label} {'met' if gap <= 0 else f'misses by {gap:.2f} mm'}")
+    sgap = ln["success_rate"] - cl["success_rate"]
+    parts.append(f"completion {'met' if sgap >= 0 else f'misses by {-100 * sgap:.0f} points'}")
+    pt = info.get("learned_vs_best_time", {})
+    if pt.get("episodes"):
+        lo, hi = pt["ci"]
+        parts.append(f"time to goal {pt['mean_diff_s']:+.1f} s [{lo:+.1f}, {hi:+.1f}] on {pt['episodes']} episodes both finished")
+    if task in FORMATION_TARGET_MM:
+        t = FORMATION_TARGET_MM[task]
+        miss = ln["err_mean_mm"] - t
+        parts.append(f"RMS target <= {t:g} mm {'met' if miss <= 0 else f'missed by {miss:.2f} mm'}")
+    return "; ".join(parts)
+
+
+def section_lines(record: dict[str, Any]) -> list[str]:
+    lines = ["## Trackers and formation: learned against classical (`benchmarks/trackers.py`)", "",
+             f"Machine: {record['machine']}; commit {record['commit']}; 1-minute load average "
+             f"{record['load_before']:.1f} before, {record['load_after']:.1f} after (the 2 cores were shared with other "
+             "jobs). Command: `OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py`.", "",
+             f"{record['episodes']} held-out episodes per task, the same for every controller: one batched core "
+             f"seeded {record['seed']} (never used in training or model selection: training seeds 0.., model "
+             "selection 10_000.., the runner's final evaluation 20_000..), the first episode of each world. "
+             "Tracking error against the reference itself: PathFollow the cross-track distance to the reference "
+             "path polyline, PointFollow the distance to the moving reference point, the formation the RMS of its "
+             "three line errors (per episode: RMS over its steps and lines; max = its largest |line error|). "
+             "Mean over episodes [95 % bootstrap interval]; success [95 % Wilson]; time to goal over the "
+             "successful episodes.", ""]
+    for task, info in record["tasks"].items():
+        lines += [f"**{LABELS[task]}** ({info['error']}; {info['max_steps']} steps)", "",
+                  "| controller | mean error [mm] | max error per episode [mm] | worst [mm] | success | "
+                  "time to goal [s] |", "|---|---:|---:|---:|---:|---:|"]
+        for name, f in info["controllers"].items():
+            label = name
+            if name == "learned":
+                label = f"learned (`{info['learned']['checkpoint']}`)"
+            elif name == info["best_classical"]:
+                label = f"{name} (best classical)"
+            lo, hi = f["success_ci"]
+            lines.append(f"| {label} | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {_ci(f, 'err_max_mean_mm', 'err_max_ci', 1)} "
+                         f"| {f['err_max_worst_mm']:.1f} | {100 * f['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] "
+                         f"| {f['time_to_goal_s']:.1f} |")
+        lines += ["", f"Learned against the best classical: {verdict(task, info)}."]
+        if "misse" in verdict(task, info) and task in CLOSE_THE_GAP:
+            lines += ["", f"What would close it: {CLOSE_THE_GAP[task]}"]
+        lines += [""]
+    if record.get("pngs"):
+        lines += ["Figures: " + ", ".join(f"`{p}`" for p in record["pngs"]) + "."]
+    return lines
+
+
+# role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
+PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
+           "point_follower": "pointfollow_best", "point_follower_dist": "pointfollow_best_dist",
+           "formation": "formation_best"}
+QUIET = ["logger.progress_bar=false"]
+
+
+def train_role(role: str, overrides: list[str], best_dir: Path) -> dict[str, Any]:
+    """Trains the role's preset in this process (one torch thread), copies its best.torchrl (picked by
+    the periodic held-out evaluation, seed + 10_000) to ``best_dir/<role>/`` and writes provenance.json."""
+    import shutil
+
+    from mrt_train.config import load_config
+    from mrt_train.train import train
+
+    preset = PRESETS[role]
+    cfg = load_config(preset, [*QUIET, *overrides])
+    torch.set_num_threads(1)
+    load0, cpu, wall = load_average(), time.process_time(), time.perf_counter()
+    result = train(cfg)
+    cpu_s, wall_s = time.process_time() - cpu, time.perf_counter() - wall
+    src = Path(cfg.checkpoint.dir) / "best.torchrl"  # relative to the working directory, as the trainer writes it
+    dest = best_dir / role
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, dest / "best.torchrl")
+    from mrt_train.checkpointing import read_metadata
+
+    meta = read_metadata(dest / "best.torchrl")
+    over = " ".join(overrides)
+    prov = {
+        "role": role, "config": preset, "overrides": overrides, "seed": int(cfg.experiment.seed),
+        "commit": git_commit(), "machine": machine(),
+        "retrain": f"OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --train {role}"
+                   + (f" --train-overrides {over}" if over else "")
+                   + f"   (or: mrt-train experiment={preset} {over}, then copy {cfg.checkpoint.dir}/best.torchrl)",
+        "training": {"frames": result.frames, "updates": result.updates, "cpu_s": round(cpu_s, 1),
+                     "wall_s": round(wall_s, 1), "load_before": load0, "load_after": load_average(),
+                     "best_at_frames": meta.get("frames"), "model_selection": "best periodic held-out evaluation "
+                     f"(seed {int(cfg.experiment.seed) + 10_000}, {cfg.logger.eval_episodes} episodes)",
+                     "final_eval_seed_20000": result.final_eval, "run_dir": result.run_dir},
+    }
+    (dest / "provenance.json").write_text(json.dumps(prov, indent=2))
+    print(f"{role}: {result.frames} frames, {cpu_s:.0f} CPU-s ({wall_s:.0f} s wall), best at {meta.get('frames')} "
+          f"frames -> {dest / 'best.torchrl'}", flush=True)
+    return prov
+
+
+def promote(role: str, source_role: str, best_dir: Path) -> None:
+    """``role`` served by ``source_role``'s checkpoint (the formation: the thesis's one point follower
+    copied to every robot, thesis 3.5); its provenance says so."""
+    import shutil
+
+    dest = best_dir / role
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(best_dir / source_role / "best.torchrl", dest / "best.torchrl")
+    prov = json.loads((best_dir / source_role / "provenance.json").read_text())
+    prov.pop("test", None)
+    prov.update(role=role, same_checkpoint_as=source_role,
+                note=f"the {source_role} policy applied to every robot of the formation (thesis 3.5)")
+    (dest / "provenance.json").write_text(json.dumps(prov, indent=2))
+
+
+def record_in_provenance(record: dict[str, Any], best_dir: Path) -> None:
+    """Each learned role's provenance.json gets the test figures of the tasks it served."""
+    by_role: dict[str, dict[str, Any]] = {}
+    for task, info in record["tasks"].items():
+        if "learned" in info["controllers"]:
+            by_role.setdefault(info["role"], {})[task] = {
+                "learned": info["controllers"]["learned"], "best_classical": info["best_classical"],
+                info["best_classical"]: info["controllers"][info["best_classical"]],
+                "seed": info["seed"], "commit": record["commit"]}
+    for role, tests in by_role.items():
+        path = best_dir / role / "provenance.json"
+        if path.exists():
+            prov = json.loads(path.read_text())
+            prov["test"] = {**prov.get("test", {}), **tests}
+            path.write_text(json.dumps(prov, indent=2))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {', '.join(TASKS)}")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=TEST_SEED)
+    p.add_argument("--best-dir", default=str(ROOT / "runs" / "best"))
+    p.add_argument("--no-record", action="store_true", help="print only: no JSON, PNG or RESULTS.md")
+    p.add_argument("--train", choices=list(PRESETS), help="train this role's preset and install its best.torchrl")
+    p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
+    p.add_argument("--promote", metavar="ROLE=SOURCE_ROLE", help="serve ROLE with SOURCE_ROLE's checkpoint")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    best_dir = Path(args.best_dir)
+    if args.train:
+        train_role(args.train, args.train_overrides, best_dir)
+        return 0
+    if args.promote:
+        role, _, source = args.promote.partition("=")
+        promote(role, source, best_dir)
+        return 0
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    unknown = [t for t in tasks if t not in TASKS]
+    if unknown:
+        p.error(f"unknown tasks {unknown}; choose from {list(TASKS)}")
+    record: dict[str, Any] = {"machine": machine(), "commit": git_commit(), "load_before": load_average(),
+                              "episodes": args.episodes, "seed": args.seed, "tasks": {}}
+    raws = {}
+    for task in tasks:
+        record["tasks"][task], raws[task] = run_task(task, args.episodes, args.seed, best_dir)
+    record["load_after"] = load_average()
+    if args.no_record:
+        return 0
+    res = HERE / "results"
+    res.mkdir(exist_ok=True)
+    out = res / "trackers.json"
+    if out.exists() and set(tasks) != set(TASKS):  # a subset: keep the other tasks' saved figures
+        old = json.loads(out.read_text())
+        record["tasks"] = {**{t: v for t, v in old.get("tasks", {}).items() if t not in record["tasks"]},
+                           **record["tasks"]}
+        record["tasks"] = {t: record["tasks"][t] for t in TASKS if t in record["tasks"]}
+    pngs = [plot_error_over_time(raws, res / "trackers_error_over_time.png")]
+    form = {t: raws[t] for t in raws if TASKS[t][0] == "formation"}
+    if form:
+        pngs.append(plot_formation(form, res / "formation_errors.png"))
+    record["pngs"] = [str(q.relative_to(ROOT)) for q in pngs]
+    out.write_text(json.dumps(record, indent=2))
+    record_in_provenance(record, best_dir)
+    write_section("trackers", section_lines(record))
+    print(f"wrote {out} and the trackers section of {HERE / 'RESULTS.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
