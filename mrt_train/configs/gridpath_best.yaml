@@ -17,9 +17,9 @@ env:
   # crop 47 x 79 = (2 * 24 - 1, 2 * 40 - 1): the goal is inside the crop from every cell; the
   # thesis's 43 x 75 misses it in ~4 of 64 episodes' starts (the ablation has a row for it)
   kwargs: {max_steps: 1000, min_start_goal_cells: 32, crop: [47, 79]}
-collector: {frames_per_batch: 1024, total_frames: 327680, learning_starts: 4096}
+collector: {frames_per_batch: 1024, total_frames: 655360, learning_starts: 4096}
 buffer: {capacity: 100000, batch_size: 32}
-optim: {lr: 0.0005, updates_per_batch: 12, max_grad_norm: 10.0}
+optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0}
 # DDQN (table 3.5's algorithm) with a hard target copy every 250 gradient steps (plain DQN target,
 # 65k frames: success 0.71 against 0.68, within the noise of one seed: kept as the thesis's choice)
 loss: {gamma: 0.99, loss_function: smooth_l1, double_dqn: true, delay_value: true, target_update_period: 250}
