@@ -88,13 +88,15 @@ CLOSE_THE_GAP: dict[str, str] = {
     "formation": (
         "the IPPO policy ties Kanayama on the RMS line error (both ~8 mm, set by the lag behind the offset "
         "references in the leader's turns: the error is as large after the start transient as during it) and "
-        "is worse on the largest line error (its start transient). The 5 mm target asks for better than both: "
+        "is worse on the largest line error (sharper peaks in the leader's 90-degree turns, "
+        "benchmarks/results/formation_errors.png). The 5 mm target asks for better than both: "
         "a reward on the line errors themselves (the env rewards each robot's own distance to its reference), "
         "the neighbours in the observation with a centralised critic (MAPPO), and a longer budget (399 CPU-s "
         "here at load ~4)."),
     "formation_dist": (
-        "the same as without disturbance plus the one-period command delay (see PointFollow + disturbance); the "
-        "30 mm RMS target itself is met."),
+        "the same as without disturbance plus the one-period command delay (see PointFollow + disturbance); "
+        "Kanayama, the most accurate classical controller here (10.2 mm, but 98 % completion), is 2.2 mm ahead "
+        "of the learned policy; the 30 mm RMS target itself is met."),
 }
 
 
@@ -350,7 +352,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
              "path polyline, PointFollow the distance to the moving reference point, the formation the RMS of its "
              "three line errors (per episode: RMS over its steps and lines; max = its largest |line error|). "
              "Mean over episodes [95 % bootstrap interval]; success [95 % Wilson]; time to goal over the "
-             "successful episodes.", ""]
+             "successful episodes. Best classical: the highest completion, then the lowest mean error. Learned "
+             "policies: `runs/best/<role>/best.torchrl` (each role's preset, command, seed, CPU seconds and machine "
+             "load in `runs/best/<role>/provenance.json`; retrain with `benchmarks/trackers.py --train ROLE`).", ""]
     for task, info in record["tasks"].items():
         lines += [f"**{LABELS[task]}** ({info['error']}; {info['max_steps']} steps)", "",
                   "| controller | mean error [mm] | max error per episode [mm] | worst [mm] | success | "
