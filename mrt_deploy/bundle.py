@@ -173,6 +173,7 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
     out = out or bundles.BUNDLE_DIR
     if not checkpoint.is_file():
         raise BundleError(f"--checkpoint {checkpoint}: no such file")
+    digest = bundles.sha256(checkpoint)  # what is evaluated must be what is shipped (see the copy below)
     try:
         meta = read_metadata(checkpoint)
     except CheckpointCorrupt as err:
@@ -232,6 +233,10 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
     out.mkdir(parents=True, exist_ok=True)
     target = bundles.policy_path(name, out)
     shutil.copyfile(checkpoint, target)
+    if bundles.sha256(target) != digest:
+        target.unlink()
+        raise BundleError(f"--checkpoint {checkpoint} changed while it was being bundled (a training run still "
+                          "writing it?); nothing was bundled, run the command again")
     prov = {
         "format": bundles.PROVENANCE_FORMAT,
         "name": name,
@@ -239,7 +244,7 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
         "env_id": bundle.env_id,
         "disturbance": bundle.disturbance,
         "source": str(checkpoint),
-        "sha256": bundles.sha256(target),
+        "sha256": digest,
         "bytes": target.stat().st_size,
         "seed": seed,
         "commit": training.get("commit") or git["commit"],
