@@ -26,8 +26,8 @@ SHIPPED_DIR = bundled.BUNDLE_DIR
 @pytest.mark.parametrize("name", list(bundled.BUNDLES))
 def test_shipped_bundle_loads_safely_and_solves_its_check_episodes(name):
     if not bundled.is_bundled(name, SHIPPED_DIR):
-        pytest.skip(f"{name}: not bundled (nothing shipped for it in mrt_deploy/bundled/; mrt demo uses the "
-                    "classical controller in its place and says so)")
+        pytest.skip(f"{name}: not bundled (nothing shipped for it in mrt_deploy/bundled/; mrt demo gives its role the "
+                    "next bundle of mrt_deploy.bundled.PREFERENCE, else the classical controller, and says so)")
     b = bundled.BUNDLES[name]
     path = bundled.policy_path(name, SHIPPED_DIR)
     prov = bundled.read_provenance(name, SHIPPED_DIR)
