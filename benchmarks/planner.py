@@ -216,6 +216,23 @@ def ablation_rows() -> dict[str, dict[str, Any]]:
     return rows
 
 
+def target_verdicts(test: dict[str, dict[str, Any]]) -> str:
+    """Each target of issue 10 met or missed, and by how much, from the test figures."""
+    out = []
+    for name, f in test.items():
+        miss = TARGETS[name] - f["success_rate"]
+        out.append(f"{name}: success {'met' if miss <= 0 else f'missed by {100 * miss:.1f} points'}")
+    thesis = test.get(next(iter(TARGETS)))
+    if thesis:
+        gap = thesis["optimality_gap"] - 0.5
+        opt = 0.90 - thesis["optimal_rate"]
+        fails = thesis.get("failures", 0)
+        gap_text = "met" if gap <= 0 else f"missed: the gap is {thesis['optimality_gap']:.2f}"
+        out.append(f"mean return within 0.5 of A*'s {gap_text} ({fails} of {thesis['episodes']} episodes failed)")
+        out.append(f"as good as A* in >= 90 % {'met' if opt <= 0 else f'missed by {100 * opt:.1f} points'}")
+    return "; ".join(out)
+
+
 def _pct(v: float) -> str:
     return f"{100 * v:.1f} %"
 
@@ -250,6 +267,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
         lines += ["", "Targets (issue 10) on the thesis task: success >= 99.5 %, mean return within 0.5 of A*'s, "
                       ">= 90 % of the episodes as good as A*. Thesis table 4.3's best (DDQN, 25 % A*): test mean "
                       "return -10.23 over 100 episodes, min -591.91."]
+        lines += ["", "Against the targets: " + target_verdicts(record["test"]) + "."]
     if record.get("ablation"):
         settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
         budgets = "; ".join(f"{f:,} frames, {e} episodes" for f, e in settings)
@@ -289,8 +307,9 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     out = HERE / "results" / "planner.json"
     record: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
-    record.update(machine=machine(), commit=git_commit(), load_before=load_average())
-    if args.train or args.checkpoint:
+    measuring = bool(args.train or args.checkpoint)
+    if measuring:  # the machine, commit and load of the test figures (an ablation row keeps its own commit)
+        record.update(machine=machine(), commit=git_commit(), load_before=load_average())
         path = args.checkpoint
         if args.train:
             _, record["training"], path = train_preset(args.train_overrides, PRESET)
@@ -316,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         png = plot_curve(evaluations, HERE / "results" / "planner_eval_curve.png",
                          f"{PRESET} ({source}): periodic held-out evaluation (seed 10000)")
         record["curve_png"] = f"{png.relative_to(HERE.parent)} ({source})"
-    record["load_after"] = load_average()
+    if measuring:
+        record["load_after"] = load_average()
     if args.no_record:
         return 0
     out.parent.mkdir(exist_ok=True)

@@ -1,15 +1,15 @@
 # The GridPath planner of issue 10: the thesis task (24 x 40, 3 obstacles of 2-4 cells, start-goal
-# >= 32 cells, 1,000 steps), DDQN + dueling head + a large-margin loss against A*'s move in *every*
-# sampled state, on a 47 x 79 crop that shows the whole map from every cell. Not a thesis run.
+# >= 32 cells, 1,000 steps), DDQN + dueling head + a large-margin loss against A*'s moves in *every*
+# sampled state (every move that starts a shortest path: ties are not broken for the net), on a
+# 47 x 79 crop that shows the whole map from every cell. Not a thesis run.
 #   mrt-train experiment=gridpath_best
 #   .venv/bin/python benchmarks/planner.py --checkpoint runs/checkpoints/gridpath_best/best.torchrl
-# Measured figures, the ablation (each ingredient removed in turn) and the CPU seconds:
-# benchmarks/RESULTS.md, section "Planner". Measured so far only at a fifth of this budget (65,536
-# frames, 732 updates, ~285 CPU-s on one thread with the evaluations, on a 2-core machine at load
-# 7-14): success 0.68 [0.62, 0.73] on 300 held-out maps, far from issue 10's 99.5 % target; the
-# held-out success was still rising (0.01 -> 0.48 -> 0.67 at 33k / 49k / 66k frames). This full
-# budget (327,680 frames, ~3,700 updates, an estimated 20-25 CPU-minutes) is not yet measured:
-# run it on a quiet machine and check it against the 30-minute wall-clock target.
+# Measured (benchmarks/RESULTS.md, section "Planner", with the ablation): 21.0 CPU-minutes on one
+# torch thread for this budget, evaluations included (55 wall-minutes on a 2-core machine shared with
+# other jobs at load 2-4: the 30-minute wall-clock target is not measured on a quiet machine); best
+# model at 524,288 frames; on 1,000 held-out thesis-task maps success 0.990 [0.982, 0.995], 91.2 %
+# of the episodes as good as A*, mean return -21.3 against A*'s -2.31 (each of the 10 failures is a
+# loop that costs ~ -2970); 0.961 and 0.954 on the two harder sets.
 experiment: {name: gridpath_best, algorithm: dqn, source: "issue 10 planner, 2-core CPU", seed: 0}
 env:
   id: mrt_envs/GridPath-v0
@@ -20,17 +20,18 @@ env:
 collector: {frames_per_batch: 1024, total_frames: 655360, learning_starts: 4096}
 buffer: {capacity: 100000, batch_size: 32}
 optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0}
-# DDQN (table 3.5's algorithm) with a hard target copy every 250 gradient steps (plain DQN target,
-# 65k frames: success 0.71 against 0.68, within the noise of one seed: kept as the thesis's choice)
+# DDQN (table 3.5's algorithm) with a hard target copy every 250 gradient steps (the ablation's
+# plain-DQN-target row is within the noise of one seed at 65k frames: kept as the thesis's choice)
 loss: {gamma: 0.99, loss_function: smooth_l1, double_dqn: true, delay_value: true, target_update_period: 250}
 exploration: {eps_start: 1.0, eps_min: 0.05, eps_decay: 0.999985}   # ~200k frames to eps_min
 network: {encoder: compact, preprocess: onehot, head_cells: [256], dueling: true}
-# The A* move is known in every state (the env's expert_action, stored beside each transition):
-# the DQfD margin J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E) on every sampled transition (not
-# only on A*-driven ones) makes A*'s move the greedy one wherever the agent has been, including the
-# states its own mistakes lead to (a DAgger-like relabelling, with the TD loss kept). 25 % of the
-# episodes are still driven by A* (table 4.3's best ratio): they put goal-reaching returns in the buffer
-# (without them, 65k frames: success 0.59 against 0.68 with them, 300 maps, single seed).
+# A*'s moves are known in every state (the env's optimal_actions, stored beside each transition):
+# the DQfD margin J_E = max_a [Q(s, a) + l(a)] - max_{a_E optimal} Q(s, a_E), l = 0 on A*'s moves,
+# on every sampled transition (not only on A*-driven ones) makes one of A*'s moves the greedy one
+# wherever the agent has been, including the states its own mistakes lead to (a DAgger-like
+# relabelling, with the TD loss kept); demo.margin_ties=true takes every tied shortest-path move
+# (91 % of start states have several), not one tie-broken label. 25 % of the episodes are still
+# driven by A* (table 4.3's best ratio; the ablation measures what they add).
 demo: {ratio: 0.25, margin_loss: true, margin_states: all, margin: 0.8, margin_weight: 1.0}
 # model selection: best.torchrl is the policy of the periodic held-out evaluation (seed + 10000)
 # with the highest mean return (checkpoint.best_by: eval), over 200 episodes, one 1,000-step
