@@ -203,6 +203,8 @@ class RayConfig:
     num_cpus: int | None = None  # CPUs of a local instance (None: all)
     collector_cpus: float = 1.0  # CPUs reserved per remote collector
     collector_memory_mb: int = 1024  # memory reserved per remote collector [MiB]
+    connect_timeout_s: float = 300.0  # how long the trainer waits for the remote collectors to join the
+    # weight sync (TorchRL's default, 60 s, is shorter than a busy machine takes to start the actors)
 
 
 @dataclass
@@ -370,6 +372,8 @@ def validate(cfg: DictConfig) -> None:
            c.collector.max_seconds, "must be >= 0 (0: no wall-clock budget)")
     _check(math.isfinite(c.collector.max_cpu_seconds) and c.collector.max_cpu_seconds >= 0, "collector.max_cpu_seconds",
            c.collector.max_cpu_seconds, "must be >= 0 (0: no CPU-time budget)")
+    _check(math.isfinite(c.ray.connect_timeout_s) and c.ray.connect_timeout_s > 0, "ray.connect_timeout_s",
+           c.ray.connect_timeout_s, "must be > 0 seconds")
     _check(c.checkpoint.interval_frames >= 0, "checkpoint.interval_frames", c.checkpoint.interval_frames, "must be >= 0")
     _check(not c.checkpoint.resume or bool(c.checkpoint.dir) or c.checkpoint.resume != "auto", "checkpoint.resume",
            c.checkpoint.resume, "'auto' needs checkpoint.dir")

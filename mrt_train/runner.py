@@ -53,6 +53,7 @@ The resumed run's wall-clock figures (``time/*``) and logs of course differ.
 
 from __future__ import annotations
 
+import datetime
 import functools
 import logging
 import math
@@ -120,6 +121,11 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, 
             init["num_cpus"] = cfg.ray.num_cpus
         ray.init(**init)
     remote = {"num_cpus": cfg.ray.collector_cpus, "memory": cfg.ray.collector_memory_mb * 1024**2}
+    # TorchRL 0.14 reads the weight-sync timeout from a module constant and takes no argument for it
+    # (RayWeightSyncScheme has none): the sender's wait for the actors to join is set here
+    import torchrl.weight_update._ray as ray_weight_sync
+
+    ray_weight_sync._DIST_TIMEOUT = datetime.timedelta(seconds=cfg.ray.connect_timeout_s)
     # frames_per_batch is per remote batch; sync=True gathers one batch from every collector
     per_collector = max(1, c.frames_per_batch // c.num_collectors)
     collector = Collector(env_fns, policy, frames_per_batch=per_collector, total_frames=total_frames,

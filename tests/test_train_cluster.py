@@ -54,6 +54,18 @@ def test_dqn_trains_with_two_remote_ray_collectors(local_ray, made):
     assert isinstance(made[0], RayCollector) and made[0].num_collectors == 2
     assert result.frames == 384 and result.updates > 0 and len(result.episode_returns) > 0
     assert result.counts["demo_transitions"] > 0  # the A* mixer ran inside the remote policy copies
+    import datetime
+
+    import torchrl.weight_update._ray as ray_weight_sync
+
+    assert ray_weight_sync._DIST_TIMEOUT == datetime.timedelta(seconds=cfg.ray.connect_timeout_s)  # not TorchRL's 60 s
+
+
+def test_ray_connect_timeout_is_validated():
+    from mrt_train.config import ConfigError
+
+    with pytest.raises(ConfigError, match="ray.connect_timeout_s"):
+        load_config("standin/toygrid_ddqn_astar", ["ray.connect_timeout_s=0"])
 
 
 def _app(tmp_path: Path, *args: str, timeout: int = 240) -> subprocess.CompletedProcess:
