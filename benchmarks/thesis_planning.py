@@ -145,6 +145,15 @@ def section_lines(record: dict[str, Any]) -> list[str]:
              "episodes on its own maps (its worst test return, -600, suggests 200-step test episodes; ours "
              "are the thesis task's 1,000 steps, worst -3000).", ""]
     ref = record.get("reference", {})
+    same: dict[tuple[float, float, float], list[str]] = {}
+    for key, row in record.get("rows", {}).items():
+        t = row["test"]
+        same.setdefault((round(t["reward_mean"], 4), round(t["reward_max"], 4), round(t["reward_min"], 4)), []).append(
+            ROWS[key][1])
+    for labels in same.values():
+        if len(labels) > 1:
+            lines += [f"Rows with identical test mean, max and min returns on the same maps at this budget: "
+                      f"{', '.join(labels)}.", ""]
     for table, rows in THESIS.items():
         lines += [f"**{TITLES[table]}**", "",
                   "| model | source | best MA reward (window) | episode | train time | frames | test mean | max | min | "
