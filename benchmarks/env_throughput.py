@@ -67,8 +67,9 @@ def median_rate(run, steps: int, n: int, repeats: int) -> float:
     return statistics.median(rates)
 
 
-def time_core(family: str, n: int, steps: int, repeats: int) -> float:
-    """Median env-steps/s of the core with auto-reset."""
+def core_stepper(family: str, n: int):
+    """``run(k)``: k steps of a seeded core of ``n`` worlds with random in-bounds actions, finished
+    worlds reset in the loop (the timed work of ``time_core`` and of benchmarks/peers.py)."""
     core = make_core(family, n)
     core.seed(0)
     core.reset()
@@ -82,6 +83,12 @@ def time_core(family: str, n: int, steps: int, repeats: int) -> float:
                 core.reset(done)
             core.observation()
 
+    return run
+
+
+def time_core(family: str, n: int, steps: int, repeats: int) -> float:
+    """Median env-steps/s of the core with auto-reset."""
+    run = core_stepper(family, n)
     run(max(steps // 2, 5))  # warm-up (fills the map bank)
     return median_rate(run, steps, n, repeats)
 

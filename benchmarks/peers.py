@@ -434,22 +434,9 @@ def vmas_stepper(n: int, seed: int = 0) -> Callable[[int], None]:
 
 def formation_stepper(n: int) -> Callable[[int], None]:
     """``k`` steps of our batched formation core (3 robots), as ``env_throughput.time_core`` times it."""
-    from env_throughput import make_core, random_actions
+    from env_throughput import core_stepper
 
-    core = make_core("formation", n)
-    core.seed(0)
-    core.reset()
-    acts = random_actions(core, "formation")
-
-    def run(k: int) -> None:
-        for i in range(k):
-            out = core.step(acts[i % len(acts)])
-            done = out[1] | out[2]
-            if bool(done.any()):
-                core.reset(done)
-            core.observation()
-
-    return run
+    return core_stepper("formation", n)
 
 
 def vmas_rates(worlds: list[int], repeats: int, budget: float = 5e5) -> dict[str, Any]:
