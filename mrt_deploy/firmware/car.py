@@ -2,7 +2,12 @@
 
 Radio packets in -> ``protocol.Decoder`` -> frames for this car's id (or broadcast 255) ->
 wheel speeds on the Yahboom expansion board. A watchdog stops the motors when no valid command
-has arrived for ``timeout_ms`` (300 ms), so a car whose host or bridge dies stops by itself.
+for this car has arrived for ``timeout_ms`` (300 ms), so a car whose host or bridge dies stops
+by itself. The watchdog is checked after every radio packet, and one ``step`` reads at most
+``MAX_PACKETS_PER_STEP`` packets, so a steady stream of other cars' frames cannot delay the
+stop (it fires at 300 ms whatever arrives). A frame of another protocol version stops the car
+and is shown on its LEDs (``CarController.refused_version``): a car with old firmware refuses a
+newer host loudly.
 
 Motor driver: the Yahboom expansion board drives both motors through a PCA9685 16-channel PWM
 chip on the micro:bit I2C bus. Values below come from Yahboom's own MakeCode extension for this
@@ -54,6 +59,7 @@ RIGHT_BACKWARD_CH = 14
 # below the calibrated MAX_SPEED_MM_S, or commands above it all map to full duty.
 MAX_SPEED_MM_S = 300
 WATCHDOG_TIMEOUT_MS = 300
+MAX_PACKETS_PER_STEP = 4
 DEFAULT_ROBOT_ID = 0
 
 
@@ -126,9 +132,11 @@ class CarController:
     """
 
     def __init__(self, robot_id, radio, motors, clock, timeout_ms=WATCHDOG_TIMEOUT_MS):
-        if robot_id < 0 or robot_id >= protocol.BROADCAST_ID:
-            raise ValueError("robot_id must be in 0..254 (255 is the broadcast id), got "
-                             + str(robot_id))
+        # bool is an int subclass: True would be robot 1.
+        if (isinstance(robot_id, bool) or not isinstance(robot_id, int) or robot_id < 0
+                or robot_id >= protocol.BROADCAST_ID):
+            raise ValueError("robot_id must be an int in 0..254 (255 is the broadcast id), got "
+                             + repr(robot_id))
         self.robot_id = robot_id
         self.radio = radio
         self.motors = motors
@@ -141,6 +149,7 @@ class CarController:
         self.moving = False
         self.commands = 0
         self.watchdog_stops = 0
+        self.refused_version = None  # the protocol version of a refused frame, if any
         motors.stop()
 
     def _apply(self, frame):
@@ -155,22 +164,34 @@ class CarController:
             self.motors.set_speeds(frame.left_mm_s, frame.right_mm_s)
             self.moving = True
 
-    def step(self):
-        while True:
-            packet = self.radio.receive_bytes()
-            if packet is None:
-                break
-            for frame in self.decoder.feed(packet):
-                if frame.robot_id == self.robot_id or frame.robot_id == protocol.BROADCAST_ID:
-                    self._apply(frame)
+    def _stop(self):
+        self.motors.stop()
+        self.left_mm_s = 0
+        self.right_mm_s = 0
+        self.moving = False
+
+    def _watchdog(self):
         if self.moving:
             silent_ms = self.clock.ticks_diff(self.clock.ticks_ms(), self.last_command_ms)
             if silent_ms >= self.timeout_ms:
-                self.motors.stop()
-                self.left_mm_s = 0
-                self.right_mm_s = 0
-                self.moving = False
+                self._stop()
                 self.watchdog_stops += 1
+
+    def step(self):
+        for _ in range(MAX_PACKETS_PER_STEP):
+            packet = self.radio.receive_bytes()
+            if packet is None:
+                break
+            foreign = self.decoder.foreign_versions
+            for frame in self.decoder.feed(packet):
+                if frame.robot_id == self.robot_id or frame.robot_id == protocol.BROADCAST_ID:
+                    self._apply(frame)
+            if self.decoder.foreign_versions != foreign:
+                self.refused_version = self.decoder.last_foreign_version
+                if self.moving:
+                    self._stop()
+            self._watchdog()
+        self._watchdog()
 
 
 def read_robot_id(path="robot_id.txt", default=DEFAULT_ROBOT_ID):
@@ -192,6 +213,11 @@ def main():
     radio.config(group=protocol.RADIO_GROUP, length=protocol.RADIO_PACKET_LEN)
     radio.on()
     car = CarController(robot_id, radio, YahboomMotors(i2c, utime), utime)
+    shown = None
     while True:
         car.step()
+        if car.refused_version is not None and car.refused_version != shown:
+            # A host of another protocol version: refuse loudly (the car stays stopped).
+            display.scroll("HOST V" + str(car.refused_version) + "?", wait=False)
+            shown = car.refused_version
         utime.sleep_ms(2)
