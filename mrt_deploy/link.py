@@ -5,6 +5,19 @@
 backoff when the board is unplugged, and stops every car when used as a context manager.
 ``DryRunLink`` has the same interface and prints each frame instead of sending it.
 
+The bridge reports back (``protocol.encode_status``: an acknowledgement of the frames it got
+and a 100 ms heartbeat). ``SerialLink.health()`` reads those reports and says what is wrong:
+no status at all (a dead line, or a bridge with other firmware), frames that the bridge never
+acknowledged (bytes lost on the way: the cars' watchdog stops them), a bridge that speaks
+another protocol version (a ``LinkError``). After ``stop_all`` the link waits briefly for the
+bridge to acknowledge the stop frames (``stop_confirmation``), so the host knows the cars
+stopped: by the stop frames, or because the bridge put nothing on the radio for longer than the
+cars' 300 ms watchdog.
+
+When the port is gone for good (USB unplugged) ``send`` raises ``LinkError`` naming the port
+after ``reconnect_timeout_s``; a later ``stop_all`` tries once more to open the port and send
+the stop frames, and raises ``LinkError`` (naming the port) when it cannot.
+
 Usage (the later hardware loop)::
 
     with SerialLink("/dev/ttyACM0", robot_ids=(0, 1, 2)) as link:
@@ -16,6 +29,7 @@ Usage (the later hardware loop)::
 from __future__ import annotations
 
 import abc
+import collections
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -28,6 +42,9 @@ from mrt_deploy import protocol
 
 class LinkError(RuntimeError):
     """The serial link cannot be opened or stays unreachable; the message says what to do."""
+
+
+CAR_WATCHDOG_S = 0.3  # the car firmware's watchdog (firmware/car.py WATCHDOG_TIMEOUT_MS)
 
 
 class _TokenBucket:
@@ -72,6 +89,8 @@ class _LinkBase(abc.ABC):
         self._seq = 0
         self.frames_sent = 0
         self.closed = False
+        self.stop_sent_s: float | None = None  # when stop_all last wrote its frames (clock)
+        self.stop_confirmation: tuple[str, float] | None = None  # see SerialLink
 
     # -- subclass hooks -------------------------------------------------------------------
     @abc.abstractmethod
@@ -81,7 +100,14 @@ class _LinkBase(abc.ABC):
     def _close(self) -> None:
         pass
 
+    def _sent(self, seq: int) -> None:
+        """Hook: frame ``seq`` went on the wire."""
+
     # -- public API -----------------------------------------------------------------------
+    def health(self) -> str | None:
+        """What is wrong with the link now (None: nothing known to be wrong)."""
+        return None
+
     def _next_seq(self) -> int:
         seq = self._seq
         self._seq = (self._seq + 1) & 0xFF
@@ -101,10 +127,12 @@ class _LinkBase(abc.ABC):
         """
         if self.closed:
             raise LinkError("the link is closed; open a new one")
+        seq = self._next_seq()
         frame = protocol.encode(int(robot_id), self._clamp(left_mm_s, "left_mm_s"),
-                                self._clamp(right_mm_s, "right_mm_s"), self._next_seq())
+                                self._clamp(right_mm_s, "right_mm_s"), seq)
         self._bucket.acquire()
         self._write(frame)
+        self._sent(seq)
         self.frames_sent += 1
         return frame
 
@@ -117,15 +145,32 @@ class _LinkBase(abc.ABC):
         """Zero speeds to every car: a broadcast stop, then one zero frame per known robot.
 
         Not rate-limited (stopping must never wait); sent twice because a radio packet can be
-        lost. The car watchdog (300 ms) is the last line behind this.
+        lost. The car watchdog (300 ms) is the last line behind this. Raises LinkError when
+        the frames cannot be written (the port is gone).
         """
         if self.closed:
             return
+        seqs = []
+        frames = []
         for _ in range(2):
-            frames = [protocol.encode_stop_all(self._next_seq())]
-            frames += [protocol.encode(rid, 0, 0, self._next_seq()) for rid in self.robot_ids]
-            self._write(b"".join(frames))
-            self.frames_sent += len(frames)
+            for rid in (protocol.BROADCAST_ID, *self.robot_ids):
+                seqs.append(self._next_seq())
+                frames.append(protocol.encode(rid, 0, 0, seqs[-1]))
+        self._write_stop(b"".join(frames))
+        for seq in seqs:
+            self._sent(seq)
+        self.frames_sent += len(frames)
+        self.stop_sent_s = self._now()
+        self._confirm_stop(seqs[-1])
+
+    def _write_stop(self, data: bytes) -> None:
+        self._write(data)
+
+    def _now(self) -> float:
+        return self._bucket.clock()
+
+    def _confirm_stop(self, last_seq: int) -> None:
+        """Hook: wait for the bridge to confirm the stop (SerialLink)."""
 
     def close(self) -> None:
         if not self.closed:
@@ -143,7 +188,7 @@ class _LinkBase(abc.ABC):
 
 
 class SerialLink(_LinkBase):
-    """Frames to the bridge micro:bit over a serial port.
+    """Frames to the bridge micro:bit over a serial port, and the bridge's reports back.
 
     Args:
         port: device path, e.g. ``/dev/ttyACM0`` (Linux), ``COM3`` (Windows).
@@ -153,13 +198,22 @@ class SerialLink(_LinkBase):
         max_wheel_speed_mm_s: speeds are clamped to +- this [mm/s].
         reconnect_timeout_s: how long a write keeps retrying after the port vanished [s].
         backoff_start_s, backoff_max_s: retry delay, doubling from start up to max [s].
+        status_timeout_s: ``health`` reports a problem when the bridge sent no status for this
+            long (none since opening included) [s]; None: do not expect reports.
+        ack_timeout_s: ``health`` reports a problem when a frame sent this long ago is still
+            not acknowledged by the bridge [s] (bytes lost on the line).
+        stop_confirm_timeout_s: how long ``stop_all`` waits for the bridge to confirm the stop
+            (only once the bridge has reported at least once) [s].
         serial_factory: builds the port object (``serial.Serial`` signature); tests inject fakes.
+        clock, sleep: time source and sleep [s] (the simulator's in SIL).
     """
 
     def __init__(self, port: str, robot_ids: Iterable[int] = (0, 1, 2), *,
                  baudrate: int = 115200, max_frames_per_s: float = 100.0,
                  max_wheel_speed_mm_s: float = 400.0, reconnect_timeout_s: float = 5.0,
                  backoff_start_s: float = 0.05, backoff_max_s: float = 1.0,
+                 status_timeout_s: float | None = 1.0, ack_timeout_s: float = 0.3,
+                 stop_confirm_timeout_s: float = 0.5,
                  serial_factory: Callable[..., serial.Serial] = serial.Serial,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep):
@@ -169,11 +223,21 @@ class SerialLink(_LinkBase):
         self.reconnect_timeout_s = reconnect_timeout_s
         self.backoff_start_s = backoff_start_s
         self.backoff_max_s = backoff_max_s
+        self.status_timeout_s = status_timeout_s
+        self.ack_timeout_s = ack_timeout_s
+        self.stop_confirm_timeout_s = stop_confirm_timeout_s
         self._factory = serial_factory
         self._clock = clock
         self._sleep = sleep
         self.reconnects = 0
+        self.gone: LinkError | None = None  # set when the port stayed away
         self._serial = None
+        self._decoder = protocol.Decoder(accept=(protocol.MSG_STATUS,))
+        self._unacked: collections.deque[tuple[int, float]] = collections.deque()
+        self.statuses = 0
+        self.last_status: protocol.Status | None = None
+        self.last_status_s: float | None = None
+        self.acked_s: float | None = None  # when the bridge last acknowledged a frame
         try:
             self._serial = self._open()
         except (serial.SerialException, OSError) as err:
@@ -182,53 +246,170 @@ class SerialLink(_LinkBase):
                 "pick its port (list them with `python -m serial.tools.list_ports`), or use "
                 "--dry-run to print frames instead"
             ) from err
+        self.opened_s = clock()
 
     def _open(self):
         return self._factory(self.port, baudrate=self.baudrate, timeout=0, write_timeout=1.0)
 
-    def _reconnect(self, first_error: Exception) -> None:
-        try:
-            self._serial.close()
-        except (serial.SerialException, OSError):
-            pass
-        self._serial = None
-        deadline = self._clock() + self.reconnect_timeout_s
-        delay = self.backoff_start_s
-        last_error: Exception = first_error
-        while True:
-            try:
-                self._serial = self._open()
-                self.reconnects += 1
-                return
-            except (serial.SerialException, OSError) as err:
-                last_error = err
-            if self._clock() + delay > deadline:
-                raise LinkError(
-                    f"serial port {self.port!r} is gone and did not come back within "
-                    f"{self.reconnect_timeout_s} s (last error: {last_error}); check the USB "
-                    "cable of the bridge micro:bit"
-                ) from last_error
-            self._sleep(delay)
-            delay = min(self.backoff_max_s, delay * 2)
-
-    def _write(self, data: bytes) -> None:
-        while True:
-            try:
-                if self._serial is None:
-                    raise serial.SerialException("port not open")
-                self._serial.write(data)
-                self._serial.flush()
-                return
-            except (serial.SerialException, OSError) as err:
-                self._reconnect(err)  # raises LinkError when the port stays gone
-
-    def _close(self) -> None:
+    def _drop_port(self) -> None:
         if self._serial is not None:
             try:
                 self._serial.close()
             except (serial.SerialException, OSError):
                 pass
-            self._serial = None
+        self._serial = None
+
+    def _gone(self, seconds: float, last_error: Exception) -> LinkError:
+        self.gone = LinkError(
+            f"serial port {self.port!r} is gone and did not come back within {seconds} s "
+            f"(last error: {last_error}); check the USB cable of the bridge micro:bit")
+        return self.gone
+
+    def _write(self, data: bytes) -> None:
+        """Write, reopening the port when it fails (at once, then with a doubling backoff);
+        LinkError when the port stays unusable (cannot be opened, or opened but every write
+        fails) for ``reconnect_timeout_s``."""
+        if self.gone is not None:
+            raise LinkError(str(self.gone))
+        deadline = None
+        delay = self.backoff_start_s
+        while True:
+            try:
+                if self._serial is None:
+                    self._serial = self._open()
+                    self.reconnects += 1
+                self._serial.write(data)
+                self._serial.flush()
+                return
+            except (serial.SerialException, OSError) as err:
+                last_error = err
+                self._drop_port()
+            now = self._clock()
+            if deadline is None:
+                deadline = now + self.reconnect_timeout_s
+                continue  # reopen at once
+            if now + delay > deadline:
+                raise self._gone(self.reconnect_timeout_s, last_error) from last_error
+            self._sleep(delay)
+            delay = min(self.backoff_max_s, delay * 2)
+
+    def _write_stop(self, data: bytes) -> None:
+        """One quick try when the port is known to be gone: open it, write, or raise."""
+        if self.gone is None:
+            try:
+                self._write(data)
+                return
+            except LinkError:
+                pass
+        try:
+            if self._serial is None:
+                self._serial = self._open()
+            self._serial.write(data)
+            self._serial.flush()
+        except (serial.SerialException, OSError) as err:
+            self._drop_port()
+            raise LinkError(
+                f"could not send the stop frames: serial port {self.port!r} is gone ({err}); "
+                f"every car stops by its watchdog {CAR_WATCHDOG_S * 1000:.0f} ms after the last "
+                "frame it heard. Check the USB cable of the bridge micro:bit") from err
+
+    def _close(self) -> None:
+        self._drop_port()
+
+    # -- the bridge's reports -------------------------------------------------------------
+    def _sent(self, seq: int) -> None:
+        self._unacked.append((seq, self._clock()))
+        while len(self._unacked) > 128:  # seq wraps at 256: keep well within one turn
+            self._unacked.popleft()
+
+    def poll(self) -> list[protocol.Status]:
+        """Read and decode what the bridge sent (never blocks). Raises LinkError for a bridge
+        of another protocol version, or one that refused the host's frames as such."""
+        if self._serial is None or self.closed:
+            return []
+        read = getattr(self._serial, "read", None)
+        if read is None:
+            return []
+        data = b""
+        try:
+            while True:
+                chunk = read(4096)
+                if not chunk:
+                    break
+                data += chunk
+        except (serial.SerialException, OSError):
+            return []  # the next write finds out and reconnects
+        if not data:
+            return []
+        before = self._decoder.foreign_versions
+        statuses = self._decoder.feed(data)
+        if self._decoder.foreign_versions != before:
+            raise LinkError(
+                f"the bridge on {self.port!r} speaks protocol version "
+                f"{self._decoder.last_foreign_version}, this host version {protocol.VERSION}: "
+                "flash it with mrt_deploy/firmware/bridge.py and protocol.py of this version")
+        now = self._clock()
+        for st in statuses:
+            if st.foreign_version():
+                raise LinkError(
+                    f"the bridge on {self.port!r} refused frames of another protocol version "
+                    f"(this host sends version {protocol.VERSION}): flash the bridge and the cars "
+                    "with this version's firmware")
+            self.statuses += 1
+            self.last_status, self.last_status_s = st, now
+            for k, (seq, _t) in enumerate(self._unacked):
+                if seq == st.ack_seq:
+                    for _ in range(k + 1):
+                        self._unacked.popleft()
+                    self.acked_s = now
+                    break
+        return statuses
+
+    def health(self) -> str | None:
+        """None, or what is wrong: no status from the bridge for ``status_timeout_s``, or a
+        frame unacknowledged for ``ack_timeout_s``. Raises LinkError (see ``poll``)."""
+        if self.status_timeout_s is None or self.closed:
+            return None
+        self.poll()
+        now = self._clock()
+        if self.last_status_s is None:
+            if now - self.opened_s > self.status_timeout_s:
+                return (f"no status from the bridge on {self.port!r} within "
+                        f"{self.status_timeout_s} s of opening: is it running this version's "
+                        f"bridge firmware (protocol version {protocol.VERSION})?")
+            return None
+        if now - self.last_status_s > self.status_timeout_s:
+            return (f"the bridge on {self.port!r} sent no status for "
+                    f"{now - self.last_status_s:.2f} s (limit {self.status_timeout_s} s)")
+        if self._unacked and now - self._unacked[0][1] > self.ack_timeout_s:
+            return (f"the bridge on {self.port!r} acknowledged none of the frames sent in the "
+                    f"last {now - self._unacked[0][1]:.2f} s (limit {self.ack_timeout_s} s): "
+                    "bytes are lost on the line; the cars' watchdog stops them")
+        return None
+
+    def _confirm_stop(self, last_seq: int) -> None:
+        """Wait for the bridge to acknowledge ``last_seq`` (the stop reached the radio), or
+        to report that it put nothing on the radio for longer than the cars' watchdog."""
+        self.stop_confirmation = None
+        if self.statuses == 0 or self.status_timeout_s is None:
+            return  # a bridge that never reported: nothing to wait for
+        deadline = self._clock() + self.stop_confirm_timeout_s
+        while True:
+            try:
+                statuses = self.poll()
+            except LinkError:
+                return
+            now = self._clock()
+            for st in statuses:
+                if st.ack_seq == last_seq:
+                    self.stop_confirmation = ("acknowledged", now)
+                    return
+                if st.silent_ms >= CAR_WATCHDOG_S * 1000:
+                    self.stop_confirmation = ("watchdog", now)
+                    return
+            if now >= deadline:
+                return
+            self._sleep(0.01)
 
 
 class DryRunLink(_LinkBase):

@@ -179,3 +179,178 @@ def test_closed_link_refuses_to_send():
     link.close()
     with pytest.raises(LinkError, match="closed"):
         link.send(0, 1, 1)
+
+
+# -- issue 11: the bridge's reports, and a port that is gone for good ------------------------
+from mrt_deploy import protocol  # noqa: E402
+from mrt_deploy.firmware import bridge as bridge_fw  # noqa: E402
+
+
+class WireToBridge:
+    """A serial port whose other end is the real bridge firmware (``firmware/bridge.py``) on a
+    fake clock; ``drop`` makes the line lose every byte the host writes."""
+
+    def __init__(self, t, port="wire", **kwargs):
+        self.t, self.port, self.drop, self.to_bridge, self.to_host = t, port, False, b"", b""
+        self.radio = []
+        wire = self
+
+        class Uart:
+            def any(self):
+                return len(wire.to_bridge)
+
+            def read(self):
+                data, wire.to_bridge = wire.to_bridge, b""
+                return data
+
+            def write(self, data):
+                wire.to_host += bytes(data)
+
+        class Radio:
+            def send_bytes(self, data):
+                wire.radio.append((wire.t.now, bytes(data)))
+
+        class Clock:
+            def ticks_ms(self):
+                return int(round(wire.t.now * 1000))
+
+            def ticks_diff(self, a, b):
+                return a - b
+
+        self.bridge = bridge_fw.Bridge(Uart(), Radio(), Clock())
+
+    def write(self, data):
+        if not self.drop:
+            self.to_bridge += data
+        self.bridge.step()
+
+    def read(self, n):
+        self.bridge.step()
+        data, self.to_host = self.to_host[:n], self.to_host[n:]
+        return data
+
+    def flush(self):
+        pass
+
+    def close(self):
+        pass
+
+
+class BridgeClock(FakeTime):
+    """Sleeping lets the bridge run (its heartbeat)."""
+
+    wire = None
+
+    def sleep(self, s):
+        super().sleep(s)
+        if self.wire is not None:
+            self.wire.bridge.step()
+
+
+def bridged_link(**kwargs):
+    t = BridgeClock()
+    wire = WireToBridge(t)
+    t.wire = wire
+    link = SerialLink("wire", robot_ids=(0, 1), serial_factory=lambda port, **kw: wire,
+                      clock=t.clock, sleep=t.sleep, **kwargs)
+    return link, wire, t
+
+
+def test_health_is_fine_while_the_bridge_acknowledges():
+    link, wire, t = bridged_link()
+    for _ in range(20):
+        t.now += 0.1
+        link.send_many({0: (100, 100), 1: (50, 50)})
+        assert link.health() is None
+    assert link.statuses >= 20 and link.acked_s == pytest.approx(t.now)
+    assert len(wire.radio) == 40  # the bridge runs after every write here: one frame a packet
+
+
+def test_lost_bytes_are_noticed_through_missing_acknowledgements_and_the_stop_confirmed():
+    """The line drops every byte from 1.0 s: the bridge's heartbeat goes on, its
+    acknowledgements stop; the host reports it within ack_timeout_s and, after stop_all,
+    knows the cars stood still because the bridge put nothing on the radio for 300 ms."""
+    link, wire, t = bridged_link(ack_timeout_s=0.3)
+    problem, at = None, None
+    for k in range(30):
+        t.now = 0.1 * (k + 1)
+        if t.now >= 1.0 - 1e-9:
+            wire.drop = True
+        link.send_many({0: (100, 100), 1: (50, 50)})
+        problem = link.health()
+        if problem:
+            at = t.now
+            break
+    assert problem and "acknowledged none" in problem and "'wire'" in problem
+    assert 1.3 - 1e-6 < at <= 1.4 + 1e-6
+    link.stop_all()
+    kind, when = link.stop_confirmation
+    assert kind == "watchdog" and when - wire.radio[-1][0] >= 0.3 - 1e-9
+    wire.drop = False
+    link.stop_all()
+    assert link.stop_confirmation[0] == "acknowledged"
+    stops = Decoder().feed(b"".join(p for _, p in wire.radio[-2:]))
+    assert stops[-3:] == [Frame(BROADCAST_ID, 0, 0, stops[-3].seq), Frame(0, 0, 0, stops[-2].seq),
+                          Frame(1, 0, 0, stops[-1].seq)]
+
+
+def test_no_status_from_the_bridge_is_a_problem():
+    t = FakeTime()
+    FakeSerial.log, FakeSerial.fail_writes = [], 0
+    link = SerialLink("silent", robot_ids=(0,), serial_factory=FakeSerial, clock=t.clock,
+                      sleep=t.sleep, status_timeout_s=1.0)
+    assert link.health() is None
+    t.now = 1.01
+    assert "no status from the bridge on 'silent'" in link.health()
+
+
+def test_a_bridge_of_another_protocol_version_is_a_loud_link_error():
+    link, wire, t = bridged_link()
+    wire.to_host = protocol.encode_status(0, 0, 0, 0, 0, version=3)
+    with pytest.raises(LinkError, match="speaks protocol version 3"):
+        link.health()
+    link2, wire2, _ = bridged_link()
+    wire2.to_bridge = protocol.encode(0, 10, 10, 0, version=3)  # a newer host's frame
+    wire2.bridge.step()
+    with pytest.raises(LinkError, match="refused frames of another protocol version"):
+        link2.health()
+
+
+def test_unplugged_for_good_ends_in_link_errors_naming_the_port_not_attribute_error():
+    """USB pulled mid-run: the send gives up with a LinkError naming the port, and stop_all
+    (the loop's way out) tries once more, then raises a LinkError naming the port; it used
+    to die with AttributeError: 'NoneType' object has no attribute 'close'."""
+    t = FakeTime()
+    FakeSerial.log, FakeSerial.fail_writes = [], 1
+    opens = {"n": 0}
+
+    def factory(port, **kwargs):
+        opens["n"] += 1
+        if opens["n"] > 1:
+            raise serial.SerialException(f"[Errno 2] could not open port {port}")
+        return FakeSerial(port, **kwargs)
+
+    link = SerialLink("/dev/ttyACM7", robot_ids=(0,), serial_factory=factory, clock=t.clock,
+                      sleep=t.sleep, reconnect_timeout_s=1.0)
+    with pytest.raises(LinkError, match="/dev/ttyACM7"):
+        link.send(0, 1, 1)
+    tries = opens["n"]
+    with pytest.raises(LinkError, match="could not send the stop frames: serial port "
+                                        "'/dev/ttyACM7' is gone"):
+        link.stop_all()
+    assert opens["n"] == tries + 1  # it did try to reopen the port for the stop frames
+    link.close()
+    assert link.closed
+
+
+def test_guarded_block_ends_with_link_error_when_the_port_is_gone():
+    from mrt_deploy.safety import guarded
+
+    t = FakeTime()
+    FakeSerial.log, FakeSerial.fail_writes = [], 10 ** 6
+    link = SerialLink("/dev/ttyACM9", robot_ids=(0,), serial_factory=FakeSerial, clock=t.clock,
+                      sleep=t.sleep, reconnect_timeout_s=0.5)
+    with pytest.raises(LinkError, match="/dev/ttyACM9"):
+        with guarded(link):
+            link.send(0, 5, 5)
+    assert link.closed
