@@ -7,12 +7,14 @@ What is simulated, and what is the real code::
     | cars        | ``SimRobots``: wheel speeds -> twist_from_wheels -> disturbance         |
     |             | ``Actuation`` (gain, bias, delay, slip; ``DisturbanceConfig``) ->       |
     |             | ``step_pose`` (eq. 3.5), plus the cars' 300 ms command watchdog        |
-    | camera      | ``render_top_view`` of the true poses -> ``CameraRenderer`` (perspective|
-    |             | + lens distortion + blur + noise) -> raw frames                        |
+    | camera      | ``SceneRenderer``: the floor (``render_top_view``, perspective + lens   |
+    |             | distortion) and the cars as boxes with their marks on the top plate at |
+    |             | ``mark_height_mm``, seen from a physical camera 2 m up, tilted 8 deg   |
+    |             | (parallax, bodies hiding the floor), + blur + noise -> raw frames      |
     | bridge      | ``SimBridge``: a pseudo-terminal (``os.openpty``); the real            |
     |             | ``protocol.Decoder`` reads the bytes the real ``SerialLink`` wrote      |
     | real code   | ``DeployLoop`` (vision ``Detector`` with the homography found from the  |
-    |             | ArUco corner markers of the first frame, ``MissionSequencer``,          |
+    |             | ArUco corner markers of the empty arena, ``MissionSequencer``,          |
     |             | policies, ``SafetySupervisor``, ``guarded``, run log, video)            |
 
 Time is the simulator's: one frame per control period ``RobotConfig.dt_s``; the loop and its
@@ -40,14 +42,13 @@ from mrt_deploy.loop import CameraFrame, DeployLoop, EndOfStream, LoopConfig, Lo
 from mrt_deploy.policies import Policies
 from mrt_deploy.vision import (
     ArenaHomography,
-    CameraRenderer,
     Detector,
     Rect,
+    SceneRenderer,
     SyntheticCamera,
     TopView,
     VisionConfig,
     load_config,
-    render_top_view,
 )
 from mrt_envs.dynamics import DisturbanceConfig, RobotConfig, twist_from_wheels
 from mrt_envs.geometry import CELL_MM
@@ -106,12 +107,13 @@ class SimBridge:
 
 
 def scaled_camera(width_px: int = 1920) -> SyntheticCamera:
-    """``SyntheticCamera.looking_at_arena`` at another resolution (same view, same lens)."""
+    """The twin's webcam at ``width_px`` (16:9): ``SyntheticCamera.overhead``, 2 m above the
+    floor, tilted 8 degrees, barrel distortion, the focal length that fits the arena and 150 mm
+    around it into 97 % of the frame (same view at every resolution; at 960 px the corner
+    markers are about 30 px wide, near the smallest ArUco finds)."""
     s = width_px / 1920.0
-    corners = ((235, 160), (1690, 125), (1745, 950), (190, 985))
-    return SyntheticCamera.looking_at_arena(
-        corners_px=tuple((x * s, y * s) for x, y in corners),
-        image_size=(int(round(1920 * s)), int(round(1080 * s))), focal_px=1450.0 * s)
+    return SyntheticCamera.overhead(height_mm=2000.0, tilt_deg=8.0, fill=0.97,
+                                    image_size=(int(round(1920 * s)), int(round(1080 * s))))
 
 
 def obstacle_rects_mm(arena: MissionMap) -> list[Rect]:
@@ -130,8 +132,8 @@ class SimCamera:
         self.bridge, self.config, self.camera, self.robot = bridge, config, camera, robot
         self.robot_ids = tuple(s.robot_id for s in config.robots)
         self.obstacles = obstacle_rects_mm(scenario.arena)
-        self.view = TopView(config.arena_w_mm, config.arena_h_mm, render_px_per_mm, 150.0)
-        self.renderer = CameraRenderer(self.view, camera)
+        self.view = TopView(config.arena_w_mm, config.arena_h_mm, render_px_per_mm, 300.0)
+        self.renderer = SceneRenderer(self.view, camera, config)
         gen = torch.Generator().manual_seed(int(seed) + 1)
         self.sim = SimRobots(scenario.starts, robot, disturbance, gen)
         self.rng = np.random.default_rng(seed)
@@ -163,13 +165,16 @@ class SimCamera:
         self.t_s += self.robot.dt_s
 
     def render(self) -> np.ndarray:
-        top = render_top_view(self.view, self.config, self.truth(), self.obstacles)
-        frame = self.renderer.render(top, noise_std=0.0)
+        frame = self.renderer.render(self.truth(), self.obstacles, noise_std=0.0)
         if self.noise_std <= 0:
             return frame
         dy, dx = (int(v) for v in self.rng.integers(0, NOISE_PAD_PX, 2))
         h, w = frame.shape[:2]
         return cv2.add(frame, self._noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)
+
+    def empty_frame(self) -> np.ndarray:
+        """The arena without the cars (for the set-up's homography), noise-free."""
+        return self.renderer.render({}, self.obstacles, noise_std=0.0)
 
     def read(self) -> CameraFrame | None:
         if self.index >= self.max_frames:
@@ -226,7 +231,9 @@ def run_sil(scenario: MissionScenario | None = None, *, seed: int = 0,
                         noise_std=noise_std, render_px_per_mm=render_px_per_mm,
                         max_frames=max_frames)
         calib = camera.calibration
-        homography = ArenaHomography.from_markers(cam.render(), calib, config)
+        # the homography of the set-up, fitted on a frame of the arena before the cars are put
+        # in (a car standing at a corner hides part of a corner marker)
+        homography = ArenaHomography.from_markers(cam.empty_frame(), calib, config)
         detector = Detector(config, calib, homography)
         link = SerialLink(bridge.port, [s.robot_id for s in config.robots],
                           max_frames_per_s=1e6)

@@ -10,14 +10,13 @@ import pytest
 from mrt_deploy import cli
 from mrt_deploy.vision import (
     CameraCalibration,
-    CameraRenderer,
     ChessboardRenderer,
     Rect,
+    SceneRenderer,
     SyntheticCamera,
     TopView,
     arena_corners_mm,
     load_config,
-    render_top_view,
 )
 
 ROBOTS = {0: (600.0, 500.0, 0.5), 1: (1300.0, 800.0, 3.0), 2: (1500.0, 300.0, -1.2)}
@@ -30,8 +29,9 @@ def scene(tmp_path_factory):
     """A 1080p frame, its true calibration file, and a 2-frame video of the same scene."""
     folder = tmp_path_factory.mktemp("scene")
     camera = SyntheticCamera.looking_at_arena()
-    top = render_top_view(VIEW, load_config(), ROBOTS, OBSTACLES)
-    frame = CameraRenderer(VIEW, camera).render(top, rng=np.random.default_rng(0))
+    # the cars as boxes, marks on their top plate (mark_height_mm)
+    frame = SceneRenderer(VIEW, camera, load_config()).render(ROBOTS, OBSTACLES,
+                                                             rng=np.random.default_rng(0))
     cv2.imwrite(str(folder / "frame.png"), frame)
     camera.calibration.save(folder / "calib.json")
     writer = cv2.VideoWriter(str(folder / "clip.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10,

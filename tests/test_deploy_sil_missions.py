@@ -55,7 +55,10 @@ def test_start_up_frame_shows_every_robot(seed):
     finally:
         bridge.close()
     calib = cam.camera.calibration
-    det = Detector(config, calib, ArenaHomography.from_markers(frame, calib, config)).detect(frame)
+    # the set-up's homography, from the empty arena (the starts put a car on a corner
+    # marker's edge once the cars are boxes seen in perspective)
+    homography = ArenaHomography.from_markers(cam.empty_frame(), calib, config)
+    det = Detector(config, calib, homography).detect(frame)
     assert det.missing == []
     for rid, (x, y, _theta) in cam.truth().items():
         pose = det.robots[rid]

@@ -18,6 +18,7 @@ from mrt_deploy.vision import (
     Detector,
     HomographyError,
     Rect,
+    SceneRenderer,
     SyntheticCamera,
     TopView,
     arena_corners_mm,
@@ -61,9 +62,14 @@ def renderer(camera):
 
 
 @pytest.fixture(scope="module")
-def hsv_frame(config, renderer):
-    top = render_top_view(VIEW, config, ROBOTS, OBSTACLES)
-    return renderer.render(top, noise_std=3.0, rng=np.random.default_rng(0))
+def scene(config, camera):
+    """Frames with the cars as boxes, their marks on the top plate (``mark_height_mm``)."""
+    return SceneRenderer(VIEW, camera, config)
+
+
+@pytest.fixture(scope="module")
+def hsv_frame(scene):
+    return scene.render(ROBOTS, OBSTACLES, noise_std=3.0, rng=np.random.default_rng(0))
 
 
 def expected_grid(config):
@@ -151,7 +157,8 @@ def test_hsv_pipeline_recovers_poses_obstacles_and_grid(config, camera, hsv_fram
 
 
 @pytest.mark.parametrize("heading", [k * math.pi / 2 for k in range(-1, 3)])
-def test_robots_at_the_arena_edge_are_seen_at_every_heading(config, camera, renderer, heading):
+def test_robots_at_the_arena_edge_are_seen_at_every_heading(config, camera, renderer, scene,
+                                                            heading):
     """A robot whose centre is on an edge cell (25 mm inside the arena, where the planners let it
     stand) has its marks up to 55 mm beyond the edge: the top view must reach that far (issue 13:
     seeds 206 and 212 were not seen at start-up, 209 was lost, with the top view cut at the edge)."""
@@ -159,8 +166,7 @@ def test_robots_at_the_arena_edge_are_seen_at_every_heading(config, camera, rend
               2: (1975.0, 1175.0, heading - 2.0)}
     empty = renderer.render(render_top_view(VIEW, config, {}), rng=np.random.default_rng(1))
     homography = ArenaHomography.from_markers(empty, camera.calibration, config)
-    top = render_top_view(VIEW, config, robots)  # robot 2 may hide a corner marker
-    frame = renderer.render(top, noise_std=2.0, rng=np.random.default_rng(1))
+    frame = scene.render(robots, noise_std=2.0, rng=np.random.default_rng(1))  # 2 may hide a marker
     det = Detector(config, camera.calibration, homography).detect(frame)
     assert det.missing == []
     for rid, (x, y, theta) in robots.items():
@@ -190,8 +196,8 @@ def test_pipeline_with_estimated_calibration(config, camera, hsv_frame):
 
 def test_aruco_robot_detector(config, camera, renderer):
     aruco_config = load_config(overrides={"robot_detector": "aruco"})
-    top = render_top_view(VIEW, aruco_config, ROBOTS, OBSTACLES, style="aruco")
-    frame = renderer.render(top, noise_std=3.0, rng=np.random.default_rng(3))
+    frame = SceneRenderer(VIEW, camera, aruco_config).render(
+        ROBOTS, OBSTACLES, style="aruco", noise_std=3.0, rng=np.random.default_rng(3))
     homography = ArenaHomography.from_markers(frame, camera.calibration, aruco_config)
     det = Detector(aruco_config, camera.calibration, homography).detect(frame)
     assert sorted(det.robots) == [0, 1, 2]

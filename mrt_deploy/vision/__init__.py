@@ -28,11 +28,14 @@ from mrt_deploy.vision.detect import (
     Rect,
     RobotPose,
     annotate,
+    assign_pairs,
     detect_obstacles,
     detect_robots_hsv,
+    estimate_mark_height,
     find_blobs,
     hsv_mask,
     occupancy_grid,
+    pair_candidates,
     robot_poses_from_markers,
     tune,
     view_for,
@@ -40,6 +43,7 @@ from mrt_deploy.vision.detect import (
 from mrt_deploy.vision.geometry import TopView, apply_homography
 from mrt_deploy.vision.homography import (
     ArenaHomography,
+    CameraPose,
     HomographyError,
     TopViewWarper,
     arena_corners_mm,
@@ -47,7 +51,9 @@ from mrt_deploy.vision.homography import (
 from mrt_deploy.vision.synthetic import (
     CameraRenderer,
     ChessboardRenderer,
+    SceneRenderer,
     SyntheticCamera,
+    camera_effects,
     render_chessboard_view,
     render_top_view,
     warp_to_camera,
@@ -55,7 +61,8 @@ from mrt_deploy.vision.synthetic import (
 
 __all__ = [
     "DEFAULT_CONFIG_PATH", "FREE", "OBSTACLE", "ArenaHomography", "CalibrationError",
-    "CameraCalibration", "CameraRenderer", "ChessboardRenderer", "ConfigError", "Detections", "Detector",
+    "CameraCalibration", "CameraPose", "CameraRenderer", "SceneRenderer", "assign_pairs",
+    "camera_effects", "estimate_mark_height", "pair_candidates", "ChessboardRenderer", "ConfigError", "Detections", "Detector",
     "HomographyError", "HsvRange", "Rect", "RobotPose", "RobotSpec", "SyntheticCamera",
     "TopView", "TopViewWarper", "VisionConfig", "annotate", "apply_homography",
     "arena_corners_mm", "calibrate_camera", "calibrate_from_folder", "detect_obstacles",

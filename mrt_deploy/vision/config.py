@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,12 +34,21 @@ class HsvRange:
         return self.lower[0] > self.upper[0]
 
 
+MAX_MARK_HEIGHT_MM = 500.0  # a mark higher than this above the floor is a config typo
+
+
 @dataclass(frozen=True)
 class RobotSpec:
+    """One car: its id, mark colours (HSV detector) or ArUco id, and ``mark_height_mm``, the
+    height of the marks' surface (the car's top plate) above the floor [mm]. The camera sees a
+    mark at height h where the ray through it meets the floor, shifted away from the point under
+    the camera by h / (camera height - h) of its distance from it; the detector undoes that."""
+
     robot_id: int
     front: str
     back: str
     aruco_id: int | None
+    mark_height_mm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -135,16 +145,30 @@ def _hsv_range(name: str, raw: Any, source: str) -> HsvRange:
     return HsvRange(lower, upper)  # type: ignore[arg-type]
 
 
+def _mark_height(value: Any, where: str, source: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{source}: {where} must be a number of mm (the marks' height above "
+                          f"the floor), got {value!r}")
+    h = float(value)
+    if not (math.isfinite(h) and 0.0 <= h <= MAX_MARK_HEIGHT_MM):
+        raise ConfigError(f"{source}: {where} = {value!r} must be within 0..{MAX_MARK_HEIGHT_MM:g} "
+                          "mm (measure the marks' surface above the floor)")
+    return h
+
+
 def _build(raw: dict, source: str) -> VisionConfig:
     hsv = {name: _hsv_range(name, r, source) for name, r in raw["hsv_ranges"].items()}
     robots = []
     for i, r in enumerate(raw["robots"]):
-        unknown = set(r) - {"id", "front", "back", "aruco_id"}
+        unknown = set(r) - {"id", "front", "back", "aruco_id", "mark_height_mm"}
         if unknown or "id" not in r:
             raise ConfigError(f"{source}: robots[{i}] needs 'id' and may have 'front', 'back', "
-                              f"'aruco_id'; got keys {sorted(r)}")
+                              f"'aruco_id', 'mark_height_mm'; got keys {sorted(r)}")
+        height = _mark_height(r.get("mark_height_mm", raw["marks"]["height_mm"]),
+                              f"robots[{i}].mark_height_mm" if "mark_height_mm" in r
+                              else "marks.height_mm", source)
         spec = RobotSpec(int(r["id"]), str(r.get("front", "")), str(r.get("back", "")),
-                         None if r.get("aruco_id") is None else int(r["aruco_id"]))
+                         None if r.get("aruco_id") is None else int(r["aruco_id"]), height)
         if not 0 <= spec.robot_id < 255:
             raise ConfigError(f"{source}: robots[{i}].id {spec.robot_id} must be in 0..254")
         robots.append(spec)

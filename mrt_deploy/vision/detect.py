@@ -13,6 +13,7 @@ from +x toward +y). The grid is int8 (rows, cols) = (24, 40): 0 free, -1 obstacl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -61,8 +62,11 @@ class Detections:
     missing: list[int] = field(default_factory=list)  # configured robots not found
 
 
-def view_for(config: VisionConfig) -> TopView:
-    return TopView(config.arena_w_mm, config.arena_h_mm, config.px_per_mm, config.margin_mm)
+def view_for(config: VisionConfig, camera_mm: tuple[float, float, float] | None = None
+             ) -> TopView:
+    """The config's top view; ``camera_mm`` (x, y, height [mm]) makes it correct parallax."""
+    return TopView(config.arena_w_mm, config.arena_h_mm, config.px_per_mm, config.margin_mm,
+                   camera_mm)
 
 
 def hsv_mask(hsv: np.ndarray, rng: HsvRange) -> np.ndarray:
@@ -92,6 +96,9 @@ class WindowView:
     def mm2_per_px2(self) -> float:
         return self.view.mm2_per_px2()
 
+    def to_height(self, floor_mm, height_mm: float) -> np.ndarray:
+        return self.view.to_height(floor_mm, height_mm)
+
 
 def find_blobs(mask: np.ndarray, view: TopView | WindowView, min_area_mm2: float,
                max_area_mm2: float = float("inf"), whole_only: bool = False) -> list[Blob]:
@@ -119,12 +126,111 @@ def find_blobs(mask: np.ndarray, view: TopView | WindowView, min_area_mm2: float
     return blobs
 
 
+# Weights of the last-pose prior in the pairing cost: a pair whose midpoint lies PRIOR_MM from
+# the robot's last pose, or whose heading turned PRIOR_RAD from it, costs as much as one whose
+# mark distance is off by the whole pair tolerance.
+PRIOR_MM = 60.0
+PRIOR_RAD = math.radians(45.0)
+MAX_PAIRS_PER_ROBOT = 12  # candidate pairs kept per robot (lowest cost first) for the assignment
+
+
+class PairCandidate(NamedTuple):
+    cost: float
+    robot_id: int
+    front: tuple[str, int]  # (colour, blob index)
+    back: tuple[str, int]
+    pose: RobotPose
+
+
+def _angle_diff(a: float, b: float) -> float:
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
+
+
+def pair_candidates(blobs: dict[str, list[Blob]], view, config: VisionConfig,
+                    specs: tuple[RobotSpec, ...], last: dict[int, RobotPose] | None = None
+                    ) -> list[PairCandidate]:
+    """Every (front blob, back blob) pair of every robot whose mark distance, at the robot's
+    mark height (``view.to_height``: parallax corrected), is within ``marks.pair_tolerance_mm``
+    of ``marks.separation_mm``; cost = (separation error / tolerance)^2, plus, for a robot with
+    a ``last`` pose, (midpoint distance / PRIOR_MM)^2 + (heading change / PRIOR_RAD)^2."""
+    to_height = getattr(view, "to_height", None)
+    sep, tol = config.mark_separation_mm, config.mark_pair_tolerance_mm
+    out: list[PairCandidate] = []
+    for spec in specs:
+        fronts, backs = blobs.get(spec.front, []), blobs.get(spec.back, [])
+        if not fronts or not backs:
+            continue
+        f_xy = np.array([[b.x_mm, b.y_mm] for b in fronts])
+        b_xy = np.array([[b.x_mm, b.y_mm] for b in backs])
+        if to_height is not None:
+            f_xy, b_xy = to_height(f_xy, spec.mark_height_mm), to_height(b_xy, spec.mark_height_mm)
+        prior = None if last is None else last.get(spec.robot_id)
+        mine = []
+        for fi, f in enumerate(f_xy):
+            for bi, b in enumerate(b_xy):
+                if spec.front == spec.back and fi == bi:
+                    continue
+                d = float(np.hypot(*(f - b)))
+                err = abs(d - sep)
+                if err > tol:
+                    continue
+                pose = RobotPose(float((f[0] + b[0]) / 2.0), float((f[1] + b[1]) / 2.0),
+                                 float(np.arctan2(f[1] - b[1], f[0] - b[0])))
+                cost = (err / tol) ** 2
+                if prior is not None:
+                    cost += ((math.hypot(pose.x_mm - prior.x_mm, pose.y_mm - prior.y_mm)
+                              / PRIOR_MM) ** 2
+                             + (_angle_diff(pose.theta_rad, prior.theta_rad) / PRIOR_RAD) ** 2)
+                mine.append(PairCandidate(cost, spec.robot_id, (spec.front, fi),
+                                          (spec.back, bi), pose))
+        mine.sort(key=lambda c: c.cost)
+        out.extend(mine[:MAX_PAIRS_PER_ROBOT])
+    return out
+
+
+def assign_pairs(candidates: list[PairCandidate]) -> dict[int, PairCandidate]:
+    """Global assignment of candidate mark pairs to robots, each blob used at most once: the
+    assignment with the most robots, and among those the least total cost. Exact over the
+    candidates given (a depth-first search with bounds; written here because the project has no
+    scipy, and ``linear_sum_assignment`` alone could not forbid one blob in two robots' pairs)."""
+    by_robot: dict[int, list[PairCandidate]] = {}
+    for c in sorted(candidates, key=lambda c: c.cost):
+        by_robot.setdefault(c.robot_id, []).append(c)
+    robots = sorted(by_robot, key=lambda r: len(by_robot[r]))
+    best: list = [0, math.inf, {}]  # count, cost, choice
+
+    def search(i: int, used: set, count: int, cost: float, choice: dict) -> None:
+        left = len(robots) - i
+        if count + left < best[0] or (count + left == best[0] and cost >= best[1]):
+            return
+        if i == len(robots):
+            best[:] = [count, cost, dict(choice)]
+            return
+        rid = robots[i]
+        for c in by_robot[rid]:
+            if c.front in used or c.back in used:
+                continue
+            used.add(c.front), used.add(c.back)
+            choice[rid] = c
+            search(i + 1, used, count + 1, cost + c.cost, choice)
+            del choice[rid]
+            used.discard(c.front), used.discard(c.back)
+        search(i + 1, used, count, cost, choice)
+
+    search(0, set(), 0, 0.0, {})
+    return best[2]
+
+
 def detect_robots_hsv(top_bgr: np.ndarray, view: TopView | WindowView, config: VisionConfig,
                       hsv: np.ndarray | None = None, robots: tuple[RobotSpec, ...] | None = None,
-                      whole_only: bool = False) -> dict[int, RobotPose]:
-    """Each robot = (front blob of its front colour, back blob of its back colour) whose
-    distance is closest to ``marks.separation_mm``; pairs are assigned greedily by that error,
-    each blob used once. Position = midpoint, heading = back -> front.
+                      whole_only: bool = False, last: dict[int, RobotPose] | None = None
+                      ) -> dict[int, RobotPose]:
+    """Each robot = a (front blob of its front colour, back blob of its back colour) pair:
+    ``pair_candidates`` (mark distance at the robot's mark height near ``marks.separation_mm``,
+    and near the ``last`` poses when given), assigned to all robots at once (``assign_pairs``:
+    the most robots, then the least cost; each blob used once). Position = midpoint of the
+    marks at their height (parallax corrected when ``view`` knows the camera), heading = back
+    -> front.
 
     ``robots`` limits the search to these specs (default: all of the config);
     ``whole_only`` ignores marks cut by the image border (see ``find_blobs``)."""
@@ -135,37 +241,52 @@ def detect_robots_hsv(top_bgr: np.ndarray, view: TopView | WindowView, config: V
     for colour in {c for s in specs for c in (s.front, s.back)}:
         blobs[colour] = find_blobs(hsv_mask(hsv, config.hsv[colour]), view,
                                    config.mark_min_area_mm2, config.mark_max_area_mm2, whole_only)
-    candidates = []
-    for spec in specs:
-        for fi, f in enumerate(blobs[spec.front]):
-            for bi, b in enumerate(blobs[spec.back]):
-                d = float(np.hypot(f.x_mm - b.x_mm, f.y_mm - b.y_mm))
-                err = abs(d - config.mark_separation_mm)
-                if err <= config.mark_pair_tolerance_mm:
-                    candidates.append((err, spec.robot_id, (spec.front, fi), (spec.back, bi), f, b))
-    candidates.sort(key=lambda c: c[0])
-    used: set[tuple[str, int]] = set()
-    poses: dict[int, RobotPose] = {}
-    for _err, rid, fkey, bkey, f, b in candidates:
-        if rid in poses or fkey in used or bkey in used:
-            continue
-        used.update((fkey, bkey))
-        poses[rid] = RobotPose((f.x_mm + b.x_mm) / 2.0, (f.y_mm + b.y_mm) / 2.0,
-                               float(np.arctan2(f.y_mm - b.y_mm, f.x_mm - b.x_mm)))
-    return poses
+    chosen = assign_pairs(pair_candidates(blobs, view, config, specs, last))
+    return {rid: c.pose for rid, c in chosen.items()}
 
 
-def robot_poses_from_markers(markers_mm: dict[int, np.ndarray], config: VisionConfig
-                             ) -> dict[int, RobotPose]:
-    """ArUco robot detector: marker corners already mapped to arena mm -> poses. Position =
-    marker centre, heading = direction of the marker's printed top side."""
+def robot_poses_from_markers(markers_mm: dict[int, np.ndarray], config: VisionConfig,
+                             view: TopView | None = None) -> dict[int, RobotPose]:
+    """ArUco robot detector: marker corners already mapped to arena mm (on the floor) -> poses.
+    With a ``view`` that knows the camera, the corners are first moved to the robot's mark
+    height (``TopView.to_height``). Position = marker centre, heading = direction of the
+    marker's printed top side."""
     poses = {}
     for spec in config.robots:
         corners = markers_mm.get(spec.aruco_id) if spec.aruco_id is not None else None
         if corners is not None:
+            if view is not None:
+                corners = view.to_height(corners, spec.mark_height_mm)
             cx, cy = marker_center(corners)
             poses[spec.robot_id] = RobotPose(float(cx), float(cy), marker_heading(corners))
     return poses
+
+
+def estimate_mark_height(detector: "Detector", frame: np.ndarray,
+                         true_xy_mm: dict[int, tuple[float, float]]) -> dict[int, float]:
+    """Each robot's mark height [mm] from one frame of the cars standing with their centres on
+    known floor points ``true_xy_mm`` (e.g. crosses taped at measured positions, far from the
+    point under the camera: the parallax grows with that distance).
+
+    The marks are found on the floor plane (no height correction); the ray from the camera
+    centre C through the seen floor point F meets the true point P at height
+    h = C_z |P - F| / |F - C| (least squares along F - C). A robot not found is left out. Put
+    the result in the config as ``robots[i].mark_height_mm`` (or ``marks.height_mm``)."""
+    flat = view_for(detector.config)  # orthographic: poses where the rays meet the floor
+    if detector.config.robot_detector == "aruco":
+        found = detector._aruco_floor(frame)
+        floor = robot_poses_from_markers(found, detector.config)
+    else:
+        floor = detect_robots_hsv(detector.warper.warp(frame), flat, detector.config)
+    cx, cy, cz = detector.camera.position_mm
+    out = {}
+    for rid, (x, y) in true_xy_mm.items():
+        if rid not in floor:
+            continue
+        f = np.array([floor[rid].x_mm - cx, floor[rid].y_mm - cy])
+        shift = np.array([floor[rid].x_mm - x, floor[rid].y_mm - y])
+        out[rid] = float(cz * np.dot(shift, f) / np.dot(f, f))
+    return out
 
 
 def detect_obstacles(top_bgr: np.ndarray, view: TopView, config: VisionConfig,
@@ -212,47 +333,73 @@ class Detector:
     def __init__(self, config: VisionConfig, calibration: CameraCalibration,
                  homography: ArenaHomography):
         self.config = config
-        self.view = view_for(config)
+        # Where the camera is (solvePnP on the homography's reference points): the top view
+        # corrects the parallax of the marks above the floor with it.
+        self.camera = homography.camera_pose(calibration)
+        for spec in config.robots:
+            if not spec.mark_height_mm < 0.5 * self.camera.position_mm[2]:
+                raise ValueError(
+                    f"robot {spec.robot_id}: mark_height_mm {spec.mark_height_mm:g} is not below "
+                    f"half the camera height ({self.camera.position_mm[2]:.0f} mm, from the "
+                    f"homography and calibration); check the config ({config.source})")
+        self.view = view_for(config, self.camera.position_mm)
         self.warper = TopViewWarper(calibration, homography, self.view)
         self._aruco = (make_detector(config.aruco_dictionary)
                        if config.robot_detector == "aruco" else None)
 
     def robots_aruco(self, frame: np.ndarray) -> dict[int, RobotPose]:
-        """ArUco robot markers found in the raw frame; corners mapped to mm before the pose
-        is computed (marker height above the floor is not corrected)."""
+        """ArUco robot markers found in the raw frame; corners mapped to the floor, moved to the
+        robot's mark height (parallax), then the pose is computed."""
         if self._aruco is None:
             raise ValueError(f"robot_detector is {self.config.robot_detector!r} in "
                              f"{self.config.source}; set it to 'aruco' to detect robot markers")
+        return robot_poses_from_markers(self._aruco_floor(frame), self.config, self.view)
+
+    def _aruco_floor(self, frame: np.ndarray) -> dict[int, np.ndarray]:
+        """The robots' ArUco marker corners where their rays meet the floor [mm]."""
         found = detect_markers(self._aruco, frame)
         wanted = {s.aruco_id for s in self.config.robots}
-        markers_mm = {i: self.warper.raw_px_to_mm(c) for i, c in found.items() if i in wanted}
-        return robot_poses_from_markers(markers_mm, self.config)
+        return {i: self.warper.raw_px_to_mm(c) for i, c in found.items() if i in wanted}
 
     def robots_near(self, frame: np.ndarray, last: dict[int, RobotPose], window_mm: float
                     ) -> dict[int, RobotPose]:
-        """HSV robot poses found in a ``window_mm`` square around each robot's ``last`` pose:
+        """HSV robot poses found in ``window_mm`` squares around the robots' ``last`` poses:
         only those windows of the top view are warped and searched (``TopViewWarper.warp_window``).
-        A robot is returned only when both its marks lie wholly inside its window, so each pose
-        equals what the full-frame search finds; the others (and robots without a last pose) are
-        left out, for the caller to look for in the full frame."""
+
+        The marks seen wholly inside any window are pooled (a blob seen whole in two overlapping
+        windows counts once) and assigned to the windowed robots together (``assign_pairs``, with
+        the last poses as prior), so a blob serves one robot only: cars nose to tail, whose
+        windows share each other's marks, are not mispaired. A robot is returned only when both
+        its marks were seen whole, so each pose equals what the full-frame search finds; the
+        others (and robots without a last pose) are left out, for the caller to look for in the
+        full frame."""
         view, half = self.view, 0.5 * window_mm * self.view.px_per_mm
         w, h = view.size_px
-        poses: dict[int, RobotPose] = {}
-        for spec in self.config.robots:
-            p = last.get(spec.robot_id)
-            if p is None:
-                continue
+        specs = tuple(s for s in self.config.robots if last.get(s.robot_id) is not None)
+        colours = sorted({c for s in self.config.robots for c in (s.front, s.back)})
+        blobs: dict[str, list[Blob]] = {c: [] for c in colours}
+        windowed = []
+        for spec in specs:
+            p = last[spec.robot_id]
             u, v = view.mm_to_px([p.x_mm, p.y_mm])
             u0, v0 = max(0, int(u - half)), max(0, int(v - half))
             u1, v1 = min(w, int(u + half) + 1), min(h, int(v + half) + 1)
             if u1 - u0 < 3 or v1 - v0 < 3:
                 continue  # the last pose is outside the top view
+            windowed.append(spec)
             patch = self.warper.warp_window(frame, u0, v0, u1, v1)
-            found = detect_robots_hsv(patch, WindowView(view, u0, v0), self.config, robots=(spec,),
-                                      whole_only=True)
-            if spec.robot_id in found:
-                poses[spec.robot_id] = found[spec.robot_id]
-        return poses
+            hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)
+            wv = WindowView(view, u0, v0)
+            for colour in colours:
+                for b in find_blobs(hsv_mask(hsv, self.config.hsv[colour]), wv,
+                                    self.config.mark_min_area_mm2, self.config.mark_max_area_mm2,
+                                    whole_only=True):
+                    # the same blob in another window: same pixels, same centroid
+                    if not any(abs(b.x_mm - o.x_mm) < 0.5 and abs(b.y_mm - o.y_mm) < 0.5
+                               for o in blobs[colour]):
+                        blobs[colour].append(b)
+        chosen = assign_pairs(pair_candidates(blobs, view, self.config, tuple(windowed), last))
+        return {rid: c.pose for rid, c in chosen.items()}
 
     def detect(self, frame: np.ndarray) -> Detections:
         top = self.warper.warp(frame)

@@ -5,6 +5,13 @@ y down, millimetres; heading theta from +x toward +y [rad]. A top-view image at 
 ``px_per_mm`` with a border of ``margin_mm`` around the arena maps a world point to
 ``u = (x_mm + margin_mm) * px_per_mm``, ``v = (y_mm + margin_mm) * px_per_mm``, with OpenCV's
 convention that integer pixel coordinates are pixel centres.
+
+A top view rectified from a camera frame shows every point where the camera's ray through it
+meets the floor. ``camera_mm`` (the camera's optical centre: arena x, y and its height above
+the floor [mm]) lets ``to_height`` move such floor points to where a point at a known height
+really is (parallax of the cars' raised marks); without it (None) the view is a true
+orthographic top view, as ``synthetic.render_top_view`` draws, and ``to_height`` changes
+nothing.
 """
 
 from __future__ import annotations
@@ -20,12 +27,44 @@ class TopView:
     arena_h_mm: float = 1200.0
     px_per_mm: float = 1.0
     margin_mm: float = 0.0
+    camera_mm: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.px_per_mm <= 0 or self.arena_w_mm <= 0 or self.arena_h_mm <= 0:
             raise ValueError(f"TopView needs positive sizes and scale, got {self}")
         if self.margin_mm < 0:
             raise ValueError(f"TopView margin_mm must be >= 0, got {self.margin_mm}")
+        if self.camera_mm is not None:
+            c = tuple(float(v) for v in self.camera_mm)
+            if len(c) != 3 or not all(np.isfinite(c)) or c[2] <= 0:
+                raise ValueError(f"TopView camera_mm must be (x, y, height above the floor > 0) "
+                                 f"[mm], got {self.camera_mm!r}")
+            object.__setattr__(self, "camera_mm", c)
+
+    def to_height(self, floor_mm, height_mm: float) -> np.ndarray:
+        """Floor points [mm] (where the camera's rays meet the floor) -> the points at
+        ``height_mm`` above the floor on the same rays, (N, 2).
+
+        The ray from the camera centre C through floor point F meets the plane z = h at
+        C + (F - C) (1 - h / C_z): exact for a pinhole camera (the undistorted frame), the mark
+        plane parallel to the floor. Without ``camera_mm`` (an orthographic view) the points are
+        returned unchanged."""
+        p = np.asarray(floor_mm, dtype=np.float64).reshape(-1, 2)
+        h = float(height_mm)
+        if self.camera_mm is None or h == 0.0:
+            return p.copy()
+        cx, cy, cz = self.camera_mm
+        if not h < cz:
+            raise ValueError(f"height {h:g} mm is not below the camera ({cz:.0f} mm above the floor)")
+        c = np.array([cx, cy])
+        return c + (p - c) * (1.0 - h / cz)
+
+    def floor_scale(self, height_mm: float) -> float:
+        """How much larger a length at ``height_mm`` looks on the floor: C_z / (C_z - h) (1.0
+        without ``camera_mm``)."""
+        if self.camera_mm is None:
+            return 1.0
+        return self.camera_mm[2] / (self.camera_mm[2] - float(height_mm))
 
     @property
     def size_px(self) -> tuple[int, int]:

@@ -8,6 +8,10 @@ bottom-left). Saved as JSON:
     {"format": "mrt-arena-homography", "version": 1, "image_size": [w, h],
      "matrix_px_to_mm": [[...], [...], [...]], "image_points_px": [...], "arena_points_mm": [...]}
 
+``ArenaHomography.camera_pose`` recovers where the camera is (``cv2.solvePnP`` on the same
+reference points with the calibration's intrinsics): the detector needs its position to correct
+the parallax of marks above the floor (``TopView.to_height``).
+
 ``TopViewWarper`` turns a raw frame into the rectified top view in one ``cv2.remap``
 (undistortion and homography folded into one lookup table, built once); ``warp_window`` warps
 only a rectangle of it (the hardware loop's per-frame robot search).
@@ -32,6 +36,19 @@ FORMAT = "mrt-arena-homography"
 
 class HomographyError(ValueError):
     """Reference points missing/degenerate or a homography file unusable; says how to fix it."""
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Where the camera is: ``rvec``/``tvec`` map arena points (x, y, z; z into the floor) to
+    camera coordinates (OpenCV); ``position_mm`` = (x, y, height above the floor) of the optical
+    centre; ``rms_px``: reprojection error of the reference points under the fitted pose (a
+    large value means the points and the calibration do not belong to one camera)."""
+
+    rvec: np.ndarray
+    tvec: np.ndarray
+    position_mm: tuple[float, float, float]
+    rms_px: float
 
 
 def arena_corners_mm(w_mm: float, h_mm: float) -> np.ndarray:
@@ -76,10 +93,51 @@ class ArenaHomography:
                 f"corner marker(s) {missing} of {list(config.corner_ids)} "
                 f"({config.aruco_dictionary}) not found; found ids {sorted(found)}. Make all four "
                 "corner markers visible and well lit, or give --points instead")
-        centers_raw = np.array([marker_center(found[i]) for i in config.corner_ids])
-        centers = calibration.undistort_points(centers_raw)
+        # Centres as the diagonals' intersection of the undistorted corners (exact under
+        # perspective; the raw corners' diagonals are bent by the lens).
+        centers = np.array([marker_center(calibration.undistort_points(found[i]))
+                            for i in config.corner_ids])
         h, w = frame.shape[:2]
         return cls.from_points(centers, np.array(config.corner_centers_mm), (w, h))
+
+    def reference_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(undistorted px, arena mm) of the points the homography was fitted to; a file without
+        them gives four image points a quarter in from the frame's corners and their arena
+        positions under its matrix."""
+        if self.image_points_px is not None and self.arena_points_mm is not None:
+            return (np.asarray(self.image_points_px, np.float64).reshape(-1, 2),
+                    np.asarray(self.arena_points_mm, np.float64).reshape(-1, 2))
+        w, h = self.image_size
+        px = np.array([[0.25 * w, 0.25 * h], [0.75 * w, 0.25 * h], [0.75 * w, 0.75 * h],
+                       [0.25 * w, 0.75 * h]])
+        return px, self.to_mm(px)
+
+    def camera_pose(self, calibration: CameraCalibration) -> CameraPose:
+        """Camera extrinsics from the reference points and the intrinsics (``cv2.solvePnP``:
+        IPPE for the planar points, then Levenberg-Marquardt refinement).
+
+        World frame: arena x right, y down, z = x cross y (into the floor); the camera centre
+        ``position_mm`` has the height above the floor as its third value (positive).
+        Raises HomographyError when no camera above the floor fits (points in mirrored order)."""
+        image_px, arena_mm = self.reference_points()
+        obj = np.column_stack([arena_mm, np.zeros(len(arena_mm))]).astype(np.float64)
+        img = image_px.astype(np.float64).reshape(-1, 1, 2)
+        k = np.asarray(calibration.camera_matrix, np.float64)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, k, None, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            raise HomographyError(f"no camera pose fits the reference points {image_px.tolist()}")
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec, tvec)
+        r, _ = cv2.Rodrigues(rvec)
+        centre = (-r.T @ tvec).ravel()
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, k, None)
+        rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - image_px) ** 2, axis=1))))
+        if not centre[2] < 0:
+            raise HomographyError(
+                f"the camera pose fitted to the reference points lies below the floor "
+                f"({-centre[2]:.0f} mm); the image points are in mirrored order (give them as "
+                "top-left, top-right, bottom-right, bottom-left)")
+        return CameraPose(rvec.ravel(), tvec.ravel(), (float(centre[0]), float(centre[1]),
+                                                        float(-centre[2])), rms)
 
     def to_mm(self, undistorted_px) -> np.ndarray:
         return apply_homography(self.matrix_px_to_mm, undistorted_px)

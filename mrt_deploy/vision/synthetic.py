@@ -13,6 +13,7 @@ detected with that config.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -130,26 +131,112 @@ def render_top_view(view: TopView, config: VisionConfig,
 
 @dataclass
 class SyntheticCamera:
-    """Pinhole camera + distortion looking at the floor: ``mm_to_undistorted_px`` maps arena
-    mm to undistorted pixels (a plane homography), then the lens distorts them."""
+    """A physical pinhole camera + lens distortion above the arena.
+
+    ``rvec``/``tvec`` map arena points (x right, y down, z = x cross y, into the floor; a point
+    at height h above the floor has z = -h) to camera coordinates (OpenCV convention);
+    ``mm_to_undistorted_px`` = K [r1 r2 t] maps floor points to undistorted pixels, and the lens
+    then distorts them (``cv2.projectPoints`` model)."""
 
     camera_matrix: np.ndarray
     dist_coeffs: np.ndarray
     image_size: tuple[int, int]
-    mm_to_undistorted_px: np.ndarray
+    rvec: np.ndarray
+    tvec: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.rvec = np.asarray(self.rvec, np.float64).reshape(3)
+        self.tvec = np.asarray(self.tvec, np.float64).reshape(3)
+        if not -self.rotation[:, 2] @ self.tvec < 0:  # camera centre z >= 0: not above the floor
+            raise ValueError(f"camera pose rvec={self.rvec.tolist()} tvec={self.tvec.tolist()} "
+                             "puts the camera on or below the floor")
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return cv2.Rodrigues(self.rvec)[0]
+
+    @property
+    def position_mm(self) -> tuple[float, float, float]:
+        """Optical centre: arena x, y and height above the floor [mm]."""
+        c = -self.rotation.T @ self.tvec
+        return (float(c[0]), float(c[1]), float(-c[2]))
+
+    @property
+    def mm_to_undistorted_px(self) -> np.ndarray:
+        return self.plane_to_undistorted_px(0.0)
+
+    def plane_to_undistorted_px(self, height_mm: float) -> np.ndarray:
+        """3x3 homography: points (x, y) of the plane ``height_mm`` above the floor ->
+        undistorted pixels."""
+        r = self.rotation
+        m = self.camera_matrix @ np.column_stack([r[:, 0], r[:, 1],
+                                                  self.tvec - float(height_mm) * r[:, 2]])
+        return m / m[2, 2]
+
+    def project_undistorted(self, points_xyz_mm) -> np.ndarray:
+        """Arena points (x, y, height above the floor) [mm] -> undistorted pixels (N, 2)."""
+        p = np.asarray(points_xyz_mm, np.float64).reshape(-1, 3) * (1.0, 1.0, -1.0)
+        cam = p @ self.rotation.T + self.tvec
+        uv = cam @ self.camera_matrix.T
+        return uv[:, :2] / uv[:, 2:3]
+
+    @classmethod
+    def overhead(cls, arena_w_mm: float = 2000.0, arena_h_mm: float = 1200.0, *,
+                 height_mm: float = 2000.0, tilt_deg: float = 8.0, tilt_toward_deg: float = 90.0,
+                 image_size: tuple[int, int] = (1920, 1080), focal_px: float | None = None,
+                 dist_coeffs=(-0.28, 0.09, 0.0005, -0.0004, 0.0), fit_margin_mm: float = 150.0,
+                 fill: float = 0.92, target_mm: tuple[float, float] | None = None
+                 ) -> SyntheticCamera:
+        """A camera ``height_mm`` above the floor whose optical axis meets the floor at
+        ``target_mm`` (default: the arena centre), tilted ``tilt_deg`` from the vertical: the
+        camera stands back from the target toward the arena direction ``tilt_toward_deg``
+        (0 = +x, 90 = +y). Image x runs along arena +x as far as the tilt allows. ``focal_px``
+        None: the focal length that fits the arena plus ``fit_margin_mm`` around it into
+        ``fill`` of the undistorted image."""
+        w, h = image_size
+        if not height_mm > 0 or not 0 <= tilt_deg < 80:
+            raise ValueError(f"height_mm must be > 0 and tilt_deg in [0, 80), got {height_mm}, "
+                             f"{tilt_deg}")
+        tx, ty = target_mm if target_mm is not None else (arena_w_mm / 2.0, arena_h_mm / 2.0)
+        back = height_mm * math.tan(math.radians(tilt_deg))
+        a = math.radians(tilt_toward_deg)
+        centre = np.array([tx + back * math.cos(a), ty + back * math.sin(a), -height_mm])
+        z = np.array([tx, ty, 0.0]) - centre
+        z /= np.linalg.norm(z)
+        x = np.array([1.0, 0.0, 0.0]) - z[0] * z
+        if np.linalg.norm(x) < 1e-6:
+            x = np.array([0.0, 1.0, 0.0]) - z[1] * z
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        r = np.stack([x, y, z])
+        tvec = -r @ centre
+        rvec = cv2.Rodrigues(r)[0].ravel()
+        m = fit_margin_mm
+        box = np.array([[-m, -m, 0], [arena_w_mm + m, -m, 0], [arena_w_mm + m, arena_h_mm + m, 0],
+                        [-m, arena_h_mm + m, 0]], np.float64)
+        cam = box @ r.T + tvec
+        xn, yn = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2]
+        if focal_px is None:
+            # the principal point at the image centre: the widest ray on each side sets f
+            focal_px = fill * min((w - 1) / 2.0 / np.abs(xn).max(), (h - 1) / 2.0 / np.abs(yn).max())
+        k = np.array([[focal_px, 0, (w - 1) / 2.0], [0, focal_px, (h - 1) / 2.0], [0, 0, 1.0]])
+        return cls(k, np.asarray(dist_coeffs, np.float64), (int(w), int(h)), rvec, tvec)
 
     @classmethod
     def looking_at_arena(cls, arena_w_mm: float = 2000.0, arena_h_mm: float = 1200.0,
                          corners_px=((235, 160), (1690, 125), (1745, 950), (190, 985)),
                          image_size: tuple[int, int] = (1920, 1080), focal_px: float = 1450.0,
                          dist_coeffs=(-0.28, 0.09, 0.0005, -0.0004, 0.0)) -> SyntheticCamera:
-        """A 1080p webcam with barrel distortion; the arena corners (TL, TR, BR, BL) land at
-        ``corners_px`` in the undistorted image (slightly oblique view)."""
+        """A 1080p webcam with barrel distortion, posed so that the arena corners (TL, TR, BR,
+        BL) land as near ``corners_px`` of the undistorted image as a physical camera with
+        this focal length allows (``cv2.solvePnP`` fit: the default corners come out up to
+        ~80 px off; a slightly oblique view from about 1.75 m)."""
         w, h = image_size
         k = np.array([[focal_px, 0, (w - 1) / 2.0], [0, focal_px, (h - 1) / 2.0], [0, 0, 1.0]])
-        m, _ = cv2.findHomography(arena_corners_mm(arena_w_mm, arena_h_mm),
-                                  np.asarray(corners_px, np.float64), 0)
-        return cls(k, np.asarray(dist_coeffs, np.float64), (w, h), m)
+        obj = np.column_stack([arena_corners_mm(arena_w_mm, arena_h_mm), np.zeros(4)])
+        _ok, rvec, tvec = cv2.solvePnP(obj, np.asarray(corners_px, np.float64), k, None,
+                                       flags=cv2.SOLVEPNP_IPPE)
+        return cls(k, np.asarray(dist_coeffs, np.float64), (int(w), int(h)), rvec, tvec)
 
     @property
     def calibration(self) -> CameraCalibration:
@@ -157,8 +244,8 @@ class SyntheticCamera:
         return CameraCalibration(self.camera_matrix.copy(), self.dist_coeffs.copy(),
                                  tuple(self.image_size))
 
-    def mm_to_raw_px(self, points_mm) -> np.ndarray:
-        undist = apply_homography(self.mm_to_undistorted_px, points_mm)
+    def mm_to_raw_px(self, points_mm, height_mm: float = 0.0) -> np.ndarray:
+        undist = apply_homography(self.plane_to_undistorted_px(height_mm), points_mm)
         return self.calibration.distort_points(undist)
 
 
@@ -205,6 +292,7 @@ class CameraRenderer:
         grid = _undistorted_grid(camera.calibration, self.supersample)
         self._maps = _camera_source_maps(src_to_undist, grid,
                                          (h * self.supersample, w * self.supersample))
+        self._grid = grid if self.supersample == 1 else None
 
     def render(self, top_bgr: np.ndarray, *, noise_std: float = 2.0, blur_sigma_px: float = 0.7,
                rng: np.random.Generator | None = None,
@@ -216,6 +304,198 @@ class CameraRenderer:
                           borderMode=cv2.BORDER_CONSTANT, borderValue=background_bgr)
         return _finish(frame, self.camera.image_size, self.supersample, blur_sigma_px,
                        noise_std, rng)
+
+
+class _PlateView:
+    """Drawing geometry of a car's top-plate texture: plate coordinates (a along the heading,
+    b to its left, from the car centre) [mm] -> texture px (pixel centres at integers)."""
+
+    def __init__(self, length_mm: float, width_mm: float, px_per_mm: float) -> None:
+        self.length_mm, self.width_mm, self.px_per_mm = length_mm, width_mm, px_per_mm
+        self.size_px = (int(math.ceil(length_mm * px_per_mm)), int(math.ceil(width_mm * px_per_mm)))
+
+    def mm_to_px(self, points_mm) -> np.ndarray:
+        p = np.asarray(points_mm, dtype=np.float64)
+        return (p + (self.length_mm / 2.0, self.width_mm / 2.0)) * self.px_per_mm - 0.5
+
+    def px_to_plate_matrix(self) -> np.ndarray:
+        k = 1.0 / self.px_per_mm
+        return np.array([[k, 0, 0.5 * k - self.length_mm / 2.0],
+                         [0, k, 0.5 * k - self.width_mm / 2.0], [0, 0, 1.0]])
+
+
+class SceneRenderer:
+    """Camera frames of the arena with the cars as boxes: floor, obstacles and corner markers
+    (``render_top_view`` on the floor plane through ``CameraRenderer``), then each car as a
+    box of its footprint (``robot_size_mm``, length x width) and its mark height
+    (``RobotSpec.mark_height_mm``), its marks (or ArUco marker) on the top plate, drawn farthest
+    car first so nearer bodies hide what is behind them. The marks are where a camera at
+    ``camera``'s pose sees them: displaced from their floor position by the parallax of their
+    height.
+
+    Each car is drawn in undistorted pixels (a supersampled patch: visible side faces as
+    polygons, the top plate as a texture warped by the plate's homography) and then brought
+    into the distorted frame with the lens map of the pixels it covers (``cv2.remap``). The
+    floor frame is kept between calls while the obstacles stay the same."""
+
+    def __init__(self, view: TopView, camera: SyntheticCamera, config: VisionConfig, *,
+                 robot_size_mm: tuple[float, float] = (130.0, 100.0), mark_radius_mm: float = 20.0,
+                 supersample: int = 2, plate_px_per_mm: float = 3.0) -> None:
+        self.view, self.camera, self.config = view, camera, config
+        self.floor_renderer = CameraRenderer(view, camera)
+        w, h = camera.image_size
+        self._undist = self.floor_renderer._grid.reshape(h, w, 2).astype(np.float32)
+        self.robot_size_mm = (float(robot_size_mm[0]), float(robot_size_mm[1]))
+        self.mark_radius_mm = float(mark_radius_mm)
+        self.supersample = int(supersample)
+        self.plate_px_per_mm = float(plate_px_per_mm)
+        self._floor_key = None
+        self._floor: np.ndarray | None = None
+        self._centre = np.array(camera.position_mm)
+
+    def floor(self, obstacles: Iterable[Rect] = (), *, corner_markers: bool = True,
+              blur_sigma_px: float = 0.7) -> np.ndarray:
+        """The noise-free frame without cars (kept for the next call with the same floor)."""
+        obstacles = tuple(obstacles)
+        key = (obstacles, corner_markers, blur_sigma_px)
+        if key != self._floor_key:
+            top = render_top_view(self.view, self.config, {}, obstacles,
+                                  corner_markers=corner_markers)
+            self._floor = self.floor_renderer.render(top, noise_std=0.0, blur_sigma_px=blur_sigma_px)
+            self._floor_key = key
+        return self._floor
+
+    def render(self, robots: Mapping[int, tuple[float, float, float]],
+               obstacles: Iterable[Rect] = (), *, style: str = "hsv", corner_markers: bool = True,
+               noise_std: float = 2.0, blur_sigma_px: float = 0.7,
+               rng: np.random.Generator | None = None) -> np.ndarray:
+        """BGR frame; ``robots``: ``{robot_id: (x_mm, y_mm, theta_rad)}`` (their centres on
+        the floor); ``style`` as for ``render_top_view``."""
+        if style not in ("hsv", "aruco"):
+            raise ValueError(f"style must be 'hsv' or 'aruco', got {style!r}")
+        frame = self.floor(obstacles, corner_markers=corner_markers,
+                           blur_sigma_px=blur_sigma_px).copy()
+        order = sorted(robots.items(), key=lambda kv: -float(np.hypot(
+            kv[1][0] - self._centre[0], kv[1][1] - self._centre[1])))
+        for rid, pose in order:
+            self._draw_car(frame, self.config.robot(rid), pose, style, blur_sigma_px)
+        if noise_std > 0:
+            rng = rng if rng is not None else np.random.default_rng(0)
+            noisy = frame.astype(np.float32) + rng.normal(0.0, noise_std, frame.shape)
+            frame = np.clip(noisy, 0, 255).astype(np.uint8)
+        return frame
+
+    def _plate_texture(self, spec, style: str) -> tuple[np.ndarray, _PlateView]:
+        length, width = self.robot_size_mm
+        pv = _PlateView(length, width, self.plate_px_per_mm)
+        tw, th = pv.size_px
+        tex = np.empty((th, tw, 3), np.uint8)
+        tex[:] = ROBOT_BODY_BGR
+        if style == "aruco":
+            if spec.aruco_id is None:
+                raise ValueError(f"robot {spec.robot_id} has no aruco_id in the config")
+            draw_aruco(tex, pv, self.config.aruco_dictionary, spec.aruco_id, (0.0, 0.0), 0.0,
+                       self.config.robot_marker_size_mm)
+        else:
+            half = self.config.mark_separation_mm / 2.0
+            for colour, sign in ((spec.front, 1.0), (spec.back, -1.0)):
+                p = np.round(pv.mm_to_px([sign * half, 0.0]) * _ONE).astype(int)
+                cv2.circle(tex, (int(p[0]), int(p[1])),
+                           int(round(self.mark_radius_mm * pv.px_per_mm * _ONE)),
+                           range_colour_bgr(self.config.hsv[colour]), -1, cv2.LINE_AA, _SHIFT)
+        return tex, pv
+
+    def _draw_car(self, frame: np.ndarray, spec, pose, style: str, blur_sigma_px: float) -> None:
+        cam, s = self.camera, self.supersample
+        x, y, theta = (float(v) for v in pose)
+        hgt = float(spec.mark_height_mm)
+        length, width = self.robot_size_mm
+        d = np.array([math.cos(theta), math.sin(theta)])
+        n = np.array([-d[1], d[0]])
+        c = np.array([x, y])
+        foot = np.array([c + length / 2 * d - width / 2 * n, c + length / 2 * d + width / 2 * n,
+                         c - length / 2 * d + width / 2 * n, c - length / 2 * d - width / 2 * n])
+        low = cam.project_undistorted(np.column_stack([foot, np.zeros(4)]))
+        high = cam.project_undistorted(np.column_stack([foot, np.full(4, hgt)]))
+        pts = np.vstack([low, high])
+        pad = 4
+        ox, oy = np.floor(pts.min(axis=0)) - pad
+        cw, ch = (np.ceil(pts.max(axis=0)) + pad - (ox, oy)).astype(int) + 1
+        to_canvas = np.array([[s, 0, (0.5 - ox) * s - 0.5], [0, s, (0.5 - oy) * s - 0.5], [0, 0, 1.0]])
+        canvas = np.zeros((ch * s, cw * s, 3), np.uint8)
+        alpha = np.zeros((ch * s, cw * s), np.uint8)
+        # side faces the camera sees (outward normal toward the camera), shaded by direction
+        for i in range(4):
+            j = (i + 1) % 4
+            mid = (foot[i] + foot[j]) / 2.0
+            normal = mid - c
+            if hgt <= 0 or np.dot(self._centre[:2] - mid, normal) <= 0:
+                continue
+            shade = 0.55 + 0.25 * (0.5 + 0.5 * float(np.dot(normal / np.linalg.norm(normal),
+                                                           (0.6, -0.8))))
+            colour = tuple(int(v * shade) for v in ROBOT_BODY_BGR)
+            quad = apply_homography(to_canvas, np.array([low[i], low[j], high[j], high[i]]))
+            q = np.round(quad * _ONE).astype(np.int32)
+            cv2.fillConvexPoly(canvas, q, colour, cv2.LINE_AA, _SHIFT)
+            cv2.fillConvexPoly(alpha, q, 255, cv2.LINE_AA, _SHIFT)
+        # top plate: texture -> plate (a, b) -> arena (x, y) -> undistorted px -> canvas
+        tex, pv = self._plate_texture(spec, style)
+        plate_to_arena = np.array([[d[0], n[0], x], [d[1], n[1], y], [0, 0, 1.0]])
+        m = to_canvas @ cam.plane_to_undistorted_px(hgt) @ plate_to_arena @ pv.px_to_plate_matrix()
+        size = (cw * s, ch * s)
+        top = cv2.warpPerspective(tex, m, size, flags=cv2.INTER_LINEAR,
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        top_a = cv2.warpPerspective(np.full(tex.shape[:2], 255, np.uint8), m, size,
+                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                    borderValue=0)
+        a = top_a[..., None].astype(np.float32) / 255.0
+        canvas = (canvas * (1.0 - a) + top * a).astype(np.float32)
+        alpha = np.maximum(alpha, top_a)
+        if s > 1:
+            canvas = cv2.resize(canvas, (cw, ch), interpolation=cv2.INTER_AREA)
+            alpha = cv2.resize(alpha, (cw, ch), interpolation=cv2.INTER_AREA)
+        # the raw pixels the car covers: the lens map of its (distorted) bounding box
+        raw = cam.calibration.distort_points(pts)
+        fw, fh = cam.image_size
+        u0, v0 = (max(0, int(math.floor(v)) - pad) for v in raw.min(axis=0))
+        u1, v1 = (min(lim, int(math.ceil(v)) + pad + 1) for v, lim in zip(raw.max(axis=0), (fw, fh)))
+        if u1 <= u0 or v1 <= v0:
+            return
+        grid = self._undist[v0:v1, u0:u1]
+        mx, my = grid[..., 0] - np.float32(ox), grid[..., 1] - np.float32(oy)
+        car = cv2.remap(canvas, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=0)
+        ca = cv2.remap(alpha, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                       borderValue=0)[..., None].astype(np.float32) / 255.0
+        region = frame[v0:v1, u0:u1].astype(np.float32)
+        out = region * (1.0 - ca) + car * ca
+        if blur_sigma_px > 0:
+            # blur the car like the floor (whose frame was blurred whole); a margin keeps the
+            # patch edge from showing
+            out = cv2.GaussianBlur(out, (0, 0), blur_sigma_px)
+            e = pad - 1
+            inner = out[e:out.shape[0] - e, e:out.shape[1] - e]
+            frame[v0 + e:v1 - e, u0 + e:u1 - e] = np.clip(inner + 0.5, 0, 255).astype(np.uint8)
+        else:
+            frame[v0:v1, u0:u1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def camera_effects(frame: np.ndarray, rng: np.random.Generator, *, light: float = 0.15,
+                   white_balance: float = 0.05, jpeg_quality: int | None = 90) -> np.ndarray:
+    """A real webcam's flaws on a rendered frame: uneven light (a smooth brightness ramp of
+    +-``light`` across the frame, random direction), a white-balance shift (per-channel gain
+    within +-``white_balance``) and JPEG compression (``jpeg_quality``; None: none)."""
+    h, w = frame.shape[:2]
+    a = rng.uniform(0, 2 * math.pi)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    ramp = ((xx / w - 0.5) * math.cos(a) + (yy / h - 0.5) * math.sin(a)) * 2.0 * light
+    gain = 1.0 + rng.uniform(-white_balance, white_balance, 3).astype(np.float32)
+    out = frame.astype(np.float32) * (1.0 + ramp)[..., None] * gain
+    out = np.clip(out, 0, 255).astype(np.uint8)
+    if jpeg_quality is not None:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return out
 
 
 def warp_to_camera(top_bgr: np.ndarray, view: TopView, camera: SyntheticCamera, *,
