@@ -25,7 +25,11 @@ robot inflation as ``MapConfig.inflate_cells``). A robot that the camera misses 
 keeps its last good pose for the sequencer; the ``SafetySupervisor`` stops the run if it stays
 missing. Every way out of ``DeployLoop.run`` (mission done, a safety stop, the video file
 ended, the camera lost, Ctrl-C, an exception) goes through ``guarded(link)``, so zero speeds
-reach every car before the link closes, and then the log gets its end record and closes.
+reach every car before the link closes, and then the log gets its end record and closes. A
+link that is gone for good (USB unplugged) ends ``run`` with the link's ``LinkError`` (naming
+the port) after the stop frames were tried, the log closed with its end record
+(``error``); the end record also says when the stop frames were sent and how the bridge
+confirmed them (``stop_sent_s``, ``stop_confirmation``).
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ import torch
 
 from mrt_deploy.policies import Policies
 from mrt_deploy.runlog import RunLog
-from mrt_deploy.safety import CAMERA_TIMEOUT, SafetySupervisor, StopReason, guarded
+from mrt_deploy.safety import CAMERA_TIMEOUT, LINK_LOST, FrozenImage, SafetySupervisor, StopReason, guarded
 from mrt_deploy.vision import (OBSTACLE, Detections, Detector, RobotPose, TopView, TopViewWarper, annotate,
                                detect_robots_hsv)
 from mrt_envs.dynamics import RobotConfig, saturate_wheels, wheels_from_twist
@@ -156,6 +160,8 @@ class LoopConfig:
         video: write the annotated run video.
         video_width_px: its width [px] (height from the top view's aspect ratio).
         retry_sleep_s: pause after a failed camera read [s].
+        camera_frozen_s: the same image (byte for byte) for this long stops the run [s]
+            (``safety.FrozenImage``; 0: off, e.g. for a noise-free synthetic camera).
         robot_window_mm: side of the square of the top view searched around each robot's last
             pose in every frame (``RobotsOnly``); a robot not found whole in it is searched in
             the full frame. 200 mm leaves ~45 mm of travel per frame beyond the 70 mm mark pair
@@ -173,6 +179,7 @@ class LoopConfig:
     video_width_px: int = 1000
     retry_sleep_s: float = 0.005
     robot_window_mm: float = 200.0
+    camera_frozen_s: float = 0.2
 
 
 @dataclass
@@ -302,7 +309,28 @@ class DeployLoop:
         self.steps = 0
         self._events_logged = 0
         self._last = np.zeros((len(self.robot_ids), 3), np.float32)
+        self._notes: list[tuple[str, dict]] = []
+        self.after_stop: Callable[[DeployLoop], dict] | None = None  # extra end-record fields
+        self.result: LoopResult | None = None
+        self.frozen = FrozenImage(self.cfg.camera_frozen_s) if self.cfg.camera_frozen_s > 0 else None
 
+    def note(self, record_type: str, **fields) -> None:
+        """Add a record to the run log (e.g. an injected fault), written with the next step
+        (or the end record) so that it follows the header."""
+        self._notes.append((record_type, fields))
+
+    def _write_notes(self) -> None:
+        if self.log is None or self.log.closed or self.log.records == 0:
+            return
+        for record_type, fields in self._notes:
+            self.log.write(record_type, **fields)
+        self._notes.clear()
+
+    def _check_link(self, guard) -> None:
+        health = getattr(self.link, "health", None)
+        problem = health() if health is not None else None
+        if problem:
+            guard.check(StopReason(LINK_LOST, problem))
     # -- stages
     def _read(self, guard, supervisor: SafetySupervisor | None) -> CameraFrame:
         """Next frame; a video end or a camera silent past its timeout leaves the guarded block."""
@@ -426,9 +454,13 @@ class DeployLoop:
     def run(self) -> LoopResult:
         self.log = RunLog(self.out_dir / "run.jsonl")
         guard = None
+        error: BaseException | None = None
         try:
             with guarded(self.link) as guard:
                 self._run(guard)
+        except BaseException as err:
+            error = err
+            raise
         finally:
             reason = guard.reason if guard is not None else None
             seq = self.seq
@@ -438,8 +470,17 @@ class DeployLoop:
                                 policies=self.policies.specs, source=self.source_info)
             if seq is not None:
                 self._log_events()
+            extra = {}
+            if self.after_stop is not None:
+                extra = self.after_stop(self) or {}
+            self._write_notes()
+            confirmation = getattr(self.link, "stop_confirmation", None)
             self.log.write(
                 "end", reason=None if reason is None else str(reason),
+                error=None if error is None else f"{type(error).__name__}: {error}",
+                stop_sent_s=getattr(self.link, "stop_sent_s", None),
+                stop_confirmation=None if confirmation is None else {
+                    "by": confirmation[0], "t_s": confirmation[1]},
                 reason_kind=None if reason is None else reason.kind,
                 success=bool(seq is not None and seq.success),
                 failure=None if seq is None else seq.failure, steps=self.steps,
@@ -450,13 +491,14 @@ class DeployLoop:
                                                         "compute_s": r.compute_s}
                                                for p, r in seq.phases.items()},
                 frames_sent=getattr(self.link, "frames_sent", None), latency_ms=lat,
-                vision_full_frames=getattr(self.robot_detector, "full_frames", None))
+                vision_full_frames=getattr(self.robot_detector, "full_frames", None), **extra)
             self.log.close()
             if self.video is not None:
                 self.video.release()
-        return LoopResult(reason, bool(seq is not None and seq.success),
-                          None if seq is None else seq.failure, self.steps, self.log.path,
-                          self.video_path, lat)
+            self.result = LoopResult(reason, bool(seq is not None and seq.success),
+                                     None if seq is None else seq.failure, self.steps,
+                                     self.log.path, self.video_path, lat)
+        return self.result
 
     def _run(self, guard) -> None:
         frame, det = self._startup(guard)
@@ -476,12 +518,18 @@ class DeployLoop:
             lost_robot_timeout_s=c.lost_robot_timeout_s, clock=self.clock)
         lat = {s: 0.0 for s in (*STAGES, "compute_cpu")}
         first = True
+        if self.frozen is not None:
+            self.frozen.check(frame.image, frame.t_s)
         while not self.seq.done:
             if c.max_steps and self.steps >= c.max_steps:
                 guard.check(StopReason(MAX_STEPS, f"stopped after {c.max_steps} steps"))
             t0 = time.perf_counter()
+            self._write_notes()
             if not first:
                 frame = self._read(guard, supervisor)
+                if self.frozen is not None:
+                    guard.check(self.frozen.check(frame.image, frame.t_s))
+                self._check_link(guard)
                 t1, c1 = time.perf_counter(), time.thread_time()
                 det = self.robot_detector(frame.image, start_det)
             else:  # the startup frame is the first control frame

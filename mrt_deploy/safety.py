@@ -1,8 +1,11 @@
 """Stop rules for the hardware loop, and a context that always leaves the cars stopped.
 
 ``SafetySupervisor.check(...)`` is pure logic (no camera, no serial): it returns a
-``StopReason`` or ``None`` for one control step. ``guarded(link)`` wraps the loop: on a stop
-reason, Ctrl-C, or any exception it sends zero speeds to every car and closes the link.
+``StopReason`` or ``None`` for one control step. ``FrozenImage.check(image, t_s)`` stops a
+camera that keeps delivering the same image with fresh timestamps (a stalled driver or
+capture card: the timestamps say all is well while the cars drive blind). ``guarded(link)``
+wraps the loop: on a stop reason, Ctrl-C, or any exception it sends zero speeds to every car
+and closes the link.
 
 Typical loop (the lead's ``run``)::
 
@@ -24,6 +27,8 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 # Stop kinds (StopReason.kind)
 OUT_OF_ARENA = "out_of_arena"
 TOO_CLOSE = "too_close"
@@ -32,6 +37,8 @@ CAMERA_TIMEOUT = "camera_timeout"
 ROBOT_LOST = "robot_lost"
 INTERRUPTED = "interrupted"
 EXCEPTION = "exception"
+CAMERA_FROZEN = "camera_frozen"
+LINK_LOST = "link_lost"
 
 
 @dataclass(frozen=True)
@@ -128,6 +135,42 @@ class SafetySupervisor:
                 if now - last > self.lost_robot_timeout_s:
                     return StopReason(ROBOT_LOST, f"robot {rid} not detected for "
                                       f"{now - last:.2f} s", (rid,))
+        return None
+
+
+class FrozenImage:
+    """Stops a stalled image stream: the same image, byte for byte, for ``timeout_s``.
+
+    A live camera's sensor noise changes every pixel from frame to frame, so two frames whose
+    pixels on a ``stride`` grid (every 4th row and column: 1/16 of the pixels, 0.1 ms for a
+    1080p frame) are all equal are the same image delivered again. ``check(image, t_s)``
+    returns a ``StopReason`` (``camera_frozen``) once the image has not changed for
+    ``timeout_s`` of frame time (default 0.2 s: the third identical frame at 10 fps).
+    """
+
+    def __init__(self, timeout_s: float = 0.2, stride: int = 4) -> None:
+        if not timeout_s > 0 or int(stride) < 1:
+            raise ValueError(f"timeout_s must be > 0 and stride >= 1, got {timeout_s} and {stride}")
+        self.timeout_s, self.stride = float(timeout_s), int(stride)
+        self._prev: np.ndarray | None = None
+        self._prev_t: float | None = None
+        self.since_s: float | None = None  # frame time of the first of the identical images
+        self.repeats = 0
+
+    def check(self, image: np.ndarray, t_s: float) -> StopReason | None:
+        sample = np.ascontiguousarray(image[::self.stride, ::self.stride])
+        prev = self._prev
+        if prev is not None and prev.shape == sample.shape and np.array_equal(prev, sample):
+            if self.since_s is None:
+                self.since_s = self._prev_t
+            self.repeats += 1
+        else:
+            self.since_s, self.repeats = None, 0
+        self._prev, self._prev_t = sample, t_s
+        if self.since_s is not None and t_s - self.since_s >= self.timeout_s - 1e-9:
+            return StopReason(CAMERA_FROZEN, f"the camera delivered the same image {self.repeats} "
+                              f"times over {t_s - self.since_s:.2f} s (limit {self.timeout_s} s): "
+                              "a stalled image stream with fresh timestamps")
         return None
 
 

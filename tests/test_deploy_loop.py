@@ -79,7 +79,12 @@ class ScriptedCamera:
         if what == "none":
             return None
         self.k += 1
-        return CameraFrame(np.zeros((4, 4, 3), np.uint8), self.clock.t, self.k - 1)
+        image = np.zeros((4, 4, 3), np.uint8)
+        image[0, 0, 0] = self.k % 256  # a live camera's frames differ (sensor noise)
+        if what == "frozen":
+            image = self.frozen_image  # the stalled stream: the same image again
+        self.frozen_image = image
+        return CameraFrame(image, self.clock.t, self.k - 1)
 
     def close(self):
         pass
@@ -313,3 +318,111 @@ def test_run_log_round_trip_nan_and_truncation(tmp_path):
 def test_latency_summary():
     s = latency_summary({"vision": [float(v) for v in range(1, 11)], "policy": []})
     assert s["vision"]["median"] == 5.5 and s["vision"]["p90"] == 10.0 and "policy" not in s
+
+
+# -- issue 11: a loop that always stops the robots ------------------------------------------
+import serial  # noqa: E402
+
+from mrt_deploy.link import LinkError, SerialLink  # noqa: E402
+from mrt_deploy.safety import CAMERA_FROZEN, LINK_LOST  # noqa: E402
+
+
+def test_frozen_camera_stops_cars(tmp_path):
+    """The same image with fresh timestamps from frame 5: stopped at the third identical
+    frame (0.2 s), the cars used to drive on blind while the host saw them standing still."""
+    loop, link = run_loop(tmp_path, event=lambda k: "frozen" if k >= 5 else None)
+    result = loop.run()
+    assert result.reason.kind == CAMERA_FROZEN and "same image" in str(result.reason)
+    assert result.steps == 6  # frames 0..5 were steps; 5 and 6 repeat frame 4: stop at 6
+    assert_all_stopped(link)
+    assert_log_closed(tmp_path, CAMERA_FROZEN)
+
+
+def test_frozen_image_check_directly():
+    from mrt_deploy.safety import FrozenImage
+
+    f = FrozenImage(0.2)
+    rng = np.random.default_rng(0)
+    live = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(3)]
+    assert all(f.check(img, 0.1 * k) is None for k, img in enumerate(live))
+    assert f.check(live[2], 0.3) is None and f.check(live[2].copy(), 0.4) is not None
+    assert f.check(live[0], 0.5) is None  # a new image resets it
+    with pytest.raises(ValueError, match="timeout_s"):
+        FrozenImage(0)
+
+
+class FlakySerial:
+    """A serial port that is unplugged for good once ``unplug`` is set: writes fail, and so
+    does every reopen; records what reached it."""
+
+    unplugged = False
+    opens = 0
+    data = bytearray()
+
+    def __init__(self, port, **kwargs):
+        FlakySerial.opens += 1
+        if FlakySerial.unplugged:
+            raise serial.SerialException(f"[Errno 2] could not open port {port}: No such file")
+
+    def write(self, data):
+        if FlakySerial.unplugged:
+            raise serial.SerialException("write failed: [Errno 5] Input/output error")
+        FlakySerial.data += data
+
+    def flush(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_usb_unplugged_mid_run_ends_with_link_error_naming_the_port_and_log_saved(tmp_path):
+    """It used to end with AttributeError: 'NoneType' object has no attribute 'close'."""
+    FlakySerial.unplugged, FlakySerial.opens, FlakySerial.data = False, 0, bytearray()
+    clock = Clock()
+    camera = ScriptedCamera(clock, 50)
+
+    def event(k):
+        if k == 4:
+            FlakySerial.unplugged = True
+
+    camera.event = event
+    detector = ScriptedDetector(lambda k: START)
+    link = SerialLink("/dev/ttyACM3", (0, 1, 2), serial_factory=FlakySerial, clock=clock,
+                      sleep=lambda s: setattr(clock, "t", clock.t + s), reconnect_timeout_s=0.5,
+                      max_frames_per_s=1e6, status_timeout_s=None)
+    loop = DeployLoop(camera, detector, link, loading_xy=LOADING, delivery_xy=DELIVERY,
+                      config=LoopConfig(video=False), out_dir=tmp_path, clock=clock,
+                      robot_detector=lambda image, start: detector.detect(image))
+    with pytest.raises(LinkError, match="/dev/ttyACM3") as err:
+        loop.run()
+    assert "stop frames" in str(err.value)
+    opens_before_stop = FlakySerial.opens
+    assert opens_before_stop >= 3  # the reconnects, then one more try for the stop frames
+    assert link.closed
+    run = read_log(tmp_path / "run.jsonl")
+    assert run.end is not None and run.end["reason_kind"] == "exception"
+    assert "LinkError" in run.end["error"] and "/dev/ttyACM3" in run.end["error"]
+    assert len(run.steps) == 4
+
+
+def test_link_health_problem_stops_cars(tmp_path):
+    loop, link = run_loop(tmp_path)
+    link.health = lambda: "the bridge acknowledged nothing" if link.frames_sent > 20 else None
+    result = loop.run()
+    assert result.reason.kind == LINK_LOST and "acknowledged nothing" in str(result.reason)
+    assert_all_stopped(link)
+    assert_log_closed(tmp_path, LINK_LOST)
+
+
+def test_notes_and_after_stop_fields_reach_the_log(tmp_path):
+    loop, link = run_loop(tmp_path, frames=6)
+    loop.note("fault", kind="camera-freeze", t_s=0.3)
+    loop.after_stop = lambda lp: {"stood_still_s": 1.25}
+    loop.run()
+    run = read_log(tmp_path / "run.jsonl")
+    lines = [json.loads(x) for x in (tmp_path / "run.jsonl").read_text().splitlines()]
+    faults = [x for x in lines if x["type"] == "fault"]
+    assert faults == [{"type": "fault", "kind": "camera-freeze", "t_s": 0.3}]
+    assert lines[0]["type"] == "header" and run.end["stood_still_s"] == 1.25
+    assert run.end["stop_sent_s"] is not None
