@@ -67,6 +67,7 @@ class Kanayama:
     k_y: float = 4e-4  # [1/mm^2]
     k_theta: float = 0.02  # [1/mm]
     k_seek: float = 1.5  # [1/s] turn toward the reference when it is off to the side
+    seek_soft_mm: float = 20.0  # the seek turn is k_seek sin(heading error) dist / (dist + this) [mm]
     obs_mode: str = "extended"
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
@@ -75,7 +76,7 @@ class Kanayama:
         v = vr * torch.cos(eth) + self.k_x * ex
         w = wr + vr * (self.k_y * ey + self.k_theta * torch.sin(eth))
         seek = (dist > 5.0) & (ex.abs() < dist)  # reference not dead ahead: also steer to it
-        w = w + torch.where(seek, self.k_seek * torch.sin(herr) * (dist / (dist + 20.0)), torch.zeros_like(w))
+        w = w + torch.where(seek, self.k_seek * torch.sin(herr) * (dist / (dist + self.seek_soft_mm)), torch.zeros_like(w))
         return torch.stack((v.clamp(-r.v_max_mm_s, r.v_max_mm_s), w.clamp(-r.w_max_rad_s, r.w_max_rad_s)), dim=-1)
 
 

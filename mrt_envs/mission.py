@@ -139,6 +139,15 @@ class MissionConfig:
         hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
         align_tolerance_rad: a holding robot is aligned within this heading error [rad].
         align_gain: turn-in-place gain toward the formation heading, w = gain * error [1/s].
+        align_ki: integral gain of that turn, w = gain * error + ki * (integral of the error) [1/s^2].
+            A wheel bias can cancel a small turn command (the disturbance's per-wheel bias and
+            gain); the integral grows until the robot turns. It runs only outside the dead band
+            (half `align_tolerance_rad`, where the robot stops turning), restarts at 0 inside it
+            and whenever the robot leaves its slot. 0 gives the proportional turn alone.
+        align_integral_max_rad_s: the most turn the integral term adds [rad/s]: 0.3 is ~3x what a
+            wheel-bias difference of 3 std (`DisturbanceConfig.wheel_bias_std_mm_s`) cancels on
+            the 90 mm wheel base; more lets the integral of a large first turn overshoot (mrt demo
+            with the disturbance, seeds 200-299: median 351 steps with `w_max_rad_s`, 320.5 with 0.3).
         loading_pause_s: wait at the loading point (the object is put on the robots) [s].
         follow_max_s: time limit of phase 2 [s].
         formation_max_s: time limit of phase 4 [s].
@@ -160,13 +169,15 @@ class MissionConfig:
     hold_tolerance_mm: float = 30.0
     align_tolerance_rad: float = 0.05
     align_gain: float = 3.0
+    align_ki: float = 2.0
+    align_integral_max_rad_s: float = 0.3
     loading_pause_s: float = 0.0
     follow_max_s: float = 150.0
     formation_max_s: float = 200.0
     max_scenario_tries: int = 50
 
     def __post_init__(self) -> None:
-        nonneg = ("yield_distance_mm", "yield_holding_mm", "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells", "loading_pause_s")
+        nonneg = ("yield_distance_mm", "yield_holding_mm", "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells", "loading_pause_s", "align_ki")
         for f in fields(self):
             value = getattr(self, f.name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
@@ -519,6 +530,7 @@ class MissionSequencer:
         self.group_path: list[Cell] = []
         self.motion = [_Motion.MOVING] * self.n
         self._waited = torch.zeros(self.n, dtype=torch.long)  # consecutive updates spent yielding
+        self._align_integral = torch.zeros(self.n)  # the alignment turn's integral of the heading error [rad s]
         self._aside: dict[int, tuple[int, torch.Tensor]] = {}  # robot aside -> (the robot it lets by, where it waits [2] mm)
         self.follow_core: PathFollowCore | None = None
         self.track_core: TrackCore | None = None
@@ -685,8 +697,7 @@ class MissionSequencer:
         action = self.path_follower(self.follow_core.observation()).detach().float().reshape(self.n, 2)
         # aligned within half the tolerance: no more turning, whose every twitch moves the centre
         # on the real cars (wheel bias, slip) and let a holding robot drift into a waiting one
-        turn = torch.where(herr.abs() < 0.5 * c.align_tolerance_rad, 0.0, c.align_gain * herr)
-        turn = turn.clamp(-self.robot.w_max_rad_s, self.robot.w_max_rad_s)
+        turn = self._align_turn(herr, holding)
         hold = torch.stack((torch.zeros(self.n), turn), dim=1)
         commands = torch.where(holding.unsqueeze(1), hold, action)
         for i, (_, wait_xy) in self._aside.items():  # aside and there: wait
@@ -698,6 +709,18 @@ class MissionSequencer:
             self._waited[i] = 0
             self._replan_around_robots(i, poses)
         return commands
+
+    def _align_turn(self, herr: torch.Tensor, holding: torch.Tensor) -> torch.Tensor:
+        """The holding robots' turn in place [n] rad/s toward the formation heading (a PI on the
+        heading error `herr` [n], `MissionConfig.align_gain` / `align_ki`)."""
+        c, w_max = self.cfg, self.robot.w_max_rad_s
+        outside = herr.abs() >= 0.5 * c.align_tolerance_rad
+        integral = torch.where(outside, self._align_integral + herr * self.dt, torch.zeros_like(herr))
+        if c.align_ki > 0:  # anti-windup: the integral term adds at most align_integral_max_rad_s
+            integral = integral.clamp(-c.align_integral_max_rad_s / c.align_ki, c.align_integral_max_rad_s / c.align_ki)
+        self._align_integral = torch.where(holding, integral, torch.zeros_like(integral))
+        turn = c.align_gain * herr + c.align_ki * self._align_integral
+        return torch.where(outside, turn, torch.zeros_like(turn)).clamp(-w_max, w_max)
 
     def _keep_apart(self, poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Phase 2's keep-apart rule (`MissionConfig.yield_distance_mm`) on the commands [n, 2]:

@@ -16,7 +16,7 @@ from mrt_deploy.loop import LoopConfig
 from mrt_deploy.sil import SimBridge, SimCamera, run_sil, scaled_camera
 from mrt_deploy.vision import ArenaHomography, Detector, load_config
 from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
-from mrt_envs.mission import MissionSequencer, run_mission, sample_scenario
+from mrt_envs.mission import MissionConfig, MissionSequencer, run_mission, sample_scenario
 
 # Seeds whose `mrt demo` mission drove two robots into each other (centres 26 and 40 mm apart, two
 # body radii = 100 mm) or a robot's centre to the arena edge (0.2 mm inside) until mrt_envs.mission
@@ -134,3 +134,47 @@ def test_cli_sim_nan_command_stops_before_the_first_step(tmp_path, capsys, monke
     assert "bad_command" in _one_error_line(err) and "no control step was logged" in out
     assert cli.main(["replay", str(tmp_path / "run.jsonl"), "--no-video"]) == 2
     assert "no control steps" in _one_error_line(capsys.readouterr().err)
+
+
+# Seeds 200-299 with the disturbance that failed (benchmarks/sil_missions.py, before
+# `MissionConfig.align_ki`): a holding robot 4 deg off the formation heading whose wheel bias
+# cancelled the proportional turn (236, 282, 284: phase 2's time limit), and robots orbiting their
+# stopped references ~10 mm off, just outside `TrackConfig.done_tolerance_mm` (247, 299: phase 4's
+# time limit; 299 in `mrt demo` as well).
+ALIGN_STALL_SEEDS = (236, 282, 284)
+ORBIT_SEEDS = (247, 299)
+
+
+@pytest.mark.parametrize("seed", ALIGN_STALL_SEEDS + ORBIT_SEEDS)
+def test_demo_with_disturbance_completes_the_seeds_that_failed(seed):
+    r = run_mission(seed, disturbance=True)
+    assert r.success, (seed, r.failure)
+
+
+def test_the_alignment_turn_grows_while_the_heading_error_stays():
+    """A holding robot that does not turn (its wheel bias cancels the command) is asked for more
+    turn every period, up to the proportional term + `align_integral_max_rad_s`; inside the dead
+    band it stops turning and the integral restarts; a robot not holding gets the P term only."""
+    cfg = MissionConfig()
+    scen = sample_scenario(236)
+    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy, config=cfg)
+    herr = torch.tensor([0.07, -0.07, 0.07])
+    holding = torch.tensor([True, True, False])
+    turns = torch.stack([seq._align_turn(herr, holding) for _ in range(40)])
+    p_term = cfg.align_gain * herr
+    assert torch.allclose(turns[0], p_term + cfg.align_ki * torch.tensor([0.07, -0.07, 0.0]) * seq.dt)
+    assert bool((turns[1:, 0] > turns[:-1, 0]).any()) and bool((turns[1:, 0] >= turns[:-1, 0]).all())
+    assert torch.allclose(turns[-1, :2], p_term[:2] + torch.tensor([1.0, -1.0]) * cfg.align_integral_max_rad_s)
+    assert torch.allclose(turns[:, 2], p_term[2].expand(40))
+    inside = torch.full((3,), 0.4 * cfg.align_tolerance_rad)
+    assert torch.equal(seq._align_turn(inside, holding), torch.zeros(3))
+    assert torch.allclose(seq._align_turn(herr, holding), p_term + cfg.align_ki * torch.tensor([0.07, -0.07, 0.0]) * seq.dt)
+
+
+@pytest.mark.parametrize("seed", [236])
+def test_sil_with_disturbance_completes_an_alignment_stall_seed(seed, tmp_path):
+    """At 960 px, as the benchmark: 236 failed in SIL (robot 2, 1 mm, 4 deg) but not in mrt demo."""
+    run = run_sil(None, seed=seed, out_dir=tmp_path, disturbance=True, camera_width_px=960,
+                  render_px_per_mm=0.5, loop=LoopConfig(video=False))
+    r = run.result
+    assert r.reason is None and r.success, (r.reason, r.failure)
