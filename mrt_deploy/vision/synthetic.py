@@ -553,3 +553,37 @@ def render_chessboard_view(calibration: CameraCalibration, rvec, tvec_mm,
     """One chessboard view (see ``ChessboardRenderer`` for many views of one camera)."""
     return ChessboardRenderer(calibration, pattern_size, square_mm, supersample).render(
         rvec, tvec_mm, noise_std=noise_std, rng=rng)
+
+
+# -- accuracy trials (tests and benchmarks/deploy_loop.py) ----------------------------------
+def sample_camera(rng: np.random.Generator, image_size: tuple[int, int] = (1920, 1080), *,
+                  height_mm: tuple[float, float] = (1900.0, 2900.0), max_tilt_deg: float = 15.0
+                  ) -> SyntheticCamera:
+    """A random overhead webcam: height and tilt (any direction) uniform in the ranges, the
+    optical axis within 100 mm of the arena centre, barrel distortion k1 in [-0.32, -0.15],
+    k2 in [0.03, 0.12], small tangential terms."""
+    dist = (rng.uniform(-0.32, -0.15), rng.uniform(0.03, 0.12), rng.uniform(-1e-3, 1e-3),
+            rng.uniform(-1e-3, 1e-3), 0.0)
+    return SyntheticCamera.overhead(height_mm=float(rng.uniform(*height_mm)),
+                                    tilt_deg=float(rng.uniform(0.0, max_tilt_deg)),
+                                    tilt_toward_deg=float(rng.uniform(0.0, 360.0)),
+                                    target_mm=(1000.0 + rng.uniform(-100, 100),
+                                               600.0 + rng.uniform(-100, 100)),
+                                    image_size=image_size, dist_coeffs=dist)
+
+
+def sample_poses(rng: np.random.Generator, robot_ids, arena_w_mm: float = 2000.0,
+                 arena_h_mm: float = 1200.0, *, edge_mm: float = 70.0, min_separation_mm: float = 170.0
+                 ) -> dict[int, tuple[float, float, float]]:
+    """Random car poses ``edge_mm`` or more inside the arena, centres ``min_separation_mm`` apart."""
+    out: dict[int, tuple[float, float, float]] = {}
+    for rid in robot_ids:
+        for _ in range(1000):
+            x = float(rng.uniform(edge_mm, arena_w_mm - edge_mm))
+            y = float(rng.uniform(edge_mm, arena_h_mm - edge_mm))
+            if all(math.hypot(x - p[0], y - p[1]) >= min_separation_mm for p in out.values()):
+                out[rid] = (x, y, float(rng.uniform(-math.pi, math.pi)))
+                break
+        else:
+            raise ValueError(f"no room for robot {rid} {min_separation_mm} mm from the others")
+    return out
