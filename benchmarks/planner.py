@@ -4,6 +4,7 @@ Run:  .venv/bin/python benchmarks/planner.py --train                 # train gri
       .venv/bin/python benchmarks/planner.py --checkpoint runs/checkpoints/gridpath_best/best.torchrl
       .venv/bin/python benchmarks/planner.py --ablation-rows 0,4 --no-record   # rows 0 and 4 alone
       .venv/bin/python benchmarks/planner.py --no-ablation            # only rewrite the table from saved rows
+      .venv/bin/python benchmarks/planner.py --train --seeds 1,2 --no-ablation   # more training seeds
       options: --episodes 1000 --ablation-frames 163840 --ablation-episodes 300 --no-record
 
 (a) The policy (the preset's best.torchrl, chosen by the periodic held-out evaluation) plays
@@ -16,11 +17,16 @@ trained on (5 obstacles; obstacles of 2-6 cells).
 (b) The ablation: the preset with one ingredient removed at a time (and the thesis's 43 x 75 crop
 instead of 47 x 79), each trained on a shorter budget (``--ablation-frames``) and evaluated on
 ``--ablation-episodes`` maps of its own seed.
+(c) Training seeds (``--train --seeds 0,1,2``): the preset trained once per ``experiment.seed``,
+each run's best.torchrl on the same test sets; the table gives every seed and the mean over seeds
+with a 95 % percentile-bootstrap interval over the seeds (with 3 seeds a coarse interval: the
+min-max is beside it). Each seed's figures land in results/planner_seeds/seed<S>.json, so seeds
+may run in separate processes.
 
 Seeds (a batched env seeded with s draws its maps from one stream; disjoint seeds, disjoint streams):
-  training           experiment.seed = 0 (worker collectors: + 1000 * (i + 1))
-  model selection    0 + 10_000 (the periodic held-out evaluation that picks best.torchrl)
-  runner's final     0 + 20_000 (eval.final_episodes)
+  training           experiment.seed = S (0, 1, 2; worker collectors: + 1000 * (i + 1))
+  model selection    S + 10_000 (the periodic held-out evaluation that picks best.torchrl)
+  runner's final     S + 20_000 (eval.final_episodes)
   ablation           740_000 (the ablation's own maps: it guided the choice of ingredients)
   test (this table)  700_000 thesis task, 710_000 5 obstacles, 720_000 obstacles up to 6 cells
 Results: benchmarks/results/planner.json, planner_eval_curve.png and the ``planner`` section of
@@ -171,7 +177,98 @@ def plot_curve(evaluations: list[dict[str, Any]], out: Path, title: str) -> Path
     return out
 
 
+def plot_seed_curves(rows: list[dict[str, Any]], out: Path) -> Path:
+    """Each training seed's periodic held-out evaluation (seed S + 10000): success rate and mean
+    return against frames, A*'s mean return dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for r in rows:
+        ev = r.get("evaluations") or []
+        if not ev:
+            continue
+        f = [e["frames"] for e in ev]
+        a1.plot(f, [e["success_rate"] for e in ev], "o-", label=f"seed {r['seed']}")
+        a2.plot(f, [e["reward_mean"] for e in ev], "o-", label=f"seed {r['seed']}")
+        if "optimal_return_mean" in ev[0]:
+            a2.plot(f, [e["optimal_return_mean"] for e in ev], "--", color="k", alpha=0.4)
+    a1.set_ylim(0, 1.02)
+    a2.set_yscale("symlog", linthresh=10)
+    for ax, label in ((a1, "held-out success rate"), (a2, "held-out mean return (A* dashed)")):
+        ax.set_xlabel("frames")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"{PRESET}: periodic held-out evaluation of each training seed")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 ABLATION_DIR = HERE / "results" / "planner_ablation"  # one JSON per row: rows may run in parallel processes
+SEEDS_DIR = HERE / "results" / "planner_seeds"  # one JSON per training seed
+
+
+def test_all_sets(policy, cfg, episodes: int) -> dict[str, dict[str, Any]]:
+    """The policy on every TEST_SETS set, ``episodes`` each, printed as it goes."""
+    test = {}
+    for name, (kwargs, seed) in TEST_SETS.items():
+        print(f"test: {name} ...", flush=True)
+        f = evaluate_on(policy, cfg, kwargs, seed, episodes)
+        test[name] = f
+        print(f"  success {f['success_rate']:.4f} {f['success_ci']}, return {f['reward_mean']:.3f} vs A* "
+              f"{f['optimal_return_mean']:.3f}, as good as A* {f['optimal_rate']:.3f}, worst {f['worst_return']:.1f}",
+              flush=True)
+    return test
+
+
+def save_seed_row(seed: int, training: dict[str, Any], test: dict[str, Any], best_frames: Any, commit: str) -> Path:
+    """One training seed's run and test figures -> SEEDS_DIR/seed<seed>.json."""
+    SEEDS_DIR.mkdir(parents=True, exist_ok=True)
+    path = SEEDS_DIR / f"seed{seed}.json"
+    row = {"seed": seed, "training": {k: v for k, v in training.items() if k != "evaluations"},
+           "evaluations": training.get("evaluations"), "best_frames": best_frames, "test": test, "commit": commit}
+    path.write_text(json.dumps(row, indent=2))
+    return path
+
+
+def seed_rows() -> list[dict[str, Any]]:
+    """The training seeds found in SEEDS_DIR, by seed."""
+    if not SEEDS_DIR.exists():
+        return []
+    return sorted((json.loads(p.read_text()) for p in SEEDS_DIR.glob("seed*.json")), key=lambda r: r["seed"])
+
+
+def seeds_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The training-seeds table: each seed, then the mean over seeds with its bootstrap interval."""
+    from mrt_train.common import bootstrap_ci
+
+    names = list(TEST_SETS)
+    thesis = names[0]
+    cols = [("success, thesis task", lambda t: t[thesis]["success_rate"], _pct),
+            ("gap R* - R", lambda t: t[thesis]["optimality_gap"], lambda v: f"{v:.2f}"),
+            ("as good as A*", lambda t: t[thesis]["optimal_rate"], _pct),
+            *((f"success, {n.split(': ', 1)[-1]}", (lambda t, n=n: t[n]["success_rate"]), _pct) for n in names[1:])]
+    lines = ["", f"Training seeds ({len(rows)}): the preset trained with `experiment.seed=S`, each run's best.torchrl "
+                 "(its own model selection, seed S + 10000) on the same test maps as above, "
+                 f"{rows[0]['test'][thesis]['episodes']} episodes per set.", "",
+             "| seed | " + " | ".join(c[0] for c in cols) + " | CPU-min | best at frames | commit |",
+             "|---|" + "---:|" * (len(cols) + 3)]
+    for r in rows:
+        lines.append(f"| {r['seed']} | " + " | ".join(fmt(get(r["test"])) for _, get, fmt in cols)
+                     + f" | {r['training']['cpu_s'] / 60:.1f} | {r['best_frames']} | {r['commit']} |")
+    if len(rows) > 1:
+        cells = []
+        for _, get, fmt in cols:
+            v = [get(r["test"]) for r in rows]
+            lo, hi = bootstrap_ci(v)
+            cells.append(f"{fmt(float(np.mean(v)))} [{fmt(lo)}, {fmt(hi)}] ({fmt(min(v))} - {fmt(max(v))})")
+        lines.append(f"| mean [95 % bootstrap over seeds] (min - max) | " + " | ".join(cells) + " | | | |")
+    return lines
 
 
 def scaled_eps_decay(frames: int) -> float:
@@ -268,6 +365,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       ">= 90 % of the episodes as good as A*. Thesis table 4.3's best (DDQN, 25 % A*): test mean "
                       "return -10.23 over 100 episodes, min -591.91."]
         lines += ["", "Against the targets: " + target_verdicts(record["test"]) + "."]
+    rows = seed_rows()
+    if rows:
+        lines += seeds_lines(rows)
     if record.get("ablation"):
         settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
         budgets = "; ".join(f"{f:,} frames, {e} episodes" for f, e in settings)
@@ -288,6 +388,8 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             lines += ["", "Not measured yet (run `benchmarks/planner.py --ablation-rows N`): " + "; ".join(missing) + "."]
     if record.get("curve_png"):
         lines += ["", f"Held-out evaluation curve of the training run: `{record['curve_png']}`."]
+    if record.get("seeds_curve_png"):
+        lines += ["", f"Held-out evaluation curves of every training seed: `{record['seeds_curve_png']}`."]
     return lines
 
 
@@ -297,6 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     src.add_argument("--checkpoint", help="evaluate this checkpoint (a gridpath_best best.torchrl)")
     src.add_argument("--train", action="store_true", help="train the preset in this process first")
     p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
+    p.add_argument("--seeds", default="0", help="training seeds for --train, e.g. 0,1,2 (seed 0 is the main table's run)")
     p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
     p.add_argument("--no-ablation", action="store_true", help="train no ablation row (the table shows the saved rows)")
     p.add_argument("--ablation-frames", type=int, default=163_840, help="training frames of each ablation row")
@@ -308,21 +411,33 @@ def main(argv: list[str] | None = None) -> int:
     out = HERE / "results" / "planner.json"
     record: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
     measuring = bool(args.train or args.checkpoint)
+    try:
+        seeds = [int(v) for v in args.seeds.split(",")]
+    except ValueError:
+        p.error(f"--seeds {args.seeds!r}: give comma-separated integers, e.g. 0,1,2")
+    if any(not 0 <= v < 2**31 for v in seeds) or len(set(seeds)) != len(seeds):
+        p.error(f"--seeds {args.seeds!r}: distinct seeds in [0, 2**31)")
+    main_measured = False
     if measuring:  # the machine, commit and load of the test figures (an ablation row keeps its own commit)
-        record.update(machine=machine(), commit=git_commit(), load_before=load_average())
-        path = args.checkpoint
-        if args.train:
-            _, record["training"], path = train_preset(args.train_overrides, PRESET)
-        cfg, policy, meta = load_policy(path)
-        record["checkpoint"], record["best_frames"], record["episodes"] = str(path), meta.get("frames"), args.episodes
-        record["test"] = {}
-        for name, (kwargs, seed) in TEST_SETS.items():
-            print(f"test: {name} ...", flush=True)
-            f = evaluate_on(policy, cfg, kwargs, seed, args.episodes)
-            record["test"][name] = f
-            print(f"  success {f['success_rate']:.4f} {f['success_ci']}, return {f['reward_mean']:.3f} vs A* "
-                  f"{f['optimal_return_mean']:.3f}, as good as A* {f['optimal_rate']:.3f}, worst {f['worst_return']:.1f}",
-                  flush=True)
+        load_before = load_average()
+        if args.checkpoint:
+            seeds = [None]
+        for seed in seeds:
+            path = args.checkpoint
+            if args.train:
+                name = PRESET if seed == 0 else f"{PRESET}_s{seed}"
+                _, training, path = train_preset([*args.train_overrides, f"experiment.seed={seed}"], name)
+            cfg, policy, meta = load_policy(path)
+            test = test_all_sets(policy, cfg, args.episodes)
+            if args.train and not args.train_overrides and not args.no_record:
+                print(f"seed {seed} -> {save_seed_row(seed, training, test, meta.get('frames'), git_commit())}")
+            if seed in (0, None):  # the main table: seed 0's run, or the checkpoint given
+                record.update(machine=machine(), commit=git_commit(), load_before=load_before)
+                if args.train:
+                    record["training"] = training
+                record["checkpoint"], record["best_frames"], record["episodes"] = str(path), meta.get("frames"), args.episodes
+                record["test"] = test
+                main_measured = True
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
         run_ablation(args.ablation_frames, args.ablation_episodes, rows)
@@ -335,7 +450,10 @@ def main(argv: list[str] | None = None) -> int:
         png = plot_curve(evaluations, HERE / "results" / "planner_eval_curve.png",
                          f"{PRESET} ({source}): periodic held-out evaluation (seed 10000)")
         record["curve_png"] = f"{png.relative_to(HERE.parent)} ({source})"
-    if measuring:
+    if len(seed_rows()) > 1 and not args.no_record:
+        png = plot_seed_curves(seed_rows(), HERE / "results" / "planner_seeds_curve.png")
+        record["seeds_curve_png"] = str(png.relative_to(HERE.parent))
+    if main_measured:
         record["load_after"] = load_average()
     if args.no_record:
         return 0

@@ -1,0 +1,40 @@
+"""benchmarks/planner.py's training-seeds table and its --seeds argument (the training itself is
+the benchmark's job, not the suite's)."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import planner  # noqa: E402
+
+
+def _row(seed, success, gap):
+    sets = {name: {"success_rate": success, "optimality_gap": gap, "optimal_rate": 0.9, "episodes": 1000}
+            for name in planner.TEST_SETS}
+    return {"seed": seed, "training": {"cpu_s": 1200.0}, "best_frames": 524288, "test": sets, "commit": "abc1234"}
+
+
+def test_the_seeds_table_has_every_seed_and_their_mean():
+    lines = planner.seeds_lines([_row(0, 0.99, 19.0), _row(1, 0.97, 40.0), _row(2, 0.98, 30.0)])
+    body = [line for line in lines if line.startswith("| ")]
+    assert [line.split(" | ")[0] for line in body[1:4]] == ["| 0", "| 1", "| 2"]
+    mean = body[-1]
+    assert mean.startswith("| mean")
+    # success mean 98.0 %, its min - max, and the gap's mean 29.67 with min 19.00 and max 40.00
+    assert "98.0 % [" in mean and "(97.0 % - 99.0 %)" in mean
+    assert "29.67 [" in mean and "(19.00 - 40.00)" in mean
+
+
+def test_one_seed_has_no_mean_row():
+    lines = planner.seeds_lines([_row(0, 0.99, 19.0)])
+    assert not any(line.startswith("| mean") for line in lines)
+
+
+@pytest.mark.parametrize("seeds", ["x", "1,1", "-1", "0,2147483648"])
+def test_bad_seeds_are_refused_by_name(seeds, capsys):
+    with pytest.raises(SystemExit) as e:
+        planner.main(["--train", "--seeds", seeds, "--no-record", "--no-ablation"])
+    assert e.value.code == 2
+    assert "--seeds" in capsys.readouterr().err
