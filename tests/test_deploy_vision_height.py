@@ -281,3 +281,38 @@ def test_convoy_blobs_that_fool_a_greedy_pairing(config):
     assert sorted(got) == [0, 1, 2]
     for rid, x in enumerate(centres):
         assert abs(got[rid].pose.x_mm - x) < 1.5 and abs(got[rid].pose.theta_rad) < 0.05
+
+
+# -- the geofence in the twin -----------------------------------------------------------------
+@pytest.mark.parametrize("margin_mm", [None, 60])
+def test_twin_car_leaving_the_arena_is_stopped_by_the_geofence(tmp_path, monkeypatch, margin_mm):
+    """A car driving out through the left wall stays in the top view (default margin) until its
+    centre crosses the wall, so the loop stops it with out_of_arena; with the former 60 mm
+    margin its marks left the top view first and the run ended with robot_lost instead."""
+    import torch
+
+    from mrt_deploy.loop import LoopConfig
+    from mrt_deploy.sil import run_sil
+    from mrt_envs.mission import MissionMap, MissionScenario, MissionSequencer
+
+    def drive_left(self, poses):
+        out = torch.zeros((len(poses), 2))
+        out[0, 0] = 150.0  # robot 0 straight ahead (it faces the wall) at 150 mm/s
+        return out
+
+    monkeypatch.setattr(MissionSequencer, "update", drive_left)
+    starts = torch.tensor([[160.0, 600.0, math.pi], [900.0, 350.0, 0.0], [900.0, 850.0, 0.0]])
+    scenario = MissionScenario(MissionMap.from_obstacles(torch.zeros((0, 4), dtype=torch.long)),
+                               (725.0, 625.0), (1225.0, 625.0), starts)
+    overrides = None if margin_mm is None else {"top_view": {"margin_mm": margin_mm}}
+    cfg = load_config(overrides={"top_view": {"px_per_mm": 0.5}, **(overrides or {})})
+    run = run_sil(scenario, out_dir=tmp_path, disturbance=False, camera_width_px=960,
+                  render_px_per_mm=0.5, config=cfg, loop=LoopConfig(video=False, max_steps=60))
+    reason = run.result.reason
+    if margin_mm is None:
+        assert reason is not None and reason.kind == "out_of_arena", reason
+        assert reason.robot_ids == (0,)
+        x_true = run.camera.truth()[0][0]
+        assert -40.0 < x_true < 0.0  # stopped within a few frames of crossing the wall
+    else:
+        assert reason is not None and reason.kind == "robot_lost", reason
