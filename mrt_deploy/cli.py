@@ -508,6 +508,10 @@ def _cmd_run(args) -> int:
     except PlanningError as err:  # before anything moved; the cars were stopped anyway
         print(f"mrt-deploy run: {err}", file=sys.stderr)
         return 1
+    except LinkError as err:  # the port went away mid-run; the stop frames were tried
+        print(f"mrt-deploy run: the link failed: {err} (log {loop.log.path if loop.log else args.out})",
+              file=sys.stderr)
+        return 1
     except ValueError as err:  # e.g. a loading point on an obstacle (the cars were stopped)
         if isinstance(err, USER_ERRORS):
             raise
@@ -533,6 +537,11 @@ def add_sim_command(sub) -> None:
     p.add_argument("--top-view-px-per-mm", type=_positive,
                    help="detector top-view scale (default: the vision config's, 1.0)")
     p.add_argument("--out", default="out/sil", help="folder for the log, video and figures")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND[:ROBOT]@SECONDS",
+                   help="inject a fault at a simulated time (repeatable): usb-unplug@4s, "
+                        "camera-freeze@3s, link-drop@5s, robot-hidden:1@2s, policy-nan@1s "
+                        "(mrt_deploy.faults); the log records when it acted and when every car "
+                        "stood still")
     _policy_arguments(p)
     _loop_arguments(p)
     p.set_defaults(handler=_cmd_sim)
@@ -545,11 +554,19 @@ def _cmd_sim(args) -> int:
     from mrt_deploy.sil import run_sil, short_scenario
     from mrt_envs.dynamics import RobotConfig
 
+    from mrt_deploy.faults import FaultSpecError, parse_fault
+
     if args.camera_width < 160:
         raise CliError("--camera-width must be at least 160 px")
+    try:
+        faults = [parse_fault(text, robot_ids=[s.robot_id for s in load_config(None).robots])
+                  for text in args.fault]
+    except FaultSpecError as err:
+        raise CliError(str(err)) from err
     robot = RobotConfig()
     try:
         run = run_sil(short_scenario() if args.short else None, seed=args.seed, out_dir=args.out,
+                      faults=faults,
                       disturbance=args.disturbance, camera_width_px=args.camera_width,
                       render_px_per_mm=1.0 if args.camera_width > 1000 else 0.5,
                       top_view_px_per_mm=args.top_view_px_per_mm,
@@ -560,7 +577,19 @@ def _cmd_sim(args) -> int:
         return 1
     except PolicyLoadError as err:  # e.g. a formation policy for another number of robots
         raise CliError(str(err)) from err
+    if run.error is not None:  # the link died (usb-unplug): the loop tried the stop frames
+        result = run.result
+        print(f"stopped: {run.error}; {result.steps} steps; every car stood still at "
+              f"{run.stood_still_s:.2f} s (simulated); log -> {result.log_path}")
+        print(f"mrt-deploy sim: the link failed after {result.steps} steps: {run.error} "
+              f"(every car stopped by its watchdog; log {result.log_path})", file=sys.stderr)
+        return 1
     status = _report(run.result)
+    for f in run.faults or []:
+        acted = "never acted" if f["t_s"] is None else f"acted at {f['t_s']:.2f} s"
+        print(f"fault {f['fault']}: {acted}")
+    if run.stood_still_s is not None:
+        print(f"every car stood still at {run.stood_still_s:.2f} s (simulated)")
     log = read_log(run.result.log_path)
     if log.steps:
         err = pose_errors(log)

@@ -11,8 +11,10 @@ What is simulated, and what is the real code::
     |             | distortion) and the cars as boxes with their marks on the top plate at |
     |             | ``mark_height_mm``, seen from a physical camera 2 m up, tilted 8 deg   |
     |             | (parallax, bodies hiding the floor), + blur + noise -> raw frames      |
-    | bridge      | ``SimBridge``: a pseudo-terminal (``os.openpty``); the real            |
-    |             | ``protocol.Decoder`` reads the bytes the real ``SerialLink`` wrote      |
+    | bridge      | ``SimBridge``: a pseudo-terminal (``os.openpty``); the real bridge     |
+    |             | firmware (``firmware/bridge.py``) reads the bytes the real             |
+    |             | ``SerialLink`` wrote and reports back; each car's real firmware        |
+    |             | (``firmware/car.py``, its watchdog included) drives the sim's wheels   |
     | real code   | ``DeployLoop`` (vision ``Detector`` with the homography found from the  |
     |             | ArUco corner markers of the empty arena, ``MissionSequencer``,          |
     |             | policies, ``SafetySupervisor``, ``guarded``, run log, video)            |
@@ -20,7 +22,12 @@ What is simulated, and what is the real code::
 Time is the simulator's: one frame per control period ``RobotConfig.dt_s``; the loop and its
 safety supervisor read the simulated clock, so a run is as fast as the CPU allows and the
 same for a given seed. The camera intrinsics given to the detector are the synthetic
-camera's true ones (a perfect calibration).
+camera's true ones (a perfect calibration). The link waits (reconnect backoff, stop
+confirmation) on the simulated clock too: ``SimCamera.sleep`` moves the cars meanwhile.
+
+Faults (``run_sil(faults=...)``, ``mrt_deploy.faults``) are injected at a simulated time; the
+run log gets a ``fault`` record for each, and the end record says when every car stood still
+(``stood_still_s``, from the simulator's true poses, simulated on after the loop ended).
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import math
 import os
 import select
 import tty
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,8 +45,12 @@ import numpy as np
 import torch
 
 from mrt_deploy import protocol
+from mrt_deploy.firmware.bridge import Bridge
+from mrt_deploy.firmware.car import CarController
 from mrt_deploy.link import SerialLink
-from mrt_deploy.loop import CameraFrame, DeployLoop, EndOfStream, LoopConfig, LoopResult
+from mrt_deploy.faults import Fault, FaultInjector
+from mrt_deploy.link import LinkError
+from mrt_deploy.loop import CameraFrame, DeployLoop, EndOfStream, LoopConfig, LoopResult, RobotsOnly
 from mrt_deploy.policies import Policies
 from mrt_deploy.vision import (
     ArenaHomography,
@@ -58,12 +70,97 @@ NOISE_PAD_PX = 64
 WATCHDOG_S = 0.3  # the car firmware stops a car that heard nothing for this long [s]
 
 
-class SimBridge:
-    """The bridge micro:bit and the cars' radios: decodes what the host writes to a pty.
+class _PtyUart:
+    """The bridge's USB serial as ``microbit.uart``: the master side of the pty."""
 
-    ``port`` is the pty's slave path, for ``SerialLink``. ``poll(now_s)`` reads what arrived,
-    and returns each car's wheel speeds [mm/s] (broadcast frames address every car; a car that
-    heard nothing for ``watchdog_s`` stops). ``frames`` keeps every decoded frame.
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.drop = False  # link-drop fault: every byte from the host is lost
+        self.dropped = 0
+
+    def any(self) -> bool:
+        return bool(select.select([self.fd], [], [], 0)[0])
+
+    def read(self) -> bytes | None:
+        data = b""
+        while select.select([self.fd], [], [], 0)[0]:
+            try:
+                chunk = os.read(self.fd, 4096)
+            except (BlockingIOError, OSError):
+                break
+            if not chunk:
+                break
+            data += chunk
+        if self.drop:
+            self.dropped += len(data)
+            return None
+        return data or None
+
+    def write(self, data: bytes) -> None:
+        try:
+            os.write(self.fd, data)
+        except (BlockingIOError, OSError):
+            pass  # nobody reads (the host is gone): the bytes are lost, as on a real line
+
+
+class _SimTicks:
+    """``utime`` for the firmware: milliseconds of the simulated clock."""
+
+    def __init__(self) -> None:
+        self.now_s = 0.0
+
+    def ticks_ms(self) -> int:
+        return int(round(self.now_s * 1000.0))
+
+    def ticks_diff(self, new: int, old: int) -> int:
+        return new - old
+
+    def sleep_ms(self, ms: int) -> None:
+        pass
+
+
+class _Air:
+    """The radio: every packet the bridge sends reaches every car's queue."""
+
+    def __init__(self, n: int) -> None:
+        self.queues: list[list[bytes]] = [[] for _ in range(n)]
+        self.packets: list[bytes] = []
+
+    def send_bytes(self, data: bytes) -> None:
+        self.packets.append(bytes(data))
+        for q in self.queues:
+            q.append(bytes(data))
+
+
+class _CarRadio:
+    def __init__(self, queue: list[bytes]) -> None:
+        self.queue = queue
+
+    def receive_bytes(self) -> bytes | None:
+        return self.queue.pop(0) if self.queue else None
+
+
+class _Wheels:
+    """The car firmware's motors: the wheel speeds it set [mm/s]."""
+
+    def __init__(self) -> None:
+        self.speeds = (0.0, 0.0)
+
+    def set_speeds(self, left, right) -> None:
+        self.speeds = (float(left), float(right))
+
+    def stop(self) -> None:
+        self.speeds = (0.0, 0.0)
+
+
+class SimBridge:
+    """The bridge micro:bit and the cars: their real firmware on a pty and a simulated radio.
+
+    ``port`` is the pty's slave path, for ``SerialLink``. ``poll(now_s)`` runs the bridge
+    firmware on what arrived (it forwards valid frames to the radio and writes its status
+    back to the host), then every car's firmware on the radio packets (a car that heard
+    nothing for its 300 ms watchdog stops), and returns each car's wheel speeds [mm/s].
+    ``frames`` keeps every frame put on the radio; ``decoder`` is the bridge's.
     """
 
     def __init__(self, robot_ids=(0, 1, 2), watchdog_s: float = WATCHDOG_S) -> None:
@@ -73,29 +170,36 @@ class SimBridge:
         self.port = os.ttyname(self.slave)
         self.robot_ids = tuple(robot_ids)
         self.watchdog_s = watchdog_s
-        self.decoder = protocol.Decoder()
+        self.ticks = _SimTicks()
+        self.uart = _PtyUart(self.master)
+        self.air = _Air(len(self.robot_ids))
+        self.bridge = Bridge(self.uart, self.air, self.ticks)
+        self.decoder = self.bridge.decoder
+        self._air_decoder = protocol.Decoder()
         self.frames: list[protocol.Frame] = []
+        self._motors = {rid: _Wheels() for rid in self.robot_ids}
+        self.cars = {rid: CarController(rid, _CarRadio(self.air.queues[i]), self._motors[rid],
+                                        self.ticks, timeout_ms=int(round(watchdog_s * 1000)))
+                     for i, rid in enumerate(self.robot_ids)}
         self.wheels = {rid: (0.0, 0.0) for rid in self.robot_ids}
-        self._heard_s = {rid: -math.inf for rid in self.robot_ids}
+        self.drop_from_s: float | None = None  # link-drop fault: the line loses the host's bytes
+        self.on_drop: Callable[[float], object] | None = None
 
     def poll(self, now_s: float) -> dict[int, tuple[float, float]]:
-        while select.select([self.master], [], [], 0)[0]:
-            try:
-                data = os.read(self.master, 4096)
-            except (BlockingIOError, OSError):
-                break
-            if not data:
-                break
-            for f in self.decoder.feed(data):
-                self.frames.append(f)
-                targets = self.robot_ids if f.is_broadcast() else (f.robot_id,)
-                for rid in targets:
-                    if rid in self.wheels:
-                        self.wheels[rid] = (float(f.left_mm_s), float(f.right_mm_s))
-                        self._heard_s[rid] = now_s
-        for rid in self.robot_ids:
-            if now_s - self._heard_s[rid] > self.watchdog_s:
-                self.wheels[rid] = (0.0, 0.0)
+        self.ticks.now_s = now_s
+        if self.drop_from_s is not None and now_s >= self.drop_from_s - 1e-9:
+            self.uart.drop = True
+            if self.on_drop is not None:
+                self.on_drop(now_s)
+        sent = len(self.air.packets)
+        self.bridge.step()
+        for packet in self.air.packets[sent:]:
+            self.frames += self._air_decoder.feed(packet)
+        for rid, car in self.cars.items():
+            while car.radio.queue:
+                car.step()
+            car.step()  # the watchdog
+            self.wheels[rid] = self._motors[rid].speeds
         return dict(self.wheels)
 
     def close(self) -> None:
@@ -145,6 +249,9 @@ class SimCamera:
             (h + NOISE_PAD_PX, w + NOISE_PAD_PX, 3), dtype=np.float32) * noise_std).astype(np.int16)
         self.fps = 1.0 / robot.dt_s
         self.t_s = 0.0
+        self.history: list[tuple[float, torch.Tensor]] = [(0.0, self.sim.pose.clone())]
+        self._sleep_debt_s = 0.0
+        self._steps = 0
         self.index = 0
         self.max_frames = max_frames
 
@@ -162,7 +269,42 @@ class SimCamera:
         vr = torch.tensor([wheels[r][1] for r in self.robot_ids])
         v, w = twist_from_wheels(vl, vr, self.robot.wheel_base_mm)
         self.sim.apply(torch.stack((v, w), dim=1))
-        self.t_s += self.robot.dt_s
+        self._steps += 1
+        self.t_s = round(self._steps * self.robot.dt_s, 9)  # k * dt, not a sum of rounding errors
+        self.history.append((self.t_s, self.sim.pose.clone()))
+
+    def sleep(self, seconds: float) -> None:
+        """The host waits ``seconds`` (the link's backoff): the world moves on meanwhile."""
+        self._sleep_debt_s += max(0.0, float(seconds))
+        while self._sleep_debt_s >= self.robot.dt_s - 1e-12:
+            self._sleep_debt_s -= self.robot.dt_s
+            self.step()
+
+    def stood_still_s(self, eps_mm: float = 0.01, eps_rad: float = 1e-4) -> dict[int, float]:
+        """Per car, the simulated time from which it did not move any more (true poses)."""
+        out = {}
+        for i, rid in enumerate(self.robot_ids):
+            still = self.history[0][0]
+            for (t0, p0), (_t1, p1) in zip(self.history, self.history[1:]):
+                d = p1[i] - p0[i]
+                if float(torch.hypot(d[0], d[1])) > eps_mm or abs(float(d[2])) > eps_rad:
+                    still = _t1
+            out[rid] = still
+        return out
+
+    def run_until_still(self, max_s: float = 5.0, settle_steps: int = 3) -> dict[int, float]:
+        """Simulate on without commands until no car moved for ``settle_steps`` periods (at
+        most ``max_s``); returns ``stood_still_s()``."""
+        end = self.t_s + max_s
+        while self.t_s < end:
+            self.step()
+            tail = self.history[-(settle_steps + 1):]
+            if len(tail) == settle_steps + 1 and all(
+                    float((b[1] - a[1])[:, :2].abs().max()) <= 0.01
+                    and float((b[1] - a[1])[:, 2].abs().max()) <= 1e-4
+                    for a, b in zip(tail, tail[1:])):
+                break
+        return self.stood_still_s()
 
     def render(self) -> np.ndarray:
         frame = self.renderer.render(self.truth(), self.obstacles, noise_std=0.0)
@@ -202,6 +344,9 @@ class SilRun:
     camera: SimCamera
     bridge: SimBridge
     scenario: MissionScenario
+    error: LinkError | None = None  # the loop's LinkError (e.g. usb-unplug), cars stopped
+    stood_still_s: float | None = None  # when every car stood still (true poses)
+    faults: list[dict] | None = None  # each injected fault and when it first acted
 
 
 def run_sil(scenario: MissionScenario | None = None, *, seed: int = 0,
@@ -210,11 +355,15 @@ def run_sil(scenario: MissionScenario | None = None, *, seed: int = 0,
             top_view_px_per_mm: float | None = None, policies: Policies | None = None,
             robot: RobotConfig | None = None, mission: MissionConfig | None = None,
             loop: LoopConfig | None = None, config: VisionConfig | None = None,
-            noise_std: float = 2.0, max_frames: int = 100_000) -> SilRun:
+            noise_std: float = 2.0, max_frames: int = 100_000,
+            faults: Sequence[Fault] = ()) -> SilRun:
     """One mission in SIL (``scenario`` or ``sample_scenario(seed)``); see the module docstring.
 
     ``camera_width_px`` scales the synthetic webcam (1920: 1080p); ``top_view_px_per_mm``
     overrides the detector's top-view scale (vision config ``top_view.px_per_mm``).
+    ``faults``: ``mrt_deploy.faults.Fault`` list to inject. A ``LinkError`` that ends the loop
+    (the port gone) is returned in ``SilRun.error`` (the log is closed, the cars stopped by
+    their watchdog); after the loop the cars are simulated on until they all stand still.
     """
     robot = robot or RobotConfig()
     mission = mission or MissionConfig()
@@ -235,17 +384,41 @@ def run_sil(scenario: MissionScenario | None = None, *, seed: int = 0,
         # in (a car standing at a corner hides part of a corner marker)
         homography = ArenaHomography.from_markers(cam.empty_frame(), calib, config)
         detector = Detector(config, calib, homography)
+        injector = FaultInjector(faults, cam.clock)
+        injector.bridge(bridge)
+        # the link waits on the simulated clock (its backoff and stop confirmation move the cars)
+        link_kwargs = {"serial_factory": injector.serial_factory} if faults else {}
         link = SerialLink(bridge.port, [s.robot_id for s in config.robots],
-                          max_frames_per_s=1e6)
+                          max_frames_per_s=1e6, clock=cam.clock, sleep=cam.sleep,
+                          reconnect_timeout_s=1.0, **link_kwargs)
+        loop_cfg = loop or LoopConfig()
         deploy = DeployLoop(
-            cam, detector, link, loading_xy=scen.loading_xy, delivery_xy=scen.delivery_xy,
-            policies=policies or Policies.from_specs(robot=robot), robot=robot, mission=mission,
-            config=loop, out_dir=out_dir, clock=cam.clock,
+            injector.camera(cam), detector, link, loading_xy=scen.loading_xy,
+            delivery_xy=scen.delivery_xy,
+            policies=injector.policies(policies or Policies.from_specs(robot=robot)), robot=robot,
+            mission=mission, config=loop_cfg, out_dir=out_dir, clock=cam.clock,
             source_info={"kind": "sil", "seed": seed, "camera_px": list(camera.image_size),
                          "disturbance": DisturbanceConfig.coerce(disturbance).enabled,
-                         "starts": scen.starts, "obstacles_mm": cam.obstacles})
-        result = deploy.run()
+                         "starts": scen.starts, "obstacles_mm": cam.obstacles,
+                         "faults": [str(f) for f in faults]},
+            robot_detector=injector.detector(RobotsOnly(detector, loop_cfg.robot_window_mm)))
+        injector.attach(deploy)
+        still: dict[int, float] = {}
+
+        def after_stop(_loop) -> dict:
+            still.update(cam.run_until_still())  # the cars after the loop: watchdog, delay
+            return {"stood_still_s": max(still.values()),
+                    "stood_still_per_robot_s": {str(r): t for r, t in still.items()},
+                    "faults": injector.records()}
+
+        deploy.after_stop = after_stop
+        error = None
+        try:
+            result = deploy.run()
+        except LinkError as err:
+            error, result = err, deploy.result
         bridge.poll(cam.t_s)  # collect the stop frames sent on the way out
     finally:
         bridge.close()
-    return SilRun(result, cam, bridge, scen)
+    return SilRun(result, cam, bridge, scen, error, max(still.values()) if still else None,
+                  injector.records())

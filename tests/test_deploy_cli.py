@@ -170,3 +170,42 @@ def test_unwritable_output_exits_2(scene, tmp_path, capsys):
     folder, _ = scene
     assert cli.main(["tune", str(folder / "frame.png"), "--out", str(tmp_path)]) == 2
     assert str(tmp_path) in capsys.readouterr().err
+
+
+# -- issue 11: sim --fault ---------------------------------------------------------------------
+SIM = ["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video"]
+
+
+@pytest.mark.parametrize("spec, word", [
+    ("usb-pull@4s", "unknown fault 'usb-pull'"),
+    ("camera-freeze", "KIND@SECONDS"),
+    ("robot-hidden:9@1s", "there is no robot 9"),
+    ("link-drop@-2s", "finite number of seconds"),
+])
+def test_sim_bad_fault_spec_exits_2_with_one_line(spec, word, tmp_path, capsys):
+    assert cli.main([*SIM, "--out", str(tmp_path), "--fault", "policy-nan@1s",
+                     "--fault", spec]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mrt-deploy sim: error: --fault") and word in err[0]
+    assert not (tmp_path / "run.jsonl").exists()  # refused before anything ran
+
+
+def test_sim_usb_unplug_ends_with_one_line_and_exit_1(tmp_path, capsys):
+    """The loop's LinkError is no traceback: one last line on stderr, exit 1, log closed."""
+    assert cli.main([*SIM, "--out", str(tmp_path), "--fault", "usb-unplug@1s"]) == 1
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert "Traceback" not in err and lines[-1].startswith("mrt-deploy sim: the link failed")
+    assert "is gone" in lines[-1] and str(tmp_path / "run.jsonl") in lines[-1]
+    assert "every car stood still at 1.20 s" in out
+    end = json.loads((tmp_path / "run.jsonl").read_text().splitlines()[-1])
+    assert end["type"] == "end" and "LinkError" in end["error"]
+
+
+def test_sim_policy_nan_reports_the_fault_and_the_stand_still_time(tmp_path, capsys):
+    assert cli.main([*SIM, "--out", str(tmp_path), "--fault", "policy-nan@0.5s"]) == 1
+    out, err = capsys.readouterr()
+    assert "fault policy-nan@0.5s: acted at 0.50 s" in out
+    assert "every car stood still at 0.50 s" in out
+    assert err.strip().splitlines()[-1].startswith("mrt-deploy sim: the loop stopped the cars")
+    assert "bad_command" in err

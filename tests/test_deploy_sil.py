@@ -73,8 +73,8 @@ def recorded(tmp_path_factory):
     bridge.close()
     writer = cv2.VideoWriter(str(folder / "clip.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10,
                              camera.image_size)
-    for _ in range(8):
-        writer.write(frame)
+    for k in range(8):  # the cars stand still; the sensor noise differs from frame to frame
+        writer.write(frame if k == 0 else cam.render())  # (8 identical frames: a frozen camera)
     writer.release()
     camera.calibration.save(folder / "calib.json")
     return folder
