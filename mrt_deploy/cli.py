@@ -15,6 +15,8 @@ Subcommands::
                    [--point-follower kanayama|bundled|checkpoint:PATH] [--planner-fallback none|astar]
                    [--out DIR]
     mrt-deploy sim [--seed 0 | --short] [--disturbance] [--camera-width 1920] --out out/sil
+                   [--fault usb-unplug@4s --fault camera-freeze@3s --fault link-drop@5s
+                    --fault robot-hidden:1@2s --fault policy-nan@1s]
     mrt-deploy replay out/sil/run.jsonl [--out DIR] [--no-video]
 
 A checkpoint is an mrt_train ``.torchrl`` file (``runs/checkpoints/<preset>/best.torchrl``) of the
@@ -27,7 +29,8 @@ Exit status: 0 success, 2 bad input or unreachable hardware (one line on stderr 
 fix; a missing, empty or malformed file is bad input, never a traceback); ``run`` and ``sim``
 return 1 when the run stopped before the mission succeeded (the cars are stopped, the last line
 on stderr and the log say why), or when a learned planner found no path and no
-``--planner-fallback`` was given. ``sim`` also writes the figures of ``replay`` beside the log,
+``--planner-fallback`` was given, or when the link to the bridge failed mid-run (the stop
+frames were tried; the cars stop by their 300 ms watchdog). ``sim`` also writes the figures of ``replay`` beside the log,
 unless the run stopped before its first control step.
 
 Adding a subcommand: write a function
@@ -65,6 +68,7 @@ from mrt_deploy.vision import (
     load_config,
     tune,
 )
+from mrt_deploy.vision.calibration import MAX_RMS_PX
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 
@@ -174,15 +178,25 @@ def add_calibrate_command(sub) -> None:
                    help="inner corners COLSxROWS of the chessboard (default 9x6)")
     p.add_argument("--square-mm", type=float, default=25.0, help="square side [mm] (default 25)")
     p.add_argument("--out", required=True, help="output calibration JSON file")
+    p.add_argument("--max-rms-px", type=float, default=MAX_RMS_PX,
+                   help=f"refuse a calibration whose rms reprojection error is above this "
+                        f"(default {MAX_RMS_PX} px)")
+    p.add_argument("--force", action="store_true", help="save it even above --max-rms-px")
     p.set_defaults(handler=_cmd_calibrate)
 
 
 def _cmd_calibrate(args) -> int:
-    calib = calibrate_from_folder(args.folder, args.pattern, args.square_mm)
+    calib = calibrate_from_folder(args.folder, args.pattern, args.square_mm,
+                                  max_rms_px=args.max_rms_px, force=args.force)
     calib.save(args.out)
-    k = calib.camera_matrix
+    k, report = calib.camera_matrix, calib.report
+    for name, rms in report.view_rms_px.items():
+        print(f"  {name}: rms {rms:.3f} px")
+    for name, rms in report.dropped.items():
+        print(f"  {name}: dropped (rms {rms:.3f} px, an outlier)")
     print(f"calibrated from {calib.views} views: fx={k[0, 0]:.1f} fy={k[1, 1]:.1f} "
           f"cx={k[0, 2]:.1f} cy={k[1, 2]:.1f} px, rms reprojection {calib.rms_px:.3f} px "
+          f"{'(above --max-rms-px, forced) ' if calib.rms_px > args.max_rms_px else ''}"
           f"-> {args.out}")
     return 0
 

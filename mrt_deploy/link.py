@@ -323,7 +323,8 @@ class SerialLink(_LinkBase):
             self._unacked.popleft()
 
     def poll(self) -> list[protocol.Status]:
-        """Read and decode what the bridge sent (never blocks). Raises LinkError for a bridge
+        """Read and decode what the bridge sent (without waiting: the port is opened with
+        ``timeout=0``). Raises LinkError for a bridge
         of another protocol version, or one that refused the host's frames as such."""
         if self._serial is None or self.closed:
             return []

@@ -66,7 +66,7 @@ MAX_FRAME_LEN = STATUS_FRAME_LEN
 # Payload length and CRC_EXTRA byte of each message type (fixed for a type id forever).
 PAYLOAD_LEN = {MSG_WHEELS: WHEELS_LEN, MSG_STATUS: STATUS_LEN}
 CRC_EXTRA = {MSG_WHEELS: 0x5B, MSG_STATUS: 0xC6}
-STATUS_FOREIGN_VERSION = 0x01  # status flags bit 0
+STATUS_FOREIGN_VERSION = 0x01  # status flags bit 0: a frame of another version was refused
 # Radio settings shared by bridge.py and car.py (micro:bit ``radio.config``); every car and the
 # bridge of one arena must use the same group. A packet carries up to 5 wheels frames.
 RADIO_GROUP = 42
@@ -201,18 +201,10 @@ class Status:
 
 
 def _frame(msg_type, seq, payload, version=VERSION):
-    n = len(payload)
-    buf = bytearray(HEADER_LEN + n + CRC_LEN)
-    buf[0] = START_BYTE
-    buf[1] = n
-    buf[2] = version
-    buf[3] = seq
-    buf[4] = msg_type
-    buf[HEADER_LEN:HEADER_LEN + n] = payload
-    crc = frame_crc(buf, msg_type, n)
-    buf[HEADER_LEN + n] = crc & 0xFF
-    buf[HEADER_LEN + n + 1] = crc >> 8
-    return bytes(buf)
+    # bytes concatenation only: bytearray slice assignment is missing on some MicroPython ports
+    head = bytes((START_BYTE, len(payload), version, seq, msg_type)) + payload
+    crc = crc16(_EXTRA[msg_type], crc16(head[1:]))
+    return head + bytes((crc & 0xFF, crc >> 8))
 
 
 def encode(robot_id, left_mm_s, right_mm_s, seq, version=VERSION):
@@ -251,6 +243,40 @@ def encode_status(seq, ack_seq, frames_in, bad_bytes, silent_ms, flags=0, versio
     return _frame(MSG_STATUS, seq, bytes((ack_seq, frames_in & 0xFF, frames_in >> 8,
                                           bad_bytes & 0xFF, bad_bytes >> 8, silent, flags)),
                   version)
+
+
+# Protocol version 1 (before this one): 8-byte frames 0xA5, robot id, left int16, right int16,
+# sequence, CRC-8 (poly 0x07) over bytes 1..6, no version field. Firmware of this version
+# recognises a stream of them so it can refuse an old host (or old bridge) loudly.
+LEGACY_START_BYTE = 0xA5
+LEGACY_FRAME_LEN = 8
+
+
+def _crc8(data):
+    crc = 0
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc
+
+
+def looks_like_legacy(data, frames=2):
+    """True when ``data`` holds ``frames`` back-to-back version-1 frames whose CRC-8 holds
+    (random bytes: about 2^-32 per byte for two). Never raises."""
+    data = bytes(data)
+    start = data.find(bytes((LEGACY_START_BYTE,)))
+    while 0 <= start <= len(data) - frames * LEGACY_FRAME_LEN:
+        ok = True
+        for k in range(frames):
+            f = data[start + k * LEGACY_FRAME_LEN:start + (k + 1) * LEGACY_FRAME_LEN]
+            if f[0] != LEGACY_START_BYTE or _crc8(f[1:7]) != f[7]:
+                ok = False
+                break
+        if ok:
+            return True
+        start = data.find(bytes((LEGACY_START_BYTE,)), start + 1)
+    return False
 
 
 def _int16(low, high):

@@ -15,9 +15,17 @@ written), no pickle. Record types, in file order::
     |        |                              | mm/s as sent), lat_ms {stage: ms}, leader, refs,    |
     |        |                              | truth (SIL only: the simulator's poses)             |
     | event  | a sequencer event            | step, phase, message                                |
-    | end    | once, after the cars stopped | reason (stop kind: message, or null), success,      |
+    | fault  | SIL: an injected fault acted | fault (spec), kind, robot_id, at_s (as given), t_s  |
+    |        | (``mrt_deploy.faults``)      | (when it first acted), step (steps done by then)    |
+    | end    | once, after the cars stopped | reason (stop kind: message, or null), reason_kind,  |
+    |        |                              | error (the exception that ended the run, e.g. a     |
+    |        |                              | LinkError naming the port, or null), stop_sent_s,   |
+    |        |                              | stop_confirmation ({by: acknowledged | watchdog,    |
+    |        |                              | t_s} from the bridge's reports, or null), success,  |
     |        |                              | failure, steps, paths, group_path, phases, frames   |
-    |        |                              | _sent, latency_ms {stage: {median, p90, max}}       |
+    |        |                              | _sent, latency_ms {stage: {median, p90, max}}; SIL: |
+    |        |                              | stood_still_s (every car still from then, true      |
+    |        |                              | poses), stood_still_per_robot_s, faults             |
 
 Non-finite floats are written as null (JSON has no NaN). ``read_log`` returns the records
 grouped by type and tolerates a truncated last line (a run killed mid-write).

@@ -282,3 +282,38 @@ def test_bridge_acknowledges_frames_and_sends_a_heartbeat():
     beats = statuses.feed(uart.written)
     assert len(beats) == 3 and [s.silent_ms for s in beats] == [100, 200, 300]
     assert all(s.ack_seq == 42 for s in beats)
+
+
+def _legacy_frames(n):
+    """Protocol version 1 as the old host wrote it: 0xA5, id, l, l, r, r, seq, CRC-8."""
+    out = b""
+    for seq in range(n):
+        body = bytes([1, 100, 0, 100, 0, seq])
+        out += bytes([0xA5]) + body + bytes([protocol._crc8(body)])
+    return out
+
+
+def test_old_host_and_old_bridge_are_refused_loudly():
+    """The reverse of the version check: this firmware sees the unversioned v1 frames of an
+    old host (bridge) or old bridge (car), drives nothing, and says so."""
+    uart, radio = FakeUart(), FakeRadio()
+    b = bridge.Bridge(uart, radio)
+    uart.buffer = _legacy_frames(4)
+    b.step()
+    assert radio.sent == [] and b.legacy_host
+    ctl, _clock, car_radio, motors = make_car(robot_id=1)
+    car_radio.inbox.append(encode(1, 50, 50, 0))
+    ctl.step()
+    car_radio.inbox.append(_legacy_frames(4))
+    ctl.step()
+    assert ctl.refused_version == 1 and not ctl.moving and ctl.commands == 1
+    assert protocol._crc8(b"123456789") == 0xF4  # CRC-8/SMBUS check value (the v1 checksum)
+
+
+def test_random_bytes_do_not_look_like_an_old_host():
+    import random
+
+    data = random.Random(8).randbytes(1_000_000)
+    assert not protocol.looks_like_legacy(data)
+    assert protocol.looks_like_legacy(b"\x00" + _legacy_frames(2) + b"\x01")
+    assert not protocol.looks_like_legacy(_legacy_frames(1))

@@ -9,7 +9,9 @@ frame and keeps its own.
 The bridge reports back on the serial line (``protocol.encode_status``): after every batch of
 frames it received (the acknowledgement: ``ack_seq`` is the last frame's sequence) and every
 ``STATUS_PERIOD_MS`` without one (the heartbeat), with the time since it last put a frame on
-the radio. A host that sees that silence pass the cars' 300 ms watchdog knows every car has
+the radio. Frames of another protocol version are not forwarded; the status says so, and the
+LEDs show the version (a stream of the unversioned version-1 frames as version 1). A host that
+sees that silence pass the cars' 300 ms watchdog knows every car has
 stopped; a host that gets no status knows the link is dead (or the bridge runs old firmware).
 
 Copy ``protocol.py`` beside this file on the micro:bit (see firmware/__init__.py).
@@ -47,6 +49,7 @@ class Bridge:
         self._last_radio_ms = now
         self._last_status_ms = now
         self._radio_ever = False
+        self.legacy_host = False  # version-1 frames seen on the serial line (main() shows it)
 
     def _silent_ms(self, now):
         if self.clock is None:
@@ -73,6 +76,8 @@ class Bridge:
             if data:
                 got = True
                 frames = self.decoder.feed(data)
+                if not frames and self.legacy_host is False and protocol.looks_like_legacy(data):
+                    self.legacy_host = True  # an old host: unversioned version-1 frames
         for i in range(0, len(frames), FRAMES_PER_PACKET):
             packet = b"".join(f.encode() for f in frames[i:i + FRAMES_PER_PACKET])
             self.radio.send_bytes(packet)
@@ -109,7 +114,8 @@ def main():
     shown = False
     while True:
         bridge.step()
-        if bridge.decoder.foreign_versions and not shown:
+        if (bridge.decoder.foreign_versions or bridge.legacy_host) and not shown:
             # The host speaks another protocol version: say so on the LEDs (and in the status).
-            display.scroll("HOST V" + str(bridge.decoder.last_foreign_version) + "?", wait=False)
+            version = 1 if bridge.legacy_host else bridge.decoder.last_foreign_version
+            display.scroll("HOST V" + str(version) + "?", wait=False)
             shown = True

@@ -7,7 +7,8 @@ by itself. The watchdog is checked after every radio packet, and one ``step`` re
 ``MAX_PACKETS_PER_STEP`` packets, so a steady stream of other cars' frames cannot delay the
 stop (it fires at 300 ms whatever arrives). A frame of another protocol version stops the car
 and is shown on its LEDs (``CarController.refused_version``): a car with old firmware refuses a
-newer host loudly.
+newer host loudly, and a packet of the unversioned version-1 frames (an old bridge) is shown
+as version 1.
 
 Motor driver: the Yahboom expansion board drives both motors through a PCA9685 16-channel PWM
 chip on the micro:bit I2C bus. Values below come from Yahboom's own MakeCode extension for this
@@ -188,6 +189,10 @@ class CarController:
                     self._apply(frame)
             if self.decoder.foreign_versions != foreign:
                 self.refused_version = self.decoder.last_foreign_version
+                if self.moving:
+                    self._stop()
+            elif self.refused_version is None and protocol.looks_like_legacy(packet):
+                self.refused_version = 1  # an old bridge: unversioned frames
                 if self.moving:
                     self._stop()
             self._watchdog()
