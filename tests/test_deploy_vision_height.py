@@ -316,3 +316,112 @@ def test_twin_car_leaving_the_arena_is_stopped_by_the_geofence(tmp_path, monkeyp
         assert -40.0 < x_true < 0.0  # stopped within a few frames of crossing the wall
     else:
         assert reason is not None and reason.kind == "robot_lost", reason
+
+
+# -- calibration ----------------------------------------------------------------------------
+BOARD_POSES = [((0.25, -0.2, 0.1), (-400, -250, 900)), ((-0.3, 0.3, 0.0), (-100, -300, 1000)),
+               ((0.2, 0.35, -0.1), (200, 0, 950)), ((-0.35, -0.25, 0.2), (-600, 50, 1000)),
+               ((0.1, 0.1, 0.4), (-200, -100, 800)), ((0.4, 0.0, -0.3), (100, -350, 1100)),
+               ((-0.1, 0.4, 0.1), (-700, -350, 1100)), ((0.3, 0.3, 0.0), (250, 150, 1000))]
+
+
+@pytest.fixture(scope="module")
+def board_views():
+    from mrt_deploy.vision import ChessboardRenderer
+
+    camera = SyntheticCamera.looking_at_arena()
+    render = ChessboardRenderer(camera.calibration, (9, 6), 40.0, supersample=1)
+    rng = np.random.default_rng(2)
+    return camera, [render.render(r, t, rng=rng) for r, t in BOARD_POSES]
+
+
+def _true_corners(camera, pose):
+    import cv2
+
+    board = np.zeros((54, 3))
+    board[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 40.0
+    px, _ = cv2.projectPoints(board, np.array(pose[0], float), np.array(pose[1], float),
+                              camera.camera_matrix, camera.dist_coeffs)
+    return px.reshape(-1, 2)
+
+
+def test_a_corner_the_downscaled_search_put_25_px_off_is_refined_back(board_views, monkeypatch):
+    """Issue 11: the corner search runs on a 960 px downscale; one corner 25 px off there was
+    kept (rms 0.90 px, fx +1.6 %). Refined at full resolution and checked against its
+    neighbours, every corner lands within 0.3 px of the truth and the calibration is sound."""
+    import cv2
+
+    from mrt_deploy.vision import calibrate_camera, find_chessboard
+
+    camera, views = board_views
+    real = cv2.findChessboardCorners
+
+    def one_corner_off(image, pattern, flags=None):
+        found, corners = real(image, pattern, flags=flags)
+        if found:
+            corners = corners.reshape(-1, 1, 2).copy()
+            corners[20, 0, 0] += 25.0 * image.shape[1] / 1920.0  # 25 full-resolution px
+        return found, corners
+
+    monkeypatch.setattr(cv2, "findChessboardCorners", one_corner_off)
+    for view, pose in zip(views[:3], BOARD_POSES):
+        got = find_chessboard(view, (9, 6))
+        truth = _true_corners(camera, pose)
+        err = np.linalg.norm(got[:, None, :] - truth[None], axis=2).min(axis=1)
+        assert err.max() < 0.3, err.max()
+    calib = calibrate_camera(views, (9, 6), 40.0)
+    assert calib.rms_px < 0.3
+    assert calib.camera_matrix[0, 0] == pytest.approx(camera.camera_matrix[0, 0], rel=0.005)
+    # view 5 shows the board too obliquely for cv2.findChessboardCorners (also without the fault)
+    assert set(calib.report.view_rms_px) == {f"image {i}" for i in range(len(views)) if i != 5}
+    assert calib.report.not_found == ["image 5"]
+
+
+def test_outlier_view_dropped_and_a_bad_calibration_refused(board_views):
+    from mrt_deploy.vision import CalibrationError, ChessboardRenderer, calibrate_camera
+
+    camera, views = board_views
+    other = SyntheticCamera.looking_at_arena(focal_px=1250.0, dist_coeffs=(0.1, 0, 0, 0, 0))
+    stranger = ChessboardRenderer(other.calibration, (9, 6), 40.0, supersample=1).render(
+        (0.2, -0.1, 0.0), (-150, -100, 900), rng=np.random.default_rng(9))
+    names = [f"v{i}.png" for i in range(len(views))] + ["other_camera.png"]
+    calib = calibrate_camera([*views, stranger], (9, 6), 40.0, names=names)
+    assert "other_camera.png" in calib.report.dropped
+    assert calib.views == len(views) - 1 and calib.rms_px < 0.3  # view 5: board not found
+    assert calib.to_json()["dropped_views_rms_px"] == calib.report.dropped
+    with pytest.raises(CalibrationError, match=r"above the bound 0.01 px \(worst views: v"):
+        calibrate_camera(views, (9, 6), 40.0, names=names[:-1], max_rms_px=0.01)
+    forced = calibrate_camera(views, (9, 6), 40.0, max_rms_px=0.01, force=True)
+    assert forced.rms_px > 0.01
+    with pytest.raises(CalibrationError, match="max_rms_px"):
+        calibrate_camera(views, (9, 6), 40.0, max_rms_px=0)
+
+
+def test_cli_calibrate_refuses_above_the_bound_unless_forced(tmp_path, capsys):
+    import cv2
+
+    from mrt_deploy import cli
+    from mrt_deploy.vision import CameraCalibration, ChessboardRenderer
+
+    k = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    truth = CameraCalibration(k, np.array([-0.2, 0.05, 0, 0, 0]), (640, 480))
+    render = ChessboardRenderer(truth, (7, 5), 50.0, supersample=1)
+    poses = [((0.3, 0.1, 0.0), (-150, -100, 600)), ((-0.3, 0.2, 0.1), (-200, -150, 650)),
+             ((0.1, -0.3, -0.1), (-100, -50, 550)), ((0.35, 0.3, 0.2), (-250, -60, 700)),
+             ((-0.2, -0.3, -0.2), (-80, -160, 600)), ((0.0, 0.0, 0.3), (-150, -120, 520))]
+    folder = tmp_path / "boards"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i, (r, t) in enumerate(poses):
+        cv2.imwrite(str(folder / f"view{i}.png"), render.render(r, t, rng=rng))
+    out = tmp_path / "calib.json"
+    args = ["calibrate", str(folder), "--pattern", "7x5", "--square-mm", "50", "--out", str(out)]
+    assert cli.main([*args, "--max-rms-px", "0.001"]) == 2
+    err = capsys.readouterr().err
+    assert "above the bound 0.001 px" in err and "view" in err and not out.exists()
+    assert cli.main([*args, "--max-rms-px", "0.001", "--force"]) == 0
+    printed = capsys.readouterr().out
+    assert "view0.png: rms" in printed and "forced" in printed
+    saved = json.loads(out.read_text())
+    assert set(saved["view_rms_px"]) == {f"view{i}.png" for i in range(6)}
+    assert cli.main(args) == 0 and "forced" not in capsys.readouterr().out

@@ -7,6 +7,7 @@ detection of robots, HSV detection of obstacles -> 24 x 40 occupancy grid (``Det
 
 from mrt_deploy.vision.calibration import (
     CalibrationError,
+    CalibrationReport,
     CameraCalibration,
     calibrate_camera,
     calibrate_from_folder,
@@ -61,6 +62,7 @@ from mrt_deploy.vision.synthetic import (
 
 __all__ = [
     "DEFAULT_CONFIG_PATH", "FREE", "OBSTACLE", "ArenaHomography", "CalibrationError",
+    "CalibrationReport",
     "CameraCalibration", "CameraPose", "CameraRenderer", "SceneRenderer", "assign_pairs",
     "camera_effects", "estimate_mark_height", "pair_candidates", "ChessboardRenderer", "ConfigError", "Detections", "Detector",
     "HomographyError", "HsvRange", "Rect", "RobotPose", "RobotSpec", "SyntheticCamera",
