@@ -15,14 +15,17 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS, GRID_COLS, GRID_ROWS, SQRT2
+from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS, CELL_MM, GRID_COLS, GRID_ROWS, SQRT2
 from mrt_envs.validation import NON_NEGATIVE, Range, at_least, check_fields
+
+if TYPE_CHECKING:
+    from mrt_envs.dynamics import RobotConfig
 
 
 @dataclass(frozen=True)
@@ -177,6 +180,25 @@ def inflate_mask(occupied: torch.Tensor, cells: int, border_cells: int = 0) -> t
         near = (rr < border_cells) | (rr >= rows - border_cells) | (cc < border_cells) | (cc >= cols - border_cells)
         occ = occ | near
     return occ
+
+
+def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: float = 0.0, cell_mm: float = CELL_MM) -> tuple[int, int]:
+    """(obstacle inflation, wall border) [cells] for the grid of a virtual leader with robots at
+    `offsets_mm` [n, 2] around it: the one footprint rule of the mission's group grid and of the
+    formation env's maps (`mrt_envs.formation_v0`); with one zero offset, for one robot's grid
+    (`mrt_envs.mission.MissionMap.free_robot`): 1 and 1 for the 50 mm body radius.
+
+    A leader on a free cell centre is at least (k + 1/2) cells from a cell blocked before an
+    inflation of k, so every robot (offset + radius from the leader) clears the obstacles when
+    (k + 1/2) * cell >= footprint + clearance, and the wall when the same holds for the border.
+    A robot anywhere inside a free cell of its own grid is at least k cells from an obstacle
+    and `border` cells from the wall, so its body (k = border = 1 >= 50 mm) at most touches them.
+    The thesis triangle (120 mm + 50 mm body radius) gives 3 and 3.
+    """
+    reach = float(torch.linalg.vector_norm(torch.as_tensor(offsets_mm, dtype=torch.float32), dim=-1).max()) + robot.radius_mm
+    inflate_k = max(0, math.ceil((reach + clearance_mm) / cell_mm - 0.5))
+    border = max(0, math.ceil(reach / cell_mm - 0.5))
+    return inflate_k, border
 
 
 def _pad_inf(x: torch.Tensor) -> torch.Tensor:

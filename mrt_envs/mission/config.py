@@ -1,0 +1,104 @@
+"""The mission's parameters (`MissionConfig`), shared by the sequencer, the scenarios and the simulator."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from mrt_envs.core.drive import FORMATION_RADIUS_MM
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Mission parameters; the thesis publishes none of these numbers.
+
+    Attributes:
+        formation_radius_mm: the default offsets are an equilateral triangle on this circle
+            around the leader, robot_0 straight ahead (`regular_offsets`).
+        group_clearance_mm: extra clearance between the formation footprint (offset radius +
+            robot radius) and obstacles when inflating the group grid [mm].
+        min_group_distance_cells: least straight-line loading-delivery distance [cells].
+        min_start_separation_cells: least distance between two robots' start cells [cells].
+        avoid_goal_cells: phase 1 plans each robot's path around the other robots' slots
+            (cells within this Chebyshev distance of another slot are blocked); 0 disables it.
+            When that leaves no path, the plain robot grid is used.
+        waypoint_stride: keep every k-th cell of a robot's path as a waypoint (`cells_path_to_waypoints`).
+        group_waypoint_stride: the same for the leader's path; a sparser path turns the leader
+            less often, which keeps the formation tighter.
+        yield_distance_mm: phase 2's keep-apart rule: no robot drives closer than this to
+            another robot's centre, moving or holding its slot (a robot closer than this may still
+            drive away). Robots decide in turn, the holding ones first, then by index: each checks
+            its position `yield_lookahead_s` ahead against where the robots decided before it will
+            be and where the others stand, and stops (v = 0; it may turn in place faster than a
+            quarter of `RobotConfig.w_max_rad_s`) if it would come closer. So a distance under
+            this shrinks only by what the look-ahead mispredicts (the disturbance's delay, slip and
+            wheel bias; `tests/test_mission.py` holds it to 10 mm). The default keeps 30 mm above the deploy loop's
+            too-close stop, two body radii (`LoopConfig.min_separation_mm`), for the camera's
+            noise and the radio's delay [mm]. 0 disables it.
+        yield_holding_mm: the same distance to a robot holding its slot: it stands still, so
+            only the camera's noise is to be covered (the slots' way in is narrow) [mm].
+        yield_lookahead_s: how far ahead that check looks, at the commanded speed: one period
+            plus the radio's one-period delay (`DisturbanceConfig.delay_steps`) [s].
+        yield_max_s: a robot stopped this long by the rule plans its path again around the robots
+            standing in its way; where their slots close its way in, the nearest holding robot
+            whose absence opens it steps aside until the robot holds its slot [s].
+        arrive_tolerance_mm: a robot has reached its slot inside this distance [mm].
+        hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
+        align_tolerance_rad: a holding robot is aligned within this heading error [rad].
+        align_gain: turn-in-place gain toward the formation heading, w = gain * error [1/s].
+        align_ki: integral gain of that turn, w = gain * error + ki * (integral of the error) [1/s^2].
+            A wheel bias can cancel a small turn command (the disturbance's per-wheel bias and
+            gain); the integral grows until the robot turns. It runs only outside the dead band
+            (half `align_tolerance_rad`, where the robot stops turning), restarts at 0 inside it
+            and whenever the robot leaves its slot. 0 gives the proportional turn alone.
+        align_integral_max_rad_s: the most turn the integral term adds [rad/s]: 0.3 is ~3x what a
+            wheel-bias difference of 3 std (`DisturbanceConfig.wheel_bias_std_mm_s`) cancels on
+            the 90 mm wheel base; more lets the integral of a large first turn overshoot (mrt demo
+            with the disturbance, seeds 200-299: median 351 steps with `w_max_rad_s`, 320.5 with 0.3).
+        loading_pause_s: wait at the loading point (the object is put on the robots) [s].
+        follow_max_s: time limit of phase 2 [s].
+        formation_max_s: time limit of phase 4 [s].
+        max_scenario_tries: random scenarios drawn before `sample_scenario` gives up.
+    """
+
+    formation_radius_mm: float = FORMATION_RADIUS_MM
+    group_clearance_mm: float = 0.0
+    min_group_distance_cells: float = 20.0
+    min_start_separation_cells: float = 3.0
+    avoid_goal_cells: int = 2
+    waypoint_stride: int = 1
+    group_waypoint_stride: int = 3
+    yield_distance_mm: float = 130.0
+    yield_holding_mm: float = 115.0
+    yield_lookahead_s: float = 0.2
+    yield_max_s: float = 3.0
+    arrive_tolerance_mm: float = 10.0
+    hold_tolerance_mm: float = 30.0
+    align_tolerance_rad: float = 0.05
+    align_gain: float = 3.0
+    align_ki: float = 2.0
+    align_integral_max_rad_s: float = 0.3
+    loading_pause_s: float = 0.0
+    follow_max_s: float = 150.0
+    formation_max_s: float = 200.0
+    max_scenario_tries: int = 50
+
+    def __post_init__(self) -> None:
+        nonneg = ("yield_distance_mm", "yield_holding_mm", "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells", "loading_pause_s", "align_ki")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"MissionConfig.{f.name}={value!r} must be a finite number")
+            if f.name in nonneg:
+                if value < 0:
+                    raise ValueError(f"MissionConfig.{f.name}={value!r} must be >= 0")
+            elif value <= 0:
+                raise ValueError(f"MissionConfig.{f.name}={value!r} must be > 0")
+        for name in ("avoid_goal_cells", "waypoint_stride", "group_waypoint_stride", "max_scenario_tries"):
+            if int(getattr(self, name)) != getattr(self, name):
+                raise ValueError(f"MissionConfig.{name}={getattr(self, name)!r} must be an integer")
+        if self.hold_tolerance_mm < self.arrive_tolerance_mm:
+            raise ValueError(
+                f"MissionConfig: hold_tolerance_mm ({self.hold_tolerance_mm}) must be >= arrive_tolerance_mm"
+                f" ({self.arrive_tolerance_mm}), or an arrived robot would re-approach at once"
+            )

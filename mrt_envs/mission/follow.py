@@ -1,0 +1,95 @@
+"""Phase 2's rules (FOLLOW_TO_LOADING) as plain functions: how a robot on its way to its slot
+moves (`Motion`), the holding robots' alignment turn (`align_turn`), the keep-apart rule that
+makes a robot yield (`keep_apart`, `keep_mm`) and the grid cells near robots (`cells_near`).
+
+`mrt_envs.mission.sequencer.MissionSequencer` holds the state these functions read and update.
+Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`).
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+import torch
+
+from mrt_envs.dynamics import RobotConfig
+from mrt_envs.geometry import CELL_MM, cells_to_mm
+from mrt_envs.mission.config import MissionConfig
+
+
+class Motion(enum.Enum):
+    """What a robot does in phase 2."""
+
+    MOVING = "moving"
+    HOLDING = "holding"
+    ASIDE = "aside"  # left its slot to let another robot by; back once that one holds its slot
+
+
+def align_turn(herr: torch.Tensor, holding: torch.Tensor, integral: torch.Tensor, cfg: MissionConfig, robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """The holding robots' turn in place [n] rad/s toward the formation heading: a PI on the
+    heading error `herr` [n] (`MissionConfig.align_gain` / `align_ki`), and its new integral [n]
+    [rad s] from the last one (`integral`; 0 for the robots not `holding`).
+
+    Aligned within half the tolerance: no more turning, whose every twitch moves the centre on
+    the real cars (wheel bias, slip) and lets a holding robot drift into a waiting one.
+    """
+    w_max = robot.w_max_rad_s
+    outside = herr.abs() >= 0.5 * cfg.align_tolerance_rad
+    integral = torch.where(outside, integral + herr * robot.dt_s, torch.zeros_like(herr))
+    if cfg.align_ki > 0:  # anti-windup: the integral term adds at most align_integral_max_rad_s
+        integral = integral.clamp(-cfg.align_integral_max_rad_s / cfg.align_ki, cfg.align_integral_max_rad_s / cfg.align_ki)
+    integral = torch.where(holding, integral, torch.zeros_like(integral))
+    turn = cfg.align_gain * herr + cfg.align_ki * integral
+    return torch.where(outside, turn, torch.zeros_like(turn)).clamp(-w_max, w_max), integral
+
+
+def keep_mm(holding: torch.Tensor, cfg: MissionConfig) -> torch.Tensor:
+    """[n] the keep-apart distance to each robot [mm]: `yield_holding_mm` if it holds its slot."""
+    return torch.where(holding, cfg.yield_holding_mm, cfg.yield_distance_mm)
+
+
+def keep_apart(poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tensor, cfg: MissionConfig, robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Phase 2's keep-apart rule (`MissionConfig.yield_distance_mm`) on the commands [n, 2]:
+    (commands with the robots that must yield stopped, [n] bool which ones).
+
+    Robots decide in turn, the holding ones first, then by index: each checks its position
+    `yield_lookahead_s` ahead against where the robots decided before it will be and where the
+    others stand, and stops if it would come closer than `keep_mm`.
+    """
+    n = poses.shape[0]
+    stopped = torch.zeros(n, dtype=torch.bool)
+    if cfg.yield_distance_mm <= 0:
+        return commands, stopped
+    commands = commands.clone()
+    v = commands[:, 0].clamp(-robot.v_max_mm_s, robot.v_max_mm_s)
+    xy = poses[:, :2]
+    ahead = xy + (v * cfg.yield_lookahead_s).unsqueeze(1) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
+    will_be = xy.clone()  # where each robot will be: its look-ahead once it may drive, else where it stands
+    keep = keep_mm(holding, cfg)
+    for i in sorted(range(n), key=lambda k: (not bool(holding[k]), k)):
+        others = torch.arange(n) != i
+        d_now = torch.linalg.vector_norm(will_be[others] - xy[i], dim=1)
+        d_next = torch.linalg.vector_norm(will_be[others] - ahead[i], dim=1)
+        if float(v[i]) != 0.0 and bool(((d_next < keep[others]) & (d_next < d_now)).any()):
+            commands[i, 0] = 0.0
+            stopped[i] = True
+            # it may turn toward its way, but not twitch on the follower's noise: every small
+            # turn moves the centre on the real cars (wheel bias, slip), into the one it waits for
+            if abs(float(commands[i, 1])) < 0.25 * robot.w_max_rad_s:
+                commands[i, 1] = 0.0
+        elif float(v[i]) != 0.0:
+            will_be[i] = ahead[i]
+    return commands, stopped
+
+
+def cells_near(shape: tuple[int, int], xy: torch.Tensor, radius_mm: float | torch.Tensor, cell_mm: float = CELL_MM) -> np.ndarray:
+    """[R, C] bool: the cells of a grid of `shape` whose centres lie within `radius_mm` (one, or
+    one per point) of one of the points [m, 2] mm."""
+    rows, cols = shape
+    if xy.shape[0] == 0:
+        return np.zeros((rows, cols), dtype=bool)
+    rr, cc = torch.meshgrid(torch.arange(rows), torch.arange(cols), indexing="ij")
+    centres = cells_to_mm(torch.stack((rr, cc), dim=-1), cell_mm)
+    radius = torch.as_tensor(radius_mm, dtype=torch.float32).reshape(-1, 1, 1)
+    return (torch.linalg.vector_norm(centres[None] - xy.reshape(-1, 1, 1, 2), dim=-1) < radius).any(0).numpy()
