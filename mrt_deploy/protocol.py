@@ -340,62 +340,66 @@ class Decoder:
         buf = self._buf + bytes(data) if self._buf else bytes(data)
         n = len(buf)
         i = 0
+        framed = 0  # bytes of whole frames (returned, foreign or other); the rest is bad
+        bad_headers = 0
+        find = buf.find
+        len_ok = _LEN_OK
         while True:
-            j = buf.find(_STX, i)
-            if j < 0:
-                self.bad_bytes += n - i
+            i = find(_STX, i)
+            if i < 0:
                 i = n
                 break
-            self.bad_bytes += j - i
-            i = j
+            if i + 1 < n and not len_ok[buf[i + 1]]:
+                bad_headers += 1  # the quick test: no message type has this length
+                i += 1
+                continue
             length = self._check(buf, i, n)
             if length == -1:
                 break  # wait for the rest of this candidate
             if length <= 0:
                 if length == 0:
-                    self.bad_headers += 1
+                    bad_headers += 1
                 else:
                     self.bad_checksums += 1
-                self.bad_bytes += 1
                 i += 1
                 continue
             # A valid frame starting inside this one wins: this one is a truncated frame's
             # header completed by chance with the next frame's bytes.
             hidden = 0
-            k = buf.find(_STX, i + 1, i + length)
+            k = find(_STX, i + 1, i + length)
             while k >= 0:
                 inner = self._check(buf, k, n)
                 if inner > 0 or inner == -1:
                     hidden = inner
                     break
-                k = buf.find(_STX, k + 1, i + length)
+                k = find(_STX, k + 1, i + length)
             if hidden < 0:
                 break  # decide when the inner candidate is complete
             if hidden > 0:
                 self.bad_checksums += 1
-                self.bad_bytes += 1
                 i += 1
                 continue
             version = buf[i + 2]
             msg = buf[i + 4]
+            framed += length
             if version != VERSION:
                 self.foreign_versions += 1
                 self.last_foreign_version = version
-                i += length
-                continue
-            if msg not in self.accept:
+            elif msg not in self.accept:
                 self.other += 1
-                i += length
-                continue
-            p = i + HEADER_LEN
-            if msg == MSG_WHEELS:
-                out.append(Frame(buf[p], _int16(buf[p + 1], buf[p + 2]),
-                                 _int16(buf[p + 3], buf[p + 4]), buf[i + 3]))
             else:
-                out.append(Status(buf[i + 3], buf[p], buf[p + 1] | (buf[p + 2] << 8),
-                                  buf[p + 3] | (buf[p + 4] << 8), 10 * buf[p + 5], buf[p + 6]))
-            self.frames += 1
+                p = i + HEADER_LEN
+                if msg == MSG_WHEELS:
+                    out.append(Frame(buf[p], _int16(buf[p + 1], buf[p + 2]),
+                                     _int16(buf[p + 3], buf[p + 4]), buf[i + 3]))
+                else:
+                    out.append(Status(buf[i + 3], buf[p], buf[p + 1] | (buf[p + 2] << 8),
+                                      buf[p + 3] | (buf[p + 4] << 8), 10 * buf[p + 5],
+                                      buf[p + 6]))
+                self.frames += 1
             i += length
+        self.bad_bytes += i - framed
+        self.bad_headers += bad_headers
         self._buf = buf[i:]
         return out
 
