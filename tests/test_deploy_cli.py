@@ -209,3 +209,44 @@ def test_sim_policy_nan_reports_the_fault_and_the_stand_still_time(tmp_path, cap
     assert "every car stood still at 0.50 s" in out
     assert err.strip().splitlines()[-1].startswith("mrt-deploy sim: the loop stopped the cars")
     assert "bad_command" in err
+
+
+def test_run_link_gone_mid_run_exits_1_with_one_line(scene, tmp_path, capsys, monkeypatch):
+    """`mrt-deploy run`: the USB cable pulled after the first frames: the loop's LinkError is
+    one last line on stderr and exit 1 (the stop frames were tried), the log is closed."""
+    import serial
+
+    from mrt_deploy.link import SerialLink
+
+    folder, _camera = scene
+    state = {"writes": 0}
+
+    class Pulled:
+        def __init__(self, port, **kwargs):
+            if state["writes"] >= 2:
+                raise serial.SerialException(f"could not open port {port}")
+
+        def write(self, data):
+            state["writes"] += 1
+            if state["writes"] > 2:
+                raise serial.SerialException("write failed: [Errno 5] Input/output error")
+
+        def flush(self):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(cli, "SerialLink", lambda port, ids, baudrate: SerialLink(
+        port, ids, baudrate=baudrate, serial_factory=Pulled, reconnect_timeout_s=0.2,
+        status_timeout_s=None, max_frames_per_s=1e6))
+    rc = cli.main(["run", "--camera", str(folder / "clip.avi"), "--calibration",
+                   str(folder / "calib.json"), "--loading", "725,625", "--delivery", "1225,625",
+                   "--port", "/dev/ttyUSB5", "--no-video", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 1 and "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("mrt-deploy run: the link failed") and "/dev/ttyUSB5" in last
+    assert "could not send the stop frames" in last  # they were tried after the failure
+    end = json.loads((tmp_path / "run.jsonl").read_text().splitlines()[-1])
+    assert end["type"] == "end" and "LinkError" in end["error"]
