@@ -297,12 +297,14 @@ class TrainedPolicy:
     ``__call__(obs [B, *obs_shape])`` -> action [B, *action_shape] in the env's own units: the
     observation goes through the env's ``ObservationNorm`` (``env.obs_scale``), the policy runs
     under ``ExplorationType.DETERMINISTIC`` (argmax Q, the Beta / Gaussian mean, the tanh of the
-    actor), and the action back through ``ActionScaling``'s inverse (continuous actions), exactly
-    as the training env's ``step`` does.
+    actor), and the action back through ``ResidualAction``'s (``env.residual``) and
+    ``ActionScaling``'s inverses (continuous actions), exactly as the training env's ``step`` does.
     """
 
     def __init__(self, policy: Any, env: Any, path: Path, meta: dict) -> None:
         from torchrl.envs import ActionScaling, ObservationNorm
+
+        from mrt_train.residual import ResidualAction
 
         self.policy, self.env, self.path = policy, env, path
         self.meta = meta
@@ -312,7 +314,9 @@ class TrainedPolicy:
         self.agents = self.env_id == FORMATION_ENV
         transforms = list(env.transform) if hasattr(env, "transform") else []
         self.obs_transforms = [t for t in transforms if isinstance(t, ObservationNorm)]
-        self.action_transforms = [t for t in transforms if isinstance(t, ActionScaling)][::-1]
+        # the inverses in reverse order, as the env's Compose: a residual is added in the
+        # normalised box before ActionScaling maps it to (v, w) (mrt_train.residual)
+        self.action_transforms = [t for t in transforms if isinstance(t, (ActionScaling, ResidualAction))][::-1]
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:

@@ -66,7 +66,8 @@ def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device
     and OU noise) + RewardSum (``episode_reward``) [+ a fixed observation scale,
     ``env.obs_scale``] + ActionScaling to [-1, 1] when the action is a continuous box (DDPG/SAC
     noise and tanh heads then live in one unit-free range; a deployed policy needs the same
-    transforms, which ``env.transform`` holds)."""
+    transforms, which ``env.transform`` holds) [+ ``ResidualAction`` when ``env.residual`` names
+    a classical controller that the policy's action corrects]."""
     n = env_cfg.num_envs if num_envs is None else num_envs
     base = make_base_env(env_cfg.id, n, OmegaConf.to_container(env_cfg.kwargs, resolve=True), device)
     transforms = [InitTracker(), RewardSum(in_keys=base.reward_keys)]
@@ -76,6 +77,11 @@ def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device
                                           standard_normal=False))
     if isinstance(base.action_spec, Bounded) and base.action_spec.dtype.is_floating_point:
         transforms.append(ActionScaling())
+        if env_cfg.get("residual"):  # after ActionScaling: its inverse runs first (mrt_train.residual)
+            from mrt_train.residual import ResidualAction
+
+            scale = list(env_cfg.obs_scale) if env_cfg.get("obs_scale") else None
+            transforms.append(ResidualAction(str(env_cfg.residual), float(env_cfg.get("residual_scale", 0.5)), scale))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(seed)
     return env

@@ -56,6 +56,10 @@ class EnvConfig:
     num_envs: int = 1  # batched environments stepped together
     kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env constructor (max_steps, obs_mode, ...)
     obs_scale: list[float] | None = None  # multiply the observation by this, per entry (e.g. mm -> m); None: raw
+    # a classical controller whose action the policy corrects (mrt_train.residual): kanayama (PointFollow),
+    # pure_pursuit (PathFollow); None: the policy drives alone
+    residual: str | None = None
+    residual_scale: float = 0.5  # the largest correction, in units of the normalised action box (0, 2]
 
 
 @dataclass
@@ -291,6 +295,19 @@ def validate(cfg: DictConfig) -> None:
     """Range checks that a schema's types cannot express; raises ConfigError naming the key."""
     c = cfg
     _check(c.env.id in known_env_ids(), "env.id", c.env.id, f"must be one of {list(known_env_ids())}")
+    if c.env.get("residual") is not None:
+        from mrt_train.residual import BASES
+
+        _check(c.env.residual in BASES, "env.residual", c.env.residual, f"must be one of {sorted(BASES)} or null")
+        _check(c.env.id in BASES[c.env.residual][1], "env.id", c.env.id,
+               f"has no {c.env.residual} residual: env.residual={c.env.residual} drives {list(BASES[c.env.residual][1])}")
+        _check((c.env.kwargs or {}).get("obs_mode") == "extended", "env.kwargs.obs_mode",
+               (c.env.kwargs or {}).get("obs_mode"), "must be extended with env.residual (the controller reads it)")
+        _check(c.experiment.algorithm in ("ddpg", "sac", "ppo"), "experiment.algorithm", c.experiment.algorithm,
+               "must be ddpg, sac or ppo with env.residual (a continuous action)")
+        scale = c.env.residual_scale
+        _check(isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0 < scale <= 2,
+               "env.residual_scale", scale, "must be a number in (0, 2]")
     # numpy's legacy seeding takes [0, 2**32); the eval / worker envs add up to 20_000 + 1000 * collectors
     _check(0 <= c.experiment.seed < 2**31, "experiment.seed", c.experiment.seed, "must be in [0, 2**31)")
     _check(c.experiment.torch_threads >= 0, "experiment.torch_threads", c.experiment.torch_threads, "must be >= 0")

@@ -3,7 +3,9 @@
 Actor: FC+ReLU layers, tanh to the action box (TorchRL ``TanhModule``); critic Q(s, a).
 ``DDPGLoss(delay_actor=True, delay_value=True)`` + ``SoftUpdate(tau)``; exploration is additive
 Gaussian (annealed) or Ornstein-Uhlenbeck noise. Policy and Q-function get their own learning
-rates (alpha, beta of table 3.8) as two parameter groups of one Adam.
+rates (alpha, beta of table 3.8) as two parameter groups of one Adam. With ``env.residual`` the
+actor's last layer starts at zero, so the first policy is the classical controller alone
+(``mrt_train.residual``).
 """
 
 from __future__ import annotations
@@ -20,14 +22,17 @@ from torchrl.objectives import DDPGLoss, SoftUpdate
 from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
 from mrt_train.common import EVAL_SEED_OFFSET, TrainResult, clip_and_step, make_env, obs_shape, setup, total_loss
 from mrt_train.networks import QNet, ddpg_actor_net
+from mrt_train.residual import zero_last_layer
 
 
 def make_ddpg(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
     spec = env.action_spec_unbatched  # per-sample spec: the eval env may have another batch size
     obs_dim, act_dim = obs_shape(env)[-1], spec.shape[-1]
+    net = ddpg_actor_net(obs_dim, act_dim, list(cfg.network.actor_cells))
+    if cfg.env.get("residual"):  # a residual actor starts as the classical controller alone
+        zero_last_layer(net)
     actor = TensorDictSequential(
-        TensorDictModule(ddpg_actor_net(obs_dim, act_dim, list(cfg.network.actor_cells)),
-                         in_keys=["observation"], out_keys=["param"]),
+        TensorDictModule(net, in_keys=["observation"], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=spec),
     )
     qnet = ValueOperator(QNet(obs_dim, act_dim, list(cfg.network.critic_cells)), in_keys=["observation", "action"],

@@ -1,0 +1,75 @@
+"""Residual policies (mrt_train.residual): a zero correction is the classical controller exactly,
+in training envs and in the deployed policy; bad settings are refused by name."""
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from mrt_envs.baselines import Kanayama, PurePursuit
+from mrt_train.common import make_env
+from mrt_train.config import ConfigError, load_config
+
+SCALE = [0.01, 1.0, 0.01, 0.01, 1.0, 0.01, 1.0]
+BOX = torch.tensor([200.0, 2.0])
+
+
+def _env(env_id, residual, disturbance=True, seed=5):
+    cfg = {"id": env_id, "num_envs": 4, "obs_scale": SCALE,
+           "kwargs": {"max_steps": 400, "obs_mode": "extended", "disturbance": disturbance}}
+    if residual:
+        cfg.update(residual=residual, residual_scale=0.5)
+    return make_env(OmegaConf.create(cfg), seed)
+
+
+@pytest.mark.parametrize("env_id, residual, controller", [("mrt_envs/PointFollow-v0", "kanayama", Kanayama()),
+                                                          ("mrt_envs/PathFollow-v0", "pure_pursuit", PurePursuit())])
+def test_a_zero_correction_drives_exactly_as_the_classical_controller(env_id, residual, controller):
+    res, ref = _env(env_id, residual), _env(env_id, None)
+    td_r, td_c = res.reset(), ref.reset()
+    scale = torch.tensor(SCALE)
+    for _ in range(150):
+        td_r["action"] = torch.zeros(4, 2)
+        td_c["action"] = controller(td_c["observation"] / scale) / BOX
+        out_r, td_r = res.step_and_maybe_reset(td_r)
+        out_c, td_c = ref.step_and_maybe_reset(td_c)
+        assert torch.equal(out_r["next", "observation"], out_c["next", "observation"])
+        assert torch.equal(out_r["next", "reward"], out_c["next", "reward"])
+        assert torch.equal(out_r["action"], torch.zeros(4, 2))  # the buffer stores the correction
+
+
+def test_the_correction_is_added_in_the_normalised_box_and_clamped():
+    env = _env("mrt_envs/PointFollow-v0", "kanayama")
+    residual = env.transform[-1]
+    td = env.reset()
+    base = residual.base_action(td["observation"])
+    td["action"] = torch.tensor([[1.0, -1.0], [0.2, 0.0], [-1.0, 1.0], [0.0, 0.0]])
+    out = residual.inv(td.clone())["action"]
+    assert torch.allclose(out, (base + 0.5 * td["action"]).clamp(-1, 1))
+
+
+def test_the_deployed_policy_applies_the_residual_as_the_env_does():
+    """mrt-deploy's wrapper of a trained policy (the transforms of the checkpoint's env) on a
+    residual DDPG actor as built for training, whose last layer starts at zero: Kanayama."""
+    from pathlib import Path
+
+    from mrt_deploy.policies import TrainedPolicy
+    from mrt_train.evaluate import build_policy
+
+    cfg = load_config("pointfollow_residual_dist")
+    env = make_env(cfg.env, 0, num_envs=1)
+    meta = {"signature": {"env_id": cfg.env.id, "observation_shape": [7]}}
+    policy = TrainedPolicy(build_policy(cfg, env), env, Path("residual.torchrl"), meta)
+    raw = _env("mrt_envs/PointFollow-v0", None).base_env.reset()["observation"]
+    assert torch.allclose(policy(raw), Kanayama()(raw), atol=1e-4)
+
+
+@pytest.mark.parametrize("overrides, key", [
+    (["env.residual=pid"], "env.residual"),
+    (["env.residual_scale=0"], "env.residual_scale"),
+    (["env.residual_scale=3"], "env.residual_scale"),
+    (["env.kwargs.obs_mode=basic"], "env.kwargs.obs_mode"),
+    (["env.id=mrt_envs/PathFollow-v0"], "env.id"),
+])
+def test_bad_residual_settings_are_refused_by_name(overrides, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load_config("pointfollow_residual_dist", overrides)
