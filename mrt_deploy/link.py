@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import abc
 import collections
+import numbers
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -45,6 +46,13 @@ class LinkError(RuntimeError):
 
 
 CAR_WATCHDOG_S = 0.3  # the car firmware's watchdog (firmware/car.py WATCHDOG_TIMEOUT_MS)
+
+
+def _robot_id(value, name: str) -> int:
+    """An integer robot id (numpy integers too); a bool or a float is refused, not cast."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name}: a robot id is an int in 0..254, got {value!r}")
+    return int(value)
 
 
 class _TokenBucket:
@@ -78,7 +86,7 @@ class _LinkBase(abc.ABC):
     def __init__(self, robot_ids: Iterable[int], max_frames_per_s: float,
                  max_wheel_speed_mm_s: float, clock: Callable[[], float],
                  sleep: Callable[[float], None]):
-        self.robot_ids = tuple(int(i) for i in robot_ids)
+        self.robot_ids = tuple(_robot_id(i, "robot_ids") for i in robot_ids)
         for rid in self.robot_ids:
             if not 0 <= rid < protocol.BROADCAST_ID:
                 raise ValueError(f"robot id {rid} is outside 0..254 (255 is the broadcast id)")
@@ -128,7 +136,7 @@ class _LinkBase(abc.ABC):
         if self.closed:
             raise LinkError("the link is closed; open a new one")
         seq = self._next_seq()
-        frame = protocol.encode(int(robot_id), self._clamp(left_mm_s, "left_mm_s"),
+        frame = protocol.encode(_robot_id(robot_id, "robot_id"), self._clamp(left_mm_s, "left_mm_s"),
                                 self._clamp(right_mm_s, "right_mm_s"), seq)
         self._bucket.acquire()
         self._write(frame)

@@ -9,7 +9,7 @@ One control period per camera frame (thesis 3.5)::
     |         | robot detector; obstacles only in the start-up frame; later frames  |
     |         | warp and search only a window around each robot, ``RobotsOnly``)    |
     | policy  | ``MissionSequencer.update(poses)`` -> (v, w) per robot               |
-    | send    | ``wheels_from_twist`` + saturation + 8-byte frames to the bridge     |
+    | send    | ``wheels_from_twist`` + saturation + 12-byte frames to the bridge    |
     | log     | one JSON line (``mrt_deploy.runlog``)                                |
     | video   | annotated top view into the run video (off: ``video=False``)         |
 

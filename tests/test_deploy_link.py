@@ -354,3 +354,18 @@ def test_guarded_block_ends_with_link_error_when_the_port_is_gone():
         with guarded(link):
             link.send(0, 5, 5)
     assert link.closed
+
+
+@pytest.mark.parametrize("bad", [True, 1.0, "1", None])
+def test_link_refuses_bool_and_non_integer_robot_ids(bad):
+    """int(True) == 1: the link used to cast robot ids, so True drove robot 1."""
+    with pytest.raises(ValueError, match="robot_ids: a robot id is an int"):
+        DryRunLink(robot_ids=(0, bad), stream=io.StringIO())
+    link = DryRunLink(robot_ids=(0, 1), stream=io.StringIO())
+    with pytest.raises(ValueError, match="robot_id: a robot id is an int"):
+        link.send(bad, 10, 10)
+    assert link.frames_sent == 0
+    import numpy as np
+
+    link.send(np.int64(1), 10, 10)  # numpy integers are integers
+    assert link.frames_sent == 1
