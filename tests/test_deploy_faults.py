@@ -99,3 +99,32 @@ def _records(folder):
     import json
 
     return [json.loads(x) for x in (folder / "run.jsonl").read_text().splitlines()]
+
+
+def test_link_faults_benchmark_figures_on_small_sizes():
+    """benchmarks/link_faults.py's figures, cut down: what it prints and records holds."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "link_faults.py"
+    spec = importlib.util.spec_from_file_location("link_faults", path)
+    lf = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lf)
+    assert lf.computed_rate() == pytest.approx(2.0 ** -47)
+    g = lf.measured_garbage(200_000)
+    assert g["accepted"] == 0 and g["upper_95_per_byte"] == pytest.approx(3 / 200_000)
+    t = lf.truncation(2000)
+    assert t["lost"] == 0 and t["spurious"] == 0 and t["in_order"] and t["truncated"] > 800
+    c = lf.measured_crc_stage(2000)
+    assert c["passed"] <= 2
+    tp = lf.throughput(size=1 << 16, runs=1)
+    assert set(tp) >= {"random", "valid frames", "all start bytes (0xFD)"}
+    record = {"machine": "m", "commit": "c", "load_before": 1.0, "load_after": 1.0,
+              "computed_per_byte": lf.computed_rate(), "garbage": g, "crc_stage": c,
+              "truncation": t, "throughput": tp,
+              "faults": [{"fault": "policy-nan@1s", "stop": "bad_command", "error": None,
+                          "stop_sent_s": 1.0, "confirmed": "acknowledged at 1.10 s",
+                          "stood_still_s": 1.1, "still_after_fault_s": 0.1,
+                          "command": "mrt-deploy sim --fault policy-nan@1s"}]}
+    text = "\n".join(lf.section_lines(record))
+    assert "| policy-nan@1s | bad_command |" in text and "0 valid frames lost" in text
