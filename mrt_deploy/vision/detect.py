@@ -370,14 +370,13 @@ class Detector:
         windows counts once) and assigned to the windowed robots together (``assign_pairs``, with
         the last poses as prior), so a blob serves one robot only: cars nose to tail, whose
         windows share each other's marks, are not mispaired. A robot is returned only when both
-        its marks were seen whole, so each pose equals what the full-frame search finds; the
-        others (and robots without a last pose) are left out, for the caller to look for in the
-        full frame."""
+        its marks were seen whole, so each pose is made of the same blobs (the same pixels of the
+        same lookup table) as in the full-frame search; the others (and robots without a last
+        pose) are left out, for the caller to look for in the full frame."""
         view, half = self.view, 0.5 * window_mm * self.view.px_per_mm
         w, h = view.size_px
         specs = tuple(s for s in self.config.robots if last.get(s.robot_id) is not None)
-        colours = sorted({c for s in self.config.robots for c in (s.front, s.back)})
-        blobs: dict[str, list[Blob]] = {c: [] for c in colours}
+        blobs: dict[str, list[Blob]] = {c: [] for s in specs for c in (s.front, s.back)}
         windowed = []
         for spec in specs:
             p = last[spec.robot_id]
@@ -390,6 +389,10 @@ class Detector:
             patch = self.warper.warp_window(frame, u0, v0, u1, v1)
             hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)
             wv = WindowView(view, u0, v0)
+            # the colours of the robots whose windows overlap this one (their marks may be here)
+            colours = sorted({c for o in specs for c in (o.front, o.back)
+                              if max(abs(last[o.robot_id].x_mm - p.x_mm),
+                                     abs(last[o.robot_id].y_mm - p.y_mm)) < window_mm})
             for colour in colours:
                 for b in find_blobs(hsv_mask(hsv, self.config.hsv[colour]), wv,
                                     self.config.mark_min_area_mm2, self.config.mark_max_area_mm2,
