@@ -303,8 +303,8 @@ def validate(cfg: DictConfig) -> None:
                f"has no {c.env.residual} residual: env.residual={c.env.residual} drives {list(BASES[c.env.residual][1])}")
         _check((c.env.kwargs or {}).get("obs_mode") == "extended", "env.kwargs.obs_mode",
                (c.env.kwargs or {}).get("obs_mode"), "must be extended with env.residual (the controller reads it)")
-        _check(c.experiment.algorithm in ("ddpg", "sac", "ppo"), "experiment.algorithm", c.experiment.algorithm,
-               "must be ddpg, sac or ppo with env.residual (a continuous action)")
+        _check(c.experiment.algorithm in ("ddpg", "sac", "ppo", "ippo", "mappo"), "experiment.algorithm",
+               c.experiment.algorithm, "must be ddpg, sac, ppo, ippo or mappo with env.residual (a continuous action)")
         scale = c.env.residual_scale
         _check(isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0 < scale <= 2,
                "env.residual_scale", scale, "must be a number in (0, 2]")

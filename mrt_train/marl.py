@@ -85,7 +85,7 @@ def make_formation_env(env_cfg: DictConfig | dict, seed: int, num_envs: int | No
     RewardSum of the per-robot reward (``("agents", "episode_reward")``), the fixed observation
     scale ``env.obs_scale`` on ``("agents", "observation")`` and ActionScaling of
     ``("agents", "action")`` to [-1, 1], so a policy trained through ``common.make_env`` on
-    PointFollow sees the same units here."""
+    PointFollow sees the same units here [+ ``ResidualAction`` with ``env.residual``]."""
     env_cfg = OmegaConf.create(env_cfg) if isinstance(env_cfg, dict) else env_cfg
     n = env_cfg.num_envs if num_envs is None else num_envs
     kwargs = OmegaConf.to_container(env_cfg.kwargs, resolve=True) if env_cfg.get("kwargs") else {}
@@ -96,6 +96,12 @@ def make_formation_env(env_cfg: DictConfig | dict, seed: int, num_envs: int | No
         transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=scale, in_keys=[OBS_KEY],
                                           standard_normal=False))
     transforms.append(ActionScaling(in_keys_inv=[ACTION_KEY]))
+    if env_cfg.get("residual"):  # each robot's action corrects the classical controller's (mrt_train.residual)
+        from mrt_train.residual import ResidualAction
+
+        scale = list(env_cfg.obs_scale) if env_cfg.get("obs_scale") else None
+        transforms.append(ResidualAction(str(env_cfg.residual), float(env_cfg.get("residual_scale", 0.5)), scale,
+                                         observation_key=OBS_KEY, action_key=ACTION_KEY))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(seed)
     return env
@@ -294,6 +300,11 @@ def make_marl_ppo(cfg: DictConfig, env: EnvBase) -> MARLParts:
     actor_mlp = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=2 * act_dim, n_agents=n_agents,
                               centralized=False, share_params=True, depth=depth, num_cells=width,
                               activation_class=torch.nn.ReLU)
+    if cfg.env.get("residual"):  # a residual actor starts as the classical controller alone: the
+        # Beta's two concentrations (or the Gaussian's loc) equal, its mean in the middle of the box
+        from mrt_train.residual import zero_last_layer
+
+        zero_last_layer(actor_mlp)
     low, high = spec.space.low[0].clone(), spec.space.high[0].clone()
     if lc.policy == "beta":
         params = [(AGENTS, "concentration1"), (AGENTS, "concentration0")]

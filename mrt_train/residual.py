@@ -28,7 +28,7 @@ from mrt_envs.dynamics import RobotConfig
 
 # base controller name -> (constructor, env ids it applies to)
 BASES: dict[str, tuple[Any, tuple[str, ...]]] = {
-    "kanayama": (Kanayama, ("mrt_envs/PointFollow-v0",)),
+    "kanayama": (Kanayama, ("mrt_envs/PointFollow-v0", "mrt_envs/Formation-v0")),
     "pure_pursuit": (PurePursuit, ("mrt_envs/PathFollow-v0",)),
 }
 

@@ -73,3 +73,24 @@ def test_the_deployed_policy_applies_the_residual_as_the_env_does():
 def test_bad_residual_settings_are_refused_by_name(overrides, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         load_config("pointfollow_residual_dist", overrides)
+
+
+def test_a_zero_correction_drives_the_formation_as_kanayama_on_every_robot():
+    from mrt_train.marl import ACTION_KEY, OBS_KEY, make_formation_env
+
+    def env(residual):
+        cfg = {"id": "mrt_envs/Formation-v0", "num_envs": 3, "obs_scale": SCALE,
+               "kwargs": {"num_robots": 3, "obs_mode": "extended", "max_steps": 600, "disturbance": True}}
+        if residual:
+            cfg.update(residual="kanayama", residual_scale=0.25)
+        return make_formation_env(OmegaConf.create(cfg), 7)
+
+    res, ref = env(True), env(False)
+    td_r, td_c = res.reset(), ref.reset()
+    scale, k = torch.tensor(SCALE), Kanayama()
+    for _ in range(100):
+        td_r[ACTION_KEY] = torch.zeros(3, 3, 2)
+        td_c[ACTION_KEY] = k(td_c[OBS_KEY] / scale) / BOX
+        out_r, td_r = res.step_and_maybe_reset(td_r)
+        out_c, td_c = ref.step_and_maybe_reset(td_c)
+        assert torch.equal(out_r["next", *OBS_KEY], out_c["next", *OBS_KEY])
