@@ -347,7 +347,23 @@ def _link(args, robot_ids: Sequence[int]):
         return DryRunLink(robot_ids)
     if not args.port:
         raise CliError("give --port (the bridge micro:bit, e.g. /dev/ttyACM0) or --dry-run")
-    return SerialLink(args.port, robot_ids, baudrate=args.baudrate)
+    return SerialLink(args.port, robot_ids, baudrate=args.baudrate,
+                      confirm_stop=args.command in ("drive", "stop"))
+
+
+def _stop_confirmed(link) -> str:
+    """How the bridge confirmed the last stop_all (its status reports), for the summary line."""
+    confirmation = getattr(link, "stop_confirmation", None)
+    if not isinstance(link, SerialLink):
+        return "all cars stopped"
+    if confirmation is None:
+        print("warning: the bridge did not confirm the stop within "
+              f"{link.stop_confirm_timeout_s} s (old bridge firmware, or a dead link?); every car "
+              "stops by its watchdog 300 ms after the last frame it heard", file=sys.stderr)
+        return "stop not confirmed by the bridge"
+    by, _t = confirmation
+    return ("the bridge acknowledged the stop" if by == "acknowledged" else
+            "the bridge put nothing on the radio for longer than the cars' 300 ms watchdog")
 
 
 def _add_link_arguments(p) -> None:
@@ -378,7 +394,7 @@ def _cmd_drive(args) -> int:
             time.sleep(1.0 / args.rate_hz)
     if guard.reason is not None:
         print(f"stopped: {guard.reason}", file=sys.stderr)
-    print(f"sent {link.frames_sent} frames; all cars stopped")
+    print(f"sent {link.frames_sent} frames; all cars stopped ({_stop_confirmed(link)})")
     return 0
 
 
@@ -396,7 +412,8 @@ def _cmd_stop(args) -> int:
         link.stop_all()
     finally:
         link.close()
-    print(f"stop sent to all cars (broadcast + robots {list(args.robots)})")
+    print(f"stop sent to all cars (broadcast + robots {list(args.robots)}; "
+          f"{_stop_confirmed(link)})")
     return 0
 
 
@@ -420,6 +437,9 @@ def _loop_arguments(p) -> None:
     p.add_argument("--min-separation-mm", type=float, default=100.0,
                    help="stop when two robot centres come closer [mm] (default 100)")
     p.add_argument("--no-video", action="store_true", help="do not write the run video")
+    p.add_argument("--camera-frozen-s", type=float, default=0.2,
+                   help="stop when the camera delivers the same image (byte for byte) for this "
+                        "long [s] (a stalled stream; default 0.2, 0: off)")
 
 
 def _loop_config(args):
@@ -427,8 +447,11 @@ def _loop_config(args):
 
     if args.max_steps < 0 or args.min_separation_mm < 0:
         raise CliError("--max-steps and --min-separation-mm must be >= 0")
+    if not (math.isfinite(args.camera_frozen_s) and args.camera_frozen_s >= 0):
+        raise CliError(f"--camera-frozen-s must be a finite number >= 0 (0: off), got "
+                       f"{args.camera_frozen_s}")
     return LoopConfig(min_separation_mm=args.min_separation_mm, max_steps=args.max_steps,
-                      video=not args.no_video)
+                      video=not args.no_video, camera_frozen_s=args.camera_frozen_s)
 
 
 def _policies(args, robot, disturbance: bool):

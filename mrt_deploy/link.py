@@ -211,7 +211,9 @@ class SerialLink(_LinkBase):
         ack_timeout_s: ``health`` reports a problem when a frame sent this long ago is still
             not acknowledged by the bridge [s] (bytes lost on the line).
         stop_confirm_timeout_s: how long ``stop_all`` waits for the bridge to confirm the stop
-            (only once the bridge has reported at least once) [s].
+            [s]; it waits only once the bridge has reported at least once, unless
+            ``confirm_stop`` is True (``mrt-deploy stop`` / ``drive``: wait even for a bridge
+            that has not reported yet).
         serial_factory: builds the port object (``serial.Serial`` signature); tests inject fakes.
         clock, sleep: time source and sleep [s] (the simulator's in SIL).
     """
@@ -221,7 +223,7 @@ class SerialLink(_LinkBase):
                  max_wheel_speed_mm_s: float = 400.0, reconnect_timeout_s: float = 5.0,
                  backoff_start_s: float = 0.05, backoff_max_s: float = 1.0,
                  status_timeout_s: float | None = 1.0, ack_timeout_s: float = 0.3,
-                 stop_confirm_timeout_s: float = 0.5,
+                 stop_confirm_timeout_s: float = 0.5, confirm_stop: bool = False,
                  serial_factory: Callable[..., serial.Serial] = serial.Serial,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep):
@@ -234,6 +236,7 @@ class SerialLink(_LinkBase):
         self.status_timeout_s = status_timeout_s
         self.ack_timeout_s = ack_timeout_s
         self.stop_confirm_timeout_s = stop_confirm_timeout_s
+        self.confirm_stop = bool(confirm_stop)
         self._factory = serial_factory
         self._clock = clock
         self._sleep = sleep
@@ -400,7 +403,7 @@ class SerialLink(_LinkBase):
         """Wait for the bridge to acknowledge ``last_seq`` (the stop reached the radio), or
         to report that it put nothing on the radio for longer than the cars' watchdog."""
         self.stop_confirmation = None
-        if self.statuses == 0 or self.status_timeout_s is None:
+        if self.status_timeout_s is None or (self.statuses == 0 and not self.confirm_stop):
             return  # a bridge that never reported: nothing to wait for
         deadline = self._clock() + self.stop_confirm_timeout_s
         while True:

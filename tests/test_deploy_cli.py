@@ -237,7 +237,7 @@ def test_run_link_gone_mid_run_exits_1_with_one_line(scene, tmp_path, capsys, mo
         def close(self):
             pass
 
-    monkeypatch.setattr(cli, "SerialLink", lambda port, ids, baudrate: SerialLink(
+    monkeypatch.setattr(cli, "SerialLink", lambda port, ids, baudrate, **kw: SerialLink(
         port, ids, baudrate=baudrate, serial_factory=Pulled, reconnect_timeout_s=0.2,
         status_timeout_s=None, max_frames_per_s=1e6))
     rc = cli.main(["run", "--camera", str(folder / "clip.avi"), "--calibration",
@@ -250,3 +250,43 @@ def test_run_link_gone_mid_run_exits_1_with_one_line(scene, tmp_path, capsys, mo
     assert "could not send the stop frames" in last  # they were tried after the failure
     end = json.loads((tmp_path / "run.jsonl").read_text().splitlines()[-1])
     assert end["type"] == "end" and "LinkError" in end["error"]
+
+
+def test_stop_says_whether_the_bridge_confirmed(capsys):
+    """`mrt-deploy stop` against the real bridge firmware on a pty (SimBridge): running, it
+    acknowledges the stop frames; not running (old firmware, dead line), a warning says so."""
+    import threading
+    import time
+
+    from mrt_deploy.sil import SimBridge
+
+    bridge = SimBridge((0, 1, 2))
+    done = threading.Event()
+
+    def run_bridge():
+        t0 = time.monotonic()
+        while not done.is_set():
+            bridge.poll(time.monotonic() - t0)
+            time.sleep(0.002)
+
+    worker = threading.Thread(target=run_bridge)
+    worker.start()
+    try:
+        assert cli.main(["stop", "--port", bridge.port]) == 0
+    finally:
+        done.set()
+        worker.join()
+    out = capsys.readouterr().out
+    assert "the bridge acknowledged the stop" in out
+    try:
+        assert cli.main(["stop", "--port", bridge.port]) == 0  # nobody runs the bridge now
+    finally:
+        bridge.close()
+    captured = capsys.readouterr()
+    assert "stop not confirmed by the bridge" in captured.out
+    assert "did not confirm the stop within 0.5 s" in captured.err
+
+
+def test_camera_frozen_option_is_checked(capsys):
+    assert cli.main([*SIM, "--camera-frozen-s", "-1"]) == 2
+    assert "--camera-frozen-s must be a finite number >= 0" in capsys.readouterr().err
