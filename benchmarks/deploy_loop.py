@@ -1,6 +1,7 @@
 """Hardware-loop compute per 1080p frame, and vision accuracy against the simulator's truth.
 
 Run:  .venv/bin/python benchmarks/deploy_loop.py [--seed 0] [--max-steps 0] [--no-record]
+          [--accuracy-cameras 10] [--accuracy-frames 30] [--close-cases 40] [--skip-missions]
 
 Pinned to one CPU core (``os.sched_setaffinity``; OpenCV and torch at one thread). For each
 vision set-up it runs one whole software-in-the-loop mission (``mrt_deploy.sil.run_sil``,
@@ -16,6 +17,21 @@ perspective and noise) and reads the per-step stage latencies from the run log:
 Set-ups: the default (1.0 px/mm top view; each frame warps and searches only a 200 mm window
 around each robot's last pose, ``LoopConfig.robot_window_mm``, with a full-frame search for a
 robot not found there), and the full-frame search every frame at 1.0 and 0.5 px/mm.
+
+Marks at their height: the twin renders the cars as boxes with their marks on a 60 mm top plate
+(``SceneRenderer``). Two further parts measure the vision alone on such frames:
+
+- accuracy: random overhead cameras (``synthetic.sample_camera``: 1.9-2.9 m up, tilted up to
+  15 degrees any way, barrel distortion), 3 cars at random poses per frame, sensor noise, blur,
+  uneven light, white-balance shift and JPEG (``camera_effects``); the homography from an empty
+  frame of the same camera, the true intrinsics; position / heading error against the truth
+  and the detection rate, with the parallax correction and without it (the same top views
+  searched as if the marks lay on the floor), HSV and ArUco robot detectors;
+- close cars: convoys (3 cars nose to tail, 6-10 mm between bodies, random place and
+  heading), side-by-side pairs (8-20 mm apart) and crossings (one car's nose beside another's
+  side): a case passes when every car is found within 3 mm and 2 degrees, full frame and
+  windowed search (last poses 15 mm / 6 degrees off), with the global assignment and with the
+  former greedy pairing (closest mark distance first).
 
 A second line splits the vision stage (CPU time of ``TopViewWarper.warp``, one remap of the whole
 top view, of the loop's per-frame vision ``RobotsOnly``, and of the whole ``Detector.detect``)
@@ -119,17 +135,205 @@ def vision_split(px_per_mm: float, window_mm: float, frames: int = 30) -> dict:
             "detect_cpu_ms": statistics.median(full), "top_view_px": list(det.view.size_px)}
 
 
+def _angle_deg(a: float, b: float) -> float:
+    return abs(float(np.degrees((a - b + np.pi) % (2 * np.pi) - np.pi)))
+
+
+def _error_stats(pos, head, wanted, seen) -> dict:
+    p, h = np.asarray(pos, float), np.asarray(head, float)
+    return {"samples": int(p.size), "detection_rate": seen / max(1, wanted), "wanted": wanted,
+            "seen": seen, "position_mm": {"median": float(np.median(p)),
+                                          "p95": float(np.quantile(p, 0.95)), "max": float(p.max())},
+            "heading_deg": {"median": float(np.median(h)), "p95": float(np.quantile(h, 0.95)),
+                            "max": float(h.max())}}
+
+
+def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
+    """Vision error on frames with the marks at their height (see the module docstring)."""
+    from mrt_deploy.vision import (ArenaHomography, Detector, SceneRenderer, TopView,
+                                   camera_effects, detect_robots_hsv, load_config)
+    from mrt_deploy.vision.detect import robot_poses_from_markers, view_for
+    from mrt_deploy.vision.synthetic import sample_camera, sample_poses
+
+    rng = np.random.default_rng(seed)
+    view = TopView(2000, 1200, 1.0, 300.0)
+    out = {}
+    for style in ("hsv", "aruco"):
+        config = load_config(overrides={"robot_detector": style})
+        acc = {"corrected": ([], [], 0, 0), "floor (no parallax correction)": ([], [], 0, 0)}
+        heights, cam_err = [], []
+        t_detect = []
+        for _ in range(cameras):
+            camera = sample_camera(rng)
+            scene = SceneRenderer(view, camera, config)
+            empty = camera_effects(scene.render({}, rng=rng), rng)
+            det = Detector(config, camera.calibration,
+                           ArenaHomography.from_markers(empty, camera.calibration, config))
+            flat = view_for(config)
+            heights.append(camera.position_mm[2])
+            cam_err.append(float(np.linalg.norm(np.subtract(det.camera.position_mm,
+                                                            camera.position_mm))))
+            for _ in range(frames):
+                truth = sample_poses(rng, (0, 1, 2))
+                frame = camera_effects(scene.render(truth, style=style, noise_std=3.0,
+                                                    blur_sigma_px=0.9, rng=rng), rng)
+                t0 = time.thread_time()
+                if style == "hsv":
+                    top = det.warper.warp(frame)
+                    found = {"corrected": detect_robots_hsv(top, det.view, config)}
+                    t_detect.append((time.thread_time() - t0) * 1e3)
+                    found["floor (no parallax correction)"] = detect_robots_hsv(top, flat, config)
+                else:
+                    floor_mm = det._aruco_floor(frame)
+                    found = {"corrected": robot_poses_from_markers(floor_mm, config, det.view)}
+                    t_detect.append((time.thread_time() - t0) * 1e3)
+                    found["floor (no parallax correction)"] = robot_poses_from_markers(floor_mm,
+                                                                                       config)
+                for name, poses in found.items():
+                    pos, head, wanted, seen = acc[name]
+                    for rid, (x, y, th) in truth.items():
+                        wanted += 1
+                        q = poses.get(rid)
+                        if q is not None:
+                            seen += 1
+                            pos.append(float(np.hypot(q.x_mm - x, q.y_mm - y)))
+                            head.append(_angle_deg(q.theta_rad, th))
+                    acc[name] = (pos, head, wanted, seen)
+        out[style] = {name: _error_stats(*v) for name, v in acc.items()}
+        out[style]["camera_heights_mm"] = [float(min(heights)), float(max(heights))]
+        out[style]["camera_position_error_mm"] = {"median": float(np.median(cam_err)),
+                                                  "max": float(np.max(cam_err))}
+        out[style]["robot_search_cpu_ms_median"] = float(np.median(t_detect))
+    out["cameras"], out["frames_per_camera"] = cameras, frames
+    return out
+
+
+def _greedy(cands):
+    used, chosen = set(), {}
+    for c in sorted(cands, key=lambda c: c.cost):
+        if c.robot_id in chosen or c.front in used or c.back in used:
+            continue
+        used.update((c.front, c.back))
+        chosen[c.robot_id] = c
+    return chosen
+
+
+def close_cars(cases: int, seed: int = 12) -> dict:
+    """Convoys, side-by-side pairs and crossings (see the module docstring)."""
+    import mrt_deploy.vision.detect as detect_mod
+    from mrt_deploy.vision import (ArenaHomography, Detector, RobotPose, SceneRenderer,
+                                   SyntheticCamera, TopView, load_config)
+
+    rng = np.random.default_rng(seed)
+    config = load_config()
+    camera = SyntheticCamera.overhead(height_mm=2200.0, tilt_deg=12.0, tilt_toward_deg=60.0)
+    scene = SceneRenderer(TopView(2000, 1200, 1.0, 300.0), camera, config)
+    det = Detector(config, camera.calibration, ArenaHomography.from_markers(
+        scene.render({}, rng=rng), camera.calibration, config))
+    length, width = 130.0, 100.0
+
+    def convoy():
+        th = rng.uniform(-np.pi, np.pi)
+        d = np.array([np.cos(th), np.sin(th)])
+        at = np.array([rng.uniform(500, 1500), rng.uniform(400, 800)]) + d * 140
+        out = {}
+        for rid in range(3):
+            out[rid] = (float(at[0]), float(at[1]), float(th))
+            at = at - d * (length + rng.uniform(6, 10))
+        return out
+
+    def side_by_side():
+        th = rng.uniform(-np.pi, np.pi)
+        n = np.array([-np.sin(th), np.cos(th)])
+        c = np.array([rng.uniform(400, 1600), rng.uniform(350, 850)])
+        gap = width + rng.uniform(8, 20)
+        flip = float(rng.integers(0, 2)) * np.pi  # the neighbour faces the same or the other way
+        other = c + n * gap
+        third = c - n * (gap + rng.uniform(0, 5))
+        return {0: (float(c[0]), float(c[1]), float(th)),
+                1: (float(other[0]), float(other[1]), float(th + flip)),
+                2: (float(third[0]), float(third[1]), float(th))}
+
+    def crossing():
+        th = rng.uniform(-np.pi, np.pi)
+        d = np.array([np.cos(th), np.sin(th)])
+        n = np.array([-d[1], d[0]])
+        c = np.array([rng.uniform(400, 1600), rng.uniform(350, 850)])
+        # car 1 points at car 0's side, its nose 8-20 mm from it; car 2 follows car 1
+        c1 = c + n * (width / 2 + rng.uniform(8, 20) + length / 2)
+        c2 = c1 + n * (length + rng.uniform(6, 10))
+        return {0: (float(c[0]), float(c[1]), float(th)),
+                1: (float(c1[0]), float(c1[1]), float(th - np.pi / 2)),
+                2: (float(c2[0]), float(c2[1]), float(th - np.pi / 2))}
+
+    def ok(found, truth):
+        return all(rid in found and np.hypot(found[rid].x_mm - x, found[rid].y_mm - y) < 3.0
+                   and _angle_deg(found[rid].theta_rad, th) < 2.0
+                   for rid, (x, y, th) in truth.items())
+
+    results = {}
+    real = detect_mod.assign_pairs
+    for name, make in (("convoy", convoy), ("side by side", side_by_side), ("crossing", crossing)):
+        tally = {k: 0 for k in ("full", "windowed", "full_greedy", "windowed_greedy")}
+        for _ in range(cases):
+            truth = make()
+            frame = scene.render(truth, noise_std=3.0, rng=rng)
+            last = {r: RobotPose(x + rng.uniform(-15, 15), y + rng.uniform(-15, 15),
+                                 th + np.radians(rng.uniform(-6, 6)))
+                    for r, (x, y, th) in truth.items()}
+            for suffix, assign in (("", real), ("_greedy", _greedy)):
+                detect_mod.assign_pairs = assign
+                try:
+                    tally["full" + suffix] += ok(det.detect(frame).robots, truth)
+                    tally["windowed" + suffix] += ok(det.robots_near(frame, last, 200.0), truth)
+                finally:
+                    detect_mod.assign_pairs = real
+        results[name] = {"cases": cases, **tally}
+    return results
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0, help="mission scenario seed (default 0)")
     p.add_argument("--max-steps", type=int, default=0, help="cut each mission (0: whole)")
     p.add_argument("--no-record", action="store_true", help="do not rewrite RESULTS.md")
+    p.add_argument("--accuracy-cameras", type=int, default=10,
+                   help="random cameras of the raised-marks accuracy part (default 10)")
+    p.add_argument("--accuracy-frames", type=int, default=30,
+                   help="frames per camera (3 cars each; default 30)")
+    p.add_argument("--close-cases", type=int, default=40,
+                   help="convoy / side-by-side / crossing cases each (default 40)")
+    p.add_argument("--skip-missions", action="store_true",
+                   help="only the vision parts (no SIL missions; RESULTS.md is not rewritten)")
     args = p.parse_args()
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
     record = {"machine": machine(), "seed": args.seed, "load_before": os.getloadavg()[0],
               "setups": {}}
+    print(f"raised marks: {args.accuracy_cameras} random cameras x {args.accuracy_frames} "
+          "frames x 3 cars ...", flush=True)
+    record["raised_marks"] = acc = raised_marks_accuracy(args.accuracy_cameras,
+                                                         args.accuracy_frames)
+    for style in ("hsv", "aruco"):
+        for name in ("corrected", "floor (no parallax correction)"):
+            e = acc[style][name]
+            print(f"  {style} {name}: position median {e['position_mm']['median']:.2f} p95 "
+                  f"{e['position_mm']['p95']:.2f} max {e['position_mm']['max']:.2f} mm, heading "
+                  f"p95 {e['heading_deg']['p95']:.2f} deg, detected {e['seen']}/{e['wanted']} "
+                  f"({100 * e['detection_rate']:.2f} %)", flush=True)
+    print(f"close cars: {args.close_cases} cases each ...", flush=True)
+    record["close_cars"] = close = close_cars(args.close_cases)
+    for name, r in close.items():
+        print(f"  {name}: all cars right in {r['full']}/{r['cases']} full frame, "
+              f"{r['windowed']}/{r['cases']} windowed (greedy pairing: {r['full_greedy']}, "
+              f"{r['windowed_greedy']})", flush=True)
+    if args.skip_missions:
+        out = HERE / "results" / "deploy_loop_vision.json"
+        out.parent.mkdir(exist_ok=True)
+        out.write_text(json.dumps(record, indent=2))
+        print(f"-> {out}")
+        return
     for name, (px, window_mm) in SETUPS.items():
         print(f"{name}: SIL mission seed {args.seed} at 1080p ...", flush=True)
         r = mission(args.seed, px, window_mm, args.max_steps)
@@ -162,8 +366,9 @@ def write_results_md(record: dict) -> None:
              f"Machine: {record['machine']}; 1-minute load average {record['load_before']:.1f} "
              f"before, {record['load_after']:.1f} after (a shared machine: other jobs ran beside "
              "this one, so the wall-clock times are upper bounds). One SIL mission per row "
-             f"(seed {record['seed']}, disturbance on, 1920 x 1080 synthetic webcam with "
-             "distortion and noise). Loop compute = vision + policies + encoding/sending per "
+             f"(seed {record['seed']}, disturbance on, 1920 x 1080 synthetic webcam 2 m up, "
+             "tilted 8 deg, with distortion and noise; the cars as boxes, their marks on a "
+             "60 mm top plate, seen with their parallax). Loop compute = vision + policies + encoding/sending per "
              "frame (camera rendering excluded), as wall clock and as the CPU time of the same "
              "stages (thread time: it leaves out the waits for a core that other jobs hold); "
              "median and p90 over the mission's steps. Vision error = measured against true "
@@ -198,6 +403,45 @@ def write_results_md(record: dict) -> None:
             f"{r['vision_split']['detect_cpu_ms']:.1f} ms (top view "
             f"{r['vision_split']['top_view_px'][0]} x {r['vision_split']['top_view_px'][1]} px)"
             for n, r in record["setups"].items()) + "."]
+    acc = record.get("raised_marks")
+    if acc:
+        lines += ["", f"Marks at their height (60 mm top plate), vision alone: {acc['cameras']} random "
+                  f"overhead cameras per detector ({acc['hsv']['camera_heights_mm'][0]:.0f}-"
+                  f"{acc['hsv']['camera_heights_mm'][1]:.0f} mm up, tilted up to 15 deg, barrel "
+                  f"distortion), {acc['frames_per_camera']} frames each with 3 cars at random poses, "
+                  "noise, blur, uneven light, white-balance shift, JPEG; homography from an empty "
+                  "frame, true intrinsics. 'floor' = the same top views searched as if the marks "
+                  "lay on the floor (the pipeline before the parallax correction).", "",
+                  "| detector | poses | position median [mm] | p95 [mm] | max [mm] | heading p95 "
+                  "[deg] | detected |", "|---|---|---:|---:|---:|---:|---:|"]
+        for style in ("hsv", "aruco"):
+            for name in ("corrected", "floor (no parallax correction)"):
+                e = acc[style][name]
+                lines.append(f"| {style} | {name} | {e['position_mm']['median']:.2f} | "
+                             f"{e['position_mm']['p95']:.2f} | {e['position_mm']['max']:.2f} | "
+                             f"{e['heading_deg']['p95']:.2f} | {e['seen']}/{e['wanted']} "
+                             f"({100 * e['detection_rate']:.2f} %) |")
+        h = acc["hsv"]["corrected"]
+        lines += ["", "Targets (issue 11, HSV, corrected): position median "
+                  f"{_goal(h['position_mm']['median'], 1.0)}, p95 {_goal(h['position_mm']['p95'], 3.0)}, "
+                  f"heading p95 {_goal(h['heading_deg']['p95'], 1.0)}, detection "
+                  f"{100 * h['detection_rate']:.2f} % (>= 99.5: "
+                  f"{'met' if h['detection_rate'] >= 0.995 else 'NOT met'}). Camera position from "
+                  f"solvePnP: error median {acc['hsv']['camera_position_error_mm']['median']:.1f} mm, max "
+                  f"{acc['hsv']['camera_position_error_mm']['max']:.1f} mm."]
+    close = record.get("close_cars")
+    if close:
+        lines += ["", "Cars close together (one camera 2.2 m up, tilted 12 deg): cases in which every "
+                  "car was found within 3 mm and 2 deg; convoy = 3 cars nose to tail with 6-10 mm "
+                  "between bodies, side by side = 8-20 mm apart (same or opposite heading), crossing "
+                  "= a car's nose 8-20 mm from another's side (a third car behind it). Windowed = "
+                  "200 mm windows around last poses up to 15 mm / 6 deg off.", "",
+                  "| case | full frame | windowed | full frame, former greedy pairing | windowed, "
+                  "former greedy pairing |", "|---|---:|---:|---:|---:|"]
+        for name, r in close.items():
+            n = r["cases"]
+            lines.append(f"| {name} | {r['full']}/{n} | {r['windowed']}/{n} | {r['full_greedy']}/{n} "
+                         f"| {r['windowed_greedy']}/{n} |")
     _common.write_section("deploy", lines)
 
 
