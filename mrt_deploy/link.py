@@ -152,9 +152,10 @@ class _LinkBase(abc.ABC):
     def stop_all(self) -> None:
         """Zero speeds to every car: a broadcast stop, then one zero frame per known robot.
 
-        Not rate-limited (stopping must never wait); sent twice because a radio packet can be
-        lost. The car watchdog (300 ms) is the last line behind this. Raises LinkError when
-        the frames cannot be written (the port is gone).
+        Not rate-limited (the stop frames never wait for the token bucket); sent twice, in one
+        write, because a radio packet can be lost. The car watchdog (300 ms) is the last line
+        behind this. Raises LinkError when the frames cannot be written (the port is gone).
+        ``SerialLink`` then waits up to ``stop_confirm_timeout_s`` for the bridge to confirm.
         """
         if self.closed:
             return

@@ -369,3 +369,15 @@ def test_link_refuses_bool_and_non_integer_robot_ids(bad):
 
     link.send(np.int64(1), 10, 10)  # numpy integers are integers
     assert link.frames_sent == 1
+
+
+def test_stop_frames_never_wait_for_the_rate_limit():
+    t = FakeTime()
+    FakeSerial.log, FakeSerial.fail_writes = [], 0
+    link = SerialLink("fake", robot_ids=(0, 1, 2), max_frames_per_s=1, serial_factory=FakeSerial,
+                      clock=t.clock, sleep=t.sleep, status_timeout_s=None)
+    for rid in (0, 1, 2):
+        link.send(rid, 10, 10)  # the bucket (burst 3) is empty now
+    link.stop_all()
+    assert t.sleeps == [] and link.frames_sent == 3 + 8
+    assert len(Decoder().feed(FakeSerial.log[0].data)) == 11
