@@ -29,14 +29,16 @@ threw away, wraps), silent (time since the bridge last put a frame on the radio,
 The checksum is CRC-16/CCITT-FALSE (polynomial 0x1021, initial value 0xFFFF, no reflection,
 no final XOR; ``binascii.crc_hqx`` on CPython, the table below on MicroPython) over the
 length, version, sequence, type and payload bytes, continued over one CRC_EXTRA byte of the
-message type (MAVLink's CRC_EXTRA: a frame of another layout under the same type id fails).
-A message id keeps its CRC_EXTRA byte in every later protocol version, so a decoder can check
-a frame of another version and refuse it loudly (``Decoder.foreign_versions``) instead of
-dropping it as noise.
+message type (as MAVLink's CRC_EXTRA: the bytes of one message type read as another type of
+the same length fail). A message id keeps its CRC_EXTRA byte in every later protocol version
+(a new layout raises the version instead), so a decoder can check a frame of another version
+and refuse it loudly (``Decoder.foreign_versions``) instead of dropping it as noise.
 
 Garbage acceptance: a random byte is a start byte with probability 2^-8; the length must match
 the message type (2 of 2^16 pairs), the version must be 2 (2^-8) and the checksum must match
-(2^-16): 2^-47 = 7.1e-15 accepted frames per random byte, one per 1.4e14 bytes.
+(2^-16): 2^-47 = 7.1e-15 accepted frames per random byte, one per 1.4e14 bytes. Random bytes
+pass as a frame of another version (refused: nothing is driven, a car stops and shows it)
+with about 2^-39 = 1.8e-12 per byte.
 
 ``Decoder`` takes any byte stream (serial line or radio packets), resynchronises on the start
 byte, returns only frames whose checksum holds and counts what it had to throw away. It never
