@@ -155,20 +155,26 @@ def test_the_alignment_turn_grows_while_the_heading_error_stays():
     """A holding robot that does not turn (its wheel bias cancels the command) is asked for more
     turn every period, up to the proportional term + `align_integral_max_rad_s`; inside the dead
     band it stops turning and the integral restarts; a robot not holding gets the P term only."""
-    cfg = MissionConfig()
-    scen = sample_scenario(236)
-    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy, config=cfg)
+    from mrt_envs.mission.follow import align_turn
+
+    cfg, robot = MissionConfig(), RobotConfig()
     herr = torch.tensor([0.07, -0.07, 0.07])
     holding = torch.tensor([True, True, False])
-    turns = torch.stack([seq._align_turn(herr, holding) for _ in range(40)])
+    integral, turns = torch.zeros(3), []
+    for _ in range(40):
+        turn, integral = align_turn(herr, holding, integral, cfg, robot)
+        turns.append(turn)
+    turns = torch.stack(turns)
     p_term = cfg.align_gain * herr
-    assert torch.allclose(turns[0], p_term + cfg.align_ki * torch.tensor([0.07, -0.07, 0.0]) * seq.dt)
+    first = p_term + cfg.align_ki * torch.tensor([0.07, -0.07, 0.0]) * robot.dt_s
+    assert torch.allclose(turns[0], first)
     assert bool((turns[1:, 0] > turns[:-1, 0]).any()) and bool((turns[1:, 0] >= turns[:-1, 0]).all())
     assert torch.allclose(turns[-1, :2], p_term[:2] + torch.tensor([1.0, -1.0]) * cfg.align_integral_max_rad_s)
     assert torch.allclose(turns[:, 2], p_term[2].expand(40))
     inside = torch.full((3,), 0.4 * cfg.align_tolerance_rad)
-    assert torch.equal(seq._align_turn(inside, holding), torch.zeros(3))
-    assert torch.allclose(seq._align_turn(herr, holding), p_term + cfg.align_ki * torch.tensor([0.07, -0.07, 0.0]) * seq.dt)
+    turn, integral = align_turn(inside, holding, integral, cfg, robot)
+    assert torch.equal(turn, torch.zeros(3)) and torch.equal(integral, torch.zeros(3))
+    assert torch.allclose(align_turn(herr, holding, integral, cfg, robot)[0], first)
 
 
 @pytest.mark.parametrize("seed", [236])
