@@ -48,6 +48,14 @@ class LinkError(RuntimeError):
 CAR_WATCHDOG_S = 0.3  # the car firmware's watchdog (firmware/car.py WATCHDOG_TIMEOUT_MS)
 
 
+def _no_legacy_byte(speed_mm_s: float) -> int:
+    """The whole mm/s nearest ``speed_mm_s`` whose int16 bytes are not 0xA5 (see _encode)."""
+    v = int(round(speed_mm_s))
+    while (v & 0xFF) == protocol.LEGACY_START_BYTE or ((v >> 8) & 0xFF) == protocol.LEGACY_START_BYTE:
+        v += -1 if v > 0 else 1
+    return v
+
+
 def _robot_id(value, name: str) -> int:
     """An integer robot id (numpy integers too); a bool or a float is refused, not cast."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
@@ -121,6 +129,21 @@ class _LinkBase(abc.ABC):
         self._seq = (self._seq + 1) & 0xFF
         return seq
 
+    def _encode(self, robot_id: int, left_mm_s: float, right_mm_s: float) -> tuple[int, bytes]:
+        """(seq, frame) with no byte 0xA5, the start byte of protocol version 1 (except the id
+        byte of robot 165 = 0xA5 itself): a car still on version-1 firmware finds no frame
+        start in this traffic, so it never reads a command from it (it stays stopped). A speed
+        with a 0xA5 byte moves 1 mm/s towards zero; a sequence number whose frame has one is
+        skipped (the CRC bytes change with it)."""
+        left, right = _no_legacy_byte(left_mm_s), _no_legacy_byte(right_mm_s)
+        allowed = 1 if robot_id == protocol.LEGACY_START_BYTE else 0
+        for _ in range(256):
+            seq = self._next_seq()
+            frame = protocol.encode(robot_id, left, right, seq)
+            if frame.count(protocol.LEGACY_START_BYTE) == allowed:
+                break
+        return seq, frame
+
     def _clamp(self, speed_mm_s: float, name: str) -> float:
         speed = float(speed_mm_s)
         if speed != speed or speed in (float("inf"), float("-inf")):
@@ -135,9 +158,9 @@ class _LinkBase(abc.ABC):
         """
         if self.closed:
             raise LinkError("the link is closed; open a new one")
-        seq = self._next_seq()
-        frame = protocol.encode(_robot_id(robot_id, "robot_id"), self._clamp(left_mm_s, "left_mm_s"),
-                                self._clamp(right_mm_s, "right_mm_s"), seq)
+        seq, frame = self._encode(_robot_id(robot_id, "robot_id"),
+                                  self._clamp(left_mm_s, "left_mm_s"),
+                                  self._clamp(right_mm_s, "right_mm_s"))
         self._bucket.acquire()
         self._write(frame)
         self._sent(seq)
@@ -163,8 +186,9 @@ class _LinkBase(abc.ABC):
         frames = []
         for _ in range(2):
             for rid in (protocol.BROADCAST_ID, *self.robot_ids):
-                seqs.append(self._next_seq())
-                frames.append(protocol.encode(rid, 0, 0, seqs[-1]))
+                seq, frame = self._encode(rid, 0, 0)
+                seqs.append(seq)
+                frames.append(frame)
         self._write_stop(b"".join(frames))
         for seq in seqs:
             self._sent(seq)

@@ -381,3 +381,37 @@ def test_stop_frames_never_wait_for_the_rate_limit():
     link.stop_all()
     assert t.sleeps == [] and link.frames_sent == 3 + 8
     assert len(Decoder().feed(FakeSerial.log[0].data)) == 11
+
+
+def test_traffic_has_no_v1_start_byte_so_an_old_car_never_reads_a_command():
+    """An old car (protocol v1: 0xA5 + CRC-8) would read a command at about 1 in 256 of the
+    0xA5 bytes in the new traffic; the host leaves none in it (a speed with a 0xA5 byte moves
+    towards zero, sequence numbers are skipped), so the old car hears no frame start at all."""
+    import random
+
+    rng = random.Random(4)
+    link = DryRunLink(robot_ids=(0, 1, 2), stream=io.StringIO(), max_wheel_speed_mm_s=32767,
+                      max_frames_per_s=1e9)
+    written = []
+    link._write = written.append
+    # int16 speeds with a 0xA5 byte -> the nearest towards zero without one
+    moved = {165: 164, -91: -90, 421: 420, -23131: -23040, 0: 0, 200: 200}
+    wanted = []
+    for _ in range(5000):
+        right = rng.choice(list(moved))
+        left = rng.randrange(-400, 401)
+        link.send(rng.randrange(3), left, right)
+        wanted.append((left, moved[right]))
+    link.stop_all()
+    data = b"".join(written)
+    assert protocol.LEGACY_START_BYTE not in data
+    frames = Decoder().feed(data)
+    assert len(frames) == 5008 and all(f.is_stop() for f in frames[-8:])
+    for f, (left, right) in zip(frames, wanted):
+        assert f.right_mm_s == right
+        assert f.left_mm_s == left or (abs(f.left_mm_s - left) == 1 and left & 0xFF == 0xA5)
+    steps = [(b.seq - a.seq) % 256 for a, b in zip(frames, frames[1:])]
+    assert min(steps) >= 1 and max(steps) > 1  # sequence numbers skipped, never repeated
+    one = DryRunLink(robot_ids=(165,), stream=io.StringIO())
+    frame = one.send(165, 10, 10)
+    assert frame.count(protocol.LEGACY_START_BYTE) == 1  # robot 165's own id byte
