@@ -14,6 +14,11 @@ bridge to acknowledge the stop frames (``stop_confirmation``), so the host knows
 stopped: by the stop frames, or because the bridge put nothing on the radio for longer than the
 cars' 300 ms watchdog.
 
+The frames the host writes carry no byte 0xA5, the start byte of protocol version 1 (the id
+byte of robot 165 aside; ``_LinkBase._encode``): a car still running version-1 firmware finds
+no frame in the new traffic and stays stopped, instead of reading a random command from one
+0xA5 byte in 256.
+
 When the port is gone for good (USB unplugged) ``send`` raises ``LinkError`` naming the port
 after ``reconnect_timeout_s``; a later ``stop_all`` tries once more to open the port and send
 the stop frames, and raises ``LinkError`` (naming the port) when it cannot.
