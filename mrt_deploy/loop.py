@@ -472,7 +472,10 @@ class DeployLoop:
                 self._log_events()
             extra = {}
             if self.after_stop is not None:
-                extra = self.after_stop(self) or {}
+                try:  # the end record is written whatever the hook does
+                    extra = dict(self.after_stop(self) or {})
+                except Exception as err:  # noqa: BLE001
+                    extra = {"after_stop_error": f"{type(err).__name__}: {err}"}
             self._write_notes()
             confirmation = getattr(self.link, "stop_confirmation", None)
             self.log.write(

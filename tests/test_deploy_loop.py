@@ -426,3 +426,17 @@ def test_notes_and_after_stop_fields_reach_the_log(tmp_path):
     assert faults == [{"type": "fault", "kind": "camera-freeze", "t_s": 0.3}]
     assert lines[0]["type"] == "header" and run.end["stood_still_s"] == 1.25
     assert run.end["stop_sent_s"] is not None
+
+
+def test_a_failing_after_stop_hook_still_leaves_the_end_record(tmp_path):
+    loop, link = run_loop(tmp_path, frames=4)
+
+    def hook(lp):
+        raise RuntimeError("simulator broke")
+
+    loop.after_stop = hook
+    loop.run()
+    run = read_log(tmp_path / "run.jsonl")
+    assert run.end["reason_kind"] == END_OF_VIDEO
+    assert run.end["after_stop_error"] == "RuntimeError: simulator broke"
+    assert_all_stopped(link)
