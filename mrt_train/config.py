@@ -90,6 +90,9 @@ class OptimConfig:
     critic_lr: float | None = None  # Q/V learning rate (tables 3.8, 3.9 "beta")
     updates_per_batch: int = 1  # gradient steps per collector batch (off-policy)
     max_grad_norm: float | None = None  # gradient-norm clip (None: off)
+    # DDPG: the first this many gradient steps train the critic only (a residual actor keeps the
+    # classical controller until Q(s, a) means something: critic burn-in, as in residual RL)
+    actor_burn_in_updates: int = 0
 
 
 @dataclass
@@ -326,6 +329,9 @@ def validate(cfg: DictConfig) -> None:
         v = c.optim[key]
         _check(v is None or v > 0, f"optim.{key}", v, "must be > 0")
     _check(c.optim.updates_per_batch >= 1, "optim.updates_per_batch", c.optim.updates_per_batch, "must be >= 1")
+    _check(c.optim.actor_burn_in_updates >= 0, "optim.actor_burn_in_updates", c.optim.actor_burn_in_updates, "must be >= 0")
+    _check(c.optim.actor_burn_in_updates == 0 or c.experiment.algorithm == "ddpg", "optim.actor_burn_in_updates",
+           c.optim.actor_burn_in_updates, "is a DDPG setting (0 for other algorithms)")
     _check(0 < c.loss.gamma <= 1, "loss.gamma", c.loss.gamma, "must be in (0, 1]")
     alg = c.experiment.algorithm
     if alg == "dqn":

@@ -94,3 +94,26 @@ def test_a_zero_correction_drives_the_formation_as_kanayama_on_every_robot():
         out_r, td_r = res.step_and_maybe_reset(td_r)
         out_c, td_c = ref.step_and_maybe_reset(td_c)
         assert torch.equal(out_r["next", *OBS_KEY], out_c["next", *OBS_KEY])
+
+
+def test_the_critic_burn_in_leaves_the_actor_untouched():
+    """optim.actor_burn_in_updates: DDPG's first gradient steps train the critic only (counted by
+    the critic's Adam steps, which a checkpoint restores)."""
+    from mrt_train.algorithms.ddpg import make_ddpg
+
+    cfg = load_config("pointfollow_residual_dist", ["optim.actor_burn_in_updates=3"])
+    env = make_env(cfg.env, 0, num_envs=4)
+    parts = make_ddpg(cfg, env)
+    actor = [p.detach().clone() for p in parts.loss.actor_network_params.flatten_keys().values()]
+    critic = [p.detach().clone() for p in parts.loss.value_network_params.flatten_keys().values()]
+    with torch.no_grad():
+        batch = env.rollout(16, parts.exploration_policy).reshape(-1)
+
+    def moved(before, params):
+        return any(not torch.equal(a, b) for a, b in zip(before, params.flatten_keys().values()))
+
+    for _ in range(3):
+        parts.update(batch)
+    assert moved(critic, parts.loss.value_network_params) and not moved(actor, parts.loss.actor_network_params)
+    parts.update(batch)
+    assert moved(actor, parts.loss.actor_network_params)

@@ -57,9 +57,20 @@ def make_ddpg(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
         {"params": list(loss.value_network_params.flatten_keys().values()), "lr": o.critic_lr or o.lr},
     ])
 
+    critic_param = optimizer.param_groups[1]["params"][0]
+
+    def critic_steps() -> int:
+        # Adam's own step count of the critic: saved and restored with the optimiser (a resume
+        # continues the burn-in where it was)
+        step = optimizer.state.get(critic_param, {}).get("step", 0)
+        return int(step)
+
     def update(batch: TensorDictBase) -> dict[str, float]:
         loss_td = loss(batch)
-        grad_norm = clip_and_step(optimizer, total_loss(loss_td), o.max_grad_norm)
+        burn_in = critic_steps() < o.actor_burn_in_updates
+        # in the burn-in only the critic's loss is stepped: the actor's parameters get no gradient
+        objective = loss_td["loss_value"] if burn_in else total_loss(loss_td)
+        grad_norm = clip_and_step(optimizer, objective, o.max_grad_norm)
         return {"loss/actor": float(loss_td["loss_actor"].detach()), "loss/q": float(loss_td["loss_value"].detach()),
                 "loss/grad_norm": grad_norm}
 

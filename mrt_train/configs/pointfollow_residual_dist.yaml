@@ -15,7 +15,7 @@ env:
   residual_scale: 0.25
 collector: {frames_per_batch: 64, total_frames: 1000000, learning_starts: 1000, max_cpu_seconds: 570}
 buffer: {capacity: 200000, batch_size: 256}
-optim: {lr: 0.001, updates_per_batch: 16}
+optim: {lr: 0.001, actor_lr: 0.0001, updates_per_batch: 16, actor_burn_in_updates: 5000}   # critic burn-in: 20k frames
 loss: {gamma: 0.95, tau: 0.005, loss_function: l2}
 exploration: {noise: gaussian, sigma_init: 0.2, sigma_end: 0.03, annealing_frames: 120000}
 network: {actor_cells: [64, 64], critic_cells: [64, 64]}
