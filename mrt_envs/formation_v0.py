@@ -34,9 +34,10 @@ from gymnasium import spaces
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
-from mrt_envs.core.drive import LeaderConfig, regular_offsets, ring_edges
+from mrt_envs.core.drive import FORMATION_RADIUS_MM, LeaderConfig, regular_offsets, ring_edges
 from mrt_envs.dynamics import RobotConfig
 from mrt_envs.envs.factories import track_core
+from mrt_envs.envs.spaces import box, wheel_action_box
 from mrt_envs.geometry import ARENA_HEIGHT_MM, ARENA_WIDTH_MM, CELL_MM
 from mrt_envs.maps import rasterise
 from mrt_envs.options import split_kwargs
@@ -45,12 +46,8 @@ from mrt_envs.validation import ArgumentTypeError, UnknownArgumentError, check_r
 
 OWNER = "formation_v0"  # the name in error messages
 NEIGHBOUR_SPACING_RADII = 2.4  # default polygon: neighbouring robots' centres >= 2.4 body radii apart
-MIN_FORMATION_RADIUS_MM = 120.0  # the thesis-sized triangle; larger groups get a larger circle
+MIN_FORMATION_RADIUS_MM = FORMATION_RADIUS_MM  # the thesis-sized triangle; larger groups get a larger circle
 DEFAULT_MIN_START_GOAL_CELLS = 16.0  # 800 mm; the thesis's 32 cells barely fit once the border is cleared
-
-
-def _box(low: list[float], high: list[float]) -> spaces.Box:
-    return spaces.Box(np.array(low, dtype=np.float32), np.array(high, dtype=np.float32), dtype=np.float32)
 
 
 def default_radius_mm(num_robots: int, robot_radius_mm: float) -> float:
@@ -128,9 +125,13 @@ def build_formation_core(num_envs, num_robots, offsets_mm, formation_radius_mm, 
     offsets = formation_offsets(num_robots, offsets_mm, formation_radius_mm, robot.radius_mm)
     n = offsets.shape[0]
     # Plan the group path for the whole footprint: obstacles inflated and the border kept
-    # clear by the largest offset plus a body radius, rounded up to whole 50 mm cells.
+    # clear by the largest offset plus a body radius, rounded up to whole 50 mm cells. This is one
+    # cell more than the mission's group grid (`mrt_envs.maps.footprint_cells`: 3 for the
+    # triangle); issue 12 measured what giving it the mission's rule would change (the fast
+    # MAPPO / IPPO presets miss their learning tests' success at 61,440 frames, and the bundled
+    # formation policy was trained on these maps), so the two stay apart until a retrained policy.
     footprint_mm = round(float(np.linalg.norm(offsets, axis=1).max()), 3)  # float32 offsets: drop the noise
-    inflate = math.ceil((footprint_mm + robot.radius_mm) / CELL_MM)
+    inflate = border = math.ceil((footprint_mm + robot.radius_mm) / CELL_MM)
     defaults: dict[str, Any] = {}
     if not {"map", "source"} & set(kwargs):
         defaults.update(
@@ -139,7 +140,7 @@ def build_formation_core(num_envs, num_robots, offsets_mm, formation_radius_mm, 
             num_obstacles=3 if inflate <= 6 else 1,
         )
     if "source" not in kwargs:
-        defaults.update(border_cells=inflate)
+        defaults.update(border_cells=border)
     if not {"leader", "turn_max_rad_s"} & set(kwargs):
         speed_mm_s = LeaderConfig(speed_mm_s=kwargs.get("speed_mm_s", LeaderConfig.speed_mm_s)).speed_mm_s  # validated
         defaults["turn_max_rad_s"] = leader_turn_limit(robot, speed_mm_s, footprint_mm)
@@ -156,7 +157,7 @@ def build_formation_core(num_envs, num_robots, offsets_mm, formation_radius_mm, 
     if free_rows < 1 or free_cols < 1:
         raise ValueError(
             f"{OWNER}: the formation's footprint ({footprint_mm:.0f} mm + {robot.radius_mm:g} mm robot radius ="
-            f" {inflate} cells from the wall) does not fit the {ARENA_WIDTH_MM:g} x {ARENA_HEIGHT_MM:g} mm arena;"
+            f" {border} cells from the wall) does not fit the {ARENA_WIDTH_MM:g} x {ARENA_HEIGHT_MM:g} mm arena;"
             " use smaller offsets"
         )
     free_diag = math.hypot(free_rows - 1, free_cols - 1)
@@ -276,7 +277,8 @@ class FormationEnv(ParallelEnv):
       instance as `map=`, `source=`, `robot=`, `leader=`, `track=`). The formation's own defaults
       for them, each replaced by what the caller passes:
       - `inflate_cells` = `border_cells` = ceil((footprint + radius_mm) / 50 mm): 4 for the
-        triangle, 8 for 16 robots;
+        triangle, 8 for 16 robots (one cell more than the mission's group grid,
+        `mrt_envs.maps.footprint_cells`);
       - `min_start_goal_cells` = 16 (800 mm): the thesis's 32 barely fit once the border is
         cleared (the leader's free area has a 34-cell diagonal for the triangle, 24 for 16
         robots); 16 fits every formation up to 16 robots and still gives a trip of several
@@ -343,9 +345,9 @@ class FormationEnv(ParallelEnv):
             high += [far_mm] * (2 * (n - 1))
         assert len(low) == c.obs_dim
         r = self.robot
-        self.observation_spaces = {a: _box(low, high) for a in self.possible_agents}
+        self.observation_spaces = {a: box(low, high) for a in self.possible_agents}
         self.action_spaces = {
-            a: _box([-r.v_max_mm_s, -r.w_max_rad_s], [r.v_max_mm_s, r.w_max_rad_s]) for a in self.possible_agents
+            a: wheel_action_box(r) for a in self.possible_agents
         }
         x_lo, x_hi = -reach_mm, ARENA_WIDTH_MM + reach_mm
         y_lo, y_hi = -reach_mm, ARENA_HEIGHT_MM + reach_mm
@@ -353,7 +355,7 @@ class FormationEnv(ParallelEnv):
         s_lo = pose_lo * (1 + n) + [x_lo, y_lo] * n + [0.0, -leader.turn_max_rad_s]
         s_hi = pose_hi * (1 + n) + [x_hi, y_hi] * n + [leader.speed_mm_s, leader.turn_max_rad_s]
         assert len(s_lo) == c.state_dim
-        self.state_space = _box(s_lo, s_hi)
+        self.state_space = box(s_lo, s_hi)
 
         self._seeded = False
         self._trails: list[np.ndarray] = []

@@ -12,6 +12,8 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parall
 
 from mrt_envs import formation_v0
 from mrt_envs.baselines import Kanayama
+from mrt_envs.maps import footprint_cells, rasterise
+from mrt_envs.mission import MissionMap, default_offsets
 
 INFO_KEYS = {
     "formation_errors_mm",
@@ -227,6 +229,24 @@ def test_kanayama_holds_the_triangle():
     runs = [run_kanayama(env, seed) for seed in range(4)]
     assert max(r["mean_line_mm"] for r in runs) < 25.0, runs
     assert sum(r["success"] for r in runs) >= 3, runs
+
+
+def test_the_envs_maps_leave_the_leader_only_cells_the_missions_group_grid_leaves_free():
+    """The footprint rule (issue 12): the env inflates one cell more than the mission's group grid
+    (`mrt_envs.maps.footprint_cells`: 3 cells for the triangle), so every leader path it trains on
+    is one the mission could plan."""
+    env = formation_v0.parallel_env()
+    src = env.core.source.cfg
+    k, border = footprint_cells(default_offsets(None), env.robot)
+    assert (k, border) == (3, 3) and (src.map.inflate_cells, src.border_cells) == (k + 1, border + 1)
+    for seed in range(3):
+        env.reset(seed=seed)
+        rects = env.core.obstacles[0]
+        env_free = ~rasterise(src.map, rects.unsqueeze(0), border_cells=src.border_cells)[0].numpy()
+        mission_free = MissionMap.from_obstacles(rects, src.map).free_group
+        assert (mission_free | ~env_free).all() and mission_free.sum() > env_free.sum()
+        cells = (env.core.leader.paths.wp[0, : int(env.core.leader.paths.count[0])] // 50.0).long()
+        assert mission_free[cells[:, 1], cells[:, 0]].all()
 
 
 def test_sixteen_robots():

@@ -8,9 +8,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium import spaces
 
 from mrt_envs.envs.factories import path_follow_core, point_follow_core
+from mrt_envs.envs.spaces import box, wheel_action_box
 from mrt_envs.render import draw_scene
 from mrt_envs.validation import check_real_array, check_seed
 
@@ -18,28 +18,11 @@ from mrt_envs.validation import check_real_array, check_seed
 DIST_BOUND_MM = 3000.0
 
 
-def _action_space(robot) -> spaces.Box:
-    return spaces.Box(
-        low=np.array([-robot.v_max_mm_s, -robot.w_max_rad_s], dtype=np.float32),
-        high=np.array([robot.v_max_mm_s, robot.w_max_rad_s], dtype=np.float32),
-        dtype=np.float32,
-    )
-
-
-def _box(low: list[float], high: list[float]) -> spaces.Box:
-    return spaces.Box(np.array(low, dtype=np.float32), np.array(high, dtype=np.float32), dtype=np.float32)
-
-
-def _to_action(action, space: spaces.Box, name: str) -> torch.Tensor:
-    with np.errstate(over="ignore"):  # beyond float32: inf, refused below
-        a = check_real_array(action, f"{name}: action (v mm/s, w rad/s)", space.shape).astype(np.float32)
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name}: action contains NaN or inf: {a.tolist()}")
-    if not space.contains(a):
-        raise ValueError(
-            f"{name}: action {a.tolist()} outside the bounds v in [{space.low[0]:g}, {space.high[0]:g}] mm/s,"
-            f" w in [{space.low[1]:g}, {space.high[1]:g}] rad/s; clip it to env.action_space first"
-        )
+def _to_action(action, name: str) -> torch.Tensor:
+    """One (v mm/s, w rad/s) action -> a float32 tensor [1, 2]; its values (NaN, inf, bounds)
+    are the core's to check (`mrt_envs.core.drive.check_action`)."""
+    with np.errstate(over="ignore"):  # beyond float32: inf, refused by the core
+        a = check_real_array(action, f"{name}: action (v mm/s, w rad/s)", (2,)).astype(np.float32)
     return torch.from_numpy(a).unsqueeze(0)
 
 
@@ -51,7 +34,7 @@ class _MotionEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: {self.name} supports None or 'rgb_array'")
         self.core, self.render_mode = core, render_mode
-        self.action_space = _action_space(core.robot)
+        self.action_space = wheel_action_box(core.robot)
         self._started = False
         self.trail: list[tuple[float, float]] = []
 
@@ -139,7 +122,7 @@ class PathFollowEnv(_MotionEnv):
         low = [0, -math.pi, -DIST_BOUND_MM, -DIST_BOUND_MM, 0, -math.pi, 0]
         high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, 1]
         d = self.core.obs_dim
-        self.observation_space = _box(low[:d], high[:d])
+        self.observation_space = box(low[:d], high[:d])
 
     def _obs(self) -> np.ndarray:
         return self.core.observation()[0].cpu().numpy().astype(np.float32)
@@ -165,7 +148,7 @@ class PathFollowEnv(_MotionEnv):
 
     def step(self, action):
         self._check_started()
-        reward, terminated, truncated, success = self.core.step(_to_action(action, self.action_space, self.name))
+        reward, terminated, truncated, success = self.core.step(_to_action(action, self.name))
         self.trail.append(tuple(self.core.pose[0, :2].tolist()))
         info = {**self._info(), "is_success": bool(success[0])}
         self._xte.append(info["cross_track_error_mm"])
@@ -249,7 +232,7 @@ class PointFollowEnv(_MotionEnv):
         low = [0, -math.pi, -DIST_BOUND_MM, -DIST_BOUND_MM, -math.pi, 0, -10]
         high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, 500, 10]
         d = self.core.obs_dim
-        self.observation_space = _box(low[:d], high[:d])
+        self.observation_space = box(low[:d], high[:d])
 
     def _obs(self) -> np.ndarray:
         return self.core.observation()[0, 0].cpu().numpy().astype(np.float32)
@@ -269,7 +252,7 @@ class PointFollowEnv(_MotionEnv):
 
     def step(self, action):
         self._check_started()
-        a = _to_action(action, self.action_space, self.name).unsqueeze(1)
+        a = _to_action(action, self.name).unsqueeze(1)
         reward, terminated, truncated, success = self.core.step(a)
         self.trail.append(tuple(self.core.pose[0, 0, :2].tolist()))
         info = {**self._info(), "is_success": bool(success[0])}
