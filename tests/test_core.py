@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from mrt_envs.core.grid import GridPathCore
 from mrt_envs.dynamics import (
     Actuation,
     DisturbanceConfig,
@@ -15,7 +16,7 @@ from mrt_envs.dynamics import (
     twist_from_wheels,
     wheels_from_twist,
 )
-from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS, compose, to_local, wrap_angle
+from mrt_envs.geometry import ACTION_COSTS, ACTION_DELTAS, ACTION_NAMES, compose, to_local, wrap_angle
 from mrt_envs.maps import MapConfig, astar, cost_to_go, descend, path_cost, sample_maps
 
 
@@ -135,11 +136,42 @@ def test_astar_rejects_bad_cells():
         astar(free, (2, 2), (0, 0))
 
 
+# Table 3.2 in image coordinates (rows grow downward): name -> (d_row, d_col).
+TABLE_3_2 = {
+    "up-left": (-1, -1), "up": (-1, 0), "up-right": (-1, 1), "left": (0, -1),
+    "right": (0, 1), "down-left": (1, -1), "down": (1, 0), "down-right": (1, 1),
+}
+
+
 def test_action_table_matches_table_3_2():
     assert ACTION_DELTAS[1] == (-1, 0)  # up
     assert ACTION_DELTAS[4] == (0, 1)  # right
     assert ACTION_DELTAS[7] == (1, 1)  # down-right
     assert ACTION_COSTS[0] == pytest.approx(math.sqrt(2))
+    # all eight, in the table's order, with their costs (1 orthogonal, sqrt 2 diagonal)
+    assert list(ACTION_NAMES) == list(TABLE_3_2) and list(ACTION_DELTAS) == list(TABLE_3_2.values())
+    for (dr, dc), cost in zip(ACTION_DELTAS, ACTION_COSTS):
+        assert cost == pytest.approx(math.sqrt(2) if dr and dc else 1.0)
+
+
+@pytest.mark.parametrize("action, name", list(enumerate(TABLE_3_2)))
+def test_grid_core_moves_the_robot_by_each_action_delta(action, name):
+    """The GridPath core moves by table 3.2: from a free interior cell, action k lands on the
+    cell k's delta away, with table 3.3's reward for a move (S_prev - S_cur - d)."""
+    core = GridPathCore(1, map_cfg=MapConfig(num_obstacles=0))
+    core.seed(0)
+    core.reset()
+    cols = core.cfg.cols
+    r, c = 5, 5
+    dr, dc = TABLE_3_2[name]
+    assert divmod(int(core.goal_cell[0]), cols) not in ((r, c), (r + dr, c + dc))  # no termination on the move
+    core.cell = torch.tensor([r * cols + c])
+    core.s_cur = core.dist_goal[0, r * cols + c].reshape(1).clone()
+    s_prev = float(core.s_cur[0])
+    reward, terminated, _ = core.step(torch.tensor([action]))
+    assert divmod(int(core.cell[0]), cols) == (r + dr, c + dc)
+    s_cur = float(core.dist_goal[0, (r + dr) * cols + c + dc])
+    assert float(reward[0]) == pytest.approx(s_prev - s_cur - math.hypot(dr, dc), abs=1e-5) and not bool(terminated[0])
 
 
 def test_wheel_conversions_are_inverse_and_follow_eq_3_1_3_2():

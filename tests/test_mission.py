@@ -107,21 +107,61 @@ def test_sequencer_fed_from_outside(result):
     assert torch.linalg.vector_norm(own.poses[-1, :, :2] - result.poses[-1, :, :2], dim=1).max() < 2.0
 
 
-def test_sequencer_plugs_in_other_planner_and_controllers():
-    scen = sample_scenario(5)
-    calls = []
+def test_sequencer_plugs_in_other_planner_and_controllers(result):
+    """A plugged-in planner, path follower and point follower are the ones the sequencer runs:
+    wrappers that delegate to the defaults reproduce the default mission exactly, each having been
+    called in its phases with that phase's observations; a point follower that stalls fails phase 4."""
+    from mrt_envs.baselines import Kanayama, PurePursuit
+    from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
+    from mrt_envs.maps import astar
+    from mrt_envs.mission import SimRobots
+
+    scen = sample_scenario(SEED)
+    calls = {"plan": [], "path": [], "point": []}
 
     class Recording:
         def plan(self, free, start, goal):
-            from mrt_envs.maps import astar
-
-            calls.append((start, goal))
+            calls["plan"].append((start, goal))
             return astar(free, start, goal)
 
-    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy, planner=Recording())
-    assert len(calls) == 1  # the probe that fixes the formation heading
-    r = run_mission(5, planner=Recording(), scenario=scen)
-    assert r.success and len(seq.goals) == 3
+    robot = RobotConfig()
+    pure_pursuit, kanayama = PurePursuit(robot=robot), Kanayama(robot=robot)
+
+    def path_follower(obs):
+        calls["path"].append(tuple(obs.shape))
+        return pure_pursuit(obs)
+
+    def point_follower(obs):
+        calls["point"].append(tuple(obs.shape))
+        return kanayama(obs)
+
+    seq = MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy, planner=Recording(),
+                           path_follower=path_follower, point_follower=point_follower)
+    assert len(calls["plan"]) == 1  # the probe that fixes the formation heading
+    # run this sequencer as run_mission does (same disturbance stream: off)
+    sim = SimRobots(scen.starts, robot, DisturbanceConfig(), torch.Generator().manual_seed(SEED + 1))
+    rec = MissionRecorder(seq, sim.pose)
+    while not seq.done:
+        measured = sim.measure()
+        commands = seq.update(measured)
+        rec.record(measured, commands, sim.apply(commands))
+    own = rec.result()
+    assert seq.success, seq.failure
+    # the planner planned the probe, one path per robot and the group path
+    assert len(calls["plan"]) >= 1 + 3 + 1 and calls["plan"][-1] == (seq.loading_cell, seq.delivery_cell)
+    # the followers ran once per update of their phase, on the "extended" observations
+    k2, k4 = own.phase_steps(Phase.FOLLOW_TO_LOADING), own.phase_steps(Phase.FORMATION)
+    assert len(calls["path"]) == k2.numel() > 0 and set(calls["path"]) == {(3, 7)}
+    assert len(calls["point"]) == k4.numel() > 0 and set(calls["point"]) == {(1, 3, 7)}
+    # and their commands are the ones the robots drove: the default mission, step for step
+    assert own.steps == result.steps
+    torch.testing.assert_close(own.poses, result.poses, rtol=0, atol=0)
+
+    def stalled(obs):
+        return torch.zeros(*obs.shape[:-1], 2)
+
+    r = run_mission(SEED, point_follower=stalled, scenario=scen)
+    assert not r.success and r.failure.startswith("FORMATION: ") and "behind its reference" in r.failure
 
 
 def test_sequencer_moves_a_planners_events_into_its_own_with_the_query_step_and_phase():
