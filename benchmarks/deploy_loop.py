@@ -24,7 +24,8 @@ Marks at their height: the twin renders the cars as boxes with their marks on a 
 - accuracy: random overhead cameras (``synthetic.sample_camera``: 1.9-2.9 m up, tilted up to
   15 degrees any way, barrel distortion), 3 cars at random poses per frame, sensor noise, blur,
   uneven light, white-balance shift and JPEG (``camera_effects``); the homography from an empty
-  frame of the same camera, the true intrinsics; position / heading error against the truth
+  frame of the same camera, the true intrinsics (and, for HSV, the intrinsics calibrated from
+  12 chessboard views of that camera); position / heading error against the truth
   and the detection rate, with the parallax correction and without it (the same top views
   searched as if the marks lay on the floor), HSV and ArUco robot detectors;
 - close cars: convoys (3 cars nose to tail, 6-10 mm between bodies, random place and
@@ -148,12 +149,16 @@ def _error_stats(pos, head, wanted, seen) -> dict:
                             "max": float(h.max())}}
 
 
+CALIBRATED = "corrected, intrinsics from a chessboard calibration"
+
+
 def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
     """Vision error on frames with the marks at their height (see the module docstring)."""
     from mrt_deploy.vision import (ArenaHomography, Detector, SceneRenderer, TopView,
                                    camera_effects, detect_robots_hsv, load_config)
     from mrt_deploy.vision.detect import robot_poses_from_markers, view_for
-    from mrt_deploy.vision.synthetic import sample_camera, sample_poses
+    from mrt_deploy.vision import ChessboardRenderer, calibrate_camera
+    from mrt_deploy.vision.synthetic import sample_board_poses, sample_camera, sample_poses
 
     rng = np.random.default_rng(seed)
     view = TopView(2000, 1200, 1.0, 300.0)
@@ -161,6 +166,9 @@ def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
     for style in ("hsv", "aruco"):
         config = load_config(overrides={"robot_detector": style})
         acc = {"corrected": ([], [], 0, 0), "floor (no parallax correction)": ([], [], 0, 0)}
+        if style == "hsv":
+            acc[CALIBRATED] = ([], [], 0, 0)
+        calib_rms = []
         heights, cam_err = [], []
         t_detect = []
         for _ in range(cameras):
@@ -170,6 +178,13 @@ def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
             det = Detector(config, camera.calibration,
                            ArenaHomography.from_markers(empty, camera.calibration, config))
             flat = view_for(config)
+            if style == "hsv":  # the intrinsics as mrt-deploy calibrate finds them
+                boards = ChessboardRenderer(camera.calibration, (9, 6), 40.0, supersample=1)
+                calib = calibrate_camera([boards.render(r, t, rng=rng) for r, t in
+                                          sample_board_poses(rng, camera.calibration)], (9, 6), 40.0)
+                calib_rms.append(calib.rms_px)
+                det_cal = Detector(config, calib,
+                                   ArenaHomography.from_markers(empty, calib, config))
             heights.append(camera.position_mm[2])
             cam_err.append(float(np.linalg.norm(np.subtract(det.camera.position_mm,
                                                             camera.position_mm))))
@@ -183,6 +198,7 @@ def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
                     found = {"corrected": detect_robots_hsv(top, det.view, config)}
                     t_detect.append((time.thread_time() - t0) * 1e3)
                     found["floor (no parallax correction)"] = detect_robots_hsv(top, flat, config)
+                    found[CALIBRATED] = det_cal.detect(frame).robots
                 else:
                     floor_mm = det._aruco_floor(frame)
                     found = {"corrected": robot_poses_from_markers(floor_mm, config, det.view)}
@@ -204,6 +220,8 @@ def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
         out[style]["camera_position_error_mm"] = {"median": float(np.median(cam_err)),
                                                   "max": float(np.max(cam_err))}
         out[style]["robot_search_cpu_ms_median"] = float(np.median(t_detect))
+        if calib_rms:
+            out[style]["calibration_rms_px"] = [float(min(calib_rms)), float(max(calib_rms))]
     out["cameras"], out["frames_per_camera"] = cameras, frames
     return out
 
@@ -316,7 +334,9 @@ def main() -> None:
     record["raised_marks"] = acc = raised_marks_accuracy(args.accuracy_cameras,
                                                          args.accuracy_frames)
     for style in ("hsv", "aruco"):
-        for name in ("corrected", "floor (no parallax correction)"):
+        for name in ("corrected", CALIBRATED, "floor (no parallax correction)"):
+            if name not in acc[style]:
+                continue
             e = acc[style][name]
             print(f"  {style} {name}: position median {e['position_mm']['median']:.2f} p95 "
                   f"{e['position_mm']['p95']:.2f} max {e['position_mm']['max']:.2f} mm, heading "
@@ -410,12 +430,18 @@ def write_results_md(record: dict) -> None:
                   f"{acc['hsv']['camera_heights_mm'][1]:.0f} mm up, tilted up to 15 deg, barrel "
                   f"distortion), {acc['frames_per_camera']} frames each with 3 cars at random poses, "
                   "noise, blur, uneven light, white-balance shift, JPEG; homography from an empty "
-                  "frame, true intrinsics. 'floor' = the same top views searched as if the marks "
-                  "lay on the floor (the pipeline before the parallax correction).", "",
+                  "frame, the true intrinsics, or (HSV) those `calibrate_camera` found from 12 "
+                  "chessboard views of the same camera (rms "
+                  f"{acc['hsv'].get('calibration_rms_px', [0, 0])[0]:.3f}-"
+                  f"{acc['hsv'].get('calibration_rms_px', [0, 0])[1]:.3f} px). 'floor' = the same "
+                  "top views searched as if the marks lay on the floor (the pipeline before the "
+                  "parallax correction).", "",
                   "| detector | poses | position median [mm] | p95 [mm] | max [mm] | heading p95 "
                   "[deg] | detected |", "|---|---|---:|---:|---:|---:|---:|"]
         for style in ("hsv", "aruco"):
-            for name in ("corrected", "floor (no parallax correction)"):
+            for name in ("corrected", CALIBRATED, "floor (no parallax correction)"):
+                if name not in acc[style]:
+                    continue
                 e = acc[style][name]
                 lines.append(f"| {style} | {name} | {e['position_mm']['median']:.2f} | "
                              f"{e['position_mm']['p95']:.2f} | {e['position_mm']['max']:.2f} | "

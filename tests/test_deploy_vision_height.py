@@ -110,6 +110,31 @@ def test_poses_of_raised_marks_within_the_issue_targets(config):
     assert figures[2] <= 1.0 and figures[3] >= 0.995, figures
 
 
+def test_raised_marks_with_calibrated_intrinsics(config):
+    """As the issue measured it: the intrinsics from `calibrate_camera` on chessboard views of
+    the same camera (not the true ones); the camera pose and the correction still hold."""
+    from mrt_deploy.vision import ChessboardRenderer, calibrate_camera
+    from mrt_deploy.vision.synthetic import sample_board_poses
+
+    rng = np.random.default_rng(21)
+    camera = sample_camera(rng)
+    boards = ChessboardRenderer(camera.calibration, (9, 6), 40.0, supersample=1)
+    calib = calibrate_camera([boards.render(r, t, rng=rng)
+                              for r, t in sample_board_poses(rng, camera.calibration)], (9, 6), 40.0)
+    scene = SceneRenderer(VIEW, camera, config)
+    empty = camera_effects(scene.render({}, rng=rng), rng)
+    detector = Detector(config, calib, ArenaHomography.from_markers(empty, calib, config))
+    assert np.allclose(detector.camera.position_mm, camera.position_mm, atol=15.0)
+    pos = []
+    for _ in range(10):
+        truth = sample_poses(rng, (0, 1, 2))
+        det = detector.detect(camera_effects(scene.render(truth, noise_std=3.0, rng=rng), rng))
+        assert det.missing == []
+        pos += [math.hypot(det.robots[r].x_mm - x, det.robots[r].y_mm - y)
+                for r, (x, y, _t) in truth.items()]
+    assert np.median(pos) <= 1.0 and np.quantile(pos, 0.95) <= 3.0, pos
+
+
 def test_aruco_marker_on_the_top_plate_is_corrected(overhead):
     camera, _scene, _detector = overhead
     aruco = load_config(overrides={"robot_detector": "aruco"})

@@ -587,3 +587,27 @@ def sample_poses(rng: np.random.Generator, robot_ids, arena_w_mm: float = 2000.0
         else:
             raise ValueError(f"no room for robot {rid} {min_separation_mm} mm from the others")
     return out
+
+
+def sample_board_poses(rng: np.random.Generator, calibration: CameraCalibration, n: int = 12,
+                       pattern_size: tuple[int, int] = (9, 6), square_mm: float = 40.0,
+                       fill: float = 0.35) -> list[tuple[tuple, tuple]]:
+    """``n`` chessboard poses (rvec, tvec [mm]) a calibration would be shot from with this
+    camera: the board about ``fill`` of the image wide, its centre within the middle 60 % of the
+    frame, tilted up to ~0.45 rad about each axis."""
+    k = calibration.camera_matrix
+    w, h = calibration.image_size
+    cols, rows = pattern_size
+    board_w = (cols + 1) * square_mm
+    z = k[0, 0] * board_w / (fill * w)
+    centre = np.array([(cols - 1) * square_mm / 2.0, (rows - 1) * square_mm / 2.0, 0.0])
+    poses = []
+    for _ in range(n):
+        rvec = rng.uniform(-0.45, 0.45, 3) * (1.0, 1.0, 0.7)
+        r = cv2.Rodrigues(rvec)[0]
+        u, v = rng.uniform(0.2, 0.8) * w, rng.uniform(0.2, 0.8) * h
+        dz = z * rng.uniform(0.85, 1.15)
+        target = np.array([(u - k[0, 2]) / k[0, 0] * dz, (v - k[1, 2]) / k[1, 1] * dz, dz])
+        tvec = target - r @ centre
+        poses.append((tuple(float(x) for x in rvec), tuple(float(x) for x in tvec)))
+    return poses
