@@ -7,21 +7,22 @@ leading batch dimensions (``[*B, C, H, W]``), which TorchRL needs: a collector b
 The thesis's figures give the layer types and counts but not every width, so the widths below
 are this project's choice and are constructor arguments:
 
-* :class:`ConvQNet` - "ordinary" conv net, fig. 3.8: five conv layers + four FC layers (ReLU),
+* :func:`conv_qnet` - "ordinary" conv net, fig. 3.8: five conv layers + four FC layers (ReLU),
   then a linear output layer.
 * :func:`resnet18` / :func:`resnet50` - figs 3.9-3.12: basic residual blocks (two 3x3 convs) or
   bottleneck blocks (1x1-3x3-1x1), each in a size-preserving and a downsampling variant
   (1x1 projection shortcut); the final FC layer replaced by five FC layers.
-* :class:`CompactGridEncoder` - the project's default for the compact 4x43x75 GridPath
-  observation, picked for CPU speed (see ``encoder_timings``).
+* :func:`compact_qnet` - the project's default for the compact 4x43x75 GridPath
+  observation, picked for CPU speed (``benchmarks/encoders.py`` times them all).
 * :class:`DuelingQNet` - a dueling Q head over any of these encoders (not in the thesis).
-* :class:`GridPathActorCritic` - fig. 3.13, a shared trunk with a softmax actor head and a value head.
+* :class:`GridPathActorCritic` - fig. 3.13 as one module, a shared trunk with a softmax actor head
+  and a value head; the PPO trainer builds the same shape from TorchRL parts
+  (``ActorValueOperator`` in ``algorithms.ppo``).
 * control MLPs for figs 3.16-3.18 (PPO Beta actor and critic, DDPG actor/critic, SAC actor/Q/V).
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 
 import torch
@@ -296,7 +297,8 @@ class DuelingQNet(nn.Module):
 
 class GridPathActorCritic(nn.Module):
     """Fig. 3.13: one trunk, a softmax actor head (as logits; softmax lives in the Categorical)
-    and a value head. Used through TorchRL's ``ActorValueOperator`` (see ``algorithms.ppo``)."""
+    and a value head, as one module. The PPO trainer assembles the same shape from TorchRL's
+    ``ActorValueOperator`` (``algorithms.ppo._discrete_actor_critic``) instead."""
 
     def __init__(self, encoder: str, in_shape: Sequence[int], num_actions: int,
                  trunk_cells: Sequence[int] = (256,), **kwargs) -> None:
@@ -363,40 +365,3 @@ def sac_actor_net(obs_dim: int | None, act_dim: int, num_cells: Sequence[int] = 
     from tensordict.nn import NormalParamExtractor
 
     return nn.Sequential(mlp(obs_dim, 2 * act_dim, num_cells), NormalParamExtractor())
-
-
-# ----------------------------------------------------------------------------------------------
-# timing helper (report and test)
-# ----------------------------------------------------------------------------------------------
-def time_forward_backward(net: nn.Module, obs: torch.Tensor, repeats: int = 5) -> float:
-    """Mean seconds of one forward + backward pass of ``net`` on ``obs`` (after one warm-up)."""
-    net.train()
-    for i in range(repeats + 1):
-        if i == 1:
-            start = time.perf_counter()
-        out = net(obs)
-        out = out[0] if isinstance(out, tuple) else out
-        out.float().mean().backward()
-        net.zero_grad(set_to_none=True)
-    return (time.perf_counter() - start) / repeats
-
-
-def encoder_timings(batch: int = 64, repeats: int = 3, names: Sequence[str] = ("compact", "conv", "resnet18", "resnet50"),
-                    shapes: dict[str, Sequence[int]] | None = None) -> dict[str, float]:
-    """Forward+backward seconds per batch for each encoder on random label maps."""
-    shapes = shapes or {"compact": (4, 43, 75), "conv": (4, 172, 300), "resnet18": (4, 172, 300),
-                        "resnet50": (4, 172, 300)}
-    out = {}
-    gen = torch.Generator().manual_seed(0)
-    for name in names:
-        shape = tuple(shapes[name])
-        net = make_grid_net(name, shape, 8)
-        obs = torch.randint(-1, 3, (batch, *shape), generator=gen).to(torch.int8)
-        out[f"{name}{list(shape)}"] = time_forward_backward(net, obs, repeats)
-    return out
-
-
-if __name__ == "__main__":
-    torch.set_num_threads(max(1, torch.get_num_threads()))
-    for key, seconds in encoder_timings().items():
-        print(f"{key:28s} forward+backward, batch 64: {seconds * 1e3:8.1f} ms")

@@ -1,4 +1,4 @@
-"""Networks of figs 3.8-3.13 and 3.16-3.18: shapes, batch handling, preprocessing, speed."""
+"""Networks of figs 3.8-3.13 and 3.16-3.18: shapes, batch handling, preprocessing, cost, the presets' networks."""
 
 from __future__ import annotations
 
@@ -53,21 +53,73 @@ def test_image_nets_accept_any_leading_batch_dims():
     assert net(_labels(3, 5, *COMPACT_SHAPE)).shape == (3, 5, 8)
 
 
-def test_compact_encoder_is_fast_on_cpu():
-    """The reason it is the default: forward + backward of a 64-batch well under a second
-    (measured ~50 ms on 2 cores, against ~0.6 s for fig. 3.8 and >10 s for the ResNets at 4x172x300)."""
-    net = N.compact_qnet(COMPACT_SHAPE, 8)
-    seconds = N.time_forward_backward(net, _labels(64, *COMPACT_SHAPE), repeats=3)
-    assert seconds < 1.0
+def _multiply_adds(net: torch.nn.Module, obs: torch.Tensor) -> int:
+    """Multiply-accumulates of one forward pass of conv and linear layers (a machine-free proxy for speed)."""
+    total = 0
+
+    def count(module, _inputs, out):
+        nonlocal total
+        if isinstance(module, torch.nn.Conv2d):
+            k = module.kernel_size[0] * module.kernel_size[1] * module.in_channels // module.groups
+            total += out.numel() * k
+        elif isinstance(module, torch.nn.Linear):
+            total += out.numel() * module.in_features
+
+    hooks = [m.register_forward_hook(count) for m in net.modules() if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))]
+    with torch.no_grad():
+        net(obs)
+    for h in hooks:
+        h.remove()
+    return total
+
+
+def test_compact_encoder_costs_a_fraction_of_fig_3_8():
+    """The reason it is the default: far fewer multiply-adds per observation than fig. 3.8's conv
+    net on the thesis's 4x172x300 view (wall-clock timings: benchmarks/encoders.py; measured ~50 ms
+    for a 64-batch forward + backward on 2 cores, against ~0.6 s for fig. 3.8)."""
+    compact = _multiply_adds(N.compact_qnet(COMPACT_SHAPE, 8), _labels(1, *COMPACT_SHAPE))
+    conv = _multiply_adds(N.conv_qnet(THESIS_SHAPE, 8), _labels(1, *THESIS_SHAPE))
+    assert 0 < compact * 5 < conv, (compact, conv)
+
+
+def _trunk_gradient_from(net_out: torch.Tensor, params: list[torch.nn.Parameter]) -> float:
+    grads = torch.autograd.grad(net_out, params, allow_unused=True, retain_graph=True)
+    assert all(g is not None for g in grads)  # every trunk parameter is on this head's path
+    return float(sum(g.abs().sum() for g in grads))
 
 
 def test_gridpath_actor_critic_fig_3_13_shares_its_trunk():
     net = N.GridPathActorCritic("compact", COMPACT_SHAPE, 8)
     logits, value = net(_labels(4, *COMPACT_SHAPE))
     assert logits.shape == (4, 8) and value.shape == (4, 1)
+    trunk = list(net.trunk.parameters())
+    # each head alone sends gradient into the same trunk parameters
+    assert _trunk_gradient_from(logits.sum(), trunk) > 0
+    assert _trunk_gradient_from(value.sum(), trunk) > 0
     (logits.sum() + value.sum()).backward()
     trunk_grads = [p.grad for p in net.trunk.parameters()]
     assert all(g is not None for g in trunk_grads)
+
+
+def test_ppo_gridpath_preset_actor_and_critic_share_one_trunk():
+    """Fig. 3.13 as the PPO trainer builds it (TorchRL's ActorValueOperator): the policy and the
+    value operator hold the same trunk parameter objects, and each one's output reaches them."""
+    from mrt_train.algorithms.ppo import _discrete_actor_critic
+    from mrt_train.common import make_env
+    from mrt_train.config import load_config
+
+    cfg = load_config("gridpath_ppo_fast", ["logger.backend=''", "checkpoint.dir=''"])
+    env = make_env(cfg.env, 0, num_envs=2)
+    policy, value = _discrete_actor_critic(cfg, env)
+    policy_params, value_params = list(policy.parameters()), list(value.parameters())
+    shared = [p for p in policy_params if any(p is q for q in value_params)]
+    trunk = list(policy.module[0].module.parameters())
+    assert len(shared) == len(trunk) > 0 and all(any(p is t for t in trunk) for p in shared)
+    # the heads are separate: one parameter set each besides the trunk
+    assert len(policy_params) > len(shared) and len(value_params) > len(shared)
+    td = env.reset()
+    assert _trunk_gradient_from(policy(td.clone())["logits"].sum(), trunk) > 0
+    assert _trunk_gradient_from(value(td.clone())["state_value"].sum(), trunk) > 0
 
 
 def test_control_mlps_figs_3_16_to_3_18():
@@ -81,8 +133,26 @@ def test_control_mlps_figs_3_16_to_3_18():
     assert loc.shape == scale.shape == (7, 2) and bool((scale > 0).all())
     sac_pi = N.sac_actor_net(2, 2)
     assert sum(isinstance(m, torch.nn.Linear) for m in sac_pi.modules()) == 5  # fig 3.18: five FC layers
-    q6 = N.QNet(2, 2)
-    assert sum(isinstance(m, torch.nn.Linear) for m in q6.modules()) == 3  # default widths; presets use six
+    q3 = N.QNet(2, 2)
+    assert sum(isinstance(m, torch.nn.Linear) for m in q3.modules()) == 3  # default widths; presets use six
+
+
+@pytest.mark.parametrize("preset", ["pointfollow_sac", "pathfollow_sac"])
+def test_sac_presets_build_the_six_layer_q_network_of_fig_3_18(preset):
+    """The SAC presets' twin critics as the trainer builds them: six fully connected layers,
+    (observation, action) -> 5 x 256 -> Q."""
+    from mrt_train.algorithms.sac import make_sac
+    from mrt_train.common import make_env, obs_shape
+    from mrt_train.config import load_config
+
+    cfg = load_config(preset, ["logger.backend=''", "checkpoint.dir=''"])
+    env = make_env(cfg.env, 0, num_envs=2)
+    loss = make_sac(cfg, env).loss
+    params = loss.qvalue_network_params.flatten_keys()
+    weights = [params[k] for k in sorted(params.keys(), key=lambda k: int(k.split(".")[-2])) if k.endswith("weight")]
+    in_dim = obs_shape(env)[-1] + env.action_spec_unbatched.shape[-1]
+    assert [tuple(w.shape[1:]) for w in weights] == [(256, in_dim)] + [(256, 256)] * 4 + [(1, 256)]
+    assert all(w.shape[0] == 2 for w in weights)  # twin Q networks (num_qvalue_nets=2)
 
 
 def test_unknown_encoder_names_the_choices():
