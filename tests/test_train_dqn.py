@@ -14,6 +14,7 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import HardUpdate
 
+from mrt_train import networks as N
 from mrt_train.algorithms.demos import ExpertMixer, ExpertPolicy, large_margin_loss
 from mrt_train.algorithms.dqn import make_dqn, train_dqn
 from mrt_train.common import evaluate, make_env, setup
@@ -34,13 +35,46 @@ def test_ddqn_learns_cartpole():
     assert result.cpu_seconds < 90, (result.cpu_seconds, result.seconds)
 
 
+THESIS_DQN_PRESETS = {"gridpath_dqn_conv": None, "gridpath_dqn_resnet18": N.BasicBlock, "gridpath_dqn_resnet50": N.Bottleneck}
+
+
 def test_thesis_dqn_has_no_target_network_and_runs():
-    """Algorithm 1 (gridpath_dqn_* presets): DQNLoss(delay_value=False), no updater."""
-    cfg = load_config("standin/cartpole_dqn", ["loss.double_dqn=false", "loss.delay_value=false",
-                                               "loss.target_update_period=0", "collector.total_frames=600",
-                                               "collector.learning_starts=100"])
+    """Algorithm 1's loss settings (the gridpath_dqn_* presets' loss section) on the CartPole
+    stand-in: DQNLoss(delay_value=False), no updater, and it trains."""
+    preset = load_config("gridpath_dqn_conv").loss
+    assert (preset.double_dqn, preset.delay_value, preset.target_update_period) == (False, False, 0)
+    cfg = load_config("standin/cartpole_dqn", [f"loss.double_dqn={str(preset.double_dqn).lower()}",
+                                               f"loss.delay_value={str(preset.delay_value).lower()}",
+                                               f"loss.target_update_period={preset.target_update_period}",
+                                               "collector.total_frames=600", "collector.learning_starts=100"])
     result, parts = train_dqn(cfg)
     assert parts.target_updater is None and result.updates > 0 and result.frames == 600
+
+
+@pytest.mark.parametrize("preset, block", list(THESIS_DQN_PRESETS.items()))
+def test_thesis_gridpath_dqn_presets_build_algorithm_1(preset, block):
+    """Each gridpath_dqn_* preset as the trainer builds it: DQNLoss without a target network
+    (delay_value=False, no updater), on the thesis's 4x172x300 view, with its fig. 3.8-3.12 encoder."""
+    cfg = load_config(preset, ["logger.backend=''", "checkpoint.dir=''"])
+    env = make_env(cfg.env, 0)
+    parts = make_dqn(cfg, env)
+    assert parts.target_updater is None and parts.loss.delay_value is False
+    assert tuple(env.observation_spec["observation"].shape[-3:]) == (4, 172, 300)
+    modules = list(parts.loss.value_network.modules())
+    if block is None:  # fig. 3.8: five convolutions, no residual blocks
+        assert sum(isinstance(m, torch.nn.Conv2d) for m in modules) == 5
+        assert not any(isinstance(m, (N.BasicBlock, N.Bottleneck)) for m in modules)
+    else:
+        assert sum(isinstance(m, block) for m in modules) == (8 if block is N.BasicBlock else 16)
+
+
+def test_thesis_gridpath_dqn_conv_preset_trains():
+    """gridpath_dqn_conv itself for a few frames (the ResNets cost seconds per update here)."""
+    cfg = load_config("gridpath_dqn_conv", ["logger.backend=''", "checkpoint.dir=''", "collector.total_episodes=-1",
+                                            "collector.total_frames=8", "collector.learning_starts=4",
+                                            "buffer.batch_size=4", "env.kwargs.max_steps=4", "logger.eval_episodes=1"])
+    result, parts = train_dqn(cfg)
+    assert parts.target_updater is None and result.updates > 0 and result.frames == 8
 
 
 def _toy_cfg(*overrides: str):
