@@ -22,7 +22,10 @@ seconds of this process on one torch thread), test mean / max / min reward (4.4,
 path), time to goal. The thesis's rewards are not comparable to ours: it publishes no reward
 function, `mrt_envs` defines its own (see the env docstrings). Rows are saved one by one under
 benchmarks/results/thesis_tracking/ so a subset can be rerun; the RESULTS.md section
-``thesis-tracking`` is rebuilt from the saved rows.
+``thesis-tracking`` is rebuilt from the saved rows. Training curves in the layout of the thesis's
+figures 4.x (each training episode's return and its moving average against the episode, one panel
+per algorithm): benchmarks/results/thesis_tracking_table<N>.png, one per table, from the returns
+each row saves (rows saved before they were kept have no curve).
 """
 
 from __future__ import annotations
@@ -116,6 +119,7 @@ def run_row(table: str, alg: str, seconds: float, episodes: int, seed: int) -> d
            "frames": result.frames, "episodes": len(result.episode_returns), "cpu_s": round(cpu_s, 1),
            "wall_s": round(wall_s, 1), "load_before": load0, "load_after": load_average(), "best_ma": best_ma,
            "best_ma_episode": best_ep, "test": test, "seed": seed, "commit": git_commit(), "machine": machine(),
+           "episode_returns": [round(float(r), 3) for r in result.episode_returns],
            "command": f"OMP_NUM_THREADS=1 .venv/bin/python benchmarks/thesis_tracking.py --rows {name} --seconds {seconds:g}"}
     ROW_DIR.mkdir(parents=True, exist_ok=True)
     (ROW_DIR / f"{name}.json").write_text(json.dumps(row, indent=2))
@@ -215,6 +219,39 @@ def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: d
     return lines
 
 
+def plot_table_curves(table: str, rows: dict[str, dict[str, Any]]) -> Path | None:
+    """Thesis-figure-style training curves of one table: per algorithm, each training episode's
+    return (faint) and its moving average over MA_WINDOW episodes; None when no row kept its returns."""
+    have = [(alg, rows[preset_name(table, alg)]) for alg in ALGS
+            if preset_name(table, alg) in rows and rows[preset_name(table, alg)].get("episode_returns")]
+    if not have:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(have), figsize=(4.2 * len(have), 3.4), squeeze=False)
+    for ax, (alg, row) in zip(axes[0], have):
+        r = np.asarray(row["episode_returns"], dtype=float)
+        ep = np.arange(1, len(r) + 1)
+        ax.plot(ep, r, color="tab:blue", alpha=0.35, label="episode return")
+        if len(r) >= MA_WINDOW:
+            ma = np.convolve(r, np.ones(MA_WINDOW) / MA_WINDOW, mode="valid")
+            ax.plot(ep[MA_WINDOW - 1:], ma, color="tab:red", label=f"moving average ({MA_WINDOW})")
+        ax.set_title(f"{alg.upper()}: {row['frames']:,} frames, {row['cpu_s']:.0f} CPU-s", fontsize=9)
+        ax.set_xlabel("episode")
+        ax.set_ylabel("return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Table {table}: {TABLES[table][0]} (thesis presets, reduced budget)", fontsize=10)
+    fig.tight_layout()
+    out = HERE / "results" / f"thesis_tracking_table{table.replace('.', '_')}.png"
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     every = [preset_name(t, a) for t in TABLES for a in ALGS]
@@ -239,7 +276,13 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"machine": machine(), "commit": git_commit(), "load": load_average(), "seed": args.seed,
             "tuned": tuned_rows()}
     (HERE / "results" / "thesis_tracking.json").write_text(json.dumps({**meta, "baselines": base, "rows": rows}, indent=2))
-    write_section("thesis-tracking", section_lines(rows, base, meta))
+    curves = [plot_table_curves(t, rows) for t in TABLES]
+    lines = section_lines(rows, base, meta)
+    drawn = [str(c.relative_to(HERE.parent)) for c in curves if c is not None]
+    if drawn:
+        lines += ["", "Training curves (thesis figs. 4.x layout: episode return and its moving average): "
+                  + ", ".join(f"`{d}`" for d in drawn) + "."]
+    write_section("thesis-tracking", lines)
     print(f"wrote the thesis-tracking section of {HERE / 'RESULTS.md'}")
     return 0
 

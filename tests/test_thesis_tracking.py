@@ -1,0 +1,18 @@
+"""benchmarks/thesis_tracking.py's training curves (thesis figs. 4.x layout), from saved rows."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import thesis_tracking  # noqa: E402
+
+
+def test_a_table_curve_is_drawn_from_the_rows_that_kept_their_returns(tmp_path, monkeypatch):
+    monkeypatch.setattr(thesis_tracking, "HERE", tmp_path)
+    (tmp_path / "results").mkdir()
+    row = {"episode_returns": [float(i % 7) for i in range(40)], "frames": 4000, "cpu_s": 60.0}
+    assert thesis_tracking.plot_table_curves("4.4", {"pathfollow_ddpg": {"frames": 1, "cpu_s": 1.0}}) is None
+    out = thesis_tracking.plot_table_curves("4.4", {"pathfollow_ppo": row, "pathfollow_sac": row})
+    assert out == tmp_path / "results" / "thesis_tracking_table4_4.png"
+    assert out.stat().st_size > 1000
+    assert thesis_tracking.plot_table_curves("4.6", {"pathfollow_ppo": row}) is None  # another table's row
