@@ -3,7 +3,8 @@
 Each controller maps an observation batch to an action batch, like a learned policy, so the
 mission runner and the hardware loop can swap one for the other:
 
-- `astar_expert`: GridPath's expert is the env's own `expert_action` (exact A* moves).
+- GridPath has no controller here: its heuristic is the env's own expert, `info["expert_action"]`
+  (`GridPathCore.expert_action`, the exact A* move); the mission plans with `mrt_envs.maps.astar`.
 - `PurePursuit`: PathFollow, from the "extended" observation.
 - `Kanayama`: PointFollow and the formation, from the "extended" observation (Kanayama et
   al., "A stable tracking control method for an autonomous mobile robot", ICRA 1990).

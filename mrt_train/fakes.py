@@ -1,7 +1,10 @@
 """A tiny batched stand-in for ``mrt_envs/GridPath-v0`` with the same TensorDict key layout.
 
-Used by the trainer tests (and until ``mrt_envs`` lands) so that the GridPath pipeline - int8 label
-maps, categorical 8-way action, the ``expert_action`` key, demo injection - runs in seconds.
+The ``fake/ToyGridPath`` stand-in task (``mrt_train.config.STANDIN_ENV_IDS``, preset
+``configs/standin/toygrid_ddqn_astar.yaml``, built by ``mrt_train.common.make_base_env``), so that
+the GridPath pipeline - int8 label maps, categorical 8-way action, the ``expert_action`` key, demo
+injection - runs in seconds in the trainer tests and for a user trying a config. It is a stand-in
+task a config may name, not only a test double, so it lives beside the trainers.
 It is not the thesis environment: an open ``height x width`` grid without obstacles, where the
 expert (the greedy diagonal-first move) is optimal.
 

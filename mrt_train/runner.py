@@ -1,6 +1,7 @@
 """The bookkeeping every training loop shares, so a loop reads as collect -> update -> ``tracker.step``:
 
-* the collector (``collector.backend``: local, or ``ray`` remote collectors),
+* the collector (``collector.backend``: ``local``, ``multiprocess`` worker processes, or ``ray``
+  remote collectors),
 * counters and training episode returns, the moving average of the last ``checkpoint.best_window``
   episodes,
 * deterministic evaluation every ``logger.eval_interval_frames`` on the held-out eval env (its
