@@ -2,7 +2,11 @@
 
 Pipeline (thesis section 3.5): raw webcam frame -> undistort (``CameraCalibration``) ->
 floor homography to a top view (``ArenaHomography``, ``TopViewWarper``) -> HSV-range or ArUco
-detection of robots, HSV detection of obstacles -> 24 x 40 occupancy grid (``Detector``).
+detection of robots, HSV detection of obstacles -> 24 x 40 occupancy grid (``Detector``). The
+robots' marks lie ``mark_height_mm`` above the floor: the detector moves them there from where
+their rays meet the floor, with the camera position ``ArenaHomography.camera_pose`` recovers
+(``TopView.to_height``). ``SceneRenderer`` draws frames with the cars as boxes and their marks at
+that height, for the tests and the SIL twin.
 """
 
 from mrt_deploy.vision.calibration import (

@@ -192,7 +192,9 @@ def assign_pairs(candidates: list[PairCandidate]) -> dict[int, PairCandidate]:
     """Global assignment of candidate mark pairs to robots, each blob used at most once: the
     assignment with the most robots, and among those the least total cost. Exact over the
     candidates given (a depth-first search with bounds; written here because the project has no
-    scipy, and ``linear_sum_assignment`` alone could not forbid one blob in two robots' pairs)."""
+    scipy, and ``linear_sum_assignment`` alone could not forbid one blob in two robots' pairs).
+    Its cost grows with the product of the robots' candidate counts: meant for the few cars of
+    one arena (each robot keeps at most MAX_PAIRS_PER_ROBOT candidates)."""
     by_robot: dict[int, list[PairCandidate]] = {}
     for c in sorted(candidates, key=lambda c: c.cost):
         by_robot.setdefault(c.robot_id, []).append(c)
