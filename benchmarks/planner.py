@@ -165,7 +165,14 @@ def plot_curve(evaluations: list[dict[str, Any]], out: Path, title: str) -> Path
     best = int(np.argmax(r))
     a2.plot(f[best], r[best], "r*", markersize=14, label=f"best (model selection): {r[best]:.2f}")
     a2.set_yscale("symlog", linthresh=10)
-    for ax, label in ((a1, "success rate"), (a2, "return")):
+    return _finish(fig, ((a1, "success rate"), (a2, "return")), title, out)
+
+
+def _finish(fig, axes_labels, title: str, out: Path) -> Path:
+    """Frames on x, the label on y, grid and legend on each axis; title; saved to ``out``."""
+    import matplotlib.pyplot as plt
+
+    for ax, label in axes_labels:
         ax.set_xlabel("frames")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -197,16 +204,8 @@ def plot_seed_curves(rows: list[dict[str, Any]], out: Path) -> Path:
             a2.plot(f, [e["optimal_return_mean"] for e in ev], "--", color="k", alpha=0.4)
     a1.set_ylim(0, 1.02)
     a2.set_yscale("symlog", linthresh=10)
-    for ax, label in ((a1, "held-out success rate"), (a2, "held-out mean return (A* dashed)")):
-        ax.set_xlabel("frames")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"{PRESET}: periodic held-out evaluation of each training seed")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _finish(fig, ((a1, "held-out success rate"), (a2, "held-out mean return (A* dashed)")),
+                   f"{PRESET}: periodic held-out evaluation of each training seed", out)
 
 
 ABLATION_DIR = HERE / "results" / "planner_ablation"  # one JSON per row: rows may run in parallel processes
