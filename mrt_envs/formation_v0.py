@@ -42,7 +42,15 @@ from mrt_envs.geometry import ARENA_HEIGHT_MM, ARENA_WIDTH_MM, CELL_MM
 from mrt_envs.maps import rasterise
 from mrt_envs.options import split_kwargs
 from mrt_envs.render import draw_scene
-from mrt_envs.validation import ArgumentTypeError, UnknownArgumentError, check_real_array, check_seed, check_time_limit
+from mrt_envs.validation import (
+    POSITIVE,
+    ArgumentTypeError,
+    UnknownArgumentError,
+    check_float,
+    check_real_array,
+    check_seed,
+    check_time_limit,
+)
 
 OWNER = "formation_v0"  # the name in error messages
 NEIGHBOUR_SPACING_RADII = 2.4  # default polygon: neighbouring robots' centres >= 2.4 body radii apart
@@ -75,10 +83,8 @@ def formation_offsets(num_robots, offsets_mm, formation_radius_mm, robot_radius_
         n = 3 if num_robots is None else int(num_robots)
         if formation_radius_mm is None:
             formation_radius_mm = default_radius_mm(n, robot_radius_mm)
-        r = formation_radius_mm
-        if isinstance(r, bool) or not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
-            raise ValueError(f"{OWNER}: formation_radius_mm={formation_radius_mm!r} must be a positive finite number")
-        offsets = regular_offsets(n, float(formation_radius_mm)).double().numpy()
+        radius_mm = check_float(formation_radius_mm, f"{OWNER}: formation_radius_mm", POSITIVE)
+        offsets = regular_offsets(n, radius_mm).double().numpy()
     else:
         if formation_radius_mm is not None:
             raise ValueError(f"{OWNER}: give either offsets_mm or formation_radius_mm, not both")

@@ -129,6 +129,7 @@ def test_torchrl_wrapper_rollout():
         group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
     )
     env.set_seed(0)
+    torch.manual_seed(0)  # the rollout's random actions come from torch's global RNG: fixed, whatever ran before
     td = env.rollout(10)
     assert td["agents", "observation"].shape == (10, 3, 7)
     assert td["agents", "action"].shape == (10, 3, 2)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -239,6 +240,13 @@ def test_invalid_parameters_fail_clearly():
         MissionConfig(follow_max_s=0)
     with pytest.raises(ValueError, match="hold_tolerance_mm"):
         MissionConfig(arrive_tolerance_mm=40.0, hold_tolerance_mm=20.0)
+    # every field has its range (mrt_envs.validation.check_fields), so none goes unchecked
+    assert set(MissionConfig.LIMITS) == {f.name for f in dataclasses.fields(MissionConfig)}
+    for bad in (math.nan, math.inf, -1.0, True, "3"):
+        with pytest.raises(ValueError, match="yield_max_s"):
+            MissionConfig(yield_max_s=bad)
+    with pytest.raises(ValueError, match="waypoint_stride"):
+        MissionConfig(waypoint_stride=1.5)
     with pytest.raises(ValueError, match="no room for the formation"):
         MissionSequencer(scen.arena, (10.0, 10.0), scen.delivery_xy)  # in the corner
     with pytest.raises(ValueError, match="outside"):

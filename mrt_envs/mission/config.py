@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import ClassVar
 
 from mrt_envs.core.drive import FORMATION_RADIUS_MM
+from mrt_envs.validation import NON_NEGATIVE, POSITIVE, Range, check_fields
 
 
 @dataclass(frozen=True)
@@ -83,20 +84,18 @@ class MissionConfig:
     formation_max_s: float = 200.0
     max_scenario_tries: int = 50
 
+    LIMITS: ClassVar[dict[str, Range]] = {
+        **{name: POSITIVE for name in (
+            "formation_radius_mm", "waypoint_stride", "group_waypoint_stride", "yield_lookahead_s", "yield_max_s",
+            "arrive_tolerance_mm", "hold_tolerance_mm", "align_tolerance_rad", "align_gain", "align_integral_max_rad_s",
+            "follow_max_s", "formation_max_s", "max_scenario_tries")},
+        **{name: NON_NEGATIVE for name in (
+            "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells",
+            "yield_distance_mm", "yield_holding_mm", "align_ki", "loading_pause_s")},
+    }
+
     def __post_init__(self) -> None:
-        nonneg = ("yield_distance_mm", "yield_holding_mm", "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells", "loading_pause_s", "align_ki")
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise ValueError(f"MissionConfig.{f.name}={value!r} must be a finite number")
-            if f.name in nonneg:
-                if value < 0:
-                    raise ValueError(f"MissionConfig.{f.name}={value!r} must be >= 0")
-            elif value <= 0:
-                raise ValueError(f"MissionConfig.{f.name}={value!r} must be > 0")
-        for name in ("avoid_goal_cells", "waypoint_stride", "group_waypoint_stride", "max_scenario_tries"):
-            if int(getattr(self, name)) != getattr(self, name):
-                raise ValueError(f"MissionConfig.{name}={getattr(self, name)!r} must be an integer")
+        check_fields(self)
         if self.hold_tolerance_mm < self.arrive_tolerance_mm:
             raise ValueError(
                 f"MissionConfig: hold_tolerance_mm ({self.hold_tolerance_mm}) must be >= arrive_tolerance_mm"
