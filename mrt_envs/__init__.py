@@ -17,6 +17,7 @@ TIME_LIMITS = {
     "mrt_envs/GridPath-v0": 1000,
     "mrt_envs/PathFollow-v0": 400,
     "mrt_envs/PointFollow-v0": 400,
+    "mrt_envs/Formation-v0": 600,  # 60 s at 10 Hz: `formation_v0`'s max_cycles and the batched max_steps
 }
 _ENTRY_POINTS = {
     "mrt_envs/GridPath-v0": "mrt_envs.envs.grid_path:GridPathEnv",

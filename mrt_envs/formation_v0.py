@@ -34,6 +34,7 @@ from gymnasium import spaces
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
+from mrt_envs import TIME_LIMITS
 from mrt_envs.core.drive import FORMATION_RADIUS_MM, LeaderConfig, regular_offsets, ring_edges
 from mrt_envs.dynamics import RobotConfig
 from mrt_envs.envs.factories import track_core
@@ -313,7 +314,7 @@ class FormationEnv(ParallelEnv):
         num_robots: int | None = None,
         offsets_mm: Sequence[Sequence[float]] | np.ndarray | torch.Tensor | None = None,
         formation_radius_mm: float | None = None,
-        max_cycles: int = 600,
+        max_cycles: int = TIME_LIMITS["mrt_envs/Formation-v0"],
         render_mode: str | None = None,
         device: torch.device | str = "cpu",
         **kwargs: Any,

@@ -201,7 +201,7 @@ class FormationBatched(_CoreEnv):
 
     def __init__(
         self, num_envs: int, num_robots: int | None = None, offsets_mm=None, formation_radius_mm=None,
-        max_steps: int = 600, device="cpu", **kwargs,
+        max_steps: int = TIME_LIMITS["mrt_envs/Formation-v0"], device="cpu", **kwargs,
     ) -> None:
         from mrt_envs.formation_v0 import build_formation_core
 
@@ -273,8 +273,8 @@ def make_batched(env_id: str, num_envs: int, device="cpu", **kwargs) -> EnvBase:
     """A TorchRL env of batch size [num_envs] for one of `BATCHED`'s ids.
 
     Keyword arguments are the same as the Gymnasium / PettingZoo env's, plus `max_steps`
-    (the truncation the registration applies there: `mrt_envs.TIME_LIMITS`, 1000 / 400 / 400;
-    the formation's `max_cycles`, 600).
+    (the truncation the registration applies there, `mrt_envs.TIME_LIMITS`: 1000 / 400 / 400, and 600
+    for the formation, its PettingZoo env's `max_cycles`).
     """
     if not isinstance(env_id, str) or env_id not in BATCHED:
         raise ValueError(f"make_batched: unknown env id {env_id!r}; known ids: {', '.join(BATCHED)}")

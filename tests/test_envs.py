@@ -63,6 +63,14 @@ def test_time_limits_are_the_thesis_max_steps(env_id, steps):
     assert mrt_envs.make_batched(env_id, 2).core.max_steps == steps
 
 
+def test_formation_time_limit_is_one_number_in_both_views():
+    """60 s at 10 Hz: PettingZoo's max_cycles and the batched view's max_steps (mrt_envs.TIME_LIMITS)."""
+    from mrt_envs import formation_v0
+
+    limit = mrt_envs.TIME_LIMITS["mrt_envs/Formation-v0"]
+    assert formation_v0.parallel_env().max_cycles == limit == mrt_envs.make_batched("mrt_envs/Formation-v0", 2).core.max_steps == 600
+
+
 def test_grid_path_reward_table_3_3_and_time_limit():
     env = gym.make("mrt_envs/GridPath-v0")
     assert env.spec.max_episode_steps == 1000
