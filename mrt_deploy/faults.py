@@ -7,7 +7,8 @@ Each fault starts at a simulated time and lasts to the end of the run::
     | usb-unplug@4s      | the bridge's USB serial is gone: every write and reopen fails    |
     | camera-freeze@3s   | the camera repeats the last image before 3 s, fresh timestamps   |
     | link-drop@5s       | the line silently loses every byte from the host to the bridge   |
-    | robot-hidden:1@2s  | robot 1 is not detected any more (hidden from the camera)        |
+    | robot-hidden:1@2s  | robot 1 is hidden from the camera (not drawn in the SIL frames)  |
+    |                    | and never reported by the vision                                 |
     | policy-nan@1s      | the path and point followers output NaN                          |
 
 What the loop must do, and does (tests/test_deploy_faults.py): usb-unplug ends the run with a
@@ -182,6 +183,9 @@ class FaultInjector:
         return _FaultySerial(serial.Serial(port, **kwargs), self)
 
     def camera(self, camera):
+        hidden = [f for f in self.faults if f.kind == "robot-hidden"]
+        if hidden and hasattr(camera, "hide"):  # the SIL camera leaves the car out of its frames
+            camera.hide = lambda t_s: {f.robot_id for f in hidden if self.active(f.kind, t_s)}
         return _FaultyCamera(camera, self) if any(f.kind == "camera-freeze" for f in self.faults) \
             else camera
 

@@ -164,7 +164,7 @@ class LoopConfig:
             (``safety.FrozenImage``; 0: off, e.g. for a noise-free synthetic camera).
         robot_window_mm: side of the square of the top view searched around each robot's last
             pose in every frame (``RobotsOnly``); a robot not found whole in it is searched in
-            the full frame. 200 mm leaves ~45 mm of travel per frame beyond the 70 mm mark pair
+            the whole top view at 0.25 px/mm, then in a window at full scale where it was seen. 200 mm leaves ~45 mm of travel per frame beyond the 70 mm mark pair
             and the marks' radius (a car at 200 mm/s moves 20 mm per 0.1 s frame). 0: search
             the full frame every frame.
     """
@@ -205,40 +205,85 @@ def latency_summary(samples: dict[str, list[float]]) -> dict[str, dict[str, floa
     return out
 
 
+COARSE_AGREE_MM = 15.0  # a windowed pose this close to the coarse one (and heading) is kept
+COARSE_AGREE_RAD = math.radians(20.0)
+
+
+def _agree(a: RobotPose, b: RobotPose) -> bool:
+    turn = abs((a.theta_rad - b.theta_rad + math.pi) % (2 * math.pi) - math.pi)
+    return math.hypot(a.x_mm - b.x_mm, a.y_mm - b.y_mm) <= COARSE_AGREE_MM and turn <= COARSE_AGREE_RAD
+
+
 class RobotsOnly:
     """Per-frame vision after the start: the robots only (the map is fixed at the start), with
     the same top view and robot detector as ``Detector.detect`` and the start-up frame's
     obstacles and grid.
 
-    HSV detector, ``window_mm > 0``: each robot is first looked for in a ``window_mm`` square of
-    the top view around its last seen pose (``Detector.robots_near``: only those windows are
-    warped, a few percent of the frame); the robots not found there whole (moved too far, marks
-    at the window's edge, not seen yet) are looked for in the full top view, as with
-    ``window_mm = 0``. The windowed frames carry no ``top_view`` (None); the run video warps its
-    own. ArUco detector: always the full raw frame.
+    HSV detector, ``window_mm > 0``: each robot is looked for in a ``window_mm`` square of the
+    top view around its last seen pose (``Detector.robots_near``: only those windows are warped,
+    a few percent of the frame; all windowed robots assigned at once). A robot not found there
+    whole (moved too far, hidden, marks at the window's edge) is looked for in the whole top
+    view warped at ``coarse_px_per_mm`` (``Detector.robots_coarse``, every robot assigned
+    together with the last poses as prior); where that finds it, the windows are searched
+    again in the same frame with its window at the coarse pose (and the window of any robot
+    whose windowed pose the coarse search contradicts by more than COARSE_AGREE_MM /
+    COARSE_AGREE_RAD, e.g. one paired with its neighbour's mark; the other windows' blobs
+    reused), so every robot's pose comes from one assignment over the union of all windows'
+    marks: a blob serves one robot only, and every pose is a full-scale one. Never the full
+    top view at full scale: such a frame costs the windows plus 1/16 of a full-frame search
+    (0.25 px/mm). A robot found by neither stays missing (the loop holds its last pose and the
+    ``SafetySupervisor``'s ``robot_lost`` timeout stops the cars). ``window_mm = 0``: the full
+    top view every frame (with the last poses as prior). The windowed frames carry no
+    ``top_view`` (None); the run video warps its own. ArUco detector: always the full raw frame.
+
+    Statistics: ``full_frames`` (frames searched in the full top view at full scale),
+    ``fallback_frames`` (frames that needed the coarse search), ``searched`` (what the last
+    frame warped: ``("window", (u0, v0, u1, v1))``, ``("coarse", (w, h, px_per_mm))``,
+    ``("full", (w, h, px_per_mm))``).
     """
 
-    def __init__(self, detector: Detector, window_mm: float = 0.0) -> None:
+    def __init__(self, detector: Detector, window_mm: float = 0.0,
+                 coarse_px_per_mm: float = 0.25) -> None:
         self.detector = detector
         self.window_mm = float(window_mm)
+        self.coarse_px_per_mm = float(coarse_px_per_mm)
         self.last: dict[int, RobotPose] = {}
-        self.full_frames = 0  # frames that needed the full-frame search (a statistic)
+        self.full_frames = 0  # frames searched in the full top view at full scale
+        self.fallback_frames = 0  # frames with a robot not found in its window (coarse search)
+        self.searched: list[tuple[str, tuple]] = []
+        if self.window_mm > 0 and detector.config.robot_detector != "aruco":
+            detector.coarse_view(self.coarse_px_per_mm)  # its lookup table, before the first frame
 
     def __call__(self, image: np.ndarray, start: Detections) -> Detections:
         d = self.detector
         wanted = [s.robot_id for s in d.config.robots]
         top = None
+        self.searched = searched = []
         if d.config.robot_detector == "aruco":
             robots = d.robots_aruco(image)
         else:
             if not self.last:
                 self.last = dict(start.robots)
-            robots = d.robots_near(image, self.last, self.window_mm) if self.window_mm > 0 else {}
-            if any(rid not in robots for rid in wanted):
+            if self.window_mm <= 0:
                 self.full_frames += 1
                 top = d.warper.warp(image)
-                full = detect_robots_hsv(top, d.view, d.config)
-                robots = {**full, **robots}
+                searched.append(("full", (*d.view.size_px, d.view.px_per_mm)))
+                robots = detect_robots_hsv(top, d.view, d.config, last=self.last)
+            else:
+                cache: dict = {}
+                robots = d.robots_near(image, self.last, self.window_mm, cache, searched)
+                lost = [rid for rid in wanted if rid not in robots]
+                if lost:
+                    self.fallback_frames += 1
+                    coarse = d.robots_coarse(image, {**self.last, **robots},
+                                             self.coarse_px_per_mm, searched)
+                    # windows at the coarse poses of the lost robots and of those whose windowed
+                    # pose the whole view contradicts (e.g. paired with a neighbour's mark)
+                    moved = {rid: p for rid, p in coarse.items()
+                             if rid not in robots or not _agree(robots[rid], p)}
+                    if any(rid in moved for rid in lost):  # one assignment over every window
+                        robots = d.robots_near(image, {**self.last, **moved}, self.window_mm,
+                                               cache, searched)
             self.last.update(robots)
         missing = [rid for rid in wanted if rid not in robots]
         return Detections(robots, start.obstacles, start.grid, top, missing)
@@ -494,7 +539,9 @@ class DeployLoop:
                                                         "compute_s": r.compute_s}
                                                for p, r in seq.phases.items()},
                 frames_sent=getattr(self.link, "frames_sent", None), latency_ms=lat,
-                vision_full_frames=getattr(self.robot_detector, "full_frames", None), **extra)
+                vision_full_frames=getattr(self.robot_detector, "full_frames", None),
+                vision_fallback_frames=getattr(self.robot_detector, "fallback_frames", None),
+                **extra)
             self.log.close()
             if self.video is not None:
                 self.video.release()

@@ -36,7 +36,7 @@ import math
 import os
 import select
 import tty
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -254,6 +254,8 @@ class SimCamera:
         self._steps = 0
         self.index = 0
         self.max_frames = max_frames
+        # simulated time -> the robots left out of the frame (the robot-hidden fault), or None
+        self.hide: Callable[[float], set[int]] | None = None
 
     def clock(self) -> float:
         return self.t_s
@@ -306,8 +308,11 @@ class SimCamera:
                 break
         return self.stood_still_s()
 
-    def render(self) -> np.ndarray:
-        frame = self.renderer.render(self.truth(), self.obstacles, noise_std=0.0)
+    def render(self, hidden: Iterable[int] = ()) -> np.ndarray:
+        """The frame of the cars where they are now, those in ``hidden`` left out."""
+        gone = set(hidden)
+        poses = {r: p for r, p in self.truth().items() if r not in gone}
+        frame = self.renderer.render(poses, self.obstacles, noise_std=0.0)
         if self.noise_std <= 0:
             return frame
         dy, dx = (int(v) for v in self.rng.integers(0, NOISE_PAD_PX, 2))
@@ -323,7 +328,8 @@ class SimCamera:
             raise EndOfStream(f"the simulated camera stops after {self.max_frames} frames")
         if self.index > 0:
             self.step()
-        frame = CameraFrame(self.render(), self.t_s, self.index, self.truth())
+        hidden = self.hide(self.t_s) if self.hide is not None else ()
+        frame = CameraFrame(self.render(hidden), self.t_s, self.index, self.truth())
         self.index += 1
         return frame
 

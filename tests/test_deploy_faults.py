@@ -84,6 +84,16 @@ def test_every_fault_stops_the_cars_and_is_logged(spec, tmp_path):
         assert log.end["stop_confirmation"]["by"] == "acknowledged"
     if fault.kind == "link-drop":
         assert log.end["stop_confirmation"]["by"] == "watchdog"
+    if fault.kind == "robot-hidden":
+        # the car is gone from the frames: the loop's vision looked for it in every frame from
+        # the fault to the stop (the coarse whole-view search, never the full-scale full frame)
+        # and robot_lost still stopped the cars after lost_robot_timeout_s
+        hidden = [s for s in log.steps if s["t_s"] >= fault.at_s - 1e-9]
+        assert hidden and all(s["held"][1] for s in hidden)
+        assert log.end["vision_full_frames"] == 0
+        # (+ 1: the frame in which robot_lost fired has no step record)
+        assert log.end["vision_fallback_frames"] == len(hidden) + 1
+        assert "robot 1 not detected" in log.end["reason"]
 
 
 def test_faults_before_they_act_change_nothing(tmp_path):

@@ -167,11 +167,13 @@ def test_robots_only_vision_matches_the_full_detector(recorded):
     assert near.top_view is None and windowed.full_frames == 0 and near.missing == []
     for rid, pose in full.robots.items():
         assert near.robots[rid] == pytest.approx(pose, abs=1e-9)
-    # a robot far from its last pose (moved while unseen): found again by the full-frame search
+    # a robot far from its last pose (moved while unseen): found again by the coarse search of
+    # the whole top view, its pose then from a full-scale window (the same pixels as detect's)
     moved = RobotPose(full.robots[1].x_mm + 300.0, full.robots[1].y_mm, 0.0)
     windowed.last[1] = moved
     again = windowed(frame, full)
-    assert windowed.full_frames == 1 and again.top_view is not None
+    assert windowed.full_frames == 0 and windowed.fallback_frames == 1
+    assert again.top_view is None and "coarse" in [kind for kind, _ in windowed.searched]
     assert again.robots[1] == pytest.approx(full.robots[1], abs=1e-9)
     assert windowed.last[1] == again.robots[1]
     # a window cutting a mark is not trusted: the full frame decides

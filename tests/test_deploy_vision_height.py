@@ -280,6 +280,84 @@ def test_windowed_search_with_the_front_car_hidden(overhead, config):
         assert angle_error_deg(near[rid].theta_rad, theta) < 1.5
 
 
+def _searched_px(searched):
+    """Top-view pixels warped for what ``RobotsOnly.searched`` lists."""
+    total = 0
+    for kind, box in searched:
+        total += (box[2] - box[0]) * (box[3] - box[1]) if kind == "window" else box[0] * box[1]
+    return total
+
+
+def test_lost_car_in_a_convoy_is_found_again_without_sharing_a_mark(overhead):
+    """Car 0 ahead of car 1 (10 mm between bodies): car 1's front mark is 70 mm from car 0's
+    back mark as from its own. Car 1's last pose is stale (on the pair made of its front mark
+    and car 0's back mark), car 0's is 400 mm off (it moved while unseen): car 1's window pairs
+    it with car 0's back mark, car 0 is not in its window. The fallback finds car 0 again, and
+    one assignment over every window gives each car its own marks (the former full-frame
+    search without last poses, merged as {**full, **windowed}, gave car 0's back mark to both
+    cars, car 1 70 mm off and reversed); no full-scale search of the whole top view."""
+    from mrt_deploy.loop import RobotsOnly
+
+    _camera, scene, detector = overhead
+    cx, cy, _ = detector.camera.position_mm
+    truth = _line(cx + 150.0, cy, 0.0, (10, 8))
+    frame = scene.render(truth, noise_std=2.0, rng=np.random.default_rng(9))
+    start = detector.detect(frame)
+    assert sorted(start.robots) == [0, 1, 2]
+    x1, y1, _ = truth[1]
+    stale = {0: RobotPose(truth[0][0], truth[0][1] + 400.0, 0.0),
+             1: RobotPose(x1 + 70.0, y1, math.pi),  # car 1's front mark + car 0's back mark
+             2: RobotPose(*truth[2])}
+    assert sorted(detector.robots_near(frame, stale, 200.0)) == [1, 2]  # car 0 lost
+    assert detector.robots_near(frame, stale, 200.0)[1].x_mm == pytest.approx(x1 + 70.0, abs=3.0)
+
+    vision = RobotsOnly(detector, window_mm=200.0)
+    vision.last = dict(stale)
+    found = vision(frame, start)
+    assert found.missing == [] and sorted(found.robots) == [0, 1, 2]
+    for rid, (x, y, theta) in truth.items():
+        p = found.robots[rid]
+        assert math.hypot(p.x_mm - x, p.y_mm - y) < 2.0, (rid, p, truth[rid])
+        assert angle_error_deg(p.theta_rad, theta) < 1.5, (rid, p, truth[rid])
+    marks = [(p.x_mm + k * 35.0 * math.cos(p.theta_rad), p.y_mm + k * 35.0 * math.sin(p.theta_rad))
+             for p in found.robots.values() for k in (1, -1)]  # each car's front and back mark
+    assert min(math.dist(a, b) for a, b in itertools.combinations(marks, 2)) > 40.0  # none shared
+    assert vision.fallback_frames == 1 and vision.full_frames == 0
+    assert "full" not in [kind for kind, _ in vision.searched]
+
+
+def test_fallback_search_of_a_1080p_frame_is_not_a_full_frame_search(overhead, monkeypatch):
+    """A car hidden from the camera (not drawn) in a 1920 x 1080 frame: each frame searches the
+    robots' windows and the whole top view at 0.25 px/mm, never the full 1 px/mm top view
+    (warping it is most of a full-frame search's cost); under a tenth of its pixels in all.
+    The hidden car stays missing (the loop's robot_lost timeout is for it), the others are
+    found where they are, frame after frame."""
+    from mrt_deploy.loop import RobotsOnly
+
+    camera, scene, detector = overhead
+    assert tuple(camera.image_size) == (1920, 1080)
+    truth = {0: (600.0, 400.0, 0.3), 1: (1300.0, 700.0, 2.0), 2: (900.0, 900.0, -1.0)}
+    start = detector.detect(scene.render(truth, noise_std=2.0, rng=np.random.default_rng(3)))
+    assert sorted(start.robots) == [0, 1, 2]
+    full_px = detector.view.size_px[0] * detector.view.size_px[1]
+    vision = RobotsOnly(detector, window_mm=200.0)
+    monkeypatch.setattr(detector.warper, "warp", lambda *_a, **_k: pytest.fail("full warp"))
+    for k in range(3):
+        seen = {r: p for r, p in truth.items() if r != 1}
+        found = vision(scene.render(seen, noise_std=2.0, rng=np.random.default_rng(10 + k)), start)
+        assert found.missing == [1] and sorted(found.robots) == [0, 2] and found.top_view is None
+        for rid in (0, 2):
+            x, y, _ = truth[rid]
+            assert math.hypot(found.robots[rid].x_mm - x, found.robots[rid].y_mm - y) < 2.0
+        kinds = [kind for kind, _ in vision.searched]
+        assert "full" not in kinds and kinds.count("coarse") == 1
+        assert all(box[2] - box[0] <= 201 and box[3] - box[1] <= 201
+                   for kind, box in vision.searched if kind == "window")
+        assert [box[2] for kind, box in vision.searched if kind == "coarse"] == [0.25]
+        assert _searched_px(vision.searched) < 0.1 * full_px, vision.searched
+    assert vision.fallback_frames == 3 and vision.full_frames == 0
+
+
 def test_convoy_blobs_that_fool_a_greedy_pairing(config):
     """Three cars nose to tail, 130 mm bodies, 10 mm gaps: a rear car's front mark lies 70 mm
     from the back mark of the car ahead, as far as from its own. With 1 mm of noise on the marks

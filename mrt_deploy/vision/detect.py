@@ -346,6 +346,7 @@ class Detector:
                     f"homography and calibration); check the config ({config.source})")
         self.view = view_for(config, self.camera.position_mm)
         self.warper = TopViewWarper(calibration, homography, self.view)
+        self._coarse: dict[float, tuple[TopView, TopViewWarper]] = {}
         self._aruco = (make_detector(config.aruco_dictionary)
                        if config.robot_detector == "aruco" else None)
 
@@ -363,7 +364,8 @@ class Detector:
         wanted = {s.aruco_id for s in self.config.robots}
         return {i: self.warper.raw_px_to_mm(c) for i, c in found.items() if i in wanted}
 
-    def robots_near(self, frame: np.ndarray, last: dict[int, RobotPose], window_mm: float
+    def robots_near(self, frame: np.ndarray, last: dict[int, RobotPose], window_mm: float,
+                    cache: dict | None = None, searched: list | None = None
                     ) -> dict[int, RobotPose]:
         """HSV robot poses found in ``window_mm`` squares around the robots' ``last`` poses:
         only those windows of the top view are warped and searched (``TopViewWarper.warp_window``).
@@ -374,7 +376,12 @@ class Detector:
         windows share each other's marks, are not mispaired. A robot is returned only when both
         its marks were seen whole, so each pose is made of the same blobs (the same pixels of the
         same lookup table) as in the full-frame search; the others (and robots without a last
-        pose) are left out, for the caller to look for in the full frame."""
+        pose) are left out, for the caller to look for elsewhere (``RobotsOnly``).
+
+        ``cache`` (a dict the caller keeps for one frame) keeps each window's HSV image and
+        blobs, so a second call on the same frame warps only the windows not searched yet;
+        ``searched`` (a list) gets ``("window", (u0, v0, u1, v1))`` for every window warped
+        (top-view px)."""
         view, half = self.view, 0.5 * window_mm * self.view.px_per_mm
         w, h = view.size_px
         specs = tuple(s for s in self.config.robots if last.get(s.robot_id) is not None)
@@ -388,23 +395,57 @@ class Detector:
             if u1 - u0 < 3 or v1 - v0 < 3:
                 continue  # the last pose is outside the top view
             windowed.append(spec)
-            patch = self.warper.warp_window(frame, u0, v0, u1, v1)
-            hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)
+            key = (u0, v0, u1, v1)
+            found = None if cache is None else cache.get(key)
+            if found is None:
+                if searched is not None:
+                    searched.append(("window", key))
+                patch = self.warper.warp_window(frame, u0, v0, u1, v1)
+                found = {"hsv": cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)}
+                if cache is not None:
+                    cache[key] = found
             wv = WindowView(view, u0, v0)
             # the colours of the robots whose windows overlap this one (their marks may be here)
             colours = sorted({c for o in specs for c in (o.front, o.back)
                               if max(abs(last[o.robot_id].x_mm - p.x_mm),
                                      abs(last[o.robot_id].y_mm - p.y_mm)) < window_mm})
             for colour in colours:
-                for b in find_blobs(hsv_mask(hsv, self.config.hsv[colour]), wv,
-                                    self.config.mark_min_area_mm2, self.config.mark_max_area_mm2,
-                                    whole_only=True):
+                if colour not in found:
+                    found[colour] = find_blobs(
+                        hsv_mask(found["hsv"], self.config.hsv[colour]), wv,
+                        self.config.mark_min_area_mm2, self.config.mark_max_area_mm2,
+                        whole_only=True)
+                for b in found[colour]:
                     # the same blob in another window: same pixels, same centroid
                     if not any(abs(b.x_mm - o.x_mm) < 0.5 and abs(b.y_mm - o.y_mm) < 0.5
                                for o in blobs[colour]):
                         blobs[colour].append(b)
         chosen = assign_pairs(pair_candidates(blobs, view, self.config, tuple(windowed), last))
         return {rid: c.pose for rid, c in chosen.items()}
+
+    def coarse_view(self, px_per_mm: float) -> tuple[TopView, TopViewWarper]:
+        """The top view at another scale (same arena, margin and camera) and its warper, built
+        once per scale."""
+        key = float(px_per_mm)
+        cached = self._coarse.get(key)
+        if cached is None:
+            v, w = self.view, self.warper
+            coarse = TopView(v.arena_w_mm, v.arena_h_mm, key, v.margin_mm, v.camera_mm)
+            cached = self._coarse[key] = (coarse, TopViewWarper(w.calibration, w.homography,
+                                                                coarse))
+        return cached
+
+    def robots_coarse(self, frame: np.ndarray, last: dict[int, RobotPose] | None,
+                      px_per_mm: float, searched: list | None = None) -> dict[int, RobotPose]:
+        """HSV robot poses in the whole top view warped at ``px_per_mm`` (0.25: 1/16 of the
+        pixels of the 1 px/mm view), all robots assigned at once with the ``last`` poses as
+        prior (``detect_robots_hsv``). Coarse (mark centroids from 4 mm pixels): it says where
+        a lost robot is, for a window search at full scale there. ``searched`` gets
+        ``("coarse", (width, height, px_per_mm))``."""
+        view, warper = self.coarse_view(px_per_mm)
+        if searched is not None:
+            searched.append(("coarse", (*view.size_px, view.px_per_mm)))
+        return detect_robots_hsv(warper.warp(frame), view, self.config, last=last)
 
     def detect(self, frame: np.ndarray) -> Detections:
         top = self.warper.warp(frame)
