@@ -35,6 +35,21 @@ def setup(cfg: DictConfig) -> None:
     seed_everything(cfg.experiment.seed)
 
 
+def train_algorithm(cfg: DictConfig, make_parts: Callable[[DictConfig, EnvBase], Any], loop: Callable[..., Any],
+                    progress: bool = False, env: EnvBase | None = None,
+                    env_factory: Callable[..., EnvBase] | None = None) -> tuple[Any, Any]:
+    """Every trainer's start: seeds (``setup``), builds the train env (unless given: the Hydra app
+    passes its own) and the held-out-seed eval env with ``env_factory`` (default ``make_env``),
+    the algorithm's parts with ``make_parts(cfg, env)``, then runs ``loop(cfg, env, parts,
+    eval_env, progress=...)``. Returns (its result, the parts)."""
+    setup(cfg)
+    factory = env_factory or make_env
+    env = factory(cfg.env, cfg.experiment.seed) if env is None else env
+    eval_env = factory(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
+    parts = make_parts(cfg, env)
+    return loop(cfg, env, parts, eval_env, progress=progress), parts
+
+
 def seed_everything(seed: int) -> None:
     """python, numpy and torch RNGs; envs are seeded by ``make_env``."""
     random.seed(seed)
@@ -132,6 +147,10 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     GridPath: with ``stop_loops`` an episode whose robot has entered a loop ends there, with
     the length, return and failure it would reach at the time limit (``mrt_train.cycles``); the
     policy must then be deterministic and feed-forward (every policy built here is).
+
+    Not TorchRL's ``env.rollout`` + ``RewardSum``: ``rollout`` runs a fixed number of steps or
+    stops at the first done, it has no per-world episode count under partial resets and no loop
+    cut (``marl.evaluate_formation`` is the formation's version, with team returns and line errors).
     """
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)

@@ -374,8 +374,9 @@ def validate(cfg: DictConfig) -> None:
     _check(c.demo.margin_states in ("demo", "all"), "demo.margin_states", c.demo.margin_states, "must be demo or all")
     _check(c.demo.margin >= 0, "demo.margin", c.demo.margin, "must be >= 0")
     _check(c.demo.margin_weight >= 0, "demo.margin_weight", c.demo.margin_weight, "must be >= 0")
-    _check(c.network.encoder in ("compact", "conv", "resnet18", "resnet50"), "network.encoder", c.network.encoder,
-           "must be compact, conv, resnet18 or resnet50")
+    from mrt_train.networks import ENCODERS  # the encoders that exist are the valid names
+
+    _check(c.network.encoder in ENCODERS, "network.encoder", c.network.encoder, f"must be one of {', '.join(ENCODERS)}")
     _check(c.network.preprocess in ("onehot", "scale"), "network.preprocess", c.network.preprocess, "must be onehot or scale")
     _check(c.logger.backend in ("", "csv", "tensorboard", "wandb"), "logger.backend", c.logger.backend,
            "must be '', csv, tensorboard or wandb")

@@ -46,8 +46,8 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from mrt_train.algorithms.ppo import ppo_epochs, sync_policy
-from mrt_train.common import (EVAL_SEED_OFFSET, TrainResult, clip_and_step, finished_episode_returns, make_base_env,
-                              make_replay_buffer, setup, total_loss)
+from mrt_train.common import (TrainResult, clip_and_step, finished_episode_returns, make_base_env, make_replay_buffer,
+                              total_loss, train_algorithm)
 from mrt_train.config import MARL_ALGORITHMS, MARLLossConfig, ConfigError, load_config, validate
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, mlp
@@ -154,7 +154,12 @@ class ConstantPolicy(TensorDictModuleBase):
 
 
 class RandomPolicy(TensorDictModuleBase):
-    """Uniform random scaled actions in [-1, 1] on every robot, from its own generator."""
+    """Uniform random scaled actions in [-1, 1] on every robot, from its own generator.
+
+    Not ``torchrl.envs.utils.RandomPolicy``: that one samples ``action_spec.rand()`` from torch's
+    global RNG, so a baseline row would change with whatever drew from it before; this one is
+    seeded and writes the policy's scaled action (the env's ``ActionScaling`` maps it to mm/s, rad/s).
+    """
 
     def __init__(self, seed: int = 0, action_dim: int = 2) -> None:
         super().__init__()
@@ -196,7 +201,13 @@ def evaluate_formation(policy: TensorDictModuleBase, env: EnvBase, episodes: int
                        exploration: ExplorationType = ExplorationType.DETERMINISTIC) -> FormationEval:
     """Runs ``policy`` on the batched formation env until every world has finished
     ``ceil(episodes / B)`` episodes (its first ones count, so short episodes are not
-    over-represented); line errors are ``("next", "line_errors")`` [B, E] in mm."""
+    over-represented); line errors are ``("next", "line_errors")`` [B, E] in mm.
+
+    Not TorchRL's ``env.rollout`` + ``RewardSum``: ``rollout`` runs a fixed number of steps (or
+    stops at the first done), while these figures need each world's first complete episodes
+    under partial resets, as ``common.evaluate_episodes`` counts them for the single-agent tasks
+    (which adds GridPath's loop cut, ``mrt_train.cycles``); this loop adds the team return and
+    the line errors of the agent group."""
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)
     rets: list[list[float]] = [[] for _ in range(n_envs)]
@@ -421,11 +432,7 @@ def train_marl(cfg: DictConfig, progress: bool = False, env: EnvBase | None = No
     """IPPO / MAPPO on the formation: seeds, builds the train (unless given) and held-out-seed
     eval envs, trains (``mrt_train.train.train`` dispatches here for ippo / mappo)."""
     validate_marl(cfg)
-    setup(cfg)
-    env = make_formation_env(cfg.env, cfg.experiment.seed) if env is None else env  # the Hydra app passes its own
-    eval_env = make_formation_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
-    parts = make_marl_ppo(cfg, env)
-    return train_marl_loop(cfg, env, parts, eval_env, progress=progress), parts
+    return train_algorithm(cfg, make_marl_ppo, train_marl_loop, progress, env, env_factory=make_formation_env)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,10 @@ PRESET is a name from ``mrt_train/configs`` (``gridpath_ddqn``, ``pathfollow_ppo
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+from collections.abc import Callable
+from typing import Any
 
 from omegaconf import DictConfig
 from torchrl.envs import EnvBase
@@ -19,20 +22,29 @@ from mrt_train.common import TrainResult
 from mrt_train.config import ConfigError, available_presets, load_config
 
 
+# experiment.algorithm -> "module:function" of its trainer, imported on first use (the Hydra app's
+# dispatch too); every name of `mrt_train.config.ALGORITHMS` has one (tests/test_train_config.py).
+TRAINERS = {
+    "dqn": "mrt_train.algorithms.dqn:train_dqn",
+    "ppo": "mrt_train.algorithms.ppo:train_ppo",
+    "ddpg": "mrt_train.algorithms.ddpg:train_ddpg",
+    "sac": "mrt_train.algorithms.sac:train_sac",
+    "ippo": "mrt_train.marl:train_marl",  # the formation (config.MARL_ALGORITHMS)
+    "mappo": "mrt_train.marl:train_marl",
+}
+
+
+def trainer(algorithm: str) -> Callable[..., tuple[TrainResult, Any]]:
+    """The ``train_*`` function of ``algorithm`` (a key of :data:`TRAINERS`)."""
+    if algorithm not in TRAINERS:
+        raise ConfigError(f"experiment.algorithm: must be one of {tuple(TRAINERS)}, got {algorithm!r}")
+    module, name = TRAINERS[algorithm].split(":")
+    return getattr(importlib.import_module(module), name)
+
+
 def train(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> TrainResult:
-    """Dispatches on ``experiment.algorithm`` to the algorithm's ``train_*``."""
-    alg = cfg.experiment.algorithm
-    if alg == "dqn":
-        from mrt_train.algorithms.dqn import train_dqn as run
-    elif alg == "ppo":
-        from mrt_train.algorithms.ppo import train_ppo as run
-    elif alg == "ddpg":
-        from mrt_train.algorithms.ddpg import train_ddpg as run
-    elif alg == "sac":
-        from mrt_train.algorithms.sac import train_sac as run
-    else:  # ippo, mappo (config.MARL_ALGORITHMS): the formation
-        from mrt_train.marl import train_marl as run
-    result, _ = run(cfg, progress=progress, env=env)
+    """Dispatches on ``experiment.algorithm`` to the algorithm's ``train_*`` (:data:`TRAINERS`)."""
+    result, _ = trainer(cfg.experiment.algorithm)(cfg, progress=progress, env=env)
     return result
 
 

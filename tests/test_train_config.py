@@ -62,6 +62,22 @@ def test_astar_presets_set_the_demo_ratio_and_resnet_encoders():
     assert load_config("gridpath_dqn_conv").loss.delay_value is False  # algorithm 1 has no target network
 
 
+def test_every_algorithm_has_one_trainer_and_every_encoder_validates():
+    """One dispatch table (mrt_train.train.TRAINERS) over config.ALGORITHMS, and network.encoder's
+    validation is the list of encoders that exist (mrt_train.networks.ENCODERS)."""
+    from mrt_train import networks
+    from mrt_train.config import ALGORITHMS
+    from mrt_train.train import TRAINERS, trainer
+
+    assert tuple(TRAINERS) == ALGORITHMS
+    for alg in ALGORITHMS:
+        assert callable(trainer(alg)) and trainer(alg).__name__.startswith("train_")
+    for name in networks.ENCODERS:
+        assert load_config("gridpath_fast", [f"network.encoder={name}"]).network.encoder == name
+    with pytest.raises(ConfigError, match="network.encoder"):
+        load_config("gridpath_fast", ["network.encoder=vgg"])
+
+
 def test_fast_presets_exist_per_task():
     for name in ("gridpath_fast", "gridpath_ppo_fast", "pathfollow_fast", "pointfollow_fast"):
         cfg = load_config(name)

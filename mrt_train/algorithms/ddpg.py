@@ -20,7 +20,7 @@ from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModu
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
 from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
-from mrt_train.common import EVAL_SEED_OFFSET, TrainResult, clip_and_step, make_env, obs_shape, setup, total_loss
+from mrt_train.common import TrainResult, clip_and_step, obs_shape, total_loss, train_algorithm
 from mrt_train.networks import QNet, ddpg_actor_net
 from mrt_train.residual import zero_last_layer
 
@@ -79,8 +79,5 @@ def make_ddpg(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
 
 
 def train_ddpg(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> tuple[TrainResult, OffPolicyParts]:
-    setup(cfg)
-    env = make_env(cfg.env, cfg.experiment.seed) if env is None else env  # the Hydra app passes its own
-    eval_env = make_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
-    parts = make_ddpg(cfg, env)
-    return train_off_policy(cfg, env, parts, eval_env, progress=progress), parts
+    """Seeds everything, builds the train and eval envs and the parts, runs the loop (`common.train_algorithm`)."""
+    return train_algorithm(cfg, make_ddpg, train_off_policy, progress, env)

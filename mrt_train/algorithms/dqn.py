@@ -28,7 +28,7 @@ from torchrl.objectives import DQNLoss, HardUpdate
 
 from mrt_train.algorithms.demos import ExpertMixer, large_margin_loss
 from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
-from mrt_train.common import EVAL_SEED_OFFSET, TrainResult, clip_and_step, is_image_obs, make_env, obs_shape, setup
+from mrt_train.common import TrainResult, clip_and_step, is_image_obs, obs_shape, train_algorithm
 from mrt_train.config import eps_annealing_steps
 from mrt_train.networks import DuelingQNet, make_grid_net, mlp
 
@@ -135,10 +135,5 @@ def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True) -> Off
 
 
 def train_dqn(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> tuple[TrainResult, OffPolicyParts]:
-    """Seeds everything, builds the train and eval envs and runs the loop."""
-    setup(cfg)
-    env = make_env(cfg.env, cfg.experiment.seed) if env is None else env  # the Hydra app passes its own
-    eval_env = make_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
-    parts = make_dqn(cfg, env)
-    result = train_off_policy(cfg, env, parts, eval_env, progress=progress)
-    return result, parts
+    """Seeds everything, builds the train and eval envs and the parts, runs the loop (`common.train_algorithm`)."""
+    return train_algorithm(cfg, make_dqn, train_off_policy, progress, env)

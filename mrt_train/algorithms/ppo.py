@@ -29,8 +29,8 @@ from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperato
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from mrt_train.common import (EVAL_SEED_OFFSET, TrainResult, clip_and_step, finished_episode_returns, is_image_obs, make_env,
-                              make_replay_buffer, obs_shape, setup, total_loss)
+from mrt_train.common import (TrainResult, clip_and_step, finished_episode_returns, is_image_obs, make_replay_buffer,
+                              obs_shape, total_loss, train_algorithm)
 from mrt_train.runner import RunTracker, make_collector
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, make_grid_net, mlp, ppo_beta_actor_net, value_net
@@ -158,11 +158,8 @@ def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_en
 
 
 def train_ppo(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> tuple[TrainResult, OnPolicyParts]:
-    setup(cfg)
-    env = make_env(cfg.env, cfg.experiment.seed) if env is None else env  # the Hydra app passes its own
-    eval_env = make_env(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
-    parts = make_ppo(cfg, env)
-    return train_on_policy(cfg, env, parts, eval_env, progress=progress), parts
+    """Seeds everything, builds the train and eval envs and the parts, runs the loop (`common.train_algorithm`)."""
+    return train_algorithm(cfg, make_ppo, train_on_policy, progress, env)
 
 
 def ppo_epochs(parts, memory, data, epochs: int, minibatches: int, metrics: dict[str, float]) -> int:
