@@ -1,7 +1,9 @@
 """The four mission phases as one state machine fed with measured poses (`MissionSequencer`).
 
-Phase 2's rules (arrival, re-approach, alignment, keep-apart) are plain functions in
-`mrt_envs.mission.follow`; the grids, slots and waypoints in `mrt_envs.mission.planning`.
+Phase 2's rules (alignment, keep-apart) are plain functions in `mrt_envs.mission.follow`; the
+grids, slots and waypoints in `mrt_envs.mission.planning`. Over 400 lines because it is one
+class: each phase's handler, and phase 2's arrival / re-approach / stepping aside / replanning,
+which read and change the state of every robot the machine holds.
 
 Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`).
 """
