@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet $(TORCH_SPEC)
-	$(PY) -m pip install --quiet -e ".[test,cluster,logging]"
+	$(PY) -m pip install --quiet -e ".[test,cluster,logging,deploy]"
 	touch $(STAMP)
 
 install: $(STAMP)

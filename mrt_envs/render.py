@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from types import ModuleType
 
-import cv2
 import numpy as np
 
 from mrt_envs.geometry import ARENA_HEIGHT_MM, ARENA_WIDTH_MM, CELL_MM
@@ -19,6 +19,17 @@ LEADER_COLOUR = (120, 120, 120)
 OBSTACLE_COLOUR = (60, 60, 60)
 INFLATED_COLOUR = (200, 200, 200)
 GOAL_COLOUR = (255, 200, 0)
+
+
+def _cv2() -> ModuleType:
+    """OpenCV, imported when something is drawn: `import mrt_envs` and stepping an env need none
+    (it comes with the `render` and `deploy` extras of the `mrt` package)."""
+    try:
+        import cv2
+    except ImportError as err:  # pragma: no cover - the test install has it
+        raise ImportError("mrt_envs: drawing (render_mode='rgb_array', videos) needs OpenCV: "
+                          "pip install 'mrt[render]' (or opencv-python-headless)") from err
+    return cv2
 
 
 def robot_colour(i: int) -> tuple[int, int, int]:
@@ -66,6 +77,7 @@ def draw_scene(
     Returns:
         [H, W, 3] uint8 RGB image.
     """
+    cv2 = _cv2()
     s = px_per_mm
     w, h = int(round(width_mm * s)), int(round(height_mm * s))
     img = np.full((h, w, 3), 255, dtype=np.uint8)
@@ -122,6 +134,7 @@ def draw_grid_labels(labels, robot=None, scale_px: int = 12, paths: Sequence | N
     `paths` are cell sequences [(row, col), ...] drawn through the cell centres: the first
     (e.g. the A* path) in grey, the next ones (e.g. the robot's trail) in robot colours.
     """
+    cv2 = _cv2()
     lab = np.asarray(_np(labels), dtype=int)
     colours = {0: (255, 255, 255), -1: OBSTACLE_COLOUR, 1: GOAL_COLOUR, 2: (230, 60, 60)}
     img = np.zeros((*lab.shape, 3), dtype=np.uint8)

@@ -63,6 +63,45 @@ def test_time_limits_are_the_thesis_max_steps(env_id, steps):
     assert mrt_envs.make_batched(env_id, 2).core.max_steps == steps
 
 
+def test_envs_import_and_step_without_the_optional_packages():
+    """`pip install mrt` without extras: mrt_envs imports and every env steps with OpenCV, pyserial,
+    matplotlib and imageio absent (they come with the `render` / `deploy` extras)."""
+    code = """
+import importlib.abc, sys
+class Absent(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in {'cv2', 'serial', 'matplotlib', 'imageio'}:
+            raise ImportError(f'{name} is not installed')
+sys.meta_path.insert(0, Absent())
+import gymnasium, mrt_envs
+from mrt_envs import formation_v0
+for env_id in mrt_envs.ENV_IDS:
+    env = gymnasium.make(env_id)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+par = formation_v0.parallel_env()
+par.reset(seed=0)
+par.step({a: par.action_space(a).sample() for a in par.agents})
+mrt_envs.make_batched('mrt_envs/GridPath-v0', 2).rollout(3)
+from mrt_envs.mission import run_mission
+assert run_mission(3).success
+env = gymnasium.make('mrt_envs/GridPath-v0', render_mode='rgb_array')
+env.reset(seed=0)
+try:
+    env.render()
+    raise AssertionError('rendered without OpenCV')
+except ImportError as err:  # drawing names the extra that brings OpenCV
+    assert 'mrt[render]' in str(err), err
+print('ok', 'cv2' in sys.modules)
+"""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["ok", "False"]
+
+
 def test_formation_time_limit_is_one_number_in_both_views():
     """60 s at 10 Hz: PettingZoo's max_cycles and the batched view's max_steps (mrt_envs.TIME_LIMITS)."""
     from mrt_envs import formation_v0
