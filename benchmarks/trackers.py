@@ -425,6 +425,32 @@ def train_role(role: str, overrides: list[str], best_dir: Path) -> dict[str, Any
     return prov
 
 
+def install(role: str, checkpoint: Path, best_dir: Path) -> dict[str, Any]:
+    """A checkpoint trained outside this script (``mrt-train experiment=<preset>``) serves ``role``:
+    copied to ``best_dir/<role>/best.torchrl`` with a provenance.json built from its metadata (its
+    preset, seed and frames; the run's timing is in its own run directory, not here)."""
+    import shutil
+
+    from mrt_train.checkpointing import read_metadata
+
+    if not checkpoint.is_file():
+        raise SystemExit(f"trackers.py: --install {role}={checkpoint}: no such checkpoint file")
+    meta = read_metadata(checkpoint)
+    exp = meta["config"]["experiment"]
+    dest = best_dir / role
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(checkpoint, dest / "best.torchrl")
+    prov = {"role": role, "config": exp["name"], "overrides": [], "seed": int(exp["seed"]), "installed_from": str(checkpoint),
+            "commit": git_commit(), "machine": machine(),
+            "retrain": f"mrt-train experiment={exp['name']}, then OMP_NUM_THREADS=1 .venv/bin/python "
+                       f"benchmarks/trackers.py --install {role}=<its checkpoint.dir>/best.torchrl",
+            "training": {"best_at_frames": meta.get("frames"), "model_selection": "best periodic held-out evaluation "
+                         f"(seed {int(exp['seed']) + 10_000}, {meta['config']['logger']['eval_episodes']} episodes)"}}
+    (dest / "provenance.json").write_text(json.dumps(prov, indent=2))
+    print(f"{role}: {checkpoint} ({exp['name']}, best at {meta.get('frames')} frames) -> {dest / 'best.torchrl'}")
+    return prov
+
+
 def promote(role: str, source_role: str, best_dir: Path) -> None:
     """``role`` served by ``source_role``'s checkpoint (the formation: the thesis's one point follower
     copied to every robot, thesis 3.5); its provenance says so."""
@@ -467,11 +493,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train", choices=list(PRESETS), help="train this role's preset and install its best.torchrl")
     p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
     p.add_argument("--promote", metavar="ROLE=SOURCE_ROLE", help="serve ROLE with SOURCE_ROLE's checkpoint")
+    p.add_argument("--install", metavar="ROLE=CHECKPOINT", help="serve ROLE with a checkpoint trained by mrt-train")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     best_dir = Path(args.best_dir)
     if args.train:
         train_role(args.train, args.train_overrides, best_dir)
+        return 0
+    if args.install:
+        role, _, path = args.install.partition("=")
+        if role not in PRESETS or not path:
+            p.error(f"--install {args.install!r}: give ROLE=CHECKPOINT with ROLE one of {list(PRESETS)}")
+        install(role, Path(path), best_dir)
         return 0
     if args.promote:
         role, _, source = args.promote.partition("=")

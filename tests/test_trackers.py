@@ -194,15 +194,36 @@ def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(t
 
 
 @pytest.mark.parametrize("preset", ["pathfollow_best", "pathfollow_best_dist", "pointfollow_best",
-                                    "pointfollow_best_dist", "formation_best"])
+                                    "pointfollow_best_dist", "formation_best", "pointfollow_residual_dist",
+                                    "formation_residual"])
 def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     from mrt_train.config import available_presets, load_config
 
     assert preset in available_presets()
     cfg = load_config(preset)
     assert cfg.experiment.name == preset
-    assert 0 < cfg.collector.max_seconds <= 600  # issue 10: each trains in <= 10 minutes
+    # issue 10: each trains in <= 10 minutes (wall clock, or CPU seconds of the training process)
+    budget = cfg.collector.max_seconds or cfg.collector.max_cpu_seconds
+    assert 0 < budget <= 600
     assert cfg.experiment.torch_threads == 1
     assert bool(cfg.env.kwargs.get("disturbance", False)) == preset.endswith("_dist")
     assert cfg.env.kwargs.obs_mode == "extended"
     assert len(cfg.env.obs_scale) == 7
+
+
+def test_install_serves_a_role_with_a_checkpoint_and_says_where_it_came_from(tmp_path, capsys):
+    import json
+
+    from mrt_deploy.bundled import policy_path
+
+    trackers = _trackers_module()
+    src = policy_path("formation")
+    assert trackers.main(["--install", f"formation={src}", "--best-dir", str(tmp_path)]) == 0
+    assert (tmp_path / "formation" / "best.torchrl").read_bytes() == src.read_bytes()
+    prov = json.loads((tmp_path / "formation" / "provenance.json").read_text())
+    assert prov["role"] == "formation" and prov["installed_from"] == str(src) and prov["config"]
+    with pytest.raises(SystemExit) as e:
+        trackers.main(["--install", "nobody=x", "--best-dir", str(tmp_path)])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit, match="no such checkpoint"):
+        trackers.main(["--install", f"formation={tmp_path / 'missing.torchrl'}", "--best-dir", str(tmp_path)])
