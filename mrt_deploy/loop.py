@@ -164,7 +164,7 @@ class LoopConfig:
             (``safety.FrozenImage``; 0: off, e.g. for a noise-free synthetic camera).
         robot_window_mm: side of the square of the top view searched around each robot's last
             pose in every frame (``RobotsOnly``); a robot not found whole in it is searched in
-            the whole top view at 0.25 px/mm, then in a window at full scale where it was seen. 200 mm leaves ~45 mm of travel per frame beyond the 70 mm mark pair
+            the whole top view at 0.2 px/mm, then in a window at full scale where it was seen. 200 mm leaves ~45 mm of travel per frame beyond the 70 mm mark pair
             and the marks' radius (a car at 200 mm/s moves 20 mm per 0.1 s frame). 0: search
             the full frame every frame.
     """
@@ -230,8 +230,9 @@ class RobotsOnly:
     COARSE_AGREE_RAD, e.g. one paired with its neighbour's mark; the other windows' blobs
     reused), so every robot's pose comes from one assignment over the union of all windows'
     marks: a blob serves one robot only, and every pose is a full-scale one. Never the full
-    top view at full scale: such a frame costs the windows plus 1/16 of a full-frame search
-    (0.25 px/mm). A robot found by neither stays missing (the loop holds its last pose and the
+    top view at full scale: such a frame costs the windows plus about 1/25 of a full-frame
+    search (0.2 px/mm: 460 x 300 px for the default top view; its detection rate on random
+    cameras is in benchmarks/RESULTS.md, deploy section). A robot found by neither stays missing (the loop holds its last pose and the
     ``SafetySupervisor``'s ``robot_lost`` timeout stops the cars). ``window_mm = 0``: the full
     top view every frame (with the last poses as prior). The windowed frames carry no
     ``top_view`` (None); the run video warps its own. ArUco detector: always the full raw frame.
@@ -243,7 +244,7 @@ class RobotsOnly:
     """
 
     def __init__(self, detector: Detector, window_mm: float = 0.0,
-                 coarse_px_per_mm: float = 0.25) -> None:
+                 coarse_px_per_mm: float = 0.2) -> None:
         self.detector = detector
         self.window_mm = float(window_mm)
         self.coarse_px_per_mm = float(coarse_px_per_mm)
@@ -575,13 +576,17 @@ class DeployLoop:
                 guard.check(StopReason(MAX_STEPS, f"stopped after {c.max_steps} steps"))
             t0 = time.perf_counter()
             self._write_notes()
+            fallback = None  # whether the frame needed the vision's fallback search (RobotsOnly)
             if not first:
                 frame = self._read(guard, supervisor)
                 if self.frozen is not None:
                     guard.check(self.frozen.check(frame.image, frame.t_s))
                 self._check_link(guard)
+                before = getattr(self.robot_detector, "fallback_frames", None)
                 t1, c1 = time.perf_counter(), time.thread_time()
                 det = self.robot_detector(frame.image, start_det)
+                if before is not None:
+                    fallback = self.robot_detector.fallback_frames != before
             else:  # the startup frame is the first control frame
                 t1, c1 = time.perf_counter(), time.thread_time()
             first = False
@@ -604,7 +609,7 @@ class DeployLoop:
                            phase=self.seq.phase.name,
                            poses=[None if h else poses[i] for i, h in enumerate(held)],
                            held=held, cmd=commands, wheels=[wheels[r] for r in self.robot_ids],
-                           lat_ms=dict(lat), leader=leader, refs=refs,
+                           lat_ms=dict(lat), vision_fallback=fallback, leader=leader, refs=refs,
                            truth=None if frame.truth is None
                            else [frame.truth[r] for r in self.robot_ids])
             t5 = time.perf_counter()

@@ -12,7 +12,9 @@ written), no pickle. Record types, in file order::
     | step   | every control period         | k, frame, t_s, phase, poses (per robot [x mm, y mm, |
     |        |                              | theta rad] or null), held (pose is the last good    |
     |        |                              | one), cmd ([v mm/s, w rad/s]), wheels ([left, right]|
-    |        |                              | mm/s as sent), lat_ms {stage: ms}, leader, refs,    |
+    |        |                              | mm/s as sent), lat_ms {stage: ms}, vision_fallback  |
+    |        |                              | (a robot was not in its window: the coarse search   |
+    |        |                              | ran; null at step 0), leader, refs,                 |
     |        |                              | truth (SIL only: the simulator's poses)             |
     | event  | a sequencer event            | step, phase, message                                |
     | fault  | SIL: an injected fault acted | fault (spec), kind, robot_id, at_s (as given), t_s  |
@@ -23,7 +25,8 @@ written), no pickle. Record types, in file order::
     |        |                              | stop_confirmation ({by: acknowledged | watchdog,    |
     |        |                              | t_s} from the bridge's reports, or null), success,  |
     |        |                              | failure, steps, paths, group_path, phases, frames   |
-    |        |                              | _sent, latency_ms {stage: {median, p90, max}}; SIL: |
+    |        |                              | _sent, latency_ms {stage: {median, p90, max}},      |
+    |        |                              | vision_full_frames, vision_fallback_frames; SIL:    |
     |        |                              | stood_still_s (every car still from then, true      |
     |        |                              | poses), stood_still_per_robot_s, faults             |
 

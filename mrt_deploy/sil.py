@@ -362,12 +362,15 @@ def run_sil(scenario: MissionScenario | None = None, *, seed: int = 0,
             robot: RobotConfig | None = None, mission: MissionConfig | None = None,
             loop: LoopConfig | None = None, config: VisionConfig | None = None,
             noise_std: float = 2.0, max_frames: int = 100_000,
-            faults: Sequence[Fault] = ()) -> SilRun:
+            faults: Sequence[Fault] = (),
+            hide: Callable[[float], set[int]] | None = None) -> SilRun:
     """One mission in SIL (``scenario`` or ``sample_scenario(seed)``); see the module docstring.
 
     ``camera_width_px`` scales the synthetic webcam (1920: 1080p); ``top_view_px_per_mm``
     overrides the detector's top-view scale (vision config ``top_view.px_per_mm``).
-    ``faults``: ``mrt_deploy.faults.Fault`` list to inject. A ``LinkError`` that ends the loop
+    ``faults``: ``mrt_deploy.faults.Fault`` list to inject. ``hide``: simulated time [s] -> the
+    robots left out of that frame (``SimCamera.hide``: occlusions, e.g. shorter than the loop's
+    ``lost_robot_timeout_s`` for the vision's fallback search). A ``LinkError`` that ends the loop
     (the port gone) is returned in ``SilRun.error`` (the log is closed, the cars stopped by
     their watchdog); after the loop the cars are simulated on until they all stand still.
     """
@@ -385,6 +388,7 @@ def run_sil(scenario: MissionScenario | None = None, *, seed: int = 0,
                         disturbance=DisturbanceConfig.coerce(disturbance), seed=seed,
                         noise_std=noise_std, render_px_per_mm=render_px_per_mm,
                         max_frames=max_frames)
+        cam.hide = hide
         calib = camera.calibration
         # the homography of the set-up, fitted on a frame of the arena before the cars are put
         # in (a car standing at a corner hides part of a corner marker)

@@ -328,7 +328,7 @@ def test_lost_car_in_a_convoy_is_found_again_without_sharing_a_mark(overhead):
 
 def test_fallback_search_of_a_1080p_frame_is_not_a_full_frame_search(overhead, monkeypatch):
     """A car hidden from the camera (not drawn) in a 1920 x 1080 frame: each frame searches the
-    robots' windows and the whole top view at 0.25 px/mm, never the full 1 px/mm top view
+    robots' windows and the whole top view at 0.2 px/mm, never the full 1 px/mm top view
     (warping it is most of a full-frame search's cost); under a tenth of its pixels in all.
     The hidden car stays missing (the loop's robot_lost timeout is for it), the others are
     found where they are, frame after frame."""
@@ -353,7 +353,7 @@ def test_fallback_search_of_a_1080p_frame_is_not_a_full_frame_search(overhead, m
         assert "full" not in kinds and kinds.count("coarse") == 1
         assert all(box[2] - box[0] <= 201 and box[3] - box[1] <= 201
                    for kind, box in vision.searched if kind == "window")
-        assert [box[2] for kind, box in vision.searched if kind == "coarse"] == [0.25]
+        assert [box[2] for kind, box in vision.searched if kind == "coarse"] == [0.2]
         assert _searched_px(vision.searched) < 0.1 * full_px, vision.searched
     assert vision.fallback_frames == 3 and vision.full_frames == 0
 

@@ -437,15 +437,16 @@ class Detector:
 
     def robots_coarse(self, frame: np.ndarray, last: dict[int, RobotPose] | None,
                       px_per_mm: float, searched: list | None = None) -> dict[int, RobotPose]:
-        """HSV robot poses in the whole top view warped at ``px_per_mm`` (0.25: 1/16 of the
-        pixels of the 1 px/mm view), all robots assigned at once with the ``last`` poses as
-        prior (``detect_robots_hsv``). Coarse (mark centroids from 4 mm pixels): it says where
-        a lost robot is, for a window search at full scale there. ``searched`` gets
-        ``("coarse", (width, height, px_per_mm))``."""
+        """HSV robot poses in the whole top view warped at ``px_per_mm`` (0.2: 1/25 of the
+        pixels of the 1 px/mm view; nearest-pixel sampling), all robots assigned at once with
+        the ``last`` poses as prior (``detect_robots_hsv``). Coarse (mark centroids from 5 mm
+        pixels): it says where a lost robot is, for a window search at full scale there.
+        ``searched`` gets ``("coarse", (width, height, px_per_mm))``."""
         view, warper = self.coarse_view(px_per_mm)
         if searched is not None:
             searched.append(("coarse", (*view.size_px, view.px_per_mm)))
-        return detect_robots_hsv(warper.warp(frame), view, self.config, last=last)
+        return detect_robots_hsv(warper.warp(frame, cv2.INTER_NEAREST), view, self.config,
+                                 last=last)
 
     def detect(self, frame: np.ndarray) -> Detections:
         top = self.warper.warp(frame)

@@ -206,9 +206,10 @@ class TopViewWarper:
         map_y = raw[:, 1].reshape(h, w).astype(np.float32)
         self._map1, self._map2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
 
-    def warp(self, frame: np.ndarray) -> np.ndarray:
+    def warp(self, frame: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+        """The whole top view (``interpolation``: cv2.INTER_NEAREST for a coarse search)."""
         self.calibration.check_frame(frame)
-        return cv2.remap(frame, self._map1, self._map2, cv2.INTER_LINEAR,
+        return cv2.remap(frame, self._map1, self._map2, interpolation,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def warp_window(self, frame: np.ndarray, u0: int, v0: int, u1: int, v1: int) -> np.ndarray:
