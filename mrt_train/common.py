@@ -132,14 +132,19 @@ def evaluate(policy: TensorDictModuleBase, env: EnvBase, episodes: int, max_step
 
 def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                       max_steps: int = 100_000, on_episode: Callable[[int], None] | None = None,
-                      stop_loops: bool = True) -> list[dict[str, float]]:
-    """Deterministic episodes (the policy's mean / argmax action), one dict per finished episode.
+                      stop_loops: bool = True, exploration: ExplorationType = ExplorationType.DETERMINISTIC,
+                      return_key: str | tuple[str, ...] = "episode_reward") -> list[dict[str, float]]:
+    """Deterministic episodes (the policy's mean / argmax action; ``exploration`` picks another
+    mode), one dict per finished episode.
 
     Keys: ``return``, ``length``; ``success`` (1.0 / 0.0) where the env reports ``is_success``
     (PathFollow, PointFollow) or an A* ``optimal_return`` (GridPath: terminated = goal reached);
     ``optimal_return`` (GridPath, A*'s return from the episode's start); ``distance_error_mm``
     (mean over the episode's steps) and ``final_distance_error_mm`` where the env reports
-    ``distance_error``. Each of the env's ``B`` batched worlds contributes its first
+    ``distance_error``; ``line_error_mm`` (the episode's mean over steps of the mean |line error|
+    over the formation's lines) where it reports ``line_errors``. The return is ``return_key``'s
+    ``RewardSum``, summed over an agent group (the formation's team return:
+    ``marl.EPISODE_REWARD_KEY``). Each of the env's ``B`` batched worlds contributes its first
     ``ceil(episodes / B)`` episodes, so short episodes are not over-represented; stops after
     ``max_steps`` env steps at the latest. ``on_episode(n)`` is called with the number of
     episodes that count and have just ended (a progress bar's ``update``).
@@ -150,16 +155,17 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
 
     Not TorchRL's ``env.rollout`` + ``RewardSum``: ``rollout`` runs a fixed number of steps or
     stops at the first done, it has no per-world episode count under partial resets and no loop
-    cut (``marl.evaluate_formation`` is the formation's version, with team returns and line errors).
+    cut (``marl.evaluate_formation`` reads the formation's figures from it).
     """
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)
     done_eps: list[list[dict[str, float]]] = [[] for _ in range(n_envs)]
     steps = torch.zeros(n_envs)
     err_sum = torch.zeros(n_envs)
+    line_sum = torch.zeros(n_envs)
     optimal = torch.full((n_envs,), float("nan"))
     stopper = CycleStopper.of(env) if stop_loops else None
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+    with set_exploration_type(exploration), torch.no_grad():
         td = env.reset()
         if stopper is not None:
             stopper.start()
@@ -174,9 +180,11 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
             if "distance_error" in nxt.keys():
                 err = nxt.get("distance_error").reshape(n_envs, -1)[:, 0].float()
                 err_sum += err
+            if "line_errors" in nxt.keys():
+                line_sum += nxt.get("line_errors").abs().reshape(n_envs, -1).mean(-1)
             done = nxt.get("done").reshape(n_envs, -1).any(-1)
             if done.any():
-                ret = nxt.get("episode_reward")
+                ret = nxt.get(return_key)
                 ret = (ret.sum(-2) if ret.dim() > nxt.get("done").dim() else ret).reshape(n_envs, -1)[:, 0]
                 success = None
                 if "is_success" in nxt.keys():
@@ -192,11 +200,14 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                     if "distance_error" in nxt.keys():
                         ep["distance_error_mm"] = float(err_sum[i] / steps[i])
                         ep["final_distance_error_mm"] = float(err[i])
+                    if "line_errors" in nxt.keys():
+                        ep["line_error_mm"] = float(line_sum[i] / steps[i])
                     if len(done_eps[i]) < per_env and on_episode is not None:
                         on_episode(1)
                     done_eps[i].append(ep)
                 steps[done] = 0
                 err_sum[done] = 0
+                line_sum[done] = 0
             if stopper is not None:
                 if done.any():
                     stopper.start(done)

@@ -40,14 +40,14 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 
 from torchrl.envs import ActionScaling, Compose, EnvBase, ObservationNorm, RewardSum, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from mrt_train.algorithms.ppo import ppo_epochs, sync_policy
-from mrt_train.common import (TrainResult, clip_and_step, finished_episode_returns, make_base_env, make_replay_buffer,
-                              total_loss, train_algorithm)
+from mrt_train.common import (TrainResult, clip_and_step, evaluate_episodes, finished_episode_returns, make_base_env,
+                              make_replay_buffer, total_loss, train_algorithm)
 from mrt_train.config import MARL_ALGORITHMS, MARLLossConfig, ConfigError, load_config, validate
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, mlp
@@ -203,50 +203,17 @@ def evaluate_formation(policy: TensorDictModuleBase, env: EnvBase, episodes: int
     ``ceil(episodes / B)`` episodes (its first ones count, so short episodes are not
     over-represented); line errors are ``("next", "line_errors")`` [B, E] in mm.
 
-    Not TorchRL's ``env.rollout`` + ``RewardSum``: ``rollout`` runs a fixed number of steps (or
-    stops at the first done), while these figures need each world's first complete episodes
-    under partial resets, as ``common.evaluate_episodes`` counts them for the single-agent tasks
-    (which adds GridPath's loop cut, ``mrt_train.cycles``); this loop adds the team return and
-    the line errors of the agent group."""
-    n_envs = max(1, env.batch_size.numel())
-    per_env = -(-episodes // n_envs)
-    rets: list[list[float]] = [[] for _ in range(n_envs)]
-    errs: list[list[float]] = [[] for _ in range(n_envs)]
-    succ: list[list[float]] = [[] for _ in range(n_envs)]
-    lens: list[list[int]] = [[] for _ in range(n_envs)]
-    err_sum = torch.zeros(n_envs)
-    steps = torch.zeros(n_envs)
-    with set_exploration_type(exploration), torch.no_grad():
-        td = env.reset()
-        for _ in range(max_steps):
-            td = policy(td)
-            td, td_next = env.step_and_maybe_reset(td)
-            nxt = td.get("next")
-            err_sum += nxt.get("line_errors").abs().reshape(n_envs, -1).mean(-1)
-            steps += 1
-            done = nxt.get("done").reshape(n_envs)
-            if done.any():
-                team = nxt.get(EPISODE_REWARD_KEY).reshape(n_envs, -1).sum(-1)
-                success = nxt.get("is_success").reshape(n_envs)
-                for i in done.nonzero().squeeze(-1).tolist():
-                    rets[i].append(float(team[i]))
-                    errs[i].append(float(err_sum[i] / steps[i]))
-                    succ[i].append(float(success[i]))
-                    lens[i].append(int(steps[i]))
-                err_sum[done] = 0.0
-                steps[done] = 0.0
-            if all(len(r) >= per_env for r in rets):
-                break
-            td = td_next
-
-    def first(lists: list[list[float]]) -> list[float]:
-        return [x for per in lists for x in per[:per_env]][:episodes]
+    The episodes are ``common.evaluate_episodes``'s (not TorchRL's ``env.rollout`` + ``RewardSum``:
+    see there why), with the team return of the agent group."""
+    eps = evaluate_episodes(policy, env, episodes, max_steps, stop_loops=False, exploration=exploration,
+                            return_key=EPISODE_REWARD_KEY)
 
     def mean(xs: list[float]) -> float:
         return float(sum(xs) / len(xs)) if xs else float("nan")
 
-    return FormationEval(returns=first(rets), line_error_mm=mean(first(errs)), success_rate=mean(first(succ)),
-                         mean_length=mean(first(lens)), line_errors=first(errs), lengths=[float(n) for n in first(lens)])
+    errs, succ, lens = ([e[k] for e in eps] for k in ("line_error_mm", "success", "length"))
+    return FormationEval(returns=[e["return"] for e in eps], line_error_mm=mean(errs), success_rate=mean(succ),
+                         mean_length=mean(lens), line_errors=errs, lengths=lens)
 
 
 def formation_figures(policy: TensorDictModuleBase, env: EnvBase, episodes: int) -> dict[str, Any]:
