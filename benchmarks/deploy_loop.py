@@ -15,8 +15,13 @@ perspective and noise) and reads the per-step stage latencies from the run log:
   instant (every robot, every step).
 
 Set-ups: the default (1.0 px/mm top view; each frame warps and searches only a 200 mm window
-around each robot's last pose, ``LoopConfig.robot_window_mm``, with a full-frame search for a
-robot not found there), and the full-frame search every frame at 1.0 and 0.5 px/mm.
+around each robot's last pose, ``LoopConfig.robot_window_mm``; a robot not found there is looked
+for in the whole top view at 0.2 px/mm, then in a full-scale window at the pose found there),
+the same with robot 1 hidden from the camera (not drawn) 3 frames of every 10 (0.3 s, below the
+0.5 s ``robot_lost`` timeout), which forces that fallback search in those frames (and in the
+frames that find the car again), and the full-frame search every frame at 1.0 and 0.5 px/mm.
+Fallback frames: the steps whose record says ``vision_fallback``; their loop compute (CPU time)
+against the 10 ms budget.
 
 Marks at their height: the twin renders the cars as boxes with their marks on a 60 mm top plate
 (``SceneRenderer``). Two further parts measure the vision alone on such frames:
@@ -27,7 +32,9 @@ Marks at their height: the twin renders the cars as boxes with their marks on a 
   frame of the same camera, the true intrinsics (and, for HSV, the intrinsics calibrated from
   12 chessboard views of that camera); position / heading error against the truth
   and the detection rate, with the parallax correction and without it (the same top views
-  searched as if the marks lay on the floor), HSV and ArUco robot detectors;
+  searched as if the marks lay on the floor), HSV and ArUco robot detectors, and (HSV) the
+  loop's coarse fallback search alone (``Detector.robots_coarse``, the whole top view at 0.2
+  px/mm, no last poses: what it finds is where the loop then searches a full-scale window);
 - close cars: convoys (3 cars nose to tail, 6-10 mm between bodies, random place and
   heading), side-by-side pairs (8-20 mm apart) and crossings (one car's nose beside another's
   side): a case passes when every car is found within 3 mm and 2 degrees, full frame and
@@ -63,10 +70,19 @@ from _common import HERE  # noqa: E402
 GOAL_COMPUTE_MS = 10.0
 GOAL_POSITION_MM = 5.0
 GOAL_HEADING_DEG = 3.0
-# name: (top-view scale [px/mm], LoopConfig.robot_window_mm; 0 = full-frame search every frame)
-SETUPS = {"top view 1.0 px/mm, robot windows 200 mm (default)": (1.0, 200.0),
-          "top view 1.0 px/mm, full frame": (1.0, 0.0),
-          "top view 0.5 px/mm, full frame": (0.5, 0.0)}
+HIDDEN_ROBOT = 1
+HIDDEN_FRAMES = (5, 6, 7)  # of every 10 frames (0.1 s each): 0.3 s unseen, then seen again
+# name: (top-view scale [px/mm], LoopConfig.robot_window_mm (0 = full-frame search every
+# frame), robot 1 hidden in HIDDEN_FRAMES of every 10)
+SETUPS = {"top view 1.0 px/mm, robot windows 200 mm (default)": (1.0, 200.0, False),
+          "default, robot 1 hidden 0.3 s of every 1 s (fallback searches)": (1.0, 200.0, True),
+          "top view 1.0 px/mm, full frame": (1.0, 0.0, False),
+          "top view 0.5 px/mm, full frame": (0.5, 0.0, False)}
+
+
+def hide_robot(t_s: float, dt_s: float = 0.1) -> set[int]:
+    """``run_sil(hide=...)``: robot 1 left out of the frames HIDDEN_FRAMES of every 10."""
+    return {HIDDEN_ROBOT} if int(round(t_s / dt_s)) % 10 in HIDDEN_FRAMES else set()
 
 
 def machine() -> str:
@@ -79,7 +95,8 @@ def stats(values) -> dict[str, float]:
             "max": float(v.max()), "n": int(v.size)}
 
 
-def mission(seed: int, px_per_mm: float, window_mm: float, max_steps: int) -> dict:
+def mission(seed: int, px_per_mm: float, window_mm: float, max_steps: int,
+            hidden: bool = False) -> dict:
     from mrt_deploy.loop import LoopConfig
     from mrt_deploy.replay import pose_errors
     from mrt_deploy.runlog import read_log
@@ -89,21 +106,32 @@ def mission(seed: int, px_per_mm: float, window_mm: float, max_steps: int) -> di
         t0 = time.perf_counter()
         run = run_sil(seed=seed, out_dir=out, disturbance=True, camera_width_px=1920,
                       render_px_per_mm=1.0, top_view_px_per_mm=px_per_mm,
-                      loop=LoopConfig(video=False, max_steps=max_steps, robot_window_mm=window_mm))
+                      loop=LoopConfig(video=False, max_steps=max_steps, robot_window_mm=window_mm),
+                      hide=hide_robot if hidden else None)
         wall = time.perf_counter() - t0
         log = read_log(run.result.log_path)
     steps = log.steps[1:]  # step 0 reuses the start-up frame (no capture / vision time)
     lat = {s: [st["lat_ms"][s] for st in steps] for s in ("vision", "policy", "send")}
     compute = [a + b + c for a, b, c in zip(lat["vision"], lat["policy"], lat["send"])]
     cpu = [st["lat_ms"]["compute_cpu"] for st in steps]
+    fb = [i for i, st in enumerate(steps) if st.get("vision_fallback")]
+    fallback = None if not fb else {
+        "frames": len(fb), "compute_cpu_ms": stats([cpu[i] for i in fb]),
+        "compute_ms": stats([compute[i] for i in fb]),
+        "vision_ms": stats([lat["vision"][i] for i in fb])}
     return {"success": run.result.success, "reason": None if run.result.reason is None
             else str(run.result.reason), "steps": run.result.steps, "wall_s": wall,
             "vision_full_frames": log.end.get("vision_full_frames"),
+            "vision_fallback_frames": log.end.get("vision_fallback_frames"), "fallback": fallback,
+            "hidden_steps": sum(1 for st in steps if st["held"][HIDDEN_ROBOT]),
             "compute_ms": stats(compute), "compute_cpu_ms": stats(cpu), **{f"{k}_ms": stats(v) for k, v in lat.items()},
             "vision_error": pose_errors(log)}
 
 
-def vision_split(px_per_mm: float, window_mm: float, frames: int = 30) -> dict:
+def vision_split(px_per_mm: float, window_mm: float, frames: int = 30,
+                 hidden: bool = False) -> dict:
+    """CPU time of the vision stage's parts over ``frames`` frames (``hidden``: robot 1 not
+    drawn after the first frame, so that every ``RobotsOnly`` call is a fallback search)."""
     from mrt_deploy.loop import RobotsOnly
     from mrt_deploy.sil import SimBridge, SimCamera, scaled_camera, short_scenario
     from mrt_deploy.vision import ArenaHomography, Detector, load_config
@@ -114,7 +142,7 @@ def vision_split(px_per_mm: float, window_mm: float, frames: int = 30) -> dict:
     bridge = SimBridge()
     cam = SimCamera(short_scenario(), bridge, config=config, camera=camera, robot=RobotConfig(),
                     disturbance=DisturbanceConfig())
-    images = [cam.render() for _ in range(frames)]
+    images = [cam.render({HIDDEN_ROBOT} if hidden and i else ()) for i in range(frames)]
     bridge.close()
     det = Detector(config, camera.calibration,
                    ArenaHomography.from_markers(images[0], camera.calibration, config))
@@ -150,6 +178,7 @@ def _error_stats(pos, head, wanted, seen) -> dict:
 
 
 CALIBRATED = "corrected, intrinsics from a chessboard calibration"
+COARSE = "corrected, whole top view at 0.2 px/mm (the loop's fallback search, before its full-scale window)"
 
 
 def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
@@ -168,6 +197,7 @@ def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
         acc = {"corrected": ([], [], 0, 0), "floor (no parallax correction)": ([], [], 0, 0)}
         if style == "hsv":
             acc[CALIBRATED] = ([], [], 0, 0)
+            acc[COARSE] = ([], [], 0, 0)
         calib_rms = []
         heights, cam_err = [], []
         t_detect = []
@@ -199,6 +229,7 @@ def raised_marks_accuracy(cameras: int, frames: int, seed: int = 11) -> dict:
                     t_detect.append((time.thread_time() - t0) * 1e3)
                     found["floor (no parallax correction)"] = detect_robots_hsv(top, flat, config)
                     found[CALIBRATED] = det_cal.detect(frame).robots
+                    found[COARSE] = det.robots_coarse(frame, None, 0.2)
                 else:
                     floor_mm = det._aruco_floor(frame)
                     found = {"corrected": robot_poses_from_markers(floor_mm, config, det.view)}
@@ -334,7 +365,7 @@ def main() -> None:
     record["raised_marks"] = acc = raised_marks_accuracy(args.accuracy_cameras,
                                                          args.accuracy_frames)
     for style in ("hsv", "aruco"):
-        for name in ("corrected", CALIBRATED, "floor (no parallax correction)"):
+        for name in ("corrected", CALIBRATED, COARSE, "floor (no parallax correction)"):
             if name not in acc[style]:
                 continue
             e = acc[style][name]
@@ -354,10 +385,10 @@ def main() -> None:
         out.write_text(json.dumps(record, indent=2))
         print(f"-> {out}")
         return
-    for name, (px, window_mm) in SETUPS.items():
+    for name, (px, window_mm, hidden) in SETUPS.items():
         print(f"{name}: SIL mission seed {args.seed} at 1080p ...", flush=True)
-        r = mission(args.seed, px, window_mm, args.max_steps)
-        r["vision_split"] = vision_split(px, window_mm)
+        r = mission(args.seed, px, window_mm, args.max_steps, hidden)
+        r["vision_split"] = vision_split(px, window_mm, hidden=hidden)
         record["setups"][name] = r
         c, e = r["compute_ms"], r["vision_error"]
         print(f"  {r['steps']} steps ({r['vision_full_frames']} searched in the full frame), success "
@@ -367,6 +398,13 @@ def main() -> None:
               f"{r['policy_ms']['median']:.2f}, send {r['send_ms']['median']:.2f}); position "
               f"error median {e['position_mm']['median']:.2f} mm, heading "
               f"{e['heading_deg']['median']:.2f} deg", flush=True)
+        if r["fallback"]:
+            f = r["fallback"]
+            print(f"  {f['frames']} fallback frames (a robot not in its window): CPU time median "
+                  f"{f['compute_cpu_ms']['median']:.1f} ms p90 {f['compute_cpu_ms']['p90']:.1f} ms "
+                  f"max {f['compute_cpu_ms']['max']:.1f} ms (budget {GOAL_COMPUTE_MS:g} ms); wall "
+                  f"median {f['compute_ms']['median']:.1f} ms p90 {f['compute_ms']['p90']:.1f} ms",
+                  flush=True)
     record["load_after"] = os.getloadavg()[0]
     out = HERE / "results" / "deploy_loop.json"
     out.parent.mkdir(exist_ok=True)
@@ -392,16 +430,19 @@ def write_results_md(record: dict) -> None:
              "frame (camera rendering excluded), as wall clock and as the CPU time of the same "
              "stages (thread time: it leaves out the waits for a core that other jobs hold); "
              "median and p90 over the mission's steps. Vision error = measured against true "
-             "poses, all robots, all steps. Full-frame searches: the frames (after the start-up "
-             "frame) in which a robot was not found in its window and the whole top view was "
-             "searched.", "",
-             "| set-up | steps | full-frame searches | success | compute median [ms] | compute p90 [ms] | "
+             "poses, all robots, all steps (a hidden robot's held pose left out). Full-frame "
+             "searches: the frames (after the start-up frame) in which the whole top view was "
+             "searched at full scale; fallback searches: the frames in which a robot was not "
+             "found in its window and the whole top view was searched at 0.2 px/mm (then a "
+             "full-scale window where that found it).", "",
+             "| set-up | steps | full-frame searches | fallback searches | success | compute median [ms] | compute p90 [ms] | "
              "CPU time median / p90 [ms] | vision / policy / send median [ms] | position error "
-             "median [mm] | heading error median [deg] |", "|---|---:|---:|---|---:|---:|---|---|---:|---:|"]
+             "median [mm] | heading error median [deg] |", "|---|---:|---:|---:|---|---:|---:|---|---|---:|---:|"]
     for name, r in record["setups"].items():
         c, e = r["compute_ms"], r["vision_error"]
         lines.append(
-            f"| {name} | {r['steps']} | {r.get('vision_full_frames')} | {r['success']} | "
+            f"| {name} | {r['steps']} | {r.get('vision_full_frames')} | "
+            f"{r.get('vision_fallback_frames')} | {r['success']} | "
             f"{c['median']:.1f} | {c['p90']:.1f} | "
             f"{r['compute_cpu_ms']['median']:.1f} / {r['compute_cpu_ms']['p90']:.1f} | "
             f"{r['vision_ms']['median']:.1f} / {r['policy_ms']['median']:.2f} / "
@@ -415,7 +456,21 @@ def write_results_md(record: dict) -> None:
         _goal(r["vision_error"]["position_mm"]["median"], GOAL_POSITION_MM)
         for r in record["setups"].values()) + "; heading error " + ", ".join(
         _goal(r["vision_error"]["heading_deg"]["median"], GOAL_HEADING_DEG)
-        for r in record["setups"].values()) + ".", "",
+        for r in record["setups"].values()) + ".", ""]
+    fallbacks = {n: r["fallback"] for n, r in record["setups"].items() if r.get("fallback")}
+    if fallbacks:
+        lines += ["Fallback frames alone (a robot not in its window: the 0.2 px/mm search of the "
+                  "whole top view ran; the frames with robot 1 hidden and those that found it "
+                  "again), loop compute per frame against the " + f"{GOAL_COMPUTE_MS:g} ms budget: " +
+                  "; ".join(
+                      f"{n}: {f['frames']} frames, CPU time median {f['compute_cpu_ms']['median']:.1f}"
+                      f" / p90 {f['compute_cpu_ms']['p90']:.1f} / max {f['compute_cpu_ms']['max']:.1f}"
+                      f" ms (median {_goal(f['compute_cpu_ms']['median'], GOAL_COMPUTE_MS)}, p90 "
+                      f"{_goal(f['compute_cpu_ms']['p90'], GOAL_COMPUTE_MS)}), wall clock median "
+                      f"{f['compute_ms']['median']:.1f} / p90 {f['compute_ms']['p90']:.1f} ms, "
+                      f"vision wall median {f['vision_ms']['median']:.1f} ms"
+                      for n, f in fallbacks.items()) + ".", ""]
+    lines += [
         "Vision stage split (CPU time, median of 30 frames): " + "; ".join(
             f"{n}: undistort + top-view remap {r['vision_split']['warp_cpu_ms']:.1f} ms, the "
             f"loop's per-frame vision (RobotsOnly) {r['vision_split']['robots_only_cpu_ms']:.1f}"
@@ -439,7 +494,7 @@ def write_results_md(record: dict) -> None:
                   "| detector | poses | position median [mm] | p95 [mm] | max [mm] | heading p95 "
                   "[deg] | detected |", "|---|---|---:|---:|---:|---:|---:|"]
         for style in ("hsv", "aruco"):
-            for name in ("corrected", CALIBRATED, "floor (no parallax correction)"):
+            for name in ("corrected", CALIBRATED, COARSE, "floor (no parallax correction)"):
                 if name not in acc[style]:
                     continue
                 e = acc[style][name]

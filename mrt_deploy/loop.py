@@ -211,7 +211,8 @@ COARSE_AGREE_RAD = math.radians(20.0)
 
 def _agree(a: RobotPose, b: RobotPose) -> bool:
     turn = abs((a.theta_rad - b.theta_rad + math.pi) % (2 * math.pi) - math.pi)
-    return math.hypot(a.x_mm - b.x_mm, a.y_mm - b.y_mm) <= COARSE_AGREE_MM and turn <= COARSE_AGREE_RAD
+    return (math.hypot(a.x_mm - b.x_mm, a.y_mm - b.y_mm) <= COARSE_AGREE_MM
+            and turn <= COARSE_AGREE_RAD)
 
 
 class RobotsOnly:
@@ -232,9 +233,10 @@ class RobotsOnly:
     marks: a blob serves one robot only, and every pose is a full-scale one. Never the full
     top view at full scale: such a frame costs the windows plus about 1/25 of a full-frame
     search (0.2 px/mm: 460 x 300 px for the default top view; its detection rate on random
-    cameras is in benchmarks/RESULTS.md, deploy section). A robot found by neither stays missing (the loop holds its last pose and the
-    ``SafetySupervisor``'s ``robot_lost`` timeout stops the cars). ``window_mm = 0``: the full
-    top view every frame (with the last poses as prior). The windowed frames carry no
+    cameras is in benchmarks/RESULTS.md, deploy section). A robot found by neither stays
+    missing (the loop holds its last pose and the ``SafetySupervisor``'s ``robot_lost``
+    timeout stops the cars). ``window_mm = 0``: the full top view every frame (with the last
+    poses as prior). The windowed frames carry no
     ``top_view`` (None); the run video warps its own. ArUco detector: always the full raw frame.
 
     Statistics: ``full_frames`` (frames searched in the full top view at full scale),
