@@ -92,7 +92,8 @@ from tensordict import TensorDict
 from torch import nn
 
 from mrt_deploy import bundled as bundles
-from mrt_envs.baselines import Kanayama, PurePursuit
+from mrt_envs.baselines import PurePursuit
+from mrt_envs.mission.sequencer import mission_kanayama
 from mrt_envs.dynamics import RobotConfig
 from mrt_envs.mission import AStarPlanner, Planner
 
@@ -116,7 +117,7 @@ PLANNER_FALLBACKS = ("none", "astar")
 CLASSICAL: dict[str, dict[str, Callable[[RobotConfig], Any]]] = {
     "planner": {"astar": lambda robot: AStarPlanner()},
     "path_follower": {"purepursuit": lambda robot: PurePursuit(robot=robot)},
-    "point_follower": {"kanayama": lambda robot: Kanayama(robot=robot)},
+    "point_follower": {"kanayama": lambda robot: mission_kanayama(robot)},
 }
 
 

@@ -140,7 +140,8 @@ def test_cli_sim_nan_command_stops_before_the_first_step(tmp_path, capsys, monke
 # `MissionConfig.align_ki`): a holding robot 4 deg off the formation heading whose wheel bias
 # cancelled the proportional turn (236, 282, 284: phase 2's time limit), and robots orbiting their
 # stopped references ~10 mm off, just outside `TrackConfig.done_tolerance_mm` (247, 299: phase 4's
-# time limit; 299 in `mrt demo` as well).
+# time limit; 299 in `mrt demo` as well; 247 still in SIL with the PI alone, until
+# `MissionConfig.settle_seek_soft_mm`).
 ALIGN_STALL_SEEDS = (236, 282, 284)
 ORBIT_SEEDS = (247, 299)
 
@@ -177,10 +178,22 @@ def test_the_alignment_turn_grows_while_the_heading_error_stays():
     assert torch.allclose(align_turn(herr, holding, integral, cfg, robot)[0], first)
 
 
-@pytest.mark.parametrize("seed", [236])
-def test_sil_with_disturbance_completes_an_alignment_stall_seed(seed, tmp_path):
-    """At 960 px, as the benchmark: 236 failed in SIL (robot 2, 1 mm, 4 deg) but not in mrt demo."""
+@pytest.mark.parametrize("seed", [236, 247])
+def test_sil_with_disturbance_completes_the_seeds_that_failed(seed, tmp_path):
+    """At 960 px, as the benchmark: 236 failed in SIL (robot 2, 1 mm, 4 deg) but not in mrt demo;
+    247's robots orbited their stopped references until phase 4's time limit."""
     run = run_sil(None, seed=seed, out_dir=tmp_path, disturbance=True, camera_width_px=960,
                   render_px_per_mm=0.5, loop=LoopConfig(video=False))
     r = run.result
     assert r.reason is None and r.success, (r.reason, r.failure)
+
+
+def test_the_mission_and_the_deploy_spec_use_one_classical_point_follower():
+    from mrt_deploy.policies import Policies
+    from mrt_envs.mission import mission_kanayama
+
+    k = mission_kanayama(RobotConfig())
+    assert k.seek_soft_mm == MissionConfig().settle_seek_soft_mm
+    scen = sample_scenario(247)
+    assert MissionSequencer(scen.arena, scen.loading_xy, scen.delivery_xy).point_follower == k
+    assert Policies.from_specs(robot=RobotConfig()).point_follower == k

@@ -112,10 +112,10 @@ def test_sequencer_plugs_in_other_planner_and_controllers(result):
     """A plugged-in planner, path follower and point follower are the ones the sequencer runs:
     wrappers that delegate to the defaults reproduce the default mission exactly, each having been
     called in its phases with that phase's observations; a point follower that stalls fails phase 4."""
-    from mrt_envs.baselines import Kanayama, PurePursuit
+    from mrt_envs.baselines import PurePursuit
     from mrt_envs.dynamics import DisturbanceConfig, RobotConfig
     from mrt_envs.maps import astar
-    from mrt_envs.mission import SimRobots
+    from mrt_envs.mission import SimRobots, mission_kanayama
 
     scen = sample_scenario(SEED)
     calls = {"plan": [], "path": [], "point": []}
@@ -126,7 +126,7 @@ def test_sequencer_plugs_in_other_planner_and_controllers(result):
             return astar(free, start, goal)
 
     robot = RobotConfig()
-    pure_pursuit, kanayama = PurePursuit(robot=robot), Kanayama(robot=robot)
+    pure_pursuit, kanayama = PurePursuit(robot=robot), mission_kanayama(robot)
 
     def path_follower(obs):
         calls["path"].append(tuple(obs.shape))

@@ -70,10 +70,11 @@ from mrt_envs.mission.planning import (
 )
 from mrt_envs.mission.record import MissionRecorder, MissionResult, collisions, line_errors, safety_rules
 from mrt_envs.mission.scenario import MissionScenario, sample_scenario
-from mrt_envs.mission.sequencer import MissionEvent, MissionSequencer, Phase, PhaseRecord, Policy
+from mrt_envs.mission.sequencer import MissionEvent, MissionSequencer, Phase, PhaseRecord, Policy, mission_kanayama
 from mrt_envs.mission.sim import SimRobots, run_mission
 
 __all__ = [
+    "mission_kanayama",
     "AStarPlanner", "Cell", "MissionConfig", "MissionEvent", "MissionMap", "MissionRecorder", "MissionResult",
     "MissionScenario", "MissionSequencer", "Phase", "PhaseRecord", "Planner", "Policy", "SimRobots", "cell_centre",
     "cell_of", "cells_to_waypoints", "collisions", "default_offsets", "footprint_cells", "formation_slots",

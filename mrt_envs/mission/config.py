@@ -59,6 +59,11 @@ class MissionConfig:
         loading_pause_s: wait at the loading point (the object is put on the robots) [s].
         follow_max_s: time limit of phase 2 [s].
         formation_max_s: time limit of phase 4 [s].
+        settle_seek_soft_mm: the mission's default point follower is `Kanayama` with this
+            `seek_soft_mm` (the trackers' default is 20): phase 4 ends when every robot is within
+            `TrackConfig.done_tolerance_mm` (10) of its stopped reference, and with the softer
+            seek a wheel bias kept robots orbiting ~10 mm off it until the time limit (SIL with the
+            disturbance, seeds 247 and 299 of 200-299; `mrt demo`: 299) [mm].
         max_scenario_tries: random scenarios drawn before `sample_scenario` gives up.
     """
 
@@ -82,13 +87,14 @@ class MissionConfig:
     loading_pause_s: float = 0.0
     follow_max_s: float = 150.0
     formation_max_s: float = 200.0
+    settle_seek_soft_mm: float = 5.0
     max_scenario_tries: int = 50
 
     LIMITS: ClassVar[dict[str, Range]] = {
         **{name: POSITIVE for name in (
             "formation_radius_mm", "waypoint_stride", "group_waypoint_stride", "yield_lookahead_s", "yield_max_s",
             "arrive_tolerance_mm", "hold_tolerance_mm", "align_tolerance_rad", "align_gain", "align_integral_max_rad_s",
-            "follow_max_s", "formation_max_s", "max_scenario_tries")},
+            "follow_max_s", "formation_max_s", "settle_seek_soft_mm", "max_scenario_tries")},
         **{name: NON_NEGATIVE for name in (
             "group_clearance_mm", "min_group_distance_cells", "min_start_separation_cells", "avoid_goal_cells",
             "yield_distance_mm", "yield_holding_mm", "align_ki", "loading_pause_s")},

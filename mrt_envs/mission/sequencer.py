@@ -79,6 +79,12 @@ class MissionEvent:
     message: str
 
 
+def mission_kanayama(robot: RobotConfig | None = None, config: MissionConfig | None = None) -> Kanayama:
+    """The mission's classical point follower: `Kanayama` with `MissionConfig.settle_seek_soft_mm`
+    (the sequencer's default, and mrt_deploy's `kanayama` spec)."""
+    return Kanayama(robot=robot or RobotConfig(), seek_soft_mm=(config or MissionConfig()).settle_seek_soft_mm)
+
+
 class MissionSequencer:
     """The four mission phases as a state machine fed with measured poses (see the module docstring).
 
@@ -124,7 +130,7 @@ class MissionSequencer:
         self.n = self.offsets.shape[0]
         self.planner = planner or AStarPlanner()
         self.path_follower = path_follower or PurePursuit(robot=self.robot)
-        self.point_follower = point_follower or Kanayama(robot=self.robot)
+        self.point_follower = point_follower or mission_kanayama(self.robot, self.cfg)
         self.leader_cfg, self.follow_cfg, self.track_cfg = leader or LeaderConfig(), follow or FollowConfig(), track or TrackConfig()
         self.dt = self.robot.dt_s
         self.loading = (float(loading_xy[0]), float(loading_xy[1]))
