@@ -84,19 +84,24 @@ CLOSE_THE_GAP: dict[str, str] = {
         "memoryless policy: Kanayama tolerates the delay, the DDPG policy (trained 374 CPU-s, 187k frames, "
         "the machine at load ~4) does not. Next steps: the previous action in the observation (or a two-frame "
         "stack), then more than 10 minutes; the policy trained without disturbance does no better on the "
-        "model-selection seed 10000 (9.3 mm, 86 % success)."),
+        "model-selection seed 10000 (9.3 mm, 86 % success). A residual DDPG on Kanayama "
+        "(`pointfollow_residual_dist`, 5,000 critic-only steps first) was stopped at 100k frames (~5 CPU-min "
+        "on the loaded machine): its periodic held-out evaluations (32 episodes each, not the same episodes "
+        "from one evaluation to the next) showed no gain over its first, Kanayama alone (3.57 mm, then "
+        "4.07-4.40 mm)."),
     "formation": (
-        "the IPPO policy ties Kanayama on the RMS line error (both ~8 mm, set by the lag behind the offset "
-        "references in the leader's turns: the error is as large after the start transient as during it) and "
-        "is worse on the largest line error (sharper peaks in the leader's 90-degree turns, "
-        "benchmarks/results/formation_errors.png). The 5 mm target asks for better than both: "
-        "a reward on the line errors themselves (the env rewards each robot's own distance to its reference), "
-        "the neighbours in the observation with a centralised critic (MAPPO), and a longer budget (399 CPU-s "
-        "here at load ~4)."),
+        "the learned policy is a residual (`formation_residual`: IPPO's correction on top of Kanayama, 570 "
+        "CPU-s, best periodic evaluation at 655k frames); it is 0.3 mm ahead of Kanayama on the mean RMS line "
+        "error and 1.7 mm behind on the per-episode maximum. Both ~8 mm come from the lag behind the offset "
+        "references in the leader's turns (benchmarks/results/formation_errors.png), which a correction of at "
+        "most 0.25 of the action box learnt from each robot's own distance to its reference removes only in "
+        "part. The 5 mm target asks for more: a reward on the line errors themselves, the neighbours in the "
+        "observation with a centralised critic (MAPPO), the leader's turn rate as a feed-forward, a longer "
+        "budget. The former non-residual IPPO preset (formation_best) scored 8.24 mm (max 48.4) here."),
     "formation_dist": (
-        "the same as without disturbance plus the one-period command delay (see PointFollow + disturbance); "
-        "Kanayama, the most accurate classical controller here (10.2 mm, but 98 % completion), is 2.2 mm ahead "
-        "of the learned policy; the 30 mm RMS target itself is met."),
+        "Kanayama, the most accurate classical controller here (10.2 mm, but 98 % completion, so not the best "
+        "classical by this table's rule), is 0.15 mm ahead of the residual policy on the mean and 5.3 mm on "
+        "the per-episode maximum; the 30 mm RMS target is met."),
 }
 
 
@@ -381,7 +386,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 # role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
 PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
            "point_follower": "pointfollow_best", "point_follower_dist": "pointfollow_best_dist",
-           "formation": "formation_best"}
+           "formation": "formation_residual"}
 QUIET = ["logger.progress_bar=false"]
 
 
