@@ -107,6 +107,12 @@ class MissionMap:
     def shape(self) -> tuple[int, int]:
         return tuple(self.free_robot.shape)
 
+    @property
+    def size_mm(self) -> tuple[float, float]:
+        """The arena's (width, height) [mm]: the grid times the cell size."""
+        rows, cols = self.shape
+        return cols * CELL_MM, rows * CELL_MM
+
 
 def default_offsets(offsets_mm: torch.Tensor | None, radius_mm: float = FORMATION_RADIUS_MM) -> torch.Tensor:
     """The formation offsets [n, 2] (leader frame, mm); the default is a triangle of three robots."""

@@ -115,8 +115,7 @@ class MissionResult:
 
     def safety(self) -> dict:
         """`safety_rules` of the true poses: distances between robots and to the wall [mm]."""
-        rows, cols = self.arena.shape
-        return safety_rules(self.poses, self.robot_radius_mm, (cols * CELL_MM, rows * CELL_MM))
+        return safety_rules(self.poses, self.robot_radius_mm, self.arena.size_mm)
 
     def metrics(self) -> dict:
         """JSON-ready summary: success, phase durations, formation errors, collisions, path lengths."""
@@ -187,8 +186,7 @@ class MissionRecorder:
         s = self.seq
         poses = torch.stack(self.poses)
         t = len(self.commands)
-        rows, cols = s.arena.shape
-        broken = safety_rules(poses, s.robot.radius_mm, (cols * CELL_MM, rows * CELL_MM))["broken"]
+        broken = safety_rules(poses, s.robot.radius_mm, s.arena.size_mm)["broken"]
         success, failure = s.success, s.failure
         if success and broken is not None:  # the hardware loop would have stopped it
             success, failure = False, f"SAFETY: {broken}"
