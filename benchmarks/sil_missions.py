@@ -187,7 +187,7 @@ def write_results_md(record: dict) -> None:
                 else f" (cut short: {record['seeds_done']} of "
                      f"{record['seeds'][1] - record['seeds'][0] + 1} seeds)")
              + ", the default scenario of each seed, A*, "
-             "pure pursuit, Kanayama. SIL = `mrt-deploy sim --seed S --no-video "
+             "pure pursuit, Kanayama (the mission's, `mrt_envs.mission.mission_kanayama`). SIL = `mrt-deploy sim --seed S --no-video "
              f"[--disturbance]` ({w} x {h} synthetic webcam); mrt demo = `mrt demo --seed S "
              "[--disturbance]`'s simulated mission on the same scenario, which has no safety "
              "supervisor but counts a mission that broke the loop's stop rules as failed; "
