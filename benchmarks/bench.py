@@ -78,7 +78,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     cfg = load_config(spec["preset"], spec["overrides"])
     result = train(cfg)
     keep = ("frames", "elapsed_s", "episodes", "reward_mean", "reward_ci_low", "reward_ci_high", "success_rate",
-            "success_ci_low", "success_ci_high", "distance_error_mean_mm", "optimality_gap")
+            "success_ci_low", "success_ci_high", "distance_error_mean_mm", "tracking_error_mean_mm", "optimality_gap")
     return {**spec, "frames": result.frames, "updates": result.updates, "seconds": result.seconds,
             "cpu_seconds": result.cpu_seconds, "stop_reason": result.stop_reason,
             "episodes": len(result.episode_returns),

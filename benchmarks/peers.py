@@ -170,7 +170,8 @@ def held_out(policy: TensorDictModuleBase, env_cfg: DictConfig | dict, seed: int
     methods saw the same episodes)."""
     from mrt_train.common import evaluate_episodes, make_env, summarize_episodes, wilson_interval
 
-    env = make_env(OmegaConf.create(env_cfg) if isinstance(env_cfg, dict) else env_cfg, seed, num_envs=episodes)
+    env = make_env(OmegaConf.create(env_cfg) if isinstance(env_cfg, dict) else env_cfg, seed, num_envs=episodes,
+                   evaluation=True)  # tracking_error: the cross-track distance to the path
     cpu = time.process_time()
     eps = evaluate_episodes(policy, env, episodes)
     env.close()
@@ -527,10 +528,10 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                                 f"{p['test_seed']}, deterministic policy. SB3: its defaults (PPO: 8 envs, n_steps 256; "
                                 f"SAC: 1 env), observation scaled by {p['sb3_obs_scale']} (as `{SCALE_PRESET}`), actions in [-1, 1].",
                   "", "| method | run (seed) | frames | CPU-s | frames per CPU-s | mean return | success [95 % CI] | "
-                      "mean tracking error [mm] | load |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+                      "mean cross-track error [mm] | load |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for alg, a in p["algorithms"].items():
             for r in a["runs"]:
-                err = r.get("distance_error_mean_mm")
+                err = r.get("tracking_error_mean_mm")  # absent in records before the cross-track figure
                 lines.append(f"| {r['method']} | {r['run']} | {r['frames']:,} | {r['cpu_s']:.0f} | {r['fps_cpu']:,.0f} | "
                              f"{r['reward_mean']:.1f} | {_ci(r)} | {'-' if err is None else f'{err:.1f}'} | "
                              f"{r['load_before']:.1f} |")
@@ -540,8 +541,8 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"; mean return ours {mean_of(a['runs'], ours_m, 'reward_mean'):.1f}, SB3 "
                          f"{mean_of(a['runs'], peer_m, 'reward_mean'):.1f}; success ours "
                          f"{mean_of(a['runs'], ours_m, 'success_rate'):.3f}, SB3 {mean_of(a['runs'], peer_m, 'success_rate'):.3f}"
-                         f"; mean tracking error ours {mean_of(a['runs'], ours_m, 'distance_error_mean_mm'):.1f} mm, SB3 "
-                         f"{mean_of(a['runs'], peer_m, 'distance_error_mean_mm'):.1f} mm.")
+                         f"; mean tracking error (cross-track) ours {mean_of(a['runs'], ours_m, 'tracking_error_mean_mm'):.1f}"
+                         f" mm, SB3 {mean_of(a['runs'], peer_m, 'tracking_error_mean_mm'):.1f} mm.")
             lines.append(verdict(a["runs"], ours_m, peer_m))
             first = next(r for r in a["runs"] if r["method"] == ours_m)
             if first.get("train_kwargs") != first.get("eval_kwargs"):

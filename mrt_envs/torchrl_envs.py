@@ -7,7 +7,12 @@ come through the `_reset` key, as TorchRL collectors send them. Keys:
   `expert_action` int64 [B] (A*'s move), `optimal_actions` bool [B, 8] (every move that starts a
   shortest path; ties are common on an 8-connected grid), `optimal_return` [B, 1].
 - PathFollow / PointFollow: `observation` float32 [B, D], `action` float32 [B, 2] (v, w),
-  `is_success` bool [B, 1], `distance_error` [B, 1] mm.
+  `is_success` bool [B, 1], `distance_error` [B, 1] mm (PathFollow: to the current waypoint, what
+  the robot aims at; PointFollow: to the moving reference point); with `tracking_error=True` also
+  `tracking_error` [B, 1] mm, the distance to the reference itself (PathFollow: the cross-track
+  distance to the reference path polyline, `PathFollowCore.cross_track_errors`, which costs about
+  as much as a step at 1,024 robots, hence opt-in; PointFollow: the same as `distance_error`).
+  Evaluation envs (`mrt_train.common.make_env(..., evaluation=True)`) turn it on.
 - Formation: (`agents`, `observation`) [B, n, D], (`agents`, `action`) [B, n, 2],
   (`agents`, `reward`) [B, n, 1], `state` [B, S], `line_errors` [B, E] mm,
   (`agents`, `collision`) bool [B, n, 1]; done flags at the root [B, 1].
@@ -139,13 +144,19 @@ class GridPathBatched(_CoreEnv):
 
 
 class _MotionBatched(_CoreEnv):
-    def _specs(self, obs_dim: int) -> None:
+    def _specs(self, obs_dim: int, tracking_error: bool) -> None:
+        if not isinstance(tracking_error, bool):
+            raise ArgumentError(f"{type(self).__name__}: tracking_error={tracking_error!r} must be True or False")
+        self.reports_tracking_error = tracking_error
         b = (self.num_envs,)
         r = self.core.robot
+        errors = {"distance_error": Unbounded(shape=(*b, 1), device=self.device)}
+        if tracking_error:
+            errors["tracking_error"] = Unbounded(shape=(*b, 1), device=self.device)
         self.observation_spec = Composite(
             observation=Unbounded(shape=(*b, obs_dim), device=self.device),
             is_success=Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device),
-            distance_error=Unbounded(shape=(*b, 1), device=self.device),
+            **errors,
             shape=b,
         )
         self.action_spec = Bounded(
@@ -169,31 +180,37 @@ class _MotionBatched(_CoreEnv):
 class PathFollowBatched(_MotionBatched):
     """`mrt_envs/PathFollow-v0` with B robots (see `mrt_envs.envs.motion.PathFollowEnv`)."""
 
-    def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
+    def __init__(self, num_envs: int, device="cpu", tracking_error: bool = False, **kwargs) -> None:
         kwargs.setdefault("max_steps", TIME_LIMITS["mrt_envs/PathFollow-v0"])
         super().__init__(path_follow_core(num_envs, device=device, **kwargs), device)
-        self._specs(self.core.obs_dim)
+        self._specs(self.core.obs_dim, tracking_error)
         self._core_action_shape = (num_envs, 2)
 
     def _obs(self) -> dict[str, torch.Tensor]:
         c = self.core
         err = torch.hypot(c.target[:, 0] - c.pose[:, 0], c.target[:, 1] - c.pose[:, 1])
-        return {"observation": c.observation(), "distance_error": err.unsqueeze(-1)}
+        out = {"observation": c.observation(), "distance_error": err.unsqueeze(-1)}
+        if self.reports_tracking_error:
+            out["tracking_error"] = c.cross_track_errors().unsqueeze(-1)
+        return out
 
 
 class PointFollowBatched(_MotionBatched):
     """`mrt_envs/PointFollow-v0` with B robots (see `mrt_envs.envs.motion.PointFollowEnv`)."""
 
-    def __init__(self, num_envs: int, device="cpu", **kwargs) -> None:
+    def __init__(self, num_envs: int, device="cpu", tracking_error: bool = False, **kwargs) -> None:
         kwargs.setdefault("max_steps", TIME_LIMITS["mrt_envs/PointFollow-v0"])
         super().__init__(point_follow_core(num_envs, device=device, **kwargs), device)
-        self._specs(self.core.obs_dim)
+        self._specs(self.core.obs_dim, tracking_error)
         self._core_action_shape = (num_envs, 1, 2)
 
     def _obs(self) -> dict[str, torch.Tensor]:
         c = self.core
-        err = c.errors()[:, 0]
-        return {"observation": c.observation()[:, 0], "distance_error": err.unsqueeze(-1)}
+        err = c.errors()[:, 0].unsqueeze(-1)
+        out = {"observation": c.observation()[:, 0], "distance_error": err}
+        if self.reports_tracking_error:
+            out["tracking_error"] = err.clone()
+        return out
 
 
 class FormationBatched(_CoreEnv):

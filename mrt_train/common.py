@@ -45,7 +45,8 @@ def train_algorithm(cfg: DictConfig, make_parts: Callable[[DictConfig, EnvBase],
     setup(cfg)
     factory = env_factory or make_env
     env = factory(cfg.env, cfg.experiment.seed) if env is None else env
-    eval_env = factory(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs)
+    eval_kwargs = {"evaluation": True} if factory is make_env else {}  # the formation env has its own figures
+    eval_env = factory(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs, **eval_kwargs)
     parts = make_parts(cfg, env)
     return loop(cfg, env, parts, eval_env, progress=progress), parts
 
@@ -76,15 +77,25 @@ def make_base_env(env_id: str, num_envs: int, kwargs: dict[str, Any] | None = No
     return make_one() if num_envs == 1 else SerialEnv(num_envs, make_one)
 
 
-def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device: str = "cpu") -> TransformedEnv:
+TRACKING_ENV_IDS = ("mrt_envs/PathFollow-v0", "mrt_envs/PointFollow-v0")  # report `tracking_error` on request
+
+
+def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device: str = "cpu",
+             evaluation: bool = False) -> TransformedEnv:
     """The training/eval env: base env + InitTracker (episode starts, used by demo injection
     and OU noise) + RewardSum (``episode_reward``) [+ a fixed observation scale,
     ``env.obs_scale``] + ActionScaling to [-1, 1] when the action is a continuous box (DDPG/SAC
     noise and tanh heads then live in one unit-free range; a deployed policy needs the same
     transforms, which ``env.transform`` holds) [+ ``ResidualAction`` when ``env.residual`` names
-    a classical controller that the policy's action corrects]."""
+    a classical controller that the policy's action corrects]. With ``evaluation`` the motion
+    envs also report ``tracking_error`` (the distance to the reference itself: cross-track to the
+    path, distance to the moving point; opt-in because the cross-track distance costs about a
+    step), which :func:`evaluate_episodes` summarises."""
     n = env_cfg.num_envs if num_envs is None else num_envs
-    base = make_base_env(env_cfg.id, n, OmegaConf.to_container(env_cfg.kwargs, resolve=True), device)
+    kwargs = OmegaConf.to_container(env_cfg.kwargs, resolve=True)
+    if evaluation and env_cfg.id in TRACKING_ENV_IDS:
+        kwargs["tracking_error"] = True
+    base = make_base_env(env_cfg.id, n, kwargs, device)
     transforms = [InitTracker(), RewardSum(in_keys=base.reward_keys)]
     if env_cfg.get("obs_scale"):
         scale = torch.tensor(list(env_cfg.obs_scale), dtype=torch.float32, device=device)
@@ -141,7 +152,10 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     (PathFollow, PointFollow) or an A* ``optimal_return`` (GridPath: terminated = goal reached);
     ``optimal_return`` (GridPath, A*'s return from the episode's start); ``distance_error_mm``
     (mean over the episode's steps) and ``final_distance_error_mm`` where the env reports
-    ``distance_error``; ``line_error_mm`` (the episode's mean over steps of the mean |line error|
+    ``distance_error`` (PathFollow: to the current waypoint, not the tracking error);
+    ``tracking_error_mm`` (mean over the episode's steps) and ``tracking_error_max_mm`` (its
+    largest) where it reports ``tracking_error`` (the distance to the reference itself, an
+    evaluation env's key: ``make_env(..., evaluation=True)``); ``line_error_mm`` (the episode's mean over steps of the mean |line error|
     over the formation's lines) where it reports ``line_errors``. The return is ``return_key``'s
     ``RewardSum``, summed over an agent group (the formation's team return:
     ``marl.EPISODE_REWARD_KEY``). Each of the env's ``B`` batched worlds contributes its first
@@ -162,6 +176,8 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     done_eps: list[list[dict[str, float]]] = [[] for _ in range(n_envs)]
     steps = torch.zeros(n_envs)
     err_sum = torch.zeros(n_envs)
+    track_sum = torch.zeros(n_envs)
+    track_max = torch.zeros(n_envs)
     line_sum = torch.zeros(n_envs)
     optimal = torch.full((n_envs,), float("nan"))
     stopper = CycleStopper.of(env) if stop_loops else None
@@ -180,6 +196,10 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
             if "distance_error" in nxt.keys():
                 err = nxt.get("distance_error").reshape(n_envs, -1)[:, 0].float()
                 err_sum += err
+            if "tracking_error" in nxt.keys():
+                track = nxt.get("tracking_error").reshape(n_envs, -1)[:, 0].float()
+                track_sum += track
+                track_max = torch.maximum(track_max, track)
             if "line_errors" in nxt.keys():
                 line_sum += nxt.get("line_errors").abs().reshape(n_envs, -1).mean(-1)
             done = nxt.get("done").reshape(n_envs, -1).any(-1)
@@ -200,6 +220,9 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                     if "distance_error" in nxt.keys():
                         ep["distance_error_mm"] = float(err_sum[i] / steps[i])
                         ep["final_distance_error_mm"] = float(err[i])
+                    if "tracking_error" in nxt.keys():
+                        ep["tracking_error_mm"] = float(track_sum[i] / steps[i])
+                        ep["tracking_error_max_mm"] = float(track_max[i])
                     if "line_errors" in nxt.keys():
                         ep["line_error_mm"] = float(line_sum[i] / steps[i])
                     if len(done_eps[i]) < per_env and on_episode is not None:
@@ -207,6 +230,8 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                     done_eps[i].append(ep)
                 steps[done] = 0
                 err_sum[done] = 0
+                track_sum[done] = 0
+                track_max[done] = 0
                 line_sum[done] = 0
             if stopper is not None:
                 if done.any():
@@ -268,7 +293,9 @@ def wilson_interval(successes: float, n: int, z: float = 1.959964) -> tuple[floa
 def summarize_episodes(episodes: list[dict[str, float]]) -> dict[str, float]:
     """The thesis's evaluation figures over ``episodes`` (from :func:`evaluate_episodes`):
     mean/max/min episode reward, mean length, success rate, mean/max/min distance error (motion
-    control) and the optimality gap to A* (GridPath): ``optimality_gap`` = mean(R* - R) and
+    control; PathFollow's is to the current waypoint), the tracking error where episodes have it
+    (``tracking_error_mean_mm`` with its bootstrap ``tracking_error_ci_low`` / ``_high``, the mean
+    per-episode maximum ``tracking_error_episode_max_mm`` and ``tracking_error_worst_mm``) and the optimality gap to A* (GridPath): ``optimality_gap`` = mean(R* - R) and
     ``optimal_rate``, the fraction of episodes whose return matched A*'s (gap <= 1e-3). With them
     the 95 % intervals: ``reward_ci_low`` / ``reward_ci_high`` (bootstrap of the mean return over
     the episodes, :func:`bootstrap_ci`) and ``success_ci_low`` / ``success_ci_high`` (Wilson)."""
@@ -288,6 +315,12 @@ def summarize_episodes(episodes: list[dict[str, float]]) -> dict[str, float]:
         out.update(distance_error_mean_mm=float(d.mean()), distance_error_max_mm=float(d.max()),
                    distance_error_min_mm=float(d.min()),
                    final_distance_error_mean_mm=float(np.mean([e["final_distance_error_mm"] for e in episodes])))
+    if "tracking_error_mm" in episodes[0]:
+        t = np.array([e["tracking_error_mm"] for e in episodes])
+        t_max = np.array([e["tracking_error_max_mm"] for e in episodes])
+        t_low, t_high = bootstrap_ci(t)
+        out.update(tracking_error_mean_mm=float(t.mean()), tracking_error_ci_low=t_low, tracking_error_ci_high=t_high,
+                   tracking_error_episode_max_mm=float(t_max.mean()), tracking_error_worst_mm=float(t_max.max()))
     if "optimal_return" in episodes[0]:
         opt = np.array([e["optimal_return"] for e in episodes])
         gap = opt - r

@@ -27,6 +27,7 @@ stderr (``--no-progress`` hides it).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -42,7 +43,11 @@ ROWS = [  # (key, label, unit)
     ("episodes", "episodes", ""), ("reward_mean", "mean episode reward", ""), ("reward_max", "max episode reward", ""),
     ("reward_min", "min episode reward", ""), ("reward_std", "std episode reward", ""),
     ("success_rate", "success rate", ""), ("length_mean", "mean episode length", "steps"),
-    ("distance_error_mean_mm", "mean distance error", "mm"), ("distance_error_max_mm", "max distance error", "mm"),
+    ("tracking_error_mean_mm", "mean tracking error (to the reference)", "mm"),
+    ("tracking_error_episode_max_mm", "mean per-episode max tracking error", "mm"),
+    ("tracking_error_worst_mm", "worst tracking error", "mm"),
+    ("distance_error_mean_mm", "mean distance error (PathFollow: to the current waypoint)", "mm"),
+    ("distance_error_max_mm", "max distance error", "mm"),
     ("distance_error_min_mm", "min distance error", "mm"),
     ("final_distance_error_mean_mm", "mean final distance error", "mm"),
     ("optimal_return_mean", "mean A* return", ""), ("optimality_gap", "optimality gap R* - R", ""),
@@ -119,7 +124,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     if marl:
         from mrt_train.marl import formation_figures as evaluate_fn, make_formation_env as env_factory
     else:
-        evaluate_fn, env_factory = None, make_env
+        evaluate_fn, env_factory = None, functools.partial(make_env, evaluation=True)
     n_envs = num_envs or max(cfg.logger.eval_num_envs, 1)
 
     variant = f" with --env {env_kwargs}" if env_kwargs else ""
