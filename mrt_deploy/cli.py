@@ -38,6 +38,9 @@ Adding a subcommand: write a function
 arguments and ``set_defaults(handler=fn)`` where ``fn(args) -> int``; then append it to
 ``COMMANDS`` below. Handlers raise ``CliError`` (or the vision/link errors listed in
 ``USER_ERRORS``) for bad input; ``main`` prints the message and returns 2.
+
+One module for every subcommand, on purpose: each is a thin ``add_<name>_command`` / ``_cmd_<name>`` pair
+over code that lives elsewhere, and they share the argument types and the user-error handling above.
 """
 
 from __future__ import annotations

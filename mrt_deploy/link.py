@@ -29,6 +29,9 @@ Usage (the later hardware loop)::
         link.send(0, left_mm_s=120.0, right_mm_s=80.0)
         link.send_many({1: (50, 50), 2: (0, 0)})
     # leaving the block sent zero speeds to every car and closed the port
+
+One module, on purpose: ``SerialLink`` and ``DryRunLink`` are the two implementations of one
+``_LinkBase`` interface and share its rate limit, clamping, encoding and stop logic.
 """
 
 from __future__ import annotations

@@ -75,6 +75,9 @@ Deploying a trained checkpoint::
 
 The follower's actions are in the training env's units (v mm/s, w rad/s); the sequencer clips
 them to the deployed robot's bounds (``RobotConfig``).
+
+One module, on purpose: it owns one rule, spec -> policy object, and the loaders, observation checks
+and the learned planner are the cases of that one dispatch, sharing its role tables and errors.
 """
 
 from __future__ import annotations

@@ -46,6 +46,9 @@ raises on garbage. After a candidate frame fails (truncated, corrupted) the sear
 the byte after its start byte, and a candidate whose checksum holds is still refused when a
 valid frame starts inside it (a truncated frame's header followed by the next frame's bytes can
 match the checksum by chance, 2^-16): no valid frame is lost behind a truncated one.
+
+One file by necessity: it is copied as it is onto the micro:bit, so the encoder, the decoder and the
+CRC travel together.
 """
 
 try:

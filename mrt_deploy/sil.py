@@ -28,6 +28,9 @@ confirmation) on the simulated clock too: ``SimCamera.sleep`` moves the cars mea
 Faults (``run_sil(faults=...)``, ``mrt_deploy.faults``) are injected at a simulated time; the
 run log gets a ``fault`` record for each, and the end record says when every car stood still
 (``stood_still_s``, from the simulator's true poses, simulated on after the loop ended).
+
+One module, on purpose: the simulated bridge, camera and cars are the parts of one twin that
+``run_sil`` wires together on one simulated clock; none of them is used without the others.
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@ Two layers:
 
 Poses are ``RobotPose(x_mm, y_mm, theta_rad)`` in the world frame (x right, y down, theta
 from +x toward +y). The grid is int8 (rows, cols) = (24, 40): 0 free, -1 obstacle.
+
+One module, on purpose: both layers work on the same types (``Rect``, ``Blob``, ``RobotPose``,
+``Detections``) and ``Detector`` calls the functions directly; the drawing (``annotate``, ``tune``)
+stays beside the detection whose output it shows.
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@
 
 Colours are the centres of the config's HSV ranges, so a frame rendered from a config is
 detected with that config.
+
+One module, on purpose: every renderer draws the same arena model (``TopView``, the config's colours
+and markers) through the same camera model, and the samplers draw their random inputs; the tests
+and the SIL camera rely on them agreeing.
 """
 
 from __future__ import annotations
