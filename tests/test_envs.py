@@ -379,28 +379,42 @@ def test_render_rgb_array(env_id):
 
 
 def test_held_observations_never_change_while_buffers_are_reused():
+    """GridPathCore.observation's guarantee: a held observation, a view of it or a numpy array
+    made from it never changes, while the memory of frame strips nobody holds any more is reused
+    (held ones pin their strip; in between, none is held and released strips come back)."""
     core = GridPathCore(8, max_steps=30)
     core.seed(0)
     core.reset()
     g = torch.Generator().manual_seed(0)
-    held, copies, pool_hits = [], [], 0
-    for t in range(80):
+    held, copies, strips, switches = [], [], set(), 0
+    last = None
+    for t in range(400):
         reward, term, trunc = core.step(torch.randint(0, 8, (8,), generator=g))
         obs = core.observation()
-        pool_hits += any(obs is b for b in core._pool)
-        if t % 3 == 0:  # keep some, drop the rest so their buffers get reused
+        ptr = obs.untyped_storage().data_ptr()
+        switches += ptr != last
+        strips.add(ptr)
+        last = ptr
+        keep = t < 100 or 250 <= t < 300
+        if keep and t % 3 == 0:
             held.append(obs)
             copies.append(obs.clone())
-        if t % 5 == 0:
-            view = obs[2:4]  # a view alone also pins the buffer
+        if keep and t % 5 == 0:
+            view = obs[2:4, 1:]  # a view alone also pins the strip
             held.append(view)
             copies.append(view.clone())
+        if keep and t % 7 == 0:
+            array = obs.numpy()[5]  # and so does a numpy array made from it
+            held.append(array)
+            copies.append(array.copy())
+        del obs
         done = term | trunc
         if done.any():
             core.reset(done)
-    assert pool_hits > len(core._pool)  # pooled buffers were handed out more than once
+    assert switches > len(strips)  # strips were reused
     for h, c in zip(held, copies):
-        assert torch.equal(h, c)
+        assert (h == c).all()
+    assert len(held) > 50
 
 
 def test_grid_numpy_and_torch_moves_agree():

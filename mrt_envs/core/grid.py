@@ -3,14 +3,16 @@
 The Gymnasium env (`mrt_envs.envs.GridPathEnv`) is this class with B = 1 and the TorchRL
 env (`mrt_envs.make_batched("mrt_envs/GridPath-v0", B)`) wraps it directly.
 
-Contract on returned tensors: every tensor this class hands out is fresh and is never
-written to afterwards, so collectors may keep references.
+Contract on returned tensors: every tensor this class hands out is never written to afterwards,
+so collectors, replay buffers and ``env.rollout`` may keep references. Successive observations
+share the memory of the frames they have in common (``observation``): read them, or copy one
+before writing into it (the Gymnasium view hands out copies).
 """
 
 from __future__ import annotations
 
 import math
-import sys
+import weakref
 
 import numpy as np
 import torch
@@ -36,6 +38,14 @@ HIT_REWARD = -3.0  # table 3.3
 FRAMES = 4
 THESIS_UPSCALE = 4
 OBS_MODES = ("compact", "thesis")
+STRIP_BYTES = 64 * 2**20  # target size of one frame strip (see GridPathCore.observation)
+FREE_STRIPS = 2  # released strips kept for reuse
+
+
+def _release(free: list, buf: np.ndarray) -> None:
+    """Finaliser of a strip: called once no tensor or array refers to its memory any more."""
+    if len(free) < FREE_STRIPS:
+        free.append(buf)
 
 
 class GridPathCore:
@@ -98,8 +108,13 @@ class GridPathCore:
         self.optimal_return = torch.zeros(b, device=dev)
         hr, hc = self.half
         self.labels = torch.full((b, r + 2 * hr, c + 2 * hc), OBSTACLE, dtype=torch.int8, device=dev)
-        self.frames = torch.zeros(b, FRAMES, *crop, dtype=torch.int8, device=dev)
-        self._pool: list[torch.Tensor] = []  # observation buffers, see _free_buffer
+        # Frames live in time-major strips [slots, B, h, w]; the observation is a view of the newest
+        # FRAMES slots, and a slot is never written once an observation shows it (see observation()).
+        self.strip_slots = max(2 * FRAMES, min(64, STRIP_BYTES // (b * crop[0] * crop[1])))
+        self._free_strips: list[np.ndarray] = []  # released CPU strips, filled by _release
+        self._strip, self._slot = self._new_strip(), FRAMES
+        self._strip[:FRAMES] = 0
+        self._frames: torch.Tensor | None = None  # the view of the newest FRAMES slots, made on demand
         # Crop gathers: torch's CPU advanced indexing over this strided view is ~100x slower
         # than numpy's (measured: 8 ms vs 7 us for one env), so the CPU path indexes a numpy
         # view sharing the tensor's memory; other devices use torch.
@@ -149,28 +164,75 @@ class GridPathCore:
         for name in self.STATE:
             if state[name] is None:
                 continue
-            if name == "frames":  # handed out by observation(): replace, never write into it
-                self.frames = state[name].to(self.device).clone()
+            if name == "frames":  # slots shown by an observation are never written: new slots
+                start = self._advance(FRAMES)
+                self._strip[start : start + FRAMES] = self._native(state[name].to(self.device).transpose(0, 1))
             else:  # in place: numpy views (the CPU step, the crop windows) share these tensors' memory
                 getattr(self, name).copy_(state[name])
         self.gen.set_state(state["generator"])
         self.initialised = bool(state["initialised"])
 
-    def _window(self, idx: torch.Tensor, pos: torch.Tensor | None) -> torch.Tensor:
+    def _native(self, t: torch.Tensor) -> np.ndarray | torch.Tensor:
+        """``t`` as the strips' array type: a numpy view on the CPU, the tensor itself elsewhere."""
+        return t.numpy() if isinstance(self._windows, np.ndarray) else t
+
+    def _window(self, idx: torch.Tensor, pos: torch.Tensor | None) -> np.ndarray | torch.Tensor:
         """The robot-centred crop [n, h, w] of envs `idx` at cells `pos` [n, 2] (None: every
-        env at its robot's cell)."""
+        env at its robot's cell): a new numpy array on the CPU, a tensor elsewhere."""
         if isinstance(self._windows, np.ndarray):
             if pos is None:
                 r, c = np.divmod(self.cell.numpy(), self.cfg.cols)
             else:
                 r, c = pos[:, 0].numpy(), pos[:, 1].numpy()
             win = self._windows[idx.numpy(), r, c]
-            win[:, self.half[0], self.half[1]] = ROBOT
-            return torch.from_numpy(win)
-        pos = self.pos if pos is None else pos
-        win = self._windows[idx, pos[:, 0], pos[:, 1]]
+        else:
+            pos = self.pos if pos is None else pos
+            win = self._windows[idx, pos[:, 0], pos[:, 1]]
         win[:, self.half[0], self.half[1]] = ROBOT
         return win
+
+    def _new_strip(self) -> np.ndarray | torch.Tensor:
+        """Memory for ``strip_slots`` frames of every env that no tensor or array refers to.
+
+        On the CPU, a released strip or a new one: writing a fresh observation stack for 4096 envs
+        means ~50 MB of new memory per step, and the page faults of a fresh allocation cost more
+        than the copy. The strip is handed out as ``torch.from_numpy(handle)``, ``handle`` being a
+        numpy view made for it: every tensor, view, storage or array derived from that tensor keeps
+        ``handle`` alive, so ``handle``'s finaliser runs (and returns the memory to the free list)
+        only once nothing refers to it. The core writes through ``handle`` itself (returned here).
+        Other devices allocate: their caching allocators recycle memory without page faults.
+        """
+        shape = (self.strip_slots, self.num_envs, *self.crop)
+        if self.device.type != "cpu":
+            self._strip_tensor = torch.empty(shape, dtype=torch.int8, device=self.device)
+            return self._strip_tensor
+        buf = self._free_strips.pop() if self._free_strips else np.empty(shape, dtype=np.int8)
+        handle = buf.view()
+        weakref.finalize(handle, _release, self._free_strips, buf).atexit = False
+        self._strip_tensor = torch.from_numpy(handle)
+        return handle
+
+    def _advance(self, k: int) -> int:
+        """Makes room for ``k`` new slots after the newest frame and returns the first; starts a new
+        strip when the current one is full, carrying over the frames the next observation still
+        shows (FRAMES - k of them). The view of the old newest frames stays valid."""
+        if self._slot + k > self.strip_slots:
+            keep = max(FRAMES - k, 0)
+            old, end = self._strip, self._slot
+            self._strip = self._new_strip()
+            self._strip[:keep] = old[end - keep : end]
+            self._slot = keep
+        start = self._slot
+        self._slot += k
+        self._frames = None
+        return start
+
+    @property
+    def frames(self) -> torch.Tensor:
+        """[B, FRAMES, h, w] int8: the newest frames, oldest first (a view into the current strip)."""
+        if self._frames is None:
+            self._frames = self._strip_tensor[self._slot - FRAMES : self._slot].transpose(0, 1)
+        return self._frames
 
     @property
     def pos(self) -> torch.Tensor:
@@ -229,14 +291,13 @@ class GridPathCore:
         lab = torch.where(maps.free, FREE, OBSTACLE).to(torch.int8)
         lab[ar, maps.goal[:, 0], maps.goal[:, 1]] = GOAL
         self.labels[idx, hr : hr + rows, hc : hc + cols] = lab  # internal: never handed out
-        # frames were handed out by observation(): replace, never write into them
-        if self.initialised:
-            frames = self._free_buffer()
-            frames.copy_(self.frames)
-        else:
-            frames = self.frames
-        frames[idx] = self._window(idx, maps.start).unsqueeze(1).expand(-1, FRAMES, -1, -1)
-        self.frames = frames
+        # slots shown by an observation are never written: FRAMES new ones, copies of the newest
+        # ones but for the envs loaded here, which show their start FRAMES times
+        newest = self._native(self.frames.transpose(0, 1))
+        start = self._advance(FRAMES)
+        new = self._strip[start : start + FRAMES]
+        new[...] = newest
+        new[:, self._native(idx)] = self._window(idx, maps.start)[None]
         self.initialised = True
 
     # Two path costs a + b sqrt(2) with a, b below 64 differ by more than 0.01 unless equal
@@ -280,15 +341,8 @@ class GridPathCore:
         else:
             reward, terminated, truncated = self._move_torch(action)
         frame = self._window(self.env_idx, None)
-        new_frames = self._free_buffer()
-        if self.device.type == "cpu" and self.num_envs < 256:  # numpy's copies cost less per call
-            dst, src = new_frames.numpy(), self.frames.numpy()
-            dst[:, :-1] = src[:, 1:]
-            dst[:, -1] = frame.numpy()
-        else:  # torch copies large batches on every thread
-            new_frames[:, :-1] = self.frames[:, 1:]
-            new_frames[:, -1] = frame
-        self.frames = new_frames
+        slot = self._advance(1)  # first: it may start a new strip
+        self._strip[slot] = frame
         return reward, terminated, truncated
 
     def _move_torch(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -330,27 +384,14 @@ class GridPathCore:
             truncated = (steps >= self.max_steps) & ~terminated
         return torch.from_numpy(reward), torch.from_numpy(terminated), torch.from_numpy(truncated)
 
-    def _free_buffer(self) -> torch.Tensor:
-        """An observation buffer that nobody holds any more, or a new one.
-
-        Writing a fresh 4 x 43 x 75 stack for 4096 envs means ~50 MB of new memory per step,
-        and the page faults of a fresh allocation cost more than the copy. Buffers handed out
-        earlier are reused only when no Python object refers to them (refcount) and no view
-        or storage handle shares their memory (storage use count), so a consumer that keeps
-        an observation, or any view of it, never sees it change.
-        """
-        for buf in self._pool:
-            # references: the pool list, the loop variable, getrefcount's argument; storage
-            # uses: the tensor itself and the temporary storage object made by the check
-            if sys.getrefcount(buf) == 3 and torch._C._storage_Use_Count(buf.untyped_storage()._cdata) == 2:
-                return buf
-        buf = torch.empty_like(self.frames)
-        if len(self._pool) < 4:
-            self._pool.append(buf)
-        return buf
-
     def observation(self) -> torch.Tensor:
-        """[B, 4, h, w] int8 labels (table 3.1), the last frame newest; x4 upscaled in "thesis" mode."""
+        """[B, 4, h, w] int8 labels (table 3.1), the last frame newest; x4 upscaled in "thesis" mode.
+
+        Never written to afterwards, nor is any view of it: a caller may keep it as long as it
+        likes. In "compact" mode it is a view of 4 slots of a time-major frame strip
+        ([slots, B, h, w], so not contiguous for B > 1; ``.contiguous()`` copies it); a step writes
+        one new slot, a reset FRAMES new ones, and a strip's memory is reused only once nothing
+        refers to it any more (``_new_strip``)."""
         if self.obs_mode == "thesis":
             return self.frames.repeat_interleave(THESIS_UPSCALE, dim=2).repeat_interleave(THESIS_UPSCALE, dim=3)
         return self.frames

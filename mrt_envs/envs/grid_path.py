@@ -97,8 +97,10 @@ class GridPathEnv(gym.Env):
         self._action_np = self._action.numpy() if self._cpu else None
 
     def _obs(self) -> np.ndarray:
+        """A copy: the core's observations share the memory of their common frames, and Gymnasium
+        users may write into what they are given (`env_checker` checks for shared memory)."""
         obs = self.core.observation()
-        return obs.numpy()[0] if self._cpu else obs[0].cpu().numpy()
+        return obs.numpy()[0].copy() if self._cpu else obs[0].cpu().numpy()
 
     def _info(self) -> dict[str, Any]:
         if self._cpu:  # one env on the CPU: read the expert table through numpy, no torch op
