@@ -8,8 +8,10 @@ PointFollow motion control, the formation).
 
 Modules: ``networks`` (figs 3.8-3.13, 3.16-3.18), ``distributions`` (ScaledBeta), ``config``
 (presets + validation), ``common`` (envs, buffers, eval, logging), ``algorithms.{dqn, ppo, ddpg,
-sac, demos, off_policy}``, ``marl`` (the formation: per-robot follower, IPPO / MAPPO), ``runner`` (collector backends, evaluation schedule, best model,
-checkpoint schedule, progress), ``checkpointing`` (torchrl.checkpoint save / safe load / resume),
+sac, demos, off_policy}``, ``formation`` (the formation env, per-robot follower, formation metrics),
+``marl`` (IPPO / MAPPO), ``runner`` (the one training loop: evaluation schedule, best model,
+checkpoint schedule, progress), ``collectors`` (collector backends), ``resume_state`` (env and
+collector state of a bit-exact resume), ``checkpointing`` (torchrl.checkpoint save / safe load / resume),
 ``evaluate`` (mrt-eval, mrt-train-plot), ``fakes`` (a tiny GridPath stand-in), ``train`` (CLI),
 ``app`` (Hydra app; cluster use: docs/cluster.md).
 """

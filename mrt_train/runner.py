@@ -1,7 +1,10 @@
-"""The bookkeeping every training loop shares, so a loop reads as collect -> update -> ``tracker.step``:
+"""The loop and bookkeeping every trainer shares (:class:`RunTracker`): a trainer gives
+:meth:`RunTracker.run` its collector and a ``train_batch(collector, data)`` (its buffer and
+updates); the tracker does the rest:
 
-* the collector (``collector.backend``: ``local``, ``multiprocess`` worker processes, or ``ray``
-  remote collectors),
+* the collector's life (built by :func:`mrt_train.collectors.make_collector` for
+  ``collector.backend``: ``local``, ``multiprocess`` worker processes, or ``ray`` remote
+  collectors),
 * counters and training episode returns, the moving average of the last ``checkpoint.best_window``
   episodes,
 * deterministic evaluation every ``logger.eval_interval_frames`` on the held-out eval env (its
@@ -16,7 +19,8 @@
   that reaches it ends like one that spent its frames (final evaluation, last checkpoint);
   ``collector.max_cpu_seconds`` is the same budget in CPU seconds of this process (local
   collection), for equal compute on a shared machine,
-* checkpoints every ``checkpoint.interval_frames`` and the resume (``checkpoint.resume``, below),
+* checkpoints every ``checkpoint.interval_frames`` and the resume (``checkpoint.resume``, below; its
+  env and collector components are in :mod:`mrt_train.resume_state`),
 * logging (``train/``, ``eval/``, ``loss/``, ``time/``) and a tqdm progress bar.
 
 Resume. A checkpoint holds, besides the networks, optimiser, target updater, exploration
@@ -54,33 +58,58 @@ The resumed run's wall-clock figures (``time/*``) and logs of course differ.
 
 from __future__ import annotations
 
-import datetime
-import functools
 import logging
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 from omegaconf import DictConfig
-from tensordict import TensorDict, TensorDictBase, is_tensor_collection
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl.collectors import Collector
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import EnvBase
 
 from mrt_train.checkpointing import RunCheckpointer, TrainState, read_metadata
+from mrt_train.collectors import EnvFactory, make_collector
 from mrt_train.common import RunLogger, TrainResult, evaluate_episodes, make_env, summarize_episodes
+from mrt_train.resume_state import (RESUME_STATE_COMPONENTS, CollectorState, EnvState, has_sim_state,
+                                    tensordict_from_state, tensordict_state)
 
+# re-exported: the collector and the resume components lived here before mrt_train.collectors / resume_state
+__all__ = ["FINAL_EVAL_SEED_OFFSET", "BatchOutcome", "CollectorState", "EnvState", "RunTracker", "evaluate_figures",
+           "has_sim_state", "make_collector", "tensordict_from_state", "tensordict_state"]
 FINAL_EVAL_SEED_OFFSET = 20_000  # the final evaluation's envs: seed + 20000 (periodic eval: + 10000)
 LOG = logging.getLogger(__name__)
-RESUME_STATE_COMPONENTS = ("env", "eval_env", "collector")  # what checkpoints written before them lack
 
 
 EvalFn = Callable[[TensorDictModuleBase, EnvBase, int], dict[str, Any]]  # (policy, env, episodes) -> figures
-EnvFactory = Callable[..., EnvBase]  # (env_cfg, seed, num_envs=None) -> env, as common.make_env
+
+
+@dataclass
+class BatchOutcome:
+    """What a trainer's ``train_batch(collector, data)`` did with one collector batch, for
+    :meth:`RunTracker.step`."""
+
+    frames: int  # frames in the batch
+    returns: torch.Tensor  # returns of the episodes that ended in it (1-D)
+    metrics: dict[str, float]  # the updates' ``loss/*`` figures and the trainer's own ``train/*``
+    updates: int  # gradient steps taken on it
+
+
+BatchFn = Callable[[Any, TensorDictBase], BatchOutcome]  # (collector, batch) -> what was done with it
+ProgressFn = Callable[[int, BatchOutcome], str | None]  # (frames after the batch, outcome) -> a line or None
+
+
+def progress_line(frames: int, batch: BatchOutcome) -> str | None:
+    """The progress line of ``progress=True``: the frames and the mean return of the episodes
+    that ended in the batch (none: no line)."""
+    if not len(batch.returns):
+        return None
+    return f"frames {frames:8d} return {float(batch.returns.mean()):9.2f}"
 
 
 def evaluate_figures(policy: TensorDictModuleBase, env: EnvBase, episodes: int) -> dict[str, Any]:
@@ -88,167 +117,11 @@ def evaluate_figures(policy: TensorDictModuleBase, env: EnvBase, episodes: int) 
     return summarize_episodes(evaluate_episodes(policy, env, episodes))
 
 
-def make_collector(cfg: DictConfig, env: EnvBase, policy: TensorDictModuleBase, total_frames: int,
-                   env_factory: EnvFactory = make_env) -> Any:
-    """``collector.backend=local``: one in-process ``Collector`` over ``env``. ``multiprocess``:
-    ``collector.num_collectors`` worker processes on this machine (TorchRL's ``MultiSyncCollector``),
-    each building its env as the Ray collectors do (below). ``ray``: TorchRL's
-    Ray backend (``Collector(..., backend="ray")`` -> ``RayCollector``) with
-    ``collector.num_collectors`` remote collectors, each building its own env with
-    ``env_factory(cfg.env, experiment.seed + 1000 * (i + 1))``, on the cluster at ``ray.address``
-    (or a local instance)."""
-    c = cfg.collector
-    if c.backend == "local":
-        # no trajectory ids: nothing here reads them, and TorchRL's Collector.load_state_dict
-        # draws fresh ones, which a bit-exact resume (CollectorState) would have to undo
-        return Collector(env, policy, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                         track_traj_ids=False, auto_register_policy_transforms=False)
-    env_fns = [functools.partial(env_factory, cfg.env, cfg.experiment.seed + 1000 * (i + 1))
-               for i in range(c.num_collectors)]
-    if c.backend == "multiprocess":
-        # TorchRL's MultiSyncCollector: one worker process per collector, each with its own env
-        # batch; one batch of frames_per_batch frames gathered from all of them per iteration
-        collector = Collector(env_fns, policy, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                              num_collectors=c.num_collectors, sync=True, auto_register_policy_transforms=False)
-        collector.update_policy_weights_(policy)
-        return collector
-    import ray
-
-    if not ray.is_initialized():
-        init: dict[str, Any] = {"include_dashboard": False}
-        if cfg.ray.address:
-            init["address"] = cfg.ray.address
-        elif cfg.ray.num_cpus is not None:
-            init["num_cpus"] = cfg.ray.num_cpus
-        ray.init(**init)
-    remote = {"num_cpus": cfg.ray.collector_cpus, "memory": cfg.ray.collector_memory_mb * 1024**2}
-    # TorchRL 0.14 reads the weight-sync timeout from a module constant and takes no argument for it
-    # (RayWeightSyncScheme has none): the sender's wait for the actors to join is set here
-    import torchrl.weight_update._ray as ray_weight_sync
-
-    ray_weight_sync._DIST_TIMEOUT = datetime.timedelta(seconds=cfg.ray.connect_timeout_s)
-    # frames_per_batch is per remote batch; sync=True gathers one batch from every collector
-    per_collector = max(1, c.frames_per_batch // c.num_collectors)
-    collector = Collector(env_fns, policy, frames_per_batch=per_collector, total_frames=total_frames,
-                          backend="ray", num_collectors=c.num_collectors, sync=True,
-                          backend_options={"remote_configs": remote,
-                                           "collector_kwargs": {"auto_register_policy_transforms": False}})
-    collector.update_policy_weights_(policy)
-    return collector
-
-
-def has_sim_state(env: EnvBase) -> bool:
-    """True if ``env``'s base env puts its simulation into ``state_dict()`` (torch.nn.Module's
-    extra-state protocol, the test ``Module.state_dict`` itself applies)."""
-    base = env.base_env if isinstance(env, TransformedEnv) else env
-    return type(base).get_extra_state is not torch.nn.Module.get_extra_state
-
-
-class EnvState:
-    """Checkpoint component: the simulation state of ``env``'s base env (``base_env.state_dict()``,
-    plain tensors and JSON values), which TorchRL's ``TransformedEnv.state_dict()`` leaves out (it
-    holds the transforms' buffers only). The transforms are not saved: this project's
-    (InitTracker, RewardSum, ObservationNorm, ActionScaling) keep their running values in the
-    collector's carried TensorDict (:class:`CollectorState`) and their constants come from the
-    config. The base env must pass :func:`has_sim_state`."""
-
-    def __init__(self, env: EnvBase) -> None:
-        if not has_sim_state(env):
-            raise TypeError(f"{type(env).__name__}: its base env keeps no simulation state in state_dict()")
-        self.base_env = env.base_env if isinstance(env, TransformedEnv) else env
-
-    def state_dict(self) -> dict[str, Any]:
-        return dict(self.base_env.state_dict())
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.base_env.load_state_dict(state)
-
-
-def tensordict_state(td: TensorDictBase) -> dict[str, Any]:
-    """A TensorDict of tensors as plain values: batch sizes, device and ``[key path, tensor copy]``
-    pairs (:func:`tensordict_from_state` inverts it). Non-tensor entries are refused."""
-    entries, nested = [], []
-    for key in td.keys(include_nested=True):
-        path = [key] if isinstance(key, str) else list(key)
-        value = td.get(key)
-        if is_tensor_collection(value):
-            if not isinstance(value, TensorDict):
-                raise TypeError(f"tensordict_state: entry {key!r} is a {type(value).__name__}, not a tensor")
-            nested.append([path, list(value.batch_size)])
-        elif isinstance(value, torch.Tensor):
-            entries.append([path, value.clone()])
-        else:
-            raise TypeError(f"tensordict_state: entry {key!r} is a {type(value).__name__}, not a tensor")
-    return {"batch_size": list(td.batch_size), "device": None if td.device is None else str(td.device),
-            "nested": nested, "entries": entries}
-
-
-def tensordict_from_state(state: dict[str, Any]) -> TensorDict:
-    device = state["device"]
-    td = TensorDict({}, batch_size=state["batch_size"], device=device)
-    for path, batch_size in sorted(state["nested"], key=lambda item: len(item[0])):
-        td.set(tuple(path), TensorDict({}, batch_size=batch_size, device=device))
-    for path, value in state["entries"]:
-        td.set(tuple(path), value.clone() if device is None else value.to(device))
-    return td
-
-
-class CollectorState:
-    """Checkpoint component: the TensorDict that a local TorchRL ``Collector`` carries from one
-    batch to the next (the current observation, ``is_init``, the ``RewardSum`` accumulators, the
-    OU noise state of DDPG): what its next batch starts from.
-
-    TorchRL 0.14's public ``Collector.state_dict()`` holds the transforms' buffers, the policy's
-    weights and the frame / iteration counters, not this TensorDict (its ``load_state_dict`` notes
-    that "runtime environment state is not generally serializable" and starts fresh
-    trajectories), and no public method sets it. It lives in ``Collector._carrier``; this class is
-    the one place that reads and replaces it, and the bit-exact resume tests of
-    ``tests/test_train_runs.py`` fail if a TorchRL release changes that. ``attach(collector)``
-    first: the collector is built after the checkpoint's other components are restored."""
-
-    def __init__(self) -> None:
-        self.collector: Collector | None = None
-        self.pending: dict[str, Any] | None = None  # loaded before attach: applied by attach
-
-    def attach(self, collector: Collector) -> None:
-        if not isinstance(collector, Collector) or not hasattr(collector, "_carrier"):
-            raise TypeError(f"CollectorState needs a local torchrl Collector with a carried TensorDict, got "
-                            f"{type(collector).__name__}")
-        self.collector = collector
-        if self.pending is not None:
-            self.load_state_dict(self.pending)
-            self.pending = None
-
-    def detach(self) -> None:
-        """Keeps the carried TensorDict (for the final checkpoint) and lets go of the collector,
-        before it is shut down (which deletes it)."""
-        if self.collector is not None:
-            self.pending = self.state_dict()
-            self.collector = None
-
-    def state_dict(self) -> dict[str, Any]:
-        if self.collector is None:  # detached, or a resumed run that had nothing left to collect
-            if self.pending is None:
-                raise RuntimeError("CollectorState.state_dict: no collector attached and nothing loaded")
-            return self.pending
-        return {"carrier": tensordict_state(self.collector._carrier)}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if self.collector is None:
-            self.pending = state
-            return
-        carrier = tensordict_from_state(state["carrier"])
-        if carrier.batch_size != self.collector._carrier.batch_size:
-            raise ValueError(f"the checkpoint's collector carries a batch of {tuple(carrier.batch_size)}, this "
-                             f"collector {tuple(self.collector._carrier.batch_size)} (another env.num_envs)")
-        self.collector._carrier = carrier
-
-
 class RunTracker:
     """Counters, schedules, evaluation, checkpoints, the best model, logging and progress of one run.
 
     ``evaluate_fn(policy, env, episodes)`` gives the figures of a deterministic evaluation (default:
-    :func:`evaluate_figures`; the formation's: ``mrt_train.marl.formation_figures``), and
+    :func:`evaluate_figures`; the formation's: ``mrt_train.formation.formation_figures``), and
     ``env_factory`` builds the final evaluation's envs (default: ``common.make_env``).
 
     ``components`` are the checkpointed parts of the learner; ``collector_components`` names
@@ -286,6 +159,32 @@ class RunTracker:
         self.start_frames = 0
         self.training = False  # begin() ran: evaluations then carry the training loop's elapsed time
         self.stop_reason = ""  # why the loop ended early: "episodes" or "max_seconds" ("" = the frame budget)
+
+    # -- the loop -------------------------------------------------------------------------------
+    def run(self, collector_for: Callable[[int], Any], train_batch: BatchFn, progress: bool = False,
+            progress_fn: ProgressFn = progress_line) -> TrainResult:
+        """Every trainer's loop: :meth:`start` (the resume), ``collector_for(frames left)`` builds
+        the collector, :meth:`begin`; then per collector batch ``train_batch(collector, data)``
+        (the algorithm's part: buffer, updates, weight sync) and :meth:`step`, until a budget is
+        spent; :meth:`release` and :meth:`finish`. With ``progress``, ``progress_fn`` gives a line
+        per batch (default :func:`progress_line`)."""
+        self.start()
+        if self.done():  # resumed from a checkpoint of a finished run
+            return self.finish(0.0)
+        collector = collector_for(self.remaining_frames())
+        self.begin(collector)
+        start = time.perf_counter()
+        try:
+            for data in collector:
+                batch = train_batch(collector, data)
+                line = progress_fn(self.state.frames + batch.frames, batch) if progress else None
+                if line is not None:
+                    print(line, flush=True)
+                if self.step(batch.frames, batch.returns, batch.metrics, batch.updates):
+                    break
+        finally:
+            self.release(collector)
+        return self.finish(time.perf_counter() - start)
 
     # -- start / resume -------------------------------------------------------------------------
     def start(self) -> int:

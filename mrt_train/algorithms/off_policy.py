@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -19,8 +18,9 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from mrt_train.algorithms.demos import ExpertMixer
+from mrt_train.collectors import make_collector
 from mrt_train.common import TrainResult, finished_episode_returns, make_replay_buffer
-from mrt_train.runner import RunTracker, make_collector
+from mrt_train.runner import BatchOutcome, RunTracker
 
 
 @dataclass
@@ -42,8 +42,9 @@ def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_
     """Runs the off-policy loop until ``collector.total_frames`` or ``collector.total_episodes``.
 
     ``result.counts`` holds the transitions and episodes written to the buffer, split into
-    ``agent_*`` and ``demo_*`` by the ``demo`` key (absent key: all agent). Evaluation,
-    checkpoints, resume, the best model and logging live in :class:`mrt_train.runner.RunTracker`.
+    ``agent_*`` and ``demo_*`` by the ``demo`` key (absent key: all agent). The loop itself,
+    evaluation, checkpoints, resume, the best model and logging live in
+    :meth:`mrt_train.runner.RunTracker.run`; this function gives it the batch's part.
     """
     c = cfg.collector
     buffer = make_replay_buffer(cfg.buffer.capacity, cfg.buffer.batch_size)
@@ -58,45 +59,37 @@ def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_
     tracker = RunTracker(cfg, env, eval_env, parts.policy, components, replay_buffer=buffer,
                          collector_components=("expert_mixer",) if mixer is not None else ())
     tracker.state.counts = dict(agent_transitions=0, demo_transitions=0, agent_episodes=0, demo_episodes=0)
-    tracker.start()
-    counts = tracker.state.counts
-    if tracker.done():  # resumed from a checkpoint of a finished run
-        return tracker.finish(0.0)
-    collector = make_collector(cfg, env, parts.exploration_policy, tracker.remaining_frames())
-    tracker.begin(collector)
     remote = c.backend != "local"
-    start = time.perf_counter()
-    try:
-        for data in collector:
-            data = data.reshape(-1)
-            data.names = None  # collector batches carry names=["time"]; buffers mix sources
-            demo = data.get("demo", None)
-            demo = demo.reshape(-1) if demo is not None else torch.zeros(data.numel(), dtype=torch.bool)
-            done = data["next", "done"].reshape(-1)
-            counts["demo_transitions"] += int(demo.sum())
-            counts["agent_transitions"] += int((~demo).sum())
-            counts["demo_episodes"] += int((done & demo).sum())
-            counts["agent_episodes"] += int((done & ~demo).sum())
-            buffer.extend(data)
-            for module in parts.exploration_modules:
-                module.step(data.numel())
 
-            metrics: dict[str, float] = {}
-            updates = 0
-            if len(buffer) >= max(c.learning_starts, cfg.buffer.batch_size):
-                for _ in range(cfg.optim.updates_per_batch):
-                    metrics.update(parts.update(buffer.sample()))
-                    updates += 1
-                    if parts.target_updater is not None:
-                        parts.target_updater.step()
-            if remote:  # remote collectors run a copy of the policy: push the new weights (and epsilon)
-                collector.update_policy_weights_(parts.exploration_policy)
-            returns = finished_episode_returns(data)
-            if progress and len(returns):
-                print(f"frames {tracker.state.frames + data.numel():8d} return {float(returns.mean()):9.2f}",
-                      flush=True)
-            if tracker.step(data.numel(), returns, metrics, updates):
-                break
-    finally:
-        tracker.release(collector)
-    return tracker.finish(time.perf_counter() - start)
+    def train_batch(collector: Any, data: TensorDictBase) -> BatchOutcome:
+        """Books the batch's transitions and episodes, stores it, steps the exploration
+        schedules, then ``optim.updates_per_batch`` updates (once the buffer holds
+        ``collector.learning_starts``), each followed by the target updater."""
+        counts = tracker.state.counts  # a resume replaces the dict
+        data = data.reshape(-1)
+        data.names = None  # collector batches carry names=["time"]; buffers mix sources
+        demo = data.get("demo", None)
+        demo = demo.reshape(-1) if demo is not None else torch.zeros(data.numel(), dtype=torch.bool)
+        done = data["next", "done"].reshape(-1)
+        counts["demo_transitions"] += int(demo.sum())
+        counts["agent_transitions"] += int((~demo).sum())
+        counts["demo_episodes"] += int((done & demo).sum())
+        counts["agent_episodes"] += int((done & ~demo).sum())
+        buffer.extend(data)
+        for module in parts.exploration_modules:
+            module.step(data.numel())
+
+        metrics: dict[str, float] = {}
+        updates = 0
+        if len(buffer) >= max(c.learning_starts, cfg.buffer.batch_size):
+            for _ in range(cfg.optim.updates_per_batch):
+                metrics.update(parts.update(buffer.sample()))
+                updates += 1
+                if parts.target_updater is not None:
+                    parts.target_updater.step()
+        if remote:  # remote collectors run a copy of the policy: push the new weights (and epsilon)
+            collector.update_policy_weights_(parts.exploration_policy)
+        return BatchOutcome(data.numel(), finished_episode_returns(data), metrics, updates)
+
+    return tracker.run(lambda frames: make_collector(cfg, env, parts.exploration_policy, frames), train_batch,
+                       progress)

@@ -13,7 +13,6 @@ through ``update``.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,11 +28,12 @@ from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperato
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from mrt_train.collectors import make_collector
 from mrt_train.common import (TrainResult, clip_and_step, finished_episode_returns, is_image_obs, make_replay_buffer,
                               obs_shape, total_loss, train_algorithm)
-from mrt_train.runner import RunTracker, make_collector
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, make_grid_net, mlp, ppo_beta_actor_net, value_net
+from mrt_train.runner import BatchOutcome, RunTracker
 
 
 @dataclass
@@ -127,34 +127,24 @@ def make_ppo(cfg: DictConfig, env: EnvBase) -> OnPolicyParts:
 def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_env: EnvBase | None = None,
                     progress: bool = False) -> TrainResult:
     """Collector -> GAE -> ``loss.epochs`` x minibatches, until total_frames / total_episodes.
-    Evaluation, checkpoints, resume, the best model and logging: :class:`mrt_train.runner.RunTracker`."""
+    The loop itself, evaluation, checkpoints, resume, the best model and logging:
+    :meth:`mrt_train.runner.RunTracker.run`; this function gives it the batch's part."""
     c = cfg.collector
     memory = make_replay_buffer(c.frames_per_batch, cfg.buffer.batch_size, without_replacement=True)
     tracker = RunTracker(cfg, env, eval_env, parts.policy,
                          {"policy": parts.policy, "loss": parts.loss, "optimizer": parts.optimizer})
-    tracker.start()
-    if tracker.done():  # resumed from a checkpoint of a finished run
-        return tracker.finish(0.0)
-    collector = make_collector(cfg, env, parts.policy, tracker.remaining_frames())
-    tracker.begin(collector)
-    start = time.perf_counter()
-    try:
-        for data in collector:
-            returns = finished_episode_returns(data)
-            metrics: dict[str, float] = {}
-            with torch.no_grad():
-                data = parts.advantage(data)  # advantages once per batch, as algorithm 3
-            updates = ppo_epochs(parts, memory, data, cfg.loss.epochs, max(1, data.numel() // cfg.buffer.batch_size),
-                                 metrics)
-            sync_policy(collector, c.backend, parts.policy)
-            if progress and len(returns):
-                print(f"frames {tracker.state.frames + data.numel():8d} return {float(returns.mean()):9.2f}",
-                      flush=True)
-            if tracker.step(data.numel(), returns, metrics, updates):
-                break
-    finally:
-        tracker.release(collector)
-    return tracker.finish(time.perf_counter() - start)
+
+    def train_batch(collector: Any, data: TensorDictBase) -> BatchOutcome:
+        returns = finished_episode_returns(data)
+        metrics: dict[str, float] = {}
+        with torch.no_grad():
+            data = parts.advantage(data)  # advantages once per batch, as algorithm 3
+        updates = ppo_epochs(parts, memory, data, cfg.loss.epochs, max(1, data.numel() // cfg.buffer.batch_size),
+                             metrics)
+        sync_policy(collector, c.backend, parts.policy)
+        return BatchOutcome(data.numel(), returns, metrics, updates)
+
+    return tracker.run(lambda frames: make_collector(cfg, env, parts.policy, frames), train_batch, progress)
 
 
 def train_ppo(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> tuple[TrainResult, OnPolicyParts]:
