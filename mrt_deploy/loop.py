@@ -30,6 +30,10 @@ link that is gone for good (USB unplugged) ends ``run`` with the link's ``LinkEr
 the port) after the stop frames were tried, the log closed with its end record
 (``error``); the end record also says when the stop frames were sent and how the bridge
 confirmed them (``stop_sent_s``, ``stop_confirmation``).
+
+One module, on purpose: the stages above are the steps of one control period of one ``DeployLoop``
+and share its state (last poses, timers, log, video); the camera source and the robots-only detector
+are its inputs and stay beside it.
 """
 
 from __future__ import annotations
@@ -50,9 +54,10 @@ import torch
 from mrt_deploy.policies import Policies
 from mrt_deploy.runlog import RunLog
 from mrt_deploy.safety import CAMERA_TIMEOUT, LINK_LOST, FrozenImage, SafetySupervisor, StopReason, guarded
-from mrt_deploy.vision import (OBSTACLE, Detections, Detector, RobotPose, TopView, TopViewWarper, annotate,
+from mrt_deploy.vision import (OBSTACLE, Detections, Detector, Rect, RobotPose, TopView, TopViewWarper, annotate,
                                detect_robots_hsv)
 from mrt_envs.dynamics import RobotConfig, saturate_wheels, wheels_from_twist
+from mrt_envs.geometry import cells_to_mm, mm_to_cells
 from mrt_envs.maps import MapConfig
 from mrt_envs.mission import MissionConfig, MissionMap, MissionSequencer
 
@@ -292,16 +297,30 @@ class RobotsOnly:
         return Detections(robots, start.obstacles, start.grid, top, missing)
 
 
+def box_cells(box: Rect, cell_mm: float, rows: int, cols: int) -> tuple[int, int, int, int]:
+    """The grid cells an obstacle box [mm] covers, as (row, col, rows, cols) clipped to the
+    ``rows`` x ``cols`` grid (nothing left: rows or cols <= 0). They run from the cell holding its
+    near corner (``mrt_envs.geometry.mm_to_cells``) to the cell holding its far corner, a far edge
+    on a cell boundary staying out of the next cell: the ceiling, ``-mm_to_cells(-far)``."""
+    near = torch.tensor((box.x_mm, box.y_mm), dtype=torch.float64)
+    far = near + torch.tensor((box.w_mm, box.h_mm), dtype=torch.float64)
+    r0, c0 = mm_to_cells(near, cell_mm).clamp(min=0).tolist()
+    r1, c1 = (-mm_to_cells(-far, cell_mm)).tolist()
+    r1, c1 = min(rows, r1), min(cols, c1)
+    return r0, c0, r1 - r0, c1 - c0
+
+
+def path_points_mm(path: Sequence[tuple[int, int]], cell_mm: float) -> np.ndarray:
+    """A planned path's cells (row, col) -> their centres (x, y) [mm], [n, 2] float64
+    (``mrt_envs.geometry.cells_to_mm``)."""
+    return cells_to_mm(torch.tensor(path, dtype=torch.float64).reshape(-1, 2), cell_mm).numpy()
+
+
 def arena_from_detections(det: Detections, cell_mm: float, robot: RobotConfig) -> MissionMap:
     """The sequencer's planning grids from the camera's occupancy grid and obstacle boxes."""
     rows, cols = det.grid.shape
-    rects = []
-    for r in det.obstacles:
-        r0, c0 = max(0, int(r.y_mm // cell_mm)), max(0, int(r.x_mm // cell_mm))
-        r1 = min(rows, int(math.ceil((r.y_mm + r.h_mm) / cell_mm)))
-        c1 = min(cols, int(math.ceil((r.x_mm + r.w_mm) / cell_mm)))
-        if r1 > r0 and c1 > c0:
-            rects.append((r0, c0, r1 - r0, c1 - c0))
+    rects = [cells for cells in (box_cells(r, cell_mm, rows, cols) for r in det.obstacles)
+             if cells[2] > 0 and cells[3] > 0]
     obstacles = torch.tensor(rects, dtype=torch.long).reshape(-1, 4)
     return MissionMap.from_occupancy(det.grid == OBSTACLE, robot=robot,
                                      robot_inflate_cells=MapConfig().inflate_cells,
@@ -470,7 +489,7 @@ class DeployLoop:
         thick = max(1, int(round(2 * view.px_per_mm)))
         cell = self.detector.config.cell_mm
         for path in seq.paths:
-            pts = view.mm_to_px([((c + 0.5) * cell, (r + 0.5) * cell) for r, c in path])
+            pts = view.mm_to_px(path_points_mm(path, cell))
             cv2.polylines(img, [pts.astype(np.int32)], False, (0, 160, 255), thick)
         for g in seq.goals.numpy():
             cv2.circle(img, tuple(view.mm_to_px(g[:2]).astype(int)), int(12 * view.px_per_mm),

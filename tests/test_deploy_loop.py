@@ -440,3 +440,23 @@ def test_a_failing_after_stop_hook_still_leaves_the_end_record(tmp_path):
     assert run.end["reason_kind"] == END_OF_VIDEO
     assert run.end["after_stop_error"] == "RuntimeError: simulator broke"
     assert_all_stopped(link)
+
+
+def test_obstacle_boxes_and_paths_convert_between_cells_and_mm():
+    """The loop's cell <-> mm conversions (``arena_from_detections``' obstacle boxes, the video's
+    planned paths): a box covers the cells from its near corner's to its far corner's, a far edge on
+    a cell boundary staying out of the next cell, clipped to the grid; a path's cells become their
+    centres (x = (col + 0.5) * cell, y = (row + 0.5) * cell)."""
+    from mrt_deploy.loop import arena_from_detections, box_cells, path_points_mm
+    from mrt_deploy.vision import Rect
+
+    assert box_cells(Rect(100.0, 50.0, 100.0, 75.0), 50.0, 24, 40) == (1, 2, 2, 2)  # far x on a boundary
+    assert box_cells(Rect(101.0, 49.0, 100.0, 75.0), 50.0, 24, 40) == (0, 2, 3, 3)
+    assert box_cells(Rect(-30.0, 1180.0, 80.0, 100.0), 50.0, 24, 40) == (23, 0, 1, 1)  # clipped to the grid
+    assert box_cells(Rect(2100.0, 0.0, 50.0, 50.0), 50.0, 24, 40)[3] <= 0  # outside: no cells
+    grid = np.zeros((24, 40), dtype=np.int8)
+    det = Detections({}, [Rect(100.0, 50.0, 100.0, 75.0), Rect(2100.0, 0.0, 50.0, 50.0)], grid)
+    arena = arena_from_detections(det, 50.0, RobotConfig())
+    assert arena.obstacles.tolist() == [[1, 2, 2, 2]]
+    np.testing.assert_array_equal(path_points_mm([(1, 2), (3, 4)], 50.0), [[125.0, 75.0], [225.0, 175.0]])
+    assert path_points_mm([], 50.0).shape == (0, 2)
