@@ -40,7 +40,7 @@ from mrt_envs.dynamics import RobotConfig
 from mrt_envs.envs.factories import track_core
 from mrt_envs.envs.spaces import box, wheel_action_box
 from mrt_envs.geometry import ARENA_HEIGHT_MM, ARENA_WIDTH_MM, CELL_MM
-from mrt_envs.maps import rasterise
+from mrt_envs.maps import GROUP_CLEARANCE_MM, footprint_cells, rasterise
 from mrt_envs.options import split_kwargs
 from mrt_envs.render import draw_scene
 from mrt_envs.validation import (
@@ -131,14 +131,11 @@ def build_formation_core(num_envs, num_robots, offsets_mm, formation_radius_mm, 
     robot = split_kwargs(OWNER, robot_kwargs, {"robot": RobotConfig}, {})[0]["robot"]
     offsets = formation_offsets(num_robots, offsets_mm, formation_radius_mm, robot.radius_mm)
     n = offsets.shape[0]
-    # Plan the group path for the whole footprint: obstacles inflated and the border kept
-    # clear by the largest offset plus a body radius, rounded up to whole 50 mm cells. This is one
-    # cell more than the mission's group grid (`mrt_envs.maps.footprint_cells`: 3 for the
-    # triangle); issue 12 measured what giving it the mission's rule would change (the fast
-    # MAPPO / IPPO presets miss their learning tests' success at 61,440 frames, and the bundled
-    # formation policy was trained on these maps), so the two stay apart until a retrained policy.
+    # Plan the group path for the whole footprint with the mission's one rule
+    # (`mrt_envs.maps.footprint_cells` with `GROUP_CLEARANCE_MM`: 4 and 3 cells for the triangle),
+    # so that the env trains on the group grids the mission plans on.
     footprint_mm = round(float(np.linalg.norm(offsets, axis=1).max()), 3)  # float32 offsets: drop the noise
-    inflate = border = math.ceil((footprint_mm + robot.radius_mm) / CELL_MM)
+    inflate, border = footprint_cells(offsets, robot, GROUP_CLEARANCE_MM)
     defaults: dict[str, Any] = {}
     if not {"map", "source"} & set(kwargs):
         defaults.update(

@@ -182,6 +182,16 @@ def inflate_mask(occupied: torch.Tensor, cells: int, border_cells: int = 0) -> t
     return occ
 
 
+# Extra clearance [mm] between a formation's footprint and the obstacles on the group grid, used by
+# the mission (`MissionConfig.group_clearance_mm`) and by `mrt_envs.formation_v0` alike: the
+# formation's robots lag their offset references in the leader's turns by up to ~40-50 mm per
+# episode with the disturbance (benchmarks/RESULTS.md, trackers section), so a plan that clears
+# the obstacles by only the body radius leaves no room for that lag. 30 mm gives 4 cells for the
+# thesis triangle (120 mm + 50 mm body radius): a leader on a free cell centre keeps every robot's
+# reference >= 55 mm off the inflated-away cells.
+GROUP_CLEARANCE_MM = 30.0
+
+
 def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: float = 0.0, cell_mm: float = CELL_MM) -> tuple[int, int]:
     """(obstacle inflation, wall border) [cells] for the grid of a virtual leader with robots at
     `offsets_mm` [n, 2] around it: the one footprint rule of the mission's group grid and of the
@@ -193,7 +203,8 @@ def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: 
     (k + 1/2) * cell >= footprint + clearance, and the wall when the same holds for the border.
     A robot anywhere inside a free cell of its own grid is at least k cells from an obstacle
     and `border` cells from the wall, so its body (k = border = 1 >= 50 mm) at most touches them.
-    The thesis triangle (120 mm + 50 mm body radius) gives 3 and 3.
+    The thesis triangle (120 mm + 50 mm body radius) gives 3 and 3, and with the groups'
+    `GROUP_CLEARANCE_MM` (the mission's and the formation env's call) 4 and 3.
     """
     reach = float(torch.linalg.vector_norm(torch.as_tensor(offsets_mm, dtype=torch.float32), dim=-1).max()) + robot.radius_mm
     inflate_k = max(0, math.ceil((reach + clearance_mm) / cell_mm - 0.5))

@@ -12,8 +12,8 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parall
 
 from mrt_envs import formation_v0
 from mrt_envs.baselines import Kanayama
-from mrt_envs.maps import footprint_cells, rasterise
-from mrt_envs.mission import MissionMap, default_offsets
+from mrt_envs.maps import GROUP_CLEARANCE_MM, footprint_cells, rasterise
+from mrt_envs.mission import MissionConfig, MissionMap, default_offsets
 
 INFO_KEYS = {
     "formation_errors_mm",
@@ -232,20 +232,22 @@ def test_kanayama_holds_the_triangle():
     assert sum(r["success"] for r in runs) >= 3, runs
 
 
-def test_the_envs_maps_leave_the_leader_only_cells_the_missions_group_grid_leaves_free():
-    """The footprint rule (issue 12): the env inflates one cell more than the mission's group grid
-    (`mrt_envs.maps.footprint_cells`: 3 cells for the triangle), so every leader path it trains on
-    is one the mission could plan."""
+def test_the_envs_maps_are_the_missions_group_grids():
+    """The footprint rule (issue 12): one function (`mrt_envs.maps.footprint_cells`) and one
+    clearance (`GROUP_CLEARANCE_MM`) for the env's maps and the mission's group grid (4 and 3
+    cells for the triangle), so the env trains on exactly the grids the mission plans on and
+    every leader path it trains on is one the mission could plan."""
     env = formation_v0.parallel_env()
     src = env.core.source.cfg
-    k, border = footprint_cells(default_offsets(None), env.robot)
-    assert (k, border) == (3, 3) and (src.map.inflate_cells, src.border_cells) == (k + 1, border + 1)
+    assert MissionConfig().group_clearance_mm == GROUP_CLEARANCE_MM
+    k, border = footprint_cells(default_offsets(None), env.robot, GROUP_CLEARANCE_MM)
+    assert (k, border) == (4, 3) and (src.map.inflate_cells, src.border_cells) == (k, border)
     for seed in range(3):
         env.reset(seed=seed)
         rects = env.core.obstacles[0]
         env_free = ~rasterise(src.map, rects.unsqueeze(0), border_cells=src.border_cells)[0].numpy()
         mission_free = MissionMap.from_obstacles(rects, src.map).free_group
-        assert (mission_free | ~env_free).all() and mission_free.sum() > env_free.sum()
+        assert np.array_equal(mission_free, env_free)
         cells = (env.core.leader.paths.wp[0, : int(env.core.leader.paths.count[0])] // 50.0).long()
         assert mission_free[cells[:, 1], cells[:, 0]].all()
 
@@ -256,7 +258,7 @@ def test_sixteen_robots():
     offsets = env.core.offsets.numpy()
     gaps = np.linalg.norm(offsets - np.roll(offsets, 1, axis=0), axis=1)
     assert gaps.min() >= 2.4 * env.robot.radius_mm - 1e-3
-    assert env.core.source.cfg.map.inflate_cells == math.ceil((np.linalg.norm(offsets, axis=1).max() + 50.0) / 50.0)
+    assert env.core.source.cfg.map.inflate_cells == math.ceil((np.linalg.norm(offsets, axis=1).max() + 50.0 + GROUP_CLEARANCE_MM) / 50.0 - 0.5)
     run = run_kanayama(env, seed=2)
     assert run["mean_line_mm"] < 25.0 and run["success"], run
     ref = env.core.references()[0].numpy()

@@ -203,15 +203,17 @@ def test_mission_map_from_occupancy_blocks_walls_for_the_group():
 def test_phase_two_keeps_robots_apart_and_off_the_wall(disturbance):
     """Issue 13's seeds: 200 (a robot yielding on the path of the one with the right of way) and
     206 (a robot driving into one holding its slot) collided, 209 started a robot on an edge cell
-    and drove its centre to 0.2 mm from the edge; 233 needs a holding robot to step aside (the
-    two others' slots and an obstacle close robot 1's way in)."""
+    and drove its centre to 0.2 mm from the edge; 233 needed a holding robot to step aside (the
+    two others' slots and an obstacle closed robot 1's way in). Since the group grid keeps
+    `GROUP_CLEARANCE_MM` (issue 12) the seeds draw other loading points: of 200-299 only 200
+    now needs a robot to step aside (found by running every seed's mission)."""
     for seed in (200, 206, 209, 233):
         r = run_mission(seed, disturbance=disturbance)
         safety = r.safety()
         assert r.success, (seed, r.failure)
         assert safety["min_robot_distance_mm"] >= MissionConfig().yield_holding_mm - 10.0, (seed, safety)
         assert safety["min_wall_distance_mm"] >= r.robot_radius_mm, (seed, safety)
-        if seed == 233 and not disturbance:
+        if seed == 200 and not disturbance:
             assert any("steps aside" in e.message for e in r.events), r.events
 
 

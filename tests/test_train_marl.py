@@ -152,11 +152,13 @@ def test_per_robot_policy_runs_a_single_agent_policy_on_every_robot():
 
 
 def test_mappo_learns_the_formation():
-    """MAPPO fast preset cut to 61,440 frames (~30 s alone on 2 cores). Measured (seed 0): eval
-    return -139 -> -105 (20k frames) -> 402 (41k) -> 422 (61k), success 0 -> 0.375 -> 1.0; train
-    return of the first 10 episodes -134, of the last ~450; mean |line error| 10 -> 7.6 mm (the
-    untrained robots abort after ~20 steps, so their short episodes show small line errors)."""
-    result, _ = train_marl(load_marl_config("formation_mappo_fast", [*QUIET, "collector.total_frames=61440"]))
+    """MAPPO fast preset cut to 81,920 frames (~40 s alone on 2 cores). Measured on the maps of
+    the mission's footprint rule (issue 12; 16 eval episodes at 0, 20k, 41k, 61k, 82k frames):
+    seed 0 return -168 -> 429, success 0, 0, 0.19, 0.25, 0.81; seed 1 -197 -> 510, success 0, 0,
+    0.44, 0.50, 0.56; mean |line error| 11.5 -> 10.4 and 11.3 -> 10.0 mm (the untrained robots
+    abort after ~20 steps, so their short episodes show small line errors). At the former 61,440
+    frames seed 0 reached 0.25, under this test's 0.4."""
+    result, _ = train_marl(load_marl_config("formation_mappo_fast", [*QUIET, "collector.total_frames=81920"]))
     (_, before), (_, after) = result.eval_returns[0], result.eval_returns[-1]
     assert after >= before + 300, result.eval_returns
     assert result.eval_success[-1][1] >= 0.4 > result.eval_success[0][1], result.eval_success

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from mrt_envs.core.drive import FORMATION_RADIUS_MM
+from mrt_envs.maps import GROUP_CLEARANCE_MM
 from mrt_envs.validation import NON_NEGATIVE, POSITIVE, Range, check_fields
 
 
@@ -17,7 +18,8 @@ class MissionConfig:
         formation_radius_mm: the default offsets are an equilateral triangle on this circle
             around the leader, robot_0 straight ahead (`regular_offsets`).
         group_clearance_mm: extra clearance between the formation footprint (offset radius +
-            robot radius) and obstacles when inflating the group grid [mm].
+            robot radius) and obstacles when inflating the group grid [mm]; the default is
+            `mrt_envs.maps.GROUP_CLEARANCE_MM`, which the formation env's maps use too.
         min_group_distance_cells: least straight-line loading-delivery distance [cells].
         min_start_separation_cells: least distance between two robots' start cells [cells].
         avoid_goal_cells: phase 1 plans each robot's path around the other robots' slots
@@ -68,7 +70,7 @@ class MissionConfig:
     """
 
     formation_radius_mm: float = FORMATION_RADIUS_MM
-    group_clearance_mm: float = 0.0
+    group_clearance_mm: float = GROUP_CLEARANCE_MM
     min_group_distance_cells: float = 20.0
     min_start_separation_cells: float = 3.0
     avoid_goal_cells: int = 2

@@ -21,7 +21,7 @@ import torch
 from mrt_envs.core.drive import FORMATION_RADIUS_MM, cells_path_to_waypoints, pad_waypoints, regular_offsets
 from mrt_envs.dynamics import RobotConfig
 from mrt_envs.geometry import CELL_MM, cells_to_mm, compose, mm_to_cells
-from mrt_envs.maps import MapConfig, astar, footprint_cells, inflate_mask, rasterise
+from mrt_envs.maps import GROUP_CLEARANCE_MM, MapConfig, astar, footprint_cells, inflate_mask, rasterise
 
 Cell = tuple[int, int]
 
@@ -68,7 +68,7 @@ class MissionMap:
         offsets_mm: torch.Tensor | None = None,
         robot: RobotConfig | None = None,
         robot_inflate_cells: int | None = None,
-        clearance_mm: float = 0.0,
+        clearance_mm: float = GROUP_CLEARANCE_MM,
         obstacles: torch.Tensor | None = None,
     ) -> "MissionMap":
         """From raw obstacle cells [R, C] bool (e.g. the camera's mask on the planning grid).
@@ -94,7 +94,7 @@ class MissionMap:
         map_cfg: MapConfig | None = None,
         offsets_mm: torch.Tensor | None = None,
         robot: RobotConfig | None = None,
-        clearance_mm: float = 0.0,
+        clearance_mm: float = GROUP_CLEARANCE_MM,
     ) -> "MissionMap":
         """From rectangles [K, 4] (row, col, height, width) in cells, as `sample_maps` draws them
         (the grid size from `map_cfg`; both inflations from the footprints, as `from_occupancy`)."""
