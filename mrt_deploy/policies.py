@@ -369,7 +369,7 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
         raise PolicyLoadError(f"{flag} checkpoint {err}") from err
     obs_mode = _check_observation(role, path, cfg, meta["signature"])
     if env_id == FORMATION_ENV:
-        from mrt_train.marl import make_formation_env as env_factory
+        from mrt_train.formation import make_formation_env as env_factory
     else:
         env_factory = make_env
     try:  # the config came from the file: an env or network it cannot build is the file's fault

@@ -60,7 +60,7 @@ def make_training_env(env_id: str, num_envs: int = 1, kwargs: dict[str, Any] | N
                                 "obs_scale": list(obs_scale) if obs_scale else None,
                                 "residual": residual, "residual_scale": float(residual_scale)})
     if env_id.startswith("mrt_envs/Formation"):
-        from mrt_train.marl import make_formation_env
+        from mrt_train.formation import make_formation_env
 
         return make_formation_env(env_cfg, int(seed), device=device)
     from mrt_train.common import make_env

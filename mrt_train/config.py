@@ -361,7 +361,7 @@ def validate(cfg: DictConfig) -> None:
     else:
         _check(not c.env.id.startswith("mrt_envs/Formation"), "experiment.algorithm", alg,
                "the formation env is multi-agent: train it with ippo or mappo (or train a PointFollow policy and "
-               "apply it per robot, mrt_train.marl.PerRobotPolicy)")
+               "apply it per robot, mrt_train.formation.PerRobotPolicy)")
     if alg in ("ddpg", "sac"):
         _check(0 < c.loss.tau <= 1, "loss.tau", c.loss.tau, "must be in (0, 1]")
     if alg == "sac":

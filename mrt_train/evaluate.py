@@ -122,7 +122,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     seeds = list(seeds) if seeds else [cfg.experiment.seed + EVAL_SEED_OFFSET if seed is None else seed]
     marl = cfg.experiment.algorithm in MARL_ALGORITHMS
     if marl:
-        from mrt_train.marl import formation_figures as evaluate_fn, make_formation_env as env_factory
+        from mrt_train.formation import formation_figures as evaluate_fn, make_formation_env as env_factory
     else:
         evaluate_fn, env_factory = None, functools.partial(make_env, evaluation=True)
     n_envs = num_envs or max(cfg.logger.eval_num_envs, 1)
