@@ -94,7 +94,7 @@ class GridPathCore:
         self.cost = torch.zeros(b, r, c, device=dev)
         self.start = torch.zeros(b, 2, dtype=torch.long, device=dev)
         self.goal = torch.zeros(b, 2, dtype=torch.long, device=dev)
-        self.cell = torch.zeros(b, dtype=torch.long, device=dev)  # robot cell, row * cols + col
+        self._cell = torch.zeros(b, dtype=torch.long, device=dev)  # robot cell, row * cols + col
         self.goal_cell = torch.zeros(b, dtype=torch.long, device=dev)
         self.next_cell = torch.zeros(b, r * c * NUM_ACTIONS, dtype=torch.long, device=dev)
         self.dist_goal = torch.zeros(b, r * c, device=dev)
@@ -102,7 +102,7 @@ class GridPathCore:
         self.optimal_moves = torch.zeros(b, r * c, dtype=torch.uint8, device=dev)  # bit a: move a is optimal
         self.row_c = torch.arange(b, device=dev) * (r * c)  # flat offsets of each env's tables
         self.row_nc = self.row_c * NUM_ACTIONS
-        self.s_cur = torch.zeros(b, device=dev)
+        self._s_cur = torch.zeros(b, device=dev)  # S of table 3.3 at the robot's cell
         self.steps = torch.zeros(b, dtype=torch.long, device=dev)
         self.optimal_length = torch.zeros(b, device=dev)
         self.optimal_return = torch.zeros(b, device=dev)
@@ -120,8 +120,10 @@ class GridPathCore:
         # view sharing the tensor's memory; other devices use torch.
         # Small CPU batches move through numpy views of the same tables (`_move_numpy`).
         self.numpy_step = self.device.type == "cpu" and num_envs < 256
+        # numpy views of tables that are only ever written in place (the CPU step, the crops)
         self._np = {name: getattr(self, name).numpy().reshape(-1) for name in (
-            "next_cell", "dist_goal", "row_nc", "row_c", "goal_cell", "steps", "costs")} if self.numpy_step else {}
+            "next_cell", "dist_goal", "row_nc", "row_c", "goal_cell", "steps", "costs", "cell", "s_cur", "expert",
+            "env_idx")} if self.device.type == "cpu" else {}
         if self.device.type == "cpu":
             self._windows = np.lib.stride_tricks.sliding_window_view(self.labels.numpy(), crop, axis=(1, 2))
         else:
@@ -181,7 +183,7 @@ class GridPathCore:
         env at its robot's cell): a new numpy array on the CPU, a tensor elsewhere."""
         if isinstance(self._windows, np.ndarray):
             if pos is None:
-                r, c = np.divmod(self.cell.numpy(), self.cfg.cols)
+                r, c = np.divmod(self._np["cell"], self.cfg.cols)
             else:
                 r, c = pos[:, 0].numpy(), pos[:, 1].numpy()
             win = self._windows[idx.numpy(), r, c]
@@ -194,23 +196,24 @@ class GridPathCore:
     def _new_strip(self) -> np.ndarray | torch.Tensor:
         """Memory for ``strip_slots`` frames of every env that no tensor or array refers to.
 
-        On the CPU, a released strip or a new one: writing a fresh observation stack for 4096 envs
-        means ~50 MB of new memory per step, and the page faults of a fresh allocation cost more
-        than the copy. The strip is handed out as ``torch.from_numpy(handle)``, ``handle`` being a
-        numpy view made for it: every tensor, view, storage or array derived from that tensor keeps
-        ``handle`` alive, so ``handle``'s finaliser runs (and returns the memory to the free list)
-        only once nothing refers to it. The core writes through ``handle`` itself (returned here).
+        On the CPU, a released strip or a new one: a fresh observation stack for 4096 envs is ~50 MB
+        of new memory per step, and the page faults of a fresh allocation cost more than the copy.
+        A numpy view ``handle`` made for this strip carries the finaliser that returns the memory to
+        the free list; the strip is ``torch.from_numpy(handle).numpy()``, whose views (and
+        ``torch.from_numpy`` of them, and every tensor, view, storage or array derived from those)
+        keep ``handle`` alive: the finaliser runs only once nothing refers to the memory.
         Other devices allocate: their caching allocators recycle memory without page faults.
         """
         shape = (self.strip_slots, self.num_envs, *self.crop)
         if self.device.type != "cpu":
-            self._strip_tensor = torch.empty(shape, dtype=torch.int8, device=self.device)
-            return self._strip_tensor
+            return torch.empty(shape, dtype=torch.int8, device=self.device)
         buf = self._free_strips.pop() if self._free_strips else np.empty(shape, dtype=np.int8)
         handle = buf.view()
         weakref.finalize(handle, _release, self._free_strips, buf).atexit = False
-        self._strip_tensor = torch.from_numpy(handle)
-        return handle
+        # numpy collapses a view's base to the array owning the memory (buf), which would skip
+        # handle; the base of a view of this array is the array itself (its own base, a tensor,
+        # is no array), and the tensor's storage holds handle
+        return torch.from_numpy(handle).numpy()
 
     def _advance(self, k: int) -> int:
         """Makes room for ``k`` new slots after the newest frame and returns the first; starts a new
@@ -231,8 +234,35 @@ class GridPathCore:
     def frames(self) -> torch.Tensor:
         """[B, FRAMES, h, w] int8: the newest frames, oldest first (a view into the current strip)."""
         if self._frames is None:
-            self._frames = self._strip_tensor[self._slot - FRAMES : self._slot].transpose(0, 1)
+            newest = self._strip[self._slot - FRAMES : self._slot]
+            if isinstance(newest, np.ndarray):  # from_numpy: ~3x cheaper than slicing a tensor
+                self._frames = torch.from_numpy(newest.swapaxes(0, 1))
+            else:
+                self._frames = newest.transpose(0, 1)
         return self._frames
+
+    def frames_numpy(self) -> np.ndarray:
+        """CPU only: ``frames`` as a numpy view, without a torch call (the Gymnasium view's path);
+        the same guarantee as ``observation``."""
+        return self._strip[self._slot - FRAMES : self._slot].swapaxes(0, 1)
+
+    @property
+    def cell(self) -> torch.Tensor:
+        """[B] int64 robot cell, row * cols + col; assigning copies into it (numpy views share it)."""
+        return self._cell
+
+    @cell.setter
+    def cell(self, value: torch.Tensor) -> None:
+        self._cell.copy_(value)
+
+    @property
+    def s_cur(self) -> torch.Tensor:
+        """[B] float32 distance S (table 3.3) from each robot's cell to its goal; assigning copies."""
+        return self._s_cur
+
+    @s_cur.setter
+    def s_cur(self, value: torch.Tensor) -> None:
+        self._s_cur.copy_(value)
 
     @property
     def pos(self) -> torch.Tensor:
@@ -280,7 +310,7 @@ class GridPathCore:
         self.next_cell[idx] = torch.where(legal, flat_nb, here).view(n, -1)
         diff = (cells.unsqueeze(0) - maps.goal.unsqueeze(1)).float()
         self.dist_goal[idx] = torch.hypot(diff[..., 0], diff[..., 1])
-        self.s_cur = self.dist_goal.view(-1).index_select(0, self.row_c + self.cell)  # S of table 3.3 now
+        self.s_cur.copy_(self.dist_goal.view(-1).index_select(0, self.row_c + self.cell))  # S of table 3.3 now
         self.expert[idx], self.optimal_moves[idx] = self._expert_table(maps.cost_to_go)
         length = maps.cost_to_go[ar, maps.start[:, 0], maps.start[:, 1]]
         # Any successful path earns sum (S_prev - S_cur - d) over its moves but the last (which
@@ -293,7 +323,7 @@ class GridPathCore:
         self.labels[idx, hr : hr + rows, hc : hc + cols] = lab  # internal: never handed out
         # slots shown by an observation are never written: FRAMES new ones, copies of the newest
         # ones but for the envs loaded here, which show their start FRAMES times
-        newest = self._native(self.frames.transpose(0, 1))
+        newest = self._strip[self._slot - FRAMES : self._slot]
         start = self._advance(FRAMES)
         new = self._strip[start : start + FRAMES]
         new[...] = newest
@@ -337,26 +367,48 @@ class GridPathCore:
                 raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
             action = action.to(self.device, torch.long)
         if self.numpy_step:
-            reward, terminated, truncated = self._move_numpy(action.numpy())
-        else:
-            reward, terminated, truncated = self._move_torch(action)
-        frame = self._window(self.env_idx, None)
-        slot = self._advance(1)  # first: it may start a new strip
-        self._strip[slot] = frame
+            return tuple(torch.from_numpy(x) for x in self.step_numpy(action.numpy(), checked=True))
+        reward, terminated, truncated = self._move_torch(action)
+        self._push_frame()
         return reward, terminated, truncated
+
+    def step_numpy(self, action: np.ndarray, checked: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``step`` through numpy on a CPU core: [B] int actions in, numpy reward, terminated,
+        truncated out, no torch call (the Gymnasium view's path; ``checked`` as in ``step``)."""
+        if not checked:
+            action = np.asarray(action)
+            if action.shape != (self.num_envs,) or action.dtype.kind not in "iu":
+                raise ValueError(f"GridPath: actions are [{self.num_envs}] integer indices 0..7, got {action.dtype} "
+                                 f"of shape {action.shape}")
+            if action.min() < 0 or action.max() >= NUM_ACTIONS:
+                raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
+        if not self.initialised:
+            raise RuntimeError("GridPath: step() called before reset(); call reset() first")
+        out = self._move_numpy(action)
+        self._push_frame()
+        return out
+
+    def _push_frame(self) -> None:
+        """Every robot's crop at its cell, written into a new slot."""
+        slot = self._advance(1)  # first: it may start a new strip
+        dst = self._strip[slot]
+        if self.num_envs == 1 and isinstance(dst, np.ndarray):  # one env: a view, no index arrays
+            dst[0] = self._windows[(0, *divmod(int(self._np["cell"][0]), self.cfg.cols))]
+            dst[0, self.half[0], self.half[1]] = ROBOT
+        else:
+            dst[...] = self._window(self.env_idx, None)
 
     def _move_torch(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Table 3.3 for every env: new cells, reward, terminated, truncated."""
         cell = self.cell
         # flat index_select: on CPU far cheaper than gather or advanced indexing (measured)
         new = self.next_cell.view(-1).index_select(0, self.row_nc + cell * NUM_ACTIONS + action)
-        s_prev = self.s_cur
         s_cur = self.dist_goal.view(-1).index_select(0, self.row_c + new)
-        self.s_cur = s_cur
         terminated = new == self.goal_cell
-        reward = torch.where(new != cell, s_prev - s_cur - self.costs.index_select(0, action), HIT_REWARD)
+        reward = torch.where(new != cell, self.s_cur - s_cur - self.costs.index_select(0, action), HIT_REWARD)
         reward = torch.where(terminated, 0.0, reward)
-        self.cell = new
+        self.s_cur.copy_(s_cur)  # in place: the CPU's numpy views share these tensors
+        self.cell.copy_(new)
         self.steps += 1
         if self.max_steps is None:
             truncated = torch.zeros_like(terminated)
@@ -364,25 +416,24 @@ class GridPathCore:
             truncated = (self.steps >= self.max_steps) & ~terminated
         return reward, terminated, truncated
 
-    def _move_numpy(self, action: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _move_numpy(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`_move_torch` through numpy views of the same tensors (CPU, small batches): one torch
         op costs ~5-10 us of dispatch here against ~1 us for numpy on a handful of elements."""
         t = self._np  # numpy views of tables that are only ever written in place
-        cell = self.cell.numpy()
+        cell = t["cell"]
         new = t["next_cell"][t["row_nc"] + cell * NUM_ACTIONS + action]
-        s_prev = self.s_cur.numpy()
         s_cur = t["dist_goal"][t["row_c"] + new]
         terminated = new == t["goal_cell"]
-        reward = np.where(new != cell, s_prev - s_cur - t["costs"][action], np.float32(HIT_REWARD))
+        reward = np.where(new != cell, t["s_cur"] - s_cur - t["costs"][action], np.float32(HIT_REWARD))
         reward[terminated] = 0.0
-        self.s_cur, self.cell = torch.from_numpy(s_cur), torch.from_numpy(new)
+        t["s_cur"][:], cell[:] = s_cur, new
         steps = t["steps"]
-        steps += 1  # in place, as the torch path does
+        steps += 1
         if self.max_steps is None:
-            truncated = np.zeros_like(terminated)
+            truncated = np.zeros(self.num_envs, dtype=bool)
         else:
             truncated = (steps >= self.max_steps) & ~terminated
-        return torch.from_numpy(reward), torch.from_numpy(terminated), torch.from_numpy(truncated)
+        return reward, terminated, truncated
 
     def observation(self) -> torch.Tensor:
         """[B, 4, h, w] int8 labels (table 3.1), the last frame newest; x4 upscaled in "thesis" mode.
@@ -395,6 +446,11 @@ class GridPathCore:
         if self.obs_mode == "thesis":
             return self.frames.repeat_interleave(THESIS_UPSCALE, dim=2).repeat_interleave(THESIS_UPSCALE, dim=3)
         return self.frames
+
+    def expert_numpy(self) -> np.ndarray:
+        """CPU only: ``expert_action`` as numpy, without a torch call."""
+        t = self._np
+        return t["expert"][t["row_c"] + t["cell"]]
 
     def expert_action(self) -> torch.Tensor:
         """[B] int64: A*'s optimal move from each robot's cell (arbitrary at the goal)."""

@@ -93,18 +93,20 @@ class GridPathEnv(gym.Env):
         self._astar_path: list | None = None
         self._trail: list[tuple[int, int]] = []
         self._cpu = self.core.device.type == "cpu"
+        self._compact_cpu = self._cpu and self.core.obs_mode == "compact"
         self._action = torch.zeros(1, dtype=torch.long, device=self.core.device)
-        self._action_np = self._action.numpy() if self._cpu else None
+        self._action_np = np.zeros(1, dtype=np.int64)
 
     def _obs(self) -> np.ndarray:
         """A copy: the core's observations share the memory of their common frames, and Gymnasium
         users may write into what they are given (`env_checker` checks for shared memory)."""
-        obs = self.core.observation()
-        return obs.numpy()[0].copy() if self._cpu else obs[0].cpu().numpy()
+        if self._compact_cpu:
+            return self.core.frames_numpy()[0].copy()
+        return self.core.observation()[0].cpu().numpy()  # thesis mode, or not the CPU: a new array
 
     def _info(self) -> dict[str, Any]:
         if self._cpu:  # one env on the CPU: read the expert table through numpy, no torch op
-            expert = int(self.core.expert.numpy()[0, self.core.cell.item()])
+            expert = int(self.core.expert_numpy()[0])
         else:
             expert = self.core.expert_action().item()
         return {"expert_action": expert, **self._episode_info}
@@ -139,17 +141,18 @@ class GridPathEnv(gym.Env):
             action = action.reshape(()).item()
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)) or not 0 <= action < NUM_ACTIONS:
             raise ValueError(f"GridPath: action must be an integer in 0..7 (table 3.2), got {action!r}")
-        if self._cpu:  # a reused [1] buffer (the core reads it within step()), written through numpy
+        if self._cpu:  # a reused [1] buffer (the core reads it within step()), no torch op
             self._action_np[0] = action
+            reward, terminated, truncated = self.core.step_numpy(self._action_np, checked=True)
         else:
             self._action.fill_(int(action))
-        reward, terminated, truncated = self.core.step(self._action, checked=True)
+            reward, terminated, truncated = self.core.step(self._action, checked=True)
         info = self._info()
-        term = bool(terminated.item())
+        term = bool(terminated[0])
         info["is_success"] = term
         if self.render_mode is not None:
             self._trail.append(tuple(int(v) for v in self.core.pos[0]))
-        return self._obs(), reward.item(), term, bool(truncated.item()), info
+        return self._obs(), float(reward[0]), term, bool(truncated[0]), info
 
     def render(self):
         if self.render_mode != "rgb_array":
