@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import torch
 
-from mrt_envs.core.drive import FollowConfig, LeaderConfig, TrackConfig
 from mrt_envs.dynamics import Actuation, DisturbanceConfig, RobotConfig, step_pose
 from mrt_envs.maps import MapConfig
 from mrt_envs.mission.config import MissionConfig
-from mrt_envs.mission.planning import Planner, default_offsets
+from mrt_envs.mission.planning import default_offsets
 from mrt_envs.mission.record import MissionRecorder, MissionResult
 from mrt_envs.mission.scenario import MissionScenario, sample_scenario
-from mrt_envs.mission.sequencer import MissionSequencer, Policy
+from mrt_envs.mission.sequencer import MissionSequencer
 from mrt_envs.validation import SEED_LIMIT, check_seed
 
 
@@ -42,30 +42,37 @@ def run_mission(
     disturbance: bool | DisturbanceConfig | dict | None = False,
     map_cfg: MapConfig | None = None,
     offsets_mm: torch.Tensor | None = None,
-    planner: Planner | None = None,
-    path_follower: Policy | None = None,
-    point_follower: Policy | None = None,
     robot: RobotConfig | None = None,
-    leader: LeaderConfig | None = None,
-    follow: FollowConfig | None = None,
-    track: TrackConfig | None = None,
     config: MissionConfig | None = None,
     scenario: MissionScenario | None = None,
     on_step: Callable[[MissionSequencer], None] | None = None,
+    **sequencer_options: Any,
 ) -> MissionResult:
     """Simulate one mission: draw a scenario from `seed` (unless given), then step the robots and
     feed their measured poses to a `MissionSequencer` until it is done.
 
+    Args:
+        seed: the scenario's seed (unless `scenario` is given) and the disturbance's.
+        disturbance: off (False / None), on with its defaults (True), or a `DisturbanceConfig`
+            (or a dict of its fields).
+        map_cfg: the scenario's map (`sample_scenario`).
+        offsets_mm, robot, config: as for `MissionSequencer`; the scenario and the simulated
+            cars use them too.
+        scenario: run this scenario instead of drawing one.
+        on_step: `on_step(seq)` is called after every update (a progress bar).
+        **sequencer_options: the rest of `MissionSequencer`'s keyword arguments, passed on as
+            given: `planner`, `path_follower`, `point_follower`, `leader`, `follow`, `track`
+            (another name: the sequencer's TypeError).
+
     The run ends by itself: every phase has a time limit (`MissionConfig`), and the result says
-    why it failed. `on_step(seq)` is called after every update (a progress bar).
+    why it failed.
     """
     robot, cfg = robot or RobotConfig(), config or MissionConfig()
     dist = DisturbanceConfig.coerce(disturbance)
     offsets = default_offsets(offsets_mm, cfg.formation_radius_mm)
     scen = scenario or sample_scenario(seed, map_cfg, offsets, robot, cfg)
     seq = MissionSequencer(
-        scen.arena, scen.loading_xy, scen.delivery_xy, offsets_mm=offsets, planner=planner, path_follower=path_follower,
-        point_follower=point_follower, robot=robot, leader=leader, follow=follow, track=track, config=cfg,
+        scen.arena, scen.loading_xy, scen.delivery_xy, offsets_mm=offsets, robot=robot, config=cfg, **sequencer_options
     )
     seed = check_seed(seed, "run_mission", allow_none=False)
     gen = torch.Generator().manual_seed((seed + 1) % SEED_LIMIT)  # the disturbance's own stream
