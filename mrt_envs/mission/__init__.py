@@ -54,19 +54,8 @@ Where each part lives (`from mrt_envs.mission import X` works for every name bel
 
 from mrt_envs.mission.config import MissionConfig
 from mrt_envs.mission.planning import (
-    AStarPlanner,
-    Cell,
-    MissionMap,
-    Planner,
-    cell_centre,
-    cell_of,
-    cells_to_waypoints,
-    default_offsets,
-    footprint_cells,
-    formation_slots,
-    nearest_free,
-    path_heading,
-    stack_waypoints,
+    AStarPlanner, Cell, MissionMap, Planner, cell_centre, cell_of, cells_to_waypoints, default_offsets, footprint_cells,
+    formation_slots, nearest_free, path_heading, stack_waypoints,
 )
 from mrt_envs.mission.record import MissionRecorder, MissionResult, collisions, line_errors, safety_rules
 from mrt_envs.mission.scenario import MissionScenario, sample_scenario
