@@ -181,8 +181,9 @@ class FormationEnv(ParallelEnv):
     The formation phase of multi-robot object transport (thesis 3.1, 3.5). A virtual leader, a
     unicycle that a PID steers inside the env, follows an A* path planned on a random
     2000 x 1200 mm map whose obstacles are inflated by the formation's footprint (the largest
-    offset plus the robot radius, rounded up to 50 mm cells) and whose border strip of the same
-    width is kept clear, so every reference point stays inside the arena. Robot i's reference is
+    offset plus the robot radius and `GROUP_CLEARANCE_MM`, in 50 mm cells) and whose border strip
+    of the footprint's width is kept clear, so every robot stays inside the arena: the group grid
+    the mission plans on (`mrt_envs.maps.footprint_cells`). Robot i's reference is
     the leader's pose composed with its offset (x forward, y to the right, in the leader frame).
     Agents `robot_0` .. `robot_{n-1}` command their own wheels; each sees its own error (and, with
     `neighbours=True`, where the others are). Formation line k (k = 1..E) joins robot_{k-1} and
@@ -280,11 +281,11 @@ class FormationEnv(ParallelEnv):
       `MapConfig`, `PathSourceConfig`, `RobotConfig`, `LeaderConfig`, `TrackConfig` (or a whole
       instance as `map=`, `source=`, `robot=`, `leader=`, `track=`). The formation's own defaults
       for them, each replaced by what the caller passes:
-      - `inflate_cells` = `border_cells` = ceil((footprint + radius_mm) / 50 mm): 4 for the
-        triangle, 8 for 16 robots (one cell more than the mission's group grid,
-        `mrt_envs.maps.footprint_cells`);
+      - `inflate_cells`, `border_cells` = `mrt_envs.maps.footprint_cells(offsets, robot,
+        GROUP_CLEARANCE_MM)`, the mission's group grid rule: 4 and 3 for the triangle, 8 and 7
+        for 16 robots;
       - `min_start_goal_cells` = 16 (800 mm): the thesis's 32 barely fit once the border is
-        cleared (the leader's free area has a 34-cell diagonal for the triangle, 24 for 16
+        cleared (the leader's free area has a 37-cell diagonal for the triangle, 27 for 16
         robots); 16 fits every formation up to 16 robots and still gives a trip of several
         formation diameters;
       - `num_obstacles` = 3 (thesis 3.3) up to 6 cells of inflation (12 robots at the default
