@@ -182,7 +182,7 @@ class FormationEnv(ParallelEnv):
     unicycle that a PID steers inside the env, follows an A* path planned on a random
     2000 x 1200 mm map whose obstacles are inflated by the formation's footprint (the largest
     offset plus the robot radius and `GROUP_CLEARANCE_MM`, in 50 mm cells) and whose border strip
-    of the footprint's width is kept clear, so every robot stays inside the arena: the group grid
+    of the footprint's width is kept clear, so every reference point stays inside the arena: the group grid
     the mission plans on (`mrt_envs.maps.footprint_cells`). Robot i's reference is
     the leader's pose composed with its offset (x forward, y to the right, in the leader frame).
     Agents `robot_0` .. `robot_{n-1}` command their own wheels; each sees its own error (and, with
