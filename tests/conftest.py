@@ -14,3 +14,11 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def config():
+    """The vision config, `mrt_deploy.vision.load_config()` (for the vision test files; one per module)."""
+    from mrt_deploy.vision import load_config
+
+    return load_config()

@@ -10,7 +10,6 @@ import pytest
 from mrt_deploy import cli
 from mrt_deploy.vision import (
     CameraCalibration,
-    ChessboardRenderer,
     Rect,
     SceneRenderer,
     SyntheticCamera,
@@ -18,6 +17,8 @@ from mrt_deploy.vision import (
     arena_corners_mm,
     load_config,
 )
+
+from _vision_helpers import angle_error_deg, write_chessboard_views
 
 ROBOTS = {0: (600.0, 500.0, 0.5), 1: (1300.0, 800.0, 3.0), 2: (1500.0, 300.0, -1.2)}
 OBSTACLES = [Rect(900, 400, 100, 150)]
@@ -47,22 +48,12 @@ def check_poses(record, tol_mm=4.0, tol_deg=2.0):
     for rid, (x, y, theta) in ROBOTS.items():
         p = record["robots"][str(rid)]
         assert math.hypot(p["x_mm"] - x, p["y_mm"] - y) < tol_mm, (rid, p)
-        d = math.degrees((p["theta_rad"] - theta + math.pi) % (2 * math.pi) - math.pi)
-        assert abs(d) < tol_deg, (rid, p)
+        assert angle_error_deg(p["theta_rad"], theta) < tol_deg, (rid, p)
 
 
 def test_calibrate_command(tmp_path, capsys):
-    k = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
-    truth = CameraCalibration(k, np.array([-0.2, 0.05, 0, 0, 0]), (640, 480))
-    render = ChessboardRenderer(truth, (7, 5), 50.0, supersample=1)
-    poses = [((0.3, 0.1, 0.0), (-150, -100, 600)), ((-0.3, 0.2, 0.1), (-200, -150, 650)),
-             ((0.1, -0.3, -0.1), (-100, -50, 550)), ((0.35, 0.3, 0.2), (-250, -60, 700)),
-             ((-0.2, -0.3, -0.2), (-80, -160, 600)), ((0.0, 0.0, 0.3), (-150, -120, 520))]
     images = tmp_path / "boards"
-    images.mkdir()
-    rng = np.random.default_rng(0)
-    for i, (r, t) in enumerate(poses):
-        cv2.imwrite(str(images / f"view{i}.png"), render.render(r, t, rng=rng))
+    write_chessboard_views(images)
     out = tmp_path / "calib.json"
     assert cli.main(["calibrate", str(images), "--pattern", "7x5", "--square-mm", "50",
                      "--out", str(out)]) == 0

@@ -29,6 +29,8 @@ from mrt_deploy.vision import (
     tune,
 )
 
+from _vision_helpers import angle_error_deg
+
 ROBOTS = {0: (480.0, 410.0, 0.3), 1: (1210.0, 690.0, -2.0), 2: (1710.0, 290.0, math.pi / 2)}
 # Cell-aligned obstacles (so the expected grid is unambiguous) and one that is not.
 OBSTACLES = [Rect(800, 200, 150, 100), Rect(300, 850, 100, 200), Rect(1420, 930, 130, 70)]
@@ -40,15 +42,6 @@ CHESSBOARD_POSES = [  # (rvec, tvec [mm]) of a 9x6 board with 40 mm squares
     ((0.35, -0.2, -0.2), (-40, -110, 560)), ((-0.4, 0.1, 0.1), (-200, -60, 520)),
     ((0.2, 0.4, 0.0), (-100, -200, 500)), ((-0.1, -0.1, -0.3), (-230, -100, 480)),
 ]
-
-
-def angle_error_deg(a, b):
-    return abs(math.degrees((a - b + math.pi) % (2 * math.pi) - math.pi))
-
-
-@pytest.fixture(scope="module")
-def config():
-    return load_config()
 
 
 @pytest.fixture(scope="module")

@@ -26,16 +26,9 @@ from mrt_deploy.vision import (
 from mrt_deploy.vision.detect import PairCandidate
 from mrt_deploy.vision.synthetic import sample_camera, sample_poses
 
+from _vision_helpers import angle_error_deg, write_chessboard_views
+
 VIEW = TopView(2000, 1200, 1.0, margin_mm=300)  # the rendered floor reaches past the markers
-
-
-def angle_error_deg(a, b):
-    return abs(math.degrees((a - b + math.pi) % (2 * math.pi) - math.pi))
-
-
-@pytest.fixture(scope="module")
-def config():
-    return load_config()
 
 
 @pytest.fixture(scope="module")
@@ -501,22 +494,10 @@ def test_outlier_view_dropped_and_a_bad_calibration_refused(board_views):
 
 
 def test_cli_calibrate_refuses_above_the_bound_unless_forced(tmp_path, capsys):
-    import cv2
-
     from mrt_deploy import cli
-    from mrt_deploy.vision import CameraCalibration, ChessboardRenderer
 
-    k = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
-    truth = CameraCalibration(k, np.array([-0.2, 0.05, 0, 0, 0]), (640, 480))
-    render = ChessboardRenderer(truth, (7, 5), 50.0, supersample=1)
-    poses = [((0.3, 0.1, 0.0), (-150, -100, 600)), ((-0.3, 0.2, 0.1), (-200, -150, 650)),
-             ((0.1, -0.3, -0.1), (-100, -50, 550)), ((0.35, 0.3, 0.2), (-250, -60, 700)),
-             ((-0.2, -0.3, -0.2), (-80, -160, 600)), ((0.0, 0.0, 0.3), (-150, -120, 520))]
     folder = tmp_path / "boards"
-    folder.mkdir()
-    rng = np.random.default_rng(0)
-    for i, (r, t) in enumerate(poses):
-        cv2.imwrite(str(folder / f"view{i}.png"), render.render(r, t, rng=rng))
+    write_chessboard_views(folder)
     out = tmp_path / "calib.json"
     args = ["calibrate", str(folder), "--pattern", "7x5", "--square-mm", "50", "--out", str(out)]
     assert cli.main([*args, "--max-rms-px", "0.001"]) == 2
