@@ -12,10 +12,10 @@ from omegaconf import OmegaConf
 import mrt_deploy.bundled as bundled
 from mrt_deploy import bundle, demo
 from mrt_deploy.policies import LearnedGridPlanner, Policies, TrainedFollower, make_policy
-from mrt_train.checkpointing import BEST_NAME
 from mrt_train.config import from_dict, load_config
 from mrt_train.evaluate import evaluate_checkpoint
-from mrt_train.train import train
+
+from _tiny_runs import tiny_run, train_tiny
 
 SHIPPED_DIR = bundled.BUNDLE_DIR
 
@@ -81,15 +81,10 @@ def test_make_demo_default_runs_the_shipped_bundles_beside_the_classical_control
 
 # ----------------------------------------------------------------------------- the builder, on tiny checkpoints
 
-QUICK = ["logger.backend=''", "logger.eval_episodes=1", "logger.eval_num_envs=1", "eval.final_episodes=0",
-         "logger.progress_bar=false", "checkpoint.interval_frames=0", "env.num_envs=2"]
 TINY = {  # a few hundred frames each: real checkpoints, not trained to solve anything
-    "planner": ("gridpath_fast", ["collector.total_frames=128"]),
-    "path_follower": ("pathfollow_fast", ["collector.total_frames=256", "collector.frames_per_batch=256",
-                                          "buffer.batch_size=64", "loss.epochs=1"]),
-    "point_follower_dist": ("pointfollow_fast", ["collector.total_frames=256", "collector.learning_starts=128",
-                                                 "optim.updates_per_batch=1", "buffer.batch_size=32",
-                                                 "env.kwargs.disturbance=true"]),
+    "planner": tiny_run("planner"),
+    "path_follower": tiny_run("path_follower"),
+    "point_follower_dist": tiny_run("point_follower", "env.kwargs.disturbance=true"),
 }
 FAST = ["--episodes", "1", "--check-episodes", "1", "--missions", "0", "--min-success", "0", "--no-progress"]
 ANY_MISSIONS = ["--min-mission-success", "0"]  # a tiny follower need not finish a mission
@@ -97,12 +92,7 @@ ANY_MISSIONS = ["--min-mission-success", "0"]  # a tiny follower need not finish
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("tiny")
-    out = {}
-    for name, (preset, extra) in TINY.items():
-        train(load_config(preset, QUICK + extra + [f"checkpoint.dir={root / name}"]))
-        out[name] = root / name / BEST_NAME
-    return out
+    return train_tiny(TINY, tmp_path_factory.mktemp("tiny"))
 
 
 @pytest.fixture(scope="module")

@@ -23,34 +23,24 @@ from mrt_deploy.runlog import read_log
 from mrt_envs.maps import astar, path_cost
 from mrt_train.checkpointing import BEST_NAME, load_components, read_metadata, run_signature
 from mrt_train.common import make_env
-from mrt_train.config import from_dict, load_config
+from mrt_train.config import from_dict
 from mrt_train.evaluate import build_policy
-from mrt_train.train import train
 
-QUICK = ["logger.backend=''", "logger.eval_episodes=1", "logger.eval_num_envs=1", "eval.final_episodes=0",
-         "logger.progress_bar=false", "checkpoint.interval_frames=0", "env.num_envs=2"]
+from _tiny_runs import QUICK, tiny_run, train_tiny
+
 RUNS = {  # name: (preset, overrides) -- a few hundred frames each, ~3 s together
-    "planner": ("gridpath_fast", ["collector.total_frames=128"]),
-    "planner_crop": ("gridpath_fast", ["collector.total_frames=128", "env.kwargs.crop=[31,51]"]),  # not 43 x 75
-    "path_follower": ("pathfollow_fast", ["collector.total_frames=256", "collector.frames_per_batch=256",
-                                          "buffer.batch_size=64", "loss.epochs=1"]),
+    "planner": tiny_run("planner"),
+    "planner_crop": tiny_run("planner", "env.kwargs.crop=[31,51]"),  # not 43 x 75
+    "path_follower": tiny_run("path_follower"),
     # the point follower on the extended observation, so both obs mappings are exercised
-    "point_follower": ("pointfollow_fast", ["collector.total_frames=256", "collector.learning_starts=128",
-                                            "optim.updates_per_batch=1", "buffer.batch_size=32",
-                                            "env.kwargs.obs_mode=extended",
-                                            "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0]"]),
+    "point_follower": tiny_run("point_follower", "env.kwargs.obs_mode=extended",
+                               "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0]"),
 }
 
 
 @pytest.fixture(scope="module")
 def ckpts(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ckpt")
-    out = {}
-    for role, (preset, extra) in RUNS.items():
-        train(load_config(preset, QUICK + extra + [f"checkpoint.dir={root / role}"]))
-        out[role] = root / role / BEST_NAME
-        assert out[role].is_file()
-    return out
+    return train_tiny(RUNS, tmp_path_factory.mktemp("ckpt"))
 
 
 def _trainer(path, num_envs=4, seed=123):
