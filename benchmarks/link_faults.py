@@ -88,6 +88,9 @@ def measured_crc_stage(n: int, seed: int = 1) -> dict:
 
 
 def truncation(n_frames: int, seed: int = 5) -> dict:
+    """`n_frames` valid frames, each behind a truncated copy (1 .. FRAME_LEN - 1 bytes) with
+    probability 1/2, fed to a `Decoder` in 4096-byte chunks: the valid frames lost, the spurious
+    ones returned, whether exactly the valid ones came out in order, the bytes left pending."""
     rng = random.Random(seed)
     stream, wanted = bytearray(), []
     truncated = 0
@@ -110,7 +113,8 @@ def truncation(n_frames: int, seed: int = 5) -> dict:
         else:
             spurious += 1
     return {"frames": n_frames, "truncated": truncated, "returned": len(got),
-            "lost": len(wanted) - matched, "spurious": spurious, "in_order": got_bytes == wanted}
+            "lost": len(wanted) - matched, "spurious": spurious, "in_order": got_bytes == wanted,
+            "pending": d.pending()}
 
 
 def inputs(size: int) -> dict[str, bytes]:

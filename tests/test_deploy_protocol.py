@@ -10,6 +10,8 @@ import pytest
 from mrt_deploy import protocol
 from mrt_deploy.protocol import BROADCAST_ID, FRAME_LEN, Decoder, Frame, encode, encode_stop_all
 
+from _benchmarks import load_benchmark
+
 DEPLOY = Path(protocol.__file__).parent
 MICROPYTHON_FILES = [DEPLOY / "protocol.py", DEPLOY / "firmware" / "car.py",
                      DEPLOY / "firmware" / "bridge.py"]
@@ -178,21 +180,11 @@ def test_garbage_acceptance_computed_below_1e_9_and_measured_on_1e7_bytes():
 
 def test_no_valid_frame_lost_after_a_truncated_one():
     """200,000 frames, half of them preceded by a truncated copy (1..11 bytes): every valid
-    frame comes out, in order, and nothing else (the CRC-8 decoder lost 95 of 20,000)."""
-    rng = random.Random(5)
-    stream, wanted = bytearray(), []
-    for i in range(200_000):
-        f = encode(rng.randrange(3), rng.randrange(-400, 401), rng.randrange(-400, 401), i % 256)
-        if rng.random() < 0.5:
-            stream += f[:rng.randrange(1, len(f))]
-        stream += f
-        wanted.append(f)
-    d = Decoder()
-    got = []
-    for k in range(0, len(stream), 4096):
-        got += d.feed(bytes(stream[k:k + 4096]))
-    assert [g.encode() for g in got] == wanted
-    assert d.pending() == 0
+    frame comes out, in order, and nothing else (the CRC-8 decoder lost 95 of 20,000); the
+    stream is benchmarks/link_faults.py's (`truncation`, which measures it on 10^6 frames)."""
+    t = load_benchmark("link_faults").truncation(200_000)
+    assert t["in_order"], t  # the decoded frames, encoded again, are the valid frames in order
+    assert t["pending"] == 0
 
 
 def test_a_checksum_collision_behind_a_truncated_header_is_refused():
