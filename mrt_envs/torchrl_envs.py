@@ -5,7 +5,8 @@ come through the `_reset` key, as TorchRL collectors send them. Keys:
 
 - GridPath: `observation` int8 [B, 4, 43, 75], `action` int64 [B] (Categorical(8)),
   `expert_action` int64 [B] (A*'s move), `optimal_actions` bool [B, 8] (every move that starts a
-  shortest path; ties are common on an 8-connected grid), `optimal_return` [B, 1].
+  shortest path; ties are common on an 8-connected grid), `optimal_return` [B, 1], `episode`
+  int64 [B, 1] (the k-th episode the env started has id k: `GridPathCore.episode`).
 - PathFollow / PointFollow: `observation` float32 [B, D], `action` float32 [B, 2] (v, w),
   `is_success` bool [B, 1], `distance_error` [B, 1] mm (PathFollow: to the current waypoint, what
   the robot aims at; PointFollow: to the moving reference point); with `tracking_error=True` also
@@ -122,6 +123,7 @@ class GridPathBatched(_CoreEnv):
             expert_action=Categorical(NUM_ACTIONS, shape=b, dtype=torch.int64, device=self.device),
             optimal_actions=Binary(NUM_ACTIONS, shape=(*b, NUM_ACTIONS), dtype=torch.bool, device=self.device),
             optimal_return=Unbounded(shape=(*b, 1), device=self.device),
+            episode=Unbounded(shape=(*b, 1), dtype=torch.int64, device=self.device),
             shape=b,
         )
         self.action_spec = Categorical(NUM_ACTIONS, shape=b, dtype=torch.int64, device=self.device)
@@ -135,6 +137,7 @@ class GridPathBatched(_CoreEnv):
             "expert_action": c.expert_action(),
             "optimal_actions": c.optimal_actions(),
             "optimal_return": c.optimal_return.unsqueeze(-1).clone(),
+            "episode": c.episode.unsqueeze(-1).clone(),
         }
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -12,6 +12,7 @@ Keys, batch ``B``:
     observation     int8  [B, 4, H, W]  labels of table 3.1 (-1 outside/obstacle, 0 free, 1 goal,
                                         2 robot), the last four frames stacked
     expert_action   int64 [B]           optimal move from the current cell
+    episode         int64 [B, 1]        the k-th episode the env started has id k (as GridPath's)
     action          int64 [B]           table 3.2: 0 up-left, 1 up, 2 up-right, 3 left, 4 right,
                                         5 down-left, 6 down, 7 down-right
     ("next", "reward") float32 [B, 1]   table 3.3: 0 at the goal (terminal), -3 hitting the border
@@ -54,6 +55,7 @@ class ToyGridPath(EnvBase):
         self.observation_spec = Composite(
             observation=Bounded(-1, 2, shape=(*b, FRAMES, height, width), dtype=torch.int8, device=device),
             expert_action=Categorical(8, shape=b, device=device),
+            episode=Unbounded(shape=(*b, 1), dtype=torch.int64, device=device),
             shape=b,
         )
         self.action_spec = Categorical(8, shape=b, device=device)
@@ -69,6 +71,8 @@ class ToyGridPath(EnvBase):
         self.goal = torch.zeros(*b, 2, dtype=torch.long)
         self.steps = torch.zeros(b, dtype=torch.long)
         self.frames = torch.zeros(*b, FRAMES, height, width, dtype=torch.int8)
+        self.episode = torch.zeros(b, dtype=torch.long)
+        self.episodes_started = torch.zeros((), dtype=torch.long)
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(int(seed) if seed is not None else 0)
@@ -77,7 +81,8 @@ class ToyGridPath(EnvBase):
         """The simulation state (plain tensor copies: cells, step counts, frames, the generator),
         so that ``env.state_dict()`` / ``load_state_dict()`` continue episodes in flight bit for bit."""
         return {"generator": self.rng.get_state(), "pos": self.pos.clone(), "goal": self.goal.clone(),
-                "steps": self.steps.clone(), "frames": self.frames.clone()}
+                "steps": self.steps.clone(), "frames": self.frames.clone(), "episode": self.episode.clone(),
+                "episodes_started": self.episodes_started.clone()}
 
     def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
         for name in ("pos", "goal", "steps", "frames"):
@@ -85,6 +90,9 @@ class ToyGridPath(EnvBase):
                 raise ValueError(f"ToyGridPath: saved {name} has shape {tuple(state[name].shape)}, this env "
                                  f"{tuple(getattr(self, name).shape)} (another num_envs or grid size)")
             setattr(self, name, state[name].clone())
+        for name in ("episode", "episodes_started"):  # absent from states saved before them
+            if name in state:
+                setattr(self, name, state[name].clone())
         self.rng.set_state(state["generator"])
 
     def _map(self, idx: torch.Tensor) -> torch.Tensor:
@@ -101,7 +109,8 @@ class ToyGridPath(EnvBase):
 
     def _obs(self) -> TensorDict:
         return TensorDict({"observation": self.frames.clone().to(self.device),
-                           "expert_action": self._expert().to(self.device)}, batch_size=self.batch_size,
+                           "expert_action": self._expert().to(self.device),
+                           "episode": self.episode.unsqueeze(-1).to(self.device)}, batch_size=self.batch_size,
                           device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -121,6 +130,8 @@ class ToyGridPath(EnvBase):
                                          torch.randint(self.width, (k,), generator=self.rng)], -1)
                 bad = (goal - pos).abs().max(-1).values < self.min_start_goal_cells
             self.pos[idx], self.goal[idx], self.steps[idx] = pos, goal, 0
+            self.episode[idx] = self.episodes_started + torch.arange(1, n + 1)
+            self.episodes_started += n
             self.frames[idx] = self._map(idx).unsqueeze(1).expand(-1, FRAMES, -1, -1)
         out = self._obs()
         false = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)

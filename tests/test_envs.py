@@ -468,3 +468,21 @@ def test_grid_core_loads_a_given_map():
         core.load(torch.arange(2), MapBatch(blocked, maps.obstacles, start, goal, cost_to_go(blocked, goal)))
     with pytest.raises(ValueError, match="shape"):
         core.load(torch.arange(1), maps)
+
+
+def test_grid_episode_ids_number_episodes_in_start_order():
+    """GridPathCore.episode: the k-th episode the core started has id k (env order within a
+    reset), carried through the TorchRL view's `episode` key and the core's state."""
+    core = GridPathCore(4, max_steps=5)
+    core.seed(0)
+    core.reset()
+    assert core.episode.tolist() == [1, 2, 3, 4]
+    core.reset(torch.tensor([False, True, False, True]))
+    assert core.episode.tolist() == [1, 5, 3, 6] and int(core.episodes_started) == 6
+    other = GridPathCore(4, max_steps=5)
+    other.load_state_dict(core.state_dict())
+    other.reset(torch.tensor([True, False, False, False]))
+    assert other.episode.tolist() == [7, 5, 3, 6]
+    env = mrt_envs.make_batched("mrt_envs/GridPath-v0", 3)
+    td = env.reset()
+    assert td["episode"].tolist() == [[1], [2], [3]]

@@ -120,10 +120,15 @@ def test_expert_mixer_is_deterministic_in_episode_count():
     starts = [mixer._is_demo_episode(k) for k in range(1, 101)]
     assert sum(starts) == 25 and starts[3] and not starts[0]
     td = TensorDict({"action": torch.zeros(4, dtype=torch.long), "expert_action": torch.full((4,), 7),
-                     "is_init": torch.ones(4, 1, dtype=torch.bool)}, [4])
+                     "episode": torch.arange(1, 5).unsqueeze(-1)}, [4])
     out = mixer(td)
     assert out["demo"].shape == (4, 1) and int(out["demo"].sum()) == 1
     assert int(out["action"][out["demo"].squeeze(-1)]) == 7
+    # a second call on the same step (a collector's probe) changes nothing: the ids decide
+    again = mixer(td.clone())
+    assert torch.equal(again["demo"], out["demo"]) and mixer.episodes_started == 4
+    ids = torch.arange(1, 1001)
+    assert mixer.is_demo(ids).tolist() == [mixer._is_demo_episode(k) for k in range(1, 1001)]
 
 
 def test_large_margin_loss_matches_dqfd_formula():

@@ -149,10 +149,10 @@ def test_demonstrations_flow_into_the_replay_buffer_at_the_configured_ratio(rati
     """The exploration policy of make_dqn (with ExpertMixer) through a Collector into the replay
     buffer, no updates: the k-th episode started (in step order, then env order) is a demo iff
     floor(k p) > floor((k - 1) p), so of the K episodes started exactly floor(K p) are demos; the
-    mixer's own count is K (the Collector's probe call on its first reset is not counted: with
-    6 or 5 envs and p = 1/4 or 1/3, counting it shifted the pattern and the count was off); the
-    finished ones match p up to the episodes still running, and every demo transition is A*'s
-    move (the buffer stores the expert's action, not the agent's)."""
+    mixer's own count is K (it reads the env's episode ids, so the Collector's probe call on its
+    first reset counts nothing twice: with 6 or 5 envs and p = 1/4 or 1/3 a count of calls
+    shifted the pattern); the finished ones match p up to the episodes still running, and every
+    demo transition is A*'s move (the buffer stores the expert's action, not the agent's)."""
     cfg = _small_grid_cfg(demo={"ratio": ratio}, collector={"total_frames": 3200}, env={"num_envs": num_envs})
     setup(cfg)
     env = make_env(cfg.env, cfg.experiment.seed)

@@ -104,6 +104,10 @@ class GridPathCore:
         self.row_nc = self.row_c * NUM_ACTIONS
         self._s_cur = torch.zeros(b, device=dev)  # S of table 3.3 at the robot's cell
         self.steps = torch.zeros(b, dtype=torch.long, device=dev)
+        # episode ids: the k-th episode this core started has id k (1, 2, ...; env order within a
+        # reset), so a consumer can tell episodes apart from data alone (mrt_train's ExpertMixer)
+        self.episode = torch.zeros(b, dtype=torch.long, device=dev)
+        self.episodes_started = torch.zeros((), dtype=torch.long, device=dev)
         self.optimal_length = torch.zeros(b, device=dev)
         self.optimal_return = torch.zeros(b, device=dev)
         hr, hc = self.half
@@ -140,7 +144,9 @@ class GridPathCore:
 
     # every tensor that a reset or a step changes; the others are fixed by the constructor
     STATE = ("free", "obstacles", "cost", "start", "goal", "cell", "goal_cell", "next_cell", "dist_goal", "expert",
-             "optimal_moves", "s_cur", "steps", "optimal_length", "optimal_return", "labels", "frames")
+             "optimal_moves", "s_cur", "steps", "optimal_length", "optimal_return", "labels", "frames", "episode",
+             "episodes_started")
+    ADDED_STATE = ("episode", "episodes_started")  # absent from states saved before them: left at zero
 
     def state_dict(self) -> dict:
         """The whole simulation state as plain tensors (copies; None for an empty one) plus a bool:
@@ -152,10 +158,12 @@ class GridPathCore:
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`; fails naming the entry if a shape or dtype differs (another
         batch size, map size or crop)."""
-        missing = [name for name in (*self.STATE, "generator", "initialised") if name not in state]
+        missing = [name for name in (*self.STATE, "generator", "initialised") if name not in state
+                   and name not in self.ADDED_STATE]
         if missing:
             raise KeyError(f"GridPath.load_state_dict: missing entries {missing}")
-        for name in self.STATE:
+        names = [name for name in self.STATE if name in state]
+        for name in names:
             live, value = getattr(self, name), state[name]
             if value is None and live.numel() == 0:  # empty when saved (no obstacles): nothing to restore
                 continue
@@ -163,7 +171,7 @@ class GridPathCore:
                 saved = "empty" if value is None else f"{tuple(value.shape)} {value.dtype}"
                 raise ValueError(f"GridPath.load_state_dict: {name} is {saved}, this core has {tuple(live.shape)} "
                                  f"{live.dtype}")
-        for name in self.STATE:
+        for name in names:
             if state[name] is None:
                 continue
             if name == "frames":  # slots shown by an observation are never written: new slots
@@ -295,6 +303,8 @@ class GridPathCore:
         self.cell[idx] = maps.start[:, 0] * cols + maps.start[:, 1]
         self.goal_cell[idx] = maps.goal[:, 0] * cols + maps.goal[:, 1]
         self.steps[idx] = 0
+        self.episode[idx] = self.episodes_started + torch.arange(1, n + 1, device=dev)
+        self.episodes_started += n
         # Transition tables, so a step is a few gathers: the next cell of every (cell, action)
         # (the same cell when the move is illegal), the distance S of every cell to the goal,
         # and A*'s move from every cell.

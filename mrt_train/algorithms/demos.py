@@ -7,19 +7,18 @@ replaces the agent's action by the env's ``expert_action`` (A*'s optimal move). 
 carries a boolean ``demo`` key ``[B, 1]``, so demo and agent transitions share one replay buffer
 and a loss can tell them apart (DQfD-style margin loss, :func:`large_margin_loss`).
 
-Which episodes are demos is deterministic: the k-th episode started (counted over all envs) is a
-demo iff ``floor(k * p) > floor((k - 1) * p)``, so after ``n`` episodes exactly ``floor(n * p)``
-were demos. A policy call on the very same, unmodified ``is_init`` tensor as the previous call
-is the same env step seen again and starts no episode: TorchRL's ``Collector`` runs its policy
-once on a shallow copy of its first reset (a probe of the output keys, whose output it
-discards) and then on the reset itself, which would otherwise count the first ``num_envs``
-episodes twice and shift the demo pattern by ``num_envs`` episodes.
+Which episodes are demos is deterministic and read from the data alone: the env numbers its
+episodes (the ``episode`` key [B, 1] int64 of ``mrt_envs/GridPath-v0``: the k-th episode it
+started has id k, ``GridPathCore.episode``) and episode k is a demo iff
+``floor(k * p) > floor((k - 1) * p)``, so after ``n`` episodes exactly ``floor(n * p)`` were demos.
+The mixer keeps no count that its calls drive: how often, and on what, a collector runs its
+policy does not matter (TorchRL's ``Collector`` also runs it once on a copy of its first reset to
+learn the output keys).
 """
 
 from __future__ import annotations
 
 import math
-import weakref
 
 import torch
 from tensordict import TensorDictBase
@@ -29,59 +28,48 @@ from tensordict.nn import TensorDictModuleBase
 class ExpertMixer(TensorDictModuleBase):
     """Overwrites ``action`` with ``expert_action`` during demo episodes and writes ``demo``.
 
-    Needs ``is_init`` (TorchRL's ``InitTracker``) to see episode starts.
+    Needs the env's episode ids (``episode_key``) to tell which episode each transition is in.
 
     Args:
         ratio: fraction p in [0, 1] of episodes driven by the expert.
-        action_key, expert_key, init_key, demo_key: TensorDict keys.
+        action_key, expert_key, episode_key, demo_key: TensorDict keys.
     """
 
     def __init__(self, ratio: float, action_key: str = "action", expert_key: str = "expert_action",
-                 init_key: str = "is_init", demo_key: str = "demo") -> None:
+                 episode_key: str = "episode", demo_key: str = "demo") -> None:
         super().__init__()
         if not 0.0 <= ratio <= 1.0:
             raise ValueError(f"demo ratio must be in [0, 1], got {ratio}")
         self.ratio = ratio
-        self.action_key, self.expert_key, self.init_key, self.demo_key = action_key, expert_key, init_key, demo_key
-        self.in_keys = [action_key, expert_key, init_key]
+        self.action_key, self.expert_key, self.episode_key, self.demo_key = action_key, expert_key, episode_key, demo_key
+        self.in_keys = [action_key, expert_key, episode_key]
         self.out_keys = [action_key, demo_key]
-        self.episodes_started = 0
-        # which running episodes are demos: per-process state sized by the env batch, a plain
-        # attribute (not a buffer) so that weight syncs to collector workers leave it alone
-        self._active = torch.zeros(0, dtype=torch.bool)
-        self._last_init: weakref.ref | None = None  # the is_init tensor of the previous call ...
-        self._last_version = -1  # ... and its in-place version counter then
+        self.episodes_started = 0  # the highest episode id seen: episodes started, for reports
+        self._active = torch.zeros(0, dtype=torch.bool)  # demo flags of the episodes seen last
 
     def _is_demo_episode(self, k: int) -> bool:
         return math.floor(k * self.ratio) > math.floor((k - 1) * self.ratio)
 
+    def is_demo(self, episode: torch.Tensor) -> torch.Tensor:
+        """``_is_demo_episode`` over a tensor of episode ids (float64: the same rounding as Python's)."""
+        k = episode.to(torch.float64)
+        return torch.floor(k * self.ratio) > torch.floor((k - 1) * self.ratio)
+
     def get_extra_state(self) -> dict[str, int | torch.Tensor]:
-        """The episode counter and which running episodes are demos: with them in ``state_dict``
-        a checkpoint resumes the demo pattern mid-episode (the ``active`` mask is absent from
-        checkpoints written before it; they restore the counter only)."""
+        """The episodes seen so far and the demo flags of the running ones (reports only: the
+        pattern itself comes from the env's episode ids, which the env's state carries)."""
         return {"episodes_started": self.episodes_started, "active": self._active.clone()}
 
     def set_extra_state(self, state: dict[str, int | torch.Tensor]) -> None:
         self.episodes_started = int(state["episodes_started"])
         if "active" in state:
             self._active = state["active"].to(torch.bool).clone()
-        self._last_init, self._last_version = None, -1  # the next call is a new env step
-
-    def _seen_before(self, init: torch.Tensor) -> bool:
-        """True if ``init`` is the previous call's tensor, unchanged since (the same env step)."""
-        same = self._last_init is not None and self._last_init() is init and init._version == self._last_version
-        self._last_init, self._last_version = weakref.ref(init), init._version
-        return same
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raw_init = tensordict.get(self.init_key)
-        init = raw_init.reshape(tensordict.batch_size)
-        if self._active.shape != init.shape or self._active.device != init.device:  # not moved by .to(): no buffer
-            self._active = torch.zeros(init.shape, dtype=torch.bool, device=init.device)
-        if not self._seen_before(raw_init):
-            for idx in init.reshape(-1).nonzero().squeeze(-1).tolist():
-                self.episodes_started += 1
-                self._active.view(-1)[idx] = self._is_demo_episode(self.episodes_started)
+        episode = tensordict.get(self.episode_key).reshape(tensordict.batch_size)
+        if episode.numel():
+            self.episodes_started = max(self.episodes_started, int(episode.max()))
+        self._active = self.is_demo(episode)
         action = tensordict.get(self.action_key)
         expert = tensordict.get(self.expert_key).to(action.dtype).reshape(action.shape)
         mask = self._active.reshape(*self._active.shape, *([1] * (action.dim() - self._active.dim())))
