@@ -177,17 +177,20 @@ def test_grid_path_crop_option_is_the_centre_of_the_default_crop():
         GridPathCore(1, crop=(14, 23))
 
 
+def _last_info(env, controller, seed):
+    """One episode of `controller` (obs tensor -> action tensor) on the Gymnasium env from
+    `seed`: the info of its last step."""
+    obs, _ = env.reset(seed=seed)
+    while True:
+        obs, _, term, trunc, info = env.step(controller(torch.from_numpy(obs)).numpy())
+        if term or trunc:
+            return info
+
+
 def test_pure_pursuit_completes_path_following():
     env = gym.make("mrt_envs/PathFollow-v0", obs_mode="extended")
     pp = PurePursuit()
-    successes = 0
-    for seed in range(20):
-        obs, _ = env.reset(seed=seed)
-        while True:
-            obs, r, term, trunc, info = env.step(pp(torch.from_numpy(obs)).numpy())
-            if term or trunc:
-                break
-        successes += info["is_success"]
+    successes = sum(_last_info(env, pp, seed)["is_success"] for seed in range(20))
     assert successes >= 19
 
 
@@ -196,11 +199,7 @@ def test_kanayama_tracks_the_moving_point():
     k = Kanayama()
     means = []
     for seed in range(10):
-        obs, _ = env.reset(seed=seed)
-        while True:
-            obs, r, term, trunc, info = env.step(k(torch.from_numpy(obs)).numpy())
-            if term or trunc:
-                break
+        info = _last_info(env, k, seed)
         assert info["is_success"], f"seed {seed}"
         means.append(info["episode_error_mm"]["mean"])
     assert np.mean(means) < 5.0
