@@ -107,9 +107,29 @@ class FakeSerial:
         pass
 
 
-def test_rate_limit_spaces_frames():
-    t = FakeTime()
+class FlakyPort:
+    """A serial factory of `FakeSerial`s that counts its opens (`opens`); open k (k = 1, 2, ...)
+    raises SerialException(message) where `fails(k)`: the device not back (yet)."""
+
+    def __init__(self, fails, message="could not open port {port}"):
+        self.opens, self.fails, self.message = 0, fails, message
+
+    def __call__(self, port, **kwargs):
+        self.opens += 1
+        if self.fails(self.opens):
+            raise serial.SerialException(self.message.format(port=port))
+        return FakeSerial(port, **kwargs)
+
+
+@pytest.fixture
+def fake_time():
+    """A `FakeTime` at 0 s, and `FakeSerial`'s log emptied, no write failing."""
     FakeSerial.log, FakeSerial.fail_writes = [], 0
+    return FakeTime()
+
+
+def test_rate_limit_spaces_frames(fake_time):
+    t = fake_time
     link = SerialLink("fake", robot_ids=(0, 1), max_frames_per_s=50, serial_factory=FakeSerial,
                       clock=t.clock, sleep=t.sleep)
     for i in range(12):
@@ -119,18 +139,11 @@ def test_rate_limit_spaces_frames():
     assert len(Decoder().feed(FakeSerial.log[0].data)) == 12
 
 
-def test_reconnects_after_unplug_with_backoff():
-    t = FakeTime()
-    FakeSerial.log, FakeSerial.fail_writes = [], 1
-
-    opens = {"n": 0}
-
-    def flaky_factory(port, **kwargs):
-        opens["n"] += 1
-        if 2 <= opens["n"] <= 3:  # first two reopen attempts: the device is not back yet
-            raise serial.SerialException(f"could not open port {port}")
-        return FakeSerial(port, **kwargs)
-
+def test_reconnects_after_unplug_with_backoff(fake_time):
+    t = fake_time
+    FakeSerial.fail_writes = 1
+    # the first two reopen attempts (opens 2 and 3): the device is not back yet
+    flaky_factory = FlakyPort(lambda k: 2 <= k <= 3)
     link = SerialLink("fake", robot_ids=(0,), serial_factory=flaky_factory, clock=t.clock,
                       sleep=t.sleep, backoff_start_s=0.1)
     link.send(0, 42, 43)
@@ -138,19 +151,11 @@ def test_reconnects_after_unplug_with_backoff():
     assert Decoder().feed(FakeSerial.log[-1].data) == [Frame(0, 42, 43, 0)]
 
 
-def test_gives_up_when_port_stays_gone():
-    t = FakeTime()
-    FakeSerial.log, FakeSerial.fail_writes = [], 1
-    opens = {"n": 0}
-
-    def factory(port, **kwargs):
-        opens["n"] += 1
-        if opens["n"] > 1:
-            raise serial.SerialException("gone")
-        return FakeSerial(port, **kwargs)
-
-    link = SerialLink("fake", robot_ids=(0,), serial_factory=factory, clock=t.clock,
-                      sleep=t.sleep, reconnect_timeout_s=1.0)
+def test_gives_up_when_port_stays_gone(fake_time):
+    t = fake_time
+    FakeSerial.fail_writes = 1
+    link = SerialLink("fake", robot_ids=(0,), serial_factory=FlakyPort(lambda k: k > 1, "gone"),
+                      clock=t.clock, sleep=t.sleep, reconnect_timeout_s=1.0)
     with pytest.raises(LinkError, match="did not come back within 1.0 s"):
         link.send(0, 1, 1)
     assert t.now <= 1.0
@@ -294,9 +299,8 @@ def test_lost_bytes_are_noticed_through_missing_acknowledgements_and_the_stop_co
                           Frame(1, 0, 0, stops[-1].seq)]
 
 
-def test_no_status_from_the_bridge_is_a_problem():
-    t = FakeTime()
-    FakeSerial.log, FakeSerial.fail_writes = [], 0
+def test_no_status_from_the_bridge_is_a_problem(fake_time):
+    t = fake_time
     link = SerialLink("silent", robot_ids=(0,), serial_factory=FakeSerial, clock=t.clock,
                       sleep=t.sleep, status_timeout_s=1.0)
     assert link.health() is None
@@ -316,38 +320,31 @@ def test_a_bridge_of_another_protocol_version_is_a_loud_link_error():
         link2.health()
 
 
-def test_unplugged_for_good_ends_in_link_errors_naming_the_port_not_attribute_error():
+def test_unplugged_for_good_ends_in_link_errors_naming_the_port_not_attribute_error(fake_time):
     """USB pulled mid-run: the send gives up with a LinkError naming the port, and stop_all
     (the loop's way out) tries once more, then raises a LinkError naming the port; it used
     to die with AttributeError: 'NoneType' object has no attribute 'close'."""
-    t = FakeTime()
-    FakeSerial.log, FakeSerial.fail_writes = [], 1
-    opens = {"n": 0}
-
-    def factory(port, **kwargs):
-        opens["n"] += 1
-        if opens["n"] > 1:
-            raise serial.SerialException(f"[Errno 2] could not open port {port}")
-        return FakeSerial(port, **kwargs)
-
+    t = fake_time
+    FakeSerial.fail_writes = 1
+    factory = FlakyPort(lambda k: k > 1, "[Errno 2] could not open port {port}")
     link = SerialLink("/dev/ttyACM7", robot_ids=(0,), serial_factory=factory, clock=t.clock,
                       sleep=t.sleep, reconnect_timeout_s=1.0)
     with pytest.raises(LinkError, match="/dev/ttyACM7"):
         link.send(0, 1, 1)
-    tries = opens["n"]
+    tries = factory.opens
     with pytest.raises(LinkError, match="could not send the stop frames: serial port "
                                         "'/dev/ttyACM7' is gone"):
         link.stop_all()
-    assert opens["n"] == tries + 1  # it did try to reopen the port for the stop frames
+    assert factory.opens == tries + 1  # it did try to reopen the port for the stop frames
     link.close()
     assert link.closed
 
 
-def test_guarded_block_ends_with_link_error_when_the_port_is_gone():
+def test_guarded_block_ends_with_link_error_when_the_port_is_gone(fake_time):
     from mrt_deploy.safety import guarded
 
-    t = FakeTime()
-    FakeSerial.log, FakeSerial.fail_writes = [], 10 ** 6
+    t = fake_time
+    FakeSerial.fail_writes = 10 ** 6
     link = SerialLink("/dev/ttyACM9", robot_ids=(0,), serial_factory=FakeSerial, clock=t.clock,
                       sleep=t.sleep, reconnect_timeout_s=0.5)
     with pytest.raises(LinkError, match="/dev/ttyACM9"):
@@ -371,9 +368,8 @@ def test_link_refuses_bool_and_non_integer_robot_ids(bad):
     assert link.frames_sent == 1
 
 
-def test_stop_frames_never_wait_for_the_rate_limit():
-    t = FakeTime()
-    FakeSerial.log, FakeSerial.fail_writes = [], 0
+def test_stop_frames_never_wait_for_the_rate_limit(fake_time):
+    t = fake_time
     link = SerialLink("fake", robot_ids=(0, 1, 2), max_frames_per_s=1, serial_factory=FakeSerial,
                       clock=t.clock, sleep=t.sleep, status_timeout_s=None)
     for rid in (0, 1, 2):
