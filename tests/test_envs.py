@@ -248,6 +248,15 @@ def test_batched_partial_reset_keeps_other_envs():
     assert not torch.equal(env.core.goal[0], goal_before[0])
 
 
+def _step_summing(env, td, ret, finished):
+    """Step the batched env on td["action"], add each unfinished env's reward to `ret` [B] and mark
+    the terminated ones in `finished` [B] (both in place); the next step's td."""
+    td = env.step(td)
+    ret += td["next", "reward"].squeeze(-1) * (~finished)
+    finished |= td["next", "terminated"].squeeze(-1)
+    return td["next"].exclude("reward", "done", "terminated", "truncated")
+
+
 def test_grid_batched_expert_and_optimal_return_keys():
     env = mrt_envs.make_batched("mrt_envs/GridPath-v0", 16)
     env.set_seed(2)
@@ -257,10 +266,7 @@ def test_grid_batched_expert_and_optimal_return_keys():
     opt = td["optimal_return"].squeeze(-1).clone()
     for _ in range(80):
         td["action"] = td["expert_action"]
-        td = env.step(td)
-        ret += td["next", "reward"].squeeze(-1) * (~finished)
-        finished |= td["next", "terminated"].squeeze(-1)
-        td = td["next"].exclude("reward", "done", "terminated", "truncated")
+        td = _step_summing(env, td, ret, finished)
         if finished.all():
             break
     assert finished.all()
@@ -296,10 +302,7 @@ def test_grid_optimal_actions_are_exactly_the_moves_on_shortest_paths():
                 via = step + float(cost[i, rr, cc]) if inside and bool(core.free[i, rr, cc]) else float("inf")
                 assert bool(oa[i, a]) == (abs(via - here) < 1e-3), (i, a, via, here)
         td["action"] = torch.multinomial(oa.float(), 1, generator=gen).squeeze(-1)
-        td = env.step(td)
-        ret += td["next", "reward"].squeeze(-1) * (~finished)
-        finished |= td["next", "terminated"].squeeze(-1)
-        td = td["next"].exclude("reward", "done", "terminated", "truncated")
+        td = _step_summing(env, td, ret, finished)
         if finished.all():
             break
     assert finished.all() and ties > 0
