@@ -204,7 +204,8 @@ def test_sim_policy_nan_reports_the_fault_and_the_stand_still_time(tmp_path, cap
 
 def test_run_link_gone_mid_run_exits_1_with_one_line(scene, tmp_path, capsys, monkeypatch):
     """`mrt-deploy run`: the USB cable pulled after the first frames: the loop's LinkError is
-    one last line on stderr and exit 1 (the stop frames were tried), the log is closed."""
+    one last line on stderr and exit 1 (the stop frames were tried), the log is closed. The
+    loading point is 4 cells (the group grid's inflation) clear of the obstacle's cells."""
     import serial
 
     from mrt_deploy.link import SerialLink
@@ -232,7 +233,7 @@ def test_run_link_gone_mid_run_exits_1_with_one_line(scene, tmp_path, capsys, mo
         port, ids, baudrate=baudrate, serial_factory=Pulled, reconnect_timeout_s=0.2,
         status_timeout_s=None, max_frames_per_s=1e6))
     rc = cli.main(["run", "--camera", str(folder / "clip.avi"), "--calibration",
-                   str(folder / "calib.json"), "--loading", "725,625", "--delivery", "1225,625",
+                   str(folder / "calib.json"), "--loading", "525,625", "--delivery", "1225,625",
                    "--port", "/dev/ttyUSB5", "--no-video", "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert rc == 1 and "Traceback" not in err
