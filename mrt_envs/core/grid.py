@@ -89,6 +89,14 @@ class GridPathCore:
         self.costs = torch.tensor(ACTION_COSTS, dtype=torch.float32, device=dev)
         self.bounds = torch.tensor((r, c), dtype=torch.long, device=dev)
         self.env_idx = torch.arange(b, device=dev)
+        # every cell (row, col) [R*C, 2], which of its 8 neighbours lie inside the map [R*C, 8], and
+        # their flat indices, clamped to the map [R*C, 8]: the same for every map
+        self._grid_cells = torch.stack(torch.meshgrid(torch.arange(r, device=dev), torch.arange(c, device=dev),
+                                                      indexing="ij"), dim=-1).view(-1, 2)
+        nb = self._grid_cells.unsqueeze(1) + self.deltas
+        self._inside = ((nb >= 0) & (nb < self.bounds)).all(dim=-1)
+        nbc = torch.minimum(nb.clamp_min(0), self.bounds - 1)
+        self._flat_nb = nbc[..., 0] * c + nbc[..., 1]
         self.free = torch.zeros(b, r, c, dtype=torch.bool, device=dev)
         self.obstacles = torch.zeros(b, self.cfg.num_obstacles, 4, dtype=torch.long, device=dev)
         self.cost = torch.zeros(b, r, c, device=dev)
@@ -308,14 +316,8 @@ class GridPathCore:
         # Transition tables, so a step is a few gathers: the next cell of every (cell, action)
         # (the same cell when the move is illegal), the distance S of every cell to the goal,
         # and A*'s move from every cell.
-        rr = torch.arange(rows, device=dev).repeat_interleave(cols)
-        cc = torch.arange(cols, device=dev).repeat(rows)
-        cells = torch.stack((rr, cc), dim=1)  # [R*C, 2]
-        nb = cells.unsqueeze(1) + self.deltas  # [R*C, 8, 2]
-        inside = ((nb >= 0) & (nb < self.bounds)).all(dim=-1)
-        nbc = torch.minimum(nb.clamp_min(0), self.bounds - 1)
-        legal = inside.unsqueeze(0) & maps.free[:, nbc[..., 0], nbc[..., 1]]  # [n, R*C, 8]
-        flat_nb = (nbc[..., 0] * cols + nbc[..., 1]).unsqueeze(0)
+        cells, inside, flat_nb = self._grid_cells, self._inside, self._flat_nb
+        legal = inside & maps.free.view(n, -1).index_select(1, flat_nb.view(-1)).view(n, -1, NUM_ACTIONS)
         here = torch.arange(rows * cols, device=dev).view(1, -1, 1)
         self.next_cell[idx] = torch.where(legal, flat_nb, here).view(n, -1)
         diff = (cells.unsqueeze(0) - maps.goal.unsqueeze(1)).float()
@@ -350,14 +352,18 @@ class GridPathCore:
         is optimal too (every move that starts a shortest path)."""
         n, rows, cols = cost.shape
         p = F.pad(cost, (1, 1, 1, 1), value=math.inf)
-        vals = torch.stack(
-            [p[:, 1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] + c for (dr, dc), c in zip(ACTION_DELTAS, ACTION_COSTS)],
-            dim=-1,
-        )
-        best = vals.min(dim=-1, keepdim=True).values
-        optimal = torch.isfinite(vals) & (vals <= best + self.TIE_TOL)
-        bits = (optimal.to(torch.uint8) << torch.arange(NUM_ACTIONS, dtype=torch.uint8, device=cost.device)).sum(-1)
-        return vals.argmin(dim=-1).view(n, -1), bits.to(torch.uint8).view(n, -1)
+        # one [n, R, C] tensor per move, min / argmin in a loop: no [n, R, C, 8] stack (its
+        # reductions cost ~25x more on a small batch, measured with 2 threads)
+        vals = [p[:, 1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] + c for (dr, dc), c in zip(ACTION_DELTAS, ACTION_COSTS)]
+        best, move = vals[0], torch.zeros(cost.shape, dtype=torch.long, device=cost.device)
+        for a, v in enumerate(vals[1:], start=1):
+            better = v < best  # strict: the lowest action index among ties, as argmin
+            best = torch.minimum(best, v)
+            move.masked_fill_(better, a)
+        bits = torch.zeros(cost.shape, dtype=torch.uint8, device=cost.device)
+        for a, v in enumerate(vals):
+            bits |= ((v <= best + self.TIE_TOL) & torch.isfinite(v)).to(torch.uint8) << a
+        return move.view(n, -1), bits.view(n, -1)
 
     def step(self, action: torch.Tensor, checked: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Move every robot. Returns reward [B] float32, terminated [B], truncated [B] bool.
