@@ -528,13 +528,15 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                                 f"{p['test_seed']}, deterministic policy. SB3: its defaults (PPO: 8 envs, n_steps 256; "
                                 f"SAC: 1 env), observation scaled by {p['sb3_obs_scale']} (as `{SCALE_PRESET}`), actions in [-1, 1].",
                   "", "| method | run (seed) | frames | CPU-s | frames per CPU-s | mean return | success [95 % CI] | "
-                      "mean cross-track error [mm] | load |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+                      "mean cross-track error [mm] | mean distance to the current waypoint [mm] | load |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for alg, a in p["algorithms"].items():
             for r in a["runs"]:
                 err = r.get("tracking_error_mean_mm")  # absent in records before the cross-track figure
+                wp = r.get("distance_error_mean_mm")  # what the robot aims at: not a tracking error
                 lines.append(f"| {r['method']} | {r['run']} | {r['frames']:,} | {r['cpu_s']:.0f} | {r['fps_cpu']:,.0f} | "
-                             f"{r['reward_mean']:.1f} | {_ci(r)} | {'-' if err is None else f'{err:.1f}'} | "
-                             f"{r['load_before']:.1f} |")
+                             f"{r['reward_mean']:.1f} | {_ci(r)} | {'-' if err is None else f'{err:.2f}'} | "
+                             f"{'-' if wp is None else f'{wp:.1f}'} | {r['load_before']:.1f} |")
         for alg, a in p["algorithms"].items():
             ours_m, peer_m = a["preset"], f"sb3_{alg}"
             lines.append(f"\n{alg.upper()}: ours / SB3 frames per CPU-second {', '.join(f'{x:.2f}x' for x in a['fps_ratio_by_run'])}"
