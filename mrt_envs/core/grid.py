@@ -400,7 +400,7 @@ class GridPathCore:
                 raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
         if not self.initialised:
             raise RuntimeError("GridPath: step() called before reset(); call reset() first")
-        out = self._move_numpy(action)
+        out = self._move_one(int(action[0])) if self.num_envs == 1 else self._move_numpy(action)
         self._push_frame()
         return out
 
@@ -431,6 +431,25 @@ class GridPathCore:
         else:
             truncated = (self.steps >= self.max_steps) & ~terminated
         return reward, terminated, truncated
+
+    def _move_one(self, action: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`_move_numpy` for one env on numpy scalars (float32 arithmetic, the same rounding):
+        a numpy call on a one-element array costs ~1 us, an operation on a scalar ~0.1 us."""
+        t = self._np
+        cell = int(t["cell"][0])
+        new = int(t["next_cell"][cell * NUM_ACTIONS + action])
+        s_cur = t["dist_goal"][new]
+        terminated = new == int(t["goal_cell"][0])
+        if terminated:
+            reward = np.float32(0.0)
+        elif new != cell:
+            reward = t["s_cur"][0] - s_cur - t["costs"][action]
+        else:
+            reward = np.float32(HIT_REWARD)
+        t["s_cur"][0], t["cell"][0] = s_cur, new
+        t["steps"][0] += 1
+        truncated = self.max_steps is not None and not terminated and int(t["steps"][0]) >= self.max_steps
+        return np.array([reward], dtype=np.float32), np.array([terminated]), np.array([truncated])
 
     def _move_numpy(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`_move_torch` through numpy views of the same tensors (CPU, small batches): one torch
