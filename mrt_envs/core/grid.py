@@ -376,8 +376,10 @@ class GridPathCore:
         if not checked:
             if action.shape != (self.num_envs,):
                 raise ValueError(f"GridPath: action shape {tuple(action.shape)} != ({self.num_envs},)")
-            if action.dtype.is_floating_point or action.dtype == torch.bool:
+            if action.dtype.is_floating_point or action.dtype == torch.bool or action.is_complex():
                 raise ValueError(f"GridPath: actions are integer indices 0..7, got dtype {action.dtype}")
+            if self.numpy_step and action.device.type == "cpu":  # numpy's checks cost less per call
+                return tuple(torch.from_numpy(x) for x in self.step_numpy(action.numpy()))
             lo, hi = torch.aminmax(action)
             if lo < 0 or hi >= NUM_ACTIONS:
                 raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
@@ -391,15 +393,16 @@ class GridPathCore:
     def step_numpy(self, action: np.ndarray, checked: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``step`` through numpy on a CPU core: [B] int actions in, numpy reward, terminated,
         truncated out, no torch call (the Gymnasium view's path; ``checked`` as in ``step``)."""
-        if not checked:
-            action = np.asarray(action)
-            if action.shape != (self.num_envs,) or action.dtype.kind not in "iu":
-                raise ValueError(f"GridPath: actions are [{self.num_envs}] integer indices 0..7, got {action.dtype} "
-                                 f"of shape {action.shape}")
-            if action.min() < 0 or action.max() >= NUM_ACTIONS:
-                raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
         if not self.initialised:
             raise RuntimeError("GridPath: step() called before reset(); call reset() first")
+        if not checked:
+            action = np.asarray(action)
+            if action.shape != (self.num_envs,):
+                raise ValueError(f"GridPath: action shape {action.shape} != ({self.num_envs},)")
+            if action.dtype.kind not in "iu":
+                raise ValueError(f"GridPath: actions are integer indices 0..7, got dtype {action.dtype}")
+            if action.min() < 0 or action.max() >= NUM_ACTIONS:
+                raise ValueError(f"GridPath: actions must be in 0..7 (table 3.2), got {action.tolist()[:8]}")
         out = self._move_one(int(action[0])) if self.num_envs == 1 else self._move_numpy(action)
         self._push_frame()
         return out
