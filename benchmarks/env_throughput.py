@@ -1,6 +1,7 @@
 """Env throughput: steps per second of every env family, batched and single, on this machine.
 
 Run:  .venv/bin/python benchmarks/env_throughput.py [--quick] [--threads 2] [--repeats 5]
+          [--pogema-python benchmarks/.venv-pogema/bin/python]
 
 Every figure is the median over `--repeats` timed runs of random in-bounds actions (drawn
 before timing), with auto-reset of finished worlds inside the timed loop, after a warm-up
@@ -9,6 +10,13 @@ that also fills the map banks. "core" times the batched core alone; "torchrl" ti
 "gymnasium" times `gym.make(...)` with its default wrappers. Results go to
 benchmarks/results/env_throughput.json, a PNG of the scaling curve, and the section of
 benchmarks/RESULTS.md between the env-throughput markers.
+
+Peer (issue 12): POGEMA 1.4.0 pins gymnasium 0.28, so it runs in its own venv, made once with
+    python3 -m venv benchmarks/.venv-pogema && benchmarks/.venv-pogema/bin/pip install pogema==1.4.0
+(``--make-pogema-venv`` runs these two commands). With it, the GridPath single Gymnasium env and
+the core at 64 envs are timed beside POGEMA's single-agent env and its 64 agents in one map
+(24 x 40, density 0.1, obs_radius 5, 1000 steps), run by run in turn (ABBA), the peer in a
+worker process that times its own loop; the figures are medians and the ratios those of medians.
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,12 +38,13 @@ from mrt_envs.formation_v0 import build_formation_core
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
-GOALS = {  # issue 2, part 5
-    "GridPath compact, 4096 envs (core)": 300_000,
+GOALS = {  # issue 2, part 5; GridPath's from issue 12, part 3
+    "GridPath compact, 4096 envs (core)": 600_000,
     "GridPath single Gymnasium env": 10_000,
     "PathFollow batched (robot-steps/s)": 5_000_000,
     "PointFollow batched (robot-steps/s)": 5_000_000,
     "Formation batched (env-steps/s)": 1_000_000,
+    "GridPath single env / POGEMA single-agent (ratio)": 1.3,
 }
 
 
@@ -126,6 +136,116 @@ def time_gym(env_id: str, steps: int, repeats: int) -> float:
     return median_rate(run, steps, 1, repeats)
 
 
+POGEMA_VENV = HERE / ".venv-pogema"
+POGEMA_WORKER = r"""
+import sys, time
+import numpy as np
+from pogema import GridConfig, pogema_v0
+
+def make(agents):
+    kw = dict(width=40, height=24, num_agents=agents, density=0.1, obs_radius=5, max_episode_steps=1000, seed=0)
+    return pogema_v0(GridConfig(**kw, integration="gymnasium")) if agents == 1 else pogema_v0(GridConfig(**kw))
+
+envs, acts = {}, np.random.default_rng(0).integers(0, 5, (64, 64))
+for line in sys.stdin:
+    agents, steps = map(int, line.split())
+    if agents not in envs:
+        envs[agents] = make(agents)
+        envs[agents].reset(seed=0)
+    env = envs[agents]
+    t = time.perf_counter()
+    for i in range(steps):
+        a = int(acts[i % 64, 0]) if agents == 1 else acts[i % 64, :agents].tolist()
+        _, _, term, trunc, _ = env.step(a)
+        if (term or trunc) if agents == 1 else (all(term) or all(trunc)):
+            env.reset()
+    print(agents * steps / (time.perf_counter() - t), flush=True)
+"""
+
+
+class PogemaPeer:
+    """POGEMA timed in its own venv's Python: ``rate(agents, steps)`` runs ``steps`` steps of random
+    actions (auto-reset) in the worker and returns its agent-steps/s."""
+
+    def __init__(self, python: Path) -> None:
+        self.proc = subprocess.Popen([str(python), "-c", POGEMA_WORKER], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        version = subprocess.run([str(python), "-c", "import pogema; print(pogema.__version__)"],
+                                 capture_output=True, text=True, check=True)
+        self.version = version.stdout.strip()
+
+    def rate(self, agents: int, steps: int) -> float:
+        self.proc.stdin.write(f"{agents} {steps}\n")
+        self.proc.stdin.flush()
+        return float(self.proc.stdout.readline())
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def make_pogema_venv(path: Path = POGEMA_VENV) -> Path:
+    """The peer's venv (the two commands of the module docstring); returns its Python."""
+    subprocess.run(["python3", "-m", "venv", str(path)], check=True)
+    subprocess.run([str(path / "bin" / "pip"), "install", "pogema==1.4.0"], check=True)
+    return path / "bin" / "python"
+
+
+def side_by_side(ours, peer, repeats: int) -> tuple[list[float], list[float]]:
+    """ABBA: ours first in even runs, the peer first in odd ones; each a callable returning a rate."""
+    a, b = [], []
+    for k in range(repeats):
+        for who in ((ours, peer) if k % 2 == 0 else (peer, ours)):
+            (a if who is ours else b).append(who())
+    return a, b
+
+
+def timed(run, steps: int, n: int):
+    def rate() -> float:
+        t = time.perf_counter()
+        run(steps)
+        return n * steps / (time.perf_counter() - t)
+    return rate
+
+
+def gym_stepper(env_id: str):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    acts = [env.action_space.sample() for _ in range(64)]
+
+    def run(k: int):
+        for i in range(k):
+            _, _, term, trunc, _ = env.step(acts[i % 64])
+            if term or trunc:
+                env.reset()
+
+    return run
+
+
+def time_peers(peer: PogemaPeer, quick: bool, repeats: int) -> dict[str, float]:
+    """Ours and POGEMA side by side: single env, and 64 of our envs against 64 agents in one map."""
+    steps = 2000 if quick else 20000
+    single = gym_stepper("mrt_envs/GridPath-v0")
+    single(steps // 4)
+    peer.rate(1, steps // 4)
+    ours1, peer1 = side_by_side(timed(single, steps, 1), lambda: peer.rate(1, steps), repeats)
+    core = core_stepper("grid", 64)
+    multi_steps = 200 if quick else 2000
+    core(multi_steps // 4)
+    peer.rate(64, multi_steps // 4)
+    ours64, peer64 = side_by_side(timed(core, multi_steps, 64), lambda: peer.rate(64, multi_steps), repeats)
+    m = statistics.median
+    return {
+        "GridPath single Gymnasium env (beside POGEMA)": m(ours1),
+        f"POGEMA {peer.version} single-agent env, 24 x 40 (peer)": m(peer1),
+        "GridPath single env / POGEMA single-agent (ratio)": m(ours1) / m(peer1),
+        "GridPath core, 64 envs (beside POGEMA)": m(ours64),
+        f"POGEMA {peer.version}, 64 agents in one 24 x 40 map (agent-steps/s, peer)": m(peer64),
+        "GridPath core 64 envs / POGEMA 64 agents (ratio)": m(ours64) / m(peer64),
+    }
+
+
 def steps_for(n: int, quick: bool) -> int:
     budget = 2e5 if quick else 1e6  # env-steps per timed run
     return int(max(10, min(2000, budget // n)))
@@ -139,7 +259,12 @@ def main(argv=None) -> None:
     p.add_argument("--quick", action="store_true", help="short runs and a short scaling curve (smoke test)")
     p.add_argument("--out", type=Path, default=HERE / "results", help="folder for the JSON and PNG")
     p.add_argument("--no-record", action="store_true", help="do not rewrite benchmarks/RESULTS.md")
+    p.add_argument("--pogema-python", type=Path, default=POGEMA_VENV / "bin" / "python",
+                   help="Python of a venv with pogema 1.4.0 (the peer); skipped when it does not exist")
+    p.add_argument("--make-pogema-venv", action="store_true", help="create benchmarks/.venv-pogema first")
     args = p.parse_args(argv)
+    if args.make_pogema_venv:
+        args.pogema_python = make_pogema_venv()
     torch.set_num_threads(args.threads)
     rep = 2 if args.quick else args.repeats
     # the issue asks for the curve from 1 to 16384; 65536 shows where the motion cores saturate
@@ -170,11 +295,17 @@ def main(argv=None) -> None:
         f"PathFollow {big} envs (torchrl)": time_torchrl("mrt_envs/PathFollow-v0", big, steps_for(big, args.quick), rep),
         f"Formation {big} envs (torchrl)": time_torchrl("mrt_envs/Formation-v0", big, steps_for(big, args.quick), rep),
     }
+    if args.pogema_python.exists():
+        peer = PogemaPeer(args.pogema_python)
+        headline.update(time_peers(peer, args.quick, rep))
+        peer.close()
+    else:
+        print(f"POGEMA peer skipped: no {args.pogema_python} (see --make-pogema-venv)")
     best_at = {f: max(scaling[f], key=scaling[f].get) for f in families}
     for k, v in headline.items():
         goal = GOALS.get(k)
         mark = "" if goal is None else ("  (goal {:,}: {})".format(goal, "met" if v >= goal else "NOT met"))
-        print(f"{k:42s} {v:14,.0f}{mark}")
+        print(f"{k:42s} {v:14,.2f}{mark}" if "ratio" in k else f"{k:42s} {v:14,.0f}{mark}")
 
     args.out.mkdir(parents=True, exist_ok=True)
     record = {"machine": machine(), "load_before": load_before, "load_after": load_average(), "threads": args.threads, "repeats": rep, "quick": args.quick,
@@ -218,7 +349,7 @@ def write_results_md(record, families, sizes, best_at) -> None:
     for k, v in record["headline"].items():
         goal = GOALS.get(k)
         g = "" if goal is None else f">= {goal:,} ({'met' if v >= goal else 'NOT met'})"
-        lines.append(f"| {k} | {v:,.0f} | {g} |")
+        lines.append(f"| {k} | {v:,.2f} | {g} |" if "ratio" in k else f"| {k} | {v:,.0f} | {g} |")
     lines.append("")
     lines.append("Batched figures take the best batch size of the scaling curve: " + ", ".join(
         f"{families[f]} at {best_at[f]}" for f in families) + ".")

@@ -138,6 +138,14 @@ class GridPathCore:
             "env_idx")} if self.device.type == "cpu" else {}
         if self.device.type == "cpu":
             self._windows = np.lib.stride_tricks.sliding_window_view(self.labels.numpy(), crop, axis=(1, 2))
+            # the same windows with one index each, env * padded map size + row * padded cols + col:
+            # index_select writes a large batch's crops straight into their slot (2x faster than
+            # numpy's fancy indexing and a copy at 1024-4096 envs, measured on one thread)
+            pr, pc = self.labels.shape[1:]
+            self._flat_windows = self.labels.view(-1).as_strided(
+                (b * pr * pc - (crop[0] - 1) * pc - (crop[1] - 1), *crop), (1, pc, 1))
+            self._window_base = torch.arange(b) * (pr * pc)
+            self._cell_window = (self._grid_cells[:, 0] * pc + self._grid_cells[:, 1]).contiguous()
         else:
             self._windows = self.labels.unfold(1, crop[0], 1).unfold(2, crop[1], 1)
         self.initialised = False
@@ -414,6 +422,10 @@ class GridPathCore:
         if self.num_envs == 1 and isinstance(dst, np.ndarray):  # one env: a view, no index arrays
             dst[0] = self._windows[(0, *divmod(int(self._np["cell"][0]), self.cfg.cols))]
             dst[0, self.half[0], self.half[1]] = ROBOT
+        elif isinstance(dst, np.ndarray) and not self.numpy_step:  # large batches: torch's gather
+            at = self._window_base + self._cell_window.index_select(0, self.cell)
+            torch.index_select(self._flat_windows, 0, at, out=torch.from_numpy(dst))
+            dst[:, self.half[0], self.half[1]] = ROBOT
         else:
             dst[...] = self._window(self.env_idx, None)
 
