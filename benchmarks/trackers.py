@@ -78,30 +78,34 @@ Controller = Callable[[torch.Tensor], torch.Tensor]
 # What would close a gap, where the learned policy misses the best classical controller or a target
 # (an assessment written beside the measured figures, not a measurement)
 CLOSE_THE_GAP: dict[str, str] = {
+    "pointfollow": (
+        "the table's policy is `pointfollow_best` retrained this session on a CPU-time budget "
+        "(`--train point_follower`, 570 CPU-s of one thread on a machine at load ~4, best periodic evaluation "
+        "at 200k frames); the checkpoint that scored 0.72 mm here at ccf7d56 was not kept. DDPG's result "
+        "varies from run to run at this budget: more training seeds with model selection across them (the "
+        "planner's `--seeds`), or a longer budget, would decide it."),
     "pointfollow_dist": (
-        "the disturbance delays every command by one period (`DisturbanceConfig.delay_steps`), and the "
-        "observation holds no record of the command still in flight, so the task is not Markov for a "
-        "memoryless policy: Kanayama tolerates the delay, the DDPG policy (trained 374 CPU-s, 187k frames, "
-        "the machine at load ~4) does not. Next steps: the previous action in the observation (or a two-frame "
-        "stack), then more than 10 minutes; the policy trained without disturbance does no better on the "
-        "model-selection seed 10000 (9.3 mm, 86 % success). A residual DDPG on Kanayama "
-        "(`pointfollow_residual_dist`, 5,000 critic-only steps first) was stopped at 100k frames (~5 CPU-min "
-        "on the loaded machine): its periodic held-out evaluations (32 episodes each, not the same episodes "
-        "from one evaluation to the next) showed no gain over its first, Kanayama alone (3.57 mm, then "
-        "4.07-4.40 mm)."),
+        "no policy beat Kanayama, so none is bundled or kept for this role (mrt demo gives it the next "
+        "bundle, then the classical controller). The disturbance delays every command by one period "
+        "(`DisturbanceConfig.delay_steps`) and the observation holds no record of the command still in "
+        "flight, so the task is not Markov for a memoryless policy. Measured: `pointfollow_best_dist` (DDPG, "
+        "374 CPU-s) scored 13.97 mm here at ccf7d56; the residual DDPG on Kanayama "
+        "(`pointfollow_residual_dist`, 5,000 critic-only steps first) went from Kanayama's own level at its "
+        "first periodic evaluation (3.57 mm, zero correction) to 4.15-4.40 mm over 80k frames (rerun at "
+        "1f83c5c, stopped there). Next steps: the commands in flight in the observation (or a two-frame "
+        "stack), then more than 10 minutes."),
     "formation": (
         "the learned policy is a residual (`formation_residual`: IPPO's correction on top of Kanayama, 570 "
-        "CPU-s, best periodic evaluation at 655k frames); it is 0.3 mm ahead of Kanayama on the mean RMS line "
-        "error and 1.7 mm behind on the per-episode maximum. Both ~8 mm come from the lag behind the offset "
-        "references in the leader's turns (benchmarks/results/formation_errors.png), which a correction of at "
-        "most 0.25 of the action box learnt from each robot's own distance to its reference removes only in "
-        "part. The 5 mm target asks for more: a reward on the line errors themselves, the neighbours in the "
-        "observation with a centralised critic (MAPPO), the leader's turn rate as a feed-forward, a longer "
-        "budget. The former non-residual IPPO preset (formation_best) scored 8.24 mm (max 48.4) here."),
+        "CPU-s, best periodic evaluation at 655k frames). Most of the error comes from the lag behind the "
+        "offset references in the leader's turns (benchmarks/results/formation_errors.png), which a "
+        "correction of at most 0.25 of the action box learnt from each robot's own distance to its reference "
+        "removes only in part. The 5 mm target asks for more: a reward on the line errors themselves, the "
+        "neighbours in the observation with a centralised critic (MAPPO), the leader's turn rate as a "
+        "feed-forward, a longer budget."),
     "formation_dist": (
-        "Kanayama, the most accurate classical controller here (10.2 mm, but 98 % completion, so not the best "
-        "classical by this table's rule), is 0.15 mm ahead of the residual policy on the mean and 5.3 mm on "
-        "the per-episode maximum; the 30 mm RMS target is met."),
+        "Kanayama has the lowest mean error but does not finish every episode (its success column), so it is "
+        "not the best classical controller by this table's rule; the residual policy is behind it on the "
+        "per-episode maximum; the 30 mm RMS target is met."),
 }
 
 
@@ -375,7 +379,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"| {f['err_max_worst_mm']:.1f} | {100 * f['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] "
                          f"| {f['time_to_goal_s']:.1f} |")
         lines += ["", f"Learned against the best classical: {verdict(task, info)}."]
-        if "misse" in verdict(task, info) and task in CLOSE_THE_GAP:
+        if ("misse" in verdict(task, info) or "no learned policy" in verdict(task, info)) and task in CLOSE_THE_GAP:
             lines += ["", f"What would close it: {CLOSE_THE_GAP[task]}"]
         lines += [""]
     if record.get("pngs"):
