@@ -144,7 +144,8 @@ def _time(t: dict[str, Any]) -> str:
 
 
 def tuned_rows() -> dict[str, Any]:
-    """Our best presets' test figures (benchmarks/results/trackers.json) and provenance (runs/best)."""
+    """Our best presets' test figures (benchmarks/results/trackers.json) and provenance (runs/best,
+    else the shipped bundle's record of it, mrt_deploy/bundled/<role>.json)."""
     path = HERE / "results" / "trackers.json"
     if not path.exists():
         return {}
@@ -154,7 +155,13 @@ def tuned_rows() -> dict[str, Any]:
         info = tasks.get(task, {})
         if "learned" in info.get("controllers", {}):
             prov_path = HERE.parent / "runs" / "best" / info["role"] / "provenance.json"
-            prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
+            bundle_path = HERE.parent / "mrt_deploy" / "bundled" / f"{info['role']}.json"
+            if prov_path.exists():
+                prov = json.loads(prov_path.read_text())
+            elif bundle_path.exists():  # the bundle keeps its trainer's provenance under "training"
+                prov = json.loads(bundle_path.read_text()).get("training", {})
+            else:
+                prov = {"config": info["learned"].get("config")}
             out[table] = {"test": info["controllers"]["learned"], "provenance": prov}
     return out
 
