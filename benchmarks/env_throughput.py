@@ -121,17 +121,7 @@ def time_torchrl(env_id: str, n: int, steps: int, repeats: int) -> float:
 
 
 def time_gym(env_id: str, steps: int, repeats: int) -> float:
-    env = gym.make(env_id)
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    acts = [env.action_space.sample() for _ in range(64)]
-
-    def run(k: int):
-        for i in range(k):
-            _, _, term, trunc, _ = env.step(acts[i % 64])
-            if term or trunc:
-                env.reset()
-
+    run = gym_stepper(env_id)
     run(steps // 4)
     return median_rate(run, steps, 1, repeats)
 
