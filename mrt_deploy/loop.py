@@ -454,7 +454,7 @@ class DeployLoop:
             occupancy=(det.grid == OBSTACLE).astype(int).tolist(),
             obstacles_mm=[list(r) for r in det.obstacles], obstacle_cells=seq.arena.obstacles,
             offsets_mm=seq.offsets, goals=seq.goals, formation_heading=seq.formation_heading,
-            robot=asdict(self.robot),
+            group_clearance_mm=seq.arena.group_clearance_mm, robot=asdict(self.robot),
             policies=self.policies.specs, source=self.source_info,
             started_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"))
         if self.cfg.video:

@@ -108,8 +108,10 @@ def _result_from_log(run: RunRecord, use_truth: bool) -> MissionResult:
     n = len(h["robot_ids"])
     robot = RobotConfig(**h["robot"])
     offsets = torch.tensor(h["offsets_mm"], dtype=torch.float32)
+    # logs written before the header kept it planned with no group clearance (issue 12 changed the default)
+    clearance = float(h.get("group_clearance_mm", 0.0))
     arena = MissionMap.from_occupancy(np.array(h["occupancy"], bool), offsets, robot,
-                                      MapConfig().inflate_cells,
+                                      MapConfig().inflate_cells, clearance,
                                       obstacles=torch.tensor(h.get("obstacle_cells") or [],
                                                              dtype=torch.long).reshape(-1, 4))
     key = "truth" if use_truth else "poses"

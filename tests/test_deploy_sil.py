@@ -146,6 +146,29 @@ def test_cli_sim_then_replay(tmp_path, capsys):
     assert "nothing.jsonl" in capsys.readouterr().err
 
 
+def test_replay_plans_on_the_group_grid_the_run_logged(tmp_path, capsys):
+    """The log's header keeps the group grid's clearance; a log without it (written before the
+    shared footprint rule, when the mission planned with none) replays on the grid it ran on."""
+    import dataclasses
+    import json
+
+    from mrt_deploy.replay import result_from_log
+    from mrt_deploy.runlog import read_log
+    from mrt_envs.maps import GROUP_CLEARANCE_MM
+
+    assert cli.main(["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5",
+                     "--max-steps", "15", "--no-video", "--out", str(tmp_path)]) == 1
+    capsys.readouterr()
+    run = read_log(tmp_path / "run.jsonl")
+    assert run.header["group_clearance_mm"] == GROUP_CLEARANCE_MM
+    now = result_from_log(run).arena
+    old = result_from_log(dataclasses.replace(run, header={k: v for k, v in run.header.items()
+                                                          if k != "group_clearance_mm"})).arena
+    assert now.group_clearance_mm == GROUP_CLEARANCE_MM and old.group_clearance_mm == 0.0
+    assert (old.free_group | ~now.free_group).all() and old.free_group.sum() > now.free_group.sum()
+    json.dumps(run.header)  # the header stays plain JSON
+
+
 def test_robots_only_vision_matches_the_full_detector(recorded):
     from mrt_deploy.loop import RobotsOnly
     from mrt_deploy.vision import ArenaHomography, CameraCalibration, Detector

@@ -55,11 +55,14 @@ class MissionMap:
         clear by its body radius (`footprint_cells` of one robot), so its body stays in the arena.
     free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear.
     obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing; may be [0, 4].
+    group_clearance_mm: the clearance `free_group` was inflated with (`footprint_cells`), kept
+        so that a run log can say which group grid its mission planned on.
     """
 
     free_robot: np.ndarray
     free_group: np.ndarray
     obstacles: torch.Tensor = field(default_factory=lambda: torch.zeros(0, 4, dtype=torch.long))
+    group_clearance_mm: float = GROUP_CLEARANCE_MM
 
     @classmethod
     def from_occupancy(
@@ -85,7 +88,8 @@ class MissionMap:
         occ = torch.as_tensor(np.asarray(occupied, dtype=bool)).unsqueeze(0)
         rects = torch.zeros(0, 4, dtype=torch.long) if obstacles is None else torch.as_tensor(obstacles).long().reshape(-1, 4)
         free_robot = ~inflate_mask(occ, k_robot, border_robot)[0].numpy()
-        return cls(free_robot=free_robot, free_group=~inflate_mask(occ, k, border)[0].numpy(), obstacles=rects)
+        return cls(free_robot=free_robot, free_group=~inflate_mask(occ, k, border)[0].numpy(), obstacles=rects,
+                   group_clearance_mm=float(clearance_mm))
 
     @classmethod
     def from_obstacles(
