@@ -45,8 +45,8 @@ def train_algorithm(cfg: DictConfig, make_parts: Callable[[DictConfig, EnvBase],
     setup(cfg)
     factory = env_factory or make_env
     env = factory(cfg.env, cfg.experiment.seed) if env is None else env
-    eval_kwargs = {"evaluation": True} if factory is make_env else {}  # the formation env has its own figures
-    eval_env = factory(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs, **eval_kwargs)
+    eval_env = factory(cfg.env, cfg.experiment.seed + EVAL_SEED_OFFSET, num_envs=cfg.logger.eval_num_envs,
+                       evaluation=True)
     parts = make_parts(cfg, env)
     return loop(cfg, env, parts, eval_env, progress=progress), parts
 

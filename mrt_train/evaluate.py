@@ -27,7 +27,6 @@ stderr (``--no-progress`` hides it).
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import sys
 from pathlib import Path
@@ -124,14 +123,14 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     if marl:
         from mrt_train.formation import formation_figures as evaluate_fn, make_formation_env as env_factory
     else:
-        evaluate_fn, env_factory = None, functools.partial(make_env, evaluation=True)
+        evaluate_fn, env_factory = None, make_env
     n_envs = num_envs or max(cfg.logger.eval_num_envs, 1)
 
     variant = f" with --env {env_kwargs}" if env_kwargs else ""
 
     def build_env(env_seed: int) -> Any:
         try:  # the config came from the file: an env or network it cannot build is the file's fault
-            return env_factory(cfg.env, env_seed, num_envs=n_envs)
+            return env_factory(cfg.env, env_seed, num_envs=n_envs, evaluation=True)
         except (ValueError, TypeError, KeyError, RuntimeError) as err:  # RuntimeError: a transform's shape
             raise CheckpointMismatch(f"{path}: its run config{variant} does not build an env "
                                      f"({type(err).__name__}: {err})") from err

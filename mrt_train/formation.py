@@ -42,12 +42,14 @@ EPISODE_REWARD_KEY = (AGENTS, "episode_reward")
 # env
 # ----------------------------------------------------------------------------------------------
 def make_formation_env(env_cfg: DictConfig | dict, seed: int, num_envs: int | None = None,
-                       device: str = "cpu") -> TransformedEnv:
+                       device: str = "cpu", evaluation: bool = False) -> TransformedEnv:
     """The batched formation env with the multi-agent forms of ``common.make_env``'s transforms:
     RewardSum of the per-robot reward (``("agents", "episode_reward")``), the fixed observation
     scale ``env.obs_scale`` on ``("agents", "observation")`` and ActionScaling of
     ``("agents", "action")`` to [-1, 1], so a policy trained through ``common.make_env`` on
-    PointFollow sees the same units here [+ ``ResidualAction`` with ``env.residual``]."""
+    PointFollow sees the same units here [+ ``ResidualAction`` with ``env.residual``]. ``evaluation`` is
+    accepted as by ``common.make_env`` and changes nothing: the formation's evaluation figures
+    (line errors) are in every formation env."""
     env_cfg = OmegaConf.create(env_cfg) if isinstance(env_cfg, dict) else env_cfg
     n = env_cfg.num_envs if num_envs is None else num_envs
     kwargs = OmegaConf.to_container(env_cfg.kwargs, resolve=True) if env_cfg.get("kwargs") else {}

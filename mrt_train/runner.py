@@ -359,9 +359,8 @@ class RunTracker:
         if self.eval_env is not None and (not s.eval_history or s.eval_history[-1][0] != s.frames):
             self._evaluate(cfg.logger.eval_episodes)
         if cfg.eval.final_episodes > 0:
-            eval_kwargs = {"evaluation": True} if self.env_factory is make_env else {}  # tracking_error
             final_env = self.env_factory(cfg.env, cfg.experiment.seed + FINAL_EVAL_SEED_OFFSET,
-                                         num_envs=cfg.eval.final_num_envs, **eval_kwargs)
+                                         num_envs=cfg.eval.final_num_envs, evaluation=True)
             self.final_eval = self.evaluate_fn(self.policy, final_env, cfg.eval.final_episodes)
             self.final_eval["frames"] = s.frames
             final_env.close()
