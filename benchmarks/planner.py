@@ -5,6 +5,9 @@ Run:  .venv/bin/python benchmarks/planner.py --train                 # train gri
       .venv/bin/python benchmarks/planner.py --ablation-rows 0,4 --no-record   # rows 0 and 4 alone
       .venv/bin/python benchmarks/planner.py --no-ablation            # only rewrite the table from saved rows
       .venv/bin/python benchmarks/planner.py --train --seeds 1,2 --no-ablation   # more training seeds
+      .venv/bin/python benchmarks/planner.py --no-ablation --seed-checkpoint 1=runs/checkpoints/gridpath_best_s1/best.torchrl
+                                                                     # a seed's saved best model, tested again
+                                                                     # (seed 0: the main table too)
       options: --episodes 1000 --ablation-frames 163840 --ablation-episodes 300 --no-record
 
 (a) The policy (the preset's best.torchrl, chosen by the periodic held-out evaluation) plays
@@ -13,7 +16,11 @@ reference on the same episodes: success rate with its 95 % Wilson interval, mean
 A*'s, mean optimality gap R* - R with a 95 % bootstrap interval, the fraction of episodes exactly
 as good as A* (gap <= 1e-3) and the worst return. Three sets: the thesis task (24 x 40, 3
 obstacles of 2-4 cells, start-goal >= 32 cells, 1,000 steps) and two harder ones the planner never
-trained on (5 obstacles; obstacles of 2-6 cells).
+trained on (5 obstacles; obstacles of 2-6 cells). Each set twice, with the same network: greedy
+decoding (argmax Q in every state, the thesis's test) and loop-free decoding (argmax Q over the
+moves to cells the robot has not visited in the episode, ``mrt_train.decoding.LoopFreeQ``: a
+planner remembers where it has been; the two differ only where greedy would step back onto its
+own trail, which is where all of greedy's failures are).
 (b) The ablation: the preset with one ingredient removed at a time (and the thesis's 43 x 75 crop
 instead of 47 x 79), each trained on a shorter budget (``--ablation-frames``) and evaluated on
 ``--ablation-episodes`` maps of its own seed.
@@ -90,19 +97,27 @@ def figures_vs_astar(episodes: list[dict[str, float]]) -> dict[str, Any]:
     return out
 
 
-def evaluate_on(policy, cfg, env_kwargs: dict[str, Any], seed: int, episodes: int, num_envs: int = 100) -> dict:
+def evaluate_on(policy, cfg, env_kwargs: dict[str, Any], seed: int, episodes: int, num_envs: int | None = None,
+                decoding: str = "greedy") -> dict:
     """``episodes`` deterministic episodes of ``policy`` on ``num_envs`` fresh envs of the
-    preset's env with ``env_kwargs`` over its kwargs, seeded ``seed`` (mrt_train's rollout)."""
+    preset's env with ``env_kwargs`` over its kwargs, seeded ``seed`` (mrt_train's rollout),
+    the actions decoded by ``decoding`` (``mrt_train.decoding``: greedy argmax Q or loop-free).
+
+    ``num_envs`` None: one world per episode, so that every policy plays the same maps (a world's
+    first map is fixed by the seed; its later ones are drawn from a stream that all worlds share,
+    in the order their episodes end, which depends on the policy)."""
     from omegaconf import OmegaConf
 
     from mrt_train.common import evaluate_episodes, make_env
+    from mrt_train.decoding import decode
 
     env_cfg = OmegaConf.merge(cfg.env, {"kwargs": env_kwargs})
-    env = make_env(env_cfg, seed, num_envs=num_envs)
+    env = make_env(env_cfg, seed, num_envs=num_envs or episodes)
     t = time.process_time()
-    eps = evaluate_episodes(policy, env, episodes)
+    eps = evaluate_episodes(decode(policy, env, decoding), env, episodes)
     out = figures_vs_astar(eps)
-    out.update(seed=seed, env_kwargs=dict(OmegaConf.to_container(env_cfg.kwargs)), eval_cpu_s=time.process_time() - t)
+    out.update(seed=seed, env_kwargs=dict(OmegaConf.to_container(env_cfg.kwargs)), eval_cpu_s=time.process_time() - t,
+               decoding=decoding)
     env.close()
     return out
 
@@ -210,14 +225,19 @@ def plot_seed_curves(rows: list[dict[str, Any]], out: Path) -> Path:
 
 ABLATION_DIR = HERE / "results" / "planner_ablation"  # one JSON per row: rows may run in parallel processes
 SEEDS_DIR = HERE / "results" / "planner_seeds"  # one JSON per training seed
+DECODINGS = ("greedy", "loop_free")  # mrt_train.decoding
+TEST_KEYS = {"greedy": "test", "loop_free": "test_loop_free"}  # decoding -> key of its figures in the records
+DECODING_TEXT = {"greedy": "greedy decoding (argmax Q in every state, the thesis's test)",
+                 "loop_free": "loop-free decoding (argmax Q over the moves to cells not visited yet this "
+                              "episode, `mrt_train.decoding.LoopFreeQ`)"}
 
 
-def test_all_sets(policy, cfg, episodes: int) -> dict[str, dict[str, Any]]:
+def test_all_sets(policy, cfg, episodes: int, decoding: str = "greedy") -> dict[str, dict[str, Any]]:
     """The policy on every TEST_SETS set, ``episodes`` each, printed as it goes."""
     test = {}
     for name, (kwargs, seed) in TEST_SETS.items():
-        print(f"test: {name} ...", flush=True)
-        f = evaluate_on(policy, cfg, kwargs, seed, episodes)
+        print(f"test ({decoding}): {name} ...", flush=True)
+        f = evaluate_on(policy, cfg, kwargs, seed, episodes, decoding=decoding)
         test[name] = f
         print(f"  success {f['success_rate']:.4f} {f['success_ci']}, return {f['reward_mean']:.3f} vs A* "
               f"{f['optimal_return_mean']:.3f}, as good as A* {f['optimal_rate']:.3f}, worst {f['worst_return']:.1f}",
@@ -225,14 +245,35 @@ def test_all_sets(policy, cfg, episodes: int) -> dict[str, dict[str, Any]]:
     return test
 
 
-def save_seed_row(seed: int, training: dict[str, Any], test: dict[str, Any], best_frames: Any, commit: str) -> Path:
-    """One training seed's run and test figures -> SEEDS_DIR/seed<seed>.json."""
+def save_seed_row(seed: int, training: dict[str, Any], tests: dict[str, dict[str, Any]], best_frames: Any,
+                  commit: str, checkpoint: str | None = None) -> Path:
+    """One training seed's run and test figures (``tests``: decoding -> figures) -> SEEDS_DIR/seed<seed>.json."""
     SEEDS_DIR.mkdir(parents=True, exist_ok=True)
     path = SEEDS_DIR / f"seed{seed}.json"
     row = {"seed": seed, "training": {k: v for k, v in training.items() if k != "evaluations"},
-           "evaluations": training.get("evaluations"), "best_frames": best_frames, "test": test, "commit": commit}
+           "evaluations": training.get("evaluations"), "best_frames": best_frames,
+           **{TEST_KEYS[d]: t for d, t in tests.items()}, "commit": commit, "checkpoint": checkpoint}
     path.write_text(json.dumps(row, indent=2))
     return path
+
+
+def retest_seed_row(seed: int, path: str, episodes: int) -> tuple[Path, dict[str, dict[str, Any]], dict]:
+    """Evaluate a training seed's saved best.torchrl again (every decoding) into its existing row:
+    the training record stays, the test figures and the commit are this run's. Returns the row's
+    path, the figures (decoding -> test) and the checkpoint's metadata."""
+    row_path = SEEDS_DIR / f"seed{seed}.json"
+    if not row_path.exists():
+        raise SystemExit(f"--seed-checkpoint {seed}={path}: no row {row_path}; train the seed first "
+                         f"(--train --seeds {seed})")
+    row = json.loads(row_path.read_text())
+    cfg, policy, meta = load_policy(path)
+    if meta.get("frames") != row.get("best_frames") or int(cfg.experiment.seed) != seed:
+        raise SystemExit(f"--seed-checkpoint {seed}={path}: the checkpoint (seed {cfg.experiment.seed}, "
+                         f"{meta.get('frames')} frames) is not the row's best model (seed {seed}, "
+                         f"{row.get('best_frames')} frames)")
+    tests = {d: test_all_sets(policy, cfg, episodes, d) for d in DECODINGS}
+    training = {**row["training"], "evaluations": row.get("evaluations")}
+    return save_seed_row(seed, training, tests, row["best_frames"], git_commit(), str(path)), tests, meta
 
 
 def seed_rows() -> list[dict[str, Any]]:
@@ -242,9 +283,15 @@ def seed_rows() -> list[dict[str, Any]]:
     return sorted((json.loads(p.read_text()) for p in SEEDS_DIR.glob("seed*.json")), key=lambda r: r["seed"])
 
 
-def seeds_lines(rows: list[dict[str, Any]]) -> list[str]:
-    """The training-seeds table: each seed, then the mean over seeds with its bootstrap interval."""
+def seeds_lines(rows: list[dict[str, Any]], decoding: str = "greedy") -> list[str]:
+    """The training-seeds table of one decoding: each seed, then the mean over seeds with its
+    bootstrap interval (the rows that have that decoding's figures)."""
     from mrt_train.common import bootstrap_ci
+
+    key = TEST_KEYS[decoding]
+    rows = [{**r, "test": r[key]} for r in rows if key in r]
+    if not rows:
+        return []
 
     names = list(TEST_SETS)
     thesis = names[0]
@@ -252,9 +299,9 @@ def seeds_lines(rows: list[dict[str, Any]]) -> list[str]:
             ("gap R* - R", lambda t: t[thesis]["optimality_gap"], lambda v: f"{v:.2f}"),
             ("as good as A*", lambda t: t[thesis]["optimal_rate"], _pct),
             *((f"success, {n.split(': ', 1)[-1]}", (lambda t, n=n: t[n]["success_rate"]), _pct) for n in names[1:])]
-    lines = ["", f"Training seeds ({len(rows)}): the preset trained with `experiment.seed=S`, each run's best.torchrl "
-                 "(its own model selection, seed S + 10000) on the same test maps as above, "
-                 f"{rows[0]['test'][thesis]['episodes']} episodes per set.", "",
+    lines = ["", f"Training seeds ({len(rows)}), {DECODING_TEXT[decoding]}: the preset trained with "
+                 "`experiment.seed=S`, each run's best.torchrl (its own model selection, seed S + 10000) on the "
+                 f"same test maps as above, {rows[0]['test'][thesis]['episodes']} episodes per set.", "",
              "| seed | " + " | ".join(c[0] for c in cols) + " | CPU-min | best at frames | commit |",
              "|---|" + "---:|" * (len(cols) + 3)]
     for r in rows:
@@ -348,25 +395,33 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     if record.get("test") and not tr:
         lines += ["", f"Checkpoint evaluated: `{record.get('checkpoint')}` (its best.torchrl at {record.get('best_frames')} "
                       "frames; not a full-budget run of the preset when it names an ablation row)."]
-    if record.get("test"):
-        lines += ["", f"Held-out test maps ({record['episodes']} episodes per set, seeds in the table; never used in "
-                      "training or model selection), deterministic policy vs A* on the same episodes:", "",
+    for decoding in DECODINGS:
+        test = record.get(TEST_KEYS[decoding])
+        if not test:
+            continue
+        lines += ["", f"Held-out test maps, {DECODING_TEXT[decoding]} ({record['episodes']} episodes per set, seeds "
+                      "in the table; never used in training or model selection), the same policy vs A* on the "
+                      "same episodes:", "",
                   "| set (seed) | success [95 % CI] | target | mean return | A* mean return | gap R* - R [95 % CI] | "
                   "as good as A* | worst return (its A*) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
-        for name, f in record["test"].items():
+        for name, f in test.items():
             lo, hi = f["success_ci"]
             glo, ghi = f["gap_ci"]
             lines.append(f"| {name} ({f['seed']}) | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | "
                          f">= {_pct(TARGETS[name])} | {f['reward_mean']:.2f} | {f['optimal_return_mean']:.2f} | "
                          f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
                          f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
+        lines += ["", f"Against the targets ({decoding}): " + target_verdicts(test) + "."]
+    if record.get("test"):
         lines += ["", "Targets (issue 10) on the thesis task: success >= 99.5 %, mean return within 0.5 of A*'s, "
                       ">= 90 % of the episodes as good as A*. Thesis table 4.3's best (DDQN, 25 % A*): test mean "
-                      "return -10.23 over 100 episodes, min -591.91."]
-        lines += ["", "Against the targets: " + target_verdicts(record["test"]) + "."]
+                      "return -10.23 over 100 episodes, min -591.91. The two decodings play the same network: "
+                      "loop-free differs from greedy only in the steps where greedy would step back onto a cell "
+                      "it has visited (the failures of greedy decoding are all such loops), so the difference "
+                      "between the two tables is what the decoding contributes."]
     rows = seed_rows()
-    if rows:
-        lines += seeds_lines(rows)
+    for decoding in DECODINGS:
+        lines += seeds_lines(rows, decoding)
     if record.get("ablation"):
         settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
         budgets = "; ".join(f"{f:,} frames, {e} episodes" for f, e in settings)
@@ -399,6 +454,8 @@ def main(argv: list[str] | None = None) -> int:
     src.add_argument("--train", action="store_true", help="train the preset in this process first")
     p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
     p.add_argument("--seeds", default="0", help="training seeds for --train, e.g. 0,1,2 (seed 0 is the main table's run)")
+    p.add_argument("--seed-checkpoint", action="append", default=[], metavar="S=PATH",
+                   help="evaluate training seed S's saved best.torchrl again into its row (every decoding); repeatable")
     p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
     p.add_argument("--no-ablation", action="store_true", help="train no ablation row (the table shows the saved rows)")
     p.add_argument("--ablation-frames", type=int, default=163_840, help="training frames of each ablation row")
@@ -427,16 +484,29 @@ def main(argv: list[str] | None = None) -> int:
                 name = PRESET if seed == 0 else f"{PRESET}_s{seed}"
                 _, training, path = train_preset([*args.train_overrides, f"experiment.seed={seed}"], name)
             cfg, policy, meta = load_policy(path)
-            test = test_all_sets(policy, cfg, args.episodes)
+            tests = {d: test_all_sets(policy, cfg, args.episodes, d) for d in DECODINGS}
             if args.train and not args.train_overrides and not args.no_record:
-                print(f"seed {seed} -> {save_seed_row(seed, training, test, meta.get('frames'), git_commit())}")
+                row = save_seed_row(seed, training, tests, meta.get("frames"), git_commit(), str(path))
+                print(f"seed {seed} -> {row}")
             if seed in (0, None):  # the main table: seed 0's run, or the checkpoint given
                 record.update(machine=machine(), commit=git_commit(), load_before=load_before)
                 if args.train:
                     record["training"] = training
                 record["checkpoint"], record["best_frames"], record["episodes"] = str(path), meta.get("frames"), args.episodes
-                record["test"] = test
+                record.update({TEST_KEYS[d]: t for d, t in tests.items()})
                 main_measured = True
+    for item in args.seed_checkpoint:
+        seed_text, sep, path = item.partition("=")
+        if not sep or not seed_text.strip().isdigit() or not path:
+            p.error(f"--seed-checkpoint {item!r}: expected S=PATH, e.g. 1=runs/checkpoints/{PRESET}_s1/best.torchrl")
+        load_before = load_average()
+        row, tests, meta = retest_seed_row(int(seed_text), path, args.episodes)
+        print(f"seed {seed_text} -> {row}")
+        if int(seed_text) == 0:  # seed 0's run is the main table's
+            record.update(machine=machine(), commit=git_commit(), load_before=load_before, checkpoint=path,
+                          best_frames=meta.get("frames"), episodes=args.episodes)
+            record.update({TEST_KEYS[d]: t for d, t in tests.items()})
+            main_measured = True
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
         run_ablation(args.ablation_frames, args.ablation_episodes, rows)

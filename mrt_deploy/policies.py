@@ -43,10 +43,16 @@ Two checkpoint formats are read, told apart by the file itself:
    **Learned planner.** A GridPath (DQN / DDQN / PPO) checkpoint as ``--planner`` becomes a
    :class:`LearnedGridPlanner`: for each ``plan(free, start, goal)`` it loads the mission grid into
    a one-world ``mrt_envs.core.grid.GridPathCore`` (the env's own crop-and-stack observation and
-   move rules) and rolls the policy greedily from start to goal. The visited cells, with the
-   detours the robot later crossed again cut out, are the path. It fails when the policy has not
-   reached the goal after ``R x C`` moves or repeats a state (the last 4 cells, which fix the
-   observation, so a deterministic policy would loop for ever); then it raises
+   move rules) and rolls the policy from start to goal, greedily (argmax Q, a PPO policy's mode),
+   or, with ``LearnedGridPlanner(decoding="loop_free")`` and a Q-policy, loop-free
+   (``mrt_train.decoding.LoopFreeQ``: the best move among those to the least-visited cells of the
+   rollout). Greedy is the default: a loop-free rollout of a weak policy reaches the goal by long
+   walks that greedy would have failed on (and A* would have planned), and the mission would drive
+   them. The visited cells,
+   with the detours the robot later crossed again cut out, are the path. It fails when the
+   policy has not reached the goal after ``R x C`` moves or, played greedily, repeats a state
+   (the last 4 cells, which fix the observation, so a deterministic feed-forward policy would
+   loop for ever; the loop-free decoder's visit counts never repeat); then it raises
    :class:`PlanningError` (before anything moves: the sequencer plans before it drives), or,
    with ``--planner-fallback astar``, plans that query with A* and records an event
    (``planner.events``; the ``MissionSequencer`` moves each into its own events, which the run log and
@@ -467,6 +473,8 @@ class LearnedGridPlanner:
         crop: the robot-centred crop (rows, cols) it was trained on (env kwarg ``crop``).
         fallback: the planner for the queries the policy fails (None: raise PlanningError).
         max_moves: rollout limit (None: rows x cols of the queried grid).
+        decoding: "greedy" or "loop_free" (``mrt_train.decoding``; a policy without Q-values
+            plays greedily whatever this says).
 
     ``events`` collects one message per fallback (the ``MissionSequencer`` moves them into its events);
     ``queries`` and ``fallbacks`` count the queries and those planned by the fallback (never
@@ -474,9 +482,19 @@ class LearnedGridPlanner:
     """
 
     def __init__(self, trained: TrainedPolicy, obs_mode: str = "compact", fallback: Planner | None = None,
-                 max_moves: int | None = None, crop: tuple[int, int] = (43, 75)) -> None:
+                 max_moves: int | None = None, crop: tuple[int, int] = (43, 75), decoding: str = "greedy") -> None:
+        from mrt_train.decoding import DECODINGS, q_value_module
+
+        if decoding not in DECODINGS:
+            raise ValueError(f"decoding {decoding!r}: expected one of {', '.join(DECODINGS)}")
         self.trained, self.obs_mode, self.fallback, self.max_moves = trained, obs_mode, fallback, max_moves
         self.crop = crop
+        try:
+            q_value_module(trained.policy)
+        except ValueError:
+            decoding = "greedy"  # no Q-values to decode (a PPO planner): its mode
+        self.decoding = decoding
+        self._decoded: dict[tuple[int, int], TrainedPolicy] = {}
         self.name = trained.path.name
         self.events: list[str] = []
         self.queries = self.fallbacks = 0
@@ -494,7 +512,7 @@ class LearnedGridPlanner:
         core = self._core(free.shape)
         if not _load_grid(core, free, start, goal):
             return None  # unreachable: the same answer as A*
-        path, why = self._rollout(core, start, int(self.max_moves or free.size))
+        path, why = self._rollout(core, self._policy(core, free.shape), start, int(self.max_moves or free.size))
         if path is not None:
             return path
         msg = (f"learned planner {self.name}: no path from {start} to {goal}: {why}")
@@ -513,13 +531,25 @@ class LearnedGridPlanner:
                                            min_start_goal_cells=1.0, obs_mode=self.obs_mode, crop=self.crop)
         return self._cores[shape]
 
-    def _rollout(self, core: Any, start: tuple[int, int], limit: int) -> tuple[list | None, str]:
+    def _policy(self, core: Any, shape: tuple[int, int]) -> TrainedPolicy:
+        """The policy the rollouts on ``core`` play: the trained one, or it decoded loop-free on that core."""
+        from mrt_train.decoding import LoopFreeQ
+
+        if self.decoding == "greedy":
+            return self.trained
+        if shape not in self._decoded:
+            t = self.trained
+            self._decoded[shape] = TrainedPolicy(LoopFreeQ(t.policy, core), t.env, t.path, t.meta)
+        return self._decoded[shape]
+
+    def _rollout(self, core: Any, policy: TrainedPolicy, start: tuple[int, int],
+                 limit: int) -> tuple[list | None, str]:
         from mrt_envs.core.grid import FRAMES, NUM_ACTIONS
 
         cells = [start] * FRAMES  # the observation stacks the crops of the last FRAMES cells
-        seen = {tuple(cells)}
+        seen = {tuple(cells)}  # the windows of a greedy rollout (a decoded one remembers more: its limit ends it)
         for move in range(1, limit + 1):
-            action = self.trained(core.observation())
+            action = policy(core.observation())
             if action.ndim == 2 and action.shape[-1] == NUM_ACTIONS:  # one-hot
                 action = action.argmax(-1)
             _, terminated, _ = core.step(action.reshape(1).long())
@@ -528,7 +558,7 @@ class LearnedGridPlanner:
                 self.last_rollout = {"moves": move, "reached": True, "why": None}
                 return _without_detours(cells[FRAMES - 1:]), ""
             state = tuple(cells[-FRAMES:])
-            if state in seen:
+            if policy is self.trained and state in seen:
                 why = f"the policy loops (state repeated after {move} moves)"
                 self.last_rollout = {"moves": move, "reached": False, "why": why}
                 return None, why

@@ -165,7 +165,9 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
 
     GridPath: with ``stop_loops`` an episode whose robot has entered a loop ends there, with
     the length, return and failure it would reach at the time limit (``mrt_train.cycles``); the
-    policy must then be deterministic and feed-forward (every policy built here is).
+    policy must then be deterministic and feed-forward (every policy built here is). A policy
+    with memory (``policy.stateful``, e.g. ``mrt_train.decoding.LoopFreeQ``) is stepped to the
+    end of every episode whatever ``stop_loops`` says: its repeated window is no loop.
 
     Not TorchRL's ``env.rollout`` + ``RewardSum``: ``rollout`` runs a fixed number of steps or
     stops at the first done, it has no per-world episode count under partial resets and no loop
@@ -180,7 +182,7 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     track_max = torch.zeros(n_envs)
     line_sum = torch.zeros(n_envs)
     optimal = torch.full((n_envs,), float("nan"))
-    stopper = CycleStopper.of(env) if stop_loops else None
+    stopper = CycleStopper.of(env) if stop_loops and not getattr(policy, "stateful", False) else None
     with set_exploration_type(exploration), torch.no_grad():
         td = env.reset()
         if stopper is not None:

@@ -105,11 +105,15 @@ def parse_env_overrides(items: list[str] | None) -> dict[str, Any]:
 
 def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None = None,
                         num_envs: int | None = None, env_kwargs: dict[str, Any] | None = None,
-                        seeds: list[int] | None = None, progress: bool = False) -> dict[str, Any]:
+                        seeds: list[int] | None = None, progress: bool = False,
+                        decoding: str = "greedy") -> dict[str, Any]:
     """Loads ``path`` safely and returns the thesis figures of ``episodes`` deterministic episodes
     on envs seeded ``seed`` (default: the run's held-out eval seed), or of ``episodes`` episodes
     for each of ``seeds``; ``env_kwargs`` override the run's ``env.kwargs`` (another variant of
-    the task). ``progress``: a tqdm bar of the episodes on stderr."""
+    the task). ``progress``: a tqdm bar of the episodes on stderr. ``decoding``: how a GridPath
+    Q-policy's actions are chosen (``mrt_train.decoding``: "greedy" argmax Q, or "loop_free");
+    ValueError for "loop_free" on any other policy or env."""
+    from mrt_train.decoding import decode
     from mrt_train.common import EVAL_SEED_OFFSET, evaluate_episodes, make_env, setup, summarize_episodes
 
     meta = read_metadata(path)
@@ -142,6 +146,9 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
         raise CheckpointMismatch(f"{path}: its run config{variant} does not build a policy "
                                  f"({type(err).__name__}: {err})") from err
     load_components(path, {"policy": policy}, run_signature(cfg, env))  # before any output: a bad file says so alone
+    if marl and decoding != "greedy":
+        raise ValueError(f"--decoding {decoding}: applies to GridPath Q-policies; {path} is a formation policy")
+    decode(policy, env, decoding)  # refuses a decoding the policy or env cannot take, before the progress bar
     bar = None  # opened once the policy has loaded: a refused file prints its one error line only
     per_seed: dict[str, Any] = {}
     all_episodes: list[dict[str, float]] = []
@@ -158,7 +165,8 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
             if bar is not None:
                 bar.update(episodes)
         else:
-            eps = evaluate_episodes(policy, env, episodes, on_episode=bar.update if bar is not None else None)
+            eps = evaluate_episodes(decode(policy, env, decoding), env, episodes,
+                                    on_episode=bar.update if bar is not None else None)
             all_episodes += eps
             figures = summarize_episodes(eps)
         per_seed[str(s)] = figures
@@ -243,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.add_argument("--num-envs", type=int, default=None, help="batched eval envs (default: logger.eval_num_envs)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON line instead of a table")
+    parser.add_argument("--decoding", choices=("greedy", "loop_free"), default="greedy",
+                        help="a GridPath Q-policy's actions: argmax Q, or argmax over the moves to the least-visited "
+                             "cells (mrt_train.decoding)")
     parser.add_argument("--plot", metavar="RUN_DIR", help="write the reward curve PNG of a run's CSV log instead")
     args = parser.parse_args(argv)
     if args.plot:
@@ -265,8 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         figures = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, args.num_envs,
                                       env_kwargs=parse_env_overrides(args.env), seeds=seeds,
-                                      progress=not args.no_progress)
-    except (CheckpointCorrupt, CheckpointMismatch, ConfigError) as err:
+                                      progress=not args.no_progress, decoding=args.decoding)
+    except (CheckpointCorrupt, CheckpointMismatch, ConfigError, ValueError) as err:
         print(f"mrt-eval: {err}", file=sys.stderr)
         return 2
     print(json.dumps(figures) if args.json else format_table(figures))

@@ -154,7 +154,7 @@ def test_demo_with_a_bundled_planner_reports_every_astar_fallback(tiny_bundles, 
     """Every rollout of the bundled planner fails (stubbed), so A* plans every query: the run must say
     so query by query, and plan exactly what the classical run plans."""
     monkeypatch.setattr(bundled, "BUNDLE_DIR", tiny_bundles)
-    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, start, limit: (None, "stub failure"))
+    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, policy, start, limit: (None, "stub failure"))
     out = tmp_path / "d"
     rc = demo.main(["demo", "--seed", "3", "--out", str(out), "--quiet", "--no-video", "--path-follower", "purepursuit"])
     printed = capsys.readouterr().out
@@ -186,7 +186,7 @@ def test_demo_runs_bundled_followers_and_the_planner_fallback_none_fails_the_run
     assert rc == (0 if metrics["success"] else 1)  # a barely trained follower need not finish
     assert metrics["classical"]["success"] and metrics["comparison"]["success"]["classical"] is True
     capsys.readouterr()
-    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, start, limit: (None, "stub failure"))
+    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, policy, start, limit: (None, "stub failure"))
     rc = demo.main(["demo", "--seed", "3", "--out", str(tmp_path / "n"), "--quiet", "--no-video",
                     "--planner-fallback", "none", "--path-follower", "purepursuit"])
     err = capsys.readouterr().err.strip().splitlines()

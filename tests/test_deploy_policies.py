@@ -110,7 +110,7 @@ def test_planner_policy_equals_the_trainer_policy(ckpts, name, crop):
 def _expert_planner(planner, shape):
     """The planner's rollout with its policy replaced by the env's A* expert move."""
     core = planner._core(shape)
-    planner.trained = lambda obs: core.expert_action()
+    planner.trained, planner.decoding = (lambda obs: core.expert_action()), "greedy"  # a stand-in has no Q-values
     return planner
 
 
@@ -136,12 +136,12 @@ def test_learned_planner_that_loops_raises_or_falls_back_to_astar(ckpts):
     free = np.ones((24, 40), bool)
     spec = f"checkpoint:{ckpts['planner']}"
     stuck = make_policy("planner", spec)
-    stuck.trained = lambda obs: torch.tensor([1])  # always "up": bumps into the wall and stays
+    stuck.trained, stuck.decoding = (lambda obs: torch.tensor([1])), "greedy"  # always "up": bumps into the wall
     with pytest.raises(PlanningError, match="--planner-fallback astar"):
         stuck.plan(free, (5, 5), (20, 30))
     assert "loops" in stuck.last_rollout["why"]
     rescued = Policies.from_specs(planner=spec, planner_fallback="astar").planner
-    rescued.trained = stuck.trained
+    rescued.trained, rescued.decoding = stuck.trained, "greedy"
     path = rescued.plan(free, (5, 5), (20, 30))
     assert path == astar(free, (5, 5), (20, 30))
     assert len(rescued.events) == 1 and "A*" in rescued.events[0]
@@ -172,7 +172,7 @@ def test_cli_refuses_a_role_mismatch_before_anything_runs(ckpts, tmp_path, capsy
 
 
 def test_sim_stops_before_anything_moves_when_the_learned_planner_fails(ckpts, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, start, limit: (None, "stub failure"))
+    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, policy, start, limit: (None, "stub failure"))
     rc = cli.main(["sim", "--short", "--camera-width", "960", "--top-view-px-per-mm", "0.5", "--no-video",
                    "--planner", f"checkpoint:{ckpts['planner']}", "--out", str(tmp_path)])
     assert rc == 1
