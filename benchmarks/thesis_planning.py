@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/thesis_planning.py [--cpu-budget 60] [--episodes 100] [--rows conv,ddqn]
     .venv/bin/python benchmarks/thesis_planning.py --from-json      # tables again from the saved JSON
+    .venv/bin/python benchmarks/thesis_planning.py --rows ''        # only the A* / gridpath_best rows again
 
 Each thesis preset (mrt_train/configs/gridpath_*.yaml: DQN with the simple conv / ResNet18 /
 ResNet50 bodies of figs 3.8-3.12, DDQN, PPO, DDQN with 25 / 50 / 75 % A* episodes) is trained
@@ -43,7 +44,8 @@ from benchmarks._common import HERE, git_commit, load_average, machine, write_se
 
 TEST_SEED = 700_000  # benchmarks/planner.py's thesis-task test set
 OUT = HERE / "results" / "thesis_planning.json"
-BEST_CHECKPOINT = Path("runs/checkpoints/gridpath_best/best.torchrl")
+# gridpath_best's model: the training run's best.torchrl, else the shipped planner (the same file when bundled from it)
+BEST_CHECKPOINTS = (Path("runs/checkpoints/gridpath_best/best.torchrl"), HERE.parent / "mrt_deploy/bundled/planner.torchrl")
 
 # the thesis's figures (chapter 4): best MA reward, its episode, train time [s], test mean / max / min
 THESIS = {
@@ -110,7 +112,7 @@ def run_row(key: str, cpu_budget: float, episodes: int) -> dict[str, Any]:
 
 
 def reference_rows(episodes: int) -> dict[str, Any]:
-    """A* and gridpath_best on the same test maps."""
+    """A* and gridpath_best (greedy and loop-free decoding, benchmarks/planner.py) on the same test maps."""
     from benchmarks.planner import evaluate_on, load_policy
     from mrt_train.algorithms.demos import ExpertPolicy
     from mrt_train.config import load_config
@@ -118,10 +120,12 @@ def reference_rows(episodes: int) -> dict[str, Any]:
     cfg = load_config("gridpath_fast")
     rows = {"astar": evaluate_on(ExpertPolicy(), cfg, {"max_steps": 1000, "min_start_goal_cells": 32}, TEST_SEED,
                                  episodes, num_envs=episodes)}
-    if BEST_CHECKPOINT.exists():
-        bcfg, policy, meta = load_policy(BEST_CHECKPOINT)
-        rows["gridpath_best"] = evaluate_on(policy, bcfg, {}, TEST_SEED, episodes, num_envs=episodes)
-        rows["gridpath_best"]["frames"] = meta.get("frames")
+    best = next((path for path in BEST_CHECKPOINTS if path.exists()), None)
+    if best is not None:
+        bcfg, policy, meta = load_policy(best)
+        for key, decoding in (("gridpath_best", "greedy"), ("gridpath_best_loop_free", "loop_free")):
+            rows[key] = evaluate_on(policy, bcfg, {}, TEST_SEED, episodes, num_envs=episodes, decoding=decoding)
+            rows[key].update(frames=meta.get("frames"), checkpoint=str(best))
     return rows
 
 
@@ -131,7 +135,8 @@ def _num(v: float | None, fmt: str = "{:.2f}") -> str:
 
 def section_lines(record: dict[str, Any]) -> list[str]:
     lines = ["## Thesis tables 4.1-4.3: path planning (`benchmarks/thesis_planning.py`)", "",
-             f"Machine: {record['machine']}; commit {record['commit']}; 1-minute load average "
+             f"Machine: {record['machine']}; commit {record['commit']} (the reference rows, A* and gridpath_best: "
+             f"{record.get('reference_commit', record['commit'])}); 1-minute load average "
              f"{record['load_before']:.1f} before, {record['load_after']:.1f} after (a machine shared with other jobs: "
              "the budgets are CPU seconds of this process, one torch thread).", "",
              f"Ours: each thesis preset trained for {record['cpu_budget']:.0f} CPU-seconds (a reduced budget: the "
@@ -175,11 +180,13 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             a = ref["astar"]
             lines.append(f"| A* (optimal) | same maps | - | - | - | - | {a['optimal_return_mean']:.2f} | "
                          f"{a['reward_max']:.2f} | {a['reward_min']:.2f} | {100 * a['success_rate']:.0f} % | 0.00 | - |")
-        if "gridpath_best" in ref:
-            b = ref["gridpath_best"]
-            lines.append(f"| gridpath_best (ours, benchmarks/planner.py) | same maps | - | - | see Planner | "
-                         f"{b.get('frames') or '-'} | {b['reward_mean']:.2f} | {b['reward_max']:.2f} | {b['reward_min']:.2f} "
-                         f"| {100 * b['success_rate']:.0f} % | {b['optimality_gap']:.2f} | - |")
+        for key, label in (("gridpath_best", "gridpath_best (ours, benchmarks/planner.py), greedy"),
+                           ("gridpath_best_loop_free", "gridpath_best, loop-free decoding (the same network)")):
+            if key in ref:
+                b = ref[key]
+                lines.append(f"| {label} | same maps | - | - | see Planner | "
+                             f"{b.get('frames') or '-'} | {b['reward_mean']:.2f} | {b['reward_max']:.2f} | "
+                             f"{b['reward_min']:.2f} | {100 * b['success_rate']:.0f} % | {b['optimality_gap']:.2f} | - |")
         lines.append("")
     return lines
 
@@ -202,8 +209,13 @@ def main(argv: list[str] | None = None) -> int:
                 else "--cpu-budget must be > 0 and --episodes >= 1")
     torch.set_num_threads(1)
     record: dict[str, Any] = json.loads(OUT.read_text()) if OUT.exists() else {}
-    record.update(machine=machine(), commit=git_commit(), load_before=load_average(), cpu_budget=args.cpu_budget,
-                  episodes=args.episodes)
+    if keys:  # the training rows' commit; --rows '' refreshes only the reference rows
+        record.update(machine=machine(), commit=git_commit(), load_before=load_average(), cpu_budget=args.cpu_budget,
+                      episodes=args.episodes)
+    elif args.episodes != record.get("episodes"):
+        p.error(f"--rows '': the saved rows were tested on {record.get('episodes')} maps; give --episodes "
+                f"{record.get('episodes')} so that the reference rows play the same maps")
+    record["reference_commit"] = git_commit()
     record.setdefault("rows", {})
     print("reference rows (A*, gridpath_best) ...", flush=True)
     record["reference"] = reference_rows(args.episodes)
@@ -214,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {row['frames']} frames, {row['episodes']} episodes, test mean {row['test']['reward_mean']:.2f}, "
               f"success {row['test']['success_rate']:.2f}", flush=True)
         OUT.write_text(json.dumps(record, indent=2))
-    record["load_after"] = load_average()
+    if keys:
+        record["load_after"] = load_average()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(record, indent=2))
     write_section("thesis-planning", section_lines(record))

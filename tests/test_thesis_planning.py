@@ -25,8 +25,10 @@ def test_tables_hold_the_thesis_rows_beside_ours():
             "optimal_return_mean": -3.0}
     row = {"best_ma": -50.0, "best_ma_episode": 7, "ma_window": 7, "cpu_s": 61.0, "frames": 900, "test": test,
            "thesis_budget_cpu_days": 12.5}
+    planner = {**test, "reward_mean": -2.5, "success_rate": 1.0, "optimality_gap": 0.2, "frames": 524288}
     record = {"machine": "m", "commit": "c", "load_before": 1.0, "load_after": 2.0, "cpu_budget": 60.0, "episodes": 100,
-              "rows": {"astar25": row}, "reference": {"astar": {**test, "success_rate": 1.0}}}
+              "rows": {"astar25": row}, "reference": {"astar": {**test, "success_rate": 1.0},
+                                                      "gridpath_best_loop_free": planner}, "reference_commit": "d"}
     text = "\n".join(section_lines(record))
     for table in THESIS:
         assert f"Table {table}" in text
@@ -34,6 +36,9 @@ def test_tables_hold_the_thesis_rows_beside_ours():
     ours = [line for line in text.splitlines() if line.startswith("| DDQN, 25 % A* | ours")]
     assert ours == [ours[0]] and "-50.00 (7)" in ours[0] and "50 %" in ours[0] and "12 CPU-days" in ours[0]
     assert text.count("| A* (optimal) | same maps |") == 3
+    loop_free = [line for line in text.splitlines() if line.startswith("| gridpath_best, loop-free decoding")]
+    assert len(loop_free) == 3 and "| -2.50 |" in loop_free[0] and "| 100 % | 0.20 |" in loop_free[0]
+    assert "benchmarks/planner.py), greedy" not in text and "gridpath_best: d)" in text  # the greedy row was not measured; its commit
     assert "| DDQN, ResNet50, 0 % A* | ours" not in text  # not measured: the thesis row only
     with pytest.raises(KeyError):
         section_lines({"rows": {}})
