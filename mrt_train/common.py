@@ -20,7 +20,8 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler, SamplerWithoutReplacement
-from torchrl.envs import ActionScaling, Compose, EnvBase, GymEnv, InitTracker, ObservationNorm, RewardSum, SerialEnv, TransformedEnv
+from torchrl.envs import (ActionScaling, Compose, EnvBase, GymEnv, InitTracker, ObservationNorm, RewardScaling, RewardSum,
+                          SerialEnv, TransformedEnv)
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mrt_train.cycles import CycleStopper
@@ -83,7 +84,7 @@ TRACKING_ENV_IDS = ("mrt_envs/PathFollow-v0", "mrt_envs/PointFollow-v0")  # repo
 def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device: str = "cpu",
              evaluation: bool = False) -> TransformedEnv:
     """The training/eval env: base env + InitTracker (episode starts, used by demo injection
-    and OU noise) + RewardSum (``episode_reward``) [+ a fixed observation scale,
+    and OU noise) [+ ``env.reward_shift`` added to each reward] + RewardSum (``episode_reward``) [+ a fixed observation scale,
     ``env.obs_scale``] + ActionScaling to [-1, 1] when the action is a continuous box (DDPG/SAC
     noise and tanh heads then live in one unit-free range; a deployed policy needs the same
     transforms, which ``env.transform`` holds) [+ ``ResidualAction`` when ``env.residual`` names
@@ -96,7 +97,10 @@ def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device
     if evaluation and env_cfg.id in TRACKING_ENV_IDS:
         kwargs["tracking_error"] = True
     base = make_base_env(env_cfg.id, n, kwargs, device)
-    transforms = [InitTracker(), RewardSum(in_keys=base.reward_keys)]
+    transforms = [InitTracker()]
+    if env_cfg.get("reward_shift"):  # before RewardSum: the episode return is the shifted rewards' sum
+        transforms.append(RewardScaling(loc=float(env_cfg.reward_shift), scale=1.0, in_keys=base.reward_keys))
+    transforms.append(RewardSum(in_keys=base.reward_keys))
     if env_cfg.get("obs_scale"):
         scale = torch.tensor(list(env_cfg.obs_scale), dtype=torch.float32, device=device)
         transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=scale, in_keys=["observation"],

@@ -60,6 +60,10 @@ class EnvConfig:
     # pure_pursuit (PathFollow); None: the policy drives alone
     residual: str | None = None
     residual_scale: float = 0.5  # the largest correction, in units of the normalised action box (0, 2]
+    # added to every step's reward, in training and evaluation (TorchRL's RewardScaling(loc, scale=1)):
+    # -1 makes PointFollow's 1 - e / error_scale_mm a cost, so that ending the episode (success) is
+    # never a loss of reward to come
+    reward_shift: float = 0.0
 
 
 @dataclass

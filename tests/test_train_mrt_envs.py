@@ -4,6 +4,7 @@ step (the learning tests are in test_train_learning.py and test_train_marl.py)."
 from __future__ import annotations
 
 import pytest
+import torch
 
 pytest.importorskip("mrt_envs.torchrl_envs")
 
@@ -50,3 +51,22 @@ def test_gridpath_thesis_obs_with_the_fig_3_8_net():
     assert cfg.env.kwargs.obs_mode == "thesis" and cfg.network.encoder == "conv"
     result = train(cfg)
     assert result.updates >= 1
+
+
+def test_reward_shift_adds_to_every_reward_and_to_the_return():
+    from mrt_train.common import make_env
+    from mrt_train.config import load_config
+
+    out = {}
+    for shift in (0.0, -1.0):
+        env = make_env(load_config("pointfollow_best", [f"env.reward_shift={shift}"]).env, 3, num_envs=2)
+        td = env.reset()
+        rewards, returns = [], []
+        for _ in range(6):
+            td.set("action", torch.full((2, 2), 0.3))
+            stepped, td = env.step_and_maybe_reset(td)
+            rewards.append(stepped.get(("next", "reward")).clone())
+            returns.append(stepped.get(("next", "episode_reward")).clone())
+        out[shift] = torch.stack(rewards), torch.stack(returns)
+    torch.testing.assert_close(out[-1.0][0], out[0.0][0] - 1.0)
+    torch.testing.assert_close(out[-1.0][1], out[0.0][1] - torch.arange(1, 7).view(6, 1, 1).float())
