@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl.envs import ActionScaling, Compose, EnvBase, ObservationNorm, RewardSum, TransformedEnv
+from torchrl.envs import ActionScaling, Compose, EnvBase, ObservationNorm, RewardScaling, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from mrt_train.common import evaluate_episodes, make_base_env
@@ -45,7 +45,7 @@ def make_formation_env(env_cfg: DictConfig | dict, seed: int, num_envs: int | No
                        device: str = "cpu", evaluation: bool = False) -> TransformedEnv:
     """The batched formation env with the multi-agent forms of ``common.make_env``'s transforms:
     RewardSum of the per-robot reward (``("agents", "episode_reward")``), the fixed observation
-    scale ``env.obs_scale`` on ``("agents", "observation")`` and ActionScaling of
+    scale ``env.obs_scale`` on ``("agents", "observation")`` [after ``env.reward_shift``] and ActionScaling of
     ``("agents", "action")`` to [-1, 1], so a policy trained through ``common.make_env`` on
     PointFollow sees the same units here [+ ``ResidualAction`` with ``env.residual``]. ``evaluation`` is
     accepted as by ``common.make_env`` and changes nothing: the formation's evaluation figures
@@ -54,7 +54,10 @@ def make_formation_env(env_cfg: DictConfig | dict, seed: int, num_envs: int | No
     n = env_cfg.num_envs if num_envs is None else num_envs
     kwargs = OmegaConf.to_container(env_cfg.kwargs, resolve=True) if env_cfg.get("kwargs") else {}
     base = make_base_env(env_cfg.id, n, kwargs, device)
-    transforms: list[Any] = [RewardSum(in_keys=[REWARD_KEY], out_keys=[EPISODE_REWARD_KEY])]
+    transforms: list[Any] = []
+    if env_cfg.get("reward_shift"):  # before RewardSum, as common.make_env
+        transforms.append(RewardScaling(loc=float(env_cfg.reward_shift), scale=1.0, in_keys=[REWARD_KEY]))
+    transforms.append(RewardSum(in_keys=[REWARD_KEY], out_keys=[EPISODE_REWARD_KEY]))
     if env_cfg.get("obs_scale"):
         scale = torch.tensor(list(env_cfg.obs_scale), dtype=torch.float32, device=device)
         transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=scale, in_keys=[OBS_KEY],

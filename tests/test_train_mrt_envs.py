@@ -70,3 +70,18 @@ def test_reward_shift_adds_to_every_reward_and_to_the_return():
         out[shift] = torch.stack(rewards), torch.stack(returns)
     torch.testing.assert_close(out[-1.0][0], out[0.0][0] - 1.0)
     torch.testing.assert_close(out[-1.0][1], out[0.0][1] - torch.arange(1, 7).view(6, 1, 1).float())
+
+
+def test_the_hydra_training_env_gets_the_reward_shift(tmp_path):
+    """mrt-train builds its training env through the Hydra target (mrt_train.app.make_training_env):
+    the shift must reach it, not only the evaluation envs."""
+    from mrt_train.app import make_training_env
+
+    envs = {shift: make_training_env("mrt_envs/PointFollow-v0", 2, {"max_steps": 400}, seed=3, reward_shift=shift)
+            for shift in (0.0, -1.0)}
+    rewards = {}
+    for shift, env in envs.items():
+        td = env.reset()
+        td.set("action", torch.full((2, 2), 0.3))
+        rewards[shift] = env.step(td).get(("next", "reward"))
+    torch.testing.assert_close(rewards[-1.0], rewards[0.0] - 1.0)
