@@ -2,7 +2,13 @@
 # point follower, section 4.3) on the "extended" observation (the reference in the robot frame and
 # its own motion: what a Kanayama tracker uses), a sharper reward than the env default
 # (error_scale_mm 10: the step reward 1 - e / 10 mm crosses zero at 10 mm instead of 50 mm) and a
-# shorter horizon (gamma 0.95: a tracking error is corrected within a few steps). Not a thesis run.
+# shorter horizon (gamma 0.95: a tracking error is corrected within a few steps), and that reward
+# shifted by -1 (env.reward_shift: -e / 10 mm per step, a cost). Unshifted, every step near the
+# point earns up to +1, and the success that ends the episode (leader stopped, robot within 10 mm)
+# forgoes the rest: the policy learned to hover 5-10 mm off the point once the leader slows down
+# (seed 0, 570 CPU-s: mean error 1.23 mm on the model-selection evaluation, 7.07 mm at the last
+# step); shifted, 0.35 mm and 0.44 mm (seed 0, the same budget; test figures in benchmarks/RESULTS.md
+# "Trackers"). Not a thesis run.
 # Tuned on the periodic held-out evaluation (seed 10_000, 32 episodes), never on the test seeds of
 # benchmarks/trackers.py (900_000). Budget: collector.max_seconds 570 (wall clock of the training
 # loop; <= 10 minutes on one torch thread, CPU seconds in runs/best/point_follower/provenance.json).
@@ -13,6 +19,7 @@ env:
   num_envs: 4
   obs_scale: [0.01, 1.0, 0.01, 0.01, 1.0, 0.01, 1.0]   # mm -> dm, rad, mm -> dm, mm -> dm, rad, mm/s -> dm/s, rad/s
   kwargs: {max_steps: 400, obs_mode: extended, error_scale_mm: 10.0}
+  reward_shift: -1.0
 collector: {frames_per_batch: 64, total_frames: 1000000, learning_starts: 1000, max_seconds: 570}
 buffer: {capacity: 200000, batch_size: 256}
 optim: {lr: 0.001, updates_per_batch: 16}
