@@ -18,9 +18,10 @@ as good as A* (gap <= 1e-3) and the worst return. Three sets: the thesis task (2
 obstacles of 2-4 cells, start-goal >= 32 cells, 1,000 steps) and two harder ones the planner never
 trained on (5 obstacles; obstacles of 2-6 cells). Each set twice, with the same network: greedy
 decoding (argmax Q in every state, the thesis's test) and loop-free decoding (argmax Q over the
-moves to cells the robot has not visited in the episode, ``mrt_train.decoding.LoopFreeQ``: a
+moves to the cells visited least often in the episode, ``mrt_train.decoding.LoopFreeQ``: a
 planner remembers where it has been; the two differ only where greedy would step back onto its
-own trail, which is where all of greedy's failures are).
+own trail, which is where all of greedy's failures are). Every set plays one world per
+episode, so every policy and decoding meets the same maps.
 (b) The ablation: the preset with one ingredient removed at a time (and the thesis's 43 x 75 crop
 instead of 47 x 79), each trained on a shorter budget (``--ablation-frames``) and evaluated on
 ``--ablation-episodes`` maps of its own seed.
@@ -228,8 +229,9 @@ SEEDS_DIR = HERE / "results" / "planner_seeds"  # one JSON per training seed
 DECODINGS = ("greedy", "loop_free")  # mrt_train.decoding
 TEST_KEYS = {"greedy": "test", "loop_free": "test_loop_free"}  # decoding -> key of its figures in the records
 DECODING_TEXT = {"greedy": "greedy decoding (argmax Q in every state, the thesis's test)",
-                 "loop_free": "loop-free decoding (argmax Q over the moves to cells not visited yet this "
-                              "episode, `mrt_train.decoding.LoopFreeQ`)"}
+                 "loop_free": "loop-free decoding (argmax Q over the moves to the cells visited least often in "
+                              "the episode, so never back onto the trail while a new cell is next to the robot: "
+                              "`mrt_train.decoding.LoopFreeQ`)"}
 
 
 def test_all_sets(policy, cfg, episodes: int, decoding: str = "greedy") -> dict[str, dict[str, Any]]:

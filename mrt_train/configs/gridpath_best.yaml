@@ -7,9 +7,11 @@
 # Measured (benchmarks/RESULTS.md, section "Planner", with the ablation): 21.0 CPU-minutes on one
 # torch thread for this budget, evaluations included (55 wall-minutes on a 2-core machine shared with
 # other jobs at load 2-4: the 30-minute wall-clock target is not measured on a quiet machine); best
-# model at 524,288 frames; on 1,000 held-out thesis-task maps success 0.990 [0.982, 0.995], 91.2 %
-# of the episodes as good as A*, mean return -21.3 against A*'s -2.31 (each of the 10 failures is a
-# loop that costs ~ -2970); 0.961 and 0.954 on the two harder sets.
+# model at 524,288 frames; on 1,000 held-out thesis-task maps, played greedily (argmax Q), success
+# 0.991 [0.983, 0.995], 91.1 % of the episodes as good as A*, mean return -14.35 against A*'s -2.24
+# (each failure a loop that costs ~ -1000 to -3000); 0.958 and 0.969 on the two harder sets. Played
+# loop-free (mrt-eval --decoding loop_free, mrt_train/decoding.py): success 1.000 [0.996, 1.000], mean
+# return -2.43 (gap 0.19), 91.6 % as good as A*; 1.000 and 1.000 on the harder sets.
 experiment: {name: gridpath_best, algorithm: dqn, source: "issue 10 planner, 2-core CPU", seed: 0}
 env:
   id: mrt_envs/GridPath-v0
