@@ -79,6 +79,29 @@ Controller = Callable[[torch.Tensor], torch.Tensor]
 # (an assessment written beside the measured figures, not a measurement)
 CLOSE_THE_GAP: dict[str, str] = {
     "pointfollow": (
+        "the table's policy is `pointfollow_best` with `env.reward_shift: -1`: the env's step reward "
+        "1 - e / 10 mm is positive near the point, so the success that ends an episode (leader stopped, "
+        "robot within 10 mm) forgoes reward to come, and the unshifted policy learned to hover 5-10 mm off "
+        "the point while the leader slowed down (1.19 mm here, 7.07 mm at the last step of its "
+        "model-selection evaluation); shifted, each step costs e / 10 mm and the ending is never a loss. "
+        "One training seed (0, 570 CPU-s); seeds 1-3 of the unshifted preset scored 1.53-2.21 mm on their "
+        "own evaluations."),
+    "pointfollow_dist": ("point", True, "point_follower_dist", 400),
+    "formation": ("formation", False, "formation", 600),
+    "formation_dist": ("formation", True, "formation", 600),
+}
+LABELS = {"pathfollow": "PathFollow", "pathfollow_dist": "PathFollow + disturbance", "pointfollow": "PointFollow",
+          "pointfollow_dist": "PointFollow + disturbance", "formation": "Formation (3 robots)",
+          "formation_dist": "Formation + disturbance"}
+ERROR_NAME = {"path": "cross-track error", "point": "distance to the reference", "formation": "RMS line error"}
+# issue 10: formation RMS line error targets [mm]
+FORMATION_TARGET_MM = {"formation": 5.0, "formation_dist": 30.0}
+
+Controller = Callable[[torch.Tensor], torch.Tensor]
+# What would close a gap, where the learned policy misses the best classical controller or a target
+# (an assessment written beside the measured figures, not a measurement)
+CLOSE_THE_GAP: dict[str, str] = {
+    "pointfollow": (
         "the table's policy is `pointfollow_best` retrained this session on a CPU-time budget "
         "(`--train point_follower`, 570 CPU-s of one thread on a machine at load ~4, best periodic evaluation "
         "at 200k frames); the checkpoint that scored 0.72 mm here at ccf7d56 was not kept. DDPG's result "
@@ -92,11 +115,13 @@ CLOSE_THE_GAP: dict[str, str] = {
         "374 CPU-s) scored 13.97 mm here at ccf7d56; the residual DDPG on Kanayama "
         "(`pointfollow_residual_dist`, 5,000 critic-only steps first) went from Kanayama's own level at its "
         "first periodic evaluation (3.57 mm, zero correction) to 4.15-4.40 mm over 80k frames (rerun at "
-        "1f83c5c, stopped there). Next steps: the commands in flight in the observation (or a two-frame "
-        "stack), then more than 10 minutes."),
+        "1f83c5c, stopped there); `pointfollow_best_dist` with `env.reward_shift=-1` (the fix of the "
+        "undisturbed task, 570 CPU-s) scored 11.3 mm on its model-selection evaluation, worse. Next steps: "
+        "the commands in flight in the observation (or a two-frame stack), then more than 10 minutes."),
     "formation": (
         "the learned policy is a residual (`formation_residual`: IPPO's correction on top of Kanayama, 570 "
-        "CPU-s, best periodic evaluation at 655k frames). Most of the error comes from the lag behind the "
+        "CPU-s, `env.reward_shift: -1` as the point follower's, best periodic evaluation at 2.29M frames; "
+        "unshifted it was 7.62 mm, max 39.7, best at 655k). Most of the error comes from the lag behind the "
         "offset references in the leader's turns (benchmarks/results/formation_errors.png), which a "
         "correction of at most 0.25 of the action box learnt from each robot's own distance to its reference "
         "removes only in part. The 5 mm target asks for more: a reward on the line errors themselves, the "

@@ -12,6 +12,10 @@ env:
   kwargs: {num_robots: 3, obs_mode: extended, max_steps: 600, error_scale_mm: 10.0}
   residual: kanayama
   residual_scale: 0.25
+  # the step reward 1 - e / 10 mm made a cost, as pointfollow_best's (the success ending is never a
+  # loss of reward to come): model-selection line error 3.16 mm against 3.31 mm unshifted (seed 0,
+  # 570 CPU-s each; seed 10000, 16 episodes)
+  reward_shift: -1.0
 collector: {frames_per_batch: 4096, total_frames: 8000000, max_cpu_seconds: 570}
 buffer: {capacity: 4096, batch_size: 256}
 optim: {lr: 0.0005, max_grad_norm: 0.5}
