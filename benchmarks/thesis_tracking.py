@@ -68,6 +68,12 @@ TUNED = {"4.4": "pathfollow", "4.5": "pathfollow_dist", "4.6": "pointfollow", "4
 MA_WINDOW = 10  # episodes: a reduced-budget row sees 5-100 training episodes (the thesis states no window)
 
 
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def preset_name(table: str, alg: str) -> str:
     _, kind, dist = TABLES[table]
     return f"{'pathfollow' if kind == 'path' else 'pointfollow'}_{alg}{'_dist' if dist else ''}"
@@ -156,10 +162,12 @@ def tuned_rows() -> dict[str, Any]:
         if "learned" in info.get("controllers", {}):
             prov_path = HERE.parent / "runs" / "best" / info["role"] / "provenance.json"
             bundle_path = HERE.parent / "mrt_deploy" / "bundled" / f"{info['role']}.json"
-            if prov_path.exists():
+            bundle = json.loads(bundle_path.read_text()) if bundle_path.exists() else {}
+            ckpt = prov_path.parent / "best.torchrl"
+            if bundle and (not ckpt.exists() or _sha256(ckpt) == bundle.get("sha256")):
+                prov = bundle.get("training", {})  # the shipped policy: its trainer's provenance, in git
+            elif prov_path.exists():
                 prov = json.loads(prov_path.read_text())
-            elif bundle_path.exists():  # the bundle keeps its trainer's provenance under "training"
-                prov = json.loads(bundle_path.read_text()).get("training", {})
             else:
                 prov = {"config": info["learned"].get("config")}
             out[table] = {"test": info["controllers"]["learned"], "provenance": prov}
@@ -207,8 +215,10 @@ def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: d
             m = (t["reward_mean"], t["reward_max"], t["reward_min"]) if kind == "path" else \
                 (t["err_mean_mm"], t["err_mean_max_mm"], t["err_mean_min_mm"])
             tr = prov.get("training", {})
-            lines.append(f"| tuned `{prov.get('config')}` | {tr.get('cpu_s', float('nan')):.0f} CPU-s, {tr.get('frames', 0):,} "
-                         f"frames | - | - | {tr.get('cpu_s', float('nan')):.0f} | {m[0]:.2f} | {m[1]:.2f} | {m[2]:.2f} | "
+            cpu = (f"{tr['cpu_s']:.0f}" if "cpu_s" in tr else
+                   f"<= {tr['cpu_s_budget']:.0f} (budget)" if "cpu_s_budget" in tr else "nan")
+            lines.append(f"| tuned `{prov.get('config')}` | {cpu} CPU-s, {tr.get('frames', 0):,} "
+                         f"frames | - | - | {cpu} | {m[0]:.2f} | {m[1]:.2f} | {m[2]:.2f} | "
                          f"{100 * t['success_rate']:.0f} % | {t['err_mean_mm']:.2f} | {_time(t)} |")
         b = base.get(table)
         if b:
