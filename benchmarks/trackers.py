@@ -86,27 +86,6 @@ CLOSE_THE_GAP: dict[str, str] = {
         "model-selection evaluation); shifted, each step costs e / 10 mm and the ending is never a loss. "
         "One training seed (0, 570 CPU-s); seeds 1-3 of the unshifted preset scored 1.53-2.21 mm on their "
         "own evaluations."),
-    "pointfollow_dist": ("point", True, "point_follower_dist", 400),
-    "formation": ("formation", False, "formation", 600),
-    "formation_dist": ("formation", True, "formation", 600),
-}
-LABELS = {"pathfollow": "PathFollow", "pathfollow_dist": "PathFollow + disturbance", "pointfollow": "PointFollow",
-          "pointfollow_dist": "PointFollow + disturbance", "formation": "Formation (3 robots)",
-          "formation_dist": "Formation + disturbance"}
-ERROR_NAME = {"path": "cross-track error", "point": "distance to the reference", "formation": "RMS line error"}
-# issue 10: formation RMS line error targets [mm]
-FORMATION_TARGET_MM = {"formation": 5.0, "formation_dist": 30.0}
-
-Controller = Callable[[torch.Tensor], torch.Tensor]
-# What would close a gap, where the learned policy misses the best classical controller or a target
-# (an assessment written beside the measured figures, not a measurement)
-CLOSE_THE_GAP: dict[str, str] = {
-    "pointfollow": (
-        "the table's policy is `pointfollow_best` retrained this session on a CPU-time budget "
-        "(`--train point_follower`, 570 CPU-s of one thread on a machine at load ~4, best periodic evaluation "
-        "at 200k frames); the checkpoint that scored 0.72 mm here at ccf7d56 was not kept. DDPG's result "
-        "varies from run to run at this budget: more training seeds with model selection across them (the "
-        "planner's `--seeds`), or a longer budget, would decide it."),
     "pointfollow_dist": (
         "no policy beat Kanayama, so none is bundled or kept for this role (mrt demo gives it the next "
         "bundle, then the classical controller). The disturbance delays every command by one period "
