@@ -449,6 +449,14 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     return lines
 
 
+def set_main_table(record: dict[str, Any], path: str | Path, meta: dict, tests: dict[str, dict[str, Any]],
+                   episodes: int, load_before: float) -> None:
+    """The main table's checkpoint and test figures (every decoding), with this run's machine and commit."""
+    record.update(machine=machine(), commit=git_commit(), load_before=load_before, checkpoint=str(path),
+                  best_frames=meta.get("frames"), episodes=episodes)
+    record.update({TEST_KEYS[d]: t for d, t in tests.items()})
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group()
@@ -491,11 +499,9 @@ def main(argv: list[str] | None = None) -> int:
                 row = save_seed_row(seed, training, tests, meta.get("frames"), git_commit(), str(path))
                 print(f"seed {seed} -> {row}")
             if seed in (0, None):  # the main table: seed 0's run, or the checkpoint given
-                record.update(machine=machine(), commit=git_commit(), load_before=load_before)
                 if args.train:
                     record["training"] = training
-                record["checkpoint"], record["best_frames"], record["episodes"] = str(path), meta.get("frames"), args.episodes
-                record.update({TEST_KEYS[d]: t for d, t in tests.items()})
+                set_main_table(record, path, meta, tests, args.episodes, load_before)
                 main_measured = True
     for item in args.seed_checkpoint:
         seed_text, sep, path = item.partition("=")
@@ -505,9 +511,7 @@ def main(argv: list[str] | None = None) -> int:
         row, tests, meta = retest_seed_row(int(seed_text), path, args.episodes)
         print(f"seed {seed_text} -> {row}")
         if int(seed_text) == 0:  # seed 0's run is the main table's
-            record.update(machine=machine(), commit=git_commit(), load_before=load_before, checkpoint=path,
-                          best_frames=meta.get("frames"), episodes=args.episodes)
-            record.update({TEST_KEYS[d]: t for d, t in tests.items()})
+            set_main_table(record, path, meta, tests, args.episodes, load_before)
             main_measured = True
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None

@@ -148,13 +148,14 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
     load_components(path, {"policy": policy}, run_signature(cfg, env))  # before any output: a bad file says so alone
     if marl and decoding != "greedy":
         raise ValueError(f"--decoding {decoding}: applies to GridPath Q-policies; {path} is a formation policy")
-    decode(policy, env, decoding)  # refuses a decoding the policy or env cannot take, before the progress bar
+    decoded = decode(policy, env, decoding)  # refuses a decoding the policy or env cannot take, before the bar
     bar = None  # opened once the policy has loaded: a refused file prints its one error line only
     per_seed: dict[str, Any] = {}
     all_episodes: list[dict[str, float]] = []
     for i, s in enumerate(seeds):
         if i > 0:
             env = build_env(s)
+            decoded = decode(policy, env, decoding)
         if progress and bar is None:
             from tqdm.auto import tqdm
 
@@ -165,7 +166,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 100, seed: int | None 
             if bar is not None:
                 bar.update(episodes)
         else:
-            eps = evaluate_episodes(decode(policy, env, decoding), env, episodes,
+            eps = evaluate_episodes(decoded, env, episodes,
                                     on_episode=bar.update if bar is not None else None)
             all_episodes += eps
             figures = summarize_episodes(eps)

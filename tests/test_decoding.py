@@ -186,3 +186,19 @@ def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
     assert planned >= 15 and greedy_failed >= planned // 2
     with pytest.raises(ValueError, match="expected one of greedy, loop_free"):
         LearnedGridPlanner(shipped.trained, decoding="beam")
+
+
+def test_mrt_eval_decodes_loop_free_and_refuses_it_for_a_follower(capsys):
+    import json
+
+    from mrt_deploy import bundled
+    from mrt_train.evaluate import main
+
+    planner = str(bundled.policy_path("planner", bundled.BUNDLE_DIR))
+    assert main([planner, "--episodes", "20", "--num-envs", "20", "--seed", "31337", "--decoding", "loop_free",
+                 "--no-progress", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert figures["episodes"] == 20 and figures["success_rate"] == 1.0
+    follower = str(bundled.policy_path("path_follower", bundled.BUNDLE_DIR))
+    assert main([follower, "--episodes", "2", "--decoding", "loop_free", "--no-progress"]) == 2
+    assert "GridPath env only" in capsys.readouterr().err
