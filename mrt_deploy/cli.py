@@ -13,6 +13,7 @@ Subcommands::
                    --loading 700,600 --delivery 1500,600 [--planner astar|bundled|checkpoint:PATH]
                    [--path-follower purepursuit|bundled|checkpoint:PATH]
                    [--point-follower kanayama|bundled|checkpoint:PATH] [--planner-fallback none|astar]
+                   [--planner-decoding greedy|loop_free]
                    [--out DIR]
     mrt-deploy sim [--seed 0 | --short] [--disturbance] [--camera-width 1920] --out out/sil
                    [--fault usb-unplug@4s --fault camera-freeze@3s --fault link-drop@5s
@@ -433,6 +434,10 @@ def _policy_arguments(p) -> None:
                    help="a learned planner (--planner checkpoint:PATH) that does not reach the goal: "
                         "none = stop with an error before anything moves, astar = plan that query "
                         "with A* and log an event (default none)")
+    p.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default="greedy",
+                   help="a learned planner's moves: greedy = argmax Q in every state (the thesis's test), "
+                        "loop_free = argmax Q over the moves to the cells visited least (mrt_train.decoding; "
+                        "it does not loop); default greedy")
 
 
 def _loop_arguments(p) -> None:
@@ -463,7 +468,8 @@ def _policies(args, robot, disturbance: bool):
 
     try:
         return Policies.from_specs(args.planner, args.path_follower, args.point_follower, robot,
-                                   planner_fallback=args.planner_fallback, disturbance=disturbance)
+                                   planner_fallback=args.planner_fallback, disturbance=disturbance,
+                                   planner_decoding=args.planner_decoding)
     except PolicyLoadError as err:
         raise CliError(str(err)) from err
 

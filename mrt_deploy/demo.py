@@ -2,6 +2,7 @@
 
     mrt demo --seed 0 --out out/demo [--disturbance] [--classical | --no-compare] [--no-video]
              [--planner astar|bundled[:NAME]|checkpoint:PATH] [--planner-fallback astar|none]
+             [--planner-decoding greedy|loop_free]
              [--path-follower purepursuit|bundled[:NAME]|checkpoint:PATH]
              [--point-follower kanayama|bundled[:NAME]|checkpoint:PATH] [--fps 20] [--quiet]
 
@@ -106,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--planner-fallback", choices=("astar", "none"), default="astar",
                       help="a learned planner that does not reach the goal: astar = plan that query with A* and "
                            "report it (default), none = the mission fails")
+    demo.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default="greedy",
+                      help="a learned planner's moves: greedy = argmax Q (the thesis's test, default), "
+                           "loop_free = argmax Q over the moves to the cells visited least (it does not loop)")
     demo.add_argument("--classical", action="store_true",
                       help="A*, pure pursuit and Kanayama for every role (no learned policy, no comparison run)")
     demo.add_argument("--no-compare", action="store_true",
@@ -138,12 +142,13 @@ def choose_specs(args: argparse.Namespace) -> tuple[dict[str, str], list[str]]:
     return specs, notes
 
 
-def _policies(specs: dict[str, str], fallback: str, disturbance: bool) -> Any:
+def _policies(specs: dict[str, str], fallback: str, disturbance: bool, decoding: str = "greedy") -> Any:
     from mrt_deploy.policies import Policies, PolicyLoadError
 
     try:
         policies = Policies.from_specs(specs["planner"], specs["path_follower"], specs["point_follower"],
-                                       planner_fallback=fallback, disturbance=disturbance)
+                                       planner_fallback=fallback, disturbance=disturbance,
+                                       planner_decoding=decoding)
         policies.check_robots(3)  # the mission's formation: three robots (`mrt_envs.mission.default_offsets`)
     except PolicyLoadError as err:
         raise DemoError(str(err)) from err
@@ -204,7 +209,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out} exists and is not a folder")
     specs, notes = choose_specs(args)
-    policies = _policies(specs, args.planner_fallback, args.disturbance)
+    policies = _policies(specs, args.planner_fallback, args.disturbance, args.planner_decoding)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:

@@ -394,7 +394,8 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
         fallback = AStarPlanner() if planner_fallback == "astar" else None
         crop = tuple((cfg.env.kwargs or {}).get("crop", (43, 75)))
         return LearnedGridPlanner(trained, obs_mode=obs_mode, fallback=fallback, crop=crop)
-    return TrainedFollower(trained, role, OBS_COLUMNS[obs_mode])
+    last_command = bool((cfg.env.kwargs or {}).get("last_command", False))
+    return TrainedFollower(trained, role, OBS_COLUMNS[obs_mode], last_command=last_command)
 
 
 def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
@@ -419,16 +420,19 @@ def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
                                   "positions in the observation); the mission's formation observation has no "
                                   "neighbour positions, so this policy cannot be deployed")
         robots, shape = shape[:1], shape[1:]
-    if shape != [len(OBS_COLUMNS[mode])]:
+    extra = 2 if kwargs.get("last_command") else 0  # the follower appends its own last command
+    width = len(OBS_COLUMNS[mode]) + extra
+    if shape != [width]:
         raise PolicyLoadError(f"{flag} checkpoint {path}: observation shape {robots + shape} does not match "
-                              f"obs_mode {mode!r} ({len(OBS_COLUMNS[mode])} values), which the mission builds")
+                              f"obs_mode {mode!r} ({len(OBS_COLUMNS[mode])} values"
+                              f"{' + the last command' if extra else ''}), which the mission builds")
     if list(signature.get("action_shape") or []) != [*robots, 2]:
         raise PolicyLoadError(f"{flag} checkpoint {path}: action shape {signature.get('action_shape')}; the "
                               f"{role.replace('_', ' ')} must output (v, w) per robot")
     scale = cfg.env.get("obs_scale")
-    if scale and len(scale) not in (1, len(OBS_COLUMNS[mode])):
+    if scale and len(scale) not in (1, width):
         raise PolicyLoadError(f"{flag} checkpoint {path}: env.obs_scale has {len(scale)} entries for a "
-                              f"{len(OBS_COLUMNS[mode])}-value observation")
+                              f"{width}-value observation")
     return mode
 
 
@@ -440,13 +444,38 @@ class TrainedFollower:
     through the single-robot policy as one batch (a Formation-v0 policy: the formation of n
     robots as one world, so n must be the number it was trained with), and returns
     (v mm/s, w rad/s) [..., 2].
+
+    ``last_command``: the policy was trained with the env's ``last_command`` observation (the
+    (v, w) sent on the previous step: the command in flight under an actuation delay). The
+    mission's observation has no such entries, so the follower appends its own previous output,
+    zeros after ``reset()`` (which the sequencer calls when the formation phase starts). That is
+    the command this follower returned, not what a safety layer downstream may have sent instead.
     """
 
-    def __init__(self, trained: TrainedPolicy, role: str, columns: tuple[int, ...]) -> None:
+    def __init__(self, trained: TrainedPolicy, role: str, columns: tuple[int, ...],
+                 last_command: bool = False) -> None:
         self.trained, self.role = trained, role
         self.columns = torch.tensor(columns, dtype=torch.long)
         # robots per formation a Formation-v0 policy was trained for (None: any number)
         self.num_robots: int | None = int(trained.obs_shape[0]) if trained.agents else None
+        self.last_command = last_command
+        self._last: torch.Tensor | None = None  # the previous output; None: zeros
+
+    def reset(self) -> None:
+        """A new episode: no command in flight (the robots stand)."""
+        self._last = None
+
+    def _run(self, x: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
+        """The policy on x [..., columns] (+ the last command) -> (v, w) [*lead, 2]."""
+        if self.last_command:
+            last = self._last
+            if last is None or last.numel() != x[..., :2].numel():
+                last = x.new_zeros(*x.shape[:-1], 2)
+            x = torch.cat((x, last.reshape(*x.shape[:-1], 2)), dim=-1)
+        out = self.trained(x).float().reshape(*lead, 2)
+        if self.last_command:
+            self._last = out.detach().clone()
+        return out
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         obs = torch.as_tensor(obs, dtype=torch.float32)
@@ -459,9 +488,8 @@ class TrainedFollower:
             if obs.ndim != 3 or obs.shape[1] != n:
                 raise ValueError(f"{self.role}: {self.trained.path} is a formation policy of {n} robots; the "
                                  f"observation {tuple(obs.shape)} is not [1, {n}, 7]")
-            return self.trained(obs.index_select(2, self.columns)).float().reshape(*lead, 2)
-        x = obs.reshape(-1, obs.shape[-1]).index_select(1, self.columns)
-        return self.trained(x).float().reshape(*lead, 2)
+            return self._run(obs.index_select(2, self.columns), lead)
+        return self._run(obs.reshape(-1, obs.shape[-1]).index_select(1, self.columns), lead)
 
 
 class LearnedGridPlanner:
@@ -483,23 +511,29 @@ class LearnedGridPlanner:
 
     def __init__(self, trained: TrainedPolicy, obs_mode: str = "compact", fallback: Planner | None = None,
                  max_moves: int | None = None, crop: tuple[int, int] = (43, 75), decoding: str = "greedy") -> None:
-        from mrt_train.decoding import DECODINGS, q_value_module
-
-        if decoding not in DECODINGS:
-            raise ValueError(f"decoding {decoding!r}: expected one of {', '.join(DECODINGS)}")
         self.trained, self.obs_mode, self.fallback, self.max_moves = trained, obs_mode, fallback, max_moves
         self.crop = crop
-        try:
-            q_value_module(trained.policy)
-        except ValueError:
-            decoding = "greedy"  # no Q-values to decode (a PPO planner): its mode
-        self.decoding = decoding
         self._decoded: dict[tuple[int, int], TrainedPolicy] = {}
+        self.set_decoding(decoding)
         self.name = trained.path.name
         self.events: list[str] = []
         self.queries = self.fallbacks = 0
         self.last_rollout: dict[str, Any] = {}
         self._cores: dict[tuple[int, int], Any] = {}
+
+    def set_decoding(self, decoding: str) -> str:
+        """Decode the policy ``decoding`` ("greedy" | "loop_free") from now on; returns the decoding
+        in use (a policy without Q-values plays greedily whatever is asked)."""
+        from mrt_train.decoding import DECODINGS, q_value_module
+
+        if decoding not in DECODINGS:
+            raise PolicyLoadError(f"--planner-decoding {decoding!r}: use one of {', '.join(DECODINGS)}")
+        try:
+            q_value_module(self.trained.policy)
+        except ValueError:
+            decoding = "greedy"  # no Q-values to decode (a PPO planner): its mode
+        self.decoding = decoding
+        return decoding
 
     def plan(self, free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]] | None:
         free = np.asarray(free, dtype=bool)
@@ -689,9 +723,12 @@ class Policies:
     @classmethod
     def from_specs(cls, planner: str = "astar", path_follower: str = "purepursuit",
                    point_follower: str = "kanayama", robot: RobotConfig | None = None,
-                   planner_fallback: str = "none", disturbance: bool = False) -> Policies:
+                   planner_fallback: str = "none", disturbance: bool = False,
+                   planner_decoding: str = "greedy") -> Policies:
         """Every role's policy (``make_policy``); a ``bundled`` spec is recorded as the
-        ``bundled:NAME`` it resolved to (``disturbance``: the followers trained with it)."""
+        ``bundled:NAME`` it resolved to (``disturbance``: the followers trained with it).
+        ``planner_decoding``: how a learned planner's Q-values become moves
+        (``LearnedGridPlanner.set_decoding``: "greedy", the thesis's test, or "loop_free")."""
         specs = {"planner": planner, "path_follower": path_follower,
                  "point_follower": point_follower}
         for role, spec in specs.items():
@@ -700,4 +737,5 @@ class Policies:
         made = {role: make_policy(role, spec, robot, planner_fallback, disturbance) for role, spec in specs.items()}
         if is_learned(planner):
             specs["planner_fallback"] = planner_fallback
+            specs["planner_decoding"] = made["planner"].set_decoding(planner_decoding)
         return cls(specs=specs, **made)

@@ -153,14 +153,24 @@ def test_bundle_refuses_with_one_line_and_writes_nothing(name, source, extra, fr
 def test_demo_with_a_bundled_planner_reports_every_astar_fallback(tiny_bundles, monkeypatch, tmp_path, capsys):
     """Every rollout of the bundled planner fails (stubbed), so A* plans every query: the run must say
     so query by query, and plan exactly what the classical run plans."""
+    from mrt_train.decoding import LoopFreeQ
+
     monkeypatch.setattr(bundled, "BUNDLE_DIR", tiny_bundles)
-    monkeypatch.setattr(LearnedGridPlanner, "_rollout", lambda self, core, policy, start, limit: (None, "stub failure"))
+    decoded = []  # per rollout: was the policy decoded loop-free (--planner-decoding loop_free)?
+
+    def failing_rollout(self, core, policy, start, limit):
+        decoded.append(isinstance(policy.policy, LoopFreeQ))
+        return None, "stub failure"
+
+    monkeypatch.setattr(LearnedGridPlanner, "_rollout", failing_rollout)
     out = tmp_path / "d"
-    rc = demo.main(["demo", "--seed", "3", "--out", str(out), "--quiet", "--no-video", "--path-follower", "purepursuit"])
+    rc = demo.main(["demo", "--seed", "3", "--out", str(out), "--quiet", "--no-video", "--path-follower", "purepursuit",
+                    "--planner-decoding", "loop_free"])
     printed = capsys.readouterr().out
     metrics = json.loads((out / "metrics.json").read_text())
     assert rc == 0 and metrics["success"], metrics["failure"]
     assert metrics["policies"]["planner"] == "bundled:planner" and metrics["policies"]["planner_fallback"] == "astar"
+    assert metrics["policies"]["planner_decoding"] == "loop_free" and decoded and all(decoded)
     assert metrics["policies"]["path_follower"] == "purepursuit" and metrics["policies"]["point_follower"] == "kanayama"
     assert metrics["policies"]["not_bundled"] == [
         "no bundled formation or point_follower policy is shipped: the point follower is kanayama (classical)"]

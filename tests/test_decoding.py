@@ -184,7 +184,7 @@ def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
             assert path_cost(greedy) >= path_cost(path) - 1e-6
         planned += 1
     assert planned >= 15 and greedy_failed >= planned // 2
-    with pytest.raises(ValueError, match="expected one of greedy, loop_free"):
+    with pytest.raises(ValueError, match="--planner-decoding 'beam': use one of greedy, loop_free"):
         LearnedGridPlanner(shipped.trained, decoding="beam")
 
 

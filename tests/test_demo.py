@@ -94,6 +94,7 @@ def test_demo_without_bundles_uses_the_classical_controllers_and_says_so(no_bund
         ["demo", "--out", "x", "--seed", "abc"],
         ["demo", "--out", "x", "--fps", "0"],
         ["demo", "--out", "x", "--planner-fallback", "dijkstra"],
+        ["demo", "--out", "x", "--planner-decoding", "beam"],
         ["fly"],
         [],
     ],

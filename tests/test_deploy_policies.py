@@ -35,6 +35,9 @@ RUNS = {  # name: (preset, overrides) -- a few hundred frames each, ~3 s togethe
     # the point follower on the extended observation, so both obs mappings are exercised
     "point_follower": tiny_run("point_follower", "env.kwargs.obs_mode=extended",
                                "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0]"),
+    # ... and with the last command in its observation (the follower appends its own)
+    "point_follower_cmd": tiny_run("point_follower", "env.kwargs.obs_mode=extended", "env.kwargs.last_command=true",
+                                   "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0,0.01,1.0]"),
 }
 
 
@@ -93,6 +96,35 @@ def test_point_follower_wrapper_equals_the_trainer_policy_per_robot(ckpts):
     out = deployed(obs.unsqueeze(0))
     assert out.shape == (1, 4, 2)
     torch.testing.assert_close(out[0], ref, rtol=0, atol=1e-5)
+
+
+def test_point_follower_with_last_command_appends_its_own_previous_output(ckpts):
+    from torchrl.envs.utils import step_mdp
+
+    env, policy = _trainer(ckpts["point_follower_cmd"])
+    core = env.base_env.core
+    assert core.last_command and core.obs_dim == 9
+    deployed = make_policy("point_follower", f"checkpoint:{ckpts['point_follower_cmd']}")
+    assert isinstance(deployed, TrainedFollower) and deployed.last_command
+    td = env.reset()
+    for step in range(4):
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            td = policy(td)
+        ref = env.transform.inv(td.clone()).get("action")
+        mission_obs = core.observation()[:, 0, :7]  # the mission's 7 values: no command in them
+        out = deployed(mission_obs.unsqueeze(0))  # the 4 worlds as one formation of 4 robots
+        torch.testing.assert_close(out[0], ref, rtol=0, atol=1e-4)
+        td = step_mdp(env.step(td))
+    assert bool(core.command.abs().sum() > 0)  # the env saw non-zero commands: a real check
+    td = env.reset()  # every world afresh: no command in flight
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        ref = env.transform.inv(policy(td).clone()).get("action")
+    mission_obs = core.observation()[:, 0, :7].unsqueeze(0)
+    stale = deployed(mission_obs)  # still appends the last output of the episode before
+    deployed.reset()  # what the sequencer calls when the formation phase starts
+    fresh = deployed(mission_obs)
+    torch.testing.assert_close(fresh[0], ref, rtol=0, atol=1e-4)
+    assert not torch.allclose(stale, fresh, atol=1e-4)
 
 
 @pytest.mark.parametrize("name,crop", [("planner", (43, 75)), ("planner_crop", (31, 51))])

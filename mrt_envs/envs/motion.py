@@ -192,6 +192,9 @@ class PointFollowEnv(_MotionEnv):
     |       | the robot heading                           |       |      |       |
     | 5     | reference speed                             | 0     | 500  | mm/s  |
     | 6     | reference turn rate (the leader's)          | -10   | 10   | rad/s |
+    | D, D+1| `last_command=True`: the (v, w) sent on the  | -v_max, -w_max | v_max, w_max | mm/s, rad/s |
+    |       | previous step, 0 after a reset (the command |       |      |       |
+    |       | in flight under the disturbance's delay)    |       |      |       |
 
     ## Rewards
     Per step 1 - e / 50 mm (floored at -3), e the distance to the reference; -100 on abort
@@ -214,12 +217,14 @@ class PointFollowEnv(_MotionEnv):
     `episode_error_mm` with its `mean`, `max` and `min` (the metric of tables 4.6 and 4.7).
 
     ## Arguments
-    `obs_mode` ("basic" | "extended"), `disturbance`, fields of `MapConfig`,
+    `obs_mode` ("basic" | "extended"), `last_command` (bool, default False: D = 2 or 7 entries,
+    True appends 2), `disturbance`, fields of `MapConfig`,
     `PathSourceConfig`, `RobotConfig`, `LeaderConfig` (`speed_mm_s`, `kp`, `ki`, `kd`, ...),
     `TrackConfig`; `render_mode="rgb_array"`; `device`.
 
     ## Version History
-    - v0: initial release. The registration's time limit was 600 steps until it was corrected
+    - v0: initial release. `last_command` was added later, opt-in (the default observation is
+      unchanged). The registration's time limit was 600 steps until it was corrected
       to the thesis's 400 (tables 3.7-3.9) without a version bump: a bug fix of a default that
       contradicted the spec, before any published result used it (the training presets
       already passed `max_steps: 400`); `max_episode_steps=600` gives the old limit.
@@ -229,10 +234,15 @@ class PointFollowEnv(_MotionEnv):
 
     def __init__(self, render_mode: str | None = None, device: str = "cpu", **kwargs: Any) -> None:
         super().__init__(point_follow_core(1, device=device, **kwargs), render_mode)
+        c = self.core
         low = [0, -math.pi, -DIST_BOUND_MM, -DIST_BOUND_MM, -math.pi, 0, -10]
         high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, 500, 10]
-        d = self.core.obs_dim
-        self.observation_space = box(low[:d], high[:d])
+        d = 2 if c.obs_mode == "basic" else 7
+        low, high = low[:d], high[:d]
+        if c.last_command:  # the (v, w) sent on the previous step: within the action box
+            low += [-c.robot.v_max_mm_s, -c.robot.w_max_rad_s]
+            high += [c.robot.v_max_mm_s, c.robot.w_max_rad_s]
+        self.observation_space = box(low, high)
 
     def _obs(self) -> np.ndarray:
         return self.core.observation()[0, 0].cpu().numpy().astype(np.float32)

@@ -466,6 +466,9 @@ class MissionSequencer:
             wp, count = cells_to_waypoints(self.group_path, None, self.cfg.group_waypoint_stride)
             start = torch.tensor(cell_centre(self.group_path[0])).unsqueeze(0)
             self.track_core.load(torch.tensor([0]), wp.unsqueeze(0), torch.tensor([count]), start, robot_poses=poses.unsqueeze(0))
+            reset = getattr(self.point_follower, "reset", None)
+            if callable(reset):  # a follower with memory (a learned one's last command) starts afresh
+                reset()
         else:
             _, terminated, _, success = self.track_core.set_poses(poses.unsqueeze(0))
             if bool(success[0]):

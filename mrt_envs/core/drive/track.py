@@ -110,6 +110,12 @@ class TrackCore:
     the robot's heading [rad], its speed [mm/s] and turn rate [rad/s] (`reference_motion`),
     which is what a Kanayama tracker needs;
     `neighbours=True` appends every other robot's position in this robot's frame.
+    `last_command=True` appends, last, the (v [mm/s], w [rad/s]) this robot was sent on the
+    previous step (zeros after a reset): under the disturbance's one-period actuation delay
+    (`DisturbanceConfig.delay_steps`) that is the command still in flight, which the robot
+    drives during the coming step, so the observation describes the state again (the delayed
+    MDP's augmented state, Katsikopoulos & Engelbrecht 2003). A controller on the hardware knows
+    it: it is the command it sent.
 
     Reward per robot and step: 1 - e / error_scale_mm, floored at -3, minus collision_penalty
     while it overlaps another robot, minus abort_penalty on the failing step (e = distance to
@@ -132,12 +138,14 @@ class TrackCore:
         neighbours: bool = False,
         max_steps: int | None = None,
         device: torch.device | str = "cpu",
+        last_command: bool = False,
     ) -> None:
         owner = "PointFollow/formation"
         check_choice(obs_mode, f"{owner}: obs_mode", self.OBS_MODES)
         num_envs = check_int(num_envs, f"{owner}: num_envs", at_least(1))
         num_robots = check_int(num_robots, f"{owner}: num_robots", at_least(1))
         neighbours = check_bool(neighbours, f"{owner}: neighbours")
+        last_command = check_bool(last_command, f"{owner}: last_command")
         max_steps = check_time_limit(max_steps, f"{owner}: max_steps")
         self.device = check_device(device, owner)
         dev = self.device
@@ -146,6 +154,7 @@ class TrackCore:
         self.track = track or TrackConfig()
         self.dist_cfg = disturbance or DisturbanceConfig()
         self.obs_mode, self.neighbours, self.max_steps = obs_mode, neighbours, max_steps
+        self.last_command = last_command
         if offsets_mm is None:
             offsets_mm = regular_offsets(num_robots, FORMATION_RADIUS_MM if num_robots > 1 else 0.0)
         offsets_mm = torch.as_tensor(offsets_mm, dtype=torch.float32)
@@ -160,6 +169,7 @@ class TrackCore:
         self.gen.manual_seed(0)
         self.pose = torch.zeros(num_envs, num_robots, 3, device=dev)
         self.measured = torch.zeros_like(self.pose)
+        self.command = torch.zeros(num_envs, num_robots, 2, device=dev)  # the last (v, w) sent
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=dev)
         self.err_sum = torch.zeros(num_envs, num_robots, device=dev)
         self.err_max = torch.zeros(num_envs, num_robots, device=dev)
@@ -179,7 +189,7 @@ class TrackCore:
     @property
     def obs_dim(self) -> int:
         d = 2 if self.obs_mode == "basic" else 7
-        return d + (2 * (self.n - 1) if self.neighbours else 0)
+        return d + (2 * (self.n - 1) if self.neighbours else 0) + (2 if self.last_command else 0)
 
     @property
     def state_dim(self) -> int:
@@ -189,7 +199,7 @@ class TrackCore:
         self.gen.manual_seed(check_seed(seed, "PointFollow/formation", allow_none=False))
         self.source.reseed()
 
-    STATE = ("pose", "measured", "steps", "err_sum", "err_max", "err_min", "obstacles")
+    STATE = ("pose", "measured", "command", "steps", "err_sum", "err_max", "err_min", "obstacles")
 
     def state_dict(self) -> dict:
         """The whole simulation state as plain tensors (copies) plus a bool: robots, leader, paths,
@@ -267,6 +277,7 @@ class TrackCore:
             mask[idx] = True
             self.act.reset(mask, self.gen)
         self.measured = self.act.measure(self.pose, self.gen)
+        self.command.index_fill_(0, idx, 0.0)
         self.steps.index_fill_(0, idx, 0)
         self.err_sum.index_fill_(0, idx, 0.0)
         self.err_max.index_fill_(0, idx, 0.0)
@@ -282,6 +293,7 @@ class TrackCore:
             raise RuntimeError("step() called before reset(); call reset() first")
         check_action(action, self.low, self.high, (self.num_envs, self.n, 2), "PointFollow/Formation")
         action = action.to(self.device, torch.float32)
+        self.command = action.clone()
         v, w = self.act.apply(action[..., 0], action[..., 1], self.gen)
         self.pose = step_pose(self.pose, v, w, self.robot.dt_s)
         self.measured = self.act.measure(self.pose, self.gen)
@@ -289,7 +301,9 @@ class TrackCore:
 
     def set_poses(self, poses: torch.Tensor):
         """Hardware / external simulation: robots are where the camera says [B, n, 3]; advance the
-        leader one period and score, exactly as `step` does after its dynamics."""
+        leader one period and score, exactly as `step` does after its dynamics (the
+        `last_command` entries stay what they were: the sender keeps its own, see
+        `mrt_deploy.policies.TrainedFollower`)."""
         if not self.initialised:
             raise RuntimeError("set_poses() called before reset(); call reset() or load() first")
         self.pose = poses.to(self.pose)
@@ -352,6 +366,8 @@ class TrackCore:
             keep = ~torch.eye(self.n, dtype=torch.bool, device=self.device)
             rel = torch.stack((lx, ly), dim=-1)[:, keep].view(self.num_envs, self.n, self.n - 1, 2)
             obs = torch.cat((obs, rel.flatten(2)), dim=-1)
+        if self.last_command:
+            obs = torch.cat((obs, self.command), dim=-1)
         return obs
 
     def state(self) -> torch.Tensor:
