@@ -383,6 +383,10 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
         eval_kwargs = {**PATH_ENV_KWARGS, **{k: kwargs[k] for k in PATH_OBS_CHOICES if k in kwargs}}
         n_sb3 = 8 if alg == "ppo" else 1
         sb3_kwargs = {"n_steps": 256} if alg == "ppo" else {}
+        # SB3 learns on our preset's env: its observation (obs_mode, scaled by its env.obs_scale)
+        # and its training-only reward shaping; only the algorithm's implementation differs
+        sb3_scale = list(cfg0.env.obs_scale) if cfg0.env.get("obs_scale") else obs_scale
+        sb3_test = {**sb3_test_env, "kwargs": eval_kwargs, "obs_scale": sb3_scale}
 
         def ours(r: int, preset: str = preset, eval_kwargs: dict = eval_kwargs) -> dict[str, Any]:
             cfg, policy, rec = train_ours(preset, seconds, r)
@@ -390,18 +394,21 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
             return fps({"method": preset, **rec, "train_kwargs": OmegaConf.to_container(cfg.env.kwargs),
                         "eval_kwargs": eval_kwargs, **held_out(policy, test_env, PATH_TEST_SEED, episodes)})
 
-        def peer(r: int, alg: str = alg, n: int = n_sb3, extra: dict = sb3_kwargs) -> dict[str, Any]:
+        def peer(r: int, alg: str = alg, n: int = n_sb3, extra: dict = sb3_kwargs, train_kwargs: dict = kwargs,
+                 scale: list = sb3_scale, test_env: dict = sb3_test) -> dict[str, Any]:
             torch.manual_seed(r)
-            venv = sb3_vec_env(env_id, n, r, PATH_ENV_KWARGS, functools.partial(path_wrap, obs_scale=obs_scale))
+            venv = sb3_vec_env(env_id, n, r, train_kwargs, functools.partial(path_wrap, obs_scale=scale))
             model = (PPO if alg == "ppo" else SAC)("MlpPolicy", venv, seed=r, verbose=0, device="cpu", **extra)
             rec = learn_sb3(model, seconds)
             venv.close()
             return fps({"method": f"sb3_{alg}", **rec, "sb3_num_envs": n, "sb3_kwargs": extra,
-                        **held_out(SB3Policy(model), sb3_test_env, PATH_TEST_SEED, episodes)})
+                        "train_kwargs": train_kwargs, "eval_kwargs": eval_kwargs, "sb3_obs_scale": scale,
+                        **held_out(SB3Policy(model), test_env, PATH_TEST_SEED, episodes)})
 
         print(f"pathfollow: {alg} ({preset} vs sb3_{alg})", flush=True)
         records = alternate(runs, ours, peer)
-        out["algorithms"][alg] = {"preset": preset, "runs": records,
+        out["algorithms"][alg] = {"preset": preset, "runs": records, "sb3_obs_scale": sb3_scale,
+                                  "sb3_train_kwargs": kwargs,
                                   "fps_ratio_by_run": paired_ratios(records, preset, f"sb3_{alg}", "fps_cpu")}
     return out
 
@@ -463,6 +470,16 @@ def vmas_rates(worlds: list[int], repeats: int, budget: float = 5e5) -> dict[str
 # ----------------------------------------------------------------------------------------------
 # report
 # ----------------------------------------------------------------------------------------------
+def _sb3_env_text(p: dict[str, Any]) -> str:
+    """What SB3 learned on: our preset's env per algorithm (newer records), or the task with one
+    observation scale for both (records before that)."""
+    per_alg = {alg: a for alg, a in p["algorithms"].items() if "sb3_train_kwargs" in a}
+    if not per_alg:
+        return f"observation scaled by {p['sb3_obs_scale']} (as `{SCALE_PRESET}`), the task's own env and reward."
+    return "SB3 learns on our preset's env (the same observation, scale and training-only reward shaping): " + "; ".join(
+        f"{alg.upper()} {a['sb3_train_kwargs']}, observation scaled by {a['sb3_obs_scale']}" for alg, a in per_alg.items()) + "."
+
+
 def _ci(f: dict[str, Any]) -> str:
     if "success_rate" not in f:
         return "-"
@@ -526,7 +543,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
         lines += ["", f"### PathFollow: SB3 PPO / SAC vs our presets at {p['seconds']:.0f} s wall-clock each", "",
                   _head(p), "", f"Task {p['env_kwargs']}; held-out: {p['episodes']} episodes, one per world, seed "
                                 f"{p['test_seed']}, deterministic policy. SB3: its defaults (PPO: 8 envs, n_steps 256; "
-                                f"SAC: 1 env), observation scaled by {p['sb3_obs_scale']} (as `{SCALE_PRESET}`), actions in [-1, 1].",
+                                f"SAC: 1 env), actions in [-1, 1]; " + _sb3_env_text(p),
                   "", "| method | run (seed) | frames | CPU-s | frames per CPU-s | mean return | success [95 % CI] | "
                       "mean cross-track error [mm] | mean distance to the current waypoint [mm] | load |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]

@@ -128,16 +128,24 @@ def classical(kind: str, robot) -> dict[str, Controller]:
     return {"Kanayama": Kanayama(robot=robot), "HeadingPID": HeadingPID(robot=robot, task="point")}
 
 
-def load_learned(best_dir: Path, role: str) -> tuple[Controller, dict[str, Any]] | None:
-    path = best_dir / role / "best.torchrl"
-    if not path.exists():
-        return None
+def load_learned(best_dir: Path, role: str, bundles: bool = True) -> tuple[Controller, dict[str, Any]] | None:
+    """The role's learned policy: ``best_dir/<role>/best.torchrl`` where there is one (a local
+    training or --install), else (``bundles``) the policy shipped in mrt_deploy/bundled/ (a fresh
+    clone: the table of RESULTS.md again), else None."""
+    from mrt_deploy import bundled
     from mrt_deploy.policies import load_trainer_checkpoint
 
+    path = best_dir / role / "best.torchrl"
+    prov_path = best_dir / role / "provenance.json"
+    if not path.exists():
+        if not (bundles and bundled.is_bundled(role)):
+            return None
+        path, prov_path = bundled.policy_path(role), bundled.provenance_path(role)
     deploy_role = "path_follower" if role.startswith("path") else "point_follower"
     follower = load_trainer_checkpoint(deploy_role, path)
-    prov_path = best_dir / role / "provenance.json"
     prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
+    if "retrain_overrides" in prov:  # a bundle's provenance: its run config is the whole config
+        prov = {"config": prov["config"]["experiment"]["name"], "overrides": prov["retrain_overrides"] or []}
     return follower, {"checkpoint": str(path.relative_to(ROOT) if path.is_relative_to(ROOT) else path),
                       "config": prov.get("config"), "overrides": prov.get("overrides")}
 
@@ -243,11 +251,12 @@ def paired_time(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str,
     return {"episodes": int(both.sum()), "mean_diff_s": float(d.mean()), "ci": _boot(d)}
 
 
-def run_task(task: str, episodes: int, seed: int, best_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+def run_task(task: str, episodes: int, seed: int, best_dir: Path,
+             bundles: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
     kind, dist, role, max_steps = TASKS[task]
     probe = build_core(kind, dist, 1, max_steps)
     controllers: dict[str, Controller] = classical(kind, probe.robot)
-    learned = load_learned(best_dir, role)
+    learned = load_learned(best_dir, role, bundles)
     info: dict[str, Any] = {"kind": kind, "disturbance": dist, "max_steps": max_steps, "seed": seed,
                             "error": ERROR_NAME[kind], "role": role}
     if learned is not None:
@@ -366,8 +375,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
              "three line errors (per episode: RMS over its steps and lines; max = its largest |line error|). "
              "Mean over episodes [95 % bootstrap interval]; success [95 % Wilson]; time to goal over the "
              "successful episodes. Best classical: the highest completion, then the lowest mean error. Learned "
-             "policies: `runs/best/<role>/best.torchrl` (each role's preset, command, seed, CPU seconds and machine "
-             "load in `runs/best/<role>/provenance.json`; retrain with `benchmarks/trackers.py --train ROLE`).", ""]
+             "policies: `runs/best/<role>/best.torchrl` where present (each role's preset, command, seed, CPU seconds "
+             "and machine load in `runs/best/<role>/provenance.json`; retrain with `benchmarks/trackers.py --train "
+             "ROLE`), else the shipped `mrt_deploy/bundled/<role>.torchrl` (its provenance beside it).", ""]
     for task, info in record["tasks"].items():
         lines += [f"**{LABELS[task]}** ({info['error']}; {info['max_steps']} steps)", "",
                   "| controller | mean error [mm] | max error per episode [mm] | worst [mm] | success | "
@@ -503,6 +513,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=TEST_SEED)
     p.add_argument("--best-dir", default=str(ROOT / "runs" / "best"))
     p.add_argument("--no-record", action="store_true", help="print only: no JSON, PNG or RESULTS.md")
+    p.add_argument("--no-bundles", action="store_true",
+                   help="a role with no --best-dir checkpoint gets no learned row (default: the shipped bundle)")
     p.add_argument("--train", choices=list(PRESETS), help="train this role's preset and install its best.torchrl")
     p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
     p.add_argument("--promote", metavar="ROLE=SOURCE_ROLE", help="serve ROLE with SOURCE_ROLE's checkpoint")
@@ -531,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
                               "episodes": args.episodes, "seed": args.seed, "tasks": {}}
     raws = {}
     for task in tasks:
-        record["tasks"][task], raws[task] = run_task(task, args.episodes, args.seed, best_dir)
+        record["tasks"][task], raws[task] = run_task(task, args.episodes, args.seed, best_dir, not args.no_bundles)
     record["load_after"] = load_average()
     if args.no_record:
         return 0

@@ -172,7 +172,7 @@ def _trackers_module():
 @pytest.mark.parametrize("task", ["pathfollow", "pointfollow_dist", "formation"])
 def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(task, tmp_path):
     trackers = _trackers_module()
-    info, raw = trackers.run_task(task, episodes=6, seed=123, best_dir=tmp_path)  # no learned policy there
+    info, raw = trackers.run_task(task, episodes=6, seed=123, best_dir=tmp_path, bundles=False)  # no learned policy
     assert "learned" not in info["controllers"]
     best = info["controllers"][info["best_classical"]]
     assert best["success_rate"] >= 5 / 6
@@ -209,6 +209,20 @@ def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     assert bool(cfg.env.kwargs.get("disturbance", False)) == preset.endswith("_dist")
     assert cfg.env.kwargs.obs_mode == "extended"
     assert len(cfg.env.obs_scale) == 7
+
+
+def test_a_role_without_a_local_checkpoint_is_served_by_its_bundle(tmp_path):
+    from mrt_deploy.bundled import is_bundled, policy_path
+
+    trackers = _trackers_module()
+    assert is_bundled("path_follower") and not is_bundled("point_follower_dist")
+    follower, info = trackers.load_learned(tmp_path, "path_follower")
+    assert info["checkpoint"] == str(policy_path("path_follower").relative_to(trackers.ROOT))
+    assert info["config"] == "pathfollow_best"
+    assert trackers.load_learned(tmp_path, "point_follower_dist") is None  # nothing shipped for it
+    assert trackers.load_learned(tmp_path, "path_follower", bundles=False) is None
+    core = trackers.build_core("path", False, 2, 400)
+    assert follower(core.observation()).shape == (2, 2)
 
 
 def test_install_serves_a_role_with_a_checkpoint_and_says_where_it_came_from(tmp_path, capsys):
