@@ -5,6 +5,7 @@ Run:  .venv/bin/python benchmarks/planner.py --train                 # train gri
       .venv/bin/python benchmarks/planner.py --ablation-rows 0,4 --no-record   # rows 0 and 4 alone
       .venv/bin/python benchmarks/planner.py --no-ablation            # only rewrite the table from saved rows
       .venv/bin/python benchmarks/planner.py --train --seeds 1,2 --no-ablation   # more training seeds
+      .venv/bin/python benchmarks/planner.py --no-ablation --seed-run 3=JOB_DIR   # a seed that mrt-train trained
       .venv/bin/python benchmarks/planner.py --no-ablation --seed-checkpoint 1=runs/checkpoints/gridpath_best_s1/best.torchrl
                                                                      # a seed's saved best model, tested again
                                                                      # (seed 0: the main table too)
@@ -278,6 +279,51 @@ def retest_seed_row(seed: int, path: str, episodes: int) -> tuple[Path, dict[str
     return save_seed_row(seed, training, tests, row["best_frames"], git_commit(), str(path)), tests, meta
 
 
+def job_training(job: Path) -> tuple[dict[str, Any], Path]:
+    """An ``mrt-train experiment=gridpath_best experiment.seed=S`` job folder (Hydra's output folder:
+    summary.json, .hydra/overrides.yaml, the run's scalars and checkpoints) -> its training record
+    and its best.torchrl. Timing: the training loop's wall-clock and CPU seconds from summary.json,
+    and, where the command ran under GNU ``/usr/bin/time -v`` with its report saved as
+    ``time.log`` in the folder, the whole command's wall-clock and CPU time."""
+    import csv
+
+    import yaml
+
+    if not (job / "summary.json").is_file():
+        raise SystemExit(f"--seed-run: {job} has no summary.json: not a finished mrt-train job folder")
+    summary = json.loads((job / "summary.json").read_text())
+    over_file = job / ".hydra" / "overrides.yaml"
+    overrides = yaml.safe_load(over_file.read_text()) if over_file.is_file() else []
+    evals: dict[int, dict[str, Any]] = {}
+    for f in sorted((Path(summary["run_dir"]) / "scalars" / "eval").glob("*.csv")):
+        with f.open() as fh:
+            for frames, value in csv.reader(fh):
+                evals.setdefault(int(float(frames)), {"frames": int(float(frames))})[f.stem] = float(value)
+    best = sorted(job.glob("runs/checkpoints/*/best.torchrl"))
+    if len(best) != 1:
+        raise SystemExit(f"--seed-run: {job}: expected one runs/checkpoints/*/best.torchrl, found {len(best)}")
+    training = {"overrides": overrides, "frames": summary["frames"], "updates": summary["updates"],
+                "loop_wall_s": summary["seconds"], "loop_cpu_s": summary.get("cpu_seconds"),
+                "run_dir": summary["run_dir"], "counts": summary.get("counts"),
+                "evaluations": [evals[k] for k in sorted(evals)], "command": "mrt-train " + " ".join(overrides)}
+    timing = job / "time.log"
+    if timing.is_file():  # GNU time -v: the whole command, start-up and final evaluation included
+        text = timing.read_text()
+
+        def field(name: str) -> str:
+            line = next(ln for ln in text.splitlines() if ln.strip().startswith(name))
+            return line.rsplit(": ", 1)[1].strip()
+
+        h_m_s = [float(v) for v in field("Elapsed (wall clock) time").split(":")]
+        training["wall_s"] = sum(v * 60 ** i for i, v in enumerate(reversed(h_m_s)))
+        training["cpu_s"] = float(field("User time (seconds)")) + float(field("System time (seconds)"))
+        training["timing"] = "GNU time -v of the whole mrt-train command"
+    else:
+        training["wall_s"], training["cpu_s"] = summary["seconds"], summary.get("cpu_seconds")
+        training["timing"] = "the training loop (summary.json)"
+    return training, best[0]
+
+
 def seed_rows() -> list[dict[str, Any]]:
     """The training seeds found in SEEDS_DIR, by seed."""
     if not SEEDS_DIR.exists():
@@ -304,18 +350,22 @@ def seeds_lines(rows: list[dict[str, Any]], decoding: str = "greedy") -> list[st
     lines = ["", f"Training seeds ({len(rows)}), {DECODING_TEXT[decoding]}: the preset trained with "
                  "`experiment.seed=S`, each run's best.torchrl (its own model selection, seed S + 10000) on the "
                  f"same test maps as above, {rows[0]['test'][thesis]['episodes']} episodes per set.", "",
-             "| seed | " + " | ".join(c[0] for c in cols) + " | CPU-min | best at frames | commit |",
-             "|---|" + "---:|" * (len(cols) + 3)]
+             "| seed | " + " | ".join(c[0] for c in cols) + " | CPU-min | wall-min (load) | best at frames | commit |",
+             "|---|" + "---:|" * (len(cols) + 4)]
     for r in rows:
+        t = r["training"]
+        wall = f"{t['wall_s'] / 60:.1f}" if t.get("wall_s") else "-"
+        if t.get("load_during") is not None:
+            wall += f" ({t['load_during']:.1f})"
         lines.append(f"| {r['seed']} | " + " | ".join(fmt(get(r["test"])) for _, get, fmt in cols)
-                     + f" | {r['training']['cpu_s'] / 60:.1f} | {r['best_frames']} | {r['commit']} |")
+                     + f" | {t['cpu_s'] / 60:.1f} | {wall} | {r['best_frames']} | {r['commit']} |")
     if len(rows) > 1:
         cells = []
         for _, get, fmt in cols:
             v = [get(r["test"]) for r in rows]
             lo, hi = bootstrap_ci(v)
             cells.append(f"{fmt(float(np.mean(v)))} [{fmt(lo)}, {fmt(hi)}] ({fmt(min(v))} - {fmt(max(v))})")
-        lines.append(f"| mean [95 % bootstrap over seeds] (min - max) | " + " | ".join(cells) + " | | | |")
+        lines.append(f"| mean [95 % bootstrap over seeds] (min - max) | " + " | ".join(cells) + " | | | | |")
     return lines
 
 
@@ -466,6 +516,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0", help="training seeds for --train, e.g. 0,1,2 (seed 0 is the main table's run)")
     p.add_argument("--seed-checkpoint", action="append", default=[], metavar="S=PATH",
                    help="evaluate training seed S's saved best.torchrl again into its row (every decoding); repeatable")
+    p.add_argument("--seed-run", action="append", default=[], metavar="S=JOB_DIR",
+                   help="training seed S trained by `mrt-train experiment=gridpath_best experiment.seed=S`: its "
+                        "Hydra job folder (summary.json; GNU time -v in time.log for the command's wall-clock), "
+                        "tested into a new row (every decoding); repeatable")
+    p.add_argument("--load-during", type=float, default=None,
+                   help="--seed-run: the machine's mean load while it trained (recorded beside its wall-clock)")
     p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
     p.add_argument("--no-ablation", action="store_true", help="train no ablation row (the table shows the saved rows)")
     p.add_argument("--ablation-frames", type=int, default=163_840, help="training frames of each ablation row")
@@ -513,6 +569,18 @@ def main(argv: list[str] | None = None) -> int:
         if int(seed_text) == 0:  # seed 0's run is the main table's
             set_main_table(record, path, meta, tests, args.episodes, load_before)
             main_measured = True
+    for item in args.seed_run:
+        seed_text, sep, job = item.partition("=")
+        if not sep or not seed_text.strip().isdigit() or not job:
+            p.error(f"--seed-run {item!r}: expected S=JOB_DIR, e.g. 3=runs/{PRESET}_s3/20261221-233754_s3")
+        training, path = job_training(Path(job))
+        training["load_during"] = args.load_during
+        cfg, policy, meta = load_policy(path)
+        if int(cfg.experiment.seed) != int(seed_text):
+            p.error(f"--seed-run {item!r}: that job trained experiment.seed={cfg.experiment.seed}")
+        tests = {d: test_all_sets(policy, cfg, args.episodes, d) for d in DECODINGS}
+        if not args.no_record:
+            print(f"seed {seed_text} -> {save_seed_row(int(seed_text), training, tests, meta.get('frames'), git_commit(), str(path))}")
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
         run_ablation(args.ablation_frames, args.ablation_episodes, rows)

@@ -52,6 +52,7 @@ def summary(preset: str, result: TrainResult) -> dict:
     """The JSON line both entry points print at the end of a run."""
     out = {
         "preset": preset, "frames": result.frames, "updates": result.updates, "seconds": round(result.seconds, 1),
+        "cpu_seconds": round(result.cpu_seconds, 1),
         "episodes": len(result.episode_returns), "first10_return": result.mean_return(first=10),
         "last10_return": result.mean_return(last=10), "eval": result.eval_returns, "counts": result.counts,
         "final_eval": result.final_eval, "run_dir": result.run_dir, "resumed_from": result.resumed_from,

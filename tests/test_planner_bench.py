@@ -38,3 +38,31 @@ def test_bad_seeds_are_refused_by_name(seeds, capsys):
         planner.main(["--train", "--seeds", seeds, "--no-record", "--no-ablation"])
     assert e.value.code == 2
     assert "--seeds" in capsys.readouterr().err
+
+
+def test_a_job_folder_of_mrt_train_becomes_a_seed_row(tmp_path):
+    import json
+
+    job = tmp_path / "job"
+    run = job / "runs" / "mrt_envs_GridPath-v0_x"
+    (run / "scalars" / "eval").mkdir(parents=True)
+    (job / ".hydra").mkdir()
+    (job / "runs" / "checkpoints" / "gridpath_best_s3").mkdir(parents=True)
+    (job / "runs" / "checkpoints" / "gridpath_best_s3" / "best.torchrl").write_bytes(b"x")
+    (job / ".hydra" / "overrides.yaml").write_text("- experiment=gridpath_best\n- experiment.seed=3\n")
+    (job / "summary.json").write_text(json.dumps({"frames": 655360, "updates": 12740, "seconds": 1300.5,
+                                                  "cpu_seconds": 1290.0, "run_dir": str(run), "counts": {}}))
+    (run / "scalars" / "eval" / "success_rate.csv").write_text("0,0.0\n65536,0.5\n")
+    (run / "scalars" / "eval" / "reward_mean.csv").write_text("0,-2988.4\n65536,-1089.7\n")
+    training, best = planner.job_training(job)
+    assert best.name == "best.torchrl" and training["frames"] == 655360
+    assert training["command"] == "mrt-train experiment=gridpath_best experiment.seed=3"
+    assert training["evaluations"] == [{"frames": 0, "success_rate": 0.0, "reward_mean": -2988.4},
+                                       {"frames": 65536, "success_rate": 0.5, "reward_mean": -1089.7}]
+    assert (training["wall_s"], training["cpu_s"]) == (1300.5, 1290.0)  # no time.log: the loop's own timing
+    (job / "time.log").write_text("\tUser time (seconds): 1400.25\n\tSystem time (seconds): 50.75\n"
+                                  "\tElapsed (wall clock) time (h:mm:ss or m:ss): 24:10.50\n")
+    training, _ = planner.job_training(job)
+    assert training["wall_s"] == pytest.approx(24 * 60 + 10.5) and training["cpu_s"] == pytest.approx(1451.0)
+    with pytest.raises(SystemExit, match="no summary.json"):
+        planner.job_training(tmp_path)
