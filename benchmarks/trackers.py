@@ -2,7 +2,8 @@
 
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py            # every task, record
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --tasks pointfollow --no-record
-      options: --episodes 100 --best-dir runs/best --seed 900000
+      OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --seed-checkpoint pointfollow:1=CKPT   # a training seed
+      options: --episodes 100 --best-dir runs/best --seed 900000 --no-bundles
 
 Five tasks: PathFollow, PathFollow with disturbance, PointFollow, PointFollow with disturbance
 and the formation (3 robots, the triangle) with and without disturbance, each at its registered
@@ -28,8 +29,10 @@ bootstrap interval (success: Wilson), and the worst episode.
 
 Controllers: PurePursuit (PathFollow), Kanayama (PointFollow, formation), HeadingPID (the leader's
 PID law, every task) from `mrt_envs.baselines`, and the learned policy of each role under
-``--best-dir`` (``<role>/best.torchrl``, loaded by `mrt_deploy.policies.load_trainer_checkpoint`,
-the same safe loader and transforms as the mission). A learned policy trained on a "basic"
+``--best-dir`` (``<role>/best.torchrl``; a role with none there: its shipped bundle, unless
+``--no-bundles``), loaded by `mrt_deploy.policies.load_trainer_checkpoint`, the same safe loader
+and transforms as the mission. Training seeds (``--seed-checkpoint TASK:S=CHECKPOINT``): each
+seed's own best model on the same test episodes, a table per task with the mean over seeds. A learned policy trained on a "basic"
 observation gets those columns of the extended one.
 
 Results: benchmarks/results/trackers.json, trackers_error_over_time.png, formation_errors.png
@@ -281,6 +284,67 @@ def run_task(task: str, episodes: int, seed: int, best_dir: Path,
     return info, raw
 
 
+SEEDS_DIR = HERE / "results" / "tracker_seeds"  # one JSON per (task, training seed)
+
+
+def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: int, record: bool = True) -> dict[str, Any]:
+    """A training seed's best.torchrl (``mrt-train experiment=<the role's preset> experiment.seed=S``,
+    its own model selection) on the task's held-out episodes, as the table's learned row is
+    scored -> SEEDS_DIR/<task>_seed<S>.json (unless not ``record``)."""
+    from mrt_deploy.policies import load_trainer_checkpoint
+    from mrt_train.checkpointing import read_metadata
+
+    kind, dist, role, max_steps = TASKS[task]
+    if not checkpoint.is_file():
+        raise SystemExit(f"trackers.py: --seed-checkpoint {task}:{seed}={checkpoint}: no such checkpoint file")
+    meta = read_metadata(checkpoint)
+    exp = meta["config"]["experiment"]
+    if int(exp["seed"]) != seed:
+        raise SystemExit(f"trackers.py: --seed-checkpoint {task}:{seed}={checkpoint}: trained with "
+                         f"experiment.seed={exp['seed']}, not {seed}")
+    follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
+    core = build_core(kind, dist, episodes, max_steps)
+    core.seed(test_seed)
+    core.reset()
+    row = {"task": task, "seed": seed, "checkpoint": str(checkpoint), "config": exp["name"],
+           "best_at_frames": meta.get("frames"), "commit": git_commit(), "test_seed": test_seed,
+           **summarize(rollout(core, follower, kind, max_steps))}
+    print(f"{task} seed {seed}: err {row['err_mean_mm']:.2f} mm (max {row['err_max_mean_mm']:.1f}) "
+          f"success {row['success_rate']:.2f}", flush=True)
+    if record:
+        SEEDS_DIR.mkdir(parents=True, exist_ok=True)
+        (SEEDS_DIR / f"{task}_seed{seed}.json").write_text(json.dumps(row, indent=2))
+    return row
+
+
+def seed_lines(task: str, test_seed: int, episodes: int) -> list[str]:
+    """The task's training seeds (SEEDS_DIR rows on these test episodes): each seed, and the mean
+    over seeds with a 95 % bootstrap interval over the seeds."""
+    from mrt_train.common import bootstrap_ci
+
+    rows = sorted((json.loads(p.read_text()) for p in SEEDS_DIR.glob(f"{task}_seed*.json")), key=lambda r: r["seed"])
+    rows = [r for r in rows if r["test_seed"] == test_seed and r["episodes"] == episodes]
+    if not rows:
+        return []
+    cols = (("mean error [mm]", "err_mean_mm", 2), ("max error per episode [mm]", "err_max_mean_mm", 1),
+            ("success", "success_rate", 2))
+    lines = ["", f"Training seeds of the learned policy's preset (each run's own best.torchrl, picked on its "
+                 f"model-selection seed S + 10000; the same {episodes} test episodes):", "",
+             "| seed | config | " + " | ".join(c[0] for c in cols) + " | best at frames | commit |",
+             "|---|---|" + "---:|" * (len(cols) + 2)]
+    for r in rows:
+        lines.append(f"| {r['seed']} | {r['config']} | " + " | ".join(f"{r[k]:.{d}f}" for _, k, d in cols)
+                     + f" | {r['best_at_frames']} | {r['commit']} |")
+    if len(rows) > 1:
+        cells = []
+        for _, k, d in cols:
+            v = [r[k] for r in rows]
+            lo, hi = bootstrap_ci(v)
+            cells.append(f"{np.mean(v):.{d}f} [{lo:.{d}f}, {hi:.{d}f}]")
+        lines.append("| mean [95 % bootstrap over seeds] | | " + " | ".join(cells) + " | | |")
+    return lines
+
+
 def plot_error_over_time(raws: dict[str, dict[str, Any]], out: Path) -> Path:
     import matplotlib
 
@@ -393,6 +457,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"| {f['err_max_worst_mm']:.1f} | {100 * f['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] "
                          f"| {f['time_to_goal_s']:.1f} |")
         lines += ["", f"Learned against the best classical: {verdict(task, info)}."]
+        lines += seed_lines(task, record["seed"], record["episodes"])
         if ("misse" in verdict(task, info) or "no learned policy" in verdict(task, info)) and task in CLOSE_THE_GAP:
             lines += ["", f"What would close it: {CLOSE_THE_GAP[task]}"]
         lines += [""]
@@ -519,6 +584,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
     p.add_argument("--promote", metavar="ROLE=SOURCE_ROLE", help="serve ROLE with SOURCE_ROLE's checkpoint")
     p.add_argument("--install", metavar="ROLE=CHECKPOINT", help="serve ROLE with a checkpoint trained by mrt-train")
+    p.add_argument("--seed-checkpoint", action="append", default=[], metavar="TASK:S=CHECKPOINT",
+                   help="score training seed S's best.torchrl on TASK's test episodes into its seeds row "
+                        "(results/tracker_seeds/); repeatable; then the section is rewritten from the saved figures")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     best_dir = Path(args.best_dir)
@@ -534,6 +602,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.promote:
         role, _, source = args.promote.partition("=")
         promote(role, source, best_dir)
+        return 0
+    if args.seed_checkpoint:
+        for item in args.seed_checkpoint:
+            head, sep, path = item.partition("=")
+            task, _, seed = head.partition(":")
+            if not sep or task not in TASKS or not seed.isdigit() or not path:
+                p.error(f"--seed-checkpoint {item!r}: give TASK:S=CHECKPOINT with TASK one of {list(TASKS)}")
+            test_seed(task, int(seed), Path(path), args.episodes, args.seed, record=not args.no_record)
+        out = HERE / "results" / "trackers.json"
+        if not args.no_record and out.exists():
+            write_section("trackers", section_lines(json.loads(out.read_text())))
         return 0
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     unknown = [t for t in tasks if t not in TASKS]

@@ -241,3 +241,22 @@ def test_install_serves_a_role_with_a_checkpoint_and_says_where_it_came_from(tmp
     assert e.value.code == 2
     with pytest.raises(SystemExit, match="no such checkpoint"):
         trackers.main(["--install", f"formation={tmp_path / 'missing.torchrl'}", "--best-dir", str(tmp_path)])
+
+
+def test_a_training_seed_is_scored_on_the_test_episodes_and_tabled(tmp_path, monkeypatch):
+    from mrt_deploy.bundled import policy_path
+
+    trackers = _trackers_module()
+    monkeypatch.setattr(trackers, "SEEDS_DIR", tmp_path)
+    ckpt = policy_path("path_follower")  # trained with experiment.seed=0
+    row = trackers.test_seed("pathfollow", 0, ckpt, episodes=4, test_seed=123)
+    assert (tmp_path / "pathfollow_seed0.json").is_file() and row["episodes"] == 4
+    info, _ = trackers.run_task("pathfollow", episodes=4, seed=123, best_dir=tmp_path / "none")
+    assert row["err_mean_mm"] == pytest.approx(info["controllers"]["learned"]["err_mean_mm"])  # the table's own row
+    again = dict(row, seed=1, err_mean_mm=row["err_mean_mm"] + 1.0)
+    (tmp_path / "pathfollow_seed1.json").write_text(__import__("json").dumps(again))
+    lines = trackers.seed_lines("pathfollow", 123, 4)
+    assert lines[-1].startswith("| mean") and f"{row['err_mean_mm'] + 0.5:.2f} [" in lines[-1]
+    assert trackers.seed_lines("pathfollow", 999, 4) == []  # other test episodes: not this table's
+    with pytest.raises(SystemExit, match="not 3"):
+        trackers.test_seed("pathfollow", 3, ckpt, episodes=4, test_seed=123)
