@@ -407,7 +407,8 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
 
         print(f"pathfollow: {alg} ({preset} vs sb3_{alg})", flush=True)
         records = alternate(runs, ours, peer)
-        out["algorithms"][alg] = {"preset": preset, "runs": records, "sb3_obs_scale": sb3_scale,
+        out["algorithms"][alg] = {"preset": preset, "runs": records, "sb3_obs_scale": sb3_scale, "commit": git_commit(),
+                                  "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                                   "sb3_train_kwargs": kwargs,
                                   "fps_ratio_by_run": paired_ratios(records, preset, f"sb3_{alg}", "fps_cpu")}
     return out
@@ -556,7 +557,8 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                              f"{'-' if wp is None else f'{wp:.1f}'} | {r['load_before']:.1f} |")
         for alg, a in p["algorithms"].items():
             ours_m, peer_m = a["preset"], f"sb3_{alg}"
-            lines.append(f"\n{alg.upper()}: ours / SB3 frames per CPU-second {', '.join(f'{x:.2f}x' for x in a['fps_ratio_by_run'])}"
+            when = f" (run {a['date']}, commit {a['commit']})" if a.get("commit") else ""
+            lines.append(f"\n{alg.upper()}{when}: ours / SB3 frames per CPU-second {', '.join(f'{x:.2f}x' for x in a['fps_ratio_by_run'])}"
                          f"; mean return ours {mean_of(a['runs'], ours_m, 'reward_mean'):.1f}, SB3 "
                          f"{mean_of(a['runs'], peer_m, 'reward_mean'):.1f}; success ours "
                          f"{mean_of(a['runs'], ours_m, 'success_rate'):.3f}, SB3 {mean_of(a['runs'], peer_m, 'success_rate'):.3f}"
@@ -618,6 +620,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-seconds", type=float, default=60.0, help="budget of each before / after DQN exploration run")
     p.add_argument("--pathfollow-seconds", type=float, default=120.0, help="wall-clock budget of each PathFollow run")
     p.add_argument("--pathfollow-episodes", type=int, default=100, help="held-out PathFollow episodes")
+    p.add_argument("--pathfollow-algorithms", default="ppo,sac", help="comma-separated, of ppo, sac")
     p.add_argument("--ours-ppo", default=OURS_PATH["ppo"], help="our PathFollow PPO preset")
     p.add_argument("--ours-sac", default=OURS_PATH["sac"], help="our PathFollow SAC preset")
     p.add_argument("--vmas-worlds", default="1024,16384", help="batch sizes of the VMAS comparison")
@@ -643,8 +646,16 @@ def main(argv: list[str] | None = None) -> int:
         elif part == "dqn_skip":
             body = dqn_skip_runs(args.skip_seconds, args.runs, args.gridpath_preset)
         elif part == "pathfollow":
-            body = pathfollow_runs(args.pathfollow_seconds, args.runs, args.pathfollow_episodes,
+            algorithms = tuple(a for a in args.pathfollow_algorithms.split(",") if a)
+            if not algorithms or set(algorithms) - {"ppo", "sac"}:
+                p.error(f"--pathfollow-algorithms {args.pathfollow_algorithms!r}: give ppo, sac or ppo,sac")
+            body = pathfollow_runs(args.pathfollow_seconds, args.runs, args.pathfollow_episodes, algorithms,
                                    presets={"ppo": args.ours_ppo, "sac": args.ours_sac})
+            old = record.get("pathfollow") or {}
+            if old.get("seconds") == body["seconds"] and old.get("episodes") == body["episodes"]:
+                # one algorithm rerun: the other's saved pairs stay (each keeps its own commit and load)
+                body["algorithms"] = {**{a: v for a, v in old.get("algorithms", {}).items() if a not in algorithms},
+                                      **body["algorithms"]}
         else:
             body = vmas_rates([int(n) for n in args.vmas_worlds.split(",")], args.vmas_repeats, args.vmas_budget)
         record[part] = {**head, **body, "load_after": load_average()}
