@@ -295,7 +295,10 @@ def job_training(job: Path) -> tuple[dict[str, Any], Path]:
     over_file = job / ".hydra" / "overrides.yaml"
     overrides = yaml.safe_load(over_file.read_text()) if over_file.is_file() else []
     evals: dict[int, dict[str, Any]] = {}
-    for f in sorted((Path(summary["run_dir"]) / "scalars" / "eval").glob("*.csv")):
+    run = Path(summary["run_dir"])
+    if not run.is_dir():  # the job folder was moved: its run folder moved with it
+        run = job / "runs" / run.name
+    for f in sorted((run / "scalars" / "eval").glob("*.csv")):
         with f.open() as fh:
             for frames, value in csv.reader(fh):
                 evals.setdefault(int(float(frames)), {"frames": int(float(frames))})[f.stem] = float(value)

@@ -90,21 +90,21 @@ CLOSE_THE_GAP: dict[str, str] = {
         "One training seed (0, 570 CPU-s); seeds 1-3 of the unshifted preset scored 1.53-2.21 mm on their "
         "own evaluations."),
     "pointfollow_dist": (
-        "no policy beat Kanayama, so none is bundled or kept for this role (mrt demo gives it the next "
-        "bundle, then the classical controller). The disturbance delays every command by one period "
-        "(`DisturbanceConfig.delay_steps`) and the observation holds no record of the command still in "
-        "flight, so the task is not Markov for a memoryless policy. Measured: `pointfollow_best_dist` (DDPG, "
-        "374 CPU-s) scored 13.97 mm here at ccf7d56; the residual DDPG on Kanayama "
-        "(`pointfollow_residual_dist`, 5,000 critic-only steps first) went from Kanayama's own level at its "
-        "first periodic evaluation (3.57 mm, zero correction) to 4.15-4.40 mm over 80k frames (rerun at "
-        "1f83c5c, stopped there); `pointfollow_best_dist` with `env.reward_shift=-1` (the fix of the "
-        "undisturbed task, 570 CPU-s) scored 11.3 mm on its model-selection evaluation, worse. Next steps: "
-        "the commands in flight in the observation (or a two-frame stack), then more than 10 minutes."),
+        "the disturbance delays every command by one period (`DisturbanceConfig.delay_steps`); with no record "
+        "of the command still in flight in the observation the task is not Markov for a memoryless policy, and "
+        "no policy beat Kanayama: `pointfollow_best_dist` (DDPG) 13.97 mm here at ccf7d56, 11.3 mm on model "
+        "selection with `env.reward_shift=-1`; the residual on Kanayama got worse than Kanayama as it learned "
+        "(3.57 mm at zero correction, then 4.15-4.40 mm). The env's `last_command` observation (the (v, w) "
+        "sent on the previous step) is what the presets use now: on model selection 3.43 mm for the residual "
+        "(Kanayama 3.57) and 4.17 mm for `pointfollow_best_dist`. Where it still misses: more than 10 "
+        "minutes, a filter of the camera noise (a frame stack or a recurrent policy)."),
     "formation": (
         "the learned policy is a residual (`formation_residual`: IPPO's correction on top of Kanayama, 570 "
         "CPU-s, `env.reward_shift: -1` as the point follower's, best periodic evaluation at 2.29M frames; "
         "unshifted it was 7.62 mm, max 39.7, best at 655k). Most of the error comes from the lag behind the "
-        "offset references in the leader's turns (benchmarks/results/formation_errors.png), which a "
+        "offset references in the leader's turns (benchmarks/results/formation_errors.png), not from the "
+        "robots' speed limit (on these 100 episodes under Kanayama no reference moved faster than 192 mm/s, "
+        "the robots' v_max is 200: measured with the core's `reference_motion`), which a "
         "correction of at most 0.25 of the action box learnt from each robot's own distance to its reference "
         "removes only in part. The 5 mm target asks for more: a reward on the line errors themselves, the "
         "neighbours in the observation with a centralised critic (MAPPO), the leader's turn rate as a "
@@ -468,7 +468,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 
 # role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
 PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
-           "point_follower": "pointfollow_best", "point_follower_dist": "pointfollow_best_dist",
+           "point_follower": "pointfollow_best", "point_follower_dist": "pointfollow_residual_dist",
            "formation": "formation_residual"}
 QUIET = ["logger.progress_bar=false"]
 

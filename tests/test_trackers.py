@@ -208,19 +208,20 @@ def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     assert cfg.experiment.torch_threads == 1
     assert bool(cfg.env.kwargs.get("disturbance", False)) == preset.endswith("_dist")
     assert cfg.env.kwargs.obs_mode == "extended"
-    assert len(cfg.env.obs_scale) == 7
+    assert len(cfg.env.obs_scale) == 7 + 2 * bool(cfg.env.kwargs.get("last_command", False))
 
 
-def test_a_role_without_a_local_checkpoint_is_served_by_its_bundle(tmp_path):
-    from mrt_deploy.bundled import is_bundled, policy_path
+def test_a_role_without_a_local_checkpoint_is_served_by_its_bundle(tmp_path, monkeypatch):
+    from mrt_deploy import bundled
 
     trackers = _trackers_module()
-    assert is_bundled("path_follower") and not is_bundled("point_follower_dist")
+    assert bundled.is_bundled("path_follower")
     follower, info = trackers.load_learned(tmp_path, "path_follower")
-    assert info["checkpoint"] == str(policy_path("path_follower").relative_to(trackers.ROOT))
+    assert info["checkpoint"] == str(bundled.policy_path("path_follower").relative_to(trackers.ROOT))
     assert info["config"] == "pathfollow_best"
-    assert trackers.load_learned(tmp_path, "point_follower_dist") is None  # nothing shipped for it
     assert trackers.load_learned(tmp_path, "path_follower", bundles=False) is None
+    monkeypatch.setattr(bundled, "BUNDLE_DIR", tmp_path / "nothing_shipped")
+    assert trackers.load_learned(tmp_path, "path_follower") is None
     core = trackers.build_core("path", False, 2, 400)
     assert follower(core.observation()).shape == (2, 2)
 
