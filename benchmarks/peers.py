@@ -28,10 +28,12 @@ compare; the wall-clock budget is what both runs were given.
              ``gridpath_fast`` frames per CPU-second from the preset's start (epsilon 1 -> ...) and at a
              fixed epsilon 0.05 (the schedule's end), interleaved.
 (pathfollow) SB3's PPO and SAC (their defaults; 8 envs with ``n_steps=256`` for PPO, the rollout of
-             ``pathfollow_fast``) against our PPO and SAC presets at the same budget, on the same held-out
-             episodes (one per world, seed ``PATH_TEST_SEED``): mean return, success rate, mean tracking
-             error [mm]. SB3 sees the observation scaled as ``pathfollow_fast`` scales it (mm -> dm) and
-             actions in [-1, 1] (``RescaleAction``, as SB3 recommends), the same as our ActionScaling.
+             ``pathfollow_fast``) against our PPO and SAC presets (``--ours-ppo``, ``--ours-sac``) at the
+             same budget, on the same held-out episodes (one per world, seed ``PATH_TEST_SEED``): mean
+             return, success rate, mean tracking error [mm]. SB3 learns on our preset's env: the same
+             observation (its ``obs_mode``, scaled by its ``env.obs_scale``) and its training-only reward
+             shaping, and is tested on the task's reward as ours is; actions in [-1, 1]
+             (``RescaleAction``, as SB3 recommends), the same as our ActionScaling.
 (vmas)       VMAS ``navigation`` with ``n_agents=3`` (holonomic point robots, a 12-ray lidar each) beside
              our formation core (3 differential-drive robots on a line: the work per step differs) at
              each of ``--vmas-worlds``: env-steps per second, median of ``--vmas-repeats`` timed runs of
@@ -71,7 +73,7 @@ PATH_ENV_KWARGS = {"max_steps": 400}  # the task every PathFollow method trains 
 PATH_OBS_CHOICES = ("obs_mode",)
 PATH_REWARD_SHAPING = ("cross_track_weight",)
 SCALE_PRESET = "pathfollow_fast"  # SB3 sees the PathFollow observation scaled as this preset scales it
-OURS_PATH = {"ppo": "pathfollow_fast", "sac": "pathfollow_sac"}  # our best PathFollow preset per algorithm
+OURS_PATH = {"ppo": "pathfollow_best", "sac": "pathfollow_sac_fast"}  # our best PathFollow preset per algorithm
 RESULTS_JSON = HERE / "results" / "peers.json"
 FRAME_CAP = 2**30  # total_frames of a run ended by its wall-clock budget (the config needs a frame or episode budget)
 QUIET = ["logger.backend=''", "logger.progress_bar=false", "checkpoint.dir=''", "eval.final_episodes=0",
@@ -474,11 +476,15 @@ def vmas_rates(worlds: list[int], repeats: int, budget: float = 5e5) -> dict[str
 def _sb3_env_text(p: dict[str, Any]) -> str:
     """What SB3 learned on: our preset's env per algorithm (newer records), or the task with one
     observation scale for both (records before that)."""
-    per_alg = {alg: a for alg, a in p["algorithms"].items() if "sb3_train_kwargs" in a}
-    if not per_alg:
-        return f"observation scaled by {p['sb3_obs_scale']} (as `{SCALE_PRESET}`), the task's own env and reward."
-    return "SB3 learns on our preset's env (the same observation, scale and training-only reward shaping): " + "; ".join(
-        f"{alg.upper()} {a['sb3_train_kwargs']}, observation scaled by {a['sb3_obs_scale']}" for alg, a in per_alg.items()) + "."
+    parts = []
+    for alg, a in p["algorithms"].items():
+        if "sb3_train_kwargs" in a:
+            parts.append(f"{alg.upper()}: our preset's env (the same observation, scale and training-only reward "
+                         f"shaping) {a['sb3_train_kwargs']}, observation scaled by {a['sb3_obs_scale']}")
+        else:  # a record from before SB3 learned on our preset's env
+            parts.append(f"{alg.upper()}: the task's own env and reward, observation scaled by {p['sb3_obs_scale']} "
+                         f"(as `{SCALE_PRESET}`)")
+    return "SB3 learned on " + "; ".join(parts) + "."
 
 
 def _ci(f: dict[str, Any]) -> str:

@@ -439,8 +439,19 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     lines = ["## Planner: gridpath_best against A* (`benchmarks/planner.py`)", "",
              f"Machine: {record['machine']}; commit {record['commit']}; 1-minute load average "
              f"{record['load_before']:.1f} before, {record['load_after']:.1f} after (other jobs shared the 2 cores: "
-             "CPU seconds of the training process on one torch thread are the timing to quote; the 30-minute "
-             "wall-clock target still needs a quiet machine)."]
+             "CPU seconds of the training process on one torch thread are the timing to quote)."]
+    timed = [r for r in seed_rows() if "GNU time" in str(r["training"].get("timing", ""))]
+    if timed:  # issue 10's target: one mrt-train command in <= 30 minutes wall-clock on this 2-core machine
+        lines += ["", "Wall-clock of one training command (target <= 30 minutes on a 2-core machine), timed by GNU "
+                      "`time -v`, start-up and the final evaluation included: " + "; ".join(
+                          f"seed {r['seed']}, `{r['training']['command']}`: {r['training']['wall_s'] / 60:.1f} "
+                          f"wall-minutes, {r['training']['cpu_s'] / 60:.1f} CPU-minutes, "
+                          + (f"mean load {r['training']['load_during']:.1f}, " if r["training"].get("load_during")
+                             is not None else "")
+                          + (f"{r['training']['load_note']}, " if r["training"].get("load_note") else "")
+                          + f"{r['training'].get('machine', '?')}" for r in timed) + "."]
+    else:
+        lines += ["", "The 30-minute wall-clock target of one training command is not measured on a quiet machine."]
     tr = record.get("training")
     if tr:
         lines += ["", f"Training: `mrt-train experiment={PRESET}` equivalent in-process, {tr['frames']:,} frames, "
@@ -577,7 +588,7 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not seed_text.strip().isdigit() or not job:
             p.error(f"--seed-run {item!r}: expected S=JOB_DIR, e.g. 3=runs/{PRESET}_s3/20261221-233754_s3")
         training, path = job_training(Path(job))
-        training["load_during"] = args.load_during
+        training.update(load_during=args.load_during, machine=machine())
         cfg, policy, meta = load_policy(path)
         if int(cfg.experiment.seed) != int(seed_text):
             p.error(f"--seed-run {item!r}: that job trained experiment.seed={cfg.experiment.seed}")

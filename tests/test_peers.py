@@ -101,6 +101,10 @@ def test_pathfollow_part_end_to_end_on_a_tiny_budget():
         assert {r["method"] for r in runs} == {peers.OURS_PATH[alg], f"sb3_{alg}"}
         for r in runs:
             assert r["frames"] > 0 and r["episodes"] == 3 and r["distance_error_mean_mm"] >= 0
+        from omegaconf import OmegaConf
+
+        sb3 = next(r for r in runs if r["method"] == f"sb3_{alg}")  # SB3 learns on our preset's env
+        assert sb3["train_kwargs"] == OmegaConf.to_container(load_config(peers.OURS_PATH[alg]).env.kwargs)
     head = {"commit": "abc", "load_before": 1.0, "load_after": 1.5, "command": "peers.py", "date": "today"}
     assert any("sb3_sac" in line for line in peers.section_lines({"pathfollow": {**head, **out}}))
 
