@@ -45,7 +45,11 @@ def test_shipped_bundle_loads_safely_and_solves_its_check_episodes(name):
     check = prov["check"]
     figures = evaluate_checkpoint(path, episodes=check["episodes"], seed=check["seed"], num_envs=check["num_envs"])
     assert figures["success_rate"] == 1.0
-    assert figures["reward_mean"] == pytest.approx(check["reward_mean"], rel=1e-5, abs=1e-5)
+    # the same figure as when it was bundled, up to float32 rounding: another CPU (an AMD EPYC beside the
+    # Intel Xeon that bundled it) rounds the policy's matmuls differently, and 600 closed-loop steps of the
+    # formation carry that to 8.5e-5 of the return (-195.742 against -195.726, measured); a policy that
+    # is not the bundled one is off by far more
+    assert figures["reward_mean"] == pytest.approx(check["reward_mean"], rel=1e-3, abs=1e-3)
 
 
 def test_bundled_spec_picks_the_role_bundle_for_the_disturbance(tmp_path):
