@@ -57,9 +57,10 @@ def test_the_deployed_policy_applies_the_residual_as_the_env_does():
 
     cfg = load_config("pointfollow_residual_dist")
     env = make_env(cfg.env, 0, num_envs=1)
-    meta = {"signature": {"env_id": cfg.env.id, "observation_shape": [7]}}
+    raw = env.base_env.reset()["observation"]  # the preset's observation: + the last command (zeros now)
+    assert raw.shape == (1, 9) and cfg.env.kwargs.last_command
+    meta = {"signature": {"env_id": cfg.env.id, "observation_shape": [9]}}
     policy = TrainedPolicy(build_policy(cfg, env), env, Path("residual.torchrl"), meta)
-    raw = _env("mrt_envs/PointFollow-v0", None).base_env.reset()["observation"]
     assert torch.allclose(policy(raw), Kanayama()(raw), atol=1e-4)
 
 
