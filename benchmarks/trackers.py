@@ -317,6 +317,17 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
     return row
 
 
+# what a reader needs beside a task's seeds table (measured; see the closing notes of issue 10)
+SEED_NOTES: dict[str, str] = {
+    "pathfollow": (
+        "Seed 1 tracks the path (1.56 mm) but stops 94 mm before the goal, on its last waypoint, in every "
+        "episode: none of its periodic evaluations succeeded, and model selection took the highest return "
+        "(87.5 against seed 0's ~316). The shipped policy is seed 0's; the preset is not robust across seeds. "
+        "Next to try: a reward that makes finishing worth more than standing still (`env.reward_shift`, "
+        "which fixed the point follower's hovering)."),
+}
+
+
 def seed_lines(task: str, test_seed: int, episodes: int) -> list[str]:
     """The task's training seeds (SEEDS_DIR rows on these test episodes): each seed, and the mean
     over seeds with a 95 % bootstrap interval over the seeds."""
@@ -342,6 +353,8 @@ def seed_lines(task: str, test_seed: int, episodes: int) -> list[str]:
             lo, hi = bootstrap_ci(v)
             cells.append(f"{np.mean(v):.{d}f} [{lo:.{d}f}, {hi:.{d}f}]")
         lines.append("| mean [95 % bootstrap over seeds] | | " + " | ".join(cells) + " | | |")
+    if task in SEED_NOTES:
+        lines += ["", SEED_NOTES[task]]
     return lines
 
 
