@@ -147,8 +147,10 @@ def load_learned(best_dir: Path, role: str, bundles: bool = True) -> tuple[Contr
     deploy_role = "path_follower" if role.startswith("path") else "point_follower"
     follower = load_trainer_checkpoint(deploy_role, path)
     prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
-    if "retrain_overrides" in prov:  # a bundle's provenance: its run config is the whole config
-        prov = {"config": prov["config"]["experiment"]["name"], "overrides": prov["retrain_overrides"] or []}
+    if "retrain_overrides" in prov:  # a bundle's provenance: its trainer's record (the preset), else the run's name
+        trainer = prov.get("training") or {}
+        prov = {"config": trainer.get("config") or prov["config"]["experiment"]["name"],
+                "overrides": trainer.get("overrides") or prov["retrain_overrides"] or []}
     return follower, {"checkpoint": str(path.relative_to(ROOT) if path.is_relative_to(ROOT) else path),
                       "config": prov.get("config"), "overrides": prov.get("overrides")}
 
@@ -320,11 +322,15 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
 # what a reader needs beside a task's seeds table (measured; see the closing notes of issue 10)
 SEED_NOTES: dict[str, str] = {
     "pathfollow": (
-        "Seed 1 tracks the path (1.56 mm) but stops 94 mm before the goal, on its last waypoint, in every "
-        "episode: none of its periodic evaluations succeeded, and model selection took the highest return "
-        "(87.5 against seed 0's ~316). The shipped policy is seed 0's; the preset is not robust across seeds. "
-        "Next to try: a reward that makes finishing worth more than standing still (`env.reward_shift`, "
-        "which fixed the point follower's hovering)."),
+        "Both seeds with the preset's `env.reward_shift: -1`. Before it, seed 1 tracked the path (1.56 mm) but "
+        "stopped 94 mm before the goal, on its last waypoint, in every test episode (success 0; none of its "
+        "periodic evaluations succeeded, and model selection took the highest return, 87.5): standing still "
+        "cost nothing. Shifted, seed 1 succeeded from 82k frames on, and seed 0's model-selection error went "
+        "from 1.12 to 0.86 mm."),
+    "pointfollow": (
+        "Seed 1 (this machine, an AMD EPYC; 570 CPU-s) is behind Kanayama's mean error (1.05 mm): the preset "
+        "is not robust across seeds at this budget. An earlier seed-1 run on an Intel Xeon scored 0.91 mm "
+        "(its checkpoint is not kept)."),
 }
 
 

@@ -257,7 +257,9 @@ def test_a_training_seed_is_scored_on_the_test_episodes_and_tabled(tmp_path, mon
     again = dict(row, seed=1, err_mean_mm=row["err_mean_mm"] + 1.0)
     (tmp_path / "pathfollow_seed1.json").write_text(__import__("json").dumps(again))
     lines = trackers.seed_lines("pathfollow", 123, 4)
-    assert lines[-1].startswith("| mean") and f"{row['err_mean_mm'] + 0.5:.2f} [" in lines[-1]
+    mean = [line for line in lines if line.startswith("| mean")]
+    assert len(mean) == 1 and f"{row['err_mean_mm'] + 0.5:.2f} [" in mean[0]
+    assert lines[-1] == trackers.SEED_NOTES["pathfollow"]  # the task's note under its table
     assert trackers.seed_lines("pathfollow", 999, 4) == []  # other test episodes: not this table's
     with pytest.raises(SystemExit, match="not 3"):
         trackers.test_seed("pathfollow", 3, ckpt, episodes=4, test_seed=123)

@@ -13,6 +13,11 @@ env:
   num_envs: 16
   obs_scale: [0.01, 1.0, 0.01, 0.01, 0.01, 1.0, 1.0]   # mm -> dm, rad, mm -> dm, mm -> dm, mm -> dm, rad, flag
   kwargs: {max_steps: 400, obs_mode: extended, cross_track_weight: 0.3}
+  # -1 per step (env.reward_shift), as pointfollow_best: standing still costs. Unshifted, seed 1 learned
+  # to stop 94 mm before the goal in every episode (success 0 on all its periodic evaluations); shifted,
+  # seed 1 succeeded from 82k frames on, and seed 0's model-selection evaluation (seed 10000, 32
+  # episodes) went from 1.12 mm cross-track to 0.86 mm, success 1.0 both (570 CPU-s each)
+  reward_shift: -1.0
 collector: {frames_per_batch: 4096, total_frames: 4000000, max_seconds: 570}
 buffer: {capacity: 4096, batch_size: 256}
 optim: {lr: 0.001, max_grad_norm: 0.5}
