@@ -392,7 +392,8 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
 
         def ours(r: int, preset: str = preset, eval_kwargs: dict = eval_kwargs) -> dict[str, Any]:
             cfg, policy, rec = train_ours(preset, seconds, r)
-            test_env = {**OmegaConf.to_container(cfg.env, resolve=True), "kwargs": eval_kwargs}
+            # the task's reward: no training-only shaping, no reward shift (SB3's test env has neither)
+            test_env = {**OmegaConf.to_container(cfg.env, resolve=True), "kwargs": eval_kwargs, "reward_shift": 0.0}
             return fps({"method": preset, **rec, "train_kwargs": OmegaConf.to_container(cfg.env.kwargs),
                         "eval_kwargs": eval_kwargs, **held_out(policy, test_env, PATH_TEST_SEED, episodes)})
 
@@ -479,8 +480,13 @@ def _sb3_env_text(p: dict[str, Any]) -> str:
     parts = []
     for alg, a in p["algorithms"].items():
         if "sb3_train_kwargs" in a:
+            from mrt_train.config import load_config
+
+            shift = float(load_config(a["preset"]).env.get("reward_shift") or 0.0)
             parts.append(f"{alg.upper()}: our preset's env (the same observation, scale and training-only reward "
-                         f"shaping) {a['sb3_train_kwargs']}, observation scaled by {a['sb3_obs_scale']}")
+                         f"shaping) {a['sb3_train_kwargs']}, observation scaled by {a['sb3_obs_scale']}"
+                         + (f", but not the preset's `env.reward_shift: {shift:g}` per step (a transform of our "
+                            "trainer's env)" if shift else ""))
         else:  # a record from before SB3 learned on our preset's env
             parts.append(f"{alg.upper()}: the task's own env and reward, observation scaled by {p['sb3_obs_scale']} "
                          f"(as `{SCALE_PRESET}`)")
