@@ -102,7 +102,7 @@ def test_ppo_trains_with_two_remote_ray_collectors(local_ray, made):
     cfg = load_config("pathfollow_fast", ["collector.backend=ray", "collector.num_collectors=2",
                                           "collector.frames_per_batch=512", "collector.total_frames=1024",
                                           "loss.epochs=1", "ray.collector_memory_mb=512", "logger.backend=''",
-                                          "checkpoint.dir=''", "eval.final_episodes=0", "env.kwargs.max_steps=100",
+                                          "checkpoint.dir=''", "eval.final_episodes=0", "env.kwargs.max_steps=40",
                                           *TINY[2:]])
     result, parts = train_ppo(cfg)
     assert isinstance(made[0], RayCollector) and made[0].num_collectors == 2
@@ -130,8 +130,10 @@ def test_training_with_two_worker_process_collectors(case, made):
         assert result.frames == 384 and result.updates > 0
         assert result.counts["demo_transitions"] > 0 and result.counts["agent_transitions"] > 0
     elif case == "ppo_beta":
+        # 8 envs per worker, 32 steps each per batch: a 40-step limit ends an episode in every env by the
+        # second batch (at 100 steps, only an abort did: a CI run on another CPU finished none)
         cfg = load_config("pathfollow_fast", [*mp, "collector.frames_per_batch=512", "collector.total_frames=1024",
-                                              "loss.epochs=1", "env.kwargs.max_steps=100"])
+                                              "loss.epochs=1", "env.kwargs.max_steps=40"])
         result, parts = train_ppo(cfg)
         assert result.frames == 1024 and result.updates == 2 * 512 // cfg.buffer.batch_size
         assert all(torch.isfinite(p).all() for p in parts.loss.parameters())
