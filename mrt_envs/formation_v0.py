@@ -349,6 +349,11 @@ class FormationEnv(ParallelEnv):
         if c.neighbours:
             low += [-far_mm] * (2 * (n - 1))
             high += [far_mm] * (2 * (n - 1))
+        if c.preview_steps:  # the reference j steps ahead is at most j steps of its top speed further
+            for j in range(1, c.preview_steps + 1):
+                ahead_mm = reach_mm + j * self.robot.dt_s * ref_speed_mm_s
+                low += [-ahead_mm, -ahead_mm]
+                high += [ahead_mm, ahead_mm]
         if c.last_command:
             low += [-self.robot.v_max_mm_s, -self.robot.w_max_rad_s]
             high += [self.robot.v_max_mm_s, self.robot.w_max_rad_s]

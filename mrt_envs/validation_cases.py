@@ -223,7 +223,7 @@ def point_follow_table() -> list[Case]:
     return _motion_table(env) + [
         Case(env, "neighbours", True, fragment="neighbours"),
         Case(env, "offsets_mm", [[0.0, 0.0]], fragment="offsets_mm"),
-    ] + [Case(env, "last_command", v) for v in ["yes", 1, None]]
+    ] + [Case(env, "last_command", v) for v in ["yes", 1, None]] + [Case(env, "preview_steps", v) for v in [-1, "2", 1.5]]
 
 
 def formation_table() -> list[Case]:
@@ -244,6 +244,7 @@ def formation_table() -> list[Case]:
         _generated(env)
         + [Case(env, "neighbours", v) for v in ["no", "yes", "False", 1, 0, None, [True]]]
         + [Case(env, "last_command", v) for v in ["no", 0, [True]]]
+        + [Case(env, "preview_steps", v) for v in [-2, None, [1]]]
         + [Case(env, "offsets_mm", v, fragment="offsets_mm") for v in offsets]
         + [Case(env, "max_steps", 10, fragment="max_cycles")]
         + _common(env)

@@ -63,7 +63,7 @@ def path_follow_core(num_envs: int, device="cpu", **kwargs) -> PathFollowCore:
 
 def track_core(owner: str, num_envs: int, num_robots: int, device="cpu", defaults: dict | None = None, **kwargs) -> TrackCore:
     """PointFollow / formation: fields of MapConfig, PathSourceConfig, RobotConfig, LeaderConfig,
-    TrackConfig; disturbance; offsets_mm; obs_mode; neighbours; last_command; max_steps."""
+    TrackConfig; disturbance; offsets_mm; obs_mode; neighbours; last_command; preview_steps; max_steps."""
     kwargs = {**(defaults or {}), **kwargs}
     dist = _pop_disturbance(kwargs)
     user = dict(kwargs)
@@ -71,7 +71,8 @@ def track_core(owner: str, num_envs: int, num_robots: int, device="cpu", default
         owner,
         kwargs,
         {"map": MapConfig, "source": PathSourceConfig, "robot": RobotConfig, "leader": LeaderConfig, "track": TrackConfig},
-        {"obs_mode": "basic", "neighbours": False, "offsets_mm": None, "max_steps": None, "last_command": False},
+        {"obs_mode": "basic", "neighbours": False, "offsets_mm": None, "max_steps": None, "last_command": False,
+         "preview_steps": 0},
     )
     return TrackCore(
         num_envs,
@@ -86,6 +87,7 @@ def track_core(owner: str, num_envs: int, num_robots: int, device="cpu", default
         neighbours=opts["neighbours"],
         max_steps=opts["max_steps"],
         last_command=opts["last_command"],
+        preview_steps=opts["preview_steps"],
         device=device,
     )
 

@@ -192,7 +192,8 @@ class PointFollowEnv(_MotionEnv):
     |       | the robot heading                           |       |      |       |
     | 5     | reference speed                             | 0     | 500  | mm/s  |
     | 6     | reference turn rate (the leader's)          | -10   | 10   | rad/s |
-    | D, D+1| `last_command=True`: the (v, w) sent on the  | -v_max, -w_max | v_max, w_max | mm/s, rad/s |
+    | D+2j-2, D+2j-1 | `preview_steps=k`, j = 1..k: the reference after j steps, (dx, dy) in the robot frame | -(3000 + 50 j) | 3000 + 50 j | mm |
+    | last 2 | `last_command=True`: the (v, w) sent on the  | -v_max, -w_max | v_max, w_max | mm/s, rad/s |
     |       | previous step, 0 after a reset (the command |       |      |       |
     |       | in flight under the disturbance's delay)    |       |      |       |
 
@@ -218,12 +219,13 @@ class PointFollowEnv(_MotionEnv):
 
     ## Arguments
     `obs_mode` ("basic" | "extended"), `last_command` (bool, default False: D = 2 or 7 entries,
-    True appends 2), `disturbance`, fields of `MapConfig`,
+    True appends 2), `preview_steps` (int, default 0: appends 2 per step of preview, before the
+    last command), `disturbance`, fields of `MapConfig`,
     `PathSourceConfig`, `RobotConfig`, `LeaderConfig` (`speed_mm_s`, `kp`, `ki`, `kd`, ...),
     `TrackConfig`; `render_mode="rgb_array"`; `device`.
 
     ## Version History
-    - v0: initial release. `last_command` was added later, opt-in (the default observation is
+    - v0: initial release. `last_command` and `preview_steps` were added later, opt-in (the default observation is
       unchanged). The registration's time limit was 600 steps until it was corrected
       to the thesis's 400 (tables 3.7-3.9) without a version bump: a bug fix of a default that
       contradicted the spec, before any published result used it (the training presets
@@ -239,6 +241,10 @@ class PointFollowEnv(_MotionEnv):
         high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, 500, 10]
         d = 2 if c.obs_mode == "basic" else 7
         low, high = low[:d], high[:d]
+        for j in range(1, c.preview_steps + 1):  # j steps of the reference's top speed further
+            ahead_mm = DIST_BOUND_MM + j * c.robot.dt_s * 500
+            low += [-ahead_mm, -ahead_mm]
+            high += [ahead_mm, ahead_mm]
         if c.last_command:  # the (v, w) sent on the previous step: within the action box
             low += [-c.robot.v_max_mm_s, -c.robot.w_max_rad_s]
             high += [c.robot.v_max_mm_s, c.robot.w_max_rad_s]

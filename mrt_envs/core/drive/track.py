@@ -7,6 +7,7 @@ Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import ClassVar
@@ -110,6 +111,12 @@ class TrackCore:
     the robot's heading [rad], its speed [mm/s] and turn rate [rad/s] (`reference_motion`),
     which is what a Kanayama tracker needs;
     `neighbours=True` appends every other robot's position in this robot's frame.
+    `preview_steps=k` (default 0) appends where this robot's reference will be after each of the
+    next k steps, (dx, dy) [mm] in the robot frame, k pairs: the virtual leader is the mission's
+    own deterministic PID (`Leader`), so its coming motion is known to the controller that drives
+    it (on the hardware too); the first pair is the point this step's error will be measured
+    against. Without it the reference's motion in the observation is the leader's last twist, one
+    step late at the start of every turn (`preview_references`).
     `last_command=True` appends, last, the (v [mm/s], w [rad/s]) this robot was sent on the
     previous step (zeros after a reset): under the disturbance's one-period actuation delay
     (`DisturbanceConfig.delay_steps`) that is the command still in flight, which the robot
@@ -139,6 +146,7 @@ class TrackCore:
         max_steps: int | None = None,
         device: torch.device | str = "cpu",
         last_command: bool = False,
+        preview_steps: int = 0,
     ) -> None:
         owner = "PointFollow/formation"
         check_choice(obs_mode, f"{owner}: obs_mode", self.OBS_MODES)
@@ -146,6 +154,7 @@ class TrackCore:
         num_robots = check_int(num_robots, f"{owner}: num_robots", at_least(1))
         neighbours = check_bool(neighbours, f"{owner}: neighbours")
         last_command = check_bool(last_command, f"{owner}: last_command")
+        preview_steps = check_int(preview_steps, f"{owner}: preview_steps", at_least(0))
         max_steps = check_time_limit(max_steps, f"{owner}: max_steps")
         self.device = check_device(device, owner)
         dev = self.device
@@ -154,7 +163,7 @@ class TrackCore:
         self.track = track or TrackConfig()
         self.dist_cfg = disturbance or DisturbanceConfig()
         self.obs_mode, self.neighbours, self.max_steps = obs_mode, neighbours, max_steps
-        self.last_command = last_command
+        self.last_command, self.preview_steps = last_command, preview_steps
         if offsets_mm is None:
             offsets_mm = regular_offsets(num_robots, FORMATION_RADIUS_MM if num_robots > 1 else 0.0)
         offsets_mm = torch.as_tensor(offsets_mm, dtype=torch.float32)
@@ -189,7 +198,8 @@ class TrackCore:
     @property
     def obs_dim(self) -> int:
         d = 2 if self.obs_mode == "basic" else 7
-        return d + (2 * (self.n - 1) if self.neighbours else 0) + (2 if self.last_command else 0)
+        return (d + (2 * (self.n - 1) if self.neighbours else 0) + 2 * self.preview_steps
+                + (2 if self.last_command else 0))
 
     @property
     def state_dim(self) -> int:
@@ -231,6 +241,17 @@ class TrackCore:
         """[B, n] true distance of each robot to its reference [mm]."""
         ref = self.references()
         return torch.hypot(ref[..., 0] - self.pose[..., 0], ref[..., 1] - self.pose[..., 1])
+
+    def preview_references(self, k: int) -> torch.Tensor:
+        """[B, n, k, 2]: each robot's reference point after each of the next k steps [mm], from a
+        copy of the leader stepped k times (the leader itself does not move; it has no noise)."""
+        # a shallow copy is enough: Leader.step assigns new tensors, it never writes into its state
+        ghost = copy.copy(self.leader)
+        out = []
+        for _ in range(k):
+            ghost.step()
+            out.append(compose(ghost.pose.unsqueeze(1), self.offsets.unsqueeze(0)))
+        return torch.stack(out, dim=2)
 
     def reference_motion(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each reference point's speed [mm/s], direction of motion [rad] and turn rate [rad/s], [B, n].
@@ -366,6 +387,11 @@ class TrackCore:
             keep = ~torch.eye(self.n, dtype=torch.bool, device=self.device)
             rel = torch.stack((lx, ly), dim=-1)[:, keep].view(self.num_envs, self.n, self.n - 1, 2)
             obs = torch.cat((obs, rel.flatten(2)), dim=-1)
+        if self.preview_steps:
+            p = self.measured
+            ahead = self.preview_references(self.preview_steps)  # [B, n, k, 2]
+            lx, ly = to_local(ahead[..., 0] - p[..., None, 0], ahead[..., 1] - p[..., None, 1], p[..., None, 2])
+            obs = torch.cat((obs, torch.stack((lx, ly), dim=-1).flatten(2)), dim=-1)
         if self.last_command:
             obs = torch.cat((obs, self.command), dim=-1)
         return obs
