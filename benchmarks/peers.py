@@ -413,6 +413,8 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
         out["algorithms"][alg] = {"preset": preset, "runs": records, "sb3_obs_scale": sb3_scale, "commit": git_commit(),
                                   "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                                   "sb3_train_kwargs": kwargs,
+                                  # what SB3 did not get (recorded: the preset may change later)
+                                  "preset_reward_shift": float(cfg0.env.get("reward_shift") or 0.0),
                                   "fps_ratio_by_run": paired_ratios(records, preset, f"sb3_{alg}", "fps_cpu")}
     return out
 
@@ -480,9 +482,11 @@ def _sb3_env_text(p: dict[str, Any]) -> str:
     parts = []
     for alg, a in p["algorithms"].items():
         if "sb3_train_kwargs" in a:
-            from mrt_train.config import load_config
-
-            shift = float(load_config(a["preset"]).env.get("reward_shift") or 0.0)
+            shift = a.get("preset_reward_shift")
+            if shift is None:  # recorded before the shift was: say so rather than read today's preset
+                parts.append(f"{alg.upper()}: our preset's env {a['sb3_train_kwargs']}, observation scaled by "
+                             f"{a['sb3_obs_scale']} (the preset's reward shift was not recorded)")
+                continue
             parts.append(f"{alg.upper()}: our preset's env (the same observation, scale and training-only reward "
                          f"shaping) {a['sb3_train_kwargs']}, observation scaled by {a['sb3_obs_scale']}"
                          + (f", but not the preset's `env.reward_shift: {shift:g}` per step (a transform of our "
@@ -640,7 +644,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--vmas-budget", type=float, default=5e5, help="env-steps per timed run")
     p.add_argument("--out", type=Path, default=RESULTS_JSON, help="the JSON record (a part replaces its entry)")
     p.add_argument("--no-record", action="store_true", help="do not write the JSON or RESULTS.md")
+    p.add_argument("--report", action="store_true", help="rewrite the RESULTS.md section from --out; run nothing")
     args = p.parse_args(argv)
+    if args.report:
+        if not args.out.exists():
+            p.error(f"--report: {args.out} does not exist; run the benchmark first")
+        write_section("peers", section_lines(json.loads(args.out.read_text())))
+        print(f"wrote the peers section of {HERE / 'RESULTS.md'} from {args.out}")
+        return 0
     parts = [s for s in args.parts.split(",") if s]
     unknown = set(parts) - set(PARTS)
     if unknown:

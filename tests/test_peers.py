@@ -133,3 +133,20 @@ def test_path_wrap_scales_like_pathfollow_fast():
     assert scale == list(load_config("pathfollow_fast").env.obs_scale)
     assert np.allclose(o, o_raw * np.array(scale, dtype=np.float32))
     assert np.allclose(wrapped.action_space.low, -1) and np.allclose(wrapped.action_space.high, 1)
+
+
+def test_the_sb3_env_text_uses_the_recorded_reward_shift_not_todays_preset():
+    base = {"preset": "pathfollow_best", "sb3_train_kwargs": {"max_steps": 400}, "sb3_obs_scale": [1.0]}
+    said = peers._sb3_env_text({"algorithms": {"ppo": {**base, "preset_reward_shift": -2.5}}})
+    assert "reward_shift: -2.5" in said  # the preset says -1 today
+    assert "reward_shift" not in peers._sb3_env_text({"algorithms": {"ppo": {**base, "preset_reward_shift": 0.0}}})
+    assert "not recorded" in peers._sb3_env_text({"algorithms": {"ppo": base}})
+
+
+def test_report_rewrites_the_section_from_the_saved_record_only(tmp_path, monkeypatch):
+    written = {}
+    monkeypatch.setattr(peers, "write_section", lambda name, lines: written.setdefault(name, lines))
+    assert peers.main(["--report", "--out", str(peers.RESULTS_JSON)]) == 0
+    assert any("SB3" in line for line in written["peers"])
+    with pytest.raises(SystemExit):
+        peers.main(["--report", "--out", str(tmp_path / "none.json")])
