@@ -434,7 +434,7 @@ def _policy_arguments(p) -> None:
                    help="a learned planner (--planner checkpoint:PATH) that does not reach the goal: "
                         "none = stop with an error before anything moves, astar = plan that query "
                         "with A* and log an event (default none)")
-    p.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default="greedy",
+    p.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default=None,
                    help="a learned planner's moves: greedy = argmax Q in every state (the thesis's test), "
                         "loop_free = argmax Q over the moves to the cells visited least (mrt_train.decoding; "
                         "it does not loop); default greedy")

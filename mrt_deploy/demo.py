@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--planner-fallback", choices=("astar", "none"), default="astar",
                       help="a learned planner that does not reach the goal: astar = plan that query with A* and "
                            "report it (default), none = the mission fails")
-    demo.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default="greedy",
+    demo.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default=None,
                       help="a learned planner's moves: greedy = argmax Q (the thesis's test, default), "
                            "loop_free = argmax Q over the moves to the cells visited least (it does not loop)")
     demo.add_argument("--classical", action="store_true",
@@ -142,7 +142,7 @@ def choose_specs(args: argparse.Namespace) -> tuple[dict[str, str], list[str]]:
     return specs, notes
 
 
-def _policies(specs: dict[str, str], fallback: str, disturbance: bool, decoding: str = "greedy") -> Any:
+def _policies(specs: dict[str, str], fallback: str, disturbance: bool, decoding: str | None = None) -> Any:
     from mrt_deploy.policies import Policies, PolicyLoadError
 
     try:

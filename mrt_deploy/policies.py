@@ -468,14 +468,14 @@ class TrainedFollower:
     def _run(self, x: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
         """The policy on x [..., columns] (+ the last command) -> (v, w) [*lead, 2]."""
         if self.last_command:
-            last = self._last
-            if last is None or last.numel() != x[..., :2].numel():
+            last = self._last  # the previous output, in x's layout [..., 2]
+            if last is None or last.shape != (*x.shape[:-1], 2):  # a new episode, or other robots
                 last = x.new_zeros(*x.shape[:-1], 2)
-            x = torch.cat((x, last.reshape(*x.shape[:-1], 2)), dim=-1)
-        out = self.trained(x).float().reshape(*lead, 2)
+            x = torch.cat((x, last), dim=-1)
+        out = self.trained(x).float()
         if self.last_command:
-            self._last = out.detach().clone()
-        return out
+            self._last = out.detach().reshape(*x.shape[:-1], 2).clone()
+        return out.reshape(*lead, 2)
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         obs = torch.as_tensor(obs, dtype=torch.float32)
@@ -724,11 +724,16 @@ class Policies:
     def from_specs(cls, planner: str = "astar", path_follower: str = "purepursuit",
                    point_follower: str = "kanayama", robot: RobotConfig | None = None,
                    planner_fallback: str = "none", disturbance: bool = False,
-                   planner_decoding: str = "greedy") -> Policies:
+                   planner_decoding: str | None = None) -> Policies:
         """Every role's policy (``make_policy``); a ``bundled`` spec is recorded as the
         ``bundled:NAME`` it resolved to (``disturbance``: the followers trained with it).
         ``planner_decoding``: how a learned planner's Q-values become moves
-        (``LearnedGridPlanner.set_decoding``: "greedy", the thesis's test, or "loop_free")."""
+        (``LearnedGridPlanner.set_decoding``: "greedy", the thesis's test and the default, or
+        "loop_free"); PolicyLoadError if one is given for a classical planner, which has none."""
+        if planner_decoding is not None and not is_learned(planner):
+            raise PolicyLoadError(f"--planner-decoding {planner_decoding}: only a learned planner has Q-values to "
+                                  f"decode, --planner {planner} is classical; drop the option or pass a learned "
+                                  "planner (bundled or checkpoint:PATH)")
         specs = {"planner": planner, "path_follower": path_follower,
                  "point_follower": point_follower}
         for role, spec in specs.items():
@@ -737,5 +742,5 @@ class Policies:
         made = {role: make_policy(role, spec, robot, planner_fallback, disturbance) for role, spec in specs.items()}
         if is_learned(planner):
             specs["planner_fallback"] = planner_fallback
-            specs["planner_decoding"] = made["planner"].set_decoding(planner_decoding)
+            specs["planner_decoding"] = made["planner"].set_decoding(planner_decoding or "greedy")
         return cls(specs=specs, **made)

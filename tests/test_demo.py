@@ -116,6 +116,7 @@ def test_cli_rejects_bad_input(argv, capsys):
         (["--path-follower", "bundled"], "no path_follower policy is bundled"),
         (["--planner", "bundled:planner"], "no planner policy is bundled"),
         (["--classical", "--planner", "astar"], "--classical picks the classical controller of every role; leave out --planner"),
+        (["--classical", "--planner-decoding", "loop_free"], "only a learned planner has Q-values to decode"),
     ],
 )
 def test_bad_policy_spec_exits_2_with_one_line_before_anything_runs(argv, fragment, no_bundles, tmp_path, capsys):
