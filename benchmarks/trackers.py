@@ -116,12 +116,15 @@ CLOSE_THE_GAP: dict[str, str] = {
 }
 
 
-def build_core(kind: str, disturbance: bool, episodes: int, max_steps: int):
+def build_core(kind: str, disturbance: bool, episodes: int, max_steps: int, preview_steps: int = 0):
+    """The task's core with the "extended" observation; ``preview_steps`` for a follower trained with
+    it (the episodes do not change: the preview draws no random numbers)."""
     if kind == "path":
         return path_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps)
     if kind == "point":
-        return point_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps)
-    kwargs = {"obs_mode": "extended", "disturbance": disturbance}
+        return point_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps,
+                                 preview_steps=preview_steps)
+    kwargs = {"obs_mode": "extended", "disturbance": disturbance, "preview_steps": preview_steps}
     return build_formation_core(episodes, 3, None, None, max_steps, "cpu", kwargs)[0]
 
 
@@ -268,7 +271,7 @@ def run_task(task: str, episodes: int, seed: int, best_dir: Path,
         controllers["learned"], info["learned"] = learned
     raw, figures = {}, {}
     for name, ctrl in controllers.items():
-        core = build_core(kind, dist, episodes, max_steps)
+        core = build_core(kind, dist, episodes, max_steps, getattr(ctrl, "preview_steps", 0))
         core.seed(seed)
         core.reset()
         t0 = time.process_time()
@@ -305,7 +308,7 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
         raise SystemExit(f"trackers.py: --seed-checkpoint {task}:{seed}={checkpoint}: trained with "
                          f"experiment.seed={exp['seed']}, not {seed}")
     follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
-    core = build_core(kind, dist, episodes, max_steps)
+    core = build_core(kind, dist, episodes, max_steps, follower.preview_steps)
     core.seed(test_seed)
     core.reset()
     row = {"task": task, "seed": seed, "checkpoint": str(checkpoint), "config": exp["name"],

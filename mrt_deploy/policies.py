@@ -395,7 +395,8 @@ def load_trainer_checkpoint(role: str, path: str | Path, planner_fallback: str =
         crop = tuple((cfg.env.kwargs or {}).get("crop", (43, 75)))
         return LearnedGridPlanner(trained, obs_mode=obs_mode, fallback=fallback, crop=crop)
     last_command = bool((cfg.env.kwargs or {}).get("last_command", False))
-    return TrainedFollower(trained, role, OBS_COLUMNS[obs_mode], last_command=last_command)
+    preview = int((cfg.env.kwargs or {}).get("preview_steps") or 0)
+    return TrainedFollower(trained, role, OBS_COLUMNS[obs_mode], last_command=last_command, preview_steps=preview)
 
 
 def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
@@ -420,11 +421,16 @@ def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
                                   "positions in the observation); the mission's formation observation has no "
                                   "neighbour positions, so this policy cannot be deployed")
         robots, shape = shape[:1], shape[1:]
+    preview = int(kwargs.get("preview_steps") or 0)  # the mission's core previews as many steps
+    if preview and role != "point_follower":
+        raise PolicyLoadError(f"{flag} checkpoint {path}: trained with preview_steps={preview}, which only the "
+                              "point follower's (formation) observation has")
     extra = 2 if kwargs.get("last_command") else 0  # the follower appends its own last command
-    width = len(OBS_COLUMNS[mode]) + extra
+    width = len(OBS_COLUMNS[mode]) + 2 * preview + extra
     if shape != [width]:
         raise PolicyLoadError(f"{flag} checkpoint {path}: observation shape {robots + shape} does not match "
                               f"obs_mode {mode!r} ({len(OBS_COLUMNS[mode])} values"
+                              f"{f' + {preview} preview points' if preview else ''}"
                               f"{' + the last command' if extra else ''}), which the mission builds")
     if list(signature.get("action_shape") or []) != [*robots, 2]:
         raise PolicyLoadError(f"{flag} checkpoint {path}: action shape {signature.get('action_shape')}; the "
@@ -450,12 +456,19 @@ class TrainedFollower:
     mission's observation has no such entries, so the follower appends its own previous output,
     zeros after ``reset()`` (which the sequencer calls when the formation phase starts). That is
     the command this follower returned, not what a safety layer downstream may have sent instead.
+
+    ``preview_steps``: the policy was trained with the env's ``preview_steps`` observation (where
+    each reference will be after each of the next k steps). The mission builds it when the
+    follower asks: its formation core is made with the follower's ``preview_steps``, and the
+    observation is then [..., 7 + 2 k], the preview after the extended columns.
     """
 
     def __init__(self, trained: TrainedPolicy, role: str, columns: tuple[int, ...],
-                 last_command: bool = False) -> None:
+                 last_command: bool = False, preview_steps: int = 0) -> None:
         self.trained, self.role = trained, role
-        self.columns = torch.tensor(columns, dtype=torch.long)
+        self.preview_steps = preview_steps
+        width = len(OBS_COLUMNS["extended"])
+        self.columns = torch.tensor((*columns, *range(width, width + 2 * preview_steps)), dtype=torch.long)
         # robots per formation a Formation-v0 policy was trained for (None: any number)
         self.num_robots: int | None = int(trained.obs_shape[0]) if trained.agents else None
         self.last_command = last_command
@@ -479,15 +492,17 @@ class TrainedFollower:
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         obs = torch.as_tensor(obs, dtype=torch.float32)
-        if obs.shape[-1] != len(OBS_COLUMNS["extended"]):
-            raise ValueError(f"{self.role}: expected the mission's extended observation [..., 7], got "
-                             f"{tuple(obs.shape)}")
+        width = len(OBS_COLUMNS["extended"]) + 2 * self.preview_steps
+        if obs.shape[-1] != width:
+            preview = f" with preview_steps={self.preview_steps}" if self.preview_steps else ""
+            raise ValueError(f"{self.role}: expected the mission's extended observation{preview} [..., {width}], "
+                             f"got {tuple(obs.shape)}")
         lead = obs.shape[:-1]
         if self.trained.agents:
             n = self.trained.obs_shape[0]
             if obs.ndim != 3 or obs.shape[1] != n:
                 raise ValueError(f"{self.role}: {self.trained.path} is a formation policy of {n} robots; the "
-                                 f"observation {tuple(obs.shape)} is not [1, {n}, 7]")
+                                 f"observation {tuple(obs.shape)} is not [1, {n}, {width}]")
             return self._run(obs.index_select(2, self.columns), lead)
         return self._run(obs.reshape(-1, obs.shape[-1]).index_select(1, self.columns), lead)
 

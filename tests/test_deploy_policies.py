@@ -21,6 +21,7 @@ from mrt_deploy.policies import (
 )
 from mrt_deploy.runlog import read_log
 from mrt_envs.maps import astar, path_cost
+from mrt_envs.mission.config import MissionConfig
 from mrt_train.checkpointing import BEST_NAME, load_components, read_metadata, run_signature
 from mrt_train.common import make_env
 from mrt_train.config import from_dict
@@ -38,6 +39,10 @@ RUNS = {  # name: (preset, overrides) -- a few hundred frames each, ~3 s togethe
     # ... and with the last command in its observation (the follower appends its own)
     "point_follower_cmd": tiny_run("point_follower", "env.kwargs.obs_mode=extended", "env.kwargs.last_command=true",
                                    "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0,0.01,1.0]"),
+    # ... and with a 2-step preview of its reference before the last command
+    "point_follower_preview": tiny_run("point_follower", "env.kwargs.obs_mode=extended", "env.kwargs.last_command=true",
+                                       "env.kwargs.preview_steps=2",
+                                       "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0,0.01,0.01,0.01,0.01,0.01,1.0]"),
 }
 
 
@@ -125,6 +130,37 @@ def test_point_follower_with_last_command_appends_its_own_previous_output(ckpts)
     fresh = deployed(mission_obs)
     torch.testing.assert_close(fresh[0], ref, rtol=0, atol=1e-4)
     assert not torch.allclose(stale, fresh, atol=1e-4)
+
+
+def test_point_follower_with_a_preview_reads_it_from_the_mission_core(ckpts):
+    from torchrl.envs.utils import step_mdp
+
+    from mrt_envs.mission import run_mission
+
+    env, policy = _trainer(ckpts["point_follower_preview"])
+    core = env.base_env.core
+    assert core.preview_steps == 2 and core.obs_dim == 7 + 4 + 2
+    deployed = make_policy("point_follower", f"checkpoint:{ckpts['point_follower_preview']}")
+    assert isinstance(deployed, TrainedFollower) and deployed.preview_steps == 2
+    td = env.reset()
+    for _ in range(4):
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            td = policy(td)
+        ref = env.transform.inv(td.clone()).get("action")
+        mission_obs = core.observation()[:, 0, :11]  # extended + the preview: what the mission's core builds
+        torch.testing.assert_close(deployed(mission_obs.unsqueeze(0))[0], ref, rtol=0, atol=1e-4)
+        td = step_mdp(env.step(td))
+    with pytest.raises(ValueError, match=r"preview_steps=2 \[\.\.\., 11\]"):
+        deployed(core.observation()[:, 0, :7].unsqueeze(0))  # a core without the preview
+    seen = []
+
+    def spy(seq):
+        if seq.track_core is not None:
+            seen.append(seq.track_core.preview_steps)
+
+    # the sequencer builds its formation core with the follower's preview (a short mission: any end will do)
+    run_mission(3, point_follower=deployed, on_step=spy, config=MissionConfig(formation_max_s=2.0))
+    assert seen and set(seen) == {2}
 
 
 @pytest.mark.parametrize("name,crop", [("planner", (43, 75)), ("planner_crop", (31, 51))])

@@ -97,6 +97,7 @@ class MissionSequencer:
         planner: `Planner` for phases 1 and 3 (default `AStarPlanner`).
         path_follower: PathFollow policy, "extended" obs [n, 7] -> (v, w) [n, 2] (default `PurePursuit`).
         point_follower: PointFollow / formation policy, "extended" obs [1, n, 7] -> [1, n, 2]
+            ([1, n, 7 + 2 k] when it has a `preview_steps` attribute k: the core previews k steps)
             (default `Kanayama`).
         robot, leader, follow, track: the core's configs (`RobotConfig`, `LeaderConfig`,
             `FollowConfig`, `TrackConfig`); `robot.dt_s` is the update period.
@@ -461,7 +462,8 @@ class MissionSequencer:
     def _formation(self, poses: torch.Tensor) -> torch.Tensor | None:
         if self.track_core is None:
             self.track_core = TrackCore(
-                1, self.n, self.offsets, robot=self.robot, leader=self.leader_cfg, track=self.track_cfg, obs_mode="extended"
+                1, self.n, self.offsets, robot=self.robot, leader=self.leader_cfg, track=self.track_cfg, obs_mode="extended",
+                preview_steps=getattr(self.point_follower, "preview_steps", 0),
             )
             wp, count = cells_to_waypoints(self.group_path, None, self.cfg.group_waypoint_stride)
             start = torch.tensor(cell_centre(self.group_path[0])).unsqueeze(0)
