@@ -221,6 +221,7 @@ class FormationEnv(ParallelEnv):
     | 5 | reference speed [extended] | 0 | speed_mm_s + turn_max_rad_s x footprint (200) | mm/s |
     | 6 | reference turn rate (the leader's) [extended] | -turn_max_rad_s | turn_max_rad_s | rad/s |
     | D + 2k, D + 2k + 1 | k-th other robot (ascending index, self skipped): x, y in this robot's frame [neighbours] | -far | far | mm |
+    | next 2 k | where this robot's reference will be after step j = 1..k, x, y in the robot frame [`preview_steps=k`] | -(reach + j dt_s 200) | reach + j dt_s 200 | mm |
     | last two | the (v, w) this robot was sent on the previous step, 0 after a reset [`last_command=True`] | -v_max, -w_max | v_max, w_max | mm/s, rad/s |
 
     `reach` is the farthest a robot gets from its reference: the episode aborts beyond
@@ -278,7 +279,8 @@ class FormationEnv(ParallelEnv):
       neighbours stand >= 2.4 robot radii apart (`default_radius_mm`: 308 mm for 16 robots).
     - `max_cycles` (int, default 600): truncation; `render_mode` (None | "rgb_array"); `device`.
     - The shared flat keywords of `mrt_envs.envs.factories.track_core`: `obs_mode` ("basic" |
-      "extended"), `neighbours`, `last_command`, `disturbance` (bool | dict | DisturbanceConfig), and any field of
+      "extended"), `neighbours`, `last_command`, `preview_steps` (`TrackCore`), `disturbance` (bool | dict |
+      DisturbanceConfig), and any field of
       `MapConfig`, `PathSourceConfig`, `RobotConfig`, `LeaderConfig`, `TrackConfig` (or a whole
       instance as `map=`, `source=`, `robot=`, `leader=`, `track=`). The formation's own defaults
       for them, each replaced by what the caller passes:
