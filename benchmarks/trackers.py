@@ -289,13 +289,33 @@ def run_task(task: str, episodes: int, seed: int, best_dir: Path,
     return info, raw
 
 
-SEEDS_DIR = HERE / "results" / "tracker_seeds"  # one JSON per (task, training seed)
+SEEDS_DIR = HERE / "results" / "tracker_seeds"  # one JSON per (task, preset, training seed)
+
+
+# what makes a run its preset (a run renamed with experiment.name, its budget, checkpoint folder or
+# logging changed is still the preset's run)
+PRESET_SECTIONS = ("env", "loss", "network", "optim", "buffer", "exploration")
+
+
+def checkpoint_preset(config: dict[str, Any], role_preset: str) -> str | None:
+    """The preset a checkpoint's run config was trained from: its experiment.name where that is a
+    preset, else ``role_preset`` where the run's env and algorithm sections equal it, else None."""
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import available_presets, load_config
+
+    name = config["experiment"]["name"]
+    if name in available_presets():
+        return name
+    preset = OmegaConf.to_container(load_config(role_preset), resolve=True)
+    same = all(config.get(k) == preset.get(k) for k in PRESET_SECTIONS)
+    return role_preset if same and config["experiment"]["algorithm"] == preset["experiment"]["algorithm"] else None
 
 
 def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: int, record: bool = True) -> dict[str, Any]:
     """A training seed's best.torchrl (``mrt-train experiment=<the role's preset> experiment.seed=S``,
     its own model selection) on the task's held-out episodes, as the table's learned row is
-    scored -> SEEDS_DIR/<task>_seed<S>.json (unless not ``record``)."""
+    scored -> SEEDS_DIR/<task>_<preset>_seed<S>.json (unless not ``record``)."""
     from mrt_deploy.policies import load_trainer_checkpoint
     from mrt_train.checkpointing import read_metadata
 
@@ -307,18 +327,23 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
     if int(exp["seed"]) != seed:
         raise SystemExit(f"trackers.py: --seed-checkpoint {task}:{seed}={checkpoint}: trained with "
                          f"experiment.seed={exp['seed']}, not {seed}")
+    config = checkpoint_preset(meta["config"], PRESETS[role])
+    if config is None:
+        raise SystemExit(f"trackers.py: --seed-checkpoint {task}:{seed}={checkpoint}: trained as "
+                         f"{exp['name']!r}, which is no preset, and its env / algorithm settings differ from the "
+                         f"role's preset {PRESETS[role]!r}: train it with mrt-train experiment=PRESET")
     follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
     core = build_core(kind, dist, episodes, max_steps, follower.preview_steps)
     core.seed(test_seed)
     core.reset()
-    row = {"task": task, "seed": seed, "checkpoint": str(checkpoint), "config": exp["name"],
+    row = {"task": task, "seed": seed, "checkpoint": str(checkpoint), "config": config,
            "best_at_frames": meta.get("frames"), "commit": git_commit(), "test_seed": test_seed,
            **summarize(rollout(core, follower, kind, max_steps))}
     print(f"{task} seed {seed}: err {row['err_mean_mm']:.2f} mm (max {row['err_max_mean_mm']:.1f}) "
           f"success {row['success_rate']:.2f}", flush=True)
     if record:
         SEEDS_DIR.mkdir(parents=True, exist_ok=True)
-        (SEEDS_DIR / f"{task}_seed{seed}.json").write_text(json.dumps(row, indent=2))
+        (SEEDS_DIR / f"{task}_{config}_seed{seed}.json").write_text(json.dumps(row, indent=2))
     return row
 
 
@@ -338,30 +363,35 @@ SEED_NOTES: dict[str, str] = {
 
 
 def seed_lines(task: str, test_seed: int, episodes: int) -> list[str]:
-    """The task's training seeds (SEEDS_DIR rows on these test episodes): each seed, and the mean
-    over seeds with a 95 % bootstrap interval over the seeds."""
+    """The task's training seeds (SEEDS_DIR rows on these test episodes), per preset (the role's
+    own first, then earlier ones): each seed, and the mean over seeds with a 95 % bootstrap
+    interval over the seeds (never over two presets)."""
     from mrt_train.common import bootstrap_ci
 
-    rows = sorted((json.loads(p.read_text()) for p in SEEDS_DIR.glob(f"{task}_seed*.json")), key=lambda r: r["seed"])
-    rows = [r for r in rows if r["test_seed"] == test_seed and r["episodes"] == episodes]
+    rows = [json.loads(p.read_text()) for p in SEEDS_DIR.glob(f"{task}_*seed*.json")]
+    rows = [r for r in rows if r.get("task") == task and r["test_seed"] == test_seed and r["episodes"] == episodes]
     if not rows:
         return []
+    current = PRESETS.get(TASKS[task][2])
+    configs = sorted({r["config"] for r in rows}, key=lambda c: (c != current, c))
     cols = (("mean error [mm]", "err_mean_mm", 2), ("max error per episode [mm]", "err_max_mean_mm", 1),
             ("success", "success_rate", 2))
-    lines = ["", f"Training seeds of the learned policy's preset (each run's own best.torchrl, picked on its "
-                 f"model-selection seed S + 10000; the same {episodes} test episodes):", "",
+    lines = ["", f"Training seeds (each run's own best.torchrl, picked on its model-selection seed S + 10000; the "
+                 f"same {episodes} test episodes), the role's preset `{current}` first:", "",
              "| seed | config | " + " | ".join(c[0] for c in cols) + " | best at frames | commit |",
              "|---|---|" + "---:|" * (len(cols) + 2)]
-    for r in rows:
-        lines.append(f"| {r['seed']} | {r['config']} | " + " | ".join(f"{r[k]:.{d}f}" for _, k, d in cols)
-                     + f" | {r['best_at_frames']} | {r['commit']} |")
-    if len(rows) > 1:
-        cells = []
-        for _, k, d in cols:
-            v = [r[k] for r in rows]
-            lo, hi = bootstrap_ci(v)
-            cells.append(f"{np.mean(v):.{d}f} [{lo:.{d}f}, {hi:.{d}f}]")
-        lines.append("| mean [95 % bootstrap over seeds] | | " + " | ".join(cells) + " | | |")
+    for config in configs:
+        group = sorted((r for r in rows if r["config"] == config), key=lambda r: r["seed"])
+        for r in group:
+            lines.append(f"| {r['seed']} | {r['config']} | " + " | ".join(f"{r[k]:.{d}f}" for _, k, d in cols)
+                         + f" | {r['best_at_frames']} | {r['commit']} |")
+        if len(group) > 1:
+            cells = []
+            for _, k, d in cols:
+                v = [r[k] for r in group]
+                lo, hi = bootstrap_ci(v)
+                cells.append(f"{np.mean(v):.{d}f} [{lo:.{d}f}, {hi:.{d}f}]")
+            lines.append(f"| mean of {config} [95 % bootstrap over seeds] | | " + " | ".join(cells) + " | | |")
     if task in SEED_NOTES:
         lines += ["", SEED_NOTES[task]]
     return lines

@@ -251,15 +251,37 @@ def test_a_training_seed_is_scored_on_the_test_episodes_and_tabled(tmp_path, mon
     monkeypatch.setattr(trackers, "SEEDS_DIR", tmp_path)
     ckpt = policy_path("path_follower")  # trained with experiment.seed=0
     row = trackers.test_seed("pathfollow", 0, ckpt, episodes=4, test_seed=123)
-    assert (tmp_path / "pathfollow_seed0.json").is_file() and row["episodes"] == 4
+    assert (tmp_path / "pathfollow_pathfollow_best_seed0.json").is_file() and row["episodes"] == 4
     info, _ = trackers.run_task("pathfollow", episodes=4, seed=123, best_dir=tmp_path / "none")
     assert row["err_mean_mm"] == pytest.approx(info["controllers"]["learned"]["err_mean_mm"])  # the table's own row
+    dump = __import__("json").dumps
     again = dict(row, seed=1, err_mean_mm=row["err_mean_mm"] + 1.0)
-    (tmp_path / "pathfollow_seed1.json").write_text(__import__("json").dumps(again))
+    (tmp_path / "pathfollow_pathfollow_best_seed1.json").write_text(dump(again))
+    # another preset's seed 0 and another task's row: neither joins this preset's mean
+    (tmp_path / "pathfollow_older_seed0.json").write_text(dump(dict(row, config="older", err_mean_mm=50.0)))
+    (tmp_path / "pathfollow_dist_pathfollow_best_seed0.json").write_text(dump(dict(row, task="pathfollow_dist")))
     lines = trackers.seed_lines("pathfollow", 123, 4)
     mean = [line for line in lines if line.startswith("| mean")]
-    assert len(mean) == 1 and f"{row['err_mean_mm'] + 0.5:.2f} [" in mean[0]
+    assert len(mean) == 1 and f"{row['err_mean_mm'] + 0.5:.2f} [" in mean[0] and "pathfollow_best" in mean[0]
+    rows = [line for line in lines if line.startswith("| 0 |") or line.startswith("| 1 |")]
+    assert [r.split(" | ")[1] for r in rows] == ["pathfollow_best", "pathfollow_best", "older"]  # the role's first
     assert lines[-1] == trackers.SEED_NOTES["pathfollow"]  # the task's note under its table
     assert trackers.seed_lines("pathfollow", 999, 4) == []  # other test episodes: not this table's
     with pytest.raises(SystemExit, match="not 3"):
         trackers.test_seed("pathfollow", 3, ckpt, episodes=4, test_seed=123)
+
+
+def test_a_renamed_run_is_its_preset_only_if_its_settings_are():
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import load_config
+
+    trackers = _trackers_module()
+    cfg = OmegaConf.to_container(load_config("pointfollow_residual", ["experiment.name=my_run",
+                                                                      "collector.max_cpu_seconds=60"]), resolve=True)
+    assert trackers.checkpoint_preset(cfg, "pointfollow_residual") == "pointfollow_residual"
+    assert trackers.checkpoint_preset(cfg, "pointfollow_best") is None  # not the residual's settings
+    cfg["env"]["residual_scale"] = 0.5
+    assert trackers.checkpoint_preset(cfg, "pointfollow_residual") is None
+    cfg["experiment"]["name"] = "pointfollow_best"  # a preset's own name is taken at its word
+    assert trackers.checkpoint_preset(cfg, "pointfollow_residual") == "pointfollow_best"
