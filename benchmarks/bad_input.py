@@ -313,13 +313,19 @@ def run_cli_cases(timeout_s: int) -> tuple[dict, list[dict]]:
 
 
 def write_results_md(record: dict) -> None:
+    runs = record.get("runs") or {}
+    if len({json.dumps(r, sort_keys=True) for r in runs.values()}) > 1:  # the halves run apart (--only)
+        where = "; ".join(f"{part}: {r['machine']}, commit {r['commit']}, {r['date']}" for part, r in runs.items())
+    else:
+        where = f"Machine: {record['machine']}; commit {record['commit']}; {record['date']}"
+    timeout = (runs.get("clis") or record)["timeout_s"]
     lines = ["## Bad input (`benchmarks/bad_input.py`)", "",
-             f"Machine: {record['machine']}; commit {record['commit']}; {record['date']}. Env cases: the tables of "
+             f"{where}. Env cases: the tables of "
              "`mrt_envs.validation_cases` (argument x bad value per env view: wrong types, non-finite and "
              "out-of-range numbers for every config field and option, bad seeds, devices, actions), run in "
              "one process; refused clearly = a ValueError / TypeError from mrt_envs naming the argument. "
              "CLI cases: bad arguments, seeds and files (missing, empty, random bytes, truncated), each a "
-             f"subprocess with a {record['timeout_s']} s timeout; refused clearly = non-zero exit, a message, "
+             f"subprocess with a {timeout} s timeout; refused clearly = non-zero exit, a message, "
              "no traceback. Traceback = an error from inside torch / numpy / gymnasium or one that does not name "
              "the argument (envs), \"Traceback\" in the output (CLIs).", "",
              "| env / CLI | cases tried | refused clearly | accepted silently | hangs | tracebacks |",
@@ -345,12 +351,18 @@ def main() -> None:
     args = p.parse_args()
     out = HERE / "results" / "bad_input.json"
     record = json.loads(out.read_text()) if out.exists() and args.only else {}
-    record.update(machine=_common.machine(), commit=_common.git_commit(), timeout_s=args.timeout,
-                  date=time.strftime("%Y-%m-%d"))
+    run = dict(machine=_common.machine(), commit=_common.git_commit(), timeout_s=args.timeout,
+               date=time.strftime("%Y-%m-%d"))
+    for part in ("envs", "clis"):  # the half --only keeps: its own run's machine, commit and date
+        if part not in record.get("runs", {}) and part in record:
+            record.setdefault("runs", {})[part] = {k: record[k] for k in run if k in record}
+    record.update(run)
     if args.only in (None, "envs"):
         record["envs"] = run_env_tables(args.timeout)
+        record.setdefault("runs", {})["envs"] = run
     if args.only in (None, "clis"):
         record["clis"], record["cli_cases"] = run_cli_cases(args.timeout)
+        record.setdefault("runs", {})["clis"] = run
     if args.no_record:
         return
     out.parent.mkdir(exist_ok=True)
