@@ -299,17 +299,25 @@ PRESET_SECTIONS = ("env", "loss", "network", "optim", "buffer", "exploration")
 
 def checkpoint_preset(config: dict[str, Any], role_preset: str) -> str | None:
     """The preset a checkpoint's run config was trained from: its experiment.name where that is a
-    preset, else ``role_preset`` where the run's env and algorithm sections equal it, else None."""
+    preset, else the first preset (``role_preset``, then the others) whose env and algorithm
+    sections the run's equal, else None."""
     from omegaconf import OmegaConf
 
     from mrt_train.config import available_presets, load_config
 
     name = config["experiment"]["name"]
-    if name in available_presets():
+    names = available_presets()
+    if name in names:
         return name
-    preset = OmegaConf.to_container(load_config(role_preset), resolve=True)
-    same = all(config.get(k) == preset.get(k) for k in PRESET_SECTIONS)
-    return role_preset if same and config["experiment"]["algorithm"] == preset["experiment"]["algorithm"] else None
+    for candidate in [role_preset, *sorted(n for n in names if n != role_preset)]:
+        try:
+            preset = OmegaConf.to_container(load_config(candidate), resolve=True)
+        except Exception:  # noqa: BLE001  (a preset that does not load here is not this run's)
+            continue
+        if (all(config.get(k) == preset.get(k) for k in PRESET_SECTIONS)
+                and config["experiment"]["algorithm"] == preset["experiment"]["algorithm"]):
+            return candidate
+    return None
 
 
 def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: int, record: bool = True) -> dict[str, Any]:
@@ -330,8 +338,8 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
     config = checkpoint_preset(meta["config"], PRESETS[role])
     if config is None:
         raise SystemExit(f"trackers.py: --seed-checkpoint {task}:{seed}={checkpoint}: trained as "
-                         f"{exp['name']!r}, which is no preset, and its env / algorithm settings differ from the "
-                         f"role's preset {PRESETS[role]!r}: train it with mrt-train experiment=PRESET")
+                         f"{exp['name']!r}, which is no preset, and its env / algorithm settings are no preset's "
+                         f"(the role's is {PRESETS[role]!r}): train it with mrt-train experiment=PRESET")
     follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
     core = build_core(kind, dist, episodes, max_steps, follower.preview_steps)
     core.seed(test_seed)
@@ -356,9 +364,21 @@ SEED_NOTES: dict[str, str] = {
         "cost nothing. Shifted, seed 1 succeeded from 82k frames on, and seed 0's model-selection error went "
         "from 1.12 to 0.86 mm."),
     "pointfollow": (
-        "Seed 1 (this machine, an AMD EPYC; 570 CPU-s) is behind Kanayama's mean error (1.05 mm): the preset "
-        "is not robust across seeds at this budget. An earlier seed-1 run on an Intel Xeon scored 0.91 mm "
-        "(its checkpoint is not kept)."),
+        "The role's preset is `pointfollow_residual` (DDPG's correction on top of Kanayama, at most 0.25 of the "
+        "action box; 570 CPU-s each): all three seeds are ahead of Kanayama. The earlier preset, "
+        "`pointfollow_best` (DDPG alone), was not robust across seeds: seeds 1 and 2 (this machine, an AMD "
+        "EPYC; 570 CPU-s) are behind Kanayama's 1.05 mm; only seed 0 beat it. On the model-selection episodes "
+        "(seed 10000, 100 episodes) the residual's seeds 0 / 1 / 2 scored 0.29 / 0.27 / 0.31 mm against "
+        "Kanayama's 1.02 and the earlier bundle's 0.35."),
+    "formation": (
+        "The role's preset is `formation_residual_preview`: IPPO's correction on top of Kanayama over the whole "
+        "action box, each robot seeing where its reference will be after each of the next 4 steps "
+        "(env `preview_steps`: the virtual leader is the mission's own PID, so its coming motion is known; "
+        "without it the observation's reference motion is the leader's last twist, one step late at the start "
+        "of every turn, where the line errors peak). On the model-selection episodes (seed 10000, 100 "
+        "episodes; seed 0, 570 CPU-s each; RMS / mean per-episode max): Kanayama 8.17 / 37.3 mm, "
+        "`formation_residual` (no preview, correction 0.25) 7.63 / 38.1, + the preview 7.38 / 36.7, + "
+        "correction 0.5 6.52 / 34.3, + correction 1.0 (this preset) 4.53 / 25.8."),
 }
 
 
@@ -520,8 +540,8 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 
 # role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
 PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
-           "point_follower": "pointfollow_best", "point_follower_dist": "pointfollow_residual_dist",
-           "formation": "formation_residual"}
+           "point_follower": "pointfollow_residual", "point_follower_dist": "pointfollow_residual_dist",
+           "formation": "formation_residual_preview"}
 QUIET = ["logger.progress_bar=false"]
 
 
@@ -577,17 +597,29 @@ def install(role: str, checkpoint: Path, best_dir: Path) -> dict[str, Any]:
         raise SystemExit(f"trackers.py: --install {role}={checkpoint}: no such checkpoint file")
     meta = read_metadata(checkpoint)
     exp = meta["config"]["experiment"]
+    preset = checkpoint_preset(meta["config"], PRESETS.get(role, exp["name"])) or exp["name"]
     dest = best_dir / role
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(checkpoint, dest / "best.torchrl")
-    prov = {"role": role, "config": exp["name"], "overrides": [], "seed": int(exp["seed"]), "installed_from": str(checkpoint),
+    training = {"best_at_frames": meta.get("frames"), "model_selection": "best periodic held-out evaluation "
+                f"(seed {int(exp['seed']) + 10_000}, {meta['config']['logger']['eval_episodes']} episodes)"}
+    # the run's own summary (mrt-train writes it beside runs/ in its job folder): frames, CPU and wall seconds
+    for parent in checkpoint.parents:
+        summary = parent / "summary.json"
+        if summary.is_file():
+            run = json.loads(summary.read_text())
+            training.update({mine: run[k] for k, mine in (("frames", "frames"), ("cpu_seconds", "cpu_s"),
+                                                           ("seconds", "wall_s")) if k in run})
+            break
+    prov = {"role": role, "config": preset, "overrides": [], "seed": int(exp["seed"]), "installed_from": str(checkpoint),
             "commit": git_commit(), "machine": machine(),
-            "retrain": f"mrt-train experiment={exp['name']}, then OMP_NUM_THREADS=1 .venv/bin/python "
-                       f"benchmarks/trackers.py --install {role}=<its checkpoint.dir>/best.torchrl",
-            "training": {"best_at_frames": meta.get("frames"), "model_selection": "best periodic held-out evaluation "
-                         f"(seed {int(exp['seed']) + 10_000}, {meta['config']['logger']['eval_episodes']} episodes)"}}
+            "retrain": f"mrt-train experiment={preset} experiment.seed={int(exp['seed'])}, then OMP_NUM_THREADS=1 "
+                       f".venv/bin/python benchmarks/trackers.py --install {role}=<its checkpoint.dir>/best.torchrl",
+            "training": training}
+    if preset != exp["name"]:
+        prov["trained_as"] = f"experiment.name={exp['name']} (the settings of {preset})"
     (dest / "provenance.json").write_text(json.dumps(prov, indent=2))
-    print(f"{role}: {checkpoint} ({exp['name']}, best at {meta.get('frames')} frames) -> {dest / 'best.torchrl'}")
+    print(f"{role}: {checkpoint} ({preset}, best at {meta.get('frames')} frames) -> {dest / 'best.torchrl'}")
     return prov
 
 

@@ -280,7 +280,7 @@ def test_a_renamed_run_is_its_preset_only_if_its_settings_are():
     cfg = OmegaConf.to_container(load_config("pointfollow_residual", ["experiment.name=my_run",
                                                                       "collector.max_cpu_seconds=60"]), resolve=True)
     assert trackers.checkpoint_preset(cfg, "pointfollow_residual") == "pointfollow_residual"
-    assert trackers.checkpoint_preset(cfg, "pointfollow_best") is None  # not the residual's settings
+    assert trackers.checkpoint_preset(cfg, "pointfollow_best") == "pointfollow_residual"  # found among the others
     cfg["env"]["residual_scale"] = 0.5
     assert trackers.checkpoint_preset(cfg, "pointfollow_residual") is None
     cfg["experiment"]["name"] = "pointfollow_best"  # a preset's own name is taken at its word
