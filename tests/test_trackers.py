@@ -195,7 +195,7 @@ def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(t
 
 @pytest.mark.parametrize("preset", ["pathfollow_best", "pathfollow_best_dist", "pointfollow_best",
                                     "pointfollow_best_dist", "formation_best", "pointfollow_residual_dist", "pointfollow_residual",
-                                    "formation_residual"])
+                                    "formation_residual", "formation_residual_preview"])
 def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     from mrt_train.config import available_presets, load_config
 
@@ -208,7 +208,8 @@ def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     assert cfg.experiment.torch_threads == 1
     assert bool(cfg.env.kwargs.get("disturbance", False)) == preset.endswith("_dist")
     assert cfg.env.kwargs.obs_mode == "extended"
-    assert len(cfg.env.obs_scale) == 7 + 2 * bool(cfg.env.kwargs.get("last_command", False))
+    kw = cfg.env.kwargs
+    assert len(cfg.env.obs_scale) == 7 + 2 * int(kw.get("preview_steps", 0)) + 2 * bool(kw.get("last_command", False))
 
 
 def test_a_role_without_a_local_checkpoint_is_served_by_its_bundle(tmp_path, monkeypatch):
