@@ -378,7 +378,9 @@ SEED_NOTES: dict[str, str] = {
         "of every turn, where the line errors peak). On the model-selection episodes (seed 10000, 100 "
         "episodes; seed 0, 570 CPU-s each; RMS / mean per-episode max): Kanayama 8.17 / 37.3 mm, "
         "`formation_residual` (no preview, correction 0.25) 7.63 / 38.1, + the preview 7.38 / 36.7, + "
-        "correction 0.5 6.52 / 34.3, + correction 1.0 (this preset) 4.53 / 25.8."),
+        "correction 0.5 6.52 / 34.3, + correction 1.0 (this preset) 4.53 / 25.8. In "
+        "`formation_errors.png` the learned policy chatters by about 2 mm once the leader has stopped (a "
+        "one-step oscillation of the correction); a cost on the change of command would damp it (not tried)."),
 }
 
 
