@@ -36,9 +36,11 @@ def test_the_preview_is_where_the_references_go_whatever_the_robots_do(disturban
     for t in range(40):  # the leader turns in these steps on most of the 8 maps
         obs = core.observation()
         ahead = _world(core, obs[..., 7:7 + 2 * k].reshape(8, 3, k, 2))
-        leader_before = core.leader.pose.clone()
-        core.observation()  # previewing moves nothing
-        torch.testing.assert_close(core.leader.pose, leader_before)
+        leader_before = core.leader.state_dict()
+        core.observation()  # previewing changes nothing of the leader's state (pose, waypoint, PID memory)
+        after = core.leader.state_dict()
+        for key in core.leader.STATE:
+            torch.testing.assert_close(after[key], leader_before[key], rtol=0, atol=0)
         futures = []
         for _ in range(k):
             u = (torch.rand(8, 3, 2, generator=gen) * 2 - 1) * core.high
