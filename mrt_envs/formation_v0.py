@@ -38,7 +38,7 @@ from mrt_envs import TIME_LIMITS
 from mrt_envs.core.drive import FORMATION_RADIUS_MM, LeaderConfig, regular_offsets, ring_edges
 from mrt_envs.dynamics import RobotConfig
 from mrt_envs.envs.factories import track_core
-from mrt_envs.envs.spaces import box, wheel_action_box
+from mrt_envs.envs.spaces import box, preview_bounds, wheel_action_box
 from mrt_envs.geometry import ARENA_HEIGHT_MM, ARENA_WIDTH_MM, CELL_MM
 from mrt_envs.maps import GROUP_CLEARANCE_MM, footprint_cells, rasterise
 from mrt_envs.options import split_kwargs
@@ -351,11 +351,8 @@ class FormationEnv(ParallelEnv):
         if c.neighbours:
             low += [-far_mm] * (2 * (n - 1))
             high += [far_mm] * (2 * (n - 1))
-        if c.preview_steps:  # the reference j steps ahead is at most j steps of its top speed further
-            for j in range(1, c.preview_steps + 1):
-                ahead_mm = reach_mm + j * self.robot.dt_s * ref_speed_mm_s
-                low += [-ahead_mm, -ahead_mm]
-                high += [ahead_mm, ahead_mm]
+        ahead = preview_bounds(reach_mm, c.preview_steps, self.robot.dt_s, ref_speed_mm_s)
+        low, high = low + [-b for b in ahead], high + ahead
         if c.last_command:
             low += [-self.robot.v_max_mm_s, -self.robot.w_max_rad_s]
             high += [self.robot.v_max_mm_s, self.robot.w_max_rad_s]

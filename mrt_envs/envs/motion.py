@@ -10,12 +10,13 @@ import numpy as np
 import torch
 
 from mrt_envs.envs.factories import path_follow_core, point_follow_core
-from mrt_envs.envs.spaces import box, wheel_action_box
+from mrt_envs.envs.spaces import box, preview_bounds, wheel_action_box
 from mrt_envs.render import draw_scene
 from mrt_envs.validation import check_real_array, check_seed
 
 # Observation bound for distances and offsets [mm]: beyond the arena diagonal (2332 mm) with margin.
 DIST_BOUND_MM = 3000.0
+REF_SPEED_BOUND_MM_S = 500.0  # the reference speed entry's bound in the PointFollow observation
 
 
 def _to_action(action, name: str) -> torch.Tensor:
@@ -238,13 +239,11 @@ class PointFollowEnv(_MotionEnv):
         super().__init__(point_follow_core(1, device=device, **kwargs), render_mode)
         c = self.core
         low = [0, -math.pi, -DIST_BOUND_MM, -DIST_BOUND_MM, -math.pi, 0, -10]
-        high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, 500, 10]
+        high = [DIST_BOUND_MM, math.pi, DIST_BOUND_MM, DIST_BOUND_MM, math.pi, REF_SPEED_BOUND_MM_S, 10]
         d = 2 if c.obs_mode == "basic" else 7
         low, high = low[:d], high[:d]
-        for j in range(1, c.preview_steps + 1):  # j steps of the reference's top speed further
-            ahead_mm = DIST_BOUND_MM + j * c.robot.dt_s * 500
-            low += [-ahead_mm, -ahead_mm]
-            high += [ahead_mm, ahead_mm]
+        ahead = preview_bounds(DIST_BOUND_MM, c.preview_steps, c.robot.dt_s, REF_SPEED_BOUND_MM_S)
+        low, high = low + [-b for b in ahead], high + ahead
         if c.last_command:  # the (v, w) sent on the previous step: within the action box
             low += [-c.robot.v_max_mm_s, -c.robot.w_max_rad_s]
             high += [c.robot.v_max_mm_s, c.robot.w_max_rad_s]
