@@ -367,18 +367,23 @@ SEED_NOTES: dict[str, str] = {
         "The role's preset is `pointfollow_residual` (DDPG's correction on top of Kanayama, at most 0.25 of the "
         "action box; 570 CPU-s each): all three seeds are ahead of Kanayama. The earlier preset, "
         "`pointfollow_best` (DDPG alone), was not robust across seeds: seeds 1 and 2 (this machine, an AMD "
-        "EPYC; 570 CPU-s) are behind Kanayama's 1.05 mm; only seed 0 beat it. On the model-selection episodes "
-        "(seed 10000, 100 episodes) the residual's seeds 0 / 1 / 2 scored 0.29 / 0.27 / 0.31 mm against "
-        "Kanayama's 1.02 and the earlier bundle's 0.35."),
+        "EPYC; 570 CPU-s) are behind Kanayama's 1.05 mm; only seed 0 beat it. On the validation episodes "
+        "(seed 10000, 100 episodes: `benchmarks/trackers.py --seed 10000 --no-record`, with `--seed-checkpoint` "
+        "for a run) the residual's seeds 0 / 1 / 2 scored 0.29 / 0.27 / 0.31 mm against Kanayama's 1.02 and "
+        "the earlier bundle's 0.35."),
     "formation": (
         "The role's preset is `formation_residual_preview`: IPPO's correction on top of Kanayama over the whole "
         "action box, each robot seeing where its reference will be after each of the next 4 steps "
         "(env `preview_steps`: the virtual leader is the mission's own PID, so its coming motion is known; "
         "without it the observation's reference motion is the leader's last twist, one step late at the start "
-        "of every turn, where the line errors peak). On the model-selection episodes (seed 10000, 100 "
+        "of every turn, where the line errors peak). On the validation episodes (seed 10000, 100 "
         "episodes; seed 0, 570 CPU-s each; RMS / mean per-episode max): Kanayama 8.17 / 37.3 mm, "
         "`formation_residual` (no preview, correction 0.25) 7.63 / 38.1, + the preview 7.38 / 36.7, + "
-        "correction 0.5 6.52 / 34.3, + correction 1.0 (this preset) 4.53 / 25.8. In "
+        "correction 0.5 6.52 / 34.3, + correction 1.0 (this preset) 4.53 / 25.8. Kanayama and the presets' "
+        "runs: `benchmarks/trackers.py --seed 10000 --no-record` (`--seed-checkpoint` for a run); the two "
+        "intermediate runs (this preset with `env.residual_scale=0.25` / `0.5`) are no preset, so "
+        "`--seed-checkpoint` refuses them: their figures came from the same rollout run on their checkpoints "
+        "by hand, and no command in the repo reproduces them. In "
         "`formation_errors.png` the learned policy chatters by about 2 mm once the leader has stopped (a "
         "one-step oscillation of the correction); a cost on the change of command would damp it (not tried)."),
 }
