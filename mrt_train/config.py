@@ -97,6 +97,10 @@ class OptimConfig:
     # DDPG: the first this many gradient steps train the critic only (a residual actor keeps the
     # classical controller until Q(s, a) means something: critic burn-in, as in residual RL)
     actor_burn_in_updates: int = 0
+    # learning-rate schedule over the run's budget (RunTracker.schedule_lr, before every collector
+    # batch): constant (the thesis), linear or cosine from each network's lr down to lr * lr_end_factor
+    lr_schedule: str = "constant"
+    lr_end_factor: float = 0.0  # the last batch's lr as a fraction of the first's (linear, cosine)
 
 
 @dataclass
@@ -333,6 +337,9 @@ def validate(cfg: DictConfig) -> None:
         v = c.optim[key]
         _check(v is None or v > 0, f"optim.{key}", v, "must be > 0")
     _check(c.optim.updates_per_batch >= 1, "optim.updates_per_batch", c.optim.updates_per_batch, "must be >= 1")
+    _check(c.optim.lr_schedule in LR_SCHEDULES, "optim.lr_schedule", c.optim.lr_schedule,
+           f"must be one of {list(LR_SCHEDULES)}")
+    _check(0 <= c.optim.lr_end_factor <= 1, "optim.lr_end_factor", c.optim.lr_end_factor, "must be in [0, 1]")
     _check(c.optim.actor_burn_in_updates >= 0, "optim.actor_burn_in_updates", c.optim.actor_burn_in_updates, "must be >= 0")
     _check(c.optim.actor_burn_in_updates == 0 or c.experiment.algorithm == "ddpg", "optim.actor_burn_in_updates",
            c.optim.actor_burn_in_updates, "is a DDPG setting (0 for other algorithms)")
@@ -408,6 +415,24 @@ def validate(cfg: DictConfig) -> None:
     _check(c.eval.final_num_envs >= 1, "eval.final_num_envs", c.eval.final_num_envs, "must be >= 1")
     _check(c.eval.final_episodes >= 0, "eval.final_episodes", c.eval.final_episodes, "must be >= 0")
     _check(c.logger.eval_episodes >= 1, "logger.eval_episodes", c.logger.eval_episodes, "must be >= 1")
+
+
+LR_SCHEDULES = ("constant", "linear", "cosine")
+
+
+def lr_factor(schedule: str, progress: float, end_factor: float = 0.0) -> float:
+    """The learning rate as a fraction of its configured value once ``progress`` (in [0, 1]) of the
+    run's budget is spent: 1 throughout for ``constant``; ``linear`` and ``cosine`` (Loshchilov &
+    Hutter, 2017, without restarts) fall from 1 at progress 0 to ``end_factor`` at progress 1.
+    Written here because TorchRL has no schedule and torch's ``LRScheduler`` counts optimizer steps,
+    while a budget may be frames, episodes or (CPU) seconds."""
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"optim.lr_schedule must be one of {list(LR_SCHEDULES)}, got {schedule!r}")
+    p = min(max(float(progress), 0.0), 1.0)
+    if schedule == "constant":
+        return 1.0
+    shape = 1.0 - p if schedule == "linear" else 0.5 * (1.0 + math.cos(math.pi * p))
+    return end_factor + (1.0 - end_factor) * shape
 
 
 def eps_annealing_steps(eps_start: float, eps_min: float, eps_decay: float) -> int:

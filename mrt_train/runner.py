@@ -76,6 +76,7 @@ from torchrl.envs import EnvBase
 from mrt_train.checkpointing import RunCheckpointer, TrainState, read_metadata
 from mrt_train.collectors import EnvFactory, make_collector
 from mrt_train.common import RunLogger, TrainResult, evaluate_episodes, make_env, summarize_episodes
+from mrt_train.config import lr_factor
 from mrt_train.resume_state import (RESUME_STATE_COMPONENTS, CollectorState, EnvState, has_sim_state,
                                     tensordict_from_state, tensordict_state)
 
@@ -147,6 +148,8 @@ class RunTracker:
         if eval_env is not None and has_sim_state(eval_env):
             components["eval_env"] = EnvState(eval_env)
         self.late_components = ("rng", "env", "collector", *collector_components)
+        self.lr_factor = 1.0  # the last schedule_lr's factor
+        self.optimizers = [v for v in components.values() if isinstance(v, torch.optim.Optimizer)]
         self.replay_buffer = replay_buffer
         self.ckpt = RunCheckpointer(cfg, env, components, policy, replay_buffer)
         self._late_resume: tuple[Any, list[str]] | None = None  # (checkpoint, components) left for begin()
@@ -176,6 +179,7 @@ class RunTracker:
         start = time.perf_counter()
         try:
             for data in collector:
+                self.schedule_lr()
                 batch = train_batch(collector, data)
                 line = progress_fn(self.state.frames + batch.frames, batch) if progress else None
                 if line is not None:
@@ -272,6 +276,36 @@ class RunTracker:
         return self.remaining_frames() == 0 or 0 < episodes <= len(self.state.episode_returns)
 
     # -- per batch ------------------------------------------------------------------------------
+    def progress(self) -> float:
+        """The fraction of the run's budget spent, in [0, 1]: the largest of frames / total_frames,
+        episodes / total_episodes and the (CPU) seconds of ``collector.max_seconds`` /
+        ``max_cpu_seconds`` (time counted from :meth:`begin`: a resumed run gets its time afresh)."""
+        s, c = self.state, self.cfg.collector
+        spent = [0.0]
+        if c.total_frames > 0:
+            spent.append(s.frames / c.total_frames)
+        if c.total_episodes > 0:
+            spent.append(len(s.episode_returns) / c.total_episodes)
+        if self.training and c.max_seconds > 0:
+            spent.append((time.perf_counter() - self.start_time) / c.max_seconds)
+        if self.training and c.max_cpu_seconds > 0:
+            spent.append((time.process_time() - self.start_cpu) / c.max_cpu_seconds)
+        return min(max(spent), 1.0)
+
+    def schedule_lr(self) -> None:
+        """Sets every optimiser's learning rates for the next batch from ``optim.lr_schedule``
+        (:func:`mrt_train.config.lr_factor` of :meth:`progress`): each param group's configured lr,
+        kept in the group as ``base_lr`` (so a checkpoint's optimiser state carries it), times the
+        factor. ``constant`` leaves the optimisers alone."""
+        o = self.cfg.optim
+        if o.lr_schedule == "constant":
+            return
+        factor = self.lr_factor = lr_factor(o.lr_schedule, self.progress(), o.lr_end_factor)
+        for optimizer in self.optimizers:
+            for group in optimizer.param_groups:
+                group.setdefault("base_lr", float(group["lr"]))
+                group["lr"] = group["base_lr"] * factor
+
     def moving_average(self) -> float:
         r = self.state.episode_returns[-self.cfg.checkpoint.best_window:]
         return float(np.mean(r)) if r else float("nan")
@@ -302,6 +336,8 @@ class RunTracker:
         metrics["time/elapsed_s"] = elapsed
         metrics["train/episodes"] = len(s.episode_returns)
         metrics["train/updates"] = s.updates
+        if cfg.optim.lr_schedule != "constant":
+            metrics["train/lr_factor"] = self.lr_factor
         self.logger.log(metrics, s.frames)
         if cfg.logger.eval_interval_frames and self.eval_env is not None and s.frames >= s.next_eval:
             self._evaluate(cfg.logger.eval_episodes)

@@ -154,6 +154,28 @@ def test_resume_is_bit_identical_to_the_uninterrupted_run(tmp_path, name):
     assert not differ, f"{len(differ)} tensors differ after the resume, e.g. {differ[:3]}"
 
 
+def test_resume_keeps_the_lr_schedule_of_the_whole_budget(tmp_path, monkeypatch):
+    """optim.lr_schedule follows the frames of the configured budget: a run stopped halfway (its
+    total_frames unchanged, unlike the cut above, which would change the schedule) and resumed
+    ends bit for bit like the uninterrupted one."""
+    from mrt_train.runner import RunTracker
+
+    sched = ("optim.lr_schedule=cosine", "optim.lr_end_factor=0.1")
+    budget = RESUME_CASES["ddqn_astar"][2]
+    ref, ref_parts = _tiny_run("ddqn_astar", tmp_path / "ref", budget, *sched)
+    step = RunTracker.step
+    with monkeypatch.context() as m:  # a stop after the halfway checkpoint, like a kill
+        m.setattr(RunTracker, "step", lambda self, *a: step(self, *a) or self.state.frames >= budget // 2)
+        _tiny_run("ddqn_astar", tmp_path / "cut", budget, *sched)
+    res, res_parts = _tiny_run("ddqn_astar", tmp_path / "cut", budget, *sched, "checkpoint.resume=auto")
+    assert res.start_frames == budget // 2 and res.updates == ref.updates > 0
+    assert res.episode_returns == ref.episode_returns and res.eval_returns == ref.eval_returns
+    want, got = _weights(ref_parts), _weights(res_parts)
+    assert not [k for k in want if not torch.equal(want[k], got[k])]
+    lrs = [g["lr"] for g in ref_parts.optimizer.param_groups]
+    assert lrs == [g["lr"] for g in res_parts.optimizer.param_groups] and lrs[0] < ref_parts.optimizer.param_groups[0]["base_lr"]
+
+
 def test_env_state_dict_continues_episodes_in_flight_bit_for_bit():
     """Every batched env's state_dict (the simulation, through nn.Module's extra state) restored
     into a fresh env of the same arguments continues the same steps, resets included."""
