@@ -170,6 +170,7 @@ class NetworkConfig:
     encoder: str = "compact"  # GridPath: compact, conv (fig 3.8), resnet18 (fig 3.9), resnet50 (fig 3.12)
     preprocess: str = "onehot"  # GridPath label map -> float: onehot or scale
     head_cells: list[int] = field(default_factory=lambda: [256])  # GridPath FC widths after the conv body
+    frames: int = 0  # GridPath: only the observation's newest this many frames go into the net (0: all 4, the thesis)
     actor_cells: list[int] = field(default_factory=lambda: [64, 64])  # control policy MLP widths
     critic_cells: list[int] = field(default_factory=lambda: [64, 64])  # control Q / V MLP widths
     shared_critic: bool = False  # PPO control: critic shares the actor's trunk
@@ -388,6 +389,8 @@ def validate(cfg: DictConfig) -> None:
     from mrt_train.networks import ENCODERS  # the encoders that exist are the valid names
 
     _check(c.network.encoder in ENCODERS, "network.encoder", c.network.encoder, f"must be one of {', '.join(ENCODERS)}")
+    _check(0 <= c.network.frames <= 4, "network.frames", c.network.frames,
+           "must be in [0, 4] (the GridPath observation's 4 frames; 0 uses all of them)")
     _check(c.network.preprocess in ("onehot", "scale"), "network.preprocess", c.network.preprocess, "must be onehot or scale")
     _check(c.logger.backend in ("", "csv", "tensorboard", "wandb"), "logger.backend", c.logger.backend,
            "must be '', csv, tensorboard or wandb")

@@ -271,11 +271,34 @@ def compact_qnet(in_shape: Sequence[int] = (4, 43, 75), num_actions: int = 8,
 ENCODERS = {"conv": conv_qnet, "resnet18": resnet18, "resnet50": resnet50, "compact": compact_qnet}
 
 
-def make_grid_net(name: str, in_shape: Sequence[int], out_features: int | None, **kwargs) -> ImageNet:
-    """Builds one of :data:`ENCODERS`; ``out_features=None`` returns the trunk without output layer."""
+class NewestFrames(nn.Module):
+    """``[*B, F, H, W]`` -> ``[*B, k, H, W]``, the newest ``k`` frames (GridPath's frame ``F - 1`` is
+    the newest). A static map with the robot at the crop's centre is Markov in its newest frame;
+    the first conv then reads a quarter of the channels, which makes a training update of the
+    compact net about 3x cheaper on a CPU (``benchmarks/encoders.py`` times both)."""
+
+    def __init__(self, k: int) -> None:
+        super().__init__()
+        self.k = k
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs[..., -self.k:, :, :]
+
+
+def make_grid_net(name: str, in_shape: Sequence[int], out_features: int | None, frames: int = 0,
+                  **kwargs) -> ImageNet:
+    """Builds one of :data:`ENCODERS`; ``out_features=None`` returns the trunk without output layer.
+    ``frames=k`` (``network.frames``) feeds it only the observation's newest ``k`` frames (0: all)."""
     if name not in ENCODERS:
         raise ValueError(f"network.encoder must be one of {sorted(ENCODERS)}, got {name!r}")
-    return ENCODERS[name](in_shape, out_features, **kwargs)
+    if not 0 <= frames <= in_shape[0]:
+        raise ValueError(f"network.frames must be in [0, {in_shape[0]}] (the observation has {in_shape[0]} "
+                         f"frames; 0 uses all of them), got {frames}")
+    if frames == 0 or frames == in_shape[0]:
+        return ENCODERS[name](in_shape, out_features, **kwargs)
+    net = ENCODERS[name]((frames, *in_shape[1:]), out_features, **kwargs)
+    net.preprocess = nn.Sequential(NewestFrames(frames), net.preprocess)  # no parameters: same state_dict keys
+    return net
 
 
 class DuelingQNet(nn.Module):

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -158,3 +161,45 @@ def test_sac_presets_build_the_six_layer_q_network_of_fig_3_18(preset):
 def test_unknown_encoder_names_the_choices():
     with pytest.raises(ValueError, match="network.encoder"):
         N.make_grid_net("vgg", COMPACT_SHAPE, 8)
+
+
+def test_network_frames_feeds_only_the_newest_frames():
+    """network.frames=1: the Q-values depend on the observation's newest frame alone (GridPath's
+    frame 3), and the first conv reads 4 one-hot channels instead of 16."""
+    torch.manual_seed(0)
+    net, full = N.make_grid_net("compact", (4, 15, 23), 8, frames=1), N.make_grid_net("compact", (4, 15, 23), 8)
+    assert net.body[0].in_channels == 4 and full.body[0].in_channels == 16
+    obs = torch.randint(-1, 3, (5, 4, 15, 23), dtype=torch.int8)
+    older = obs.clone()
+    older[:, :3] = torch.randint(-1, 3, (5, 3, 15, 23), dtype=torch.int8)
+    newest = obs.clone()
+    newest[:, 3] = torch.randint(-1, 3, (5, 15, 23), dtype=torch.int8)
+    with torch.no_grad():
+        assert torch.equal(net(obs), net(older))
+        assert not torch.allclose(net(obs), net(newest))
+    assert net.state_dict().keys() == full.state_dict().keys()  # same names: loaders need no special case
+
+
+@pytest.mark.parametrize("frames", [5, -1])
+def test_network_frames_out_of_range_is_refused_by_name(frames):
+    with pytest.raises(ValueError, match=r"network.frames must be in \[0, 4\]"):
+        N.make_grid_net("compact", COMPACT_SHAPE, 8, frames=frames)
+    from mrt_train.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="network.frames"):
+        load_config("gridpath_best", [f"network.frames={frames}"])
+
+
+def test_a_checkpoint_trained_on_the_newest_frame_loads_with_it(tmp_path):
+    """A planner trained with network.frames=1 comes back from its checkpoint through the safe
+    loader with the one-frame net (the config in the checkpoint rebuilds it)."""
+    from _tiny_runs import tiny_run, train_tiny
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from planner import load_policy
+
+    path = train_tiny({"planner": tiny_run("planner", "network.frames=1")}, tmp_path)["planner"]
+    cfg, policy, _ = load_policy(path)
+    assert cfg.network.frames == 1
+    convs = [m for m in policy.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert convs[0].in_channels == 4

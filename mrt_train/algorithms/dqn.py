@@ -77,11 +77,13 @@ def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
     n_actions = env.action_spec.space.n
     if is_image_obs(env) and cfg.network.get("dueling", False):
         trunk = make_grid_net(cfg.network.encoder, obs_shape(env), None, head_cells=list(cfg.network.head_cells),
-                              preprocess=cfg.network.preprocess)
+                              preprocess=cfg.network.preprocess,
+                              frames=cfg.network.get("frames", 0))
         return DuelingQNet(trunk, n_actions)
     if is_image_obs(env):
         return make_grid_net(cfg.network.encoder, obs_shape(env), n_actions,
-                             head_cells=list(cfg.network.head_cells), preprocess=cfg.network.preprocess)
+                             head_cells=list(cfg.network.head_cells), preprocess=cfg.network.preprocess,
+                             frames=cfg.network.get("frames", 0))
     return mlp(obs_shape(env)[-1], n_actions, list(cfg.network.head_cells))
 
 

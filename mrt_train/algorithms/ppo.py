@@ -53,7 +53,8 @@ def _discrete_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[Probabilistic
     n_actions = env.action_spec.space.n
     if is_image_obs(env):
         trunk = make_grid_net(cfg.network.encoder, obs_shape(env), None, head_cells=list(cfg.network.head_cells),
-                              preprocess=cfg.network.preprocess)
+                              preprocess=cfg.network.preprocess,
+                              frames=cfg.network.get("frames", 0))
         width = trunk.out_features
     else:
         cells = list(cfg.network.actor_cells)
