@@ -454,9 +454,11 @@ def section_lines(record: dict[str, Any]) -> list[str]:
         lines += ["", "The 30-minute wall-clock target of one training command is not measured on a quiet machine."]
     tr = record.get("training")
     if tr:
-        lines += ["", f"Training: `mrt-train experiment={PRESET}` equivalent in-process, {tr['frames']:,} frames, "
-                      f"{tr['updates']:,} updates, {tr['cpu_s'] / 60:.1f} CPU-minutes ({tr['wall_s'] / 60:.1f} wall-"
-                      f"minutes on the loaded machine); best.torchrl picked by the periodic held-out evaluation at "
+        how = (f"`{tr['command']}` ({tr.get('timing', 'the training loop')})" if tr.get("command")
+               else f"`mrt-train experiment={PRESET}` equivalent in-process")
+        lines += ["", f"Training: {how}, {tr['frames']:,} frames, "
+                      f"{tr['updates']:,} updates, {tr['cpu_s'] / 60:.1f} CPU-minutes, {tr['wall_s'] / 60:.1f} wall-"
+                      f"minutes; best.torchrl picked by the periodic held-out evaluation at "
                       f"{record.get('best_frames')} frames."]
     if record.get("test") and not tr:
         lines += ["", f"Checkpoint evaluated: `{record.get('checkpoint')}` (its best.torchrl at {record.get('best_frames')} "
@@ -589,12 +591,17 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--seed-run {item!r}: expected S=JOB_DIR, e.g. 3=runs/{PRESET}_s3/20261221-233754_s3")
         training, path = job_training(Path(job))
         training.update(load_during=args.load_during, machine=machine())
+        load_before = load_average()
         cfg, policy, meta = load_policy(path)
         if int(cfg.experiment.seed) != int(seed_text):
             p.error(f"--seed-run {item!r}: that job trained experiment.seed={cfg.experiment.seed}")
         tests = {d: test_all_sets(policy, cfg, args.episodes, d) for d in DECODINGS}
         if not args.no_record:
             print(f"seed {seed_text} -> {save_seed_row(int(seed_text), training, tests, meta.get('frames'), git_commit(), str(path))}")
+        if int(seed_text) == 0:  # seed 0's job is the main table's, its evaluations the curve's
+            record["training"] = training
+            set_main_table(record, path, meta, tests, args.episodes, load_before)
+            main_measured = True
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
         run_ablation(args.ablation_frames, args.ablation_episodes, rows)
