@@ -1,17 +1,16 @@
 # The GridPath planner of issue 10: the thesis task (24 x 40, 3 obstacles of 2-4 cells, start-goal
 # >= 32 cells, 1,000 steps), DDQN + dueling head + a large-margin loss against A*'s moves in *every*
 # sampled state (every move that starts a shortest path: ties are not broken for the net), on a
-# 47 x 79 crop that shows the whole map from every cell. Not a thesis run.
+# 47 x 79 crop that shows the whole map from every cell, the net reading the newest of the 4 frames,
+# the learning rate cosine-annealed over the budget. Not a thesis run.
 #   mrt-train experiment=gridpath_best
-#   .venv/bin/python benchmarks/planner.py --checkpoint runs/checkpoints/gridpath_best/best.torchrl
-# Measured (benchmarks/RESULTS.md, section "Planner", with the ablation): 21.0 CPU-minutes on one
-# torch thread for this budget, evaluations included (55 wall-minutes on a 2-core machine shared with
-# other jobs at load 2-4: the 30-minute wall-clock target is not measured on a quiet machine); best
-# model at 524,288 frames; on 1,000 held-out thesis-task maps, played greedily (argmax Q), success
-# 0.991 [0.983, 0.995], 91.1 % of the episodes as good as A*, mean return -14.35 against A*'s -2.24
-# (each failure a loop that costs ~ -1000 to -3000); 0.958 and 0.969 on the two harder sets. Played
-# loop-free (mrt-eval --decoding loop_free, mrt_train/decoding.py): success 1.000 [0.996, 1.000], mean
-# return -2.43 (gap 0.19), 91.6 % as good as A*; 1.000 and 1.000 on the harder sets.
+#   .venv/bin/python benchmarks/planner.py --seed-run 0=<the job's folder>
+# Measured: benchmarks/RESULTS.md, section "Planner" (test maps, 4 training seeds, the ablation).
+# Chosen on 1,000 validation maps (seed 600000, `mrt-eval CKPT --episodes 1000 --seed 600000
+# --num-envs 100 [--decoding loop_free]`), training seed 0, greedy success / as good as A*:
+# the preset before (all 4 frames, constant lr, batch 32) 98.0 % / 89.0 %; + cosine lr 99.1 % /
+# 89.6 %; + newest frame only, batch 64: 99.0 % / 92.8 % (loop-free: gap to A* 0.54 -> 0.44 -> 0.21);
+# the newest frame with 40 updates of 32 per batch instead: 98.3 % / 88.8 %, at 17 % more CPU.
 experiment: {name: gridpath_best, algorithm: dqn, source: "issue 10 planner, 2-core CPU", seed: 0}
 env:
   id: mrt_envs/GridPath-v0
@@ -20,13 +19,19 @@ env:
   # thesis's 43 x 75 misses it in ~4 of 64 episodes' starts (the ablation has a row for it)
   kwargs: {max_steps: 1000, min_start_goal_cells: 32, crop: [47, 79]}
 collector: {frames_per_batch: 1024, total_frames: 655360, learning_starts: 4096}
-buffer: {capacity: 100000, batch_size: 32}
-optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0}
+# batch 64: an update of the one-frame net at batch 64 costs less than one of the 4-frame net at 32
+# (benchmarks/encoders.py --update times the two nets at batch 32)
+buffer: {capacity: 100000, batch_size: 64}
+# cosine from 5e-4 to 1e-5 over the 655,360 frames: the late policies stop swinging between
+# evaluations (constant lr: held-out mean return -12 to -69 from one 65k-frame point to the next)
+optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0, lr_schedule: cosine, lr_end_factor: 0.02}
 # DDQN (table 3.5's algorithm) with a hard target copy every 250 gradient steps (the ablation's
 # plain-DQN-target row is within the noise of one seed at 65k frames: kept as the thesis's choice)
 loss: {gamma: 0.99, loss_function: smooth_l1, double_dqn: true, delay_value: true, target_update_period: 250}
 exploration: {eps_start: 1.0, eps_min: 0.05, eps_decay: 0.999985}   # ~200k frames to eps_min
-network: {encoder: compact, preprocess: onehot, head_cells: [256], dueling: true}
+# frames: 1, the newest frame only: the map is static and the robot at the crop's centre, so the
+# newest frame is the whole state; the first conv reads 4 one-hot channels instead of 16
+network: {encoder: compact, preprocess: onehot, head_cells: [256], dueling: true, frames: 1}
 # A*'s moves are known in every state (the env's optimal_actions, stored beside each transition):
 # the DQfD margin J_E = max_a [Q(s, a) + l(a)] - max_{a_E optimal} Q(s, a_E), l = 0 on A*'s moves,
 # on every sampled transition (not only on A*-driven ones) makes one of A*'s moves the greedy one
