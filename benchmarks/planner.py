@@ -78,6 +78,8 @@ ABLATION: list[tuple[str, list[str]]] = [
     ("- dueling head", ["network.dueling=false"]),
     ("- double DQN (DQN target with the target net)", ["loss.double_dqn=false"]),
     ("43 x 75 crop (thesis) instead of 47 x 79", ["env.kwargs.crop=[43,75]"]),
+    ("- cosine lr schedule (constant lr)", ["optim.lr_schedule=constant"]),
+    ("- newest frame only (all 4 frames into the net)", ["network.frames=0"]),
 ]
 QUIET = ["logger.backend=csv", "logger.progress_bar=false"]
 
@@ -383,6 +385,19 @@ def scaled_eps_decay(frames: int) -> float:
     return float((e.eps_min / e.eps_start) ** (1.0 / (fraction * frames)))
 
 
+def preset_digest() -> str:
+    """A digest of the preset's resolved config: an ablation row trained on another version of the
+    preset is marked as such in the table."""
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import load_config
+
+    text = json.dumps(OmegaConf.to_container(load_config(PRESET), resolve=True), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def run_ablation(frames: int, episodes: int, rows: list[int] | None = None) -> None:
     """Trains and evaluates the rows of ABLATION numbered ``rows`` (None: all); each lands in ABLATION_DIR."""
     ABLATION_DIR.mkdir(parents=True, exist_ok=True)
@@ -397,7 +412,8 @@ def run_ablation(frames: int, episodes: int, rows: list[int] | None = None) -> N
         _, policy, meta = load_policy(best)
         held = evaluate_on(policy, cfg, {}, ABLATION_SEED, episodes)
         row = {"label": label, **record, "best_frames": meta.get("frames"), "held_out": held,
-               "settings": {"frames": frames, "episodes": episodes}, "commit": git_commit()}
+               "settings": {"frames": frames, "episodes": episodes}, "commit": git_commit(),
+               "preset_digest": preset_digest()}
         (ABLATION_DIR / f"row{i}.json").write_text(json.dumps(row, indent=2))
         print(f"  success {held['success_rate']:.3f}, return {held['reward_mean']:.2f} (A* "
               f"{held['optimal_return_mean']:.2f}), as good as A* {held['optimal_rate']:.3f}, "
@@ -499,12 +515,19 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       f"evaluation, then deterministic episodes on the ablation's own maps (seed {ABLATION_SEED}).",
                   "", "| variant | success [95 % CI] | mean return | A* | as good as A* | worst | CPU-s | frames | "
                       "best at frames |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        today, stale = preset_digest(), []
         for label, row in record["ablation"].items():
             f = row["held_out"]
             lo, hi = f["success_ci"]
+            if row.get("preset_digest") != today:
+                stale.append(label)
+                label = f"{label} (an older {PRESET}, commit {row.get('commit', '?')})"
             lines.append(f"| {label} | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | {f['reward_mean']:.2f} | "
                          f"{f['optimal_return_mean']:.2f} | {_pct(f['optimal_rate'])} | {f['worst_return']:.1f} | "
                          f"{row['cpu_s']:.0f} | {row['frames']:,} | {row.get('best_frames')} |")
+        if stale:
+            lines += ["", f"{len(stale)} row(s) were trained on an older version of the preset than today's: compare "
+                          "them with the row of their own version only (rerun: `--ablation-rows`)."]
         missing = [label for label, _ in ABLATION if label not in record["ablation"]]
         if missing:
             lines += ["", "Not measured yet (run `benchmarks/planner.py --ablation-rows N`): " + "; ".join(missing) + "."]

@@ -66,3 +66,20 @@ def test_a_job_folder_of_mrt_train_becomes_a_seed_row(tmp_path):
     assert training["wall_s"] == pytest.approx(24 * 60 + 10.5) and training["cpu_s"] == pytest.approx(1451.0)
     with pytest.raises(SystemExit, match="no summary.json"):
         planner.job_training(tmp_path)
+
+
+def test_ablation_rows_of_an_older_preset_are_marked(monkeypatch):
+    """A row whose preset digest is not today's preset's is labelled with its commit, and the
+    section says how many such rows there are; a row of today's preset is not."""
+    held = {"success_rate": 0.9, "success_ci": [0.85, 0.93], "reward_mean": -5.0, "optimal_return_mean": -2.2,
+            "optimal_rate": 0.8, "worst_return": -30.0}
+    row = {"held_out": held, "cpu_s": 100.0, "frames": 65536, "best_frames": 65536,
+           "settings": {"frames": 65536, "episodes": 300}}
+    today = planner.preset_digest()
+    record = {"machine": "m", "commit": "c", "load_before": 0.0, "load_after": 0.0,
+              "ablation": {"now": {**row, "preset_digest": today, "commit": "new1"},
+                           "before": {**row, "preset_digest": "0" * 16, "commit": "old1"}}}
+    monkeypatch.setattr(planner, "seed_rows", lambda: [])
+    text = "\n".join(planner.section_lines(record))
+    assert "| now |" in text and f"| before (an older {planner.PRESET}, commit old1) |" in text
+    assert "1 row(s) were trained on an older version" in text
