@@ -512,7 +512,11 @@ def section_lines(record: dict[str, Any]) -> list[str]:
         lines += ["", f"Ablation ({budgets}: shorter than the preset's budget): each row is the preset with one "
                       "ingredient removed, trained on the thesis task (epsilon annealed over the same fraction of "
                       "the budget, 100-episode periodic evaluations), best model by the periodic held-out "
-                      f"evaluation, then deterministic episodes on the ablation's own maps (seed {ABLATION_SEED}).",
+                      f"evaluation, then deterministic episodes on the ablation's own maps (seed {ABLATION_SEED}). "
+                      "The cosine learning rate anneals over each row's own budget, so at a tenth of the preset's "
+                      "frames it falls while the net is still learning fast: its row measures that short schedule, "
+                      "not the full budget's (the full-budget choice, on validation maps, is in the preset's header, "
+                      "mrt_train/configs/gridpath_best.yaml).",
                   "", "| variant | success [95 % CI] | mean return | A* | as good as A* | worst | CPU-s | frames | "
                       "best at frames |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
         today, stale = preset_digest(), []
