@@ -7,7 +7,8 @@
 #   .venv/bin/python benchmarks/planner.py --seed-run 0=<the job's folder>
 # Measured: benchmarks/RESULTS.md, section "Planner" (test maps, 4 training seeds, the ablation).
 # Chosen on 1,000 validation maps (seed 600000, `mrt-eval CKPT --episodes 1000 --seed 600000
-# --num-envs 100 [--decoding loop_free]`), training seed 0, greedy success / as good as A*:
+# --num-envs 100 [--decoding loop_free]`; 100 worlds, so a world's later maps can differ between two
+# policies), training seed 0, greedy success / as good as A*:
 # the preset before (all 4 frames, constant lr, batch 32) 98.0 % / 89.0 %; + cosine lr 99.1 % /
 # 89.6 %; + newest frame only, batch 64: 99.0 % / 92.8 % (loop-free: gap to A* 0.54 -> 0.44 -> 0.21);
 # the newest frame with 40 updates of 32 per batch instead: 98.3 % / 88.8 %, at 17 % more CPU.
