@@ -56,26 +56,27 @@ def encoder_timings(batch: int = 64, repeats: int = 3, names: Sequence[str] = ("
     return out
 
 
-def update_timings(frames: Sequence[int] = (4, 1), batch: int = 32, rounds: int = 40,
-                   shape: Sequence[int] = (4, 47, 79)) -> dict[int, list[float]]:
-    """Seconds of one DDQN update of gridpath_best's dueling compact net per ``network.frames``
-    value, ``rounds`` each, interleaved (one update of each value per round, after a warm-up)."""
+def update_timings(variants: Sequence[tuple[int, int]] = ((4, 32), (1, 32), (1, 64)), rounds: int = 40,
+                   shape: Sequence[int] = (4, 47, 79)) -> dict[tuple[int, int], list[float]]:
+    """Seconds of one DDQN update of gridpath_best's dueling compact net per (``network.frames``,
+    batch) variant, ``rounds`` each, interleaved (one update of each variant per round, after a
+    warm-up)."""
     gen = torch.Generator().manual_seed(0)
-    obs = torch.randint(-1, 3, (batch, *shape), generator=gen).to(torch.int8)
-    nets = {k: DuelingQNet(make_grid_net("compact", shape, None, frames=k, head_cells=[256]), 8) for k in frames}
-    optims = {k: torch.optim.Adam(net.parameters(), lr=5e-4) for k, net in nets.items()}
-    times: dict[int, list[float]] = {k: [] for k in frames}
+    times: dict[tuple[int, int], list[float]] = {v: [] for v in variants}
+    obs = {v: torch.randint(-1, 3, (v[1], *shape), generator=gen).to(torch.int8) for v in variants}
+    nets = {v: DuelingQNet(make_grid_net("compact", shape, None, frames=v[0], head_cells=[256]), 8) for v in variants}
+    optims = {v: torch.optim.Adam(net.parameters(), lr=5e-4) for v, net in nets.items()}
     for r in range(rounds + 1):
-        for k, net in nets.items():
+        for v, net in nets.items():
             start = time.perf_counter()
-            q = net(obs)
+            q = net(obs[v])
             with torch.no_grad():  # double DQN: the online net's and the target net's Q of the next states
-                net(obs), net(obs)
+                net(obs[v]), net(obs[v])
             q.mean().backward()
-            optims[k].step()
-            optims[k].zero_grad(set_to_none=True)
+            optims[v].step()
+            optims[v].zero_grad(set_to_none=True)
             if r:
-                times[k].append(time.perf_counter() - start)
+                times[v].append(time.perf_counter() - start)
     return times
 
 
@@ -84,7 +85,7 @@ def main() -> None:
     import statistics
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--update", action="store_true", help="time gridpath_best's update, 4 frames vs 1, into RESULTS.md")
+    p.add_argument("--update", action="store_true", help="time gridpath_best's update (4 frames vs 1; batch 32, 64) into RESULTS.md")
     p.add_argument("--rounds", type=int, default=40)
     p.add_argument("--no-record", action="store_true", help="print only")
     args = p.parse_args()
@@ -98,13 +99,15 @@ def main() -> None:
     times = update_timings(rounds=args.rounds)
     med = {k: statistics.median(v) * 1e3 for k, v in times.items()}
     lines = ["## Encoders: one gridpath_best update, all 4 frames vs `network.frames=1` (`benchmarks/encoders.py --update`)",
-             "", f"Machine: {machine()}; commit {git_commit()}; median of {args.rounds} interleaved updates each "
-             f"(batch 32, 4 x 47 x 79 observation, dueling compact net: forward with gradients, two target "
+             "", f"Machine: {machine()}; commit {git_commit()}; median of {args.rounds} interleaved updates per variant "
+             f"(4 x 47 x 79 observation, dueling compact net: forward with gradients, two target "
              f"forwards, backward, Adam); 1-minute load average {before:.1f} before, {load_average():.1f} after.", "",
-             "| network.frames | ms per update (median) | min - max |", "|---|---:|---:|"]
-    for k, v in times.items():
-        lines.append(f"| {k} | {med[k]:.1f} | {min(v) * 1e3:.1f} - {max(v) * 1e3:.1f} |")
-    lines += ["", f"Ratio: the newest frame alone makes an update {med[4] / med[1]:.2f}x cheaper."]
+             "| network.frames | batch | ms per update (median) | min - max |", "|---|---:|---:|---:|"]
+    for (k, b), v in times.items():
+        lines.append(f"| {k} | {b} | {med[k, b]:.1f} | {min(v) * 1e3:.1f} - {max(v) * 1e3:.1f} |")
+    lines += ["", f"Ratios: at batch 32 the newest frame alone makes an update {med[4, 32] / med[1, 32]:.2f}x cheaper; "
+                  f"gridpath_best's update (1 frame, batch 64) costs {med[1, 64] / med[4, 32]:.2f}x the old "
+                  "preset's (4 frames, batch 32)."]
     print("\n".join(lines))
     if not args.no_record:
         print(f"wrote {write_section('encoders', lines)}")

@@ -275,7 +275,7 @@ class NewestFrames(nn.Module):
     """``[*B, F, H, W]`` -> ``[*B, k, H, W]``, the newest ``k`` frames (GridPath's frame ``F - 1`` is
     the newest). A static map with the robot at the crop's centre is Markov in its newest frame;
     the first conv then reads a quarter of the channels, which makes a training update of the
-    compact net about 3x cheaper on a CPU (``benchmarks/encoders.py`` times both)."""
+    compact net about 2.4x cheaper on a CPU (``benchmarks/encoders.py --update`` times both)."""
 
     def __init__(self, k: int) -> None:
         super().__init__()

@@ -20,8 +20,8 @@ env:
   # thesis's 43 x 75 misses it in ~4 of 64 episodes' starts (the ablation has a row for it)
   kwargs: {max_steps: 1000, min_start_goal_cells: 32, crop: [47, 79]}
 collector: {frames_per_batch: 1024, total_frames: 655360, learning_starts: 4096}
-# batch 64: an update of the one-frame net at batch 64 costs less than one of the 4-frame net at 32
-# (benchmarks/encoders.py --update times the two nets at batch 32)
+# batch 64: an update of the one-frame net at batch 64 costs about what one of the 4-frame net at
+# batch 32 did (benchmarks/encoders.py --update: 0.9x)
 buffer: {capacity: 100000, batch_size: 64}
 # cosine from 5e-4 to 1e-5 over the 655,360 frames: the late policies stop swinging between
 # evaluations (constant lr: held-out mean return -12 to -69 from one 65k-frame point to the next)
