@@ -303,12 +303,14 @@ def checkpoint_preset(config: dict[str, Any], role_preset: str) -> str | None:
     sections the run's equal, else None."""
     from omegaconf import OmegaConf
 
-    from mrt_train.config import available_presets, load_config
+    from mrt_train.config import available_presets, from_dict, load_config
 
     name = config["experiment"]["name"]
     names = available_presets()
     if name in names:
         return name
+    # through the schema: keys added since the run (e.g. optim.lr_schedule) get their defaults
+    config = OmegaConf.to_container(from_dict(config), resolve=True)
     for candidate in [role_preset, *sorted(n for n in names if n != role_preset)]:
         try:
             preset = OmegaConf.to_container(load_config(candidate), resolve=True)
