@@ -24,6 +24,7 @@ are this project's choice and are constructor arguments:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -283,6 +284,12 @@ class NewestFrames(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return obs[..., -self.k:, :, :]
+
+
+def grid_net_options(network: Any) -> dict[str, Any]:
+    """The ``network`` config's keyword arguments of :func:`make_grid_net` besides the widths (a run
+    config written before ``network.frames`` existed reads all frames)."""
+    return {"preprocess": network.preprocess, "frames": network.get("frames", 0)}
 
 
 def make_grid_net(name: str, in_shape: Sequence[int], out_features: int | None, frames: int = 0,

@@ -30,7 +30,7 @@ from mrt_train.algorithms.demos import ExpertMixer, large_margin_loss
 from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
 from mrt_train.common import TrainResult, clip_and_step, is_image_obs, obs_shape, train_algorithm
 from mrt_train.config import eps_annealing_steps
-from mrt_train.networks import DuelingQNet, make_grid_net, mlp
+from mrt_train.networks import DuelingQNet, grid_net_options, make_grid_net, mlp
 
 
 class EpsilonGreedyQ(TensorDictModuleBase):
@@ -77,13 +77,11 @@ def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
     n_actions = env.action_spec.space.n
     if is_image_obs(env) and cfg.network.get("dueling", False):
         trunk = make_grid_net(cfg.network.encoder, obs_shape(env), None, head_cells=list(cfg.network.head_cells),
-                              preprocess=cfg.network.preprocess,
-                              frames=cfg.network.get("frames", 0))
+                              **grid_net_options(cfg.network))
         return DuelingQNet(trunk, n_actions)
     if is_image_obs(env):
         return make_grid_net(cfg.network.encoder, obs_shape(env), n_actions,
-                             head_cells=list(cfg.network.head_cells), preprocess=cfg.network.preprocess,
-                             frames=cfg.network.get("frames", 0))
+                             head_cells=list(cfg.network.head_cells), **grid_net_options(cfg.network))
     return mlp(obs_shape(env)[-1], n_actions, list(cfg.network.head_cells))
 
 

@@ -32,7 +32,7 @@ from mrt_train.collectors import make_collector
 from mrt_train.common import (TrainResult, clip_and_step, finished_episode_returns, is_image_obs, make_replay_buffer,
                               obs_shape, total_loss, train_algorithm)
 from mrt_train.distributions import ScaledBeta
-from mrt_train.networks import BetaHead, make_grid_net, mlp, ppo_beta_actor_net, value_net
+from mrt_train.networks import BetaHead, grid_net_options, make_grid_net, mlp, ppo_beta_actor_net, value_net
 from mrt_train.runner import BatchOutcome, RunTracker
 
 
@@ -53,8 +53,7 @@ def _discrete_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[Probabilistic
     n_actions = env.action_spec.space.n
     if is_image_obs(env):
         trunk = make_grid_net(cfg.network.encoder, obs_shape(env), None, head_cells=list(cfg.network.head_cells),
-                              preprocess=cfg.network.preprocess,
-                              frames=cfg.network.get("frames", 0))
+                              **grid_net_options(cfg.network))
         width = trunk.out_features
     else:
         cells = list(cfg.network.actor_cells)
