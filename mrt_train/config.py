@@ -85,6 +85,8 @@ class CollectorConfig:
 class BufferConfig:
     capacity: int = 5000  # replay memory capacity K (off-policy)
     batch_size: int = 64  # minibatch N
+    mirror: bool = False  # GridPath DQN: reflect each sampled transition by one of the arena's 4
+    # symmetries at random, moves relabelled (mrt_train.symmetry); the thesis does not
 
 
 @dataclass
@@ -334,6 +336,9 @@ def validate(cfg: DictConfig) -> None:
     _check(c.collector.learning_starts >= 0, "collector.learning_starts", c.collector.learning_starts, "must be >= 0")
     _check(c.buffer.capacity >= 1, "buffer.capacity", c.buffer.capacity, "must be >= 1")
     _check(c.buffer.batch_size >= 1, "buffer.batch_size", c.buffer.batch_size, "must be >= 1")
+    _check(not c.buffer.mirror or (c.experiment.algorithm == "dqn" and "GridPath" in c.env.id), "buffer.mirror",
+           c.buffer.mirror, f"reflects GridPath transitions for the dqn trainer; this run is {c.experiment.algorithm} "
+           f"on {c.env.id}: set buffer.mirror=false")
     for key in ("lr", "actor_lr", "critic_lr"):
         v = c.optim[key]
         _check(v is None or v > 0, f"optim.{key}", v, "must be > 0")

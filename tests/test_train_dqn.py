@@ -210,3 +210,41 @@ def test_epsilon_greedy_runs_q_only_where_it_exploits_and_acts_as_the_pair(eps):
     greedy = new.policy(td.clone())["action"]
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         assert torch.equal(new.exploration_policy(td.clone())["action"], greedy)
+
+
+@pytest.mark.parametrize("double_dqn", [True, False])
+def test_margin_loss_reads_the_q_values_of_the_td_pass(double_dqn, monkeypatch):
+    """The update's margin loss on DQNLoss's own Q(s) (``dqn.OnlineQ``, one forward and backward
+    fewer) gives the gradients of a second pass over the states; with and without a target net."""
+    from mrt_train.algorithms import dqn
+    from mrt_train.algorithms.dqn import OnlineQ
+
+    grads: list[list[torch.Tensor]] = []
+
+    def backward_only(optimizer, total, max_norm):  # the update's gradients, before any step
+        optimizer.zero_grad()
+        total.backward()
+        grads.append([p.grad.clone() for group in optimizer.param_groups for p in group["params"]])
+        return 0.0
+
+    monkeypatch.setattr(dqn, "clip_and_step", backward_only)
+    flag = str(double_dqn).lower()
+    cfg = load_config("gridpath_best", ["logger.backend=''", "checkpoint.dir=''", "env.num_envs=4",
+                                        f"loss.double_dqn={flag}", f"loss.delay_value={flag}"])
+    env = make_env(cfg.env, 0)
+    setup(cfg)
+    parts = make_dqn(cfg, env)
+    batch = env.rollout(16, parts.exploration_policy).reshape(-1)
+    parts.update(batch.clone())
+    td = parts.loss(batch.clone())["loss"]
+    q = parts.policy(batch.select("observation").clone())["action_value"]
+    margin = large_margin_loss(q, batch["optimal_actions"], torch.ones(batch.shape, dtype=torch.bool), cfg.demo.margin)
+    backward_only(parts.optimizer, td + cfg.demo.margin_weight * margin, None)
+    fast, ref = grads
+    assert len(fast) == len(ref) > 0 and any(float(g.abs().max()) > 0 for g in ref)
+    for gf, gr in zip(fast, ref):
+        assert torch.allclose(gf, gr, atol=1e-7, rtol=1e-4)
+    with pytest.raises(RuntimeError, match="expected the first over the 5 sampled states"):
+        with OnlineQ(torch.nn.Linear(2, 2)) as kept:
+            pass
+        kept.value(5)

@@ -31,6 +31,7 @@ from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
 from mrt_train.common import TrainResult, clip_and_step, is_image_obs, obs_shape, train_algorithm
 from mrt_train.config import eps_annealing_steps
 from mrt_train.networks import DuelingQNet, grid_net_options, make_grid_net, mlp
+from mrt_train.symmetry import random_mirror
 
 
 class EpsilonGreedyQ(TensorDictModuleBase):
@@ -69,6 +70,41 @@ class EpsilonGreedyQ(TensorDictModuleBase):
             action[exploit] = greedy.get(self.action_key).to(action.dtype)
         tensordict.set(self.action_key, action)
         return tensordict
+
+
+class OnlineQ:
+    """Context manager: the Q-values of the sampled states that ``DQNLoss`` computes inside,
+    with their graph, for the margin loss to read instead of running the net a second time.
+
+    ``DQNLoss.forward`` runs ``qnet`` on a private copy of the batch and hands back the loss
+    only; a forward hook keeps the one output of its passes that carries a graph: the pass
+    over the states with the online parameters (its passes over the next states run on
+    detached, ``.data``, and target parameters). One forward and backward of the net fewer per
+    update: 56 ms instead of 107 for gridpath_best's net at batch 64 (``benchmarks/encoders.py
+    --update``). The states' pass is ``forward``'s first, so ``value(n)`` takes the first output
+    kept, and raises unless there is one with the batch's ``n`` rows (tests/test_train_dqn.py
+    compares the update's gradients with those of a second pass, with and without a target net)."""
+
+    def __init__(self, qnet: torch.nn.Module) -> None:
+        self.qnet, self.kept, self.handle = qnet, [], None
+
+    def _keep(self, module: torch.nn.Module, args: tuple, output: torch.Tensor) -> None:
+        if output.requires_grad:
+            self.kept.append(output)
+
+    def __enter__(self) -> OnlineQ:
+        self.kept = []
+        self.handle = self.qnet.register_forward_hook(self._keep)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.handle.remove()
+
+    def value(self, rows: int) -> torch.Tensor:
+        if not self.kept or self.kept[0].shape[0] != rows:
+            raise RuntimeError(f"OnlineQ: DQNLoss's Q-net outputs with a graph had shapes "
+                               f"{[tuple(q.shape) for q in self.kept]}; expected the first over the {rows} sampled states")
+        return self.kept[0]
 
 
 def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
@@ -110,12 +146,18 @@ def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True) -> Off
     margin_all = cfg.demo.get("margin_states", "demo") == "all"
     use_margin = cfg.demo.margin_loss and (cfg.demo.ratio > 0 or margin_all)
 
+    mirror = cfg.buffer.get("mirror", False)
+    online_q = OnlineQ(qnet)
+
     def update(batch: TensorDictBase) -> dict[str, float]:
-        loss_td = loss(batch)
+        if mirror:
+            batch = random_mirror(batch)
+        with online_q:
+            loss_td = loss(batch)
         total = loss_td["loss"]
         metrics = {"loss/q": float(total.detach())}
         if use_margin:
-            q = policy(batch.select("observation").clone())["action_value"]
+            q = online_q.value(batch.shape[0])
             if margin_all:  # every sampled state, labelled with A*'s moves stored beside it: all of
                 # them where the env reports its shortest-path ties (GridPath), else its one move
                 ties = cfg.demo.get("margin_ties", True) and "optimal_actions" in batch.keys()
