@@ -3,13 +3,18 @@ label maps (the reason ``compact`` is the default encoder; moved here from ``mrt
 
 Run:  .venv/bin/python benchmarks/encoders.py            # every encoder, printed
       .venv/bin/python benchmarks/encoders.py --update   # gridpath_best's update: 4 frames vs the newest 1
+      .venv/bin/python benchmarks/encoders.py --step     # the trainer's whole update: margin pass, mirror
 
 Measured on 2 shared cores: ~50 ms for a 64-batch of the compact 4x43x75 encoder, ~0.6 s for
 fig. 3.8's conv net and > 10 s for the ResNets at 4x172x300. ``--update`` times what one DDQN
 gradient step of the ``gridpath_best`` net costs (the dueling compact net on the 4 x 47 x 79
 observation: a forward pass with gradients, two without for the double-DQN target, backward and
 Adam) with all 4 frames and with ``network.frames=1``, interleaved, and writes the medians and
-their ratio to RESULTS.md ("Encoders").
+their ratio to RESULTS.md ("Encoders"). ``--step`` times the trainer's own update (``make_dqn``'s
+closure on 64 transitions sampled from gridpath_best's env: DQNLoss, the margin loss, clip, Adam)
+with the margin loss on a second pass over the states (``margin_own_pass=True``, before) and on
+DQNLoss's pass (``dqn.OnlineQ``, after), and with ``buffer.mirror`` on, interleaved, into
+RESULTS.md ("Update step").
 """
 
 from __future__ import annotations
@@ -80,15 +85,63 @@ def update_timings(variants: Sequence[tuple[int, int]] = ((4, 32), (1, 32), (1, 
     return times
 
 
+def step_timings(rounds: int = 40) -> dict[str, list[float]]:
+    """Seconds of one call of the trainer's update (``make_dqn(...).update``) on a batch of 64
+    transitions of gridpath_best's env, per variant, ``rounds`` each, interleaved after a warm-up."""
+    from mrt_train.algorithms.dqn import make_dqn
+    from mrt_train.common import make_env, setup
+    from mrt_train.config import load_config
+
+    variants = {"margin on a second pass (before)": ([], True), "margin on DQNLoss's pass (OnlineQ)": ([], False),
+                "OnlineQ + buffer.mirror": (["buffer.mirror=true"], False)}
+    updates, batch = {}, None
+    for name, (overrides, own_pass) in variants.items():
+        cfg = load_config("gridpath_best", ["logger.backend=''", "checkpoint.dir=''", "env.num_envs=8", *overrides])
+        setup(cfg)
+        env = make_env(cfg.env, 0)
+        parts = make_dqn(cfg, env, margin_own_pass=own_pass)
+        if batch is None:  # 64 transitions of an epsilon-greedy rollout, the same for every variant
+            batch = env.rollout(8, parts.exploration_policy).reshape(-1).contiguous()
+        updates[name] = parts.update
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for r in range(rounds + 1):
+        for name, update in updates.items():
+            start = time.perf_counter()
+            update(batch.clone())
+            if r:
+                times[name].append(time.perf_counter() - start)
+    return times
+
+
 def main() -> None:
     import argparse
     import statistics
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--update", action="store_true", help="time gridpath_best's update (4 frames vs 1; batch 32, 64) into RESULTS.md")
+    p.add_argument("--step", action="store_true", help="time the trainer's update: margin pass before / after, mirror, into RESULTS.md")
     p.add_argument("--rounds", type=int, default=40)
     p.add_argument("--no-record", action="store_true", help="print only")
     args = p.parse_args()
+    if args.step:
+        torch.set_num_threads(1)
+        before = load_average()
+        times = step_timings(rounds=args.rounds)
+        med = {k: statistics.median(v) * 1e3 for k, v in times.items()}
+        names = list(times)
+        lines = ["## Update step: the trainer's gridpath_best update, the margin's second pass vs OnlineQ (`benchmarks/encoders.py --step`)",
+                 "", f"Machine: {machine()}; commit {git_commit()}; median of {args.rounds} interleaved calls of "
+                 f"`make_dqn(cfg, env).update` per variant on the same 64 sampled transitions (DQNLoss, DQfD margin "
+                 f"on every state, gradient clip, Adam); 1-minute load average {before:.1f} before, "
+                 f"{load_average():.1f} after.", "", "| variant | ms per update (median) | min - max |", "|---|---:|---:|"]
+        for name, v in times.items():
+            lines.append(f"| {name} | {med[name]:.1f} | {min(v) * 1e3:.1f} - {max(v) * 1e3:.1f} |")
+        lines += ["", f"Ratios: OnlineQ makes the update {med[names[0]] / med[names[1]]:.2f}x cheaper; the mirror "
+                      f"augmentation costs {med[names[2]] / med[names[1]]:.2f}x the update without it."]
+        print("\n".join(lines))
+        if not args.no_record:
+            print(f"wrote {write_section('update_step', lines)}")
+        return
     if not args.update:
         torch.set_num_threads(max(1, torch.get_num_threads()))
         for key, seconds in encoder_timings().items():

@@ -40,6 +40,7 @@ def move_permutation(flip_rows: bool, flip_cols: bool) -> torch.Tensor:
 
 
 PERMUTATIONS = tuple(move_permutation(*m) for m in MIRRORS)
+PERMUTATION_TABLE = torch.stack(PERMUTATIONS)  # [4, 8]
 
 
 def mirror(batch: TensorDictBase, which: torch.Tensor) -> TensorDictBase:
@@ -53,22 +54,30 @@ def mirror(batch: TensorDictBase, which: torch.Tensor) -> TensorDictBase:
     if "observation" not in batch.keys():
         raise KeyError("mirror: the batch has no 'observation' (a GridPath transition batch has)")
     out = batch.clone(False)
-    keys = set(batch.keys(True, True))
-    groups = [(k, which == k) for k in range(1, len(MIRRORS))]
-    groups = [(k, rows) for k, rows in groups if bool(rows.any())]
-    for key in keys & {*OBSERVATION_KEYS, *MOVE_KEYS, *MOVE_SET_KEYS}:
-        value = batch.get(key).clone()  # the input's tensor is not written
-        for k, rows in groups:
-            flip_rows, flip_cols = MIRRORS[k]
-            perm = PERMUTATIONS[k]
-            if key in OBSERVATION_KEYS:
-                value[rows] = value[rows].flip([d for d, f in ((-2, flip_rows), (-1, flip_cols)) if f])
-            elif key in MOVE_KEYS:
-                value[rows] = perm[value[rows]]
-            else:  # a move set: new[:, perm[a]] = old[:, a], i.e. new[:, j] = old[:, perm[j]] (perm is its own inverse)
-                value[rows] = value[rows][..., perm]
+    perm = PERMUTATION_TABLE[which]  # [N, 8]: each sample's move permutation
+    for key in set(batch.keys(True, True)) & {*OBSERVATION_KEYS, *MOVE_KEYS, *MOVE_SET_KEYS}:
+        value = batch.get(key)  # read, never written: the new values are new tensors
+        if key in OBSERVATION_KEYS:
+            value = _reflect_images(value, which)
+        elif key in MOVE_KEYS:
+            value = perm.gather(1, value.reshape(-1, 1).long()).reshape(value.shape).to(value.dtype)
+        else:  # a move set: new[:, perm[a]] = old[:, a], i.e. new[:, j] = old[:, perm[j]] (perm is its own inverse)
+            value = value.gather(-1, perm)
         out.set(key, value)
     return out
+
+
+def _reflect_images(images: torch.Tensor, which: torch.Tensor) -> torch.Tensor:
+    """[N, ..., H, W] with sample i's last two dims reflected by ``MIRRORS[which[i]]``: one gather
+    over the flattened H x W (masked ``flip``s per reflection took 2-4x as long at gridpath_best's batch)."""
+    n, (h, w) = images.shape[0], images.shape[-2:]
+    rows, cols = torch.arange(h), torch.arange(w)
+    flip = torch.tensor(MIRRORS)[which]  # [N, 2]: (rows, cols) reflected
+    r = torch.where(flip[:, :1], h - 1 - rows, rows)
+    c = torch.where(flip[:, 1:], w - 1 - cols, cols)
+    flat = images.reshape(n, -1, h * w)
+    index = (r[:, :, None] * w + c[:, None, :]).reshape(n, 1, h * w).expand_as(flat)
+    return flat.gather(2, index).reshape(images.shape)
 
 
 def random_mirror(batch: TensorDictBase) -> TensorDictBase:

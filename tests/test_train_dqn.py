@@ -234,12 +234,11 @@ def test_margin_loss_reads_the_q_values_of_the_td_pass(double_dqn, monkeypatch):
     env = make_env(cfg.env, 0)
     setup(cfg)
     parts = make_dqn(cfg, env)
+    setup(cfg)
+    own_pass = make_dqn(cfg, env, margin_own_pass=True)
     batch = env.rollout(16, parts.exploration_policy).reshape(-1)
     parts.update(batch.clone())
-    td = parts.loss(batch.clone())["loss"]
-    q = parts.policy(batch.select("observation").clone())["action_value"]
-    margin = large_margin_loss(q, batch["optimal_actions"], torch.ones(batch.shape, dtype=torch.bool), cfg.demo.margin)
-    backward_only(parts.optimizer, td + cfg.demo.margin_weight * margin, None)
+    own_pass.update(batch.clone())
     fast, ref = grads
     assert len(fast) == len(ref) > 0 and any(float(g.abs().max()) > 0 for g in ref)
     for gf, gr in zip(fast, ref):

@@ -121,10 +121,13 @@ def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
     return mlp(obs_shape(env)[-1], n_actions, list(cfg.network.head_cells))
 
 
-def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True) -> OffPolicyParts:
+def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True, margin_own_pass: bool = False) -> OffPolicyParts:
     """Q actor, epsilon-greedy (+ expert mixer when ``demo.ratio > 0``), DQNLoss, Adam, HardUpdate.
     ``skip_explored_q=False``: TorchRL's ``QValueActor`` -> ``EGreedyModule`` pair, Q on every row
-    (the same actions; kept for ``benchmarks/peers.py``'s before / after timing)."""
+    (the same actions; kept for ``benchmarks/peers.py``'s before / after timing).
+    ``margin_own_pass=True``: the margin loss runs the Q-net over the states again instead of
+    reading DQNLoss's pass (:class:`OnlineQ`): the same gradients, kept for
+    ``benchmarks/encoders.py --update``'s before / after timing and the test that compares them."""
     qnet = make_q_network(cfg, env)
     spec = env.action_spec_unbatched  # per-sample spec: the modules see [B] or [T] batches
     policy = QValueActor(TensorDictModule(qnet, in_keys=["observation"], out_keys=["action_value"]),
@@ -157,7 +160,8 @@ def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True) -> Off
         total = loss_td["loss"]
         metrics = {"loss/q": float(total.detach())}
         if use_margin:
-            q = online_q.value(batch.shape[0])
+            q = (policy(batch.select("observation").clone())["action_value"] if margin_own_pass
+                 else online_q.value(batch.shape[0]))
             if margin_all:  # every sampled state, labelled with A*'s moves stored beside it: all of
                 # them where the env reports its shortest-path ties (GridPath), else its one move
                 ties = cfg.demo.get("margin_ties", True) and "optimal_actions" in batch.keys()
