@@ -80,6 +80,7 @@ ABLATION: list[tuple[str, list[str]]] = [
     ("43 x 75 crop (thesis) instead of 47 x 79", ["env.kwargs.crop=[43,75]"]),
     ("- cosine lr schedule (constant lr)", ["optim.lr_schedule=constant"]),
     ("- newest frame only (all 4 frames into the net)", ["network.frames=0"]),
+    ("- reflected batches (buffer.mirror=false)", ["buffer.mirror=false"]),
 ]
 QUIET = ["logger.backend=csv", "logger.progress_bar=false"]
 

@@ -2,7 +2,8 @@
 # >= 32 cells, 1,000 steps), DDQN + dueling head + a large-margin loss against A*'s moves in *every*
 # sampled state (every move that starts a shortest path: ties are not broken for the net), on a
 # 47 x 79 crop that shows the whole map from every cell, the net reading the newest of the 4 frames,
-# the learning rate cosine-annealed over the budget. Not a thesis run.
+# the learning rate cosine-annealed over the budget, the sampled transitions reflected by the arena's
+# 4 symmetries. Not a thesis run.
 #   mrt-train experiment=gridpath_best
 #   .venv/bin/python benchmarks/planner.py --seed-run 0=<the job's folder>
 # Measured: benchmarks/RESULTS.md, section "Planner" (test maps, 4 training seeds, the ablation).
@@ -11,7 +12,11 @@
 # policies), training seed 0, greedy success / as good as A*:
 # the preset before (all 4 frames, constant lr, batch 32) 98.0 % / 89.0 %; + cosine lr 99.1 % /
 # 89.6 %; + newest frame only, batch 64: 99.0 % / 92.8 % (loop-free: gap to A* 0.54 -> 0.44 -> 0.21);
-# the newest frame with 40 updates of 32 per batch instead: 98.3 % / 88.8 %, at 17 % more CPU.
+# the newest frame with 40 updates of 32 per batch instead: 98.3 % / 88.8 %, at 17 % more CPU;
+# + buffer.mirror (2026-12-22, the margin on DQNLoss's own pass): 99.4 % / 89.4 % (0.19); and at
+# 1.5x the frames (983,040): 99.9 % / 93.9 % (0.14), seed 1 98.3 % / 88.4 % (0.23): its best.torchrl
+# was picked at 393,216 frames by a 200-episode evaluation, its last checkpoints reach 99.4 % /
+# 92.5 %, so each evaluation now plays 1,000 maps, every 131,072 frames (today's preset).
 experiment: {name: gridpath_best, algorithm: dqn, source: "issue 10 planner, 2-core CPU", seed: 0}
 env:
   id: mrt_envs/GridPath-v0
@@ -19,11 +24,14 @@ env:
   # crop 47 x 79 = (2 * 24 - 1, 2 * 40 - 1): the goal is inside the crop from every cell; the
   # thesis's 43 x 75 misses it in ~4 of 64 episodes' starts (the ablation has a row for it)
   kwargs: {max_steps: 1000, min_start_goal_cells: 32, crop: [47, 79]}
-collector: {frames_per_batch: 1024, total_frames: 655360, learning_starts: 4096}
+# 983,040 frames: ~26 wall-minutes beside one other training on 2 cores (RESULTS.md, "Planner")
+collector: {frames_per_batch: 1024, total_frames: 983040, learning_starts: 4096}
 # batch 64: an update of the one-frame net at batch 64 costs about what one of the 4-frame net at
 # batch 32 did (benchmarks/encoders.py --update: 0.9x)
-buffer: {capacity: 100000, batch_size: 64}
-# cosine from 5e-4 to 1e-5 over the 655,360 frames: the late policies stop swinging between
+# mirror: each sampled transition reflected by one of the arena's 4 symmetries (left-right, up-down),
+# its moves and A* labels relabelled (mrt_train/symmetry.py): the buffer stands for 4x the maps
+buffer: {capacity: 100000, batch_size: 64, mirror: true}
+# cosine from 5e-4 to 1e-5 over the 983,040 frames: the late policies stop swinging between
 # evaluations (constant lr: held-out mean return -12 to -69 from one 65k-frame point to the next)
 optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0, lr_schedule: cosine, lr_end_factor: 0.02}
 # DDQN (table 3.5's algorithm) with a hard target copy every 250 gradient steps (the ablation's
@@ -42,7 +50,7 @@ network: {encoder: compact, preprocess: onehot, head_cells: [256], dueling: true
 # driven by A* (table 4.3's best ratio; the ablation measures what they add).
 demo: {ratio: 0.25, margin_loss: true, margin_states: all, margin: 0.8, margin_weight: 1.0}
 # model selection: best.torchrl is the policy of the periodic held-out evaluation (seed + 10000)
-# with the highest mean return (checkpoint.best_by: eval), over 200 episodes, one 1,000-step
-# failure costing ~15 in the mean
-logger: {backend: csv, log_dir: runs, eval_interval_frames: 65536, eval_episodes: 200, eval_num_envs: 100}
+# with the highest mean return (checkpoint.best_by: eval), over 1,000 episodes, one 1,000-step
+# failure costing ~3 in the mean: 200 episodes could not tell 98.3 % from 99.4 % (above)
+logger: {backend: csv, log_dir: runs, eval_interval_frames: 131072, eval_episodes: 1000, eval_num_envs: 100}
 checkpoint: {dir: runs/checkpoints/gridpath_best, interval_frames: 131072, best_by: eval}
