@@ -237,8 +237,9 @@ def test_margin_loss_reads_the_q_values_of_the_td_pass(double_dqn, monkeypatch):
     setup(cfg)
     own_pass = make_dqn(cfg, env, margin_own_pass=True)
     batch = env.rollout(16, parts.exploration_policy).reshape(-1)
-    parts.update(batch.clone())
-    own_pass.update(batch.clone())
+    for variant in (parts, own_pass):
+        torch.manual_seed(7)  # the preset's buffer.mirror draws the batch's reflections: the same for both
+        variant.update(batch.clone())
     fast, ref = grads
     assert len(fast) == len(ref) > 0 and any(float(g.abs().max()) > 0 for g in ref)
     for gf, gr in zip(fast, ref):
