@@ -150,9 +150,10 @@ def test_the_shipped_planner_decoded_loop_free_solves_every_seeded_map():
 def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
     """LearnedGridPlanner(decoding="loop_free") with the shipped planner on mission grids with
     walls of up to 12 cells (it trained on obstacles of 2-4): greedily, its rollout loops on most
-    of them (14 of the 20 seeded grids when measured with the planner bundled on 2026-12-22); loop-free,
-    every one gets a valid path, at most 2.1x A*'s cost (measured: 1.0-2.0x, 1.0 wherever greedy
-    plans at all; the planner bundled before it: 1.0-1.51x, 13 greedy loops)."""
+    of them (14 of the 20 seeded grids, measured with the planner bundled from the mirrored preset,
+    buffer.mirror, on 2026-12-22); loop-free, every one gets a valid path, at most 1.6x A*'s cost
+    (measured: 1.0-1.37x, 1.0 wherever greedy plans at all; the two planners bundled before it:
+    1.0-2.0x with 14 greedy loops, 1.0-1.51x with 13)."""
     from mrt_deploy.policies import LearnedGridPlanner, PlanningError, make_policy
     from mrt_envs.maps import astar, path_cost
 
@@ -176,7 +177,7 @@ def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
         assert path[0] == start and path[-1] == goal and all(free[c] for c in path)
         assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in zip(path, path[1:]))
         best = path_cost(astar(free, start, goal))
-        assert path_cost(path) <= 2.1 * best
+        assert path_cost(path) <= 1.6 * best
         try:
             greedy = shipped.plan(free, start, goal)
         except PlanningError:
