@@ -399,6 +399,13 @@ def preset_digest() -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def preset_frames() -> int:
+    """The preset's own training budget (collector.total_frames)."""
+    from mrt_train.config import load_config
+
+    return int(load_config(PRESET).collector.total_frames)
+
+
 def run_ablation(frames: int, episodes: int, rows: list[int] | None = None) -> None:
     """Trains and evaluates the rows of ABLATION numbered ``rows`` (None: all); each lands in ABLATION_DIR."""
     ABLATION_DIR.mkdir(parents=True, exist_ok=True)
@@ -509,15 +516,19 @@ def section_lines(record: dict[str, Any]) -> list[str]:
         lines += seeds_lines(rows, decoding)
     if record.get("ablation"):
         settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
-        budgets = "; ".join(f"{f:,} frames, {e} episodes" for f, e in settings)
-        lines += ["", f"Ablation ({budgets}: shorter than the preset's budget): each row is the preset with one "
+        full = preset_frames()
+        budgets = "; ".join(f"{f:,} frames" + (" (the preset's full budget)" if f >= full else " (shorter than the "
+                            "preset's budget)") + f", {e} episodes" for f, e in settings)
+        short = [f for f, _ in settings if f < full]
+        lines += ["", f"Ablation ({budgets}): each row is the preset with one "
                       "ingredient removed, trained on the thesis task (epsilon annealed over the same fraction of "
-                      "the budget, 100-episode periodic evaluations), best model by the periodic held-out "
-                      f"evaluation, then deterministic episodes on the ablation's own maps (seed {ABLATION_SEED}). "
-                      "The cosine learning rate anneals over each row's own budget, so at a tenth of the preset's "
-                      "frames it falls while the net is still learning fast: its row measures that short schedule, "
-                      "not the full budget's (the full-budget choice, on validation maps, is in the preset's header, "
-                      "mrt_train/configs/gridpath_best.yaml).",
+                      "the budget, 100-episode periodic evaluations every quarter of it), best model by the periodic "
+                      f"held-out evaluation, then greedy deterministic episodes on the ablation's own maps (seed "
+                      f"{ABLATION_SEED}); compare rows of one budget and one preset version only."
+                  + (" The cosine learning rate anneals over each row's own budget, so at a fraction of the "
+                     "preset's frames it falls while the net is still learning fast: a shorter row measures that "
+                     "short schedule, not the full budget's (the full-budget choice, on validation maps, is in the "
+                     "preset's header, mrt_train/configs/gridpath_best.yaml)." if short else ""),
                   "", "| variant | success [95 % CI] | mean return | A* | as good as A* | worst | CPU-s | frames | "
                       "best at frames |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
         today, stale = preset_digest(), []
