@@ -24,7 +24,7 @@ env:
   # crop 47 x 79 = (2 * 24 - 1, 2 * 40 - 1): the goal is inside the crop from every cell; the
   # thesis's 43 x 75 misses it in ~4 of 64 episodes' starts (the ablation has a row for it)
   kwargs: {max_steps: 1000, min_start_goal_cells: 32, crop: [47, 79]}
-# 983,040 frames: ~26 wall-minutes beside one other training on 2 cores (RESULTS.md, "Planner")
+# 983,040 frames: 26.9 wall-minutes (seed 0) beside one other training on 2 cores (RESULTS.md, "Planner")
 collector: {frames_per_batch: 1024, total_frames: 983040, learning_starts: 4096}
 # batch 64: an update of the one-frame net at batch 64 costs about what one of the 4-frame net at
 # batch 32 did (benchmarks/encoders.py --update: 0.9x)
