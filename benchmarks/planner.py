@@ -46,6 +46,7 @@ and frames: wall-clock seconds on a machine shared with other jobs are not the f
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -393,17 +394,21 @@ def preset_digest() -> str:
 
     from omegaconf import OmegaConf
 
+    text = json.dumps(OmegaConf.to_container(preset_config(), resolve=True), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@functools.cache
+def preset_config():
+    """Today's preset, loaded once per process (the digest and the table's budget both read it)."""
     from mrt_train.config import load_config
 
-    text = json.dumps(OmegaConf.to_container(load_config(PRESET), resolve=True), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return load_config(PRESET)
 
 
 def preset_frames() -> int:
     """The preset's own training budget (collector.total_frames)."""
-    from mrt_train.config import load_config
-
-    return int(load_config(PRESET).collector.total_frames)
+    return int(preset_config().collector.total_frames)
 
 
 def run_ablation(frames: int, episodes: int, rows: list[int] | None = None) -> None:
