@@ -59,6 +59,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
 
+from mrt_train.config import DECODINGS as MRT_DECODINGS  # noqa: E402
+
 PRESET = "gridpath_best"
 THESIS_TASK = {"max_steps": 1000, "min_start_goal_cells": 32}  # the preset's own task, stated for the test sets
 TEST_SETS: dict[str, tuple[dict[str, Any], int]] = {  # name -> (env kwargs over the preset's, seed)
@@ -231,12 +233,16 @@ def plot_seed_curves(rows: list[dict[str, Any]], out: Path) -> Path:
 
 ABLATION_DIR = HERE / "results" / "planner_ablation"  # one JSON per row: rows may run in parallel processes
 SEEDS_DIR = HERE / "results" / "planner_seeds"  # one JSON per training seed
-DECODINGS = ("greedy", "loop_free")  # mrt_train.decoding
-TEST_KEYS = {"greedy": "test", "loop_free": "test_loop_free"}  # decoding -> key of its figures in the records
+DECODINGS = MRT_DECODINGS  # greedy, loop_free, mirrored, mirrored_loop_free (mrt_train.decoding)
+TEST_KEYS = {d: "test" if d == "greedy" else f"test_{d}" for d in DECODINGS}  # decoding -> key of its figures
+LOOP_FREE_TEXT = ("argmax Q over the moves to the cells visited least often in the episode, so never back onto the "
+                  "trail while a new cell is next to the robot: `mrt_train.decoding.LoopFreeQ`")
+MIRRORED_TEXT = ("the net's Q-values averaged over the arena's 4 reflections of the crop, each view's moves mapped "
+                 "back: `mrt_train.decoding.MirroredQ`, 4 forward passes a step")
 DECODING_TEXT = {"greedy": "greedy decoding (argmax Q in every state, the thesis's test)",
-                 "loop_free": "loop-free decoding (argmax Q over the moves to the cells visited least often in "
-                              "the episode, so never back onto the trail while a new cell is next to the robot: "
-                              "`mrt_train.decoding.LoopFreeQ`)"}
+                 "loop_free": f"loop-free decoding ({LOOP_FREE_TEXT})",
+                 "mirrored": f"mirrored greedy decoding (argmax of {MIRRORED_TEXT})",
+                 "mirrored_loop_free": f"mirrored loop-free decoding (the loop-free rule on {MIRRORED_TEXT})"}
 
 
 def test_all_sets(policy, cfg, episodes: int, decoding: str = "greedy") -> dict[str, dict[str, Any]]:
@@ -512,10 +518,13 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     if record.get("test"):
         lines += ["", "Targets (issue 10) on the thesis task: success >= 99.5 %, mean return within 0.5 of A*'s, "
                       ">= 90 % of the episodes as good as A*. Thesis table 4.3's best (DDQN, 25 % A*): test mean "
-                      "return -10.23 over 100 episodes, min -591.91. The two decodings play the same network: "
+                      "return -10.23 over 100 episodes, min -591.91. The decodings play the same network: "
                       "loop-free differs from greedy only in the steps where greedy would step back onto a cell "
                       "it has visited (the failures of greedy decoding are all such loops), so the difference "
-                      "between the two tables is what the decoding contributes."]
+                      "between the two tables is what the decoding contributes; the mirrored ones act on the "
+                      "mean of the net's Q over the 4 reflections of the same state (a reflection-invariant "
+                      "Q-function built from the same weights; chosen on validation maps, seed 600000, before "
+                      "these test maps were played: RESULTS.md's text below the seed tables)."]
     rows = seed_rows()
     for decoding in DECODINGS:
         lines += seeds_lines(rows, decoding)

@@ -13,7 +13,7 @@ Subcommands::
                    --loading 700,600 --delivery 1500,600 [--planner astar|bundled|checkpoint:PATH]
                    [--path-follower purepursuit|bundled|checkpoint:PATH]
                    [--point-follower kanayama|bundled|checkpoint:PATH] [--planner-fallback none|astar]
-                   [--planner-decoding greedy|loop_free]
+                   [--planner-decoding greedy|loop_free|mirrored|mirrored_loop_free]
                    [--out DIR]
     mrt-deploy sim [--seed 0 | --short] [--disturbance] [--camera-width 1920] --out out/sil
                    [--fault usb-unplug@4s --fault camera-freeze@3s --fault link-drop@5s
@@ -73,6 +73,7 @@ from mrt_deploy.vision import (
     tune,
 )
 from mrt_deploy.vision.calibration import MAX_RMS_PX
+from mrt_train.config import DECODING_HELP, DECODINGS
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 
@@ -434,10 +435,7 @@ def _policy_arguments(p) -> None:
                    help="a learned planner (--planner checkpoint:PATH) that does not reach the goal: "
                         "none = stop with an error before anything moves, astar = plan that query "
                         "with A* and log an event (default none)")
-    p.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default=None,
-                   help="a learned planner's moves: greedy = argmax Q in every state (the thesis's test), "
-                        "loop_free = argmax Q over the moves to the cells visited least (mrt_train.decoding; "
-                        "it does not loop); default greedy")
+    p.add_argument("--planner-decoding", choices=DECODINGS, default=None, help=DECODING_HELP + "; default greedy")
 
 
 def _loop_arguments(p) -> None:

@@ -2,7 +2,7 @@
 
     mrt demo --seed 0 --out out/demo [--disturbance] [--classical | --no-compare] [--no-video]
              [--planner astar|bundled[:NAME]|checkpoint:PATH] [--planner-fallback astar|none]
-             [--planner-decoding greedy|loop_free]
+             [--planner-decoding greedy|loop_free|mirrored|mirrored_loop_free]
              [--path-follower purepursuit|bundled[:NAME]|checkpoint:PATH]
              [--point-follower kanayama|bundled[:NAME]|checkpoint:PATH] [--fps 20] [--quiet]
 
@@ -52,6 +52,7 @@ from mrt_deploy.policies import CLASSICAL_SPECS
 from mrt_deploy.policies import ROLES as ROLE_OPTIONS
 from mrt_envs.mission import MissionResult, run_mission
 from mrt_envs.validation import ArgumentError, check_seed
+from mrt_train.config import DECODING_HELP, DECODINGS
 
 
 class DemoError(ValueError):
@@ -107,9 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--planner-fallback", choices=("astar", "none"), default="astar",
                       help="a learned planner that does not reach the goal: astar = plan that query with A* and "
                            "report it (default), none = the mission fails")
-    demo.add_argument("--planner-decoding", choices=("greedy", "loop_free"), default=None,
-                      help="a learned planner's moves: greedy = argmax Q (the thesis's test, default), "
-                           "loop_free = argmax Q over the moves to the cells visited least (it does not loop)")
+    demo.add_argument("--planner-decoding", choices=DECODINGS, default=None, help=DECODING_HELP + "; default greedy")
     demo.add_argument("--classical", action="store_true",
                       help="A*, pure pursuit and Kanayama for every role (no learned policy, no comparison run)")
     demo.add_argument("--no-compare", action="store_true",

@@ -516,7 +516,8 @@ class LearnedGridPlanner:
         crop: the robot-centred crop (rows, cols) it was trained on (env kwarg ``crop``).
         fallback: the planner for the queries the policy fails (None: raise PlanningError).
         max_moves: rollout limit (None: rows x cols of the queried grid).
-        decoding: "greedy" or "loop_free" (``mrt_train.decoding``; a policy without Q-values
+        decoding: one of ``mrt_train.decoding.DECODINGS`` ("greedy", "loop_free", and the two on
+            the reflection-averaged Q, "mirrored" and "mirrored_loop_free"; a policy without Q-values
             plays greedily whatever this says).
 
     ``events`` collects one message per fallback (the ``MissionSequencer`` moves them into its events);
@@ -537,7 +538,7 @@ class LearnedGridPlanner:
         self._cores: dict[tuple[int, int], Any] = {}
 
     def set_decoding(self, decoding: str) -> str:
-        """Decode the policy ``decoding`` ("greedy" | "loop_free") from now on; returns the decoding
+        """Decode the policy ``decoding`` (one of ``mrt_train.decoding.DECODINGS``) from now on; returns the decoding
         in use (a policy without Q-values plays greedily whatever is asked)."""
         from mrt_train.decoding import DECODINGS, q_value_module
 
@@ -582,13 +583,13 @@ class LearnedGridPlanner:
 
     def _policy(self, core: Any, shape: tuple[int, int]) -> TrainedPolicy:
         """The policy the rollouts on ``core`` play: the trained one, or it decoded loop-free on that core."""
-        from mrt_train.decoding import LoopFreeQ
+        from mrt_train.decoding import decode_on_core
 
         if self.decoding == "greedy":
             return self.trained
         if shape not in self._decoded:
             t = self.trained
-            self._decoded[shape] = TrainedPolicy(LoopFreeQ(t.policy, core), t.env, t.path, t.meta)
+            self._decoded[shape] = TrainedPolicy(decode_on_core(t.policy, core, self.decoding), t.env, t.path, t.meta)
         return self._decoded[shape]
 
     def _rollout(self, core: Any, policy: TrainedPolicy, start: tuple[int, int],
@@ -607,7 +608,7 @@ class LearnedGridPlanner:
                 self.last_rollout = {"moves": move, "reached": True, "why": None}
                 return _without_detours(cells[FRAMES - 1:]), ""
             state = tuple(cells[-FRAMES:])
-            if policy is self.trained and state in seen:
+            if not getattr(getattr(policy, "policy", None), "stateful", False) and state in seen:  # a fixed policy: a loop
                 why = f"the policy loops (state repeated after {move} moves)"
                 self.last_rollout = {"moves": move, "reached": False, "why": why}
                 return None, why

@@ -21,6 +21,15 @@ from omegaconf.errors import OmegaConfBaseException
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 ALGORITHMS = ("dqn", "ppo", "ddpg", "sac", "ippo", "mappo")
+# how a GridPath Q-policy's moves are chosen at test time (mrt_train.decoding); here, torch-free, for the CLIs
+DECODINGS = ("greedy", "loop_free", "mirrored", "mirrored_loop_free")
+# the decodings on the reflection-averaged Q (MirroredQ); the rest on the net's own Q
+MIRRORED = ("mirrored", "mirrored_loop_free")
+DECODING_HELP = ("a GridPath Q-policy's moves: greedy = argmax Q in every state (the thesis's test), loop_free = "
+                 "argmax Q over the moves to the cells visited least (it does not loop), mirrored / "
+                 "mirrored_loop_free = the same on Q averaged over the arena's 4 reflections (4 forward passes "
+                 "a step; mrt_train.decoding)")
+
 MARL_ALGORITHMS = ("ippo", "mappo")  # multi-agent PPO on mrt_envs/Formation-v0 (mrt_train.marl)
 
 

@@ -21,6 +21,16 @@ computes, and the env is the benchmark: it must not remember the episode for the
 they are written here. The decoder is stateful: ``evaluate_episodes`` steps its episodes to the
 end instead of cutting loops (``stateful = True``). It reads the robot's cell and the move
 table from the env's ``GridPathCore``, as ``mrt_train.cycles`` does.
+
+:class:`MirroredQ` makes the Q-function itself reflection-invariant: it plays the argmax of the
+mean of the net's Q-values over the arena's 4 reflections of the crop, each view's moves mapped
+back (``mrt_train.symmetry``): Q(s, a) = 1/4 sum_m Q_net(m(s), m(a)). Group averaging makes any
+net invariant to the group (Puny et al., "Frame Averaging for Invariant and Equivariant Network
+Design", ICLR 2022; for MDP symmetries, van der Pol et al., "MDP Homomorphic Networks", NeurIPS
+2020); a net trained on reflected batches (``buffer.mirror``) has seen every view, and its four
+views' errors partly cancel. It costs 4 forward passes per step and is stateless; the ``mirrored``
+decodings are ``greedy`` and ``loop_free`` on that Q. The average is what TorchRL lacks (its
+``QValueModule`` takes the net's values as they are).
 """
 
 from __future__ import annotations
@@ -33,7 +43,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.modules import QValueModule
 
-DECODINGS = ("greedy", "loop_free")
+from mrt_train.config import DECODING_HELP, DECODINGS, MIRRORED  # noqa: F401  (defined torch-free there, for the CLIs)
+
 MASK_KEY = "action_mask"
 
 
@@ -95,8 +106,71 @@ class LoopFreeQ(TensorDictModuleBase):
         return tensordict.set(self.select.action_value_key, values)  # the net's Q-values, not the masked ones
 
 
+class MirroredQ(TensorDictModuleBase):
+    """``policy`` (a Q-policy on GridPath crops: the last two observation dims are a crop centred
+    on the robot, odd in both sizes) acting on its Q-values averaged over the arena's 4 reflections
+    (see the module docstring). ``action_value`` is the averaged Q; stateless."""
+
+    stateful = False
+
+    def __init__(self, policy: Any) -> None:
+        super().__init__()
+        from mrt_train.symmetry import PERMUTATION_TABLE
+
+        q = q_value_module(policy)
+        values = [m for m in policy.modules() if isinstance(m, TensorDictModuleBase) and m is not q
+                  and q.action_value_key in getattr(m, "out_keys", ()) and len(getattr(m, "in_keys", ())) == 1
+                  and m is not policy]
+        if not values:
+            raise ValueError(f"decoding mirrored needs a Q-policy whose value net reads one observation; "
+                             f"{type(policy).__name__} has none")
+        self.policy, self.values = policy, values[0]
+        self.select = QValueModule(action_space=q.action_space, action_value_key=q.action_value_key,
+                                   out_keys=list(q.out_keys), spec=q.spec)
+        self.register_buffer("perm", PERMUTATION_TABLE.clone(), persistent=False)
+        self.in_keys, self.out_keys = list(self.values.in_keys), list(q.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        from mrt_train.symmetry import MIRRORS
+
+        key = self.values.in_keys[0]
+        obs = tensordict.get(key)
+        if obs.ndim < 2 or obs.shape[-1] % 2 == 0 or obs.shape[-2] % 2 == 0:
+            raise ValueError(f"decoding mirrored: the observation {tuple(obs.shape)} is not a robot-centred "
+                             "crop odd in both sizes (a GridPath crop, e.g. 47 x 79)")
+        views = torch.stack([obs.flip([d for d, f in ((-2, rows), (-1, cols)) if f]) if rows or cols else obs
+                             for rows, cols in MIRRORS])
+        batch = tensordict.empty().expand(len(MIRRORS), *tensordict.batch_size).clone()
+        q = self.values(batch.set(key, views)).get(self.select.action_value_key)  # [4, *B, 8]
+        # view m's move perm[m][a] is move a of the original (a reflection is its own inverse)
+        index = self.perm.reshape(len(MIRRORS), *[1] * (q.ndim - 2), -1).expand_as(q)
+        tensordict.set(self.select.action_value_key, q.gather(-1, index).mean(0))
+        return self.select(tensordict)
+
+
 def decode(policy: Any, env: Any, decoding: str) -> Any:
-    """``policy`` as is (``greedy``) or wrapped in :class:`LoopFreeQ` (``loop_free``)."""
+    """``policy`` as is (``greedy``), wrapped in :class:`LoopFreeQ` (``loop_free``), or either on
+    the reflection-averaged Q of :class:`MirroredQ` (``mirrored``, ``mirrored_loop_free``)."""
     if decoding not in DECODINGS:
         raise ValueError(f"decoding {decoding!r}: expected one of {', '.join(DECODINGS)}")
-    return policy if decoding == "greedy" else LoopFreeQ.of(policy, env)
+    if decoding in MIRRORED:
+        _require_grid(env, decoding)
+        policy = MirroredQ(policy)
+    return LoopFreeQ.of(policy, env) if decoding.endswith("loop_free") else policy
+
+
+def decode_on_core(policy: Any, core: Any, decoding: str) -> Any:
+    """``decode`` for a policy stepped on a ``GridPathCore`` directly (the mission planner)."""
+    if decoding not in DECODINGS:
+        raise ValueError(f"decoding {decoding!r}: expected one of {', '.join(DECODINGS)}")
+    if decoding in MIRRORED:
+        policy = MirroredQ(policy)
+    return LoopFreeQ(policy, core) if decoding.endswith("loop_free") else policy
+
+
+def _require_grid(env: Any, decoding: str) -> None:
+    from mrt_train.cycles import _grid_core
+
+    if _grid_core(env) is None:
+        raise ValueError(f"decoding {decoding} applies to the batched GridPath env only (mrt_envs/GridPath-v0 "
+                         "or ToyGridPath); evaluate this env with decoding greedy")

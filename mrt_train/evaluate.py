@@ -36,7 +36,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch, load_components, read_metadata, run_signature
-from mrt_train.config import MARL_ALGORITHMS, ConfigError, from_dict
+from mrt_train.config import DECODING_HELP, DECODINGS, MARL_ALGORITHMS, ConfigError, from_dict
 
 ROWS = [  # (key, label, unit)
     ("episodes", "episodes", ""), ("reward_mean", "mean episode reward", ""), ("reward_max", "max episode reward", ""),
@@ -252,9 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.add_argument("--num-envs", type=int, default=None, help="batched eval envs (default: logger.eval_num_envs)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON line instead of a table")
-    parser.add_argument("--decoding", choices=("greedy", "loop_free"), default="greedy",
-                        help="a GridPath Q-policy's actions: argmax Q, or argmax over the moves to the least-visited "
-                             "cells (mrt_train.decoding)")
+    parser.add_argument("--decoding", choices=DECODINGS, default="greedy", help=DECODING_HELP)
     parser.add_argument("--plot", metavar="RUN_DIR", help="write the reward curve PNG of a run's CSV log instead")
     args = parser.parse_args(argv)
     if args.plot:

@@ -17,7 +17,7 @@ from mrt_envs.geometry import ACTION_DELTAS
 from mrt_train.common import evaluate_episodes, make_env
 from mrt_train.config import load_config
 from mrt_train.cycles import _grid_core
-from mrt_train.decoding import LoopFreeQ, decode
+from mrt_train.decoding import DECODINGS, LoopFreeQ, decode
 
 pytest.importorskip("mrt_envs.torchrl_envs")
 
@@ -126,7 +126,10 @@ def test_bad_decodings_are_refused():
 
 def test_the_shipped_planner_decoded_loop_free_solves_every_seeded_map():
     """The bundled planner on 300 maps of the thesis task (seed 31337: no training, model
-    selection or test seed): decoded loop-free, every map solved, and never a worse return than greedy."""
+    selection or test seed): decoded loop-free, every map solved, and never a worse return than
+    greedy; on the reflection-averaged Q (mirrored), fewer greedy failures than on the net's own
+    (measured on 2026-12-22's bundle: 1 against 5) and, loop-free, a smaller mean gap to A*
+    (0.11 against 0.37)."""
     from mrt_deploy import bundled
     from mrt_train.checkpointing import load_components, read_metadata, run_signature
     from mrt_train.evaluate import build_policy, checkpoint_config
@@ -135,16 +138,26 @@ def test_the_shipped_planner_decoded_loop_free_solves_every_seeded_map():
     meta = read_metadata(path)
     cfg = checkpoint_config(path, meta)
     runs = {}
-    for decoding in ("greedy", "loop_free"):
+    for decoding in DECODINGS:
         env = make_env(cfg.env, 31337, num_envs=300)  # one world per episode: the same maps for both
         policy = build_policy(cfg, env)
         load_components(path, {"policy": policy}, run_signature(cfg, env))
         runs[decoding] = evaluate_episodes(decode(policy, env, decoding), env, 300)
-    assert all(e["success"] == 1.0 for e in runs["loop_free"])
-    for g, d in zip(runs["greedy"], runs["loop_free"]):
-        assert g["optimal_return"] == pytest.approx(d["optimal_return"])
-        if g["success"]:
-            assert d["return"] >= g["return"] - 1e-4
+    assert all(e["success"] == 1.0 for e in runs["loop_free"] + runs["mirrored_loop_free"])
+    for greedy, loop_free in (("greedy", "loop_free"), ("mirrored", "mirrored_loop_free")):
+        for g, d in zip(runs[greedy], runs[loop_free]):
+            assert g["optimal_return"] == pytest.approx(d["optimal_return"])
+            if g["success"]:
+                assert d["return"] >= g["return"] - 1e-4
+
+    def failures(d: str) -> int:
+        return sum(e["success"] == 0.0 for e in runs[d])
+
+    def gap(d: str) -> float:
+        return float(np.mean([e["optimal_return"] - e["return"] for e in runs[d]]))
+
+    assert failures("mirrored") < failures("greedy")
+    assert gap("mirrored_loop_free") < gap("loop_free")
 
 
 def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
@@ -153,12 +166,15 @@ def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
     of them (14 of the 20 seeded grids, measured with the planner bundled from the mirrored preset,
     buffer.mirror, on 2026-12-22); loop-free, every one gets a valid path, at most 1.6x A*'s cost
     (measured: 1.0-1.37x, 1.0 wherever greedy plans at all; the two planners bundled before it:
-    1.0-2.0x with 14 greedy loops, 1.0-1.51x with 13)."""
+    1.0-2.0x with 14 greedy loops, 1.0-1.51x with 13). The same on the reflection-averaged Q
+    (mirrored_loop_free): every grid planned, measured 1.0-1.31x."""
     from mrt_deploy.policies import LearnedGridPlanner, PlanningError, make_policy
     from mrt_envs.maps import astar, path_cost
 
     shipped = make_policy("planner", "bundled")
     decoded = LearnedGridPlanner(shipped.trained, obs_mode=shipped.obs_mode, crop=shipped.crop, decoding="loop_free")
+    mirrored = LearnedGridPlanner(shipped.trained, obs_mode=shipped.obs_mode, crop=shipped.crop,
+                                  decoding="mirrored_loop_free")
     assert decoded.decoding == "loop_free" and shipped.decoding == "greedy"
     rng = np.random.default_rng(5)
     planned = greedy_failed = 0
@@ -173,11 +189,12 @@ def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
         start, goal = (int(rng.integers(0, 24)), 1), (int(rng.integers(0, 24)), 38)
         if not (free[start] and free[goal]) or astar(free, start, goal) is None:
             continue
-        path = decoded.plan(free, start, goal)
-        assert path[0] == start and path[-1] == goal and all(free[c] for c in path)
-        assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in zip(path, path[1:]))
         best = path_cost(astar(free, start, goal))
-        assert path_cost(path) <= 1.6 * best
+        for planner in (mirrored, decoded):
+            path = planner.plan(free, start, goal)
+            assert path[0] == start and path[-1] == goal and all(free[c] for c in path)
+            assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in zip(path, path[1:]))
+            assert path_cost(path) <= 1.6 * best
         try:
             greedy = shipped.plan(free, start, goal)
         except PlanningError:

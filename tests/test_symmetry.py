@@ -124,3 +124,74 @@ def test_mirrored_training_learns_the_toy_grid():
     result, _ = train_dqn(cfg)
     before, after = result.eval_returns[0][1], result.eval_returns[-1][1]
     assert after >= before + 10, result.eval_returns  # the bar of test_train_dqn.py's unmirrored run
+
+
+def _random_q_policy(obs_numel: int, seed: int):
+    """A Q-actor on the raw crop: a random linear map, no symmetry of its own."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.data import Categorical
+    from torchrl.modules import QValueActor
+
+    w = torch.randn(obs_numel, NUM_ACTIONS, generator=torch.Generator().manual_seed(seed)) / obs_numel ** 0.5
+
+    class RandomQ(torch.nn.Module):
+        def forward(self, observation):
+            return observation.flatten(-3).float() @ w
+
+    net = TensorDictModule(RandomQ(), in_keys=["observation"], out_keys=["action_value"])
+    return QValueActor(net, in_keys=["observation"], spec=Categorical(NUM_ACTIONS), action_space="categorical")
+
+
+def test_mirrored_q_is_invariant_under_the_reflections_the_plain_net_is_not():
+    """MirroredQ(s)[a] == MirroredQ(m(s))[m(a)] for every reflection m, on crops of real maps;
+    the net it averages breaks that (so the check can fail: a wrong move permutation breaks it)."""
+    from mrt_train.decoding import MirroredQ
+
+    n = 16
+    maps = sample_maps(MapConfig(), n, torch.Generator().manual_seed(11))
+    core = GridPathCore(n, crop=(47, 79), max_steps=1000)
+    core.load(torch.arange(n), maps)
+    obs = core.observation().clone()
+    policy = _random_q_policy(int(obs[0].numel()), 3)
+    mirrored = MirroredQ(policy)
+    q = mirrored(TensorDict(observation=obs, batch_size=[n]))["action_value"]
+    plain = policy(TensorDict(observation=obs, batch_size=[n]))["action_value"]
+    for (flip_rows, flip_cols), perm in list(zip(MIRRORS, PERMUTATIONS))[1:]:
+        reflected = obs.flip([d for d, f in ((-2, flip_rows), (-1, flip_cols)) if f])
+        out = mirrored(TensorDict(observation=reflected, batch_size=[n]))
+        assert torch.allclose(out["action_value"][:, perm], q, atol=1e-5)
+        assert torch.equal(out["action"], perm[q.argmax(-1)])  # the reflected state's move is the reflected move
+        plain_m = policy(TensorDict(observation=reflected, batch_size=[n]))["action_value"]
+        assert not torch.allclose(plain_m[:, perm], plain, atol=1e-3)
+    one = mirrored(TensorDict(observation=obs[0], batch_size=[]))  # an unbatched state: the same values
+    assert torch.allclose(one["action_value"], q[0], atol=1e-5)
+    with pytest.raises(ValueError, match="odd in both sizes"):
+        mirrored(TensorDict(observation=obs[..., :-1], batch_size=[n]))
+
+
+@pytest.mark.parametrize("which", [1, 3])
+def test_mirrored_decoding_plays_the_reflected_map_move_for_reflected_move(which):
+    """Greedy on MirroredQ, on a map and on its reflection: the same returns, each move the
+    reflected one, step for step (the plain greedy net does not: its moves on the two differ)."""
+    from mrt_train.decoding import MirroredQ
+
+    n, steps = 8, 60
+    maps = sample_maps(MapConfig(), n, torch.Generator().manual_seed(20 + which))
+    kw = dict(crop=(47, 79), max_steps=1000)
+    core, core_m = GridPathCore(n, **kw), GridPathCore(n, **kw)
+    core.load(torch.arange(n), maps)
+    core_m.load(torch.arange(n), reflect_maps(maps, *MIRRORS[which]))
+    policy = _random_q_policy(int(core.observation()[0].numel()), 5)
+    mirrored, perm = MirroredQ(policy), PERMUTATIONS[which]
+    plain_differs = False
+    for t in range(steps):
+        action = mirrored(TensorDict(observation=core.observation().clone(), batch_size=[n]))["action"]
+        action_m = mirrored(TensorDict(observation=core_m.observation().clone(), batch_size=[n]))["action"]
+        assert torch.equal(action_m, perm[action]), t
+        plain = policy(TensorDict(observation=core.observation().clone(), batch_size=[n]))["action"]
+        plain_m = policy(TensorDict(observation=core_m.observation().clone(), batch_size=[n]))["action"]
+        plain_differs |= not torch.equal(plain_m, perm[plain])
+        reward, terminated, _ = core.step(action)
+        reward_m, terminated_m, _ = core_m.step(action_m)
+        assert torch.allclose(reward, reward_m, atol=1e-5) and torch.equal(terminated, terminated_m), t
+    assert plain_differs
