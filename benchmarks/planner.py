@@ -9,6 +9,7 @@ Run:  .venv/bin/python benchmarks/planner.py --train                 # train gri
       .venv/bin/python benchmarks/planner.py --no-ablation --seed-checkpoint 1=runs/checkpoints/gridpath_best_s1/best.torchrl
                                                                      # a seed's saved best model, tested again
                                                                      # (seed 0: the main table too)
+      .venv/bin/python benchmarks/planner.py --no-ablation --validate 1=PATH  # a seed on the validation maps
       options: --episodes 1000 --ablation-frames 163840 --ablation-episodes 300 --no-record
 
 (a) The policy (the preset's best.torchrl, chosen by the periodic held-out evaluation) plays
@@ -21,8 +22,10 @@ trained on (5 obstacles; obstacles of 2-6 cells). Each set twice, with the same 
 decoding (argmax Q in every state, the thesis's test) and loop-free decoding (argmax Q over the
 moves to the cells visited least often in the episode, ``mrt_train.decoding.LoopFreeQ``: a
 planner remembers where it has been; the two differ only where greedy would step back onto its
-own trail, which is where all of greedy's failures are). Every set plays one world per
-episode, so every policy and decoding meets the same maps.
+own trail, which is where all of greedy's failures are); and both again on the Q-values
+averaged over the arena's 4 reflections of the crop (``mirrored``, ``mirrored_loop_free``:
+``mrt_train.decoding.MirroredQ``). Every set plays one world per episode, so every policy and
+decoding meets the same maps.
 (b) The ablation: the preset with one ingredient removed at a time (and the thesis's 43 x 75 crop
 instead of 47 x 79), each trained on a shorter budget (``--ablation-frames``) and evaluated on
 ``--ablation-episodes`` maps of its own seed.
@@ -37,6 +40,7 @@ Seeds (a batched env seeded with s draws its maps from one stream; disjoint seed
   model selection    S + 10_000 (the periodic held-out evaluation that picks best.torchrl)
   runner's final     S + 20_000 (eval.final_episodes)
   ablation           740_000 (the ablation's own maps: it guided the choice of ingredients)
+  validation         600_000 (--validate: where a decoding or preset variant is chosen)
   test (this table)  700_000 thesis task, 710_000 5 obstacles, 720_000 obstacles up to 6 cells
 Results: benchmarks/results/planner.json, planner_eval_curve.png and the ``planner`` section of
 RESULTS.md. Timings are CPU seconds of this process on one torch thread (``time.process_time``)
@@ -71,6 +75,7 @@ TEST_SETS: dict[str, tuple[dict[str, Any], int]] = {  # name -> (env kwargs over
 TARGETS = {"thesis task (3 obstacles of 2-4 cells)": 0.995, "harder: 5 obstacles": 0.97,
            "harder: obstacles of 2-6 cells": 0.97}
 ABLATION_SEED = 740_000
+VALIDATION_SEED = 600_000  # the thesis task's validation maps: choices between variants, never the test maps
 # (label, overrides of the preset); each row removes one ingredient
 ABLATION: list[tuple[str, list[str]]] = [
     ("gridpath_best (all ingredients)", []),
@@ -266,6 +271,9 @@ def save_seed_row(seed: int, training: dict[str, Any], tests: dict[str, dict[str
     row = {"seed": seed, "training": {k: v for k, v in training.items() if k != "evaluations"},
            "evaluations": training.get("evaluations"), "best_frames": best_frames,
            **{TEST_KEYS[d]: t for d, t in tests.items()}, "commit": commit, "checkpoint": checkpoint}
+    old = json.loads(path.read_text()) if path.exists() else {}
+    if old.get("validation") and old.get("best_frames") == best_frames and old.get("checkpoint") == checkpoint:
+        row["validation"] = old["validation"]  # the same checkpoint's validation figures stay
     path.write_text(json.dumps(row, indent=2))
     return path
 
@@ -287,6 +295,50 @@ def retest_seed_row(seed: int, path: str, episodes: int) -> tuple[Path, dict[str
     tests = {d: test_all_sets(policy, cfg, episodes, d) for d in DECODINGS}
     training = {**row["training"], "evaluations": row.get("evaluations")}
     return save_seed_row(seed, training, tests, row["best_frames"], git_commit(), str(path)), tests, meta
+
+
+def validate_seed_row(seed: int, path: str, episodes: int) -> Path:
+    """A training seed's saved best.torchrl on the validation maps (seed VALIDATION_SEED, the
+    thesis task, one world per episode), every decoding, into its row's ``validation``: the maps
+    on which a decoding is chosen before the test maps are played."""
+    row_path = SEEDS_DIR / f"seed{seed}.json"
+    if not row_path.exists():
+        raise SystemExit(f"--validate {seed}={path}: no row {row_path}; train or --seed-run the seed first")
+    row = json.loads(row_path.read_text())
+    cfg, policy, meta = load_policy(path)
+    if meta.get("frames") != row.get("best_frames") or int(cfg.experiment.seed) != seed:
+        raise SystemExit(f"--validate {seed}={path}: the checkpoint (seed {cfg.experiment.seed}, {meta.get('frames')} "
+                         f"frames) is not the row's best model (seed {seed}, {row.get('best_frames')} frames)")
+    row["validation"] = {}
+    for d in DECODINGS:
+        print(f"validation ({d}), seed {seed} ...", flush=True)
+        row["validation"][d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    row["validation_commit"] = git_commit()
+    row_path.write_text(json.dumps(row, indent=2))
+    return row_path
+
+
+def validation_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The training seeds on the validation maps, one column per decoding: failures and gap to A*."""
+    rows = [r for r in rows if r.get("validation")]
+    if not rows:
+        return []
+    decodings = [d for d in DECODINGS if all(d in r["validation"] for r in rows)]
+    n = rows[0]["validation"][decodings[0]]["episodes"]
+    lines = ["", f"Validation maps (seed {VALIDATION_SEED}, the thesis task, {n} episodes, one world per episode; "
+                 "`benchmarks/planner.py --no-ablation --validate S=CHECKPOINT`): where a decoding is chosen, "
+                 "before the test maps above are played. Failures (episodes that miss the goal) and the gap "
+                 "R* - R to A*, per decoding:", "",
+             "| seed | " + " | ".join(f"{d}: failures | {d}: gap" for d in decodings) + " |",
+             "|---|" + "---:|" * (2 * len(decodings))]
+    for r in rows:
+        v = r["validation"]
+        lines.append(f"| {r['seed']} | " + " | ".join(f"{v[d]['failures']} | {v[d]['optimality_gap']:.2f}"
+                                                        for d in decodings) + " |")
+    totals = " | ".join(f"{sum(r['validation'][d]['failures'] for r in rows)} | "
+                        f"{np.mean([r['validation'][d]['optimality_gap'] for r in rows]):.2f}" for d in decodings)
+    lines.append(f"| all seeds (failures: sum, gap: mean) | {totals} |")
+    return lines
 
 
 def job_training(job: Path) -> tuple[dict[str, Any], Path]:
@@ -523,11 +575,12 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       "it has visited (the failures of greedy decoding are all such loops), so the difference "
                       "between the two tables is what the decoding contributes; the mirrored ones act on the "
                       "mean of the net's Q over the 4 reflections of the same state (a reflection-invariant "
-                      "Q-function built from the same weights; chosen on validation maps, seed 600000, before "
-                      "these test maps were played: RESULTS.md's text below the seed tables)."]
+                      "Q-function built from the same weights; chosen on the validation maps, before these test "
+                      "maps were played: the table below the seed tables)."]
     rows = seed_rows()
     for decoding in DECODINGS:
         lines += seeds_lines(rows, decoding)
+    lines += validation_lines(rows)
     if record.get("ablation"):
         settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
         full = preset_frames()
@@ -589,6 +642,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="training seed S trained by `mrt-train experiment=gridpath_best experiment.seed=S`: its "
                         "Hydra job folder (summary.json; GNU time -v in time.log for the command's wall-clock), "
                         "tested into a new row (every decoding); repeatable")
+    p.add_argument("--validate", action="append", default=[], metavar="S=PATH",
+                   help=f"training seed S's saved best.torchrl on the validation maps (seed {VALIDATION_SEED}), every "
+                        "decoding, into its row; repeatable")
     p.add_argument("--load-during", type=float, default=None,
                    help="--seed-run: the machine's mean load while it trained (recorded beside its wall-clock)")
     p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
@@ -655,6 +711,11 @@ def main(argv: list[str] | None = None) -> int:
             record["training"] = training
             set_main_table(record, path, meta, tests, args.episodes, load_before)
             main_measured = True
+    for item in args.validate:
+        seed_text, sep, path = item.partition("=")
+        if not sep or not seed_text.strip().isdigit() or not path:
+            p.error(f"--validate {item!r}: expected S=PATH, e.g. 1=runs/checkpoints/{PRESET}_s1/best.torchrl")
+        print(f"seed {seed_text} -> {validate_seed_row(int(seed_text), path, args.episodes)}")
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
         run_ablation(args.ablation_frames, args.ablation_episodes, rows)

@@ -83,3 +83,31 @@ def test_ablation_rows_of_an_older_preset_are_marked(monkeypatch):
     text = "\n".join(planner.section_lines(record))
     assert "| now |" in text and f"| before (an older {planner.PRESET}, commit old1) |" in text
     assert "1 row(s) were trained on an older version" in text
+
+
+def test_the_validation_table_sums_failures_and_averages_gaps():
+    def v(fail, gap):
+        return {"failures": fail, "optimality_gap": gap, "episodes": 1000}
+
+    rows = [{**_row(0, 0.99, 19.0), "validation": {"greedy": v(3, 16.0), "mirrored": v(1, 3.0)}},
+            {**_row(1, 0.99, 19.0), "validation": {"greedy": v(5, 14.0), "mirrored": v(1, 5.0)}},
+            _row(2, 0.99, 19.0)]  # a seed not validated yet: no row
+    lines = planner.validation_lines(rows)
+    body = [line for line in lines if line.startswith("| ")]
+    assert body[0] == "| seed | greedy: failures | greedy: gap | mirrored: failures | mirrored: gap |"
+    assert body[1] == "| 0 | 3 | 16.00 | 1 | 3.00 |" and body[2] == "| 1 | 5 | 14.00 | 1 | 5.00 |"
+    assert body[3] == "| all seeds (failures: sum, gap: mean) | 8 | 15.00 | 2 | 4.00 |"
+    assert planner.validation_lines([_row(0, 0.99, 19.0)]) == []
+
+
+def test_a_retested_row_keeps_its_checkpoints_validation(tmp_path, monkeypatch):
+    monkeypatch.setattr(planner, "SEEDS_DIR", tmp_path)
+    tests = {"greedy": {"x": 1}}
+    planner.save_seed_row(4, {"cpu_s": 1.0}, tests, 524288, "abc", "a/best.torchrl")
+    path = tmp_path / "seed4.json"
+    row = planner.json.loads(path.read_text())
+    path.write_text(planner.json.dumps({**row, "validation": {"greedy": {"failures": 2}}}))
+    planner.save_seed_row(4, {"cpu_s": 1.0}, tests, 524288, "def", "a/best.torchrl")
+    assert planner.json.loads(path.read_text())["validation"] == {"greedy": {"failures": 2}}
+    planner.save_seed_row(4, {"cpu_s": 1.0}, tests, 655360, "def", "b/best.torchrl")  # another checkpoint
+    assert "validation" not in planner.json.loads(path.read_text())
