@@ -111,8 +111,18 @@ def run_row(key: str, cpu_budget: float, episodes: int) -> dict[str, Any]:
             "stop_reason": result.stop_reason}
 
 
+# gridpath_best's reference rows: (key in the JSON, decoding of mrt_train.decoding, label)
+REFERENCE_DECODINGS = (
+    ("gridpath_best", "greedy", "gridpath_best (ours, benchmarks/planner.py), greedy"),
+    ("gridpath_best_loop_free", "loop_free", "gridpath_best, loop-free decoding (the same network)"),
+    ("gridpath_best_mirrored", "mirrored", "gridpath_best, greedy on the reflection-averaged Q (the same network)"),
+    ("gridpath_best_mirrored_loop_free", "mirrored_loop_free",
+     "gridpath_best, loop-free on the reflection-averaged Q (the same network)"),
+)
+
+
 def reference_rows(episodes: int) -> dict[str, Any]:
-    """A* and gridpath_best (greedy and loop-free decoding, benchmarks/planner.py) on the same test maps."""
+    """A* and gridpath_best (every decoding, benchmarks/planner.py) on the same test maps."""
     from benchmarks.planner import evaluate_on, load_policy
     from mrt_train.algorithms.demos import ExpertPolicy
     from mrt_train.config import load_config
@@ -123,7 +133,7 @@ def reference_rows(episodes: int) -> dict[str, Any]:
     best = next((path for path in BEST_CHECKPOINTS if path.exists()), None)
     if best is not None:
         bcfg, policy, meta = load_policy(best)
-        for key, decoding in (("gridpath_best", "greedy"), ("gridpath_best_loop_free", "loop_free")):
+        for key, decoding, _ in REFERENCE_DECODINGS:
             rows[key] = evaluate_on(policy, bcfg, {}, TEST_SEED, episodes, num_envs=episodes, decoding=decoding)
             rows[key].update(frames=meta.get("frames"), checkpoint=str(best))
     return rows
@@ -180,8 +190,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             a = ref["astar"]
             lines.append(f"| A* (optimal) | same maps | - | - | - | - | {a['optimal_return_mean']:.2f} | "
                          f"{a['reward_max']:.2f} | {a['reward_min']:.2f} | {100 * a['success_rate']:.0f} % | 0.00 | - |")
-        for key, label in (("gridpath_best", "gridpath_best (ours, benchmarks/planner.py), greedy"),
-                           ("gridpath_best_loop_free", "gridpath_best, loop-free decoding (the same network)")):
+        for key, _, label in REFERENCE_DECODINGS:
             if key in ref:
                 b = ref[key]
                 lines.append(f"| {label} | same maps | - | - | see Planner | "
