@@ -238,6 +238,7 @@ def plot_seed_curves(rows: list[dict[str, Any]], out: Path) -> Path:
 
 ABLATION_DIR = HERE / "results" / "planner_ablation"  # one JSON per row: rows may run in parallel processes
 SEEDS_DIR = HERE / "results" / "planner_seeds"  # one JSON per training seed
+VALIDATION_DIR = HERE / "results" / "planner_validation"  # one JSON per training seed: its best model on VALIDATION_SEED
 DECODINGS = MRT_DECODINGS  # greedy, loop_free, mirrored, mirrored_loop_free (mrt_train.decoding)
 TEST_KEYS = {d: "test" if d == "greedy" else f"test_{d}" for d in DECODINGS}  # decoding -> key of its figures
 LOOP_FREE_TEXT = ("argmax Q over the moves to the cells visited least often in the episode, so never back onto the "
@@ -271,9 +272,6 @@ def save_seed_row(seed: int, training: dict[str, Any], tests: dict[str, dict[str
     row = {"seed": seed, "training": {k: v for k, v in training.items() if k != "evaluations"},
            "evaluations": training.get("evaluations"), "best_frames": best_frames,
            **{TEST_KEYS[d]: t for d, t in tests.items()}, "commit": commit, "checkpoint": checkpoint}
-    old = json.loads(path.read_text()) if path.exists() else {}
-    if old.get("validation") and old.get("best_frames") == best_frames and old.get("checkpoint") == checkpoint:
-        row["validation"] = old["validation"]  # the same checkpoint's validation figures stay
     path.write_text(json.dumps(row, indent=2))
     return path
 
@@ -299,8 +297,8 @@ def retest_seed_row(seed: int, path: str, episodes: int) -> tuple[Path, dict[str
 
 def validate_seed_row(seed: int, path: str, episodes: int) -> Path:
     """A training seed's saved best.torchrl on the validation maps (seed VALIDATION_SEED, the
-    thesis task, one world per episode), every decoding, into its row's ``validation``: the maps
-    on which a decoding is chosen before the test maps are played."""
+    thesis task, one world per episode), every decoding -> VALIDATION_DIR/seed<seed>.json: the
+    maps on which a decoding is chosen before the test maps are played."""
     row_path = SEEDS_DIR / f"seed{seed}.json"
     if not row_path.exists():
         raise SystemExit(f"--validate {seed}={path}: no row {row_path}; train or --seed-run the seed first")
@@ -309,34 +307,43 @@ def validate_seed_row(seed: int, path: str, episodes: int) -> Path:
     if meta.get("frames") != row.get("best_frames") or int(cfg.experiment.seed) != seed:
         raise SystemExit(f"--validate {seed}={path}: the checkpoint (seed {cfg.experiment.seed}, {meta.get('frames')} "
                          f"frames) is not the row's best model (seed {seed}, {row.get('best_frames')} frames)")
-    row["validation"] = {}
+    figures = {}
     for d in DECODINGS:
         print(f"validation ({d}), seed {seed} ...", flush=True)
-        row["validation"][d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
-    row["validation_commit"] = git_commit()
-    row_path.write_text(json.dumps(row, indent=2))
-    return row_path
+        figures[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    VALIDATION_DIR.mkdir(parents=True, exist_ok=True)
+    out = VALIDATION_DIR / f"seed{seed}.json"
+    out.write_text(json.dumps({"seed": seed, "checkpoint": str(path), "best_frames": meta.get("frames"),
+                               "commit": git_commit(), "validation": figures}, indent=2))
+    return out
 
 
-def validation_lines(rows: list[dict[str, Any]]) -> list[str]:
-    """The training seeds on the validation maps, one column per decoding: failures and gap to A*."""
-    rows = [r for r in rows if r.get("validation")]
-    if not rows:
+def validation_lines(rows: list[dict[str, Any]], folder: Path | None = None) -> list[str]:
+    """The training seeds' best models on the validation maps (``folder``, default VALIDATION_DIR;
+    a seed's figures count only if they are of its row's best model), one column pair per decoding:
+    failures and the gap to A*."""
+    folder = folder or VALIDATION_DIR
+    found = []
+    for r in rows:
+        f = folder / f"seed{r['seed']}.json"
+        v = json.loads(f.read_text()) if f.exists() else None
+        if v and v.get("best_frames") == r.get("best_frames"):
+            found.append((r["seed"], v["validation"]))
+    if not found:
         return []
-    decodings = [d for d in DECODINGS if all(d in r["validation"] for r in rows)]
-    n = rows[0]["validation"][decodings[0]]["episodes"]
+    decodings = [d for d in DECODINGS if all(d in v for _, v in found)]
+    n = found[0][1][decodings[0]]["episodes"]
     lines = ["", f"Validation maps (seed {VALIDATION_SEED}, the thesis task, {n} episodes, one world per episode; "
                  "`benchmarks/planner.py --no-ablation --validate S=CHECKPOINT`): where a decoding is chosen, "
                  "before the test maps above are played. Failures (episodes that miss the goal) and the gap "
                  "R* - R to A*, per decoding:", "",
              "| seed | " + " | ".join(f"{d}: failures | {d}: gap" for d in decodings) + " |",
              "|---|" + "---:|" * (2 * len(decodings))]
-    for r in rows:
-        v = r["validation"]
-        lines.append(f"| {r['seed']} | " + " | ".join(f"{v[d]['failures']} | {v[d]['optimality_gap']:.2f}"
-                                                        for d in decodings) + " |")
-    totals = " | ".join(f"{sum(r['validation'][d]['failures'] for r in rows)} | "
-                        f"{np.mean([r['validation'][d]['optimality_gap'] for r in rows]):.2f}" for d in decodings)
+    for seed, v in found:
+        lines.append(f"| {seed} | " + " | ".join(f"{v[d]['failures']} | {v[d]['optimality_gap']:.2f}"
+                                                  for d in decodings) + " |")
+    totals = " | ".join(f"{sum(v[d]['failures'] for _, v in found)} | "
+                        f"{np.mean([v[d]['optimality_gap'] for _, v in found]):.2f}" for d in decodings)
     lines.append(f"| all seeds (failures: sum, gap: mean) | {totals} |")
     return lines
 

@@ -85,29 +85,20 @@ def test_ablation_rows_of_an_older_preset_are_marked(monkeypatch):
     assert "1 row(s) were trained on an older version" in text
 
 
-def test_the_validation_table_sums_failures_and_averages_gaps():
+def test_the_validation_table_sums_failures_and_averages_gaps(tmp_path):
     def v(fail, gap):
         return {"failures": fail, "optimality_gap": gap, "episodes": 1000}
 
-    rows = [{**_row(0, 0.99, 19.0), "validation": {"greedy": v(3, 16.0), "mirrored": v(1, 3.0)}},
-            {**_row(1, 0.99, 19.0), "validation": {"greedy": v(5, 14.0), "mirrored": v(1, 5.0)}},
-            _row(2, 0.99, 19.0)]  # a seed not validated yet: no row
-    lines = planner.validation_lines(rows)
+    rows = [_row(0, 0.99, 19.0), _row(1, 0.99, 19.0), _row(2, 0.99, 19.0), _row(3, 0.99, 19.0)]
+    for seed, figures, frames in ((0, {"greedy": v(3, 16.0), "mirrored": v(1, 3.0)}, 524288),
+                                  (1, {"greedy": v(5, 14.0), "mirrored": v(1, 5.0)}, 524288),
+                                  (3, {"greedy": v(9, 30.0), "mirrored": v(9, 30.0)}, 655360)):  # another checkpoint
+        (tmp_path / f"seed{seed}.json").write_text(planner.json.dumps(
+            {"seed": seed, "best_frames": frames, "validation": figures}))
+    lines = planner.validation_lines(rows, tmp_path)  # seed 2: not validated; seed 3: not its best model
     body = [line for line in lines if line.startswith("| ")]
     assert body[0] == "| seed | greedy: failures | greedy: gap | mirrored: failures | mirrored: gap |"
     assert body[1] == "| 0 | 3 | 16.00 | 1 | 3.00 |" and body[2] == "| 1 | 5 | 14.00 | 1 | 5.00 |"
     assert body[3] == "| all seeds (failures: sum, gap: mean) | 8 | 15.00 | 2 | 4.00 |"
-    assert planner.validation_lines([_row(0, 0.99, 19.0)]) == []
-
-
-def test_a_retested_row_keeps_its_checkpoints_validation(tmp_path, monkeypatch):
-    monkeypatch.setattr(planner, "SEEDS_DIR", tmp_path)
-    tests = {"greedy": {"x": 1}}
-    planner.save_seed_row(4, {"cpu_s": 1.0}, tests, 524288, "abc", "a/best.torchrl")
-    path = tmp_path / "seed4.json"
-    row = planner.json.loads(path.read_text())
-    path.write_text(planner.json.dumps({**row, "validation": {"greedy": {"failures": 2}}}))
-    planner.save_seed_row(4, {"cpu_s": 1.0}, tests, 524288, "def", "a/best.torchrl")
-    assert planner.json.loads(path.read_text())["validation"] == {"greedy": {"failures": 2}}
-    planner.save_seed_row(4, {"cpu_s": 1.0}, tests, 655360, "def", "b/best.torchrl")  # another checkpoint
-    assert "validation" not in planner.json.loads(path.read_text())
+    assert len(body) == 4
+    assert planner.validation_lines([_row(2, 0.99, 19.0)], tmp_path) == []
