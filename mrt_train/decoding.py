@@ -151,12 +151,15 @@ class MirroredQ(TensorDictModuleBase):
 def decode(policy: Any, env: Any, decoding: str) -> Any:
     """``policy`` as is (``greedy``), wrapped in :class:`LoopFreeQ` (``loop_free``), or either on
     the reflection-averaged Q of :class:`MirroredQ` (``mirrored``, ``mirrored_loop_free``)."""
-    if decoding not in DECODINGS:
-        raise ValueError(f"decoding {decoding!r}: expected one of {', '.join(DECODINGS)}")
-    if decoding in MIRRORED:
-        _require_grid(env, decoding)
-        policy = MirroredQ(policy)
-    return LoopFreeQ.of(policy, env) if decoding.endswith("loop_free") else policy
+    from mrt_train.cycles import _grid_core
+
+    if decoding == "greedy":
+        return policy
+    core = _grid_core(env) if decoding in DECODINGS else None
+    if decoding in DECODINGS and core is None:
+        raise ValueError(f"decoding {decoding} applies to the batched GridPath env only (mrt_envs/GridPath-v0 "
+                         "or ToyGridPath); evaluate this env with decoding greedy")
+    return decode_on_core(policy, core, decoding)
 
 
 def decode_on_core(policy: Any, core: Any, decoding: str) -> Any:
@@ -166,11 +169,3 @@ def decode_on_core(policy: Any, core: Any, decoding: str) -> Any:
     if decoding in MIRRORED:
         policy = MirroredQ(policy)
     return LoopFreeQ(policy, core) if decoding.endswith("loop_free") else policy
-
-
-def _require_grid(env: Any, decoding: str) -> None:
-    from mrt_train.cycles import _grid_core
-
-    if _grid_core(env) is None:
-        raise ValueError(f"decoding {decoding} applies to the batched GridPath env only (mrt_envs/GridPath-v0 "
-                         "or ToyGridPath); evaluate this env with decoding greedy")
