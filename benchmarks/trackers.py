@@ -3,6 +3,7 @@
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py            # every task, record
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --tasks pointfollow --no-record
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --seed-checkpoint pointfollow:1=CKPT   # a training seed
+      OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --variant formation=CKPT --seed 10000  # a variant
       options: --episodes 100 --best-dir runs/best --seed 900000 --no-bundles
 
 Five tasks: PathFollow, PathFollow with disturbance, PointFollow, PointFollow with disturbance
@@ -33,7 +34,10 @@ PID law, every task) from `mrt_envs.baselines`, and the learned policy of each r
 ``--no-bundles``), loaded by `mrt_deploy.policies.load_trainer_checkpoint`, the same safe loader
 and transforms as the mission. Training seeds (``--seed-checkpoint TASK:S=CHECKPOINT``): each
 seed's own best model on the same test episodes, a table per task with the mean over seeds. A learned policy trained on a "basic"
-observation gets those columns of the extended one.
+observation gets those columns of the extended one. Variants (``--variant TASK=CHECKPOINT``): any
+trainer checkpoint of the role, e.g. a preset's run with overrides, beside the classical
+controllers on ``--seed``'s episodes (the validation seed 10000, where presets were chosen), a
+table per task labelled with the overrides read from the checkpoint's own config.
 
 Results: benchmarks/results/trackers.json, trackers_error_over_time.png, formation_errors.png
 (thesis fig. 4.42: the three line errors of one episode) and the ``trackers`` section of
@@ -357,6 +361,93 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
     return row
 
 
+VARIANTS_DIR = HERE / "results" / "tracker_variants"  # one JSON per (task, episodes' seed, variant)
+
+
+def variant_label(config: dict[str, Any], role_preset: str) -> tuple[str, list[str]]:
+    """A run's preset (its experiment.name where that is a preset, else the role's) and the
+    ``key=value`` settings of its env / algorithm sections that differ from that preset's."""
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import available_presets, from_dict, load_config
+
+    name = config["experiment"]["name"]
+    base = name if name in available_presets() else role_preset
+    run = OmegaConf.to_container(from_dict(config), resolve=True)
+    preset = OmegaConf.to_container(load_config(base), resolve=True)
+
+    def flat(d: Any, prefix: str) -> dict[str, Any]:
+        if not isinstance(d, dict):
+            return {prefix: d}
+        return {k2: v2 for k, v in d.items() for k2, v2 in flat(v, f"{prefix}.{k}").items()}
+
+    a = {k: v for s in PRESET_SECTIONS for k, v in flat(run.get(s), s).items()}
+    b = {k: v for s in PRESET_SECTIONS for k, v in flat(preset.get(s), s).items()}
+    return base, [f"{k}={a.get(k)}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record: bool = True) -> dict[str, Any]:
+    """Any trainer checkpoint of the task's role (a preset's run or a run with overrides: the
+    variants a preset was chosen among) and the classical controllers on the same ``episodes``
+    episodes of ``seed`` -> VARIANTS_DIR/<task>_seed<seed>_<preset>[_<overrides>].json (unless not
+    ``record``). Meant for the validation episodes (seed 10000), where the choices were made."""
+    import hashlib
+
+    from mrt_deploy.policies import load_trainer_checkpoint
+    from mrt_train.checkpointing import read_metadata
+
+    kind, dist, role, max_steps = TASKS[task]
+    if not checkpoint.is_file():
+        raise SystemExit(f"trackers.py: --variant {task}={checkpoint}: no such checkpoint file")
+    meta = read_metadata(checkpoint)
+    base, overrides = variant_label(meta["config"], PRESETS[role])
+    follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
+    probe = build_core(kind, dist, 1, max_steps)
+    figures = {}
+    for name, ctrl in {**classical(kind, probe.robot), "learned": follower}.items():
+        core = build_core(kind, dist, episodes, max_steps, getattr(ctrl, "preview_steps", 0))
+        core.seed(seed)
+        core.reset()
+        figures[name] = summarize(rollout(core, ctrl, kind, max_steps))
+    f = figures["learned"]
+    row = {"task": task, "preset": base, "overrides": overrides, "training_seed": int(meta["config"]["experiment"]["seed"]),
+           "checkpoint": str(checkpoint), "best_at_frames": meta.get("frames"), "commit": git_commit(),
+           "test_seed": seed, "episodes": episodes, "learned": f,
+           "classical": {k: v for k, v in figures.items() if k != "learned"}}
+    print(f"{task} {base} {' '.join(overrides) or '(the preset)'}: err {f['err_mean_mm']:.2f} mm "
+          f"(max {f['err_max_mean_mm']:.1f}) success {f['success_rate']:.2f}", flush=True)
+    if record:
+        VARIANTS_DIR.mkdir(parents=True, exist_ok=True)
+        tag = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8] if overrides else "preset"
+        (VARIANTS_DIR / f"{task}_seed{seed}_{base}_s{row['training_seed']}_{tag}.json").write_text(json.dumps(row, indent=2))
+    return row
+
+
+def variant_lines(task: str) -> list[str]:
+    """The task's scored variants (VARIANTS_DIR), one table per set of episodes: the classical
+    controllers, then each variant by mean error."""
+    rows = [json.loads(q.read_text()) for q in sorted(VARIANTS_DIR.glob(f"{task}_seed*.json"))]
+    rows = [r for r in rows if r.get("task") == task]
+    lines: list[str] = []
+    for seed, episodes in sorted({(r["test_seed"], r["episodes"]) for r in rows}):
+        group = sorted((r for r in rows if (r["test_seed"], r["episodes"]) == (seed, episodes)),
+                       key=lambda r: r["learned"]["err_mean_mm"])
+        lines += ["", f"Variants on {episodes} validation episodes (seed {seed}; not the test episodes above), each "
+                      f"scored by `benchmarks/trackers.py --variant {task}=CHECKPOINT --seed {seed}` beside the "
+                      "classical controllers on the same episodes (`results/tracker_variants/`):", "",
+                  "| controller | training seed | mean error [mm] | max error per episode [mm] | success | commit |",
+                  "|---|---:|---:|---:|---:|---|"]
+        for name, f in group[-1]["classical"].items():
+            lines.append(f"| {name} | | {f['err_mean_mm']:.2f} | {f['err_max_mean_mm']:.1f} | "
+                         f"{100 * f['success_rate']:.0f} % | |")
+        for r in group:
+            f = r["learned"]
+            what = f"`{r['preset']}`" + (" with " + ", ".join(f"`{o}`" for o in r["overrides"]) if r["overrides"] else "")
+            lines.append(f"| {what} | {r['training_seed']} | {f['err_mean_mm']:.2f} | {f['err_max_mean_mm']:.1f} | "
+                         f"{100 * f['success_rate']:.0f} % | {r['commit']} |")
+    return lines
+
+
 # what a reader needs beside a task's seeds table (measured; see the closing notes of issue 10)
 SEED_NOTES: dict[str, str] = {
     "pathfollow": (
@@ -539,6 +630,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"| {f['time_to_goal_s']:.1f} |")
         lines += ["", f"Learned against the best classical: {verdict(task, info)}."]
         lines += seed_lines(task, record["seed"], record["episodes"])
+        lines += variant_lines(task)
         if ("misse" in verdict(task, info) or "no learned policy" in verdict(task, info)) and task in CLOSE_THE_GAP:
             lines += ["", f"What would close it: {CLOSE_THE_GAP[task]}"]
         lines += [""]
@@ -677,6 +769,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
     p.add_argument("--promote", metavar="ROLE=SOURCE_ROLE", help="serve ROLE with SOURCE_ROLE's checkpoint")
     p.add_argument("--install", metavar="ROLE=CHECKPOINT", help="serve ROLE with a checkpoint trained by mrt-train")
+    p.add_argument("--variant", action="append", default=[], metavar="TASK=CHECKPOINT",
+                   help="score any trainer checkpoint of TASK's role (e.g. a preset run with overrides) and the "
+                        "classical controllers on --seed's episodes into results/tracker_variants/; repeatable")
     p.add_argument("--seed-checkpoint", action="append", default=[], metavar="TASK:S=CHECKPOINT",
                    help="score training seed S's best.torchrl on TASK's test episodes into its seeds row "
                         "(results/tracker_seeds/); repeatable; then the section is rewritten from the saved figures")
@@ -695,6 +790,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.promote:
         role, _, source = args.promote.partition("=")
         promote(role, source, best_dir)
+        return 0
+    if args.variant:
+        for item in args.variant:
+            task, sep, path = item.partition("=")
+            if not sep or task not in TASKS or not path:
+                p.error(f"--variant {item!r}: give TASK=CHECKPOINT with TASK one of {list(TASKS)}")
+            score_variant(task, Path(path), args.episodes, args.seed, record=not args.no_record)
+        out = HERE / "results" / "trackers.json"
+        if not args.no_record and out.exists():
+            write_section("trackers", section_lines(json.loads(out.read_text())))
         return 0
     if args.seed_checkpoint:
         for item in args.seed_checkpoint:

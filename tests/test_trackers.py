@@ -286,3 +286,33 @@ def test_a_renamed_run_is_its_preset_only_if_its_settings_are():
     assert trackers.checkpoint_preset(cfg, "pointfollow_residual") is None
     cfg["experiment"]["name"] = "pointfollow_best"  # a preset's own name is taken at its word
     assert trackers.checkpoint_preset(cfg, "pointfollow_residual") == "pointfollow_best"
+
+
+def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical_controllers(tmp_path, monkeypatch):
+    import copy
+    import json
+
+    from mrt_deploy.bundled import policy_path
+    from mrt_train.checkpointing import read_metadata
+
+    trackers = _trackers_module()
+    src = policy_path("formation")
+    config = read_metadata(src)["config"]
+    assert trackers.variant_label(config, "formation_residual_preview") == ("formation_residual_preview", [])
+    changed = copy.deepcopy(config)
+    changed["env"]["residual_scale"] = 0.25
+    changed["experiment"]["name"] = "renamed_run"  # no preset: labelled against the role's preset
+    assert trackers.variant_label(changed, "formation_residual_preview") == (
+        "formation_residual_preview", ["env.residual_scale=0.25"])
+
+    monkeypatch.setattr(trackers, "VARIANTS_DIR", tmp_path)
+    row = trackers.score_variant("formation", src, episodes=3, seed=10000)
+    saved = list(tmp_path.glob("formation_seed10000_*.json"))
+    assert len(saved) == 1 and json.loads(saved[0].read_text())["learned"] == row["learned"]
+    assert set(row["classical"]) == {"Kanayama", "HeadingPID"}
+    assert row["learned"]["episodes"] == 3 and row["learned"]["err_mean_mm"] > 0
+    lines = trackers.variant_lines("formation")
+    assert any(line.startswith("| `formation_residual_preview` | 0 |") for line in lines)
+    assert any(line.startswith("| Kanayama |") for line in lines)
+    with pytest.raises(SystemExit, match="no such checkpoint"):
+        trackers.score_variant("formation", tmp_path / "missing.torchrl", episodes=3, seed=10000)
