@@ -180,6 +180,8 @@ def rollout(core, controller: Controller, kind: str, max_steps: int) -> dict[str
     err_max = torch.zeros(b)
     point_sum = torch.zeros(b)
     ret = torch.zeros(b)  # episode return (the formation: the team's, summed over robots)
+    dv_sum, dw_sum = torch.zeros(b), torch.zeros(b)  # |change of the command| per step, mean over robots
+    previous = None
     trace, lines0 = [], []
     low, high = core.low, core.high
     with torch.no_grad():
@@ -189,6 +191,10 @@ def rollout(core, controller: Controller, kind: str, max_steps: int) -> dict[str
             action = torch.maximum(torch.minimum(action.reshape(*obs.shape[:-1], 2), high), low)
             reward, term, trunc, succ = core.step(action)
             live = ~done
+            change = (action - (previous if previous is not None else torch.zeros_like(action))).abs().reshape(b, -1, 2)
+            previous = action
+            dv_sum += torch.where(live, change[..., 0].mean(-1), 0.0)
+            dw_sum += torch.where(live, change[..., 1].mean(-1), 0.0)
             ret += torch.where(live, reward.reshape(b, -1).sum(-1), 0.0)
             if kind == "path":
                 err = core.cross_track_errors()
@@ -217,7 +223,8 @@ def rollout(core, controller: Controller, kind: str, max_steps: int) -> dict[str
     dt = core.robot.dt_s
     out = {"err_mean": mean.numpy(), "err_max": err_max.numpy(), "success": success.numpy(), "steps": steps.numpy(),
            "time_to_goal_s": torch.where(success, steps * dt, float("nan")).numpy(),
-           "trace": torch.stack(trace).numpy(), "return": ret.numpy()}
+           "trace": torch.stack(trace).numpy(), "return": ret.numpy(),
+           "dv_mean": (dv_sum / n).numpy(), "dw_mean": (dw_sum / n).numpy()}
     if kind == "formation":
         out["lines0"] = torch.stack(lines0).numpy()
         out["point_err_mean"] = (point_sum / n).numpy()
@@ -249,6 +256,8 @@ def summarize(r: dict[str, np.ndarray]) -> dict[str, Any]:
         "reward_min": float(np.min(r["return"])),
         "err_mean_max_mm": float(np.max(r["err_mean"])), "err_mean_min_mm": float(np.min(r["err_mean"])),
     }
+    if "dv_mean" in r:  # how much the command changes from one step to the next (chatter)
+        f["command_dv_mm_s"], f["command_dw_rad_s"] = float(np.mean(r["dv_mean"])), float(np.mean(r["dw_mean"]))
     if "point_err_mean" in r:
         f["point_err_mean_mm"] = float(np.mean(r["point_err_mean"]))
     return f
@@ -435,16 +444,21 @@ def variant_lines(task: str) -> list[str]:
         lines += ["", f"Variants on {episodes} validation episodes (seed {seed}; not the test episodes above), each "
                       f"scored by `benchmarks/trackers.py --variant {task}=CHECKPOINT --seed {seed}` beside the "
                       "classical controllers on the same episodes (`results/tracker_variants/`):", "",
-                  "| controller | training seed | mean error [mm] | max error per episode [mm] | success | commit |",
-                  "|---|---:|---:|---:|---:|---|"]
+                  "| controller | training seed | mean error [mm] | max error per episode [mm] | success | "
+                  "command change per step, \\|dv\\| [mm/s] / \\|dw\\| [rad/s] | commit |",
+                  "|---|---:|---:|---:|---:|---:|---|"]
+
+        def change(f: dict[str, Any]) -> str:
+            return f"{f['command_dv_mm_s']:.1f} / {f['command_dw_rad_s']:.3f}" if "command_dv_mm_s" in f else "-"
+
         for name, f in group[-1]["classical"].items():
             lines.append(f"| {name} | | {f['err_mean_mm']:.2f} | {f['err_max_mean_mm']:.1f} | "
-                         f"{100 * f['success_rate']:.0f} % | |")
+                         f"{100 * f['success_rate']:.0f} % | {change(f)} | |")
         for r in group:
             f = r["learned"]
             what = f"`{r['preset']}`" + (" with " + ", ".join(f"`{o}`" for o in r["overrides"]) if r["overrides"] else "")
             lines.append(f"| {what} | {r['training_seed']} | {f['err_mean_mm']:.2f} | {f['err_max_mean_mm']:.1f} | "
-                         f"{100 * f['success_rate']:.0f} % | {r['commit']} |")
+                         f"{100 * f['success_rate']:.0f} % | {change(f)} | {r['commit']} |")
     return lines
 
 

@@ -134,6 +134,28 @@ def test_cross_track_weight_subtracts_the_cross_track_error_from_the_reward():
     assert float(r0[0] - r1[0]) == pytest.approx(0.5 * xte, rel=1e-5)
 
 
+def test_command_change_cost_subtracts_the_change_of_each_robots_command():
+    from mrt_envs.formation_v0 import build_formation_core
+
+    plain, costly = (build_formation_core(2, 3, None, None, 50, "cpu", {"command_change_cost": c})[0] for c in (0.0, 0.5))
+    for core in (plain, costly):
+        core.seed(3)
+        core.reset()
+    high = plain.high
+    commands = [torch.tensor([100.0, 0.4]), torch.tensor([60.0, -0.2]), torch.tensor([60.0, -0.2])]
+    previous = torch.zeros(2)
+    for cmd in commands:
+        action = cmd.expand(2, 3, 2).clone()
+        r0, *_ = plain.step(action)
+        r1, *_ = costly.step(action)
+        change = float(((cmd - previous).abs() / high).sum())
+        assert (r0 - r1).flatten().tolist() == pytest.approx([0.5 * change] * 6, abs=1e-5)
+        previous = cmd
+    assert change == 0.0  # the same command twice costs nothing
+    with pytest.raises(ValueError, match="command_change_cost"):
+        build_formation_core(1, 3, None, None, 50, "cpu", {"command_change_cost": -1.0})
+
+
 @pytest.mark.parametrize("task", ["path", "point"])
 def test_heading_pid_baseline_solves_its_task(task):
     from mrt_envs.baselines import HeadingPID
@@ -316,3 +338,20 @@ def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical
     assert any(line.startswith("| Kanayama |") for line in lines)
     with pytest.raises(SystemExit, match="no such checkpoint"):
         trackers.score_variant("formation", tmp_path / "missing.torchrl", episodes=3, seed=10000)
+
+
+def test_rollout_measures_how_much_the_command_changes_per_step():
+    trackers = _trackers_module()
+    core = trackers.build_core("point", False, 3, 20)
+    core.seed(5)
+    core.reset()
+    constant = trackers.rollout(core, lambda obs: torch.tensor([80.0, 0.1]).expand(*obs.shape[:-1], 2), "point", 20)
+    # only the first step changes the command (from the (0, 0) of the reset)
+    assert constant["dv_mean"] == pytest.approx(80.0 / constant["steps"], rel=1e-5)
+    assert constant["dw_mean"] == pytest.approx(0.1 / constant["steps"], rel=1e-4)
+    core.seed(5)
+    core.reset()
+    flip = iter(range(1000))
+    chatter = trackers.rollout(core, lambda obs: torch.tensor([80.0 if next(flip) % 2 else 40.0, 0.0]).expand(
+        *obs.shape[:-1], 2), "point", 20)
+    assert trackers.summarize(chatter)["command_dv_mm_s"] > 35.0  # 40 mm/s every step after the first

@@ -49,6 +49,9 @@ class TrackConfig:
         collision_penalty: reward subtracted per step while a robot overlaps another.
         abort_penalty: reward subtracted on the failing step.
         error_scale_mm: distance error at which the step reward crosses zero [mm].
+        command_change_cost: reward subtracted per step, per robot, times the change of its
+            command since the previous step, |dv| / v_max + |dw| / w_max (0: none; a cost on
+            chatter, not in the thesis; the first step after a reset counts from (0, 0)).
     """
 
     abort_error_mm: float = 170.0
@@ -58,6 +61,7 @@ class TrackConfig:
     collision_penalty: float = 1.0
     abort_penalty: float = 100.0
     error_scale_mm: float = 50.0
+    command_change_cost: float = 0.0
 
     LIMITS: ClassVar[dict[str, Range]] = {
         "abort_error_mm": POSITIVE,
@@ -67,6 +71,7 @@ class TrackConfig:
         "collision_penalty": NON_NEGATIVE,
         "abort_penalty": NON_NEGATIVE,
         "error_scale_mm": POSITIVE,
+        "command_change_cost": NON_NEGATIVE,
     }
 
     def __post_init__(self) -> None:
@@ -126,7 +131,8 @@ class TrackCore:
 
     Reward per robot and step: 1 - e / error_scale_mm, floored at -3, minus collision_penalty
     while it overlaps another robot, minus abort_penalty on the failing step (e = distance to
-    the reference). A robot on its reference earns +1 per step.
+    the reference), minus command_change_cost x (|dv| / v_max + |dw| / w_max), the change of its
+    command since the last step (default 0). A robot on its reference earns +1 per step.
     """
 
     OBS_MODES = ("basic", "extended")
@@ -314,11 +320,15 @@ class TrackCore:
             raise RuntimeError("step() called before reset(); call reset() first")
         check_action(action, self.low, self.high, (self.num_envs, self.n, 2), "PointFollow/Formation")
         action = action.to(self.device, torch.float32)
+        change = (action - self.command).abs().div(self.high).sum(-1)  # [B, n], before the command is replaced
         self.command = action.clone()
         v, w = self.act.apply(action[..., 0], action[..., 1], self.gen)
         self.pose = step_pose(self.pose, v, w, self.robot.dt_s)
         self.measured = self.act.measure(self.pose, self.gen)
-        return self._advance()
+        reward, terminated, truncated, success = self._advance()
+        if self.track.command_change_cost > 0:
+            reward = reward.sub_(change, alpha=self.track.command_change_cost)
+        return reward, terminated, truncated, success
 
     def set_poses(self, poses: torch.Tensor):
         """Hardware / external simulation: robots are where the camera says [B, n, 3]; advance the
