@@ -239,7 +239,9 @@ class FormationEnv(ParallelEnv):
 
     Per robot and step (TrackCore): 1 - e / error_scale_mm (50 mm), floored at -3, e the true
     distance to the reference [mm]; minus collision_penalty (1) while the robot overlaps another;
-    minus abort_penalty (100) on the failing step. A robot on its reference earns +1 per step.
+    minus abort_penalty (100) on the failing step; minus command_change_cost (0: off) x
+    (|dv| / v_max + |dw| / w_max), the change of its command since the previous step. A robot on
+    its reference earns +1 per step.
 
     ## Starting State
 

@@ -199,7 +199,8 @@ class PointFollowEnv(_MotionEnv):
     |       | in flight under the disturbance's delay)    |       |      |       |
 
     ## Rewards
-    Per step 1 - e / 50 mm (floored at -3), e the distance to the reference; -100 on abort
+    Per step 1 - e / 50 mm (floored at -3), e the distance to the reference; -100 on abort;
+    optionally a cost on the change of the command (`command_change_cost`, default 0)
     (`mrt_envs.core.drive.TrackConfig`). The thesis states no threshold for point following:
     the 50 mm reward scale and the 170 mm abort reuse its path-following thresholds (thesis
     3.5, given there as 50 and 170 pixels, read here as mm; see `PathFollowEnv`).
