@@ -615,6 +615,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             lines.append(f"| {label} | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | {f['reward_mean']:.2f} | "
                          f"{f['optimal_return_mean']:.2f} | {_pct(f['optimal_rate'])} | {f['worst_return']:.1f} | "
                          f"{row['cpu_s']:.0f} | {row['frames']:,} | {row.get('best_frames')} |")
+        reading = ablation_reading(record["ablation"])
+        if reading:
+            lines += ["", reading]
         if stale:
             lines += ["", f"{len(stale)} row(s) were trained on an older version of the preset than today's: compare "
                           "them with the row of their own version only (rerun: `--ablation-rows`)."]
@@ -626,6 +629,43 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     if record.get("seeds_curve_png"):
         lines += ["", f"Held-out evaluation curves of every training seed: `{record['seeds_curve_png']}`."]
     return lines
+
+
+def ablation_reading(rows: dict[str, dict[str, Any]]) -> str:
+    """What each ablation row changed against the all-ingredients row of the same budget and preset
+    version, on its one training seed: a difference counts only where the two rows' 95 % Wilson
+    intervals (success; as good as A*) do not overlap."""
+    from mrt_train.common import wilson_interval
+
+    base_label = ABLATION[0][0]
+    base = rows.get(base_label)
+    if base is None:
+        return ""
+
+    def interval(row: dict[str, Any], key: str) -> tuple[float, float]:
+        n = row["held_out"]["episodes"]
+        return wilson_interval(row["held_out"][key] * n, n)
+
+    clear, noise = [], []
+    for label, row in rows.items():
+        if label == base_label or row["frames"] != base["frames"] or row.get("preset_digest") != base.get("preset_digest"):
+            continue
+        changed = []
+        for key, what in (("success_rate", "success"), ("optimal_rate", "as good as A*")):
+            (lo, hi), (blo, bhi) = interval(row, key), interval(base, key)
+            if hi < blo or lo > bhi:
+                word = "lower" if hi < blo else "higher"
+                changed.append(f"{what} {word}, {_pct(row['held_out'][key])} against {_pct(base['held_out'][key])}")
+        name = f"without {label[2:]}" if label.startswith("- ") else label
+        (clear if changed else noise).append(f"{name}: {'; '.join(changed)}" if changed else name)
+    if not clear and not noise:
+        return ""
+    out = "Reading (one training seed per row; a difference counts where the 95 % intervals do not overlap):"
+    if clear:
+        out += " " + "; ".join(clear) + "."
+    if noise:
+        out += " Within the intervals of the all-ingredients row: " + "; ".join(noise) + "."
+    return out
 
 
 def set_main_table(record: dict[str, Any], path: str | Path, meta: dict, tests: dict[str, dict[str, Any]],

@@ -102,3 +102,19 @@ def test_the_validation_table_sums_failures_and_averages_gaps(tmp_path):
     assert body[3] == "| all seeds (failures: sum, gap: mean) | 8 | 15.00 | 2 | 4.00 |"
     assert len(body) == 4
     assert planner.validation_lines([_row(2, 0.99, 19.0)], tmp_path) == []
+
+
+def test_the_ablation_reading_counts_only_differences_outside_the_intervals():
+    def row(success, optimal, frames=983040, digest="d"):
+        return {"frames": frames, "preset_digest": digest,
+                "held_out": {"episodes": 1000, "success_rate": success, "optimal_rate": optimal}}
+
+    base, margin, dueling, crop = (label for label, _ in (planner.ABLATION[0], planner.ABLATION[1],
+                                                          planner.ABLATION[5], planner.ABLATION[7]))
+    rows = {base: row(0.991, 0.935), margin: row(0.877, 0.935), dueling: row(0.991, 0.927),
+            crop: row(0.99, 0.80, frames=65536)}  # another budget: not compared
+    text = planner.ablation_reading(rows)
+    assert f"without {margin[2:]}: success lower, 87.7 % against 99.1 %." in text  # as good as A* equal: not named
+    assert f"Within the intervals of the all-ingredients row: without {dueling[2:]}." in text
+    assert crop not in text
+    assert planner.ablation_reading({margin: row(0.5, 0.5)}) == ""  # nothing to compare with
