@@ -35,7 +35,8 @@ buffer: {capacity: 100000, batch_size: 64, mirror: true}
 # evaluations (constant lr: held-out mean return -12 to -69 from one 65k-frame point to the next)
 optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0, lr_schedule: cosine, lr_end_factor: 0.02}
 # DDQN (table 3.5's algorithm) with a hard target copy every 250 gradient steps (the ablation's
-# plain-DQN-target row is within the noise of one seed at 65k frames: kept as the thesis's choice)
+# plain-DQN-target row, full budget, one seed: 98.7 % against 99.1 %, within the intervals: kept as
+# the thesis's choice; so is the dueling head, 99.1 % / 92.7 % as good as A* without it)
 loss: {gamma: 0.99, loss_function: smooth_l1, double_dqn: true, delay_value: true, target_update_period: 250}
 exploration: {eps_start: 1.0, eps_min: 0.05, eps_decay: 0.999985}   # ~200k frames to eps_min
 # frames: 1, the newest frame only: the map is static and the robot at the crop's centre, so the
