@@ -444,20 +444,20 @@ def variant_lines(task: str) -> list[str]:
         lines += ["", f"Variants on {episodes} validation episodes (seed {seed}; not the test episodes above), each "
                       f"scored by `benchmarks/trackers.py --variant {task}=CHECKPOINT --seed {seed}` beside the "
                       "classical controllers on the same episodes (`results/tracker_variants/`):", "",
-                  "| controller | training seed | mean error [mm] | max error per episode [mm] | success | "
-                  "command change per step, \\|dv\\| [mm/s] / \\|dw\\| [rad/s] | commit |",
+                  "| controller | training seed | mean error [mm] [95 % CI] | max error per episode [mm] | success | "
+                  "command change per step, \\|dv\\| [mm/s] / \\|dw\\| [rad/s] | scored at commit |",
                   "|---|---:|---:|---:|---:|---:|---|"]
 
         def change(f: dict[str, Any]) -> str:
             return f"{f['command_dv_mm_s']:.1f} / {f['command_dw_rad_s']:.3f}" if "command_dv_mm_s" in f else "-"
 
         for name, f in group[-1]["classical"].items():
-            lines.append(f"| {name} | | {f['err_mean_mm']:.2f} | {f['err_max_mean_mm']:.1f} | "
+            lines.append(f"| {name} | | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
                          f"{100 * f['success_rate']:.0f} % | {change(f)} | |")
         for r in group:
             f = r["learned"]
             what = f"`{r['preset']}`" + (" with " + ", ".join(f"`{o}`" for o in r["overrides"]) if r["overrides"] else "")
-            lines.append(f"| {what} | {r['training_seed']} | {f['err_mean_mm']:.2f} | {f['err_max_mean_mm']:.1f} | "
+            lines.append(f"| {what} | {r['training_seed']} | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
                          f"{100 * f['success_rate']:.0f} % | {change(f)} | {r['commit']} |")
     return lines
 
@@ -483,16 +483,20 @@ SEED_NOTES: dict[str, str] = {
         "action box, each robot seeing where its reference will be after each of the next 4 steps "
         "(env `preview_steps`: the virtual leader is the mission's own PID, so its coming motion is known; "
         "without it the observation's reference motion is the leader's last twist, one step late at the start "
-        "of every turn, where the line errors peak). On the validation episodes (seed 10000, 100 "
-        "episodes; seed 0, 570 CPU-s each; RMS / mean per-episode max): Kanayama 8.17 / 37.3 mm, "
-        "`formation_residual` (no preview, correction 0.25) 7.63 / 38.1, + the preview 7.38 / 36.7, + "
-        "correction 0.5 6.52 / 34.3, + correction 1.0 (this preset) 4.53 / 25.8. Kanayama and the presets' "
-        "runs: `benchmarks/trackers.py --seed 10000 --no-record` (`--seed-checkpoint` for a run); the two "
-        "intermediate runs (this preset with `env.residual_scale=0.25` / `0.5`) are no preset, so "
-        "`--seed-checkpoint` refuses them: their figures came from the same rollout run on their checkpoints "
-        "by hand, and no command in the repo reproduces them. In "
-        "`formation_errors.png` the learned policy chatters by about 2 mm once the leader has stopped (a "
-        "one-step oscillation of the correction); a cost on the change of command would damp it (not tried)."),
+        "of every turn, where the line errors peak). It was chosen on the validation episodes (seed 10000) "
+        "among the variants of the table below (training seed 0, 570 CPU-s each; each retrained by "
+        "`mrt-train experiment=PRESET [OVERRIDE]` and scored by `--variant`): `formation_residual` (no preview, "
+        "correction 0.25), the preview with corrections 0.25 and 0.5 (`env.residual_scale`), and this preset's "
+        "1.0. Its commands chatter (`formation_errors.png`: about 2 mm of one-step oscillation in the line "
+        "errors; in the table its command changes by 21.9 mm/s a step, Kanayama's by 6.3): a cost on the change "
+        "of command in the reward (`+env.kwargs.command_change_cost=C`, "
+        "`TrackConfig.command_change_cost`) smooths them but costs accuracy at every C tried (the variants "
+        "table), so the preset has none."),
+    "formation_dist": (
+        "One formation policy serves both formation tasks, trained without the disturbance. The same preset "
+        "trained under it (`+env.kwargs.disturbance=true`, seed 0, 570 CPU-s) is in the variants table below: "
+        "on the validation episodes it is no more accurate than the undisturbed policy (8.13 mm against "
+        "7.96 mm RMS), with smoother commands."),
 }
 
 

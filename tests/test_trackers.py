@@ -334,7 +334,7 @@ def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical
     assert set(row["classical"]) == {"Kanayama", "HeadingPID"}
     assert row["learned"]["episodes"] == 3 and row["learned"]["err_mean_mm"] > 0
     lines = trackers.variant_lines("formation")
-    assert any(line.startswith("| `formation_residual_preview` | 0 |") for line in lines)
+    assert any(line.startswith("| `formation_residual_preview` | 0 | ") and " [" in line for line in lines)
     assert any(line.startswith("| Kanayama |") for line in lines)
     with pytest.raises(SystemExit, match="no such checkpoint"):
         trackers.score_variant("formation", tmp_path / "missing.torchrl", episodes=3, seed=10000)
