@@ -490,8 +490,10 @@ SEED_NOTES: dict[str, str] = {
         "1.0. Its commands chatter (`formation_errors.png`: about 2 mm of one-step oscillation in the line "
         "errors; in the table its command changes by 21.9 mm/s a step, Kanayama's by 6.3): a cost on the change "
         "of command in the reward (`+env.kwargs.command_change_cost=C`, "
-        "`TrackConfig.command_change_cost`) smooths them but costs accuracy at every C tried (the variants "
-        "table), so the preset has none."),
+        "`TrackConfig.command_change_cost`) smooths them but costs accuracy at both C tried (0.2: 5.10 mm RMS, "
+        "17.1 mm/s a step; 0.5: 6.07 mm, 15.3 mm/s; the preset 4.52 mm), so the preset has none; a smoother "
+        "policy that keeps the accuracy would need more than a reward term (e.g. the last command in the "
+        "observation, as the point follower under the disturbance has)."),
     "formation_dist": (
         "One formation policy serves both formation tasks, trained without the disturbance. The same preset "
         "trained under it (`+env.kwargs.disturbance=true`, seed 0, 570 CPU-s) is in the variants table below: "

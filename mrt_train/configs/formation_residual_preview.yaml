@@ -6,10 +6,12 @@
 # sequencer builds the same preview for the deployed policy). Without the preview the observation's
 # reference motion is the leader's last twist, one step late at the start of every turn, where
 # the formation's line errors peak (benchmarks/results/formation_errors.png).
-# Measured on 100 validation episodes (seed 10000; seed 0, 570 CPU-s each; RMS line error, mean of
+# Chosen on 100 validation episodes (seed 10000; seed 0, 570 CPU-s each; RMS line error, mean of
 # the per-episode max |line error|): Kanayama 8.17 / 37.3 mm; formation_residual (no preview,
-# correction 0.25) 7.63 / 38.1; + preview 4: 7.38 / 36.7; + correction 0.5: 6.52 / 34.3; the
-# correction 1.0 of this preset: see benchmarks/RESULTS.md "Trackers" and issue 10's notes.
+# correction 0.25) 7.74 / 39.8; + preview 4: 7.38 / 36.7; + correction 0.5: 6.52 / 34.3; this
+# preset (correction 1.0) 4.52 / 25.8. Each variant retrained by mrt-train experiment=PRESET [OVERRIDE]
+# and scored by `benchmarks/trackers.py --variant formation=CKPT --seed 10000`: benchmarks/RESULTS.md,
+# "Trackers", the formation's variants table (with command_change_cost 0.2 / 0.5: smoother, less accurate).
 # Budget: collector.max_cpu_seconds 570 (CPU seconds of the training process, one torch thread).
 #   mrt-train experiment=formation_residual_preview
 experiment: {name: formation_residual_preview, algorithm: ippo, source: "residual on Kanayama with a reference preview, 2-core CPU (issue 10)", seed: 0}
