@@ -402,15 +402,18 @@ def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record:
     ``record``). Meant for the validation episodes (seed 10000), where the choices were made."""
     import hashlib
 
-    from mrt_deploy.policies import load_trainer_checkpoint
+    from mrt_deploy.policies import PolicyLoadError, load_trainer_checkpoint
     from mrt_train.checkpointing import read_metadata
 
     kind, dist, role, max_steps = TASKS[task]
     if not checkpoint.is_file():
         raise SystemExit(f"trackers.py: --variant {task}={checkpoint}: no such checkpoint file")
+    try:
+        follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
+    except PolicyLoadError as err:  # another role's checkpoint, a corrupt file: one line, no traceback
+        raise SystemExit(f"trackers.py: --variant {task}={checkpoint}: {err}") from err
     meta = read_metadata(checkpoint)
     base, overrides = variant_label(meta["config"], PRESETS[role])
-    follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
     probe = build_core(kind, dist, 1, max_steps)
     figures = {}
     for name, ctrl in {**classical(kind, probe.robot), "learned": follower}.items():
@@ -441,7 +444,9 @@ def variant_lines(task: str) -> list[str]:
     for seed, episodes in sorted({(r["test_seed"], r["episodes"]) for r in rows}):
         group = sorted((r for r in rows if (r["test_seed"], r["episodes"]) == (seed, episodes)),
                        key=lambda r: r["learned"]["err_mean_mm"])
-        lines += ["", f"Variants on {episodes} validation episodes (seed {seed}; not the test episodes above), each "
+        where = ("the test episodes above" if seed == TEST_SEED
+                 else f"{episodes} validation episodes (seed {seed}; not the test episodes above)")
+        lines += ["", f"Variants on {where}, each "
                       f"scored by `benchmarks/trackers.py --variant {task}=CHECKPOINT --seed {seed}` beside the "
                       "classical controllers on the same episodes (`results/tracker_variants/`):", "",
                   "| controller | training seed | mean error [mm] [95 % CI] | max error per episode [mm] | success | "

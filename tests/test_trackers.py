@@ -338,6 +338,8 @@ def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical
     assert any(line.startswith("| Kanayama |") for line in lines)
     with pytest.raises(SystemExit, match="no such checkpoint"):
         trackers.score_variant("formation", tmp_path / "missing.torchrl", episodes=3, seed=10000)
+    with pytest.raises(SystemExit, match="path follower needs"):  # the formation's file for a path task
+        trackers.score_variant("pathfollow", src, episodes=3, seed=10000)
 
 
 def test_rollout_measures_how_much_the_command_changes_per_step():
