@@ -231,6 +231,16 @@ def rollout(core, controller: Controller, kind: str, max_steps: int) -> dict[str
     return out
 
 
+def rollout_on(task: str, controller: Controller, episodes: int, seed: int) -> dict[str, np.ndarray]:
+    """``rollout`` of ``controller`` on the task's ``episodes`` worlds seeded ``seed`` (a core built
+    for the controller's preview), the episodes every controller of the task shares."""
+    kind, dist, _, max_steps = TASKS[task]
+    core = build_core(kind, dist, episodes, max_steps, getattr(controller, "preview_steps", 0))
+    core.seed(seed)
+    core.reset()
+    return rollout(core, controller, kind, max_steps)
+
+
 def _boot(values: np.ndarray) -> list[float]:
     from mrt_train.common import bootstrap_ci
 
@@ -284,11 +294,8 @@ def run_task(task: str, episodes: int, seed: int, best_dir: Path,
         controllers["learned"], info["learned"] = learned
     raw, figures = {}, {}
     for name, ctrl in controllers.items():
-        core = build_core(kind, dist, episodes, max_steps, getattr(ctrl, "preview_steps", 0))
-        core.seed(seed)
-        core.reset()
         t0 = time.process_time()
-        raw[name] = rollout(core, ctrl, kind, max_steps)
+        raw[name] = rollout_on(task, ctrl, episodes, seed)
         figures[name] = {**summarize(raw[name]), "cpu_s": round(time.process_time() - t0, 2)}
         f = figures[name]
         print(f"{task:18s} {name:12s} err {f['err_mean_mm']:7.2f} mm (max {f['err_max_mean_mm']:6.1f}, worst "
@@ -342,7 +349,7 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
     from mrt_deploy.policies import load_trainer_checkpoint
     from mrt_train.checkpointing import read_metadata
 
-    kind, dist, role, max_steps = TASKS[task]
+    kind, _, role, _ = TASKS[task]
     if not checkpoint.is_file():
         raise SystemExit(f"trackers.py: --seed-checkpoint {task}:{seed}={checkpoint}: no such checkpoint file")
     meta = read_metadata(checkpoint)
@@ -356,12 +363,9 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
                          f"{exp['name']!r}, which is no preset, and its env / algorithm settings are no preset's "
                          f"(the role's is {PRESETS[role]!r}): train it with mrt-train experiment=PRESET")
     follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
-    core = build_core(kind, dist, episodes, max_steps, follower.preview_steps)
-    core.seed(test_seed)
-    core.reset()
     row = {"task": task, "seed": seed, "checkpoint": str(checkpoint), "config": config,
            "best_at_frames": meta.get("frames"), "commit": git_commit(), "test_seed": test_seed,
-           **summarize(rollout(core, follower, kind, max_steps))}
+           **summarize(rollout_on(task, follower, episodes, test_seed))}
     print(f"{task} seed {seed}: err {row['err_mean_mm']:.2f} mm (max {row['err_max_mean_mm']:.1f}) "
           f"success {row['success_rate']:.2f}", flush=True)
     if record:
@@ -415,12 +419,8 @@ def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record:
     meta = read_metadata(checkpoint)
     base, overrides = variant_label(meta["config"], PRESETS[role])
     probe = build_core(kind, dist, 1, max_steps)
-    figures = {}
-    for name, ctrl in {**classical(kind, probe.robot), "learned": follower}.items():
-        core = build_core(kind, dist, episodes, max_steps, getattr(ctrl, "preview_steps", 0))
-        core.seed(seed)
-        core.reset()
-        figures[name] = summarize(rollout(core, ctrl, kind, max_steps))
+    figures = {name: summarize(rollout_on(task, ctrl, episodes, seed))
+               for name, ctrl in {**classical(kind, probe.robot), "learned": follower}.items()}
     f = figures["learned"]
     row = {"task": task, "preset": base, "overrides": overrides, "training_seed": int(meta["config"]["experiment"]["seed"]),
            "checkpoint": str(checkpoint), "best_at_frames": meta.get("frames"), "commit": git_commit(),

@@ -320,14 +320,15 @@ class TrackCore:
             raise RuntimeError("step() called before reset(); call reset() first")
         check_action(action, self.low, self.high, (self.num_envs, self.n, 2), "PointFollow/Formation")
         action = action.to(self.device, torch.float32)
-        change = (action - self.command).abs().div(self.high).sum(-1)  # [B, n], before the command is replaced
+        cost = self.track.command_change_cost
+        change = (action - self.command).abs().div(self.high).sum(-1) if cost > 0 else None  # [B, n]
         self.command = action.clone()
         v, w = self.act.apply(action[..., 0], action[..., 1], self.gen)
         self.pose = step_pose(self.pose, v, w, self.robot.dt_s)
         self.measured = self.act.measure(self.pose, self.gen)
         reward, terminated, truncated, success = self._advance()
-        if self.track.command_change_cost > 0:
-            reward = reward.sub_(change, alpha=self.track.command_change_cost)
+        if change is not None:
+            reward = reward.sub_(change, alpha=cost)
         return reward, terminated, truncated, success
 
     def set_poses(self, poses: torch.Tensor):
