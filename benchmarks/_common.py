@@ -7,6 +7,7 @@ import os
 import platform
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -58,3 +59,32 @@ def write_section(name: str, lines: list[str], path: Path = RESULTS_MD) -> Path:
         text = text.rstrip() + "\n\n" + block + "\n"
     path.write_text(text)
     return path
+
+
+# what makes a run its preset (a run renamed with experiment.name, its budget, checkpoint folder or
+# logging changed is still the preset's run)
+PRESET_SECTIONS = ("env", "loss", "network", "optim", "buffer", "exploration")
+
+
+def variant_label(config: dict[str, Any], role_preset: str,
+                  sections: tuple[str, ...] = PRESET_SECTIONS) -> tuple[str, list[str]]:
+    """A run's preset (its experiment.name where that is a preset, else ``role_preset``) and the
+    ``key=value`` settings of its ``sections`` that differ from that preset's (read through the
+    schema both: keys added since the run get their defaults)."""
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import available_presets, from_dict, load_config
+
+    name = config["experiment"]["name"]
+    base = name if name in available_presets() else role_preset
+    run = OmegaConf.to_container(from_dict(config), resolve=True)
+    preset = OmegaConf.to_container(load_config(base), resolve=True)
+
+    def flat(d: Any, prefix: str) -> dict[str, Any]:
+        if not isinstance(d, dict):
+            return {prefix: d}
+        return {k2: v2 for k, v in d.items() for k2, v2 in flat(v, f"{prefix}.{k}").items()}
+
+    a = {k: v for s in sections for k, v in flat(run.get(s), s).items()}
+    b = {k: v for s in sections for k, v in flat(preset.get(s), s).items()}
+    return base, [f"{k}={a.get(k)}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]

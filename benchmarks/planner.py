@@ -10,6 +10,7 @@ Run:  .venv/bin/python benchmarks/planner.py --train                 # train gri
                                                                      # a seed's saved best model, tested again
                                                                      # (seed 0: the main table too)
       .venv/bin/python benchmarks/planner.py --no-ablation --validate 1=PATH  # a seed on the validation maps
+      .venv/bin/python benchmarks/planner.py --no-ablation --validate-variant 1=PATH  # a run with overrides, there
       options: --episodes 1000 --ablation-frames 163840 --ablation-episodes 300 --no-record
 
 (a) The policy (the preset's best.torchrl, chosen by the periodic held-out evaluation) plays
@@ -61,7 +62,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
+from _common import HERE, PRESET_SECTIONS, git_commit, load_average, machine, variant_label, write_section  # noqa: E402
 
 from mrt_train.config import DECODINGS as MRT_DECODINGS  # noqa: E402
 
@@ -239,6 +240,8 @@ def plot_seed_curves(rows: list[dict[str, Any]], out: Path) -> Path:
 ABLATION_DIR = HERE / "results" / "planner_ablation"  # one JSON per row: rows may run in parallel processes
 SEEDS_DIR = HERE / "results" / "planner_seeds"  # one JSON per training seed
 VALIDATION_DIR = HERE / "results" / "planner_validation"  # one JSON per training seed: its best model on VALIDATION_SEED
+VARIANTS_DIR = VALIDATION_DIR / "variants"  # one JSON per (variant of the preset, training seed) on VALIDATION_SEED
+VARIANT_SECTIONS = (*PRESET_SECTIONS, "demo", "collector")  # what makes a gridpath_best run a variant of it
 DECODINGS = MRT_DECODINGS  # greedy, loop_free, mirrored, mirrored_loop_free (mrt_train.decoding)
 TEST_KEYS = {d: "test" if d == "greedy" else f"test_{d}" for d in DECODINGS}  # decoding -> key of its figures
 LOOP_FREE_TEXT = ("argmax Q over the moves to the cells visited least often in the episode, so never back onto the "
@@ -346,6 +349,75 @@ def validation_lines(rows: list[dict[str, Any]], folder: Path | None = None) -> 
                         f"{np.mean([v[d]['optimality_gap'] for _, v in found]):.2f}" for d in decodings)
     lines.append(f"| all seeds (failures: sum, gap: mean) | {totals} |")
     return lines
+
+
+def validate_variant(seed: int, path: str, episodes: int, folder: Path | None = None) -> Path:
+    """A run of the preset with overrides (``mrt-train experiment=gridpath_best experiment.seed=S
+    KEY=VALUE ...``: a variant it was or could be chosen against) on the validation maps, every
+    decoding -> VARIANTS_DIR/<digest of its overrides>_seed<S>.json; its overrides are read from
+    its own config (``variant_label``), so the table names them whatever the command was."""
+    import hashlib
+
+    if not Path(path).is_file():
+        raise SystemExit(f"--validate-variant {seed}={path}: no such checkpoint file")
+    cfg, policy, meta = load_policy(path)
+    base, overrides = variant_label(meta["config"], PRESET, VARIANT_SECTIONS)
+    if base != PRESET:
+        raise SystemExit(f"--validate-variant {seed}={path}: a run of {base}, not of {PRESET}")
+    if int(cfg.experiment.seed) != seed:
+        raise SystemExit(f"--validate-variant {seed}={path}: that run trained experiment.seed={cfg.experiment.seed}")
+    if not overrides:
+        raise SystemExit(f"--validate-variant {seed}={path}: the preset itself, no override: use --validate {seed}={path}")
+    figures = {}
+    for d in DECODINGS:
+        print(f"validation ({d}), {' '.join(overrides)}, seed {seed} ...", flush=True)
+        figures[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    folder = folder or VARIANTS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / f"{hashlib.sha1(' '.join(overrides).encode()).hexdigest()[:8]}_seed{seed}.json"
+    out.write_text(json.dumps({"seed": seed, "overrides": overrides, "checkpoint": str(path),
+                               "best_frames": meta.get("frames"), "commit": git_commit(), "validation": figures},
+                              indent=2))
+    return out
+
+
+def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None = None,
+                             variants: Path | None = None) -> list[str]:
+    """Each validated variant (``variants``, default VARIANTS_DIR) beside the preset's own runs of
+    the same training seeds (``validation``, default VALIDATION_DIR; a preset seed counts only if
+    its figures are of its row's best model): failures summed and gaps averaged over those seeds,
+    per decoding. A variant's seeds without a validated preset run are left out of both."""
+    validation, variants = validation or VALIDATION_DIR, variants or VARIANTS_DIR
+    preset: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        f = validation / f"seed{r['seed']}.json"
+        v = json.loads(f.read_text()) if f.exists() else None
+        if v and v.get("best_frames") == r.get("best_frames"):
+            preset[r["seed"]] = v["validation"]
+    groups: dict[tuple[str, ...], dict[int, dict[str, Any]]] = {}
+    for f in sorted(variants.glob("*_seed*.json")) if variants.is_dir() else []:
+        v = json.loads(f.read_text())
+        if v["seed"] in preset:
+            groups.setdefault(tuple(v["overrides"]), {})[v["seed"]] = v["validation"]
+    if not groups:
+        return []
+    lines = ["", f"Variants of {PRESET} on the same validation maps (seed {VALIDATION_SEED}), each beside the "
+                 "preset's own runs of the same training seeds: `mrt-train experiment="
+                 f"{PRESET} experiment.seed=S KEY=VALUE`, then `benchmarks/planner.py --no-ablation "
+                 "--validate-variant S=CHECKPOINT`. Failures summed and the gap R* - R to A* averaged over the "
+                 "seeds, per decoding:", ""]
+    for overrides, by_seed in groups.items():
+        seeds = sorted(by_seed)
+        decodings = [d for d in DECODINGS if all(d in by_seed[s] and d in preset[s] for s in seeds)]
+        lines += [f"| {', '.join(f'`{o}`' for o in overrides)} | seeds | "
+                  + " | ".join(f"{d}: failures | {d}: gap" for d in decodings) + " |",
+                  "|---|---|" + "---:|" * (2 * len(decodings))]
+        for name, figures in ((f"{PRESET}", preset), ("the variant", by_seed)):
+            cells = " | ".join(f"{sum(figures[s][d]['failures'] for s in seeds)} | "
+                               f"{np.mean([figures[s][d]['optimality_gap'] for s in seeds]):.2f}" for d in decodings)
+            lines.append(f"| {name} | {', '.join(map(str, seeds))} | {cells} |")
+        lines.append("")
+    return lines[:-1]
 
 
 def job_training(job: Path) -> tuple[dict[str, Any], Path]:
@@ -588,6 +660,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     for decoding in DECODINGS:
         lines += seeds_lines(rows, decoding)
     lines += validation_lines(rows)
+    lines += variant_validation_lines(rows)
     if record.get("ablation"):
         settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
         full = preset_frames()
@@ -692,6 +765,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--validate", action="append", default=[], metavar="S=PATH",
                    help=f"training seed S's saved best.torchrl on the validation maps (seed {VALIDATION_SEED}), every "
                         "decoding, into its row; repeatable")
+    p.add_argument("--validate-variant", action="append", default=[], metavar="S=PATH",
+                   help=f"a run of {PRESET} with overrides (training seed S) on the validation maps, every decoding, "
+                        "beside the preset's runs of the same seeds; repeatable")
     p.add_argument("--load-during", type=float, default=None,
                    help="--seed-run: the machine's mean load while it trained (recorded beside its wall-clock)")
     p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
@@ -763,6 +839,11 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not seed_text.strip().isdigit() or not path:
             p.error(f"--validate {item!r}: expected S=PATH, e.g. 1=runs/checkpoints/{PRESET}_s1/best.torchrl")
         print(f"seed {seed_text} -> {validate_seed_row(int(seed_text), path, args.episodes)}")
+    for item in args.validate_variant:
+        seed_text, sep, path = item.partition("=")
+        if not sep or not seed_text.strip().isdigit() or not path:
+            p.error(f"--validate-variant {item!r}: expected S=PATH, e.g. 1=runs/checkpoints/{PRESET}/best.torchrl")
+        print(f"seed {seed_text} -> {validate_variant(int(seed_text), path, args.episodes)}")
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
         run_ablation(args.ablation_frames, args.ablation_episodes, rows)

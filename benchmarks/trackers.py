@@ -57,7 +57,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
+from _common import HERE, PRESET_SECTIONS, git_commit, load_average, machine, variant_label, write_section  # noqa: E402
 
 from mrt_envs.baselines import HeadingPID, Kanayama, PurePursuit  # noqa: E402
 from mrt_envs.envs.factories import path_follow_core, point_follow_core  # noqa: E402
@@ -72,6 +72,44 @@ TASKS: dict[str, tuple[str, bool, str, int]] = {
     "pointfollow": ("point", False, "point_follower", 400),
     "pointfollow_dist": ("point", True, "point_follower_dist", 400),
     "formation": ("formation", False, "formation", 600),
+    "formation_dist": ("formation", True, "formation", 600),
+}
+LABELS = {"pathfollow": "PathFollow", "pathfollow_dist": "PathFollow + disturbance", "pointfollow": "PointFollow",
+          "pointfollow_dist": "PointFollow + disturbance", "formation": "Formation (3 robots)",
+          "formation_dist": "Formation + disturbance"}
+ERROR_NAME = {"path": "cross-track error", "point": "distance to the reference", "formation": "RMS line error"}
+# issue 10: formation RMS line error targets [mm]
+FORMATION_TARGET_MM = {"formation": 5.0, "formation_dist": 30.0}
+
+Controller = Callable[[torch.Tensor], torch.Tensor]
+# What would close a gap, where the learned policy misses the best classical controller or a target
+# (an assessment written beside the measured figures, not a measurement)
+CLOSE_THE_GAP: dict[str, str] = {
+    "pointfollow": (
+        "the table's policy is `pointfollow_best` with `env.reward_shift: -1`: the env's step reward "
+        "1 - e / 10 mm is positive near the point, so the success that ends an episode (leader stopped, "
+        "robot within 10 mm) forgoes reward to come, and the unshifted policy learned to hover 5-10 mm off "
+        "the point while the leader slowed down (1.19 mm here, 7.07 mm at the last step of its "
+        "model-selection evaluation); shifted, each step costs e / 10 mm and the ending is never a loss. "
+        "One training seed (0, 570 CPU-s); seeds 1-3 of the unshifted preset scored 1.53-2.21 mm on their "
+        "own evaluations."),
+    "pointfollow_dist": (
+        "the disturbance delays every command by one period (`DisturbanceConfig.delay_steps`); with no record "
+        "of the command still in flight in the observation the task is not Markov for a memoryless policy, and "
+        "no policy beat Kanayama: `pointfollow_best_dist` (DDPG) 13.97 mm here at ccf7d56, 11.3 mm on model "
+        "selection with `env.reward_shift=-1`; the residual on Kanayama got worse than Kanayama as it learned "
+        "(3.57 mm at zero correction, then 4.15-4.40 mm). The env's `last_command` observation (the (v, w) "
+        "sent on the previous step) is what the presets use now: on model selection 3.43 mm for the residual "
+        "(Kanayama 3.57) and 4.17 mm for `pointfollow_best_dist`. Where it still misses: more than 10 "
+        "minutes, a filter of the camera noise (a frame stack or a recurrent policy)."),
+    "formation": (
+        "the learned policy is a residual with a preview (`formation_residual_preview`: IPPO's correction, up "
+        "to the whole action box, on top of Kanayama, each robot seeing where its reference will be over the "
+        "next 4 steps; 570 CPU-s). Most of the classical controllers' error is the lag behind the offset "
+        "references in the leader's turns (benchmarks/results/formation_errors.png); the preview removes most "
+        "of it (validation episodes: 4.52 mm against 7.74 without it, the variants table). Where it misses: "
+        "the seed (the seeds table), then a longer budget, the neighbours in the observation with a "
+        "centralised critic (MAPPO)."),
     "formation_dist": ("formation", True, "formation", 600),
 }
 LABELS = {"pathfollow": "PathFollow", "pathfollow_dist": "PathFollow + disturbance", "pointfollow": "PointFollow",
@@ -312,11 +350,6 @@ def run_task(task: str, episodes: int, seed: int, best_dir: Path,
 SEEDS_DIR = HERE / "results" / "tracker_seeds"  # one JSON per (task, preset, training seed)
 
 
-# what makes a run its preset (a run renamed with experiment.name, its budget, checkpoint folder or
-# logging changed is still the preset's run)
-PRESET_SECTIONS = ("env", "loss", "network", "optim", "buffer", "exploration")
-
-
 def checkpoint_preset(config: dict[str, Any], role_preset: str) -> str | None:
     """The preset a checkpoint's run config was trained from: its experiment.name where that is a
     preset, else the first preset (``role_preset``, then the others) whose env and algorithm
@@ -375,28 +408,6 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
 
 
 VARIANTS_DIR = HERE / "results" / "tracker_variants"  # one JSON per (task, episodes' seed, variant)
-
-
-def variant_label(config: dict[str, Any], role_preset: str) -> tuple[str, list[str]]:
-    """A run's preset (its experiment.name where that is a preset, else the role's) and the
-    ``key=value`` settings of its env / algorithm sections that differ from that preset's."""
-    from omegaconf import OmegaConf
-
-    from mrt_train.config import available_presets, from_dict, load_config
-
-    name = config["experiment"]["name"]
-    base = name if name in available_presets() else role_preset
-    run = OmegaConf.to_container(from_dict(config), resolve=True)
-    preset = OmegaConf.to_container(load_config(base), resolve=True)
-
-    def flat(d: Any, prefix: str) -> dict[str, Any]:
-        if not isinstance(d, dict):
-            return {prefix: d}
-        return {k2: v2 for k, v in d.items() for k2, v2 in flat(v, f"{prefix}.{k}").items()}
-
-    a = {k: v for s in PRESET_SECTIONS for k, v in flat(run.get(s), s).items()}
-    b = {k: v for s in PRESET_SECTIONS for k, v in flat(preset.get(s), s).items()}
-    return base, [f"{k}={a.get(k)}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
 
 
 def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record: bool = True) -> dict[str, Any]:

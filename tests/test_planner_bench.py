@@ -118,3 +118,41 @@ def test_the_ablation_reading_counts_only_differences_outside_the_intervals():
     assert f"Within the intervals of the all-ingredients row: without {dueling[2:]}." in text
     assert crop not in text
     assert planner.ablation_reading({margin: row(0.5, 0.5)}) == ""  # nothing to compare with
+
+
+def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
+    def v(fail, gap):
+        return {"failures": fail, "optimality_gap": gap, "episodes": 1000}
+
+    validation, variants = tmp_path / "validation", tmp_path / "variants"
+    validation.mkdir(), variants.mkdir()
+    rows = [_row(0, 0.99, 19.0), _row(1, 0.99, 19.0), _row(2, 0.99, 19.0)]
+    for seed, fail in ((0, 9), (1, 3), (2, 5)):
+        (validation / f"seed{seed}.json").write_text(planner.json.dumps(
+            {"seed": seed, "best_frames": 524288, "validation": {"greedy": v(fail, 2.0 * fail)}}))
+    for seed, fail in ((1, 1), (2, 2), (7, 0)):  # seed 7: no preset run to compare with, left out
+        (variants / f"abcd_seed{seed}.json").write_text(planner.json.dumps(
+            {"seed": seed, "overrides": ["optim.lr_schedule=constant"], "validation": {"greedy": v(fail, 1.0 * fail)}}))
+    body = [ln for ln in planner.variant_validation_lines(rows, validation, variants) if ln.startswith("| ")]
+    assert body == ["| `optim.lr_schedule=constant` | seeds | greedy: failures | greedy: gap |",
+                    f"| {planner.PRESET} | 1, 2 | 8 | 8.00 |", "| the variant | 1, 2 | 3 | 1.50 |"]
+    assert planner.variant_validation_lines(rows, validation, tmp_path / "none") == []
+
+
+def test_validate_variant_refuses_the_preset_itself_and_a_wrong_seed(tmp_path, monkeypatch):
+    from mrt_train.config import load_config
+
+    from omegaconf import OmegaConf
+
+    cfg = load_config(planner.PRESET)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    ckpt = tmp_path / "best.torchrl"
+    ckpt.write_bytes(b"x")
+    monkeypatch.setattr(planner, "load_policy", lambda path: (OmegaConf.create(config), None, {"config": config}))
+    with pytest.raises(SystemExit, match="the preset itself, no override: use --validate 0="):
+        planner.validate_variant(0, str(ckpt), 10, tmp_path)
+    config["optim"]["lr_schedule"] = "constant"
+    with pytest.raises(SystemExit, match="that run trained experiment.seed=0"):
+        planner.validate_variant(1, str(ckpt), 10, tmp_path)
+    with pytest.raises(SystemExit, match="no such checkpoint file"):
+        planner.validate_variant(0, str(tmp_path / "missing.torchrl"), 10, tmp_path)
