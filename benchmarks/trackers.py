@@ -110,47 +110,6 @@ CLOSE_THE_GAP: dict[str, str] = {
         "of it (validation episodes: 4.52 mm against 7.74 without it, the variants table). Where it misses: "
         "the seed (the seeds table), then a longer budget, the neighbours in the observation with a "
         "centralised critic (MAPPO)."),
-    "formation_dist": ("formation", True, "formation", 600),
-}
-LABELS = {"pathfollow": "PathFollow", "pathfollow_dist": "PathFollow + disturbance", "pointfollow": "PointFollow",
-          "pointfollow_dist": "PointFollow + disturbance", "formation": "Formation (3 robots)",
-          "formation_dist": "Formation + disturbance"}
-ERROR_NAME = {"path": "cross-track error", "point": "distance to the reference", "formation": "RMS line error"}
-# issue 10: formation RMS line error targets [mm]
-FORMATION_TARGET_MM = {"formation": 5.0, "formation_dist": 30.0}
-
-Controller = Callable[[torch.Tensor], torch.Tensor]
-# What would close a gap, where the learned policy misses the best classical controller or a target
-# (an assessment written beside the measured figures, not a measurement)
-CLOSE_THE_GAP: dict[str, str] = {
-    "pointfollow": (
-        "the table's policy is `pointfollow_best` with `env.reward_shift: -1`: the env's step reward "
-        "1 - e / 10 mm is positive near the point, so the success that ends an episode (leader stopped, "
-        "robot within 10 mm) forgoes reward to come, and the unshifted policy learned to hover 5-10 mm off "
-        "the point while the leader slowed down (1.19 mm here, 7.07 mm at the last step of its "
-        "model-selection evaluation); shifted, each step costs e / 10 mm and the ending is never a loss. "
-        "One training seed (0, 570 CPU-s); seeds 1-3 of the unshifted preset scored 1.53-2.21 mm on their "
-        "own evaluations."),
-    "pointfollow_dist": (
-        "the disturbance delays every command by one period (`DisturbanceConfig.delay_steps`); with no record "
-        "of the command still in flight in the observation the task is not Markov for a memoryless policy, and "
-        "no policy beat Kanayama: `pointfollow_best_dist` (DDPG) 13.97 mm here at ccf7d56, 11.3 mm on model "
-        "selection with `env.reward_shift=-1`; the residual on Kanayama got worse than Kanayama as it learned "
-        "(3.57 mm at zero correction, then 4.15-4.40 mm). The env's `last_command` observation (the (v, w) "
-        "sent on the previous step) is what the presets use now: on model selection 3.43 mm for the residual "
-        "(Kanayama 3.57) and 4.17 mm for `pointfollow_best_dist`. Where it still misses: more than 10 "
-        "minutes, a filter of the camera noise (a frame stack or a recurrent policy)."),
-    "formation": (
-        "the learned policy is a residual (`formation_residual`: IPPO's correction on top of Kanayama, 570 "
-        "CPU-s, `env.reward_shift: -1` as the point follower's, best periodic evaluation at 2.29M frames; "
-        "unshifted it was 7.62 mm, max 39.7, best at 655k). Most of the error comes from the lag behind the "
-        "offset references in the leader's turns (benchmarks/results/formation_errors.png), not from the "
-        "robots' speed limit (on these 100 episodes under Kanayama no reference moved faster than 192 mm/s, "
-        "the robots' v_max is 200: measured with the core's `reference_motion`), which a "
-        "correction of at most 0.25 of the action box learnt from each robot's own distance to its reference "
-        "removes only in part. The 5 mm target asks for more: a reward on the line errors themselves, the "
-        "neighbours in the observation with a centralised critic (MAPPO), the leader's turn rate as a "
-        "feed-forward, a longer budget."),
     "formation_dist": (
         "Kanayama has the lowest mean error but does not finish every episode (its success column), so it is "
         "not the best classical controller by this table's rule; the residual policy is behind it on the "
