@@ -410,12 +410,13 @@ def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None
         seeds = sorted(by_seed)
         decodings = [d for d in DECODINGS if all(d in by_seed[s] and d in preset[s] for s in seeds)]
         lines += [f"| {', '.join(f'`{o}`' for o in overrides)} | seeds | "
-                  + " | ".join(f"{d}: failures | {d}: gap" for d in decodings) + " |",
-                  "|---|---|" + "---:|" * (2 * len(decodings))]
+                  + " | ".join(f"{d}: failures | {d}: gap" for d in decodings) + f" | {decodings[0]}: as good as A* |",
+                  "|---|---|" + "---:|" * (2 * len(decodings) + 1)]
         for name, figures in ((f"{PRESET}", preset), ("the variant", by_seed)):
             cells = " | ".join(f"{sum(figures[s][d]['failures'] for s in seeds)} | "
                                f"{np.mean([figures[s][d]['optimality_gap'] for s in seeds]):.2f}" for d in decodings)
-            lines.append(f"| {name} | {', '.join(map(str, seeds))} | {cells} |")
+            optimal = _pct(float(np.mean([figures[s][decodings[0]]["optimal_rate"] for s in seeds])))
+            lines.append(f"| {name} | {', '.join(map(str, seeds))} | {cells} | {optimal} |")
         lines.append("")
     return lines[:-1]
 

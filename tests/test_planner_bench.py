@@ -129,13 +129,14 @@ def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
     rows = [_row(0, 0.99, 19.0), _row(1, 0.99, 19.0), _row(2, 0.99, 19.0)]
     for seed, fail in ((0, 9), (1, 3), (2, 5)):
         (validation / f"seed{seed}.json").write_text(planner.json.dumps(
-            {"seed": seed, "best_frames": 524288, "validation": {"greedy": v(fail, 2.0 * fail)}}))
+            {"seed": seed, "best_frames": 524288, "validation": {"greedy": {**v(fail, 2.0 * fail), "optimal_rate": 0.9}}}))
     for seed, fail in ((1, 1), (2, 2), (7, 0)):  # seed 7: no preset run to compare with, left out
         (variants / f"abcd_seed{seed}.json").write_text(planner.json.dumps(
-            {"seed": seed, "overrides": ["optim.lr_schedule=constant"], "validation": {"greedy": v(fail, 1.0 * fail)}}))
+            {"seed": seed, "overrides": ["optim.lr_schedule=constant"],
+             "validation": {"greedy": {**v(fail, 1.0 * fail), "optimal_rate": 0.9 + 0.02 * seed}}}))
     body = [ln for ln in planner.variant_validation_lines(rows, validation, variants) if ln.startswith("| ")]
-    assert body == ["| `optim.lr_schedule=constant` | seeds | greedy: failures | greedy: gap |",
-                    f"| {planner.PRESET} | 1, 2 | 8 | 8.00 |", "| the variant | 1, 2 | 3 | 1.50 |"]
+    assert body == ["| `optim.lr_schedule=constant` | seeds | greedy: failures | greedy: gap | greedy: as good as A* |",
+                    f"| {planner.PRESET} | 1, 2 | 8 | 8.00 | 90.0 % |", "| the variant | 1, 2 | 3 | 1.50 | 93.0 % |"]
     assert planner.variant_validation_lines(rows, validation, tmp_path / "none") == []
 
 

@@ -32,7 +32,11 @@ collector: {frames_per_batch: 1024, total_frames: 983040, learning_starts: 4096}
 # its moves and A* labels relabelled (mrt_train/symmetry.py): the buffer stands for 4x the maps
 buffer: {capacity: 100000, batch_size: 64, mirror: true}
 # cosine from 5e-4 to 1e-5 over the 983,040 frames: the late policies stop swinging between
-# evaluations (constant lr: held-out mean return -12 to -69 from one 65k-frame point to the next)
+# evaluations (constant lr: held-out mean return -12 to -69 from one 65k-frame point to the next).
+# Constant against cosine on training seeds 0-2, 1,000 validation maps each (benchmarks/planner.py
+# --validate-variant; RESULTS.md, "Planner"): greedy failures 14 against 13, mirrored 2 against 3,
+# as good as A* 94.7 % against 93.6 % (seed 1 constant: no failure at all; seed 2: 9): no difference
+# beyond the seeds' spread, so the preset keeps the cosine
 optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0, lr_schedule: cosine, lr_end_factor: 0.02}
 # DDQN (table 3.5's algorithm) with a hard target copy every 250 gradient steps (the ablation's
 # plain-DQN-target row, full budget, one seed: 98.7 % against 99.1 %, within the intervals: kept as
