@@ -4,6 +4,7 @@ Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py            # eve
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --tasks pointfollow --no-record
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --seed-checkpoint pointfollow:1=CKPT   # a training seed
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/trackers.py --variant formation=CKPT --seed 10000  # a variant
+      .venv/bin/python benchmarks/trackers.py --tables        # only rewrite RESULTS.md from the saved results
       options: --episodes 100 --best-dir runs/best --seed 900000 --no-bundles
 
 Five tasks: PathFollow, PathFollow with disturbance, PointFollow, PointFollow with disturbance
@@ -429,12 +430,34 @@ def variant_lines(task: str) -> list[str]:
         for name, f in group[-1]["classical"].items():
             lines.append(f"| {name} | | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
                          f"{100 * f['success_rate']:.0f} % | {change(f)} | |")
+        def what(r: dict[str, Any]) -> str:
+            return f"`{r['preset']}`" + (" with " + ", ".join(f"`{o}`" for o in r["overrides"]) if r["overrides"] else "")
+
         for r in group:
             f = r["learned"]
-            what = f"`{r['preset']}`" + (" with " + ", ".join(f"`{o}`" for o in r["overrides"]) if r["overrides"] else "")
-            lines.append(f"| {what} | {r['training_seed']} | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
+            lines.append(f"| {what(r)} | {r['training_seed']} | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
                          f"{100 * f['success_rate']:.0f} % | {change(f)} | {r['commit']} |")
+        lines += variant_means(group, what, change)
     return lines
+
+
+def variant_means(group: list[dict[str, Any]], what: Callable[[dict[str, Any]], str],
+                  change: Callable[[dict[str, Any]], str]) -> list[str]:
+    """One row per variant scored with more than one training seed: the mean over its seeds of
+    each column (no interval: 2-3 seeds; the seeds' own rows are above)."""
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in group:
+        by.setdefault(what(r), []).append(r)
+    out = []
+    for name, rs in by.items():
+        if len({r["training_seed"] for r in rs}) < 2:
+            continue
+        mean = {k: float(np.mean([r["learned"][k] for r in rs])) for k in rs[0]["learned"]
+                if all(isinstance(r["learned"].get(k), (int, float)) for r in rs)}
+        seeds = ", ".join(str(r["training_seed"]) for r in sorted(rs, key=lambda r: r["training_seed"]))
+        out.append(f"| {name}, mean of seeds {seeds} | | {mean['err_mean_mm']:.2f} | {mean['err_max_mean_mm']:.1f} | "
+                   f"{100 * mean['success_rate']:.0f} % | {change(mean)} | |")
+    return out
 
 
 # what a reader needs beside a task's seeds table (measured; see the closing notes of issue 10)
@@ -466,9 +489,13 @@ SEED_NOTES: dict[str, str] = {
         "errors; in the table its command changes by 21.9 mm/s a step, Kanayama's by 6.3): a cost on the change "
         "of command in the reward (`+env.kwargs.command_change_cost=C`, "
         "`TrackConfig.command_change_cost`) smooths them but costs accuracy at both C tried (0.2: 5.10 mm RMS, "
-        "17.1 mm/s a step; 0.5: 6.07 mm, 15.3 mm/s; the preset 4.52 mm), so the preset has none; a smoother "
-        "policy that keeps the accuracy would need more than a reward term (e.g. the last command in the "
-        "observation, as the point follower under the disturbance has)."),
+        "17.1 mm/s a step; 0.5: 6.07 mm, 15.3 mm/s; the preset 4.52 mm), so the preset has none. The last "
+        "command in the observation (`+env.kwargs.last_command=true`, as the point follower under the "
+        "disturbance has; training seeds 0-2, the means rows): 4.56 mm against the preset's 4.36, 18.8 mm/s "
+        "of command change a step against 23.1: a fifth smoother, 0.2 mm less accurate, each seed's interval "
+        "overlapping the preset's; with the cost 0.2 on top (seed 0) 5.95 mm and no smoother. The preset "
+        "keeps neither; smoothing without losing accuracy is still open (a filter on the action, a "
+        "recurrent policy, a longer budget)."),
     "formation_dist": (
         "One formation policy serves both formation tasks, trained without the disturbance. The same preset "
         "trained under it (`+env.kwargs.disturbance=true`, seed 0, 570 CPU-s) is in the variants table below: "
@@ -764,6 +791,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train-overrides", nargs="*", default=[], help="key=value overrides of the preset (--train)")
     p.add_argument("--promote", metavar="ROLE=SOURCE_ROLE", help="serve ROLE with SOURCE_ROLE's checkpoint")
     p.add_argument("--install", metavar="ROLE=CHECKPOINT", help="serve ROLE with a checkpoint trained by mrt-train")
+    p.add_argument("--tables", action="store_true",
+                   help="rewrite the RESULTS.md section from the saved results (results/*.json), no rollout")
     p.add_argument("--variant", action="append", default=[], metavar="TASK=CHECKPOINT",
                    help="score any trainer checkpoint of TASK's role (e.g. a preset run with overrides) and the "
                         "classical controllers on --seed's episodes into results/tracker_variants/; repeatable")
@@ -781,6 +810,12 @@ def main(argv: list[str] | None = None) -> int:
         if role not in PRESETS or not path:
             p.error(f"--install {args.install!r}: give ROLE=CHECKPOINT with ROLE one of {list(PRESETS)}")
         install(role, Path(path), best_dir)
+        return 0
+    if args.tables:
+        out = HERE / "results" / "trackers.json"
+        if not out.exists():
+            p.error(f"--tables: no saved results in {out}: run the benchmark first")
+        print(f"wrote the trackers section of {write_section('trackers', section_lines(json.loads(out.read_text())))}")
         return 0
     if args.promote:
         role, _, source = args.promote.partition("=")

@@ -357,3 +357,29 @@ def test_rollout_measures_how_much_the_command_changes_per_step():
     chatter = trackers.rollout(core, lambda obs: torch.tensor([80.0 if next(flip) % 2 else 40.0, 0.0]).expand(
         *obs.shape[:-1], 2), "point", 20)
     assert trackers.summarize(chatter)["command_dv_mm_s"] > 35.0  # 40 mm/s every step after the first
+
+
+def test_a_variant_scored_with_several_seeds_gets_a_mean_row():
+    trackers = _trackers_module()
+
+    def row(seed, err, overrides=()):
+        return {"preset": "p", "overrides": list(overrides), "training_seed": seed,
+                "learned": {"err_mean_mm": err, "err_max_mean_mm": 10 * err, "success_rate": 1.0,
+                            "command_dv_mm_s": 2 * err, "command_dw_rad_s": 0.1, "err_mean_ci": [0.0, 1.0]}}
+
+    def what(r):
+        return r["preset"] + "+".join(r["overrides"])
+
+    def change(f):
+        return f"{f['command_dv_mm_s']:.1f}"
+
+    group = [row(0, 4.0), row(1, 5.0), row(0, 3.0, ["x=1"])]  # "x=1": one seed, no mean row
+    assert trackers.variant_means(group, what, change) == ["| p, mean of seeds 0, 1 | | 4.50 | 45.0 | 100 % | 9.0 | |"]
+
+
+def test_tables_without_saved_results_is_refused(tmp_path, monkeypatch, capsys):
+    trackers = _trackers_module()
+    monkeypatch.setattr(trackers, "HERE", tmp_path)
+    with pytest.raises(SystemExit):
+        trackers.main(["--tables"])
+    assert "--tables: no saved results in" in capsys.readouterr().err
