@@ -321,17 +321,23 @@ def validate_seed_row(seed: int, path: str, episodes: int) -> Path:
     return out
 
 
-def validation_lines(rows: list[dict[str, Any]], folder: Path | None = None) -> list[str]:
-    """The training seeds' best models on the validation maps (``folder``, default VALIDATION_DIR;
-    a seed's figures count only if they are of its row's best model), one column pair per decoding:
-    failures and the gap to A*."""
-    folder = folder or VALIDATION_DIR
-    found = []
+def validated_seeds(rows: list[dict[str, Any]], folder: Path) -> dict[int, dict[str, Any]]:
+    """Training seed -> its figures on the validation maps (``folder``/seed<S>.json), each decoding;
+    a seed counts only if its figures are of its row's best model."""
+    found = {}
     for r in rows:
         f = folder / f"seed{r['seed']}.json"
         v = json.loads(f.read_text()) if f.exists() else None
         if v and v.get("best_frames") == r.get("best_frames"):
-            found.append((r["seed"], v["validation"]))
+            found[r["seed"]] = v["validation"]
+    return found
+
+
+def validation_lines(rows: list[dict[str, Any]], folder: Path | None = None) -> list[str]:
+    """The training seeds' best models on the validation maps (``folder``, default VALIDATION_DIR;
+    a seed's figures count only if they are of its row's best model), one column pair per decoding:
+    failures and the gap to A*."""
+    found = list(validated_seeds(rows, folder or VALIDATION_DIR).items())
     if not found:
         return []
     decodings = [d for d in DECODINGS if all(d in v for _, v in found)]
@@ -386,18 +392,17 @@ def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None
     """Each validated variant (``variants``, default VARIANTS_DIR) beside the preset's own runs of
     the same training seeds (``validation``, default VALIDATION_DIR; a preset seed counts only if
     its figures are of its row's best model): failures summed and gaps averaged over those seeds,
-    per decoding. A variant's seeds without a validated preset run are left out of both."""
-    validation, variants = validation or VALIDATION_DIR, variants or VARIANTS_DIR
-    preset: dict[int, dict[str, Any]] = {}
-    for r in rows:
-        f = validation / f"seed{r['seed']}.json"
-        v = json.loads(f.read_text()) if f.exists() else None
-        if v and v.get("best_frames") == r.get("best_frames"):
-            preset[r["seed"]] = v["validation"]
+    per decoding. A variant's seeds without a validated preset run on as many maps are left out of both."""
+    preset = validated_seeds(rows, validation or VALIDATION_DIR)
+    variants = variants or VARIANTS_DIR
+
+    def episodes(figures: dict[str, Any]) -> int:
+        return next(iter(figures.values()))["episodes"]
+
     groups: dict[tuple[str, ...], dict[int, dict[str, Any]]] = {}
     for f in sorted(variants.glob("*_seed*.json")) if variants.is_dir() else []:
         v = json.loads(f.read_text())
-        if v["seed"] in preset:
+        if v["seed"] in preset and episodes(v["validation"]) == episodes(preset[v["seed"]]):
             groups.setdefault(tuple(v["overrides"]), {})[v["seed"]] = v["validation"]
     if not groups:
         return []

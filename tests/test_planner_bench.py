@@ -130,6 +130,9 @@ def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
     for seed, fail in ((0, 9), (1, 3), (2, 5)):
         (validation / f"seed{seed}.json").write_text(planner.json.dumps(
             {"seed": seed, "best_frames": 524288, "validation": {"greedy": {**v(fail, 2.0 * fail), "optimal_rate": 0.9}}}))
+    (variants / "abcd_seed0.json").write_text(planner.json.dumps(  # 100 maps against the preset's 1000: left out
+        {"seed": 0, "overrides": ["optim.lr_schedule=constant"],
+         "validation": {"greedy": {"failures": 0, "optimality_gap": 0.0, "episodes": 100, "optimal_rate": 1.0}}}))
     for seed, fail in ((1, 1), (2, 2), (7, 0)):  # seed 7: no preset run to compare with, left out
         (variants / f"abcd_seed{seed}.json").write_text(planner.json.dumps(
             {"seed": seed, "overrides": ["optim.lr_schedule=constant"],
