@@ -409,8 +409,8 @@ def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None
     lines = ["", f"Variants of {PRESET} on the same validation maps (seed {VALIDATION_SEED}), each beside the "
                  "preset's own runs of the same training seeds: `mrt-train experiment="
                  f"{PRESET} experiment.seed=S KEY=VALUE`, then `benchmarks/planner.py --no-ablation "
-                 "--validate-variant S=CHECKPOINT`. Failures summed and the gap R* - R to A* averaged over the "
-                 "seeds, per decoding:", ""]
+                 "--validate-variant S=CHECKPOINT`. Failures summed (each seed's in brackets) and the gap R* - R "
+                 "to A* averaged over the seeds, per decoding:", ""]
     for overrides, by_seed in groups.items():
         seeds = sorted(by_seed)
         decodings = [d for d in DECODINGS if all(d in by_seed[s] and d in preset[s] for s in seeds)]
@@ -418,7 +418,8 @@ def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None
                   + " | ".join(f"{d}: failures | {d}: gap" for d in decodings) + f" | {decodings[0]}: as good as A* |",
                   "|---|---|" + "---:|" * (2 * len(decodings) + 1)]
         for name, figures in ((f"{PRESET}", preset), ("the variant", by_seed)):
-            cells = " | ".join(f"{sum(figures[s][d]['failures'] for s in seeds)} | "
+            cells = " | ".join(f"{sum(figures[s][d]['failures'] for s in seeds)} "
+                               f"({' / '.join(str(figures[s][d]['failures']) for s in seeds)}) | "
                                f"{np.mean([figures[s][d]['optimality_gap'] for s in seeds]):.2f}" for d in decodings)
             optimal = _pct(float(np.mean([figures[s][decodings[0]]["optimal_rate"] for s in seeds])))
             lines.append(f"| {name} | {', '.join(map(str, seeds))} | {cells} | {optimal} |")

@@ -139,7 +139,7 @@ def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
              "validation": {"greedy": {**v(fail, 1.0 * fail), "optimal_rate": 0.9 + 0.02 * seed}}}))
     body = [ln for ln in planner.variant_validation_lines(rows, validation, variants) if ln.startswith("| ")]
     assert body == ["| `optim.lr_schedule=constant` | seeds | greedy: failures | greedy: gap | greedy: as good as A* |",
-                    f"| {planner.PRESET} | 1, 2 | 8 | 8.00 | 90.0 % |", "| the variant | 1, 2 | 3 | 1.50 | 93.0 % |"]
+                    f"| {planner.PRESET} | 1, 2 | 8 (3 / 5) | 8.00 | 90.0 % |", "| the variant | 1, 2 | 3 (1 / 2) | 1.50 | 93.0 % |"]
     assert planner.variant_validation_lines(rows, validation, tmp_path / "none") == []
 
 
