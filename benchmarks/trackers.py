@@ -430,6 +430,7 @@ def variant_lines(task: str) -> list[str]:
         for name, f in group[-1]["classical"].items():
             lines.append(f"| {name} | | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
                          f"{100 * f['success_rate']:.0f} % | {change(f)} | |")
+
         def what(r: dict[str, Any]) -> str:
             return f"`{r['preset']}`" + (" with " + ", ".join(f"`{o}`" for o in r["overrides"]) if r["overrides"] else "")
 
@@ -778,6 +779,15 @@ def record_in_provenance(record: dict[str, Any], best_dir: Path) -> None:
             path.write_text(json.dumps(prov, indent=2))
 
 
+def rewrite_section() -> Path | None:
+    """The trackers section of RESULTS.md from the saved results (results/trackers.json and the
+    seeds' and variants' JSONs); None where nothing is saved yet."""
+    out = HERE / "results" / "trackers.json"
+    if not out.exists():
+        return None
+    return write_section("trackers", section_lines(json.loads(out.read_text())))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {', '.join(TASKS)}")
@@ -812,10 +822,10 @@ def main(argv: list[str] | None = None) -> int:
         install(role, Path(path), best_dir)
         return 0
     if args.tables:
-        out = HERE / "results" / "trackers.json"
-        if not out.exists():
-            p.error(f"--tables: no saved results in {out}: run the benchmark first")
-        print(f"wrote the trackers section of {write_section('trackers', section_lines(json.loads(out.read_text())))}")
+        written = rewrite_section()
+        if written is None:
+            p.error(f"--tables: no saved results in {HERE / 'results' / 'trackers.json'}: run the benchmark first")
+        print(f"wrote the trackers section of {written}")
         return 0
     if args.promote:
         role, _, source = args.promote.partition("=")
@@ -827,9 +837,8 @@ def main(argv: list[str] | None = None) -> int:
             if not sep or task not in TASKS or not path:
                 p.error(f"--variant {item!r}: give TASK=CHECKPOINT with TASK one of {list(TASKS)}")
             score_variant(task, Path(path), args.episodes, args.seed, record=not args.no_record)
-        out = HERE / "results" / "trackers.json"
-        if not args.no_record and out.exists():
-            write_section("trackers", section_lines(json.loads(out.read_text())))
+        if not args.no_record:
+            rewrite_section()
         return 0
     if args.seed_checkpoint:
         for item in args.seed_checkpoint:
@@ -838,9 +847,8 @@ def main(argv: list[str] | None = None) -> int:
             if not sep or task not in TASKS or not seed.isdigit() or not path:
                 p.error(f"--seed-checkpoint {item!r}: give TASK:S=CHECKPOINT with TASK one of {list(TASKS)}")
             test_seed(task, int(seed), Path(path), args.episodes, args.seed, record=not args.no_record)
-        out = HERE / "results" / "trackers.json"
-        if not args.no_record and out.exists():
-            write_section("trackers", section_lines(json.loads(out.read_text())))
+        if not args.no_record:
+            rewrite_section()
         return 0
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     unknown = [t for t in tasks if t not in TASKS]

@@ -144,9 +144,9 @@ def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
 
 
 def test_validate_variant_refuses_the_preset_itself_and_a_wrong_seed(tmp_path, monkeypatch):
-    from mrt_train.config import load_config
-
     from omegaconf import OmegaConf
+
+    from mrt_train.config import load_config
 
     cfg = load_config(planner.PRESET)
     config = OmegaConf.to_container(cfg, resolve=True)
