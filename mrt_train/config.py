@@ -170,6 +170,7 @@ class ExplorationConfig:
     eps_start: float = 1.0  # epsilon-start (DQN)
     eps_min: float = 0.01  # epsilon-min (DQN)
     eps_decay: float = 0.99999  # per-step multiplicative epsilon decay (tables 3.4, 3.5)
+    greedy_envs: int = 0  # DQN: the collector's first this many worlds always act greedily (eps = 0)
     noise: str = "gaussian"  # DDPG exploration: "gaussian" or "ou"
     sigma_init: float = 0.3  # DDPG noise std, in units of half the action range
     sigma_end: float = 0.05  # DDPG noise std at the end of annealing
@@ -370,6 +371,8 @@ def validate(cfg: DictConfig) -> None:
         e = c.exploration
         _check(0 <= e.eps_min <= e.eps_start <= 1, "exploration.eps_min", e.eps_min, "need 0 <= eps_min <= eps_start <= 1")
         _check(0 < e.eps_decay < 1, "exploration.eps_decay", e.eps_decay, "must be in (0, 1)")
+        _check(0 <= e.greedy_envs < c.env.num_envs, "exploration.greedy_envs", e.greedy_envs,
+               f"must be in [0, env.num_envs={c.env.num_envs}): some worlds must still explore")
     if alg in ("ppo", *MARL_ALGORITHMS):
         _check(0 <= c.loss.lmbda <= 1, "loss.lmbda", c.loss.lmbda, "must be in [0, 1]")
         _check(c.loss.clip_epsilon > 0, "loss.clip_epsilon", c.loss.clip_epsilon, "must be > 0")

@@ -212,6 +212,34 @@ def test_epsilon_greedy_runs_q_only_where_it_exploits_and_acts_as_the_pair(eps):
         assert torch.equal(new.exploration_policy(td.clone())["action"], greedy)
 
 
+def test_greedy_envs_always_exploit_and_leave_the_other_rows_draws_alone():
+    """exploration.greedy_envs=k: at eps = 1 the first k worlds play the greedy action and the
+    others the very actions of k = 0 (the same coins and random actions, drawn in the same order)."""
+    k = 5
+    cfg = load_config("gridpath_fast", ["demo.ratio=0", "env.num_envs=16"])
+    setup(cfg)
+    env = make_env(cfg.env, 0)
+    plain = make_dqn(cfg, env)
+    greedy = make_dqn(load_config("gridpath_fast", ["demo.ratio=0", "env.num_envs=16", f"exploration.greedy_envs={k}"]), env)
+    greedy.policy.load_state_dict(plain.policy.state_dict())
+    td = env.reset()
+    for parts in (plain, greedy):
+        parts.extras["egreedy"].eps.fill_(1.0)
+    torch.manual_seed(3)
+    a = plain.exploration_policy(td.clone())["action"]
+    torch.manual_seed(3)
+    b = greedy.exploration_policy(td.clone())["action"]
+    best = plain.policy(td.clone())["action"]
+    assert torch.equal(b[:k], best[:k]) and torch.equal(b[k:], a[k:])
+    assert not torch.equal(a[:k], best[:k])  # at eps = 1 the plain rows explore (seed 3: they differ)
+
+
+@pytest.mark.parametrize("bad", [-1, 16, 20])
+def test_greedy_envs_out_of_range_is_refused(bad):
+    with pytest.raises(ValueError, match="exploration.greedy_envs"):
+        load_config("gridpath_fast", ["env.num_envs=16", f"exploration.greedy_envs={bad}"])
+
+
 @pytest.mark.parametrize("double_dqn", [True, False])
 def test_margin_loss_reads_the_q_values_of_the_td_pass(double_dqn, monkeypatch):
     """The update's margin loss on DQNLoss's own Q(s) (``dqn.OnlineQ``, one forward and backward

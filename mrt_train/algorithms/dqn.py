@@ -45,11 +45,20 @@ class EpsilonGreedyQ(TensorDictModuleBase):
     skips it for the whole batch on its single coin). ``egreedy`` keeps eps, its annealing and its
     checkpoint state. Writes ``action`` only (the pair also left ``action_value`` and
     ``chosen_action_value`` in the collected data, which no loss reads). Outside
-    ``ExplorationType.RANDOM`` (an evaluation) every row exploits."""
+    ``ExplorationType.RANDOM`` (an evaluation) every row exploits.
 
-    def __init__(self, actor: QValueActor, egreedy: EGreedyModule) -> None:
+    ``greedy_rows=k`` (``exploration.greedy_envs``): the batch's first k rows (the collector's
+    first k worlds) always exploit, eps = 0, as the lowest-epsilon actors of Ape-X (Horgan et al.,
+    "Distributed Prioritized Experience Replay", ICLR 2018) do: their episodes are the greedy
+    policy's own, loops included, so the states where greedy decoding loops reach the buffer with
+    their A* labels (DAgger on the deployed policy's states: Ross, Gordon and Bagnell, AISTATS
+    2011). Their coins are still drawn, so the other rows' draws are those of ``greedy_rows=0``."""
+
+    def __init__(self, actor: QValueActor, egreedy: EGreedyModule, greedy_rows: int = 0) -> None:
         super().__init__()
-        self.actor, self.egreedy = actor, egreedy
+        if greedy_rows < 0:
+            raise ValueError(f"greedy_rows must be >= 0, got {greedy_rows}")
+        self.actor, self.egreedy, self.greedy_rows = actor, egreedy, int(greedy_rows)
         self.action_key = egreedy.action_key
         self.in_keys = list(actor.in_keys)
         self.out_keys = [self.action_key]
@@ -61,6 +70,8 @@ class EpsilonGreedyQ(TensorDictModuleBase):
         if exploration_type() in (ExplorationType.RANDOM, None):  # EGreedyModule's draws, in its order
             explore = torch.rand(shape, device=self.egreedy.eps.device) < self.egreedy.eps
             action = spec.rand()
+            if self.greedy_rows and explore.dim():
+                explore[..., : self.greedy_rows] = False
         else:
             explore = torch.zeros(shape, dtype=torch.bool)
             action = spec.zero()
@@ -135,7 +146,11 @@ def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True, margin
     e = cfg.exploration
     egreedy = EGreedyModule(spec, eps_init=e.eps_start, eps_end=e.eps_min,
                             annealing_num_steps=eps_annealing_steps(e.eps_start, e.eps_min, e.eps_decay))
-    modules: list[TensorDictModuleBase] = [EpsilonGreedyQ(policy, egreedy)] if skip_explored_q else [policy, egreedy]
+    greedy_envs = int(e.get("greedy_envs", 0))
+    if greedy_envs and not skip_explored_q:
+        raise ValueError("exploration.greedy_envs needs the EpsilonGreedyQ exploration (skip_explored_q=True)")
+    modules: list[TensorDictModuleBase] = ([EpsilonGreedyQ(policy, egreedy, greedy_envs)] if skip_explored_q
+                                           else [policy, egreedy])
     if cfg.demo.ratio > 0:
         modules.append(ExpertMixer(cfg.demo.ratio))
     exploration_policy = TensorDictSequential(*modules)
