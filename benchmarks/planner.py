@@ -531,14 +531,24 @@ def scaled_eps_decay(frames: int) -> float:
     return float((e.eps_min / e.eps_start) ** (1.0 / (fraction * frames)))
 
 
-def preset_digest() -> str:
-    """A digest of the preset's resolved config: an ablation row trained on another version of the
-    preset is marked as such in the table."""
+# keys the config schema gained after ablation rows were trained, with the value that plays as
+# the code did before them: left out of the digest at that value, so that a new option, off,
+# does not mark every saved row as trained on another preset
+LATER_SCHEMA_KEYS = {("exploration", "greedy_envs"): 0}
+
+
+def preset_digest(config: Any = None) -> str:
+    """A digest of the preset's resolved config (``config``: another one, for tests): an ablation
+    row trained on another version of the preset is marked as such in the table."""
     import hashlib
 
     from omegaconf import OmegaConf
 
-    text = json.dumps(OmegaConf.to_container(preset_config(), resolve=True), sort_keys=True)
+    resolved = OmegaConf.to_container(preset_config() if config is None else config, resolve=True)
+    for (section, key), off in LATER_SCHEMA_KEYS.items():
+        if resolved.get(section, {}).get(key, off) == off:
+            resolved.get(section, {}).pop(key, None)
+    text = json.dumps(resolved, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

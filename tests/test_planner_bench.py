@@ -85,6 +85,20 @@ def test_ablation_rows_of_an_older_preset_are_marked(monkeypatch):
     assert "1 row(s) were trained on an older version" in text
 
 
+def test_a_later_schema_key_at_its_off_value_leaves_the_preset_digest_alone():
+    """The digest of today's preset is that of the same config without a key the schema gained
+    later (as a row trained before it stored it), unless the key is set: then it differs."""
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import load_config
+
+    before = OmegaConf.to_container(load_config(planner.PRESET), resolve=True)
+    for section, key in planner.LATER_SCHEMA_KEYS:
+        del before[section][key]
+    assert planner.preset_digest(OmegaConf.create(before)) == planner.preset_digest()
+    assert planner.preset_digest(load_config(planner.PRESET, ["exploration.greedy_envs=16"])) != planner.preset_digest()
+
+
 def test_the_validation_table_sums_failures_and_averages_gaps(tmp_path):
     def v(fail, gap):
         return {"failures": fail, "optimality_gap": gap, "episodes": 1000}

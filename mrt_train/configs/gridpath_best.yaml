@@ -42,7 +42,11 @@ optim: {lr: 0.0005, updates_per_batch: 20, max_grad_norm: 10.0, lr_schedule: cos
 # plain-DQN-target row, full budget, one seed: 98.7 % against 99.1 %, within the intervals: kept as
 # the thesis's choice; so is the dueling head, 99.1 % / 92.7 % as good as A* without it)
 loss: {gamma: 0.99, loss_function: smooth_l1, double_dqn: true, delay_value: true, target_update_period: 250}
-exploration: {eps_start: 1.0, eps_min: 0.05, eps_decay: 0.999985}   # ~200k frames to eps_min
+# ~200k frames to eps_min. exploration.greedy_envs=16 (16 of the 128 worlds always greedy, so the
+# greedy policy's own loops reach the buffer with their A* labels: DAgger at the loops), training
+# seeds 0-1, 1,000 validation maps: greedy failures 10 / 6 against the preset's 3 / 5, mirrored
+# 1 / 2 against 1 / 1 (benchmarks/planner.py --validate-variant): no better, so the preset has none
+exploration: {eps_start: 1.0, eps_min: 0.05, eps_decay: 0.999985}
 # frames: 1, the newest frame only: the map is static and the robot at the crop's centre, so the
 # newest frame is the whole state; the first conv reads 4 one-hot channels instead of 16
 network: {encoder: compact, preprocess: onehot, head_cells: [256], dueling: true, frames: 1}
