@@ -57,6 +57,8 @@ network: {encoder: compact, preprocess: onehot, head_cells: [256], dueling: true
 # relabelling, with the TD loss kept); demo.margin_ties=true takes every tied shortest-path move
 # (91 % of start states have several), not one tie-broken label. 25 % of the episodes are still
 # driven by A* (table 4.3's best ratio; the ablation measures what they add).
+# A margin of 1.6 instead of 0.8 (training seeds 0-1, 1,000 validation maps, --validate-variant):
+# greedy failures 4 / 4 against 3 / 5, mirrored 2 / 0 against 1 / 1: no difference, 0.8 kept.
 demo: {ratio: 0.25, margin_loss: true, margin_states: all, margin: 0.8, margin_weight: 1.0}
 # model selection: best.torchrl is the policy of the periodic held-out evaluation (seed + 10000)
 # with the highest mean return (checkpoint.best_by: eval), over 1,000 episodes, one 1,000-step
