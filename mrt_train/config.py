@@ -359,6 +359,8 @@ def validate(cfg: DictConfig) -> None:
     _check(c.optim.actor_burn_in_updates >= 0, "optim.actor_burn_in_updates", c.optim.actor_burn_in_updates, "must be >= 0")
     _check(c.optim.actor_burn_in_updates == 0 or c.experiment.algorithm == "ddpg", "optim.actor_burn_in_updates",
            c.optim.actor_burn_in_updates, "is a DDPG setting (0 for other algorithms)")
+    _check(c.exploration.greedy_envs == 0 or c.experiment.algorithm == "dqn", "exploration.greedy_envs",
+           c.exploration.greedy_envs, "is a DQN setting (0 for other algorithms)")
     _check(0 < c.loss.gamma <= 1, "loss.gamma", c.loss.gamma, "must be in (0, 1]")
     alg = c.experiment.algorithm
     if alg == "dqn":

@@ -240,6 +240,11 @@ def test_greedy_envs_out_of_range_is_refused(bad):
         load_config("gridpath_fast", ["env.num_envs=16", f"exploration.greedy_envs={bad}"])
 
 
+def test_greedy_envs_outside_dqn_is_refused():
+    with pytest.raises(ValueError, match="exploration.greedy_envs.*is a DQN setting"):
+        load_config("pathfollow_fast", ["exploration.greedy_envs=2"])
+
+
 @pytest.mark.parametrize("double_dqn", [True, False])
 def test_margin_loss_reads_the_q_values_of_the_td_pass(double_dqn, monkeypatch):
     """The update's margin loss on DQNLoss's own Q(s) (``dqn.OnlineQ``, one forward and backward
