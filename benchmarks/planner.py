@@ -387,12 +387,11 @@ def validate_variant(seed: int, path: str, episodes: int, folder: Path | None = 
     return out
 
 
-def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None = None,
-                             variants: Path | None = None) -> list[str]:
-    """Each validated variant (``variants``, default VARIANTS_DIR) beside the preset's own runs of
-    the same training seeds (``validation``, default VALIDATION_DIR; a preset seed counts only if
-    its figures are of its row's best model): failures summed and gaps averaged over those seeds,
-    per decoding. A variant's seeds without a validated preset run on as many maps are left out of both."""
+def variant_groups(rows: list[dict[str, Any]], validation: Path | None = None, variants: Path | None = None
+                   ) -> tuple[dict[int, dict[str, Any]], dict[tuple[str, ...], dict[int, dict[str, Any]]]]:
+    """The preset's validated seeds and each variant's figures by seed (its overrides -> seed ->
+    decoding -> figures), a variant's seed kept only where the preset's run of it was validated on
+    as many maps."""
     preset = validated_seeds(rows, validation or VALIDATION_DIR)
     variants = variants or VARIANTS_DIR
 
@@ -404,6 +403,16 @@ def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None
         v = json.loads(f.read_text())
         if v["seed"] in preset and episodes(v["validation"]) == episodes(preset[v["seed"]]):
             groups.setdefault(tuple(v["overrides"]), {})[v["seed"]] = v["validation"]
+    return preset, groups
+
+
+def variant_validation_lines(rows: list[dict[str, Any]], validation: Path | None = None,
+                             variants: Path | None = None) -> list[str]:
+    """Each validated variant (``variants``, default VARIANTS_DIR) beside the preset's own runs of
+    the same training seeds (``validation``, default VALIDATION_DIR; a preset seed counts only if
+    its figures are of its row's best model): failures summed and gaps averaged over those seeds,
+    per decoding. A variant's seeds without a validated preset run on as many maps are left out of both."""
+    preset, groups = variant_groups(rows, validation, variants)
     if not groups:
         return []
     lines = ["", f"Variants of {PRESET} on the same validation maps (seed {VALIDATION_SEED}), each beside the "
@@ -614,6 +623,33 @@ def target_verdicts(test: dict[str, dict[str, Any]]) -> str:
     return "; ".join(out)
 
 
+def gap_miss_reason(test: dict[str, dict[str, Any]], rows: list[dict[str, Any]], decoding: str = "greedy",
+                    loop_free_failures: int | None = None, validation: Path | None = None,
+                    variants: Path | None = None) -> str:
+    """Why the gap target is missed under ``decoding``, where failures miss it: what a failure
+    costs, and each variant of the preset tried, its failures under the same decoding on the
+    validation maps beside the preset's on the same seeds (the variants tables), and the failures of
+    the loop-free decoding on the same test maps where given; "" where the gap is met or nothing failed."""
+    thesis = test.get(next(iter(TARGETS)))
+    if not thesis or thesis["optimality_gap"] <= 0.5 or not thesis.get("failures"):
+        return ""
+    preset, groups = variant_groups(rows, validation, variants)
+    tried = []
+    for overrides, by_seed in groups.items():
+        seeds = sorted(s for s in by_seed if decoding in by_seed[s] and decoding in preset[s])
+        if seeds:
+            ours, theirs = (sum(f[s][decoding]["failures"] for s in seeds) for f in (by_seed, preset))
+            tried.append(f"{', '.join(f'`{o}`' for o in overrides)} {ours} against {theirs} "
+                         f"(seeds {', '.join(map(str, seeds))})")
+    return ("Why: a failed episode is the deterministic policy looping until the 1,000-step limit, "
+            "~1,000-3,000 below A*'s return, so a mean within 0.5 of A*'s over 1,000 maps allows no failure "
+            "at all" + (f"; {decoding} failures on the validation maps of the training settings tried "
+                        "against them, beside the preset's runs of the same seeds: " + "; ".join(tried) if tried else "")
+            + (f"; the loop-free decoding, which never steps back onto the episode's trail while a new cell "
+               f"is next, fails on {loop_free_failures} of these maps (its table)" if loop_free_failures is not None else "")
+            + ".")
+
+
 def _pct(v: float) -> str:
     return f"{100 * v:.1f} %"
 
@@ -663,6 +699,10 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
                          f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
         lines += ["", f"Against the targets ({decoding}): " + target_verdicts(test) + "."]
+        loop_free = (record.get(TEST_KEYS["loop_free"]) or {}).get(next(iter(TARGETS)), {}).get("failures")
+        why = gap_miss_reason(test, seed_rows(), decoding, loop_free)
+        if why:
+            lines[-1] += " " + why
     if record.get("test"):
         lines += ["", "Targets (issue 10) on the thesis task: success >= 99.5 %, mean return within 0.5 of A*'s, "
                       ">= 90 % of the episodes as good as A*. Thesis table 4.3's best (DDQN, 25 % A*): test mean "

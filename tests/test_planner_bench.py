@@ -134,7 +134,9 @@ def test_the_ablation_reading_counts_only_differences_outside_the_intervals():
     assert planner.ablation_reading({margin: row(0.5, 0.5)}) == ""  # nothing to compare with
 
 
-def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
+def _variant_files(tmp_path):
+    """The preset's validated seeds 0-2 (greedy failures 9 / 3 / 5) and a variant's seeds 0 (on 100
+    maps only), 1, 2 and 7 (no preset run of it) -> rows, validation folder, variants folder."""
     def v(fail, gap):
         return {"failures": fail, "optimality_gap": gap, "episodes": 1000}
 
@@ -151,10 +153,31 @@ def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
         (variants / f"abcd_seed{seed}.json").write_text(planner.json.dumps(
             {"seed": seed, "overrides": ["optim.lr_schedule=constant"],
              "validation": {"greedy": {**v(fail, 1.0 * fail), "optimal_rate": 0.9 + 0.02 * seed}}}))
+    return rows, validation, variants
+
+
+def test_a_variant_is_shown_beside_the_presets_runs_of_the_same_seeds(tmp_path):
+    rows, validation, variants = _variant_files(tmp_path)
     body = [ln for ln in planner.variant_validation_lines(rows, validation, variants) if ln.startswith("| ")]
     assert body == ["| `optim.lr_schedule=constant` | seeds | greedy: failures | greedy: gap | greedy: as good as A* |",
                     f"| {planner.PRESET} | 1, 2 | 8 (3 / 5) | 8.00 | 90.0 % |", "| the variant | 1, 2 | 3 (1 / 2) | 1.50 | 93.0 % |"]
     assert planner.variant_validation_lines(rows, validation, tmp_path / "none") == []
+
+
+def test_a_missed_gap_says_why_with_the_variants_tried_and_the_loop_free_failures(tmp_path):
+    """The reason names each variant's failures beside the preset's on the same seeds and the
+    loop-free decoding's failures; nothing where the gap is met or no episode failed."""
+    rows, validation, variants = _variant_files(tmp_path)
+    thesis = next(iter(planner.TARGETS))
+    test = {thesis: {"optimality_gap": 9.0, "failures": 5}}
+    why = planner.gap_miss_reason(test, rows, "greedy", 0, validation, variants)
+    assert "`optim.lr_schedule=constant` 3 against 8 (seeds 1, 2)" in why
+    assert "fails on 0 of these maps" in why and why.startswith("Why: ")
+    assert "fails on" not in planner.gap_miss_reason(test, rows, "greedy", None, validation, variants)
+    assert planner.gap_miss_reason({thesis: {"optimality_gap": 0.4, "failures": 0}}, rows, "greedy", 0,
+                                   validation, variants) == ""
+    assert planner.gap_miss_reason({thesis: {"optimality_gap": 0.6, "failures": 0}}, rows, "greedy", 0,
+                                   validation, variants) == ""
 
 
 def test_validate_variant_refuses_the_preset_itself_and_a_wrong_seed(tmp_path, monkeypatch):
