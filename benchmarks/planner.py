@@ -623,17 +623,17 @@ def target_verdicts(test: dict[str, dict[str, Any]]) -> str:
     return "; ".join(out)
 
 
-def gap_miss_reason(test: dict[str, dict[str, Any]], rows: list[dict[str, Any]], decoding: str = "greedy",
-                    loop_free_failures: int | None = None, validation: Path | None = None,
-                    variants: Path | None = None) -> str:
+def gap_miss_reason(test: dict[str, dict[str, Any]], variants: tuple[dict, dict], decoding: str = "greedy",
+                    loop_free_failures: int | None = None) -> str:
     """Why the gap target is missed under ``decoding``, where failures miss it: what a failure
-    costs, and each variant of the preset tried, its failures under the same decoding on the
-    validation maps beside the preset's on the same seeds (the variants tables), and the failures of
-    the loop-free decoding on the same test maps where given; "" where the gap is met or nothing failed."""
+    costs, and each variant of the preset tried (``variants``: ``variant_groups``' pair), its
+    failures under the same decoding on the validation maps beside the preset's on the same seeds
+    (the variants tables), and the failures of the loop-free decoding on the same test maps where
+    given; "" where the gap is met or nothing failed."""
     thesis = test.get(next(iter(TARGETS)))
     if not thesis or thesis["optimality_gap"] <= 0.5 or not thesis.get("failures"):
         return ""
-    preset, groups = variant_groups(rows, validation, variants)
+    preset, groups = variants
     tried = []
     for overrides, by_seed in groups.items():
         seeds = sorted(s for s in by_seed if decoding in by_seed[s] and decoding in preset[s])
@@ -659,7 +659,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
              f"Machine: {record['machine']}; commit {record['commit']}; 1-minute load average "
              f"{record['load_before']:.1f} before, {record['load_after']:.1f} after (other jobs shared the 2 cores: "
              "CPU seconds of the training process on one torch thread are the timing to quote)."]
-    timed = [r for r in seed_rows() if "GNU time" in str(r["training"].get("timing", ""))]
+    rows = seed_rows()
+    variants = variant_groups(rows)
+    timed = [r for r in rows if "GNU time" in str(r["training"].get("timing", ""))]
     if timed:  # issue 10's target: one mrt-train command in <= 30 minutes wall-clock on this 2-core machine
         lines += ["", "Wall-clock of one training command (target <= 30 minutes on a 2-core machine), timed by GNU "
                       "`time -v`, start-up and the final evaluation included: " + "; ".join(
@@ -700,7 +702,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
         lines += ["", f"Against the targets ({decoding}): " + target_verdicts(test) + "."]
         loop_free = (record.get(TEST_KEYS["loop_free"]) or {}).get(next(iter(TARGETS)), {}).get("failures")
-        why = gap_miss_reason(test, seed_rows(), decoding, loop_free)
+        why = gap_miss_reason(test, variants, decoding, loop_free)
         if why:
             lines[-1] += " " + why
     if record.get("test"):
@@ -713,7 +715,6 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       "mean of the net's Q over the 4 reflections of the same state (a reflection-invariant "
                       "Q-function built from the same weights; chosen on the validation maps, before these test "
                       "maps were played: the table below the seed tables)."]
-    rows = seed_rows()
     for decoding in DECODINGS:
         lines += seeds_lines(rows, decoding)
     lines += validation_lines(rows)

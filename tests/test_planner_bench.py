@@ -170,14 +170,13 @@ def test_a_missed_gap_says_why_with_the_variants_tried_and_the_loop_free_failure
     rows, validation, variants = _variant_files(tmp_path)
     thesis = next(iter(planner.TARGETS))
     test = {thesis: {"optimality_gap": 9.0, "failures": 5}}
-    why = planner.gap_miss_reason(test, rows, "greedy", 0, validation, variants)
+    groups = planner.variant_groups(rows, validation, variants)
+    why = planner.gap_miss_reason(test, groups, "greedy", 0)
     assert "`optim.lr_schedule=constant` 3 against 8 (seeds 1, 2)" in why
     assert "fails on 0 of these maps" in why and why.startswith("Why: ")
-    assert "fails on" not in planner.gap_miss_reason(test, rows, "greedy", None, validation, variants)
-    assert planner.gap_miss_reason({thesis: {"optimality_gap": 0.4, "failures": 0}}, rows, "greedy", 0,
-                                   validation, variants) == ""
-    assert planner.gap_miss_reason({thesis: {"optimality_gap": 0.6, "failures": 0}}, rows, "greedy", 0,
-                                   validation, variants) == ""
+    assert "fails on" not in planner.gap_miss_reason(test, groups, "greedy", None)
+    assert planner.gap_miss_reason({thesis: {"optimality_gap": 0.4, "failures": 0}}, groups, "greedy", 0) == ""
+    assert planner.gap_miss_reason({thesis: {"optimality_gap": 0.6, "failures": 0}}, groups, "greedy", 0) == ""
 
 
 def test_validate_variant_refuses_the_preset_itself_and_a_wrong_seed(tmp_path, monkeypatch):
