@@ -53,12 +53,14 @@ APP_ONLY_KEYS = ("training_env", "seed")  # keys of the Hydra config that are no
 
 def make_training_env(env_id: str, num_envs: int = 1, kwargs: dict[str, Any] | None = None,
                       obs_scale: list[float] | None = None, seed: int = 0, device: str = "cpu",
-                      residual: str | None = None, residual_scale: float = 0.5, reward_shift: float = 0.0) -> EnvBase:
+                      residual: str | None = None, residual_scale: float = 0.5, reward_shift: float = 0.0,
+                      residual_smoothing: float = 1.0) -> EnvBase:
     """``_target_`` of the env configs: ``mrt_train.common.make_env`` (base env + the trainers'
     transforms), or for ``mrt_envs/Formation-*`` its multi-agent form ``mrt_train.marl.make_formation_env``."""
     env_cfg = OmegaConf.create({"id": env_id, "num_envs": int(num_envs), "kwargs": dict(kwargs or {}),
                                 "obs_scale": list(obs_scale) if obs_scale else None,
                                 "residual": residual, "residual_scale": float(residual_scale),
+                                "residual_smoothing": float(residual_smoothing),
                                 "reward_shift": float(reward_shift)})
     if env_id.startswith("mrt_envs/Formation"):
         from mrt_train.formation import make_formation_env
@@ -79,6 +81,7 @@ class MRTEnvConfig(EnvConfig):
     obs_scale: list[float] | None = None  # per-entry observation scale (None: raw)
     residual: str | None = None  # a classical controller the policy corrects (mrt_train.residual)
     residual_scale: float = 0.5  # the largest correction in the normalised action box
+    residual_smoothing: float = 1.0  # the correction's low-pass coefficient (1: no filter)
     reward_shift: float = 0.0  # added to every step's reward (RewardScaling)
     seed: int = 0  # env seed
     device: str = "cpu"
@@ -166,6 +169,7 @@ def register_configs() -> None:
                          "kwargs": "${oc.select:env.kwargs,null}", "obs_scale": "${oc.select:env.obs_scale,null}",
                          "residual": "${oc.select:env.residual,null}",
                          "residual_scale": "${oc.select:env.residual_scale,0.5}",
+                         "residual_smoothing": "${oc.select:env.residual_smoothing,1.0}",
                          "reward_shift": "${oc.select:env.reward_shift,0.0}",
                          "seed": "${experiment.seed}"},
         "hydra": {

@@ -108,10 +108,9 @@ def make_env(env_cfg: DictConfig, seed: int, num_envs: int | None = None, device
     if isinstance(base.action_spec, Bounded) and base.action_spec.dtype.is_floating_point:
         transforms.append(ActionScaling())
         if env_cfg.get("residual"):  # after ActionScaling: its inverse runs first (mrt_train.residual)
-            from mrt_train.residual import ResidualAction
+            from mrt_train.residual import residual_transform
 
-            scale = list(env_cfg.obs_scale) if env_cfg.get("obs_scale") else None
-            transforms.append(ResidualAction(str(env_cfg.residual), float(env_cfg.get("residual_scale", 0.5)), scale))
+            transforms.append(residual_transform(env_cfg))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(seed)
     return env

@@ -69,6 +69,9 @@ class EnvConfig:
     # pure_pursuit (PathFollow); None: the policy drives alone
     residual: str | None = None
     residual_scale: float = 0.5  # the largest correction, in units of the normalised action box (0, 2]
+    # the correction's low-pass coefficient alpha in (0, 1] (mrt_train.residual): the env applies
+    # c_t = c_{t-1} + alpha (a_t - c_{t-1}) and the observation gains c_{t-1}; 1: no filter
+    residual_smoothing: float = 1.0
     # added to every step's reward, in training and evaluation (TorchRL's RewardScaling(loc, scale=1)):
     # -1 makes PointFollow's 1 - e / error_scale_mm a cost, so that ending the episode (success) is
     # never a loss of reward to come
@@ -332,6 +335,12 @@ def validate(cfg: DictConfig) -> None:
         scale = c.env.residual_scale
         _check(isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0 < scale <= 2,
                "env.residual_scale", scale, "must be a number in (0, 2]")
+        smoothing = c.env.residual_smoothing
+        _check(isinstance(smoothing, (int, float)) and not isinstance(smoothing, bool) and 0 < smoothing <= 1,
+               "env.residual_smoothing", smoothing, "must be a number in (0, 1] (1: no filter)")
+    else:
+        _check(c.env.residual_smoothing == 1.0, "env.residual_smoothing", c.env.residual_smoothing,
+               "filters a residual's correction: it needs env.residual (or leave it at 1.0)")
     # numpy's legacy seeding takes [0, 2**32); the eval / worker envs add up to 20_000 + 1000 * collectors
     _check(0 <= c.experiment.seed < 2**31, "experiment.seed", c.experiment.seed, "must be in [0, 2**31)")
     _check(c.experiment.torch_threads >= 0, "experiment.torch_threads", c.experiment.torch_threads, "must be >= 0")

@@ -64,11 +64,9 @@ def make_formation_env(env_cfg: DictConfig | dict, seed: int, num_envs: int | No
                                           standard_normal=False))
     transforms.append(ActionScaling(in_keys_inv=[ACTION_KEY]))
     if env_cfg.get("residual"):  # each robot's action corrects the classical controller's (mrt_train.residual)
-        from mrt_train.residual import ResidualAction
+        from mrt_train.residual import residual_transform
 
-        scale = list(env_cfg.obs_scale) if env_cfg.get("obs_scale") else None
-        transforms.append(ResidualAction(str(env_cfg.residual), float(env_cfg.get("residual_scale", 0.5)), scale,
-                                         observation_key=OBS_KEY, action_key=ACTION_KEY))
+        transforms.append(residual_transform(env_cfg, observation_key=OBS_KEY, action_key=ACTION_KEY))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(seed)
     return env
