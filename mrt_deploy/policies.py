@@ -309,6 +309,11 @@ class TrainedPolicy:
     under ``ExplorationType.DETERMINISTIC`` (argmax Q, the Beta / Gaussian mean, the tanh of the
     actor), and the action back through ``ResidualAction``'s (``env.residual``) and
     ``ActionScaling``'s inverses (continuous actions), exactly as the training env's ``step`` does.
+
+    A residual trained with ``env.residual_smoothing`` < 1 filters its correction, and the env
+    appends the filter's state to the observation; this wrapper does the same with its own state
+    (the correction of its previous call, zeros after ``reset()`` or when the batch's shape
+    changes), so ``obs`` is the env's observation without those entries, as the mission builds it.
     """
 
     def __init__(self, policy: Any, env: Any, path: Path, meta: dict) -> None:
@@ -327,6 +332,13 @@ class TrainedPolicy:
         # the inverses in reverse order, as the env's Compose: a residual is added in the
         # normalised box before ActionScaling maps it to (v, w) (mrt_train.residual)
         self.action_transforms = [t for t in transforms if isinstance(t, (ActionScaling, ResidualAction))][::-1]
+        # a filtered residual's state: the correction it applied last (mrt_train.residual)
+        self.filter = next((t for t in transforms if isinstance(t, ResidualAction) and t.filtered), None)
+        self._correction: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """A new episode: a filtered residual's correction starts from zero again."""
+        self._correction = None
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
@@ -339,10 +351,21 @@ class TrainedPolicy:
             td = TensorDict({"observation": obs}, batch_size=obs.shape[:1])
         for t in self.obs_transforms:
             td = t(td)
+        if self.filter is not None:  # the env appends the filter's state after ObservationNorm
+            key = self.filter.observation_key
+            x = td.get(key)
+            last = self._correction
+            if last is None or last.shape != (*x.shape[:-1], 2):
+                last = x.new_zeros(*x.shape[:-1], 2)
+            td.set(key, torch.cat((x, last.to(x.dtype)), dim=-1))
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = self.policy(td)
         for t in self.action_transforms:
             td = t.inv(td)
+        if self.filter is not None:
+            from mrt_train.residual import CORRECTION_KEY
+
+            self._correction = td.get(CORRECTION_KEY).detach().clone()
         return td.get(("agents", "action") if self.agents else "action")
 
 
@@ -427,11 +450,14 @@ def _check_observation(role: str, path: Path, cfg: Any, signature: dict) -> str:
                               "point follower's (formation) observation has")
     extra = 2 if kwargs.get("last_command") else 0  # the follower appends its own last command
     width = len(OBS_COLUMNS[mode]) + 2 * preview + extra
-    if shape != [width]:
+    # a filtered residual's state, appended after the observation scale by TrainedPolicy
+    filtered = 2 if cfg.env.get("residual") and float(cfg.env.get("residual_smoothing", 1.0)) < 1 else 0
+    if shape != [width + filtered]:
         raise PolicyLoadError(f"{flag} checkpoint {path}: observation shape {robots + shape} does not match "
                               f"obs_mode {mode!r} ({len(OBS_COLUMNS[mode])} values"
                               f"{f' + {preview} preview points' if preview else ''}"
-                              f"{' + the last command' if extra else ''}), which the mission builds")
+                              f"{' + the last command' if extra else ''}"
+                              f"{' + the filtered correction' if filtered else ''}), which the mission builds")
     if list(signature.get("action_shape") or []) != [*robots, 2]:
         raise PolicyLoadError(f"{flag} checkpoint {path}: action shape {signature.get('action_shape')}; the "
                               f"{role.replace('_', ' ')} must output (v, w) per robot")
@@ -475,8 +501,9 @@ class TrainedFollower:
         self._last: torch.Tensor | None = None  # the previous output; None: zeros
 
     def reset(self) -> None:
-        """A new episode: no command in flight (the robots stand)."""
+        """A new episode: no command in flight (the robots stand), no filtered correction."""
         self._last = None
+        self.trained.reset()
 
     def _run(self, x: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
         """The policy on x [..., columns] (+ the last command) -> (v, w) [*lead, 2]."""

@@ -43,6 +43,10 @@ RUNS = {  # name: (preset, overrides) -- a few hundred frames each, ~3 s togethe
     "point_follower_preview": tiny_run("point_follower", "env.kwargs.obs_mode=extended", "env.kwargs.last_command=true",
                                        "env.kwargs.preview_steps=2",
                                        "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0,0.01,0.01,0.01,0.01,0.01,1.0]"),
+    # ... and as a residual on Kanayama whose correction is low-pass filtered (the env appends its state)
+    "point_follower_filtered": tiny_run("point_follower", "env.kwargs.obs_mode=extended",
+                                        "env.obs_scale=[0.01,1.0,0.01,0.01,1.0,0.01,1.0]", "env.residual=kanayama",
+                                        "env.residual_smoothing=0.5"),
 }
 
 
@@ -130,6 +134,31 @@ def test_point_follower_with_last_command_appends_its_own_previous_output(ckpts)
     fresh = deployed(mission_obs)
     torch.testing.assert_close(fresh[0], ref, rtol=0, atol=1e-4)
     assert not torch.allclose(stale, fresh, atol=1e-4)
+
+
+def test_a_filtered_residual_keeps_its_own_filter_state_as_the_env_does(ckpts):
+    """env.residual_smoothing: the env appends the filtered correction to the observation; the
+    deployed follower, fed the mission's 7 values, keeps that state itself and acts as the env does."""
+    from torchrl.envs.utils import step_mdp
+
+    env, policy = _trainer(ckpts["point_follower_filtered"])
+    core = env.base_env.core
+    assert env.observation_spec["observation"].shape[-1] == 9  # 7 + the filter's state
+    deployed = make_policy("point_follower", f"checkpoint:{ckpts['point_follower_filtered']}")
+    assert isinstance(deployed, TrainedFollower) and deployed.trained.filter is not None
+    td = env.reset()
+    for step in range(5):
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            td = policy(td)
+        ref = env.transform.inv(td.clone()).get("action")
+        out = deployed(core.observation()[:, 0, :7].unsqueeze(0))  # the 4 worlds as one formation of 4 robots
+        torch.testing.assert_close(out[0], ref, rtol=0, atol=1e-4)
+        td = step_mdp(env.step(td))
+        # the env's state after the step is the deployed follower's own
+        torch.testing.assert_close(td["observation"][:, 7:], deployed.trained._correction, rtol=0, atol=1e-6)
+    assert bool(td["observation"][:, 7:].abs().sum() > 0)  # the filter held a non-zero correction: a real check
+    deployed.reset()
+    assert deployed.trained._correction is None
 
 
 def test_point_follower_with_a_preview_reads_it_from_the_mission_core(ckpts):

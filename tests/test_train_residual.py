@@ -118,3 +118,73 @@ def test_the_critic_burn_in_leaves_the_actor_untouched():
     assert moved(critic, parts.loss.value_network_params) and not moved(actor, parts.loss.actor_network_params)
     parts.update(batch)
     assert moved(actor, parts.loss.actor_network_params)
+
+
+def _filtered(env_id="mrt_envs/PointFollow-v0", alpha=0.5, num_envs=4):
+    cfg = {"id": env_id, "num_envs": num_envs, "obs_scale": SCALE, "residual": "kanayama", "residual_scale": 0.5,
+           "residual_smoothing": alpha, "kwargs": {"max_steps": 400, "obs_mode": "extended", "disturbance": False}}
+    return make_env(OmegaConf.create(cfg), 3)
+
+
+def test_the_smoothed_correction_is_an_exponential_moving_average_of_the_actions():
+    """env.residual_smoothing=alpha: the env applies c_t = c_{t-1} + alpha (a_t - c_{t-1}), c_0 = 0,
+    and the observation carries c_{t-1} after the scaled observation."""
+    from torchrl.envs.utils import check_env_specs
+
+    env = _filtered(alpha=0.25)
+    check_env_specs(env)
+    residual = env.transform[-1]
+    td = env.reset()
+    assert td["observation"].shape == (4, 9) and torch.equal(td["observation"][:, 7:], torch.zeros(4, 2))
+    a = torch.tensor([[1.0, -1.0], [0.4, 0.2], [-0.6, 0.8], [0.0, 0.0]])
+    expected = torch.zeros(4, 2)
+    for _ in range(6):
+        expected = expected + 0.25 * (a - expected)
+        td["action"] = a
+        applied = residual.inv(td.clone())["action"]  # what this step sends, before ActionScaling
+        base = residual.base_action(td["observation"])
+        assert torch.allclose(applied, (base + 0.5 * expected).clamp(-1, 1), atol=1e-6)
+        out, td = env.step_and_maybe_reset(td)
+        assert torch.allclose(out["next", "observation"][:, 7:], expected, atol=1e-6)
+    assert torch.equal(out["action"], a)  # the buffer stores the policy's action, not the filtered one
+
+
+def test_a_reset_world_starts_its_filter_from_zero_and_the_others_keep_theirs():
+    env = _filtered(num_envs=3)
+    td = env.reset()
+    td["action"] = torch.full((3, 2), 0.8)
+    td = env.step_and_maybe_reset(td)[1]
+    td["_reset"] = torch.tensor([[True], [False], [False]])
+    td = env.reset(td)
+    assert torch.equal(td["observation"][0, 7:], torch.zeros(2))
+    assert torch.allclose(td["observation"][1:, 7:], torch.full((2, 2), 0.4))
+
+
+def test_the_formation_filters_every_robots_correction():
+    from torchrl.envs.utils import check_env_specs
+
+    from mrt_train.marl import ACTION_KEY, OBS_KEY, make_formation_env
+
+    cfg = {"id": "mrt_envs/Formation-v0", "num_envs": 2, "obs_scale": SCALE, "residual": "kanayama",
+           "residual_scale": 1.0, "residual_smoothing": 0.5,
+           "kwargs": {"num_robots": 3, "obs_mode": "extended", "max_steps": 600}}
+    env = make_formation_env(OmegaConf.create(cfg), 7)
+    check_env_specs(env)
+    td = env.reset()
+    a = torch.linspace(-1, 1, 12).reshape(2, 3, 2)
+    for c in (0.5 * a, 0.75 * a):
+        td[ACTION_KEY] = a
+        td = env.step_and_maybe_reset(td)[1]
+        assert torch.allclose(td[OBS_KEY][..., 7:], c, atol=1e-6)
+
+
+@pytest.mark.parametrize("overrides", [["env.residual_smoothing=0"], ["env.residual_smoothing=1.5"],
+                                       ["env.residual_smoothing=true"]])
+def test_bad_smoothing_is_refused_by_name(overrides):
+    with pytest.raises(ConfigError, match=r"env\.residual_smoothing"):
+        load_config("pointfollow_residual_dist", overrides)
+
+
+def test_smoothing_without_a_residual_is_refused():
+    with pytest.raises(ConfigError, match=r"env\.residual_smoothing.*needs env\.residual"):
+        load_config("pointfollow_best", ["env.residual_smoothing=0.5"])
