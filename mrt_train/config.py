@@ -136,6 +136,11 @@ class PPOLossConfig:
     entropy_coeff: float = 0.0  # entropy bonus weight (0: off, as in algorithm 3)
     loss_critic_type: str = "l2"  # MSE value loss
     normalize_advantage: bool = False  # standardise advantages per minibatch
+    # CAPS smoothness terms on the actor (mrt_train.smoothness; 0: off): weight of || pi(s_t) - pi(s_t+1) ||,
+    # weight of || pi(s) - pi(s + N(0, smooth_sigma^2)) ||, and sigma in the scaled observation's units
+    smooth_temporal: float = 0.0
+    smooth_spatial: float = 0.0
+    smooth_sigma: float = 0.01
 
 
 @dataclass
@@ -388,6 +393,9 @@ def validate(cfg: DictConfig) -> None:
         _check(0 <= c.loss.lmbda <= 1, "loss.lmbda", c.loss.lmbda, "must be in [0, 1]")
         _check(c.loss.clip_epsilon > 0, "loss.clip_epsilon", c.loss.clip_epsilon, "must be > 0")
         _check(c.loss.epochs >= 1, "loss.epochs", c.loss.epochs, "must be >= 1")
+        for key in ("smooth_temporal", "smooth_spatial"):
+            _check(c.loss[key] >= 0, f"loss.{key}", c.loss[key], "must be >= 0 (0: off)")
+        _check(c.loss.smooth_sigma > 0, "loss.smooth_sigma", c.loss.smooth_sigma, "must be > 0")
         _check(c.collector.frames_per_batch % c.buffer.batch_size == 0, "buffer.batch_size", c.buffer.batch_size,
                f"must divide collector.frames_per_batch={c.collector.frames_per_batch}")
         _check(c.collector.frames_per_batch % c.env.num_envs == 0, "collector.frames_per_batch",

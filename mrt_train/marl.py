@@ -48,6 +48,7 @@ from mrt_train.formation import (ACTION_KEY, AGENTS, EPISODE_REWARD_KEY, OBS_KEY
                                  formation_figures, make_formation_env)
 from mrt_train.networks import BetaHead, mlp
 from mrt_train.runner import BatchOutcome, RunTracker
+from mrt_train.smoothness import smoothness_terms
 
 # re-exported: from mrt_train.config, and the formation side that lived here before mrt_train.formation
 __all__ = ["ACTION_KEY", "AGENTS", "EPISODE_REWARD_KEY", "MARL_ALGORITHMS", "OBS_KEY", "REWARD_KEY", "VALUE_KEY",
@@ -163,6 +164,7 @@ def make_marl_ppo(cfg: DictConfig, env: EnvBase) -> MARLParts:
 
     def update(batch: TensorDictBase) -> dict[str, float]:
         loss_td = loss(batch)
+        loss_td.update(smoothness_terms(loss, batch, OBS_KEY, lc.smooth_temporal, lc.smooth_spatial, lc.smooth_sigma))
         grad_norm = clip_and_step(optimizer, total_loss(loss_td), cfg.optim.max_grad_norm)
         out = {f"loss/{k[5:]}": float(v.detach()) for k, v in loss_td.items() if isinstance(k, str) and k.startswith("loss_")}
         out["loss/grad_norm"] = grad_norm

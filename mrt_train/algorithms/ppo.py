@@ -34,6 +34,7 @@ from mrt_train.common import (TrainResult, clip_and_step, finished_episode_retur
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, grid_net_options, make_grid_net, mlp, ppo_beta_actor_net, value_net
 from mrt_train.runner import BatchOutcome, RunTracker
+from mrt_train.smoothness import smoothness_terms
 
 
 @dataclass
@@ -97,6 +98,11 @@ def _beta_actor_critic(cfg: DictConfig, env: EnvBase) -> tuple[ProbabilisticActo
 def make_ppo(cfg: DictConfig, env: EnvBase) -> OnPolicyParts:
     """Actor + critic (fig. 3.13 or 3.16), GAE, ClipPPOLoss, Adam and the minibatch ``update``."""
     discrete = isinstance(env.action_spec, CategoricalSpec)
+    if discrete and (cfg.loss.smooth_temporal > 0 or cfg.loss.smooth_spatial > 0):
+        from mrt_train.config import ConfigError
+
+        raise ConfigError("loss.smooth_temporal / loss.smooth_spatial: smoothness terms need a continuous action; "
+                          f"{cfg.env.id} has a discrete one (set them to 0)")
     policy, critic = (_discrete_actor_critic if discrete else _beta_actor_critic)(cfg, env)
     with torch.no_grad():  # materialise lazy layers and check the wiring on one reset
         td = env.fake_tensordict()
@@ -115,6 +121,7 @@ def make_ppo(cfg: DictConfig, env: EnvBase) -> OnPolicyParts:
 
     def update(batch: TensorDictBase) -> dict[str, float]:
         loss_td = loss(batch)
+        loss_td.update(smoothness_terms(loss, batch, "observation", lc.smooth_temporal, lc.smooth_spatial, lc.smooth_sigma))
         grad_norm = clip_and_step(optimizer, total_loss(loss_td), cfg.optim.max_grad_norm)
         out = {f"loss/{k[5:]}": float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
         out["loss/grad_norm"] = grad_norm
