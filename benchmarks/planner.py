@@ -543,7 +543,7 @@ def scaled_eps_decay(frames: int) -> float:
 # keys the config schema gained after ablation rows were trained, with the value that plays as
 # the code did before them: left out of the digest at that value, so that a new option, off,
 # does not mark every saved row as trained on another preset
-LATER_SCHEMA_KEYS = {("exploration", "greedy_envs"): 0}
+LATER_SCHEMA_KEYS = {("exploration", "greedy_envs"): 0, ("env", "residual_smoothing"): 1.0}
 
 
 def preset_digest(config: Any = None) -> str:
