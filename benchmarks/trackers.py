@@ -104,13 +104,13 @@ CLOSE_THE_GAP: dict[str, str] = {
         "(Kanayama 3.57) and 4.17 mm for `pointfollow_best_dist`. Where it still misses: more than 10 "
         "minutes, a filter of the camera noise (a frame stack or a recurrent policy)."),
     "formation": (
-        "the learned policy is a residual with a preview (`formation_residual_preview`: IPPO's correction, up "
-        "to the whole action box, on top of Kanayama, each robot seeing where its reference will be over the "
-        "next 4 steps; 570 CPU-s). Most of the classical controllers' error is the lag behind the offset "
-        "references in the leader's turns (benchmarks/results/formation_errors.png); the preview removes most "
-        "of it (validation episodes: 4.52 mm against 7.74 without it, the variants table). Where it misses: "
-        "the seed (the seeds table), then a longer budget, the neighbours in the observation with a "
-        "centralised critic (MAPPO)."),
+        "the learned policy is a residual with a preview and smoothed actions (`formation_residual_smooth`: "
+        "IPPO's correction, up to the whole action box, on top of Kanayama, each robot seeing where its "
+        "reference will be over the next 4 steps, CAPS's temporal smoothness term on the actor; 570 CPU-s). "
+        "Most of the classical controllers' error is the lag behind the offset references in the leader's "
+        "turns (benchmarks/results/formation_errors.png); the preview removes most of it (validation "
+        "episodes: 4.52 mm against 7.74 without it, the variants table). Where it misses: the seed (the seeds "
+        "table), then a longer budget, the neighbours in the observation with a centralised critic (MAPPO)."),
     "formation_dist": (
         "Kanayama has the lowest mean error but does not finish every episode (its success column), so it is "
         "not the best classical controller by this table's rule; the residual policy is behind it on the "
@@ -478,30 +478,40 @@ SEED_NOTES: dict[str, str] = {
         "for a run) the residual's seeds 0 / 1 / 2 scored 0.29 / 0.27 / 0.31 mm against Kanayama's 1.02 and "
         "the earlier bundle's 0.35."),
     "formation": (
-        "The role's preset is `formation_residual_preview`: IPPO's correction on top of Kanayama over the whole "
-        "action box, each robot seeing where its reference will be after each of the next 4 steps "
-        "(env `preview_steps`: the virtual leader is the mission's own PID, so its coming motion is known; "
-        "without it the observation's reference motion is the leader's last twist, one step late at the start "
-        "of every turn, where the line errors peak). It was chosen on the validation episodes (seed 10000) "
-        "among the variants of the table below (training seed 0, 570 CPU-s each; each retrained by "
-        "`mrt-train experiment=PRESET [OVERRIDE]` and scored by `--variant`): `formation_residual` (no preview, "
-        "correction 0.25), the preview with corrections 0.25 and 0.5 (`env.residual_scale`), and this preset's "
-        "1.0. Its commands chatter (`formation_errors.png`: about 2 mm of one-step oscillation in the line "
-        "errors; in the table its command changes by 21.9 mm/s a step, Kanayama's by 6.3): a cost on the change "
-        "of command in the reward (`+env.kwargs.command_change_cost=C`, "
-        "`TrackConfig.command_change_cost`) smooths them but costs accuracy at both C tried (0.2: 5.10 mm RMS, "
-        "17.1 mm/s a step; 0.5: 6.07 mm, 15.3 mm/s; the preset 4.52 mm), so the preset has none. The last "
-        "command in the observation (`+env.kwargs.last_command=true`, as the point follower under the "
-        "disturbance has; training seeds 0-2, the means rows): 4.56 mm against the preset's 4.36, 18.8 mm/s "
-        "of command change a step against 23.1: a fifth smoother, 0.2 mm less accurate, each seed's interval "
-        "overlapping the preset's; with the cost 0.2 on top (seed 0) 5.95 mm and no smoother. The preset "
-        "keeps neither; smoothing without losing accuracy is still open (a filter on the action, a "
-        "recurrent policy, a longer budget)."),
+        "The role's preset is `formation_residual_smooth`: `formation_residual_preview` (IPPO's correction on "
+        "top of Kanayama over the whole action box, each robot seeing where its reference will be after each of "
+        "the next 4 steps: env `preview_steps`; the virtual leader is the mission's own PID, so its coming "
+        "motion is known; without it the observation's reference motion is the leader's last twist, one step "
+        "late at the start of every turn, where the line errors peak) plus CAPS's temporal smoothness term on "
+        "the actor (`loss.smooth_temporal=0.1`, `mrt_train/smoothness.py`; Mysore et al. 2021, "
+        "arXiv:2012.06644: 0.1 x the distance between the policy's actions in consecutive states, beside the "
+        "PPO objective; the reward and the critic unchanged). Both were chosen on the validation episodes "
+        "(seed 10000) among the variants of the tables below (570 CPU-s each; each retrained by "
+        "`mrt-train experiment=PRESET [+OVERRIDE]` and scored by `--variant`). The preview: `formation_residual` "
+        "(no preview, correction 0.25), the preview with corrections 0.25 and 0.5 (`env.residual_scale`) and "
+        "1.0 (the preview preset: 4.36 mm RMS, mean of seeds 0-2). Its commands chattered "
+        "(about 2 mm of one-step oscillation in the line errors; 23.1 mm/s of command change a step, "
+        "Kanayama's 6.3). What was tried against it, seed 0 unless said: a cost on the command change in the "
+        "reward (`+env.kwargs.command_change_cost=C`; 0.2: 5.10 mm, 17.1 mm/s; 0.5: 6.07 mm, 15.3 mm/s), the "
+        "last command in the observation (`+env.kwargs.last_command=true`, seeds 0-2: 4.56 mm, 18.8 mm/s), a "
+        "low-pass filter on the correction (`env.residual_smoothing=alpha`, the filter's state in the "
+        "observation; 0.75: 4.72 mm, 18.6 mm/s; 0.5, seeds 0-1: 5.37 mm, 21.2 mm/s; 0.25: 6.78 mm: the policy "
+        "learns to drive through the filter, as lag, and v is no smoother), and CAPS's term at 0.05 / 0.1 / 0.2 "
+        "/ 1.0 (4.66 / 4.61 / 5.10 / 8.35 mm; 15.1 / 12.0 / 9.7 / 6.4 mm/s; at 1.0 the correction is gone: "
+        "Kanayama's error and smoothness). CAPS 0.1 over seeds 0-2: 4.72 mm, 12.1 mm/s / 0.174 rad/s a step, "
+        "against the preview preset's 4.36 mm, 23.1 / 0.362: half the command change for 0.36 mm of RMS "
+        "error, the best trade of every setting tried, and under the disturbance (the next task's variants) "
+        "both smoother and more accurate (7.29 mm against the preview preset's 7.96 on seed 0). The CAPS term "
+        "costs two more actor passes per minibatch, ~1.1M frames in the budget against ~1.3M. Smoothing "
+        "without any accuracy cost undisturbed is still open (a longer budget, a recurrent policy)."),
     "formation_dist": (
-        "One formation policy serves both formation tasks, trained without the disturbance. The same preset "
+        "One formation policy serves both formation tasks, trained without the disturbance. The preview preset "
         "trained under it (`+env.kwargs.disturbance=true`, seed 0, 570 CPU-s) is in the variants table below: "
         "on the validation episodes it is no more accurate than the undisturbed policy (8.13 mm against "
-        "7.96 mm RMS), with smoother commands."),
+        "7.96 mm RMS), with smoother commands. CAPS's smoothness term (`loss.smooth_temporal=0.1`, what "
+        "`formation_residual_smooth` adds; training seeds 0-2, trained without the disturbance) is both: "
+        "7.21-7.36 mm, 19.2 mm/s of command change a step against 28.2 (the preview preset's seed 0; its "
+        "seeds 1-2 were not kept to score here)."),
 }
 
 
@@ -665,7 +675,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 # role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
 PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
            "point_follower": "pointfollow_residual", "point_follower_dist": "pointfollow_residual_dist",
-           "formation": "formation_residual_preview"}
+           "formation": "formation_residual_smooth"}
 QUIET = ["logger.progress_bar=false"]
 
 

@@ -12,6 +12,8 @@
 # preset (correction 1.0) 4.52 / 25.8. Each variant retrained by mrt-train experiment=PRESET [OVERRIDE]
 # and scored by `benchmarks/trackers.py --variant formation=CKPT --seed 10000`: benchmarks/RESULTS.md,
 # "Trackers", the formation's variants table (with command_change_cost 0.2 / 0.5: smoother, less accurate).
+# Its commands chatter (23.1 mm/s of command change a step over seeds 0-2, Kanayama's 6.3): the formation
+# role's preset is now formation_residual_smooth, this one plus CAPS's smoothness term on the actor.
 # Budget: collector.max_cpu_seconds 570 (CPU seconds of the training process, one torch thread).
 #   mrt-train experiment=formation_residual_preview
 experiment: {name: formation_residual_preview, algorithm: ippo, source: "residual on Kanayama with a reference preview, 2-core CPU (issue 10)", seed: 0}
