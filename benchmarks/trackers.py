@@ -406,6 +406,11 @@ def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record:
     return row
 
 
+def _change(f: dict[str, Any]) -> str:
+    """The mean |change of the command| a step, "dv / dw", or "-" for figures saved before it was measured."""
+    return f"{f['command_dv_mm_s']:.1f} / {f['command_dw_rad_s']:.3f}" if "command_dv_mm_s" in f else "-"
+
+
 def variant_lines(task: str) -> list[str]:
     """The task's scored variants (VARIANTS_DIR), one table per set of episodes: the classical
     controllers, then each variant by mean error."""
@@ -424,12 +429,9 @@ def variant_lines(task: str) -> list[str]:
                   "command change per step, \\|dv\\| [mm/s] / \\|dw\\| [rad/s] | scored at commit |",
                   "|---|---:|---:|---:|---:|---:|---|"]
 
-        def change(f: dict[str, Any]) -> str:
-            return f"{f['command_dv_mm_s']:.1f} / {f['command_dw_rad_s']:.3f}" if "command_dv_mm_s" in f else "-"
-
         for name, f in group[-1]["classical"].items():
             lines.append(f"| {name} | | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
-                         f"{100 * f['success_rate']:.0f} % | {change(f)} | |")
+                         f"{100 * f['success_rate']:.0f} % | {_change(f)} | |")
 
         def what(r: dict[str, Any]) -> str:
             return f"`{r['preset']}`" + (" with " + ", ".join(f"`{o}`" for o in r["overrides"]) if r["overrides"] else "")
@@ -437,8 +439,8 @@ def variant_lines(task: str) -> list[str]:
         for r in group:
             f = r["learned"]
             lines.append(f"| {what(r)} | {r['training_seed']} | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {f['err_max_mean_mm']:.1f} | "
-                         f"{100 * f['success_rate']:.0f} % | {change(f)} | {r['commit']} |")
-        lines += variant_means(group, what, change)
+                         f"{100 * f['success_rate']:.0f} % | {_change(f)} | {r['commit']} |")
+        lines += variant_means(group, what, _change)
     return lines
 
 
@@ -650,7 +652,8 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     for task, info in record["tasks"].items():
         lines += [f"**{LABELS[task]}** ({info['error']}; {info['max_steps']} steps)", "",
                   "| controller | mean error [mm] | max error per episode [mm] | worst [mm] | success | "
-                  "time to goal [s] |", "|---|---:|---:|---:|---:|---:|"]
+                  "time to goal [s] | command change per step, \\|dv\\| [mm/s] / \\|dw\\| [rad/s] |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
         for name, f in info["controllers"].items():
             label = name
             if name == "learned":
@@ -660,7 +663,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             lo, hi = f["success_ci"]
             lines.append(f"| {label} | {_ci(f, 'err_mean_mm', 'err_mean_ci')} | {_ci(f, 'err_max_mean_mm', 'err_max_ci', 1)} "
                          f"| {f['err_max_worst_mm']:.1f} | {100 * f['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] "
-                         f"| {f['time_to_goal_s']:.1f} |")
+                         f"| {f['time_to_goal_s']:.1f} | {_change(f)} |")
         lines += ["", f"Learned against the best classical: {verdict(task, info)}."]
         lines += seed_lines(task, record["seed"], record["episodes"])
         lines += variant_lines(task)

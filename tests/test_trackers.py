@@ -213,6 +213,10 @@ def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(t
                                     "episodes": 6, "seed": 123, "tasks": {task: info}})
     assert any(info["best_classical"] + " (best classical)" in line for line in lines)
     assert any("no learned policy" in line for line in lines)
+    # each controller's row ends with its mean command change a step (dv / dw), as measured
+    f = info["controllers"][info["best_classical"]]
+    row = next(line for line in lines if line.startswith(f"| {info['best_classical']} (best classical)"))
+    assert f["command_dv_mm_s"] > 0 and row.endswith(f"| {f['command_dv_mm_s']:.1f} / {f['command_dw_rad_s']:.3f} |")
 
 
 @pytest.mark.parametrize("preset", ["pathfollow_best", "pathfollow_best_dist", "pointfollow_best",
