@@ -148,6 +148,10 @@ class DDPGLossConfig:
     gamma: float = 0.99  # discount factor
     tau: float = 0.001  # soft target update rate
     loss_function: str = "l2"  # MSE Q loss (algorithm 4)
+    # CAPS smoothness terms on the actor, as PPOLossConfig's (mrt_train.smoothness; 0: off)
+    smooth_temporal: float = 0.0
+    smooth_spatial: float = 0.0
+    smooth_sigma: float = 0.01
 
 
 @dataclass
@@ -389,13 +393,14 @@ def validate(cfg: DictConfig) -> None:
         _check(0 < e.eps_decay < 1, "exploration.eps_decay", e.eps_decay, "must be in (0, 1)")
         _check(0 <= e.greedy_envs < c.env.num_envs, "exploration.greedy_envs", e.greedy_envs,
                f"must be in [0, env.num_envs={c.env.num_envs}): some worlds must still explore")
+    if alg in ("ppo", "ddpg", *MARL_ALGORITHMS):  # the CAPS terms (mrt_train.smoothness)
+        for key in ("smooth_temporal", "smooth_spatial"):
+            _check(c.loss[key] >= 0, f"loss.{key}", c.loss[key], "must be >= 0 (0: off)")
+        _check(c.loss.smooth_sigma > 0, "loss.smooth_sigma", c.loss.smooth_sigma, "must be > 0")
     if alg in ("ppo", *MARL_ALGORITHMS):
         _check(0 <= c.loss.lmbda <= 1, "loss.lmbda", c.loss.lmbda, "must be in [0, 1]")
         _check(c.loss.clip_epsilon > 0, "loss.clip_epsilon", c.loss.clip_epsilon, "must be > 0")
         _check(c.loss.epochs >= 1, "loss.epochs", c.loss.epochs, "must be >= 1")
-        for key in ("smooth_temporal", "smooth_spatial"):
-            _check(c.loss[key] >= 0, f"loss.{key}", c.loss[key], "must be >= 0 (0: off)")
-        _check(c.loss.smooth_sigma > 0, "loss.smooth_sigma", c.loss.smooth_sigma, "must be > 0")
         _check(c.collector.frames_per_batch % c.buffer.batch_size == 0, "buffer.batch_size", c.buffer.batch_size,
                f"must divide collector.frames_per_batch={c.collector.frames_per_batch}")
         _check(c.collector.frames_per_batch % c.env.num_envs == 0, "collector.frames_per_batch",

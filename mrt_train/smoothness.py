@@ -15,9 +15,10 @@ the returns, advantages and critic are untouched: only the actor's gradient is s
 ``(s_t, s_{t+1})`` whose ``s_{t+1}`` ended the episode are left out (no action is taken there).
 ``sigma`` is in the units of the policy's (scaled) observation.
 
-TorchRL's ``ClipPPOLoss`` has no such term, so it is written here; it reads the actor through the
-loss module's own parameters (``actor_network_params``), as the loss does, so the optimiser's
-parameters get its gradient.
+TorchRL's ``ClipPPOLoss`` and ``DDPGLoss`` have no such term, so it is written here; it reads the
+actor through the loss module's own parameters (``actor_network_params``), as the loss does, so the
+optimiser's parameters get its gradient (DDPG: not during ``optim.actor_burn_in_updates``, where
+only the critic's loss is stepped).
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ def _next_key(key: Any) -> tuple:
 
 
 def smoothness_terms(loss_module: Any, batch: TensorDictBase, obs_key: Any, temporal: float, spatial: float,
-                     sigma: float) -> dict[str, torch.Tensor]:
+                     sigma: float, action_key: Any = "action") -> dict[str, torch.Tensor]:
     """``{"loss_smooth_temporal": lambda_T L_T, "loss_smooth_spatial": lambda_S L_S}`` on ``batch``
-    (only the terms with a weight > 0), to add to ``ClipPPOLoss``'s output."""
+    (only the terms with a weight > 0), to add to the loss module's output: ``ClipPPOLoss`` (a
+    probabilistic actor: its ``deterministic_sample``) or ``DDPGLoss`` (a deterministic actor: its
+    ``action_key``)."""
     out: dict[str, torch.Tensor] = {}
     if temporal <= 0 and spatial <= 0:
         return out
@@ -44,7 +47,9 @@ def smoothness_terms(loss_module: Any, batch: TensorDictBase, obs_key: Any, temp
     def action(obs: torch.Tensor) -> torch.Tensor:
         td = TensorDict(batch_size=batch.batch_size, device=obs.device)
         td.set(obs_key, obs)
-        return actor.get_dist(td).deterministic_sample
+        if hasattr(actor, "get_dist"):
+            return actor.get_dist(td).deterministic_sample
+        return actor(td).get(action_key)
 
     obs = batch.get(obs_key)
     with params.to_module(actor):

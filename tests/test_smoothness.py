@@ -112,3 +112,21 @@ def test_smoothness_on_a_discrete_action_is_refused():
     cfg = load_config("gridpath_ppo_fast", ["loss.smooth_temporal=0.5", "env.num_envs=2"])
     with pytest.raises(ConfigError, match="continuous action"):
         make_ppo(cfg, make_env(cfg.env, 0, num_envs=2))
+
+
+def test_ddpg_has_the_terms_after_its_critic_burn_in():
+    """DDPG's deterministic actor (its "action"), and nothing during optim.actor_burn_in_updates,
+    where only the critic is stepped."""
+    from mrt_train.algorithms.ddpg import make_ddpg
+
+    cfg = load_config("pointfollow_residual_dist", ["loss.smooth_temporal=0.5", "optim.actor_burn_in_updates=1"])
+    env = make_env(cfg.env, 0, num_envs=4)
+    parts = make_ddpg(cfg, env)
+    for p in parts.policy.parameters():  # an actor whose action depends on the state (the preset starts at 0)
+        p.data.normal_(0.0, 0.05, generator=torch.Generator().manual_seed(p.numel()))
+    with torch.no_grad():
+        batch = env.rollout(16, parts.exploration_policy).reshape(-1)
+    assert "loss/smooth_temporal" not in parts.update(batch)  # the burn-in step
+    expected = smoothness_terms(parts.loss, batch, "observation", 0.5, 0.0, 0.01)["loss_smooth_temporal"]
+    out = parts.update(batch)
+    assert out["loss/smooth_temporal"] == pytest.approx(float(expected), rel=1e-5) and float(expected) > 0

@@ -23,6 +23,7 @@ from mrt_train.algorithms.off_policy import OffPolicyParts, train_off_policy
 from mrt_train.common import TrainResult, clip_and_step, obs_shape, total_loss, train_algorithm
 from mrt_train.networks import QNet, ddpg_actor_net
 from mrt_train.residual import zero_last_layer
+from mrt_train.smoothness import smoothness_terms
 
 
 def make_ddpg(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
@@ -65,14 +66,22 @@ def make_ddpg(cfg: DictConfig, env: EnvBase) -> OffPolicyParts:
         step = optimizer.state.get(critic_param, {}).get("step", 0)
         return int(step)
 
+    lc = cfg.loss
+
     def update(batch: TensorDictBase) -> dict[str, float]:
         loss_td = loss(batch)
         burn_in = critic_steps() < o.actor_burn_in_updates
+        if not burn_in:  # CAPS terms on the actor (mrt_train.smoothness; none when both weights are 0)
+            loss_td.update(smoothness_terms(loss, batch, "observation", lc.smooth_temporal, lc.smooth_spatial,
+                                            lc.smooth_sigma))
         # in the burn-in only the critic's loss is stepped: the actor's parameters get no gradient
         objective = loss_td["loss_value"] if burn_in else total_loss(loss_td)
         grad_norm = clip_and_step(optimizer, objective, o.max_grad_norm)
-        return {"loss/actor": float(loss_td["loss_actor"].detach()), "loss/q": float(loss_td["loss_value"].detach()),
-                "loss/grad_norm": grad_norm}
+        out = {"loss/actor": float(loss_td["loss_actor"].detach()), "loss/q": float(loss_td["loss_value"].detach()),
+               "loss/grad_norm": grad_norm}
+        out.update({f"loss/{k[5:]}": float(loss_td[k].detach()) for k in ("loss_smooth_temporal", "loss_smooth_spatial")
+                    if k in loss_td.keys()})
+        return out
 
     return OffPolicyParts(policy=actor, exploration_policy=exploration_policy, loss=loss, optimizer=optimizer,
                           target_updater=target_updater, update=update, exploration_modules=[noise])
