@@ -465,6 +465,12 @@ def variant_means(group: list[dict[str, Any]], what: Callable[[dict[str, Any]], 
 
 # what a reader needs beside a task's seeds table (measured; see the closing notes of issue 10)
 SEED_NOTES: dict[str, str] = {
+    "pointfollow_dist": (
+        "The learned point follower's command changes 5x as much a step as Kanayama's (the main table's last "
+        "column). CAPS's temporal smoothness term on DDPG's actor (`+loss.smooth_temporal=L`, "
+        "`mrt_train/smoothness.py`; seed 0 only, the variants table below): at 0.1 both more accurate and less "
+        "than half the command change of the preset on the validation episodes, at 0.3 as accurate with a "
+        "quarter of it. Not yet a preset: its seeds 1-2 are still to train."),
     "pathfollow": (
         "Both seeds with the preset's `env.reward_shift: -1`. Before it, seed 1 tracked the path (1.56 mm) but "
         "stopped 94 mm before the goal, on its last waypoint, in every test episode (success 0; none of its "
