@@ -319,7 +319,7 @@ class TrainedPolicy:
     def __init__(self, policy: Any, env: Any, path: Path, meta: dict) -> None:
         from torchrl.envs import ActionScaling, ObservationNorm
 
-        from mrt_train.residual import ResidualAction
+        from mrt_train.residual import CORRECTION_KEY, ResidualAction
 
         self.policy, self.env, self.path = policy, env, path
         self.meta = meta
@@ -335,6 +335,7 @@ class TrainedPolicy:
         # a filtered residual's state: the correction it applied last (mrt_train.residual)
         self.filter = next((t for t in transforms if isinstance(t, ResidualAction) and t.filtered), None)
         self._correction: torch.Tensor | None = None
+        self._correction_key = CORRECTION_KEY  # where the filter's inverse leaves its new state
 
     def reset(self) -> None:
         """A new episode: a filtered residual's correction starts from zero again."""
@@ -363,9 +364,7 @@ class TrainedPolicy:
         for t in self.action_transforms:
             td = t.inv(td)
         if self.filter is not None:
-            from mrt_train.residual import CORRECTION_KEY
-
-            self._correction = td.get(CORRECTION_KEY).detach().clone()
+            self._correction = td.get(self._correction_key).detach().clone()
         return td.get(("agents", "action") if self.agents else "action")
 
 
