@@ -45,7 +45,7 @@ import torchrl.trainers.algorithms.configs  # noqa: F401  (registers TorchRL's c
 from torchrl.envs import EnvBase
 from torchrl.trainers.algorithms.configs.envs import EnvConfig
 
-from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch
+from mrt_train.checkpointing import CheckpointCorrupt, CheckpointDirBusy, CheckpointMismatch
 from mrt_train.config import CONFIG_DIR, Config, ConfigError, available_presets, from_dict
 
 APP_ONLY_KEYS = ("training_env", "seed")  # keys of the Hydra config that are not part of the run config
@@ -230,7 +230,7 @@ def _hydra_main(cfg: DictConfig) -> Any:
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr, flush=True)
         sys.exit(2)
-    except (CheckpointCorrupt, CheckpointMismatch) as err:  # checkpoint.resume=PATH of a bad file
+    except (CheckpointCorrupt, CheckpointMismatch, CheckpointDirBusy) as err:  # a bad resume file, a busy folder
         print(f"checkpoint error: {err}", file=sys.stderr, flush=True)
         sys.exit(2)
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import socket
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,7 @@ from mrt_train.config import MARL_ALGORITHMS
 from mrt_train.networks import COMPACT_CHANNELS
 
 BEST_NAME = "best.torchrl"
+LOCK_NAME = ".run.lock"  # "<host> <pid>" of the run that writes the folder (RunCheckpointer.acquire)
 
 
 class CheckpointCorrupt(RuntimeError):
@@ -61,6 +63,20 @@ class CheckpointCorrupt(RuntimeError):
 
 class CheckpointMismatch(ValueError):
     """The checkpoint was written for another env, action space or network; the message names the field."""
+
+
+class CheckpointDirBusy(RuntimeError):
+    """Another live run on this machine writes the same ``checkpoint.dir``."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)  # signal 0: no signal sent, only the existence check
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
 
 
 @dataclass
@@ -227,7 +243,7 @@ class RunCheckpointer:
         staging folders and temporary archives; nothing else is touched). A ``backup`` is the
         previous file at a destination that the kill left empty: it is put back. Returns one line
         per entry handled, for the log. Call it before this run saves (no save of its own is in
-        flight then); two runs sharing one ``checkpoint.dir`` are not supported anyway."""
+        flight then); two runs sharing one ``checkpoint.dir`` are refused by :meth:`acquire`."""
         if self.dir is None or not self.dir.is_dir():
             return []
         done = []
@@ -246,6 +262,47 @@ class RunCheckpointer:
                 entry.unlink()
             done.append(f"removed {entry.name}, left by an interrupted save")
         return done
+
+    def acquire(self) -> str | None:
+        """Claims ``checkpoint.dir`` for this process with a lock file (:data:`LOCK_NAME`, holding
+        "<host> <pid>"). Two runs writing one folder overwrite each other's ``best.torchrl`` and
+        rotation (seen here: two ``mrt-train`` started within one second share Hydra's default run
+        folder ``runs/<preset>/<time>_s<seed>``), so a folder claimed by a live process of this
+        host, this one included, is refused with :class:`CheckpointDirBusy`. A lock left by a dead
+        process (a kill, a crash) is taken over, and so is one from another host (its process
+        cannot be checked from here; a cluster requeue with ``checkpoint.resume=auto`` lands
+        there). Returns a line for the log when a lock was taken over, else None."""
+        if self.dir is None:
+            return None
+        self.dir.mkdir(parents=True, exist_ok=True)
+        lock, mine = self.dir / LOCK_NAME, f"{socket.gethostname()} {os.getpid()}"
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            held = lock.read_text().split()
+            host, pid = (held[0], int(held[1])) if len(held) == 2 and held[1].isdigit() else ("?", -1)
+            if host == socket.gethostname() and pid > 0 and _pid_alive(pid):
+                raise CheckpointDirBusy(
+                    f"checkpoint.dir {self.dir} is in use by the run of process {pid} on this machine; "
+                    "two runs in one folder overwrite each other's checkpoints. Give this run its own "
+                    "folder (hydra.run.dir=runs/<unique name>, or checkpoint.dir=<absolute path>), or "
+                    f"stop process {pid} first") from None
+            lock.write_text(mine)
+            return f"took over {lock} from a run that is gone ({' '.join(held) or 'empty lock'})"
+        with os.fdopen(fd, "w") as f:
+            f.write(mine)
+        return None
+
+    def release(self) -> None:
+        """Removes this process's lock (:meth:`acquire`); another process's is left alone."""
+        if self.dir is None:
+            return
+        lock = self.dir / LOCK_NAME
+        try:
+            if lock.read_text() == f"{socket.gethostname()} {os.getpid()}":
+                lock.unlink()
+        except FileNotFoundError:
+            pass
 
     def save(self, frames: int, eval_figures: dict[str, Any] | None = None) -> Path | None:
         if self.rotation is None:

@@ -171,24 +171,30 @@ class RunTracker:
         (the algorithm's part: buffer, updates, weight sync) and :meth:`step`, until a budget is
         spent; :meth:`release` and :meth:`finish`. With ``progress``, ``progress_fn`` gives a line
         per batch (default :func:`progress_line`)."""
-        self.start()
-        if self.done():  # resumed from a checkpoint of a finished run
-            return self.finish(0.0)
-        collector = collector_for(self.remaining_frames())
-        self.begin(collector)
-        start = time.perf_counter()
+        took_over = self.ckpt.acquire()  # refuses a checkpoint.dir that another live run writes
+        if took_over:
+            LOG.warning("checkpoint.dir: %s", took_over)
         try:
-            for data in collector:
-                self.schedule_lr()
-                batch = train_batch(collector, data)
-                line = progress_fn(self.state.frames + batch.frames, batch) if progress else None
-                if line is not None:
-                    print(line, flush=True)
-                if self.step(batch.frames, batch.returns, batch.metrics, batch.updates):
-                    break
+            self.start()
+            if self.done():  # resumed from a checkpoint of a finished run
+                return self.finish(0.0)
+            collector = collector_for(self.remaining_frames())
+            self.begin(collector)
+            start = time.perf_counter()
+            try:
+                for data in collector:
+                    self.schedule_lr()
+                    batch = train_batch(collector, data)
+                    line = progress_fn(self.state.frames + batch.frames, batch) if progress else None
+                    if line is not None:
+                        print(line, flush=True)
+                    if self.step(batch.frames, batch.returns, batch.metrics, batch.updates):
+                        break
+            finally:
+                self.release(collector)
+            return self.finish(time.perf_counter() - start)
         finally:
-            self.release(collector)
-        return self.finish(time.perf_counter() - start)
+            self.ckpt.release()
 
     # -- start / resume -------------------------------------------------------------------------
     def start(self) -> int:

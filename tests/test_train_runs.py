@@ -248,6 +248,41 @@ def test_leftovers_of_a_killed_save_are_removed_at_the_next_start(tmp_path, capl
     assert f"restored best.torchrl from the backup {backup.name}" in log
 
 
+def test_a_checkpoint_dir_that_a_live_run_writes_is_refused_and_a_dead_runs_is_taken_over(
+        tmp_path, monkeypatch, caplog):
+    """Two runs in one checkpoint.dir overwrite each other's best.torchrl: a folder whose lock
+    names a live process of this host is refused before anything is written; a dead process's
+    lock is taken over (the log says so); the lock names this run while it saves and is gone after."""
+    import logging
+    import socket
+
+    from mrt_train.checkpointing import LOCK_NAME, CheckpointDirBusy
+
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    lock = ckpt / LOCK_NAME
+    host = socket.gethostname()
+    live = subprocess.Popen([PY, "-c", "import time; time.sleep(60)"])
+    try:
+        lock.write_text(f"{host} {live.pid}")
+        with pytest.raises(CheckpointDirBusy, match=rf"in use by the run of process {live.pid}.*hydra.run.dir"):
+            train_dqn(_toy(tmp_path, "collector.total_frames=32", "logger.eval_episodes=1"))
+        assert sorted(p.name for p in ckpt.iterdir()) == [LOCK_NAME]  # nothing written, the lock kept
+        assert lock.read_text() == f"{host} {live.pid}"
+    finally:
+        live.kill()
+        live.wait()
+    seen = []
+    save = RunCheckpointer.save
+    monkeypatch.setattr(RunCheckpointer, "save", lambda self, *a, **k: (seen.append(lock.read_text()),
+                                                                         save(self, *a, **k))[1])
+    with caplog.at_level(logging.WARNING, logger="mrt_train.runner"):
+        train_dqn(_toy(tmp_path, "collector.total_frames=32", "logger.eval_episodes=1"))
+    assert f"took over {lock} from a run that is gone ({host} {live.pid})" in caplog.text
+    assert seen and set(seen) == {f"{host} {os.getpid()}"}
+    assert not lock.exists() and (ckpt / "best.torchrl").exists()
+
+
 def test_a_checkpoint_of_another_network_or_env_or_a_corrupt_file_is_refused(tmp_path):
     cfg = _toy(tmp_path, "collector.total_frames=320")
     train_dqn(cfg)
@@ -363,6 +398,20 @@ def test_app_bad_value_fails_before_training_naming_the_key(tmp_path):
     assert not list(tmp_path.rglob("*.torchrl")) and not list(tmp_path.rglob("summary.json"))
     out = _app(tmp_path, "experiment=gridpath_fast", "collector.backend=spark")
     assert out.returncode == 2 and "collector.backend" in out.stderr
+
+
+def test_app_refuses_a_run_folder_that_a_live_run_writes(tmp_path):
+    import socket
+
+    from mrt_train.checkpointing import LOCK_NAME
+
+    (tmp_path / "job" / "ck").mkdir(parents=True)
+    (tmp_path / "job" / "ck" / LOCK_NAME).write_text(f"{socket.gethostname()} {os.getpid()}")  # pytest: alive
+    out = _app(tmp_path, "experiment=standin/toygrid_ddqn_astar", "hydra.run.dir=job", "checkpoint.dir=ck",
+               "collector.total_frames=64", "logger.progress_bar=false")
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert f"checkpoint error: checkpoint.dir {tmp_path / 'job' / 'ck'} is in use by the run of process" in out.stderr
+    assert not list(tmp_path.rglob("*.torchrl"))
 
 
 def test_app_trains_with_overrides_and_a_multirun_sweep(tmp_path):
