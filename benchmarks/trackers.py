@@ -311,28 +311,28 @@ SEEDS_DIR = HERE / "results" / "tracker_seeds"  # one JSON per (task, preset, tr
 
 
 def checkpoint_preset(config: dict[str, Any], role_preset: str) -> str | None:
-    """The preset a checkpoint's run config was trained from: its experiment.name where that is a
-    preset, else the first preset (``role_preset``, then the others) whose env and algorithm
-    sections the run's equal, else None."""
+    """The preset a checkpoint's run config was trained from: the first preset (``role_preset``,
+    the run's experiment.name, then the others) whose env and algorithm sections the run's equal
+    (so ``experiment=A +loss.K=V`` is preset B when B is A with K: V); else its experiment.name
+    where that is a preset (a run of a preset whose settings changed since); else None."""
     from omegaconf import OmegaConf
 
     from mrt_train.config import available_presets, from_dict, load_config
 
     name = config["experiment"]["name"]
     names = available_presets()
-    if name in names:
-        return name
     # through the schema: keys added since the run (e.g. optim.lr_schedule) get their defaults
-    config = OmegaConf.to_container(from_dict(config), resolve=True)
-    for candidate in [role_preset, *sorted(n for n in names if n != role_preset)]:
+    settings = OmegaConf.to_container(from_dict(config), resolve=True)
+    first = [role_preset, *([name] if name in names and name != role_preset else [])]
+    for candidate in [*first, *sorted(n for n in names if n not in first)]:
         try:
             preset = OmegaConf.to_container(load_config(candidate), resolve=True)
         except Exception:  # noqa: BLE001  (a preset that does not load here is not this run's)
             continue
-        if (all(config.get(k) == preset.get(k) for k in PRESET_SECTIONS)
-                and config["experiment"]["algorithm"] == preset["experiment"]["algorithm"]):
+        if (all(settings.get(k) == preset.get(k) for k in PRESET_SECTIONS)
+                and settings["experiment"]["algorithm"] == preset["experiment"]["algorithm"]):
             return candidate
-    return None
+    return name if name in names else None
 
 
 def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: int, record: bool = True) -> dict[str, Any]:
@@ -466,11 +466,15 @@ def variant_means(group: list[dict[str, Any]], what: Callable[[dict[str, Any]], 
 # what a reader needs beside a task's seeds table (measured; see the closing notes of issue 10)
 SEED_NOTES: dict[str, str] = {
     "pointfollow_dist": (
-        "The learned point follower's command changes 5x as much a step as Kanayama's (the main table's last "
-        "column). CAPS's temporal smoothness term on DDPG's actor (`+loss.smooth_temporal=L`, "
-        "`mrt_train/smoothness.py`; seed 0 only, the variants table below): at 0.1 both more accurate and less "
-        "than half the command change of the preset on the validation episodes, at 0.3 as accurate with a "
-        "quarter of it. Not yet a preset: its seeds 1-2 are still to train."),
+        "The role's preset is `pointfollow_residual_dist_smooth`: `pointfollow_residual_dist` (DDPG's correction "
+        "on top of Kanayama, the last command in the observation) plus CAPS's temporal smoothness term on the "
+        "actor (`loss.smooth_temporal=0.1`, `mrt_train/smoothness.py`; Mysore et al. 2021, arXiv:2012.06644), "
+        "chosen on the validation episodes (the variants table below): seeds 0-2 3.03 / 3.05 / 3.11 mm and "
+        "12.7 mm/s of command change a step, against the earlier preset's seed 0 3.47 mm and 28.4 mm/s; 0.3 is "
+        "smoother still (7.5 mm/s) at the earlier preset's error. The earlier preset's commands changed 5x as "
+        "much a step as Kanayama's; on these test episodes the new seeds are both more accurate (3.10 mm, mean "
+        "of seeds 0-2, against 3.45) and smoother. Its three runs were trained as `experiment="
+        "pointfollow_residual_dist +loss.smooth_temporal=0.1` (the same settings; the provenance says so)."),
     "pathfollow": (
         "Both seeds with the preset's `env.reward_shift: -1`. Before it, seed 1 tracked the path (1.56 mm) but "
         "stopped 94 mm before the goal, on its last waypoint, in every test episode (success 0; none of its "
@@ -683,7 +687,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 
 # role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
 PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
-           "point_follower": "pointfollow_residual", "point_follower_dist": "pointfollow_residual_dist",
+           "point_follower": "pointfollow_residual", "point_follower_dist": "pointfollow_residual_dist_smooth",
            "formation": "formation_residual_smooth"}
 QUIET = ["logger.progress_bar=false"]
 

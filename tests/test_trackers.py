@@ -222,7 +222,7 @@ def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(t
 @pytest.mark.parametrize("preset", ["pathfollow_best", "pathfollow_best_dist", "pointfollow_best",
                                     "pointfollow_best_dist", "formation_best", "pointfollow_residual_dist", "pointfollow_residual",
                                     "formation_residual", "formation_residual_preview",
-                                    "formation_residual_smooth"])
+                                    "formation_residual_smooth", "pointfollow_residual_dist_smooth"])
 def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     from mrt_train.config import available_presets, load_config
 
@@ -233,7 +233,7 @@ def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     budget = cfg.collector.max_seconds or cfg.collector.max_cpu_seconds
     assert 0 < budget <= 600
     assert cfg.experiment.torch_threads == 1
-    assert bool(cfg.env.kwargs.get("disturbance", False)) == preset.endswith("_dist")
+    assert bool(cfg.env.kwargs.get("disturbance", False)) == ("_dist" in preset)
     assert cfg.env.kwargs.obs_mode == "extended"
     kw = cfg.env.kwargs
     assert len(cfg.env.obs_scale) == 7 + 2 * int(kw.get("preview_steps", 0)) + 2 * bool(kw.get("last_command", False))
@@ -313,6 +313,11 @@ def test_a_renamed_run_is_its_preset_only_if_its_settings_are():
     assert trackers.checkpoint_preset(cfg, "pointfollow_residual") is None
     cfg["experiment"]["name"] = "pointfollow_best"  # a preset's own name is taken at its word
     assert trackers.checkpoint_preset(cfg, "pointfollow_residual") == "pointfollow_best"
+    # a preset's run with an override that another preset adds is that preset's run
+    caps = OmegaConf.to_container(load_config("pointfollow_residual_dist", ["loss.smooth_temporal=0.1"]), resolve=True)
+    assert caps["experiment"]["name"] == "pointfollow_residual_dist"
+    assert trackers.checkpoint_preset(caps, "pointfollow_residual_dist") == "pointfollow_residual_dist_smooth"
+    assert trackers.checkpoint_preset(caps, "pointfollow_residual") == "pointfollow_residual_dist_smooth"
 
 
 def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical_controllers(tmp_path, monkeypatch):
