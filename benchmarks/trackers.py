@@ -475,6 +475,17 @@ SEED_NOTES: dict[str, str] = {
         "much a step as Kanayama's; on these test episodes the new seeds are both more accurate (3.10 mm, mean "
         "of seeds 0-2, against 3.45) and smoother. Its three runs were trained as `experiment="
         "pointfollow_residual_dist +loss.smooth_temporal=0.1` (the same settings; the provenance says so)."),
+    "pathfollow_dist": (
+        "The learned path follower changes its command about twice as much a step as pure pursuit (the main "
+        "table's last column). CAPS's smoothness terms on PPO's actor (`mrt_train/smoothness.py`; the variants "
+        "table below; 570 CPU-s each, `collector.max_cpu_seconds=570`, for every run there but the preset's seed "
+        "0, the bundle, trained with its 570 wall-s alone on the machine): the temporal term at 0.1 barely changes it (seed 0: 2.59 mm, 9.9 mm/s against the "
+        "preset's 2.71, 10.1), at 0.5 it costs accuracy (3.15 mm, 8.3 mm/s); the temporal term at 0.1 with the "
+        "spatial term at 0.5 (sigma 0.02, the camera's pose noise in the scaled observation) over seeds 0-2: "
+        "2.52 mm, 7.9 mm/s / 0.374 rad/s against the preset's 2.46 mm, 9.6 / 0.423: a sixth less command "
+        "change for 0.06 mm, within the seeds' spread. Not a clear gain, so the role keeps its preset; most "
+        "of the command change answers the disturbance itself (pure pursuit's own is 4.8 mm/s here, against "
+        "3.0 undisturbed)."),
     "pathfollow": (
         "Both seeds with the preset's `env.reward_shift: -1`. Before it, seed 1 tracked the path (1.56 mm) but "
         "stopped 94 mm before the goal, on its last waypoint, in every test episode (success 0; none of its "
