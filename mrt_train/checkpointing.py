@@ -276,22 +276,39 @@ class RunCheckpointer:
             return None
         self.dir.mkdir(parents=True, exist_ok=True)
         lock, mine = self.dir / LOCK_NAME, f"{socket.gethostname()} {os.getpid()}"
+        # the lock appears with its content or not at all (where the filesystem has hard links):
+        # written to a file of this process's own, then hard-linked to the lock's name (link() fails
+        # if the name exists), so of runs starting at the same moment exactly one gets the folder
+        mine_path = self.dir / f"{LOCK_NAME}.{os.getpid()}"
+        mine_path.write_text(mine)
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            try:
+                os.link(mine_path, lock)
+            except FileExistsError:
+                raise
+            except OSError:  # a filesystem without hard links: an exclusive create, then the content
+                with os.fdopen(os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644), "w") as f:
+                    f.write(mine)
+            return None
         except FileExistsError:
             held = lock.read_text().split()
             host, pid = (held[0], int(held[1])) if len(held) == 2 and held[1].isdigit() else ("?", -1)
             if host == socket.gethostname() and pid > 0 and _pid_alive(pid):
-                raise CheckpointDirBusy(
-                    f"checkpoint.dir {self.dir} is in use by the run of process {pid} on this machine; "
-                    "two runs in one folder overwrite each other's checkpoints. Give this run its own "
-                    "folder (hydra.run.dir=runs/<unique name>, or checkpoint.dir=<absolute path>), or "
-                    f"stop process {pid} first") from None
-            lock.write_text(mine)
+                raise self._busy(pid) from None
+            os.replace(mine_path, lock)  # a dead run's lock: ours now, unless another run took it too
+            now = lock.read_text().split()
+            if now != mine.split():
+                raise self._busy(int(now[1]) if len(now) == 2 and now[1].isdigit() else -1) from None
             return f"took over {lock} from a run that is gone ({' '.join(held) or 'empty lock'})"
-        with os.fdopen(fd, "w") as f:
-            f.write(mine)
-        return None
+        finally:
+            mine_path.unlink(missing_ok=True)
+
+    def _busy(self, pid: int) -> CheckpointDirBusy:
+        return CheckpointDirBusy(
+            f"checkpoint.dir {self.dir} is in use by the run of process {pid} on this machine; "
+            "two runs in one folder overwrite each other's checkpoints. Give this run its own "
+            "folder (hydra.run.dir=runs/<unique name>, or checkpoint.dir=<absolute path>), or "
+            f"stop process {pid} first")
 
     def release(self) -> None:
         """Removes this process's lock (:meth:`acquire`); another process's is left alone."""

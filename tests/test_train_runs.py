@@ -283,6 +283,42 @@ def test_a_checkpoint_dir_that_a_live_run_writes_is_refused_and_a_dead_runs_is_t
     assert not lock.exists() and (ckpt / "best.torchrl").exists()
 
 
+_RACE = """
+import sys, time
+from pathlib import Path
+from types import SimpleNamespace
+from mrt_train.checkpointing import CheckpointDirBusy, RunCheckpointer
+ns = SimpleNamespace(dir=Path(sys.argv[1]))
+ns._busy = lambda pid: RunCheckpointer._busy(ns, pid)
+print("ready", flush=True)
+go = Path(sys.argv[2])
+while not go.exists():
+    pass
+try:
+    RunCheckpointer.acquire(ns)
+    print("mine", flush=True)
+except CheckpointDirBusy:
+    print("busy", flush=True)
+time.sleep(3)  # alive while the others look
+"""
+
+
+def test_of_runs_starting_at_one_moment_exactly_one_gets_the_folder(tmp_path):
+    go = tmp_path / "go"
+    procs = [subprocess.Popen([PY, "-c", _RACE, str(tmp_path / "ckpt"), str(go)], stdout=subprocess.PIPE,
+                              text=True) for _ in range(6)]
+    try:
+        assert all(p.stdout.readline().strip() == "ready" for p in procs)
+        go.touch()  # every process spins on this file, so their acquire() calls coincide
+        outs = sorted(p.stdout.readline().strip() for p in procs)
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+    assert outs == ["busy"] * 5 + ["mine"]
+    assert [p.name for p in (tmp_path / "ckpt").iterdir()] == [".run.lock"]  # no per-process file left
+
+
 def test_a_checkpoint_of_another_network_or_env_or_a_corrupt_file_is_refused(tmp_path):
     cfg = _toy(tmp_path, "collector.total_frames=320")
     train_dqn(cfg)
