@@ -491,7 +491,11 @@ SEED_NOTES: dict[str, str] = {
         "stopped 94 mm before the goal, on its last waypoint, in every test episode (success 0; none of its "
         "periodic evaluations succeeded, and model selection took the highest return, 87.5): standing still "
         "cost nothing. Shifted, seed 1 succeeded from 82k frames on, and seed 0's model-selection error went "
-        "from 1.12 to 0.86 mm."),
+        "from 1.12 to 0.86 mm. The learned follower changes its command about twice as much a step as pure "
+        "pursuit; CAPS's smoothness terms on PPO's actor (the variants table below; seed 0, 570 CPU-s, "
+        "`collector.max_cpu_seconds=570`): the temporal term at 0.1 1.06 mm, 5.1 mm/s / 0.223 rad/s, with the "
+        "spatial term at 0.5 (sigma 0.02) 1.01 mm, 7.0 / 0.204, against the preset's (the bundle) 0.93 mm, "
+        "6.9 / 0.280: smoother turns for a tenth of a millimetre; the role keeps its preset."),
     "pointfollow": (
         "The role's preset is `pointfollow_residual` (DDPG's correction on top of Kanayama, at most 0.25 of the "
         "action box; 570 CPU-s each): all three seeds are ahead of Kanayama. The earlier preset, "
@@ -499,7 +503,14 @@ SEED_NOTES: dict[str, str] = {
         "EPYC; 570 CPU-s) are behind Kanayama's 1.05 mm; only seed 0 beat it. On the validation episodes "
         "(seed 10000, 100 episodes: `benchmarks/trackers.py --seed 10000 --no-record`, with `--seed-checkpoint` "
         "for a run) the residual's seeds 0 / 1 / 2 scored 0.29 / 0.27 / 0.31 mm against Kanayama's 1.02 and "
-        "the earlier bundle's 0.35."),
+        "the earlier bundle's 0.35. `pointfollow_residual_smooth` (the same with CAPS's temporal term, "
+        "`loss.smooth_temporal=0.1`) is as accurate on the validation episodes (seeds 0-2: 0.28 mm) and turns "
+        "a third as much a step (2.1 mm/s / 0.100 rad/s against the bundle's 2.5 / 0.318; the variants table "
+        "below), and its seeds are as accurate here (0.29 / 0.28 / 0.29 mm); it is not the role's policy: "
+        "as the thesis's formation follower (one point follower per robot, the bundle's mission check) its "
+        "seed 0 failed mission seed 0 (2 of 3 missions: one robot circled its slot near the arena's edge "
+        "until the 200 s limit; `mrt demo --seed 0 --point-follower checkpoint:PATH`), where the bundle "
+        "succeeds. Not investigated further yet."),
     "formation": (
         "The role's preset is `formation_residual_smooth`: `formation_residual_preview` (IPPO's correction on "
         "top of Kanayama over the whole action box, each robot seeing where its reference will be after each of "

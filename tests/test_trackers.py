@@ -222,7 +222,8 @@ def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(t
 @pytest.mark.parametrize("preset", ["pathfollow_best", "pathfollow_best_dist", "pointfollow_best",
                                     "pointfollow_best_dist", "formation_best", "pointfollow_residual_dist", "pointfollow_residual",
                                     "formation_residual", "formation_residual_preview",
-                                    "formation_residual_smooth", "pointfollow_residual_dist_smooth"])
+                                    "formation_residual_smooth", "pointfollow_residual_dist_smooth",
+                                    "pointfollow_residual_smooth"])
 def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     from mrt_train.config import available_presets, load_config
 
