@@ -174,6 +174,27 @@ def tuned_rows() -> dict[str, Any]:
     return out
 
 
+def tuned_budget(prov: dict[str, Any]) -> tuple[str, str]:
+    """A tuned row's (CPU seconds, frames) cells from its provenance: the run's own figures where
+    recorded (its summary.json beside the checkpoint at ``--install``), else the preset's CPU budget
+    and the frames of the best checkpoint, each said to be that."""
+    from mrt_train.config import ConfigError, load_config
+
+    tr = prov.get("training", {})
+    if "cpu_s" in tr:
+        cpu = f"{tr['cpu_s']:.0f}"
+    else:
+        try:
+            c = load_config(str(prov.get("config"))).collector
+            budget = c.max_cpu_seconds or c.max_seconds
+        except ConfigError:
+            budget = 0
+        cpu = f"<= {budget:.0f} (the preset's budget)" if budget else "not recorded"
+    frames = (f"{tr['frames']:,} frames" if "frames" in tr else
+              f"best at {tr['best_at_frames']:,} frames" if "best_at_frames" in tr else "frames not recorded")
+    return cpu, frames
+
+
 def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: dict[str, Any]) -> list[str]:
     lines = ["## Thesis tables 4.4-4.7: PPO / DDPG / SAC trackers at a reduced budget (`benchmarks/thesis_tracking.py`)",
              "", f"Machine: {meta['machine']}; commit {meta['commit']}; load average {meta['load']:.1f} when the "
@@ -214,12 +235,9 @@ def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: d
             t, prov = tuned["test"], tuned["provenance"]
             m = (t["reward_mean"], t["reward_max"], t["reward_min"]) if kind == "path" else \
                 (t["err_mean_mm"], t["err_mean_max_mm"], t["err_mean_min_mm"])
-            tr = prov.get("training", {})
-            cpu = (f"{tr['cpu_s']:.0f}" if "cpu_s" in tr else
-                   f"<= {tr['cpu_s_budget']:.0f} (budget)" if "cpu_s_budget" in tr else "nan")
-            lines.append(f"| tuned `{prov.get('config')}` | {cpu} CPU-s, {tr.get('frames', 0):,} "
-                         f"frames | - | - | {cpu} | {m[0]:.2f} | {m[1]:.2f} | {m[2]:.2f} | "
-                         f"{100 * t['success_rate']:.0f} % | {t['err_mean_mm']:.2f} | {_time(t)} |")
+            cpu, frames = tuned_budget(prov)
+            lines.append(f"| tuned `{prov.get('config')}` | {cpu} CPU-s, {frames} | - | - | {cpu} | {m[0]:.2f} | "
+                         f"{m[1]:.2f} | {m[2]:.2f} | {100 * t['success_rate']:.0f} % | {t['err_mean_mm']:.2f} | {_time(t)} |")
         b = base.get(table)
         if b:
             t = b["test"]

@@ -16,3 +16,11 @@ def test_a_table_curve_is_drawn_from_the_rows_that_kept_their_returns(tmp_path, 
     assert out == tmp_path / "results" / "thesis_tracking_table4_4.png"
     assert out.stat().st_size > 1000
     assert thesis_tracking.plot_table_curves("4.6", {"pathfollow_ppo": row}) is None  # another table's row
+
+
+def test_a_tuned_row_without_its_runs_figures_says_what_it_shows_instead():
+    run = {"config": "pointfollow_residual_dist_smooth", "training": {"cpu_s": 571.2, "frames": 193728}}
+    assert thesis_tracking.tuned_budget(run) == ("571", "193,728 frames")
+    installed = {"config": "pointfollow_residual_dist_smooth", "training": {"best_at_frames": 120000}}
+    assert thesis_tracking.tuned_budget(installed) == ("<= 570 (the preset's budget)", "best at 120,000 frames")
+    assert thesis_tracking.tuned_budget({"config": "no_such_preset"}) == ("not recorded", "frames not recorded")
