@@ -478,9 +478,10 @@ SEED_NOTES: dict[str, str] = {
     "pathfollow_dist": (
         "The learned path follower changes its command about twice as much a step as pure pursuit (the main "
         "table's last column). CAPS's smoothness terms on PPO's actor (`mrt_train/smoothness.py`; the variants "
-        "table below; 570 CPU-s each, `collector.max_cpu_seconds=570`, for every run there but the preset's seed "
-        "0, the bundle, trained with its 570 wall-s alone on the machine): the temporal term at 0.1 barely changes it (seed 0: 2.59 mm, 9.9 mm/s against the "
-        "preset's 2.71, 10.1), at 0.5 it costs accuracy (3.15 mm, 8.3 mm/s); the temporal term at 0.1 with the "
+        "table below; 570 CPU-s each, `collector.max_cpu_seconds=570`, for every run there but the preset's "
+        "seed 0, the bundle, trained with its 570 wall-s alone on the machine): the temporal term at 0.1 barely "
+        "changes it (seed 0: 2.59 mm, 9.9 mm/s against the preset's 2.71, 10.1), at 0.5 it costs accuracy "
+        "(3.15 mm, 8.3 mm/s); the temporal term at 0.1 with the "
         "spatial term at 0.5 (sigma 0.02, the camera's pose noise in the scaled observation) over seeds 0-2: "
         "2.52 mm, 7.9 mm/s / 0.374 rad/s against the preset's 2.46 mm, 9.6 / 0.423: a sixth less command "
         "change for 0.06 mm, within the seeds' spread. Not a clear gain, so the role keeps its preset; most "

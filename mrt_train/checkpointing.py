@@ -79,6 +79,41 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _lock_owner() -> str:
+    """What this process writes into a run-folder lock (:data:`LOCK_NAME`)."""
+    return f"{socket.gethostname()} {os.getpid()}"
+
+
+def _lock_holder(text: str) -> tuple[str, int]:
+    """(host, pid) of a lock's text; ("?", -1) for one that is not "<host> <pid>"."""
+    held = text.split()
+    return (held[0], int(held[1])) if len(held) == 2 and held[1].isdigit() else ("?", -1)
+
+
+def _create_lock(lock: Path, content: str) -> bool:
+    """Creates ``lock`` holding ``content`` unless it exists (then False). The lock appears with its
+    content or not at all where the filesystem has hard links: written to a file of this process's
+    own, then linked to the lock's name (link() fails if the name exists), so of runs starting at
+    the same moment exactly one creates it; elsewhere an exclusive create, then the content."""
+    staged = lock.with_name(f"{lock.name}.{os.getpid()}")
+    staged.write_text(content)
+    try:
+        os.link(staged, lock)
+        return True
+    except FileExistsError:
+        return False
+    except OSError:  # no hard links here
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            return False
+        with os.fdopen(fd, "w") as f:
+            f.write(content)
+        return True
+    finally:
+        staged.unlink(missing_ok=True)
+
+
 @dataclass
 class TrainState:
     """The counters of a training run (a ``state_dict`` / ``load_state_dict`` component)."""
@@ -275,33 +310,20 @@ class RunCheckpointer:
         if self.dir is None:
             return None
         self.dir.mkdir(parents=True, exist_ok=True)
-        lock, mine = self.dir / LOCK_NAME, f"{socket.gethostname()} {os.getpid()}"
-        # the lock appears with its content or not at all (where the filesystem has hard links):
-        # written to a file of this process's own, then hard-linked to the lock's name (link() fails
-        # if the name exists), so of runs starting at the same moment exactly one gets the folder
-        mine_path = self.dir / f"{LOCK_NAME}.{os.getpid()}"
-        mine_path.write_text(mine)
-        try:
-            try:
-                os.link(mine_path, lock)
-            except FileExistsError:
-                raise
-            except OSError:  # a filesystem without hard links: an exclusive create, then the content
-                with os.fdopen(os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644), "w") as f:
-                    f.write(mine)
+        lock, mine = self.dir / LOCK_NAME, _lock_owner()
+        if _create_lock(lock, mine):
             return None
-        except FileExistsError:
-            held = lock.read_text().split()
-            host, pid = (held[0], int(held[1])) if len(held) == 2 and held[1].isdigit() else ("?", -1)
-            if host == socket.gethostname() and pid > 0 and _pid_alive(pid):
-                raise self._busy(pid) from None
-            os.replace(mine_path, lock)  # a dead run's lock: ours now, unless another run took it too
-            now = lock.read_text().split()
-            if now != mine.split():
-                raise self._busy(int(now[1]) if len(now) == 2 and now[1].isdigit() else -1) from None
-            return f"took over {lock} from a run that is gone ({' '.join(held) or 'empty lock'})"
-        finally:
-            mine_path.unlink(missing_ok=True)
+        held = lock.read_text()
+        host, pid = _lock_holder(held)
+        if host == socket.gethostname() and pid > 0 and _pid_alive(pid):
+            raise self._busy(pid)
+        staged = self.dir / f"{LOCK_NAME}.{os.getpid()}"
+        staged.write_text(mine)
+        os.replace(staged, lock)  # a dead run's lock: ours now, unless another run took it at once too
+        now = lock.read_text()
+        if now != mine:
+            raise self._busy(_lock_holder(now)[1])
+        return f"took over {lock} from a run that is gone ({held.strip() or 'empty lock'})"
 
     def _busy(self, pid: int) -> CheckpointDirBusy:
         return CheckpointDirBusy(
@@ -316,7 +338,7 @@ class RunCheckpointer:
             return
         lock = self.dir / LOCK_NAME
         try:
-            if lock.read_text() == f"{socket.gethostname()} {os.getpid()}":
+            if lock.read_text() == _lock_owner():
                 lock.unlink()
         except FileNotFoundError:
             pass
