@@ -52,6 +52,17 @@ class TrackConfig:
         command_change_cost: reward subtracted per step, per robot, times the change of its
             command since the previous step, |dv| / v_max + |dw| / w_max (0: none; a cost on
             chatter, not in the thesis; the first step after a reset counts from (0, 0)).
+        hold_steps: success only once the leader has stood at its goal for this many steps and
+            every robot is then within `done_tolerance_mm` (0, the thesis task: as soon as it
+            stops). The mission's delivery asks the robots to settle on stopped references;
+            with 0 an episode ends there, so a policy never learns to hold them.
+        settle_fraction: the share of episodes (drawn per reset, from the core's generator) that
+            start on a stopped reference instead of a path: the leader stands on the drawn path's
+            start, already at its goal, and each robot starts uniformly within
+            `settle_radius_mm` of its reference with a uniform heading (0: none, the thesis
+            task; nothing extra is drawn, so the episodes are those of earlier versions).
+            Meant for training with `hold_steps` > 0, where these episodes last that long.
+        settle_radius_mm: the largest start distance of a settle episode's robot [mm].
     """
 
     abort_error_mm: float = 170.0
@@ -62,6 +73,9 @@ class TrackConfig:
     abort_penalty: float = 100.0
     error_scale_mm: float = 50.0
     command_change_cost: float = 0.0
+    hold_steps: int = 0
+    settle_fraction: float = 0.0
+    settle_radius_mm: float = 40.0
 
     LIMITS: ClassVar[dict[str, Range]] = {
         "abort_error_mm": POSITIVE,
@@ -72,10 +86,16 @@ class TrackConfig:
         "abort_penalty": NON_NEGATIVE,
         "error_scale_mm": POSITIVE,
         "command_change_cost": NON_NEGATIVE,
+        "hold_steps": NON_NEGATIVE,
+        "settle_fraction": NON_NEGATIVE,
+        "settle_radius_mm": NON_NEGATIVE,
     }
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.settle_fraction > 1.0:
+            raise ValueError(f"TrackConfig.settle_fraction={self.settle_fraction} must be in [0, 1] (the share of "
+                             "episodes that start on a stopped reference)")
 
 def line_errors(poses: torch.Tensor, offsets_mm: torch.Tensor, edges: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Formation line errors [..., E] [mm] (fig. 4.42) of poses [..., n, >= 2]: the distance between
@@ -186,6 +206,7 @@ class TrackCore:
         self.measured = torch.zeros_like(self.pose)
         self.command = torch.zeros(num_envs, num_robots, 2, device=dev)  # the last (v, w) sent
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=dev)
+        self.stopped = torch.zeros(num_envs, dtype=torch.long, device=dev)  # steps since the leader stopped
         self.err_sum = torch.zeros(num_envs, num_robots, device=dev)
         self.err_max = torch.zeros(num_envs, num_robots, device=dev)
         self.err_min = torch.full((num_envs, num_robots), math.inf, device=dev)
@@ -215,7 +236,7 @@ class TrackCore:
         self.gen.manual_seed(check_seed(seed, "PointFollow/formation", allow_none=False))
         self.source.reseed()
 
-    STATE = ("pose", "measured", "command", "steps", "err_sum", "err_max", "err_min", "obstacles")
+    STATE = ("pose", "measured", "command", "steps", "stopped", "err_sum", "err_max", "err_min", "obstacles")
 
     def state_dict(self) -> dict:
         """The whole simulation state as plain tensors (copies) plus a bool: robots, leader, paths,
@@ -226,6 +247,8 @@ class TrackCore:
                 "initialised": bool(self.initialised)}
 
     def load_state_dict(self, state: dict) -> None:
+        if "stopped" not in state:  # a state saved before hold_steps existed: no hold was counted
+            state = {**state, "stopped": torch.zeros_like(self.stopped)}
         set_tensors(self, state, self.STATE)
         self.leader.load_state_dict(state["leader"])
         self.source.load_state_dict(state["source"])
@@ -280,7 +303,28 @@ class TrackCore:
         if n == 0:
             return
         obstacles, _, wp, count, start = self.source.draw(n, self.gen)
+        if self.track.settle_fraction <= 0.0:
+            self.load(idx, wp, count, start, obstacles=obstacles, goal_padded=True)
+            return
+        settle = torch.rand(n, generator=self.gen, device=self.device) < self.track.settle_fraction
+        # a stopped reference: the leader's path is its start point alone, so it stops on its first step
+        wp = torch.where(settle[:, None, None], start.unsqueeze(1).to(wp), wp)
+        count = torch.where(settle, 1, count)
         self.load(idx, wp, count, start, obstacles=obstacles, goal_padded=True)
+        if bool(settle.any()):
+            self._scatter_robots(idx[settle])
+
+    def _scatter_robots(self, idx: torch.Tensor) -> None:
+        """Robots of envs `idx` uniformly within `settle_radius_mm` of their references (uniform
+        over the disc), with uniform headings (a settle episode's start, `TrackConfig.settle_fraction`)."""
+        m, g, dev = idx.numel(), self.gen, self.device
+        ref = compose(self.leader.pose[idx].unsqueeze(1), self.offsets.unsqueeze(0)).expand(m, self.n, 2)
+        r = self.track.settle_radius_mm * torch.rand(m, self.n, generator=g, device=dev).sqrt()
+        a = torch.rand(m, self.n, generator=g, device=dev) * (2.0 * math.pi)
+        th = torch.rand(m, self.n, generator=g, device=dev) * (2.0 * math.pi) - math.pi
+        xy = ref + torch.stack((r * torch.cos(a), r * torch.sin(a)), dim=-1)
+        self.pose.index_copy_(0, idx, torch.cat((xy, th.unsqueeze(-1)), dim=-1))
+        self.measured = self.act.measure(self.pose, self.gen)
 
     def load(self, idx, wp, count, start, obstacles=None, robot_poses: torch.Tensor | None = None,
              goal_padded: bool = False) -> None:
@@ -306,6 +350,7 @@ class TrackCore:
         self.measured = self.act.measure(self.pose, self.gen)
         self.command.index_fill_(0, idx, 0.0)
         self.steps.index_fill_(0, idx, 0)
+        self.stopped.index_fill_(0, idx, 0)
         self.err_sum.index_fill_(0, idx, 0.0)
         self.err_max.index_fill_(0, idx, 0.0)
         self.err_min.index_fill_(0, idx, math.inf)
@@ -347,6 +392,7 @@ class TrackCore:
         self._refs = None
         err = self.errors()  # true error [B, n]
         self.steps += 1
+        self.stopped = torch.where(self.leader.finished, self.stopped + 1, 0)
         self.err_sum += err
         self.err_max = torch.maximum(self.err_max, err)
         self.err_min = torch.minimum(self.err_min, err)
@@ -358,7 +404,8 @@ class TrackCore:
         over = err > t.abort_error_mm
         abort = over.any(dim=1)
         reward = reward.sub_(over.float(), alpha=t.abort_penalty)
-        success = self.leader.finished & (err < t.done_tolerance_mm).all(dim=1) & ~abort
+        held = self.stopped > t.hold_steps  # hold_steps = 0: the step the leader stops
+        success = held & (err < t.done_tolerance_mm).all(dim=1) & ~abort
         terminated = abort | success
         if self.max_steps is None:
             truncated = torch.zeros_like(terminated)
