@@ -212,7 +212,10 @@ class PointFollowEnv(_MotionEnv):
     ## Episode End
     Terminated on success (the leader has stopped at the goal and the robot is within 10 mm)
     or abort (error > 170 mm); truncated after 400 steps (registration; "Max step" of thesis
-    tables 3.7-3.9).
+    tables 3.7-3.9). Opt-in, for training what the mission's delivery asks (`TrackConfig`):
+    `hold_steps=H` makes success wait until the leader has stood H steps (the robot within
+    10 mm then), and `settle_fraction=p` starts that share of episodes on a stopped reference,
+    the robot within `settle_radius_mm` (40) of it with a uniform heading.
 
     ## Info
     Every step `distance_error_mm` (the tracking error: the distance to the moving reference
