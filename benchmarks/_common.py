@@ -66,16 +66,43 @@ def write_section(name: str, lines: list[str], path: Path = RESULTS_MD) -> Path:
 PRESET_SECTIONS = ("env", "loss", "network", "optim", "buffer", "exploration")
 
 
+def matching_preset(config: dict[str, Any], first: list[str],
+                    sections: tuple[str, ...] = PRESET_SECTIONS) -> str | None:
+    """The first preset (``first``, then the others by name) whose ``sections`` and algorithm equal
+    the run ``config``'s (read through the schema both: keys added since the run get their
+    defaults), else None: ``experiment=A +loss.K=V`` is preset B when B is A with K: V."""
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import available_presets, from_dict, load_config
+
+    names = available_presets()
+    settings = OmegaConf.to_container(from_dict(config), resolve=True)
+    first = [n for i, n in enumerate(first) if n in names and n not in first[:i]]
+    for candidate in [*first, *sorted(n for n in names if n not in first)]:
+        try:
+            preset = OmegaConf.to_container(load_config(candidate), resolve=True)
+        except Exception:  # noqa: BLE001  (a preset that does not load here is not this run's)
+            continue
+        if (all(settings.get(k) == preset.get(k) for k in sections)
+                and settings["experiment"]["algorithm"] == preset["experiment"]["algorithm"]):
+            return candidate
+    return None
+
+
 def variant_label(config: dict[str, Any], role_preset: str,
                   sections: tuple[str, ...] = PRESET_SECTIONS) -> tuple[str, list[str]]:
-    """A run's preset (its experiment.name where that is a preset, else ``role_preset``) and the
-    ``key=value`` settings of its ``sections`` that differ from that preset's (read through the
-    schema both: keys added since the run get their defaults)."""
+    """A run's preset and the ``key=value`` settings of its ``sections`` that differ from that
+    preset's (read through the schema both: keys added since the run get their defaults). The
+    preset is one whose settings the run has exactly (``matching_preset``; no overrides then),
+    else its experiment.name where that is a preset, else ``role_preset``."""
     from omegaconf import OmegaConf
 
     from mrt_train.config import available_presets, from_dict, load_config
 
     name = config["experiment"]["name"]
+    exact = matching_preset(config, [name, role_preset], sections)
+    if exact is not None:
+        return exact, []
     base = name if name in available_presets() else role_preset
     run = OmegaConf.to_container(from_dict(config), resolve=True)
     preset = OmegaConf.to_container(load_config(base), resolve=True)

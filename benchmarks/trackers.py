@@ -58,7 +58,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import HERE, PRESET_SECTIONS, git_commit, load_average, machine, variant_label, write_section  # noqa: E402
+from _common import HERE, git_commit, load_average, machine, matching_preset, variant_label, write_section  # noqa: E402
 
 from mrt_envs.baselines import HeadingPID, Kanayama, PurePursuit  # noqa: E402
 from mrt_envs.envs.factories import path_follow_core, point_follow_core  # noqa: E402
@@ -313,26 +313,13 @@ SEEDS_DIR = HERE / "results" / "tracker_seeds"  # one JSON per (task, preset, tr
 def checkpoint_preset(config: dict[str, Any], role_preset: str) -> str | None:
     """The preset a checkpoint's run config was trained from: the first preset (``role_preset``,
     the run's experiment.name, then the others) whose env and algorithm sections the run's equal
-    (so ``experiment=A +loss.K=V`` is preset B when B is A with K: V); else its experiment.name
-    where that is a preset (a run of a preset whose settings changed since); else None."""
-    from omegaconf import OmegaConf
-
-    from mrt_train.config import available_presets, from_dict, load_config
+    (``matching_preset``); else its experiment.name where that is a preset (a run of a preset
+    whose settings changed since); else None."""
+    from mrt_train.config import available_presets
 
     name = config["experiment"]["name"]
-    names = available_presets()
-    # through the schema: keys added since the run (e.g. optim.lr_schedule) get their defaults
-    settings = OmegaConf.to_container(from_dict(config), resolve=True)
-    first = [role_preset, *([name] if name in names and name != role_preset else [])]
-    for candidate in [*first, *sorted(n for n in names if n not in first)]:
-        try:
-            preset = OmegaConf.to_container(load_config(candidate), resolve=True)
-        except Exception:  # noqa: BLE001  (a preset that does not load here is not this run's)
-            continue
-        if (all(settings.get(k) == preset.get(k) for k in PRESET_SECTIONS)
-                and settings["experiment"]["algorithm"] == preset["experiment"]["algorithm"]):
-            return candidate
-    return name if name in names else None
+    found = matching_preset(config, [role_preset, name])
+    return found or (name if name in available_presets() else None)
 
 
 def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: int, record: bool = True) -> dict[str, Any]:

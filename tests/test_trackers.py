@@ -223,7 +223,8 @@ def test_tracker_benchmark_scores_the_classical_controllers_on_shared_episodes(t
                                     "pointfollow_best_dist", "formation_best", "pointfollow_residual_dist", "pointfollow_residual",
                                     "formation_residual", "formation_residual_preview",
                                     "formation_residual_smooth", "pointfollow_residual_dist_smooth",
-                                    "pointfollow_residual_smooth"])
+                                    "pointfollow_residual_smooth", "pointfollow_residual_settle",
+                                    "pointfollow_residual_dist_smooth_settle", "formation_residual_smooth_settle"])
 def test_tracker_presets_fit_ten_minutes_and_name_their_variant(preset):
     from mrt_train.config import available_presets, load_config
 
@@ -319,6 +320,11 @@ def test_a_renamed_run_is_its_preset_only_if_its_settings_are():
     assert caps["experiment"]["name"] == "pointfollow_residual_dist"
     assert trackers.checkpoint_preset(caps, "pointfollow_residual_dist") == "pointfollow_residual_dist_smooth"
     assert trackers.checkpoint_preset(caps, "pointfollow_residual") == "pointfollow_residual_dist_smooth"
+    # and a variant's label is that preset with nothing changed, not its base preset with overrides
+    assert trackers.variant_label(caps, "pointfollow_residual_dist") == ("pointfollow_residual_dist_smooth", [])
+    hold = OmegaConf.to_container(load_config("pointfollow_residual", ["env.kwargs.hold_steps=100"]), resolve=True)
+    assert trackers.variant_label(hold, "pointfollow_residual") == ("pointfollow_residual",
+                                                                    ["env.kwargs.hold_steps=100"])
 
 
 def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical_controllers(tmp_path, monkeypatch):
