@@ -697,8 +697,8 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 
 # role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
 PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
-           "point_follower": "pointfollow_residual", "point_follower_dist": "pointfollow_residual_dist_smooth",
-           "formation": "formation_residual_smooth"}
+           "point_follower": "pointfollow_residual_settle", "point_follower_dist": "pointfollow_residual_dist_smooth",
+           "formation": "formation_residual_smooth_settle"}
 QUIET = ["logger.progress_bar=false"]
 
 

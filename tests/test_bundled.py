@@ -52,6 +52,30 @@ def test_shipped_bundle_loads_safely_and_solves_its_check_episodes(name):
     assert figures["reward_mean"] == pytest.approx(check["reward_mean"], rel=1e-3, abs=1e-3)
 
 
+# the shipped point followers on a stopped reference (benchmarks/settling.py): the mission's delivery
+SETTLE_CHECK = {"point_follower": ("point", False), "point_follower_dist": ("point", True),
+                "formation": ("formation", False)}
+
+
+@pytest.mark.parametrize("name", list(SETTLE_CHECK))
+def test_shipped_point_followers_settle_on_a_stopped_reference(name):
+    """Each robot starts within 40 mm of its stopped reference with any heading; after 30 s it must
+    have been within the mission's 10 mm tolerance for the last 10 s (the delivery's "settled")."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from settling import settle_rollout
+
+    if not bundled.is_bundled(name, SHIPPED_DIR):
+        pytest.skip(f"{name}: not bundled")
+    kind, disturbance = SETTLE_CHECK[name]
+    policy = make_policy("point_follower", f"bundled:{name}")
+    r = settle_rollout(kind, disturbance, policy, 32, seed=0, seconds=30.0)
+    assert r["settled"].mean() >= 0.9, (r["settled"].mean(), r["final"].round(1))
+    assert float(r["final"].mean()) < 5.0
+
+
 def test_bundled_spec_picks_the_role_bundle_for_the_disturbance(tmp_path):
     assert bundled.bundle_for("planner", True, tmp_path) == "planner"
     assert bundled.bundle_for("path_follower", folder=tmp_path) == "path_follower"
