@@ -194,7 +194,10 @@ def tables(data: dict[str, Any]) -> list[str]:
              "(`TrackConfig.settle_fraction=1`), and nothing ends it: the error is the worst robot's distance to "
              "its reference; settled = within the mission's 10 mm tolerance during all of the last 10 s. A "
              "differential-drive robot cannot move sideways, so a point beside it is reached only by turning and "
-             "driving: Kanayama's law with a stopped reference (v_r = 0) has no turning term and stops short.", ""]
+             "driving: Kanayama's law has no lateral feedback while the reference stands (v_r = 0), and "
+             "`mrt_envs.baselines.Kanayama`'s seek turn acts above 5 mm only, so it stops about 5 mm short; "
+             "HeadingPID turns to the point, then drives to it. The learned point followers are residuals on "
+             "Kanayama: the last millimetres are theirs to learn (`TrackConfig.hold_steps`, `settle_fraction`).", ""]
     for task, t in data["tasks"].items():
         lines += [f"### {LABELS[task]}", ""]
         if t.get("learned"):

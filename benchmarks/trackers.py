@@ -453,7 +453,17 @@ def variant_means(group: list[dict[str, Any]], what: Callable[[dict[str, Any]], 
 # what a reader needs beside a task's seeds table (measured; see the closing notes of issue 10)
 SEED_NOTES: dict[str, str] = {
     "pointfollow_dist": (
-        "The role's preset is `pointfollow_residual_dist_smooth`: `pointfollow_residual_dist` (DDPG's correction "
+        "The role's preset is `pointfollow_residual_dist_smooth_settle`: `pointfollow_residual_dist_smooth` "
+        "(below) trained with `env.kwargs.hold_steps=100` and `env.kwargs.settle_fraction=0.25` (as the "
+        "undisturbed point follower's, whose note says why): `pointfollow_residual_dist_smooth`'s bundle settled "
+        "within 10 mm in 8 of 100 test episodes on a stopped reference, Kanayama in 91 (benchmarks/RESULTS.md, "
+        "\"Settling\"). The settle preset's seeds 0 / 1 / 2 on the validation episodes: 3.44 / 3.74 / 3.65 mm "
+        "(mean 3.61, against `pointfollow_residual_dist_smooth`'s 3.03 / 3.05 / 3.11 and Kanayama's 3.88), "
+        "settled in 83 / 93 / 88 of 100 validation settle episodes; with `settle_fraction=0.1` (seed 0) "
+        "3.38 mm but 47 settled. Half a millimetre of tracking for a follower that settles about as often as "
+        "Kanayama: taken, since the delivery waits for every robot. No seed settled in >= 95 % of the "
+        "validation settle episodes, so the bundle is the one that settled most, seed 1. "
+        "`pointfollow_residual_dist_smooth`: `pointfollow_residual_dist` (DDPG's correction "
         "on top of Kanayama, the last command in the observation) plus CAPS's temporal smoothness term on the "
         "actor (`loss.smooth_temporal=0.1`, `mrt_train/smoothness.py`; Mysore et al. 2021, arXiv:2012.06644), "
         "chosen on the validation episodes (the variants table below): seeds 0-2 3.03 / 3.05 / 3.11 mm and "
@@ -485,22 +495,33 @@ SEED_NOTES: dict[str, str] = {
         "spatial term at 0.5 (sigma 0.02) 1.01 mm, 7.0 / 0.204, against the preset's (the bundle) 0.93 mm, "
         "6.9 / 0.280: smoother turns for a tenth of a millimetre; the role keeps its preset."),
     "pointfollow": (
-        "The role's preset is `pointfollow_residual` (DDPG's correction on top of Kanayama, at most 0.25 of the "
-        "action box; 570 CPU-s each): all three seeds are ahead of Kanayama. The earlier preset, "
-        "`pointfollow_best` (DDPG alone), was not robust across seeds: seeds 1 and 2 (this machine, an AMD "
-        "EPYC; 570 CPU-s) are behind Kanayama's 1.05 mm; only seed 0 beat it. On the validation episodes "
-        "(seed 10000, 100 episodes: `benchmarks/trackers.py --seed 10000 --no-record`, with `--seed-checkpoint` "
-        "for a run) the residual's seeds 0 / 1 / 2 scored 0.29 / 0.27 / 0.31 mm against Kanayama's 1.02 and "
-        "the earlier bundle's 0.35. `pointfollow_residual_smooth` (the same with CAPS's temporal term, "
-        "`loss.smooth_temporal=0.1`) is as accurate on the validation episodes (seeds 0-2: 0.28 mm) and turns "
-        "a third as much a step (2.1 mm/s / 0.100 rad/s against the bundle's 2.5 / 0.318; the variants table "
-        "below), and its seeds are as accurate here (0.29 / 0.28 / 0.29 mm); it is not the role's policy: "
-        "as the thesis's formation follower (one point follower per robot, the bundle's mission check) its "
-        "seed 0 failed mission seed 0 (2 of 3 missions: one robot circled its slot near the arena's edge "
-        "until the 200 s limit; `mrt demo --seed 0 --point-follower checkpoint:PATH`), where the bundle "
-        "succeeds. Not investigated further yet."),
+        "The role's preset is `pointfollow_residual_settle`: `pointfollow_residual` (DDPG's correction on top "
+        "of Kanayama, at most 0.25 of the action box; 570 CPU-s each) trained with `env.kwargs.hold_steps=100` "
+        "and `env.kwargs.settle_fraction=0.25` (success only after the leader has stood 10 s; a quarter of the "
+        "episodes start on a stopped reference, the robot within 40 mm with any heading; "
+        "`mrt_envs.core.drive.TrackConfig`). Why: on a stopped reference every earlier learned point follower "
+        "stopped short of it or circled it (benchmarks/RESULTS.md, \"Settling\": `pointfollow_residual`'s "
+        "bundle settled within 10 mm in 40 of 100 test episodes, Kanayama in all): the thesis task's episodes "
+        "end the step the robot is within 10 mm of the stopped point, so no policy ever learned the last 10 mm, "
+        "nor a stop with the reference beside it. That was `pointfollow_residual_smooth`'s mission failure "
+        "(mission seed 0, `mrt demo --seed 0 --point-follower checkpoint:PATH`: one robot stood 11 mm beside its "
+        "stopped slot, crept away to 25 mm, came back, and again, until the 200 s limit). The settle preset's "
+        "seeds 0 / 1 / 2 on the validation episodes (seed 10000): 0.51 / 0.41 / 0.38 mm against "
+        "`pointfollow_residual`'s 0.29 / 0.27 / 0.31 (Kanayama 1.02), and settled in 92 / 100 / 100 of 100 "
+        "validation settle episodes: a tenth to a fifth of a millimetre of tracking for a robot that settles. "
+        "The bundle is seed 1, the lowest-numbered seed that settled in >= 95 % of the validation settle "
+        "episodes. `pointfollow_residual_smooth` (CAPS's temporal term, `loss.smooth_temporal=0.1`: as "
+        "accurate as `pointfollow_residual`, a third of its turning change a step; the variants table below) "
+        "was trained before the settle episodes existed and settles no better (37 of 100)."),
     "formation": (
-        "The role's preset is `formation_residual_smooth`: `formation_residual_preview` (IPPO's correction on "
+        "The role's preset is `formation_residual_smooth_settle`: `formation_residual_smooth` (below) trained "
+        "with `env.kwargs.hold_steps=100` and `env.kwargs.settle_fraction=0.25` (success only after the leader "
+        "has stood 10 s; a quarter of the episodes start on a stopped leader, each robot within 40 mm of its slot "
+        "with any heading): `formation_residual_smooth`'s bundle, the mission's default point follower, "
+        "settled within 10 mm in 20 of 100 test episodes on a stopped leader (benchmarks/RESULTS.md, "
+        "\"Settling\"). The settle preset's seeds 0 / 1 / 2 on the validation episodes: 4.61 / 4.53 / 4.70 mm "
+        "RMS (`formation_residual_smooth`'s 4.61 / 4.89 / 4.67), each settled in all 100 validation settle "
+        "episodes: no cost. The bundle is its seed 0. `formation_residual_smooth`: `formation_residual_preview` (IPPO's correction on "
         "top of Kanayama over the whole action box, each robot seeing where its reference will be after each of "
         "the next 4 steps: env `preview_steps`; the virtual leader is the mission's own PID, so its coming "
         "motion is known; without it the observation's reference motion is the leader's last twist, one step "
@@ -697,7 +718,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 
 # role -> the preset that trains it (mrt_train/configs/<preset>.yaml)
 PRESETS = {"path_follower": "pathfollow_best", "path_follower_dist": "pathfollow_best_dist",
-           "point_follower": "pointfollow_residual_settle", "point_follower_dist": "pointfollow_residual_dist_smooth",
+           "point_follower": "pointfollow_residual_settle", "point_follower_dist": "pointfollow_residual_dist_smooth_settle",
            "formation": "formation_residual_smooth_settle"}
 QUIET = ["logger.progress_bar=false"]
 

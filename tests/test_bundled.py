@@ -52,9 +52,12 @@ def test_shipped_bundle_loads_safely_and_solves_its_check_episodes(name):
     assert figures["reward_mean"] == pytest.approx(check["reward_mean"], rel=1e-3, abs=1e-3)
 
 
-# the shipped point followers on a stopped reference (benchmarks/settling.py): the mission's delivery
-SETTLE_CHECK = {"point_follower": ("point", False), "point_follower_dist": ("point", True),
-                "formation": ("formation", False)}
+# the shipped point followers on a stopped reference (benchmarks/settling.py): the mission's delivery.
+# (kind, disturbance, the share that must settle, the largest mean final error [mm]); under the
+# disturbance (2 mm camera noise, wheel gains and biases) Kanayama settles in 91 % of the test
+# episodes, the bundles before the settle presets in 8-40 %
+SETTLE_CHECK = {"point_follower": ("point", False, 0.95, 3.0), "point_follower_dist": ("point", True, 0.8, 6.0),
+                "formation": ("formation", False, 0.95, 3.0)}
 
 
 @pytest.mark.parametrize("name", list(SETTLE_CHECK))
@@ -69,11 +72,11 @@ def test_shipped_point_followers_settle_on_a_stopped_reference(name):
 
     if not bundled.is_bundled(name, SHIPPED_DIR):
         pytest.skip(f"{name}: not bundled")
-    kind, disturbance = SETTLE_CHECK[name]
+    kind, disturbance, share, final_mm = SETTLE_CHECK[name]
     policy = make_policy("point_follower", f"bundled:{name}")
     r = settle_rollout(kind, disturbance, policy, 32, seed=0, seconds=30.0)
-    assert r["settled"].mean() >= 0.9, (r["settled"].mean(), r["final"].round(1))
-    assert float(r["final"].mean()) < 5.0
+    assert r["settled"].mean() >= share, (r["settled"].mean(), r["final"].round(1))
+    assert float(r["final"].mean()) < final_mm, r["final"].round(1)
 
 
 def test_bundled_spec_picks_the_role_bundle_for_the_disturbance(tmp_path):

@@ -7,7 +7,10 @@
 # distance to the reference, command change a step |dv| / |dw|): benchmarks/RESULTS.md, "Trackers",
 # PointFollow, the variants table (seeds 0-2 of this preset beside pointfollow_residual's seed 0).
 # Not the bundled point follower: its seed 0 failed mission seed 0's formation phase (one robot
-# circled its slot near the arena's edge; the bundle's 3-mission check), where pointfollow_residual's succeeds.
+# stood 11 mm beside its stopped slot, crept away and came back, until the limit; the bundle's
+# 3-mission check). Like every point follower trained before TrackConfig.hold_steps existed, it does
+# not settle on a stopped reference (benchmarks/RESULTS.md, "Settling": 37 of 100 test episodes);
+# the role's preset is pointfollow_residual_settle.
 # Budget: collector.max_cpu_seconds 570 (CPU seconds of the training process on one torch thread).
 #   mrt-train experiment=pointfollow_residual_smooth
 experiment: {name: pointfollow_residual_smooth, algorithm: ddpg, source: "residual on Kanayama with CAPS temporal smoothness, 2-core CPU (issue 10)", seed: 0}
