@@ -337,12 +337,13 @@ def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical
     trackers = _trackers_module()
     src = policy_path("formation")
     config = read_metadata(src)["config"]
-    assert trackers.variant_label(config, "formation_residual_smooth") == ("formation_residual_smooth", [])
+    # the bundle's settings are the settle preset's, whatever preset the caller names
+    assert trackers.variant_label(config, "formation_residual_smooth") == ("formation_residual_smooth_settle", [])
     changed = copy.deepcopy(config)
     changed["env"]["residual_scale"] = 0.25
     changed["experiment"]["name"] = "renamed_run"  # no preset: labelled against the role's preset
-    assert trackers.variant_label(changed, "formation_residual_smooth") == (
-        "formation_residual_smooth", ["env.residual_scale=0.25"])
+    assert trackers.variant_label(changed, "formation_residual_smooth_settle") == (
+        "formation_residual_smooth_settle", ["env.residual_scale=0.25"])
 
     monkeypatch.setattr(trackers, "VARIANTS_DIR", tmp_path)
     row = trackers.score_variant("formation", src, episodes=3, seed=10000)
@@ -351,7 +352,7 @@ def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical
     assert set(row["classical"]) == {"Kanayama", "HeadingPID"}
     assert row["learned"]["episodes"] == 3 and row["learned"]["err_mean_mm"] > 0
     lines = trackers.variant_lines("formation")
-    assert any(line.startswith("| `formation_residual_smooth` | 0 | ") and " [" in line for line in lines)
+    assert any(line.startswith("| `formation_residual_smooth_settle` | 0 | ") and " [" in line for line in lines)
     assert any(line.startswith("| Kanayama |") for line in lines)
     with pytest.raises(SystemExit, match="no such checkpoint"):
         trackers.score_variant("formation", tmp_path / "missing.torchrl", episodes=3, seed=10000)
