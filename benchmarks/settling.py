@@ -3,6 +3,7 @@
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/settling.py                 # record
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/settling.py --candidate pointfollow=CKPT --seed 10000
       .venv/bin/python benchmarks/settling.py --tables                           # RESULTS.md from the JSON
+      OMP_NUM_THREADS=1 .venv/bin/python benchmarks/settling.py --missions 0-49 [--mission-follower SPEC ...]
       options: --episodes 100 --seed 900000 --seconds 30 --tasks pointfollow,... --no-record
 
 In the mission the formation phase ends when the leader stands at the delivery point and every
@@ -21,9 +22,15 @@ every controller of a task: Kanayama, HeadingPID (`mrt_envs.baselines`), the rol
 policy (`benchmarks/trackers.py`'s: runs/best/<role>/best.torchrl, else the shipped bundle) and
 any ``--candidate TASK=CHECKPOINT``.
 
-Results: benchmarks/results/settling.json (candidates: results/settling_candidates/), the
-``settling`` section of RESULTS.md, results/settling.png (the median and 90th percentile of the
-error over time).
+Missions (``--missions A-B``): whole simulated missions (`mrt_envs.mission.run_mission`, seeds A to
+B, the bundled planner with the A* fallback and the bundled path follower) with each point follower
+in phase 4: Kanayama and the shipped bundles (undisturbed: `formation`, the mission's default, and
+`point_follower`; with the disturbance: `point_follower_dist`), plus any ``--mission-follower SPEC``
+(`checkpoint:PATH`, e.g. an earlier bundle); success, and the failures by phase.
+
+Results: benchmarks/results/settling.json (candidates: results/settling_candidates/; missions:
+results/settling_missions.json), the ``settling`` section of RESULTS.md, results/settling.png (the
+median and 90th percentile of the error over time).
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ from mrt_envs.formation_v0 import build_formation_core  # noqa: E402
 
 ROOT = HERE.parent
 RESULTS = HERE / "results" / "settling.json"
+MISSIONS = HERE / "results" / "settling_missions.json"
 CANDIDATES_DIR = HERE / "results" / "settling_candidates"
 FIGURE = HERE / "results" / "settling.png"
 # task -> (kind, disturbance, learned role)
@@ -173,6 +181,54 @@ def score_candidate(task: str, checkpoint: Path, episodes: int, seed: int, secon
     return row
 
 
+MISSION_FOLLOWERS = {False: ("kanayama", "bundled:formation", "bundled:point_follower"),
+                     True: ("kanayama", "bundled:point_follower_dist")}
+
+
+def run_missions(seeds: list[int], extra: list[str]) -> dict[str, Any]:
+    """Each point follower (``MISSION_FOLLOWERS`` + ``extra``) in the missions of ``seeds``, with and
+    without the disturbance."""
+    from tqdm import tqdm
+
+    from mrt_deploy.policies import make_policy
+    from mrt_envs.mission import run_mission
+
+    out: dict[str, Any] = {"machine": machine(), "commit": git_commit(), "seeds": [seeds[0], seeds[-1]], "rows": []}
+    for dist in (False, True):
+        planner = make_policy("planner", "bundled", planner_fallback="astar")
+        path_follower = make_policy("path_follower", "bundled", disturbance=dist)
+        for spec in (*MISSION_FOLLOWERS[dist], *extra):
+            follower = make_policy("point_follower", spec, disturbance=dist)
+            failures: dict[str, list[int]] = {}
+            ok = 0
+            for seed in tqdm(seeds, desc=f"{spec}{' + disturbance' if dist else ''}", unit="mission", leave=False):
+                r = run_mission(seed, disturbance=dist, point_follower=follower, planner=planner,
+                                path_follower=path_follower)
+                ok += bool(r.success)
+                if not r.success:
+                    failures.setdefault(str(r.failure).split(":")[0], []).append(seed)
+            row = {"follower": spec, "disturbance": dist, "missions": len(seeds), "succeeded": ok, "failures": failures}
+            print(f"missions {'+ disturbance ' if dist else ''}{spec}: {ok}/{len(seeds)}; failures {failures}", flush=True)
+            out["rows"].append(row)
+    return out
+
+
+def mission_lines(data: dict[str, Any]) -> list[str]:
+    from mrt_train.common import wilson_interval
+
+    a, b = data["seeds"]
+    lines = [f"Whole missions (`benchmarks/settling.py --missions {a}-{b}`; commit {data['commit']}): mission seeds "
+             f"{a}-{b}, the bundled planner (A* fallback) and path follower, the point follower of each row in "
+             "phase 4; `checkpoint:` rows are earlier bundles (`git show COMMIT:mrt_deploy/bundled/NAME.torchrl`).", "",
+             "| point follower | disturbance | missions succeeded [95 % CI] | failed seeds by phase |", "|---|---|---|---|"]
+    for r in data["rows"]:
+        lo, hi = wilson_interval(r["succeeded"], r["missions"])
+        fails = "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in r["failures"].items()) or "-"
+        lines.append(f"| {r['follower']} | {'yes' if r['disturbance'] else 'no'} | {r['succeeded']}/{r['missions']} "
+                     f"[{lo:.2f}, {hi:.2f}] | {fails} |")
+    return lines + [""]
+
+
 def _row(name: str, f: dict[str, Any]) -> str:
     lo, hi = f["settled_ci"]
     flo, fhi = f["final_ci"]
@@ -212,6 +268,8 @@ def tables(data: dict[str, Any]) -> list[str]:
             lines += [f"| {r['label']} | {r['training_seed']} | {r['seed']} " + _row("", r["figures"])[3:]
                       for r in rows]
             lines.append("")
+    if MISSIONS.exists():
+        lines += mission_lines(json.loads(MISSIONS.read_text()))
     lines.append(f"Figure: `benchmarks/results/{FIGURE.name}` (median and 90th percentile of the error over time).")
     return lines
 
@@ -254,6 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tables", action="store_true", help="only rewrite RESULTS.md and the PNG from the saved JSON")
     p.add_argument("--candidate", action="append", default=[], metavar="TASK=CHECKPOINT",
                    help="score a trainer checkpoint of the task's role on --seed's episodes (recorded apart)")
+    p.add_argument("--missions", metavar="A-B", help="run whole missions of seeds A to B with each point follower")
+    p.add_argument("--mission-follower", action="append", default=[], metavar="SPEC",
+                   help="another point follower for --missions (checkpoint:PATH or bundled:NAME)")
     a = p.parse_args(argv)
     tasks = [t for t in a.tasks.split(",") if t]
     unknown = sorted(set(tasks) - set(TASKS))
@@ -264,6 +325,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.seconds <= LAST_S:
         p.error(f"--seconds must be above {LAST_S:g} (the settled test looks at the last {LAST_S:g} s)")
     torch.set_num_threads(1)
+    if a.missions:
+        lo, sep, hi = a.missions.partition("-")
+        if not (sep and lo.isdigit() and hi.isdigit() and int(lo) <= int(hi)):
+            p.error(f"--missions {a.missions!r}: give A-B with integers A <= B, e.g. 0-49")
+        data = run_missions(list(range(int(lo), int(hi) + 1)), a.mission_follower)
+        if not a.no_record:
+            MISSIONS.parent.mkdir(parents=True, exist_ok=True)
+            MISSIONS.write_text(json.dumps(data, indent=1))
+            if RESULTS.exists():
+                write_section("settling", tables(json.loads(RESULTS.read_text())))
+        return 0
     if a.candidate:
         for spec in a.candidate:
             task, sep, path = spec.partition("=")

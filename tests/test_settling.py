@@ -121,3 +121,24 @@ def test_settle_rollout_tells_a_settling_controller_from_one_that_stands_still()
     assert np.allclose(r["final"], r["last_max"]) and np.allclose(r["final"], r["trace"][0])
     assert np.array_equal(r["settled"], r["final"] < TOLERANCE_MM)
     assert 0 < int(r["settled"].sum()) < 16
+
+
+def test_missions_with_each_shipped_point_follower_and_their_table(monkeypatch):
+    import settling
+
+    data = settling.run_missions([0], [])
+    rows = {(r["follower"], r["disturbance"]): r for r in data["rows"]}
+    assert set(rows) == {(spec, dist) for dist, specs in settling.MISSION_FOLLOWERS.items() for spec in specs}
+    # mission seed 0 is one of every bundle's own mission check (python -m mrt_deploy.bundle)
+    assert all(r["succeeded"] == 1 and r["failures"] == {} for r in rows.values()), rows
+    lines = settling.mission_lines(data)
+    assert "| bundled:point_follower_dist | yes | 1/1 [" in "\n".join(lines)
+
+
+def test_settling_cli_refuses_bad_ranges():
+    import settling
+
+    with pytest.raises(SystemExit):
+        settling.main(["--missions", "9-3"])
+    with pytest.raises(SystemExit):
+        settling.main(["--seconds", "5"])
