@@ -219,12 +219,16 @@ def mission_lines(data: dict[str, Any]) -> list[str]:
     a, b = data["seeds"]
     lines = [f"Whole missions (`benchmarks/settling.py --missions {a}-{b}`; commit {data['commit']}): mission seeds "
              f"{a}-{b}, the bundled planner (A* fallback) and path follower, the point follower of each row in "
-             "phase 4; `checkpoint:` rows are earlier bundles (`git show COMMIT:mrt_deploy/bundled/NAME.torchrl`).", "",
+             "phase 4; a `checkpoint:` row names its file, here the earlier bundles NAME@COMMIT.torchrl (`git show "
+             "COMMIT:mrt_deploy/bundled/NAME.torchrl > NAME@COMMIT.torchrl`, then `--mission-follower "
+             "checkpoint:NAME@COMMIT.torchrl`).", "",
              "| point follower | disturbance | missions succeeded [95 % CI] | failed seeds by phase |", "|---|---|---|---|"]
     for r in data["rows"]:
         lo, hi = wilson_interval(r["succeeded"], r["missions"])
         fails = "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in r["failures"].items()) or "-"
-        lines.append(f"| {r['follower']} | {'yes' if r['disturbance'] else 'no'} | {r['succeeded']}/{r['missions']} "
+        spec = r["follower"]
+        shown = f"checkpoint:{Path(spec.split(':', 1)[1]).name}" if spec.startswith("checkpoint:") else spec
+        lines.append(f"| {shown} | {'yes' if r['disturbance'] else 'no'} | {r['succeeded']}/{r['missions']} "
                      f"[{lo:.2f}, {hi:.2f}] | {fails} |")
     return lines + [""]
 
