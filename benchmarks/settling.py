@@ -45,11 +45,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import HERE, git_commit, machine, variant_label, write_section  # noqa: E402
-from trackers import PRESETS, TEST_SEED, Controller, classical, load_learned  # noqa: E402
+from _common import HERE, git_commit, machine, write_section  # noqa: E402
+from trackers import TEST_SEED, Controller, build_core, classical, load_learned, load_variant  # noqa: E402
 
-from mrt_envs.envs.factories import point_follow_core  # noqa: E402
-from mrt_envs.formation_v0 import build_formation_core  # noqa: E402
 
 ROOT = HERE.parent
 RESULTS = HERE / "results" / "settling.json"
@@ -72,11 +70,7 @@ NEVER = 10**9  # hold_steps beyond any run: no success ends an episode
 
 def settle_core(kind: str, disturbance: bool, episodes: int, preview_steps: int = 0):
     """A core whose every episode starts on a stopped reference and never ends by success."""
-    kwargs = {"obs_mode": "extended", "disturbance": disturbance, "preview_steps": preview_steps,
-              "settle_fraction": 1.0, "hold_steps": NEVER}
-    if kind == "point":
-        return point_follow_core(episodes, max_steps=None, **kwargs)
-    return build_formation_core(episodes, 3, None, None, None, "cpu", kwargs)[0]
+    return build_core(kind, disturbance, episodes, None, preview_steps, settle_fraction=1.0, hold_steps=NEVER)
 
 
 def settle_rollout(kind: str, disturbance: bool, controller: Controller, episodes: int, seed: int,
@@ -152,20 +146,9 @@ def run(tasks: list[str], episodes: int, seed: int, seconds: float, best_dir: Pa
 def score_candidate(task: str, checkpoint: Path, episodes: int, seed: int, seconds: float,
                     record: bool = True) -> dict[str, Any]:
     """A trainer checkpoint of the task's role on the settle episodes -> CANDIDATES_DIR (unless not ``record``)."""
-    import hashlib
-
-    from mrt_deploy.policies import PolicyLoadError, load_trainer_checkpoint
-    from mrt_train.checkpointing import read_metadata
-
     kind, dist, role = TASKS[task]
-    if not checkpoint.is_file():
-        raise SystemExit(f"settling.py: --candidate {task}={checkpoint}: no such checkpoint file")
-    try:
-        follower = load_trainer_checkpoint("point_follower", checkpoint)
-    except PolicyLoadError as err:  # another role's checkpoint, a corrupt file: one line, no traceback
-        raise SystemExit(f"settling.py: --candidate {task}={checkpoint}: {err}") from err
-    meta = read_metadata(checkpoint)
-    base, overrides = variant_label(meta["config"], PRESETS[role])
+    follower, meta, base, overrides, tag = load_variant(f"settling.py: --candidate {task}={checkpoint}", kind, role,
+                                                        checkpoint)
     label = " ".join([base, *overrides])
     f = summarize(settle_rollout(kind, dist, follower, episodes, seed, seconds))
     row = {"task": task, "checkpoint": str(checkpoint), "label": label, "best_at_frames": meta.get("frames"),
@@ -175,7 +158,6 @@ def score_candidate(task: str, checkpoint: Path, episodes: int, seed: int, secon
           f"{f['final_mean_mm']:.2f} mm, worst of the last 10 s {f['last_max_worst_mm']:.1f} mm")
     if record:
         CANDIDATES_DIR.mkdir(parents=True, exist_ok=True)
-        tag = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8] if overrides else "preset"
         name = f"{task}_seed{seed}_{base}_s{row['training_seed']}_{tag}.json"
         (CANDIDATES_DIR / name).write_text(json.dumps(row, indent=2))
     return row

@@ -118,15 +118,17 @@ CLOSE_THE_GAP: dict[str, str] = {
 }
 
 
-def build_core(kind: str, disturbance: bool, episodes: int, max_steps: int, preview_steps: int = 0):
+def build_core(kind: str, disturbance: bool, episodes: int, max_steps: int | None, preview_steps: int = 0,
+               **settings: Any):
     """The task's core with the "extended" observation; ``preview_steps`` for a follower trained with
-    it (the episodes do not change: the preview draws no random numbers)."""
+    it (the episodes do not change: the preview draws no random numbers); ``settings``: more env
+    keywords (the point tasks' `TrackConfig` fields, e.g. benchmarks/settling.py's)."""
     if kind == "path":
-        return path_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps)
+        return path_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps, **settings)
     if kind == "point":
         return point_follow_core(episodes, obs_mode="extended", disturbance=disturbance, max_steps=max_steps,
-                                 preview_steps=preview_steps)
-    kwargs = {"obs_mode": "extended", "disturbance": disturbance, "preview_steps": preview_steps}
+                                 preview_steps=preview_steps, **settings)
+    kwargs = {"obs_mode": "extended", "disturbance": disturbance, "preview_steps": preview_steps, **settings}
     return build_formation_core(episodes, 3, None, None, max_steps, "cpu", kwargs)[0]
 
 
@@ -357,25 +359,35 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
 VARIANTS_DIR = HERE / "results" / "tracker_variants"  # one JSON per (task, episodes' seed, variant)
 
 
-def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record: bool = True) -> dict[str, Any]:
-    """Any trainer checkpoint of the task's role (a preset's run or a run with overrides: the
-    variants a preset was chosen among) and the classical controllers on the same ``episodes``
-    episodes of ``seed`` -> VARIANTS_DIR/<task>_seed<seed>_<preset>[_<overrides>].json (unless not
-    ``record``). Meant for the validation episodes (seed 10000), where the choices were made."""
+def load_variant(flag: str, kind: str, role: str, checkpoint: Path) -> tuple[Controller, dict[str, Any], str, list[str], str]:
+    """A trainer checkpoint of ``role`` as a follower, read through the deploy loader: (follower, its
+    metadata, its preset and overrides (``variant_label``), a file tag for them); a missing or
+    unservable file exits with one line that starts with ``flag``."""
     import hashlib
 
     from mrt_deploy.policies import PolicyLoadError, load_trainer_checkpoint
     from mrt_train.checkpointing import read_metadata
 
-    kind, dist, role, max_steps = TASKS[task]
     if not checkpoint.is_file():
-        raise SystemExit(f"trackers.py: --variant {task}={checkpoint}: no such checkpoint file")
+        raise SystemExit(f"{flag}: no such checkpoint file")
     try:
         follower = load_trainer_checkpoint("path_follower" if kind == "path" else "point_follower", checkpoint)
     except PolicyLoadError as err:  # another role's checkpoint, a corrupt file: one line, no traceback
-        raise SystemExit(f"trackers.py: --variant {task}={checkpoint}: {err}") from err
+        raise SystemExit(f"{flag}: {err}") from err
     meta = read_metadata(checkpoint)
     base, overrides = variant_label(meta["config"], PRESETS[role])
+    tag = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8] if overrides else "preset"
+    return follower, meta, base, overrides, tag
+
+
+def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record: bool = True) -> dict[str, Any]:
+    """Any trainer checkpoint of the task's role (a preset's run or a run with overrides: the
+    variants a preset was chosen among) and the classical controllers on the same ``episodes``
+    episodes of ``seed`` -> VARIANTS_DIR/<task>_seed<seed>_<preset>[_<overrides>].json (unless not
+    ``record``). Meant for the validation episodes (seed 10000), where the choices were made."""
+    kind, dist, role, max_steps = TASKS[task]
+    follower, meta, base, overrides, tag = load_variant(f"trackers.py: --variant {task}={checkpoint}", kind, role,
+                                                        checkpoint)
     probe = build_core(kind, dist, 1, max_steps)
     figures = {name: summarize(rollout_on(task, ctrl, episodes, seed))
                for name, ctrl in {**classical(kind, probe.robot), "learned": follower}.items()}
@@ -388,7 +400,6 @@ def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record:
           f"(max {f['err_max_mean_mm']:.1f}) success {f['success_rate']:.2f}", flush=True)
     if record:
         VARIANTS_DIR.mkdir(parents=True, exist_ok=True)
-        tag = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8] if overrides else "preset"
         (VARIANTS_DIR / f"{task}_seed{seed}_{base}_s{row['training_seed']}_{tag}.json").write_text(json.dumps(row, indent=2))
     return row
 
