@@ -178,6 +178,8 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
     """
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)
+    # the episodes that count: world i's first quota[i] (eps[:episodes] below), so a bar ends at ``episodes``
+    quota = [min(per_env, max(0, episodes - i * per_env)) for i in range(n_envs)]
     done_eps: list[list[dict[str, float]]] = [[] for _ in range(n_envs)]
     steps = torch.zeros(n_envs)
     err_sum = torch.zeros(n_envs)
@@ -230,7 +232,7 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                         ep["tracking_error_max_mm"] = float(track_max[i])
                     if "line_errors" in nxt.keys():
                         ep["line_error_mm"] = float(line_sum[i] / steps[i])
-                    if len(done_eps[i]) < per_env and on_episode is not None:
+                    if len(done_eps[i]) < quota[i] and on_episode is not None:
                         on_episode(1)
                     done_eps[i].append(ep)
                 steps[done] = 0
@@ -245,7 +247,7 @@ def evaluate_episodes(policy: TensorDictModuleBase, env: EnvBase, episodes: int,
                 for i in looped:
                     ret_i, length = stopper.finish(i)
                     ep = {"return": ret_i, "length": float(length), "success": 0.0, "optimal_return": float(optimal[i])}
-                    if len(done_eps[i]) < per_env and on_episode is not None:
+                    if len(done_eps[i]) < quota[i] and on_episode is not None:
                         on_episode(1)
                     done_eps[i].append(ep)
                 if looped:  # start new episodes there, as the time limit would have

@@ -61,6 +61,14 @@ def test_more_episodes_per_world_keep_counting_after_an_early_end():
     assert all(e["success"] == 1.0 or e["length"] == 300 for e in many)  # a failure lasts to the time limit
 
 
+def test_progress_counts_the_episodes_that_count_and_no_more():
+    # 10 episodes on 4 worlds: each world plays ceil(10 / 4) = 3, 12 in all, of which 10 count
+    ticks: list[int] = []
+    env = make_env(load_config("gridpath_fast", ["env.kwargs.max_steps=300"]).env, 99, num_envs=4)
+    eps = evaluate_episodes(HalfExpert(), env, 10, on_episode=ticks.append)
+    assert len(eps) == 10 and sum(ticks) == 10
+
+
 def test_stopper_applies_only_to_gridpath():
     cfg = load_config("pointfollow_fast")
     assert CycleStopper.of(make_env(cfg.env, 0, num_envs=2)) is None
