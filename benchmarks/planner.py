@@ -11,6 +11,7 @@ Run:  .venv/bin/python benchmarks/planner.py --train                 # train gri
                                                                      # (seed 0: the main table too)
       .venv/bin/python benchmarks/planner.py --no-ablation --validate 1=PATH  # a seed on the validation maps
       .venv/bin/python benchmarks/planner.py --no-ablation --validate-variant 1=PATH  # a run with overrides, there
+      .venv/bin/python benchmarks/planner.py --no-ablation --ensemble-run 0=JOB_DIR  # a gridpath_best_ensemble job
       options: --episodes 1000 --ablation-frames 163840 --ablation-episodes 300 --no-record
 
 (a) The policy (the preset's best.torchrl, chosen by the periodic held-out evaluation) plays
@@ -248,6 +249,9 @@ LOOP_FREE_TEXT = ("argmax Q over the moves to the cells visited least often in t
                   "trail while a new cell is next to the robot: `mrt_train.decoding.LoopFreeQ`")
 MIRRORED_TEXT = ("the net's Q-values averaged over the arena's 4 reflections of the crop, each view's moves mapped "
                  "back: `mrt_train.decoding.MirroredQ`, 4 forward passes a step")
+ENSEMBLE_PRESET = "gridpath_best_ensemble"  # two gridpath_best nets trained by one command, their mean Q (mrt_train.ensemble)
+ENSEMBLE_DIR = HERE / "results" / "planner_ensemble"  # one JSON per ensemble run (its experiment.seed)
+ENSEMBLE_DECODINGS = ("greedy", "mirrored")  # the stateless ones: a policy of the state alone
 DECODING_TEXT = {"greedy": "greedy decoding (argmax Q in every state, the thesis's test)",
                  "loop_free": f"loop-free decoding ({LOOP_FREE_TEXT})",
                  "mirrored": f"mirrored greedy decoding (argmax of {MIRRORED_TEXT})",
@@ -319,6 +323,78 @@ def validate_seed_row(seed: int, path: str, episodes: int) -> Path:
     out.write_text(json.dumps({"seed": seed, "checkpoint": str(path), "best_frames": meta.get("frames"),
                                "commit": git_commit(), "validation": figures}, indent=2))
     return out
+
+
+def ensemble_run(seed: int, job: Path, episodes: int, load_during: float | None) -> Path:
+    """An ``mrt-train experiment=gridpath_best_ensemble experiment.seed=S`` job folder: its training
+    record (``job_training``), the ensemble's best.torchrl on the test sets and on the validation
+    maps, each stateless decoding (ENSEMBLE_DECODINGS) -> ENSEMBLE_DIR/seed<S>.json."""
+    training, path = job_training(job)
+    training.update(load_during=load_during, machine=machine())
+    cfg, policy, meta = load_policy(path)
+    if int(cfg.network.get("ensemble", 1)) < 2:
+        raise SystemExit(f"--ensemble-run {seed}={job}: {path} is one net, not an ensemble (network.ensemble "
+                         f"{cfg.network.get('ensemble', 1)}); give a job of mrt-train experiment={ENSEMBLE_PRESET}")
+    if int(cfg.experiment.seed) != seed:
+        raise SystemExit(f"--ensemble-run {seed}={job}: that job trained experiment.seed={cfg.experiment.seed}")
+    tests = {d: test_all_sets(policy, cfg, episodes, d) for d in ENSEMBLE_DECODINGS}
+    validation = {}
+    for d in ENSEMBLE_DECODINGS:
+        print(f"validation ({d}), ensemble seed {seed} ...", flush=True)
+        validation[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    members = [{k: m[k] for k in ("member", "seed", "frames", "sha256")} for m in meta.get("ensemble", [])]
+    ENSEMBLE_DIR.mkdir(parents=True, exist_ok=True)
+    out = ENSEMBLE_DIR / f"seed{seed}.json"
+    out.write_text(json.dumps({"seed": seed, "members": members, "training": training, "checkpoint": str(path),
+                               "frames": meta.get("frames"), "commit": git_commit(),
+                               "tests": tests, "validation": validation}, indent=2))
+    return out
+
+
+def ensemble_rows() -> list[dict[str, Any]]:
+    """The ensemble runs found in ENSEMBLE_DIR, by seed."""
+    if not ENSEMBLE_DIR.exists():
+        return []
+    return sorted((json.loads(p.read_text()) for p in ENSEMBLE_DIR.glob("seed*.json")), key=lambda r: r["seed"])
+
+
+def ensemble_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """Each ensemble run: the command's wall-clock, each decoding's test table and target verdicts,
+    and its failures on the validation maps."""
+    lines = []
+    for r in rows:
+        t = r["training"]
+        seeds = ", ".join(str(m["seed"]) for m in r["members"])
+        load = f", mean load {t['load_during']:.1f}" if t.get("load_during") is not None else ""
+        lines += ["", f"### Q-ensemble: `{ENSEMBLE_PRESET}`, experiment.seed {r['seed']} (members: {PRESET} seeds "
+                      f"{seeds})", "",
+                  f"`{t['command']}` trains {len(r['members'])} {PRESET} nets side by side (one process each, "
+                  f"seeds 2S and 2S + 1, each with its own model selection) and plays the argmax of their mean Q "
+                  f"(`mrt_train.ensemble.EnsembleQ`): a greedy policy of the state alone, no memory. "
+                  f"{t['wall_s'] / 60:.1f} wall-minutes ({t.get('timing', '?')}), {t['cpu_s'] / 60:.1f} CPU-minutes "
+                  f"in all{load}, {t.get('machine', '?')}; {r['frames']:,} frames over the members; commit "
+                  f"{r['commit']}."]
+        for d in ENSEMBLE_DECODINGS:
+            test = r["tests"].get(d)
+            if not test:
+                continue
+            lines += ["", f"Held-out test maps, the ensemble, {DECODING_TEXT[d]} (the same maps as above):", "",
+                      "| set (seed) | success [95 % CI] | target | mean return | A* mean return | gap R* - R [95 % CI] | "
+                      "as good as A* | worst return (its A*) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+            for name, f in test.items():
+                lo, hi = f["success_ci"]
+                glo, ghi = f["gap_ci"]
+                lines.append(f"| {name} ({f['seed']}) | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | "
+                             f">= {_pct(TARGETS[name])} | {f['reward_mean']:.2f} | {f['optimal_return_mean']:.2f} | "
+                             f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
+                             f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
+            lines += ["", f"Against the targets (the ensemble, {d}): " + target_verdicts(test) + "."]
+        val = r.get("validation") or {}
+        if val:
+            lines += ["", f"Validation maps (seed {VALIDATION_SEED}, {next(iter(val.values()))['episodes']} episodes): "
+                          + "; ".join(f"{d} {f['failures']} failures, gap {f['optimality_gap']:.2f}, as good as A* "
+                                      f"{_pct(f['optimal_rate'])}" for d, f in val.items()) + "."]
+    return lines
 
 
 def validated_seeds(rows: list[dict[str, Any]], folder: Path) -> dict[int, dict[str, Any]]:
@@ -715,6 +791,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       "mean of the net's Q over the 4 reflections of the same state (a reflection-invariant "
                       "Q-function built from the same weights; chosen on the validation maps, before these test "
                       "maps were played: the table below the seed tables)."]
+    lines += ensemble_lines(ensemble_rows())
     for decoding in DECODINGS:
         lines += seeds_lines(rows, decoding)
     lines += validation_lines(rows)
@@ -826,6 +903,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--validate-variant", action="append", default=[], metavar="S=PATH",
                    help=f"a run of {PRESET} with overrides (training seed S) on the validation maps, every decoding, "
                         "beside the preset's runs of the same seeds; repeatable")
+    p.add_argument("--ensemble-run", action="append", default=[], metavar="S=JOB_DIR",
+                   help=f"an `mrt-train experiment={ENSEMBLE_PRESET} experiment.seed=S` job folder: the ensemble on the "
+                        f"test sets and the validation maps ({', '.join(ENSEMBLE_DECODINGS)}); repeatable")
     p.add_argument("--load-during", type=float, default=None,
                    help="--seed-run: the machine's mean load while it trained (recorded beside its wall-clock)")
     p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
@@ -892,6 +972,11 @@ def main(argv: list[str] | None = None) -> int:
             record["training"] = training
             set_main_table(record, path, meta, tests, args.episodes, load_before)
             main_measured = True
+    for item in args.ensemble_run:
+        seed_text, sep, job = item.partition("=")
+        if not sep or not seed_text.strip().isdigit() or not job:
+            p.error(f"--ensemble-run {item!r}: expected S=JOB_DIR, e.g. 0=runs/{ENSEMBLE_PRESET}/20261224-103000_s0")
+        print(f"ensemble seed {seed_text} -> {ensemble_run(int(seed_text), Path(job), args.episodes, args.load_during)}")
     for item in args.validate:
         seed_text, sep, path = item.partition("=")
         if not sep or not seed_text.strip().isdigit() or not path:

@@ -157,7 +157,9 @@ def network_name(cfg: DictConfig) -> str:
     if cfg.experiment.algorithm == "dqn" or cfg.env.id.endswith("GridPath-v0"):
         encoder = f"compact{list(COMPACT_CHANNELS)}" if n.encoder == "compact" else n.encoder
         dueling = "/dueling" if n.get("dueling") else ""  # absent before the option existed: same signature
-        return f"{cfg.experiment.algorithm}:{encoder}/{n.preprocess}/head{list(n.head_cells)}{dueling}"
+        members = int(n.get("ensemble", 1))
+        ensemble = f"/ensemble{members}" if members > 1 else ""
+        return f"{cfg.experiment.algorithm}:{encoder}/{n.preprocess}/head{list(n.head_cells)}{dueling}{ensemble}"
     extra = "/v1" if cfg.experiment.algorithm == "sac" and cfg.loss.version == 1 else ""
     shared = "/shared" if cfg.experiment.algorithm == "ppo" and n.shared_critic else ""
     return f"{cfg.experiment.algorithm}:actor{list(n.actor_cells)}/critic{list(n.critic_cells)}{shared}{extra}"

@@ -199,6 +199,8 @@ class NetworkConfig:
     critic_cells: list[int] = field(default_factory=lambda: [64, 64])  # control Q / V MLP widths
     shared_critic: bool = False  # PPO control: critic shares the actor's trunk
     dueling: bool = False  # DQN on GridPath: dueling head Q = V + A - mean(A) (Wang et al., 2016) after head_cells
+    ensemble: int = 1  # DQN: K > 1 trains K nets apart (seeds K * seed + k, in parallel processes) and acts on their
+    # mean Q (mrt_train.ensemble); 1: one net
 
 
 @dataclass
@@ -432,6 +434,13 @@ def validate(cfg: DictConfig) -> None:
     _check(c.network.encoder in ENCODERS, "network.encoder", c.network.encoder, f"must be one of {', '.join(ENCODERS)}")
     _check(0 <= c.network.frames <= 4, "network.frames", c.network.frames,
            "must be in [0, 4] (the GridPath observation's 4 frames; 0 uses all of them)")
+    _check(c.network.ensemble >= 1, "network.ensemble", c.network.ensemble, "must be >= 1 (1: one net)")
+    _check(c.network.ensemble == 1 or alg == "dqn", "network.ensemble", c.network.ensemble,
+           "a Q-ensemble needs experiment.algorithm=dqn (its members' mean Q is the policy)")
+    _check(c.network.ensemble == 1 or c.collector.backend != "ray", "network.ensemble", c.network.ensemble,
+           "members run in local processes: use collector.backend=local or multiprocess")
+    _check(c.network.ensemble == 1 or not c.checkpoint.resume, "network.ensemble", c.network.ensemble,
+           "an ensemble run does not resume (checkpoint.resume): rerun it, or resume a member's folder alone")
     _check(c.network.preprocess in ("onehot", "scale"), "network.preprocess", c.network.preprocess, "must be onehot or scale")
     _check(c.logger.backend in ("", "csv", "tensorboard", "wandb"), "logger.backend", c.logger.backend,
            "must be '', csv, tensorboard or wandb")

@@ -167,5 +167,8 @@ def decode_on_core(policy: Any, core: Any, decoding: str) -> Any:
     if decoding not in DECODINGS:
         raise ValueError(f"decoding {decoding!r}: expected one of {', '.join(DECODINGS)}")
     if decoding in MIRRORED:
-        policy = MirroredQ(policy)
+        from mrt_train.ensemble import EnsembleQ
+
+        # an ensemble's mean over its members' reflection-averaged Q (MirroredQ reads one value net)
+        policy = policy.mirrored() if isinstance(policy, EnsembleQ) else MirroredQ(policy)
     return LoopFreeQ(policy, core) if decoding.endswith("loop_free") else policy

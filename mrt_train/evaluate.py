@@ -65,6 +65,10 @@ def build_policy(cfg, env):
         from mrt_train.marl import make_marl_ppo
 
         return make_marl_ppo(cfg, env).policy
+    if alg == "dqn" and int(cfg.network.get("ensemble", 1)) > 1:
+        from mrt_train.ensemble import make_ensemble
+
+        return make_ensemble(cfg, env)
     if alg == "dqn":
         from mrt_train.algorithms.dqn import make_dqn as make
     elif alg == "ppo":

@@ -44,6 +44,10 @@ def trainer(algorithm: str) -> Callable[..., tuple[TrainResult, Any]]:
 
 def train(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> TrainResult:
     """Dispatches on ``experiment.algorithm`` to the algorithm's ``train_*`` (:data:`TRAINERS`)."""
+    if int(cfg.network.get("ensemble", 1)) > 1:  # K nets trained apart (mrt_train.ensemble)
+        from mrt_train.ensemble import train_ensemble
+
+        return train_ensemble(cfg, progress=progress, env=env)
     result, _ = trainer(cfg.experiment.algorithm)(cfg, progress=progress, env=env)
     return result
 

@@ -196,3 +196,33 @@ def test_validate_variant_refuses_the_preset_itself_and_a_wrong_seed(tmp_path, m
         planner.validate_variant(1, str(ckpt), 10, tmp_path)
     with pytest.raises(SystemExit, match="no such checkpoint file"):
         planner.validate_variant(0, str(tmp_path / "missing.torchrl"), 10, tmp_path)
+
+
+def _figures(success, gap, failures, seed=700000):
+    return {"success_rate": success, "success_ci": [success - 0.01, min(1.0, success + 0.004)], "reward_mean": -2.2 - gap,
+            "optimal_return_mean": -2.2, "optimality_gap": gap, "gap_ci": [gap * 0.5, gap * 2], "optimal_rate": 0.94,
+            "worst_return": -10.0, "worst_optimal_return": -3.0, "episodes": 1000, "failures": failures, "seed": seed}
+
+
+def test_the_ensemble_tables_give_each_decoding_its_verdicts():
+    sets = {name: _figures(1.0, 0.1, 0) for name in planner.TEST_SETS}
+    looped = {**sets, next(iter(planner.TEST_SETS)): _figures(0.998, 6.1, 2)}
+    row = {"seed": 0, "members": [{"member": 0, "seed": 0, "frames": 983040, "sha256": "a"},
+                                  {"member": 1, "seed": 1, "frames": 983040, "sha256": "b"}],
+           "training": {"command": "mrt-train experiment=gridpath_best_ensemble", "wall_s": 1740.0, "cpu_s": 3100.0,
+                        "timing": "GNU time -v of the whole mrt-train command", "machine": "m"},
+           "frames": 1966080, "commit": "abc1234", "tests": {"greedy": looped, "mirrored": sets},
+           "validation": {"greedy": _figures(0.999, 1.2, 1, 600000), "mirrored": _figures(1.0, 0.08, 0, 600000)}}
+    text = "\n".join(planner.ensemble_lines([row]))
+    assert "members: gridpath_best seeds 0, 1" in text and "29.0 wall-minutes" in text
+    greedy, mirrored = (line for line in text.splitlines() if line.startswith("Against the targets (the ensemble"))
+    assert "mean return within 0.5 of A*'s missed: the gap is 6.10 (2 of 1000 episodes failed)" in greedy
+    assert "mean return within 0.5 of A*'s met (0 of 1000 episodes failed)" in mirrored
+    assert "greedy 1 failures, gap 1.20" in text and "mirrored 0 failures, gap 0.08" in text
+
+
+@pytest.mark.parametrize("item", ["0", "x=runs/a", "=runs/a", "0="])
+def test_a_bad_ensemble_run_argument_is_refused(item, capsys):
+    with pytest.raises(SystemExit) as e:
+        planner.main(["--ensemble-run", item, "--no-record", "--no-ablation"])
+    assert e.value.code == 2 and "--ensemble-run" in capsys.readouterr().err

@@ -132,6 +132,14 @@ def make_q_network(cfg: DictConfig, env: EnvBase) -> torch.nn.Module:
     return mlp(obs_shape(env)[-1], n_actions, list(cfg.network.head_cells))
 
 
+def make_q_actor(cfg: DictConfig, env: EnvBase, qnet: torch.nn.Module | None = None) -> QValueActor:
+    """The greedy Q-policy: ``qnet`` (default a new ``make_q_network``) on ``observation`` ->
+    ``action_value``, argmax -> ``action``."""
+    qnet = make_q_network(cfg, env) if qnet is None else qnet
+    return QValueActor(TensorDictModule(qnet, in_keys=["observation"], out_keys=["action_value"]),
+                       in_keys=["observation"], spec=env.action_spec_unbatched)
+
+
 def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True, margin_own_pass: bool = False) -> OffPolicyParts:
     """Q actor, epsilon-greedy (+ expert mixer when ``demo.ratio > 0``), DQNLoss, Adam, HardUpdate.
     ``skip_explored_q=False``: TorchRL's ``QValueActor`` -> ``EGreedyModule`` pair, Q on every row
@@ -141,8 +149,7 @@ def make_dqn(cfg: DictConfig, env: EnvBase, skip_explored_q: bool = True, margin
     ``benchmarks/encoders.py --update``'s before / after timing and the test that compares them."""
     qnet = make_q_network(cfg, env)
     spec = env.action_spec_unbatched  # per-sample spec: the modules see [B] or [T] batches
-    policy = QValueActor(TensorDictModule(qnet, in_keys=["observation"], out_keys=["action_value"]),
-                         in_keys=["observation"], spec=spec)
+    policy = make_q_actor(cfg, env, qnet)
     e = cfg.exploration
     egreedy = EGreedyModule(spec, eps_init=e.eps_start, eps_end=e.eps_min,
                             annealing_num_steps=eps_annealing_steps(e.eps_start, e.eps_min, e.eps_decay))
