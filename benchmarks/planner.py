@@ -12,6 +12,7 @@ Run:  .venv/bin/python benchmarks/planner.py --train                 # train gri
       .venv/bin/python benchmarks/planner.py --no-ablation --validate 1=PATH  # a seed on the validation maps
       .venv/bin/python benchmarks/planner.py --no-ablation --validate-variant 1=PATH  # a run with overrides, there
       .venv/bin/python benchmarks/planner.py --no-ablation --ensemble-run 0=JOB_DIR  # a gridpath_best_ensemble job
+      .venv/bin/python benchmarks/planner.py --no-ablation --validate-ensemble A.torchrl,B.torchrl  # seeds' mean Q
       options: --episodes 1000 --ablation-frames 163840 --ablation-episodes 300 --no-record
 
 (a) The policy (the preset's best.torchrl, chosen by the periodic held-out evaluation) plays
@@ -36,6 +37,11 @@ each run's best.torchrl on the same test sets; the table gives every seed and th
 with a 95 % percentile-bootstrap interval over the seeds (with 3 seeds a coarse interval: the
 min-max is beside it). Each seed's figures land in results/planner_seeds/seed<S>.json, so seeds
 may run in separate processes.
+(d) Q-ensembles: ``--validate-ensemble A,B`` plays the mean-Q ensemble (``mrt_train.ensemble.EnsembleQ``)
+of separately trained runs on the validation maps, where its size and decoding are chosen;
+``--ensemble-run S=JOB_DIR`` tests a ``gridpath_best_ensemble`` run (one ``mrt-train`` command
+training two members side by side) on the test sets, greedy and mirrored, into
+results/planner_ensemble/seed<S>.json.
 
 Seeds (a batched env seeded with s draws its maps from one stream; disjoint seeds, disjoint streams):
   training           experiment.seed = S (0, 1, 2; worker collectors: + 1000 * (i + 1))
@@ -252,6 +258,7 @@ MIRRORED_TEXT = ("the net's Q-values averaged over the arena's 4 reflections of 
 ENSEMBLE_PRESET = "gridpath_best_ensemble"  # two gridpath_best nets trained by one command, their mean Q (mrt_train.ensemble)
 ENSEMBLE_DIR = HERE / "results" / "planner_ensemble"  # one JSON per ensemble run (its experiment.seed)
 ENSEMBLE_DECODINGS = ("greedy", "mirrored")  # the stateless ones: a policy of the state alone
+ENSEMBLE_VALIDATION_DIR = HERE / "results" / "planner_validation" / "ensembles"  # ensembles of seeds' runs, validation maps
 DECODING_TEXT = {"greedy": "greedy decoding (argmax Q in every state, the thesis's test)",
                  "loop_free": f"loop-free decoding ({LOOP_FREE_TEXT})",
                  "mirrored": f"mirrored greedy decoding (argmax of {MIRRORED_TEXT})",
@@ -349,6 +356,63 @@ def ensemble_run(seed: int, job: Path, episodes: int, load_during: float | None)
                                "frames": meta.get("frames"), "commit": git_commit(),
                                "tests": tests, "validation": validation}, indent=2))
     return out
+
+
+def validate_ensemble(paths: list[str], episodes: int, folder: Path | None = None) -> Path:
+    """The mean-Q ensemble of separately trained gridpath_best runs (``paths``: their best.torchrl,
+    >= 2, each a run of a different training seed) on the validation maps, each stateless decoding
+    -> ``folder`` (default ENSEMBLE_VALIDATION_DIR)/seeds_<a>_<b>....json: where the ensemble (its
+    size, its decoding) is chosen, before its test maps are played."""
+    from mrt_train.ensemble import EnsembleQ
+
+    if len(paths) < 2:
+        raise SystemExit(f"--validate-ensemble {','.join(paths)}: give >= 2 checkpoints, comma-separated")
+    loaded = [load_policy(path) for path in paths]
+    seeds = [int(cfg.experiment.seed) for cfg, _, _ in loaded]
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f"--validate-ensemble: the checkpoints' training seeds {seeds} repeat; give runs of "
+                         "different seeds")
+    for path, (_, _, meta) in zip(paths, loaded):
+        if variant_label(meta["config"], PRESET, VARIANT_SECTIONS) != (PRESET, []):
+            raise SystemExit(f"--validate-ensemble: {path} is not a one-net run of {PRESET} itself")
+    cfg = loaded[0][0]
+    policy = EnsembleQ([p for _, p, _ in loaded])
+    figures = {}
+    for d in ENSEMBLE_DECODINGS:
+        print(f"validation ({d}), ensemble of seeds {seeds} ...", flush=True)
+        figures[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    folder = folder or ENSEMBLE_VALIDATION_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / ("seeds_" + "_".join(map(str, sorted(seeds))) + ".json")
+    out.write_text(json.dumps({"seeds": sorted(seeds), "checkpoints": list(paths),
+                               "best_frames": [m.get("frames") for _, _, m in loaded], "commit": git_commit(),
+                               "validation": figures}, indent=2))
+    return out
+
+
+def ensemble_validation_lines(rows: list[dict[str, Any]], folder: Path | None = None) -> list[str]:
+    """The validated ensembles (``folder``, default ENSEMBLE_VALIDATION_DIR) beside their members
+    alone (the seeds' own validation rows), failures and gap per stateless decoding."""
+    folder = folder or ENSEMBLE_VALIDATION_DIR
+    found = sorted((json.loads(p.read_text()) for p in folder.glob("seeds_*.json")) if folder.exists() else [],
+                   key=lambda r: (len(r["seeds"]), r["seeds"]))
+    if not found:
+        return []
+    alone = validated_seeds(rows, VALIDATION_DIR)
+    head = " | ".join(f"{d}: failures | {d}: gap" for d in ENSEMBLE_DECODINGS)
+    lines = ["", f"Ensembles of separately trained runs on the validation maps (seed {VALIDATION_SEED}, the thesis "
+                 "task, 1000 episodes; `benchmarks/planner.py --no-ablation --validate-ensemble PATH,PATH`): the "
+                 "argmax of the members' mean Q (`mrt_train.ensemble.EnsembleQ`), beside each member alone (its "
+                 "row above); where the ensemble's size and decoding were chosen, before its test maps were "
+                 "played.", "", f"| members (training seeds) | {head} | members alone: failures (greedy / "
+                 "mirrored) |", "|---|" + "---:|" * (2 * len(ENSEMBLE_DECODINGS) + 1)]
+    for r in found:
+        cells = " | ".join(f"{r['validation'][d]['failures']} | {r['validation'][d]['optimality_gap']:.2f}"
+                           for d in ENSEMBLE_DECODINGS)
+        members = ", ".join(f"{s}: {alone[s]['greedy']['failures']} / {alone[s]['mirrored']['failures']}"
+                            if s in alone else f"{s}: -" for s in r["seeds"])
+        lines.append(f"| {', '.join(map(str, r['seeds']))} | {cells} | {members} |")
+    return lines
 
 
 def ensemble_rows() -> list[dict[str, Any]]:
@@ -795,6 +859,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     for decoding in DECODINGS:
         lines += seeds_lines(rows, decoding)
     lines += validation_lines(rows)
+    lines += ensemble_validation_lines(rows)
     lines += variant_validation_lines(rows)
     if record.get("ablation"):
         settings = sorted({(r["settings"]["frames"], r["settings"]["episodes"]) for r in record["ablation"].values()})
@@ -906,6 +971,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ensemble-run", action="append", default=[], metavar="S=JOB_DIR",
                    help=f"an `mrt-train experiment={ENSEMBLE_PRESET} experiment.seed=S` job folder: the ensemble on the "
                         f"test sets and the validation maps ({', '.join(ENSEMBLE_DECODINGS)}); repeatable")
+    p.add_argument("--validate-ensemble", action="append", default=[], metavar="PATH,PATH[,...]",
+                   help=f"the mean-Q ensemble of these {PRESET} runs (best.torchrl of different training seeds) on the "
+                        "validation maps; repeatable")
     p.add_argument("--load-during", type=float, default=None,
                    help="--seed-run: the machine's mean load while it trained (recorded beside its wall-clock)")
     p.add_argument("--episodes", type=int, default=1000, help="held-out episodes per test set")
@@ -977,6 +1045,8 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not seed_text.strip().isdigit() or not job:
             p.error(f"--ensemble-run {item!r}: expected S=JOB_DIR, e.g. 0=runs/{ENSEMBLE_PRESET}/20261224-103000_s0")
         print(f"ensemble seed {seed_text} -> {ensemble_run(int(seed_text), Path(job), args.episodes, args.load_during)}")
+    for item in args.validate_ensemble:
+        print(f"ensemble -> {validate_ensemble([v for v in item.split(',') if v], args.episodes)}")
     for item in args.validate:
         seed_text, sep, path = item.partition("=")
         if not sep or not seed_text.strip().isdigit() or not path:

@@ -46,6 +46,7 @@ TEST_SEED = 700_000  # benchmarks/planner.py's thesis-task test set
 OUT = HERE / "results" / "thesis_planning.json"
 # gridpath_best's model: the training run's best.torchrl, else the shipped planner (the same file when bundled from it)
 BEST_CHECKPOINTS = (Path("runs/checkpoints/gridpath_best/best.torchrl"), HERE.parent / "mrt_deploy/bundled/planner.torchrl")
+# (the shipped planner may be gridpath_best_ensemble's two nets: its rows are labelled so, from its config)
 
 # the thesis's figures (chapter 4): best MA reward, its episode, train time [s], test mean / max / min
 THESIS = {
@@ -133,9 +134,13 @@ def reference_rows(episodes: int) -> dict[str, Any]:
     best = next((path for path in BEST_CHECKPOINTS if path.exists()), None)
     if best is not None:
         bcfg, policy, meta = load_policy(best)
-        for key, decoding, _ in REFERENCE_DECODINGS:
+        members = int(bcfg.network.get("ensemble", 1))
+        for key, decoding, label in REFERENCE_DECODINGS:
             rows[key] = evaluate_on(policy, bcfg, {}, TEST_SEED, episodes, num_envs=episodes, decoding=decoding)
             rows[key].update(frames=meta.get("frames"), checkpoint=str(best))
+            if members > 1:  # the shipped planner is a Q-ensemble (mrt_train.ensemble): say so in its rows
+                rows[key]["label"] = (label.replace("gridpath_best", "gridpath_best_ensemble", 1)
+                                      .replace("the same network", f"the same {members} nets"))
     return rows
 
 
@@ -193,7 +198,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
         for key, _, label in REFERENCE_DECODINGS:
             if key in ref:
                 b = ref[key]
-                lines.append(f"| {label} | same maps | - | - | see Planner | "
+                lines.append(f"| {b.get('label', label)} | same maps | - | - | see Planner | "
                              f"{b.get('frames') or '-'} | {b['reward_mean']:.2f} | {b['reward_max']:.2f} | "
                              f"{b['reward_min']:.2f} | {100 * b['success_rate']:.0f} % | {b['optimality_gap']:.2f} | - |")
         lines.append("")

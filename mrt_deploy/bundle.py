@@ -29,7 +29,8 @@ For bundle ``--role`` (a name of ``mrt_deploy.bundled.BUNDLES``) it
    turn it into the checkpoint's config, verified to reproduce it), the figures of 3 and 4, the
    checkpoint's own manifest figures, the SHA-256 of the copied file, and ``--provenance``
    (the trainer's provenance JSON, e.g. ``runs/best/<role>/provenance.json``, kept as
-   ``training``; its ``commit`` and ``retrain`` (or ``command``) win over what this command infers).
+   ``training``; its ``commit`` and ``retrain`` (or ``command``) win over what this command infers),
+   and, for a planner, ``--decoding``: how the mission decodes it unless told otherwise.
 
 Exit status 0 written; 2 bad input or a refused checkpoint (one line on stderr says why).
 """
@@ -162,8 +163,13 @@ def _missions(name: str, policy: Any, count: int, folder: Path) -> dict[str, Any
 def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 100, check_episodes: int = 5,
           missions: int = 3, min_success: float = 0.9, min_mission_success: float = 1.0,
           provenance: Path | None = None,
-          retrain: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Steps 1-5 of the module docstring; returns the provenance written."""
+          retrain: str | None = None, progress: bool = True, decoding: str | None = None) -> dict[str, Any]:
+    """Steps 1-5 of the module docstring; returns the provenance written. ``decoding`` (planner
+    only): how the mission plays the planner's Q-values unless ``--planner-decoding`` says
+    otherwise (``mrt_train.decoding``; default greedy); the held-out figures are the trainer's
+    greedy ones whatever it is."""
+    from mrt_train.config import DECODINGS
+
     from mrt_deploy.policies import PolicyLoadError, load_trainer_checkpoint
     from mrt_envs.dynamics import DisturbanceConfig
     from mrt_train.checkpointing import CheckpointCorrupt, CheckpointMismatch, read_metadata
@@ -171,6 +177,11 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
 
     bundle = bundles.BUNDLES[name]
     out = out or bundles.BUNDLE_DIR
+    if decoding is not None and bundle.role != "planner":
+        raise BundleError(f"--decoding {decoding}: only a planner's Q-values are decoded; bundle {name} is a "
+                          f"{bundle.role.replace('_', ' ')}")
+    if decoding is not None and decoding not in DECODINGS:
+        raise BundleError(f"--decoding {decoding!r}: use one of {', '.join(DECODINGS)}")
     if not checkpoint.is_file():
         raise BundleError(f"--checkpoint {checkpoint}: no such file")
     digest = bundles.sha256(checkpoint)  # what is evaluated must be what is shipped (see the copy below)
@@ -193,6 +204,8 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
                           f"bundle {name} holds one trained with it {'on' if bundle.disturbance else 'off'}")
     try:
         policy = load_trainer_checkpoint(bundle.role, checkpoint, planner_fallback="astar")  # missions count fallbacks
+        if decoding is not None:  # the missions plan as the bundle will
+            policy.set_decoding(decoding)
     except PolicyLoadError as err:
         raise BundleError(str(err)) from err
     if getattr(policy, "num_robots", None) not in (None, 3):
@@ -253,8 +266,10 @@ def build(name: str, checkpoint: Path, out: Path | None = None, episodes: int = 
         "bundled_at": {**git, "utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")},
         "retrain": command,
         "retrain_overrides": overrides,
+        **({"decoding": decoding} if decoding is not None else {}),
         "bundle_command": " ".join(["python -m mrt_deploy.bundle", "--role", name, "--checkpoint", str(checkpoint)]
-                                   + (["--provenance", str(provenance)] if provenance else [])),
+                                   + (["--provenance", str(provenance)] if provenance else [])
+                                   + (["--decoding", decoding] if decoding else [])),
         "checkpoint_frames": meta.get("frames"),
         "checkpoint_eval": meta.get("eval"),
         "evaluation": {"episodes": episodes, "seed": seed + HELD_OUT_OFFSET, **held_out},
@@ -275,6 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", type=Path, help="an mrt_train .torchrl checkpoint (best.torchrl)")
     p.add_argument("--provenance", type=Path, help="the trainer's provenance JSON (commit, command, figures)")
     p.add_argument("--retrain", help="the command that retrains it (default: the trainer's, else derived from the config)")
+    p.add_argument("--decoding", help="planner only: how the mission decodes its Q-values by default (greedy, "
+                                      "mirrored, ...; mrt_train.decoding); --planner-decoding overrides it")
     p.add_argument("--episodes", type=int, default=100, help="held-out evaluation episodes (default 100)")
     p.add_argument("--check-episodes", type=int, default=5, help="seeded episodes the tests replay (default 5)")
     p.add_argument("--missions", type=int, default=3, help="simulated missions with the policy in its role (default 3)")
@@ -309,7 +326,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         prov = build(args.role, args.checkpoint, args.out, args.episodes, args.check_episodes, args.missions,
                      args.min_success, args.min_mission_success, args.provenance, args.retrain,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, decoding=args.decoding)
     except BundleError as err:
         print(f"mrt_deploy.bundle: error: {err}", file=sys.stderr)
         return 2

@@ -739,6 +739,15 @@ def make_policy(role: str, spec: str, robot: RobotConfig | None = None,
     return factory(robot)
 
 
+def bundled_decoding(spec: str, folder: Path | None = None) -> str:
+    """The decoding a planner bundle names in its provenance (``python -m mrt_deploy.bundle
+    --decoding``), for ``spec`` ``bundled:NAME``; "greedy" for a bundle that names none and for a
+    checkpoint."""
+    if not spec.startswith("bundled:"):
+        return "greedy"
+    return str(bundles.read_provenance(spec[len("bundled:"):], folder).get("decoding") or "greedy")
+
+
 def is_learned(spec: str) -> bool:
     """A checkpoint or bundled spec (not a classical controller)."""
     return spec.startswith("checkpoint:") or spec == "bundled" or spec.startswith("bundled:")
@@ -770,8 +779,9 @@ class Policies:
         """Every role's policy (``make_policy``); a ``bundled`` spec is recorded as the
         ``bundled:NAME`` it resolved to (``disturbance``: the followers trained with it).
         ``planner_decoding``: how a learned planner's Q-values become moves
-        (``LearnedGridPlanner.set_decoding``: "greedy", the thesis's test and the default, or
-        "loop_free"); PolicyLoadError if one is given for a classical planner, which has none."""
+        (``LearnedGridPlanner.set_decoding``: "greedy", the thesis's test, "loop_free", ...; None:
+        the bundle's own, ``bundled_decoding``, else greedy); PolicyLoadError if one is given for a
+        classical planner, which has none."""
         if planner_decoding is not None and not is_learned(planner):
             raise PolicyLoadError(f"--planner-decoding {planner_decoding}: only a learned planner has Q-values to "
                                   f"decode, --planner {planner} is classical; drop the option or pass a learned "
@@ -784,5 +794,5 @@ class Policies:
         made = {role: make_policy(role, spec, robot, planner_fallback, disturbance) for role, spec in specs.items()}
         if is_learned(planner):
             specs["planner_fallback"] = planner_fallback
-            specs["planner_decoding"] = made["planner"].set_decoding(planner_decoding or "greedy")
+            specs["planner_decoding"] = made["planner"].set_decoding(planner_decoding or bundled_decoding(specs["planner"]))
         return cls(specs=specs, **made)

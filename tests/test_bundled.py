@@ -169,6 +169,8 @@ def test_bundle_writes_the_policy_and_its_provenance(tiny, tmp_path, capsys):
     ("path_follower", "planner", [], "trained on mrt_envs/GridPath-v0; bundle path_follower holds a mrt_envs/PathFollow-v0"),
     ("point_follower", "point_follower_dist", [], "trained with the disturbance on; bundle point_follower holds one"),
     ("planner", None, [], "no such file"),
+    ("path_follower", "path_follower", ["--decoding", "mirrored"], "only a planner's Q-values are decoded"),
+    ("planner", "planner", ["--decoding", "sideways"], "--decoding 'sideways': use one of greedy, loop_free"),
 ])
 def test_bundle_refuses_with_one_line_and_writes_nothing(name, source, extra, fragment, tiny, tmp_path, capsys):
     out = tmp_path / "b"
@@ -268,3 +270,23 @@ def test_mrt_deploy_sim_takes_the_same_bundled_specs(tiny_bundles, monkeypatch, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no path_follower_dist policy is bundled" in err[0]
     assert not (tmp_path / "d" / "run.jsonl").exists()
+
+
+def test_a_planner_bundle_names_the_decoding_the_mission_plays_by_default(tiny, tmp_path, monkeypatch):
+    from mrt_deploy import policies
+
+    out = tmp_path / "b"
+    assert bundle.main(["--role", "planner", "--checkpoint", str(tiny["planner"]), "--out", str(out), *FAST,
+                        "--decoding", "loop_free"]) == 0
+    prov = bundled.read_provenance("planner", out)
+    assert prov["decoding"] == "loop_free" and prov["bundle_command"].endswith("--decoding loop_free")
+    assert policies.bundled_decoding("bundled:planner", out) == "loop_free"
+    assert policies.bundled_decoding("checkpoint:x.torchrl", out) == "greedy"
+    monkeypatch.setattr(bundled, "BUNDLE_DIR", out)  # the package's bundle folder, for the mission's loader
+    made = Policies.from_specs(planner="bundled", path_follower="purepursuit")
+    assert made.specs["planner_decoding"] == "loop_free" and made.planner.decoding == "loop_free"
+    told = Policies.from_specs(planner="bundled", path_follower="purepursuit", planner_decoding="greedy")
+    assert told.specs["planner_decoding"] == "greedy"  # --planner-decoding wins over the bundle's
+    assert bundle.main(["--role", "planner", "--checkpoint", str(tiny["planner"]), "--out", str(out), *FAST]) == 0
+    assert "decoding" not in bundled.read_provenance("planner", out)
+    assert policies.bundled_decoding("bundled:planner", out) == "greedy"

@@ -226,3 +226,21 @@ def test_a_bad_ensemble_run_argument_is_refused(item, capsys):
     with pytest.raises(SystemExit) as e:
         planner.main(["--ensemble-run", item, "--no-record", "--no-ablation"])
     assert e.value.code == 2 and "--ensemble-run" in capsys.readouterr().err
+
+
+def test_the_ensembles_validation_table_sets_each_beside_its_members(tmp_path, monkeypatch):
+    import json
+
+    def val(failures, gap):
+        return {"failures": failures, "optimality_gap": gap, "episodes": 1000}
+
+    (tmp_path / "seeds_0_2.json").write_text(json.dumps(
+        {"seeds": [0, 2], "validation": {"greedy": val(0, 0.069), "mirrored": val(0, 0.068)}}))
+    (tmp_path / "seeds_0_1_2.json").write_text(json.dumps(
+        {"seeds": [0, 1, 2], "validation": {"greedy": val(0, 0.07), "mirrored": val(0, 0.06)}}))
+    monkeypatch.setattr(planner, "validated_seeds", lambda rows, folder: {
+        0: {"greedy": val(3, 7.0), "mirrored": val(1, 1.0)}, 2: {"greedy": val(5, 8.9), "mirrored": val(1, 3.0)}})
+    body = [line for line in planner.ensemble_validation_lines([], tmp_path) if line.startswith("| ")]
+    assert body[1] == "| 0, 2 | 0 | 0.07 | 0 | 0.07 | 0: 3 / 1, 2: 5 / 1 |"  # pairs before triples
+    assert body[2].startswith("| 0, 1, 2 | 0 | 0.07 | 0 | 0.06 | 0: 3 / 1, 1: -, 2: 5 / 1 |")
+    assert planner.ensemble_validation_lines([], tmp_path / "none") == []
