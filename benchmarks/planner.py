@@ -426,18 +426,20 @@ def ensemble_lines(rows: list[dict[str, Any]]) -> list[str]:
     """Each ensemble run: the command's wall-clock, each decoding's test table and target verdicts,
     and its failures on the validation maps."""
     lines = []
+    seeds = {row["seed"]: row for row in seed_rows()}
     for r in rows:
         t = r["training"]
-        seeds = ", ".join(str(m["seed"]) for m in r["members"])
+        members = ", ".join(str(m["seed"]) for m in r["members"])
         load = f", mean load {t['load_during']:.1f}" if t.get("load_during") is not None else ""
         lines += ["", f"### Q-ensemble: `{ENSEMBLE_PRESET}`, experiment.seed {r['seed']} (members: {PRESET} seeds "
-                      f"{seeds})", "",
+                      f"{members})", "",
                   f"`{t['command']}` trains {len(r['members'])} {PRESET} nets side by side (one process each, "
                   f"seeds 2S and 2S + 1, each with its own model selection) and plays the argmax of their mean Q "
                   f"(`mrt_train.ensemble.EnsembleQ`): a greedy policy of the state alone, no memory. "
-                  f"{t['wall_s'] / 60:.1f} wall-minutes ({t.get('timing', '?')}), {t['cpu_s'] / 60:.1f} CPU-minutes "
-                  f"in all{load}, {t.get('machine', '?')}; {r['frames']:,} frames over the members; commit "
-                  f"{r['commit']}."]
+                  f"{t['wall_s'] / 60:.1f} wall-minutes ({t.get('timing', '?')}; target <= 30: "
+                  + ("met" if t["wall_s"] <= 1800 else f"missed by {(t['wall_s'] - 1800) / 60:.1f} minutes")
+                  + f"), {t['cpu_s'] / 60:.1f} CPU-minutes in all{load}, {t.get('machine', '?')}; {r['frames']:,} "
+                  f"frames over the members; commit {r['commit']}."]
         for d in ENSEMBLE_DECODINGS:
             test = r["tests"].get(d)
             if not test:
@@ -453,11 +455,21 @@ def ensemble_lines(rows: list[dict[str, Any]]) -> list[str]:
                              f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
                              f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
             lines += ["", f"Against the targets (the ensemble, {d}): " + target_verdicts(test) + "."]
+            alone = [(m["seed"], seeds.get(m["seed"], {}).get(TEST_KEYS[d])) for m in r["members"]]
+            if all(t for _, t in alone):  # each member alone on the same test maps (its seed row)
+                thesis = next(iter(TEST_SETS))
+                lines[-1] += (f" Each member alone, {d}, on the same thesis-task maps: " + "; ".join(
+                    f"seed {s} {t[thesis]['failures']} failures, gap {t[thesis]['optimality_gap']:.2f}"
+                    for s, t in alone) + f"; the ensemble {test[thesis]['failures']} failures, gap "
+                    f"{test[thesis]['optimality_gap']:.2f}.")
         val = r.get("validation") or {}
         if val:
             lines += ["", f"Validation maps (seed {VALIDATION_SEED}, {next(iter(val.values()))['episodes']} episodes): "
                           + "; ".join(f"{d} {f['failures']} failures, gap {f['optimality_gap']:.2f}, as good as A* "
-                                      f"{_pct(f['optimal_rate'])}" for d, f in val.items()) + "."]
+                                      f"{_pct(f['optimal_rate'])}" for d, f in val.items()) + ". A failure is a rare "
+                          "event (a few maps in 1,000), so one set of 1,000 maps tells such counts apart only "
+                          "loosely (Poisson: with a mean of 1.5 failures, 0 comes up 22 % of the time and 3, 13 %): "
+                          "compare the validation and test counts of the ensemble and of its members together."]
     return lines
 
 

@@ -290,3 +290,22 @@ def test_a_planner_bundle_names_the_decoding_the_mission_plays_by_default(tiny, 
     assert bundle.main(["--role", "planner", "--checkpoint", str(tiny["planner"]), "--out", str(out), *FAST]) == 0
     assert "decoding" not in bundled.read_provenance("planner", out)
     assert policies.bundled_decoding("bundled:planner", out) == "greedy"
+
+
+def test_the_shipped_planner_solves_validation_maps_as_the_mission_plays_it():
+    """The shipped planner, decoded as its bundle says the mission plays it, on 100 of the
+    validation maps (the thesis task: 24 x 40, 3 obstacles, start-goal >= 32 cells; seed 600000,
+    where its decoding was chosen): every map solved, the mean return within 0.5 of A*'s."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from planner import THESIS_TASK, VALIDATION_SEED, evaluate_on, load_policy
+
+    if not bundled.is_bundled("planner", SHIPPED_DIR):
+        pytest.skip("planner: not bundled")
+    prov = bundled.read_provenance("planner", SHIPPED_DIR)
+    cfg, policy, _ = load_policy(bundled.policy_path("planner", SHIPPED_DIR))
+    f = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, 100, decoding=prov.get("decoding", "greedy"))
+    assert f["episodes"] == 100 and f["failures"] == 0, f
+    assert f["optimality_gap"] <= 0.5, f

@@ -10,8 +10,12 @@
 # Chosen on the 1,000 validation maps (seed 600000; `benchmarks/planner.py --no-ablation
 # --validate-ensemble A,B`) from gridpath_best runs of training seeds 0, 1, 2, failures / gap to A*:
 # alone, greedy 3 / 7.01, 5 / 6.90, 5 / 8.85, mirrored 1 / 1.04, 1 / 1.05, 1 / 3.02; pairs (0, 1),
-# (0, 2), (1, 2) greedy 2 / 4.00, 0 / 0.07, 1 / 1.04, mirrored 0 / 0.07, 0 / 0.07, 0 / 0.07; all
-# three greedy 0 / 0.07. Two members: the most a 2-core machine trains side by side in the time of one.
+# (0, 2), (1, 2) greedy 2 / 4.00, 0 / 0.07, 1 / 1.04, mirrored 0 / 0.07, 0 / 0.07, 0 / 0.07.
+# Two members: the most a 2-core machine trains side by side in the time of one.
+# Test maps (seed 700000; the members are bit-identical to gridpath_best's seed 0 and 1 runs): greedy
+# 8 failures in 1,000 (the members alone 5 and 6), mirrored 3 (3 and 3): the validation's gain does
+# not hold there, so the shipped planner stays gridpath_best (one net, half the cost). 31.6
+# wall-minutes for the command on 2 cores (target 30).
 experiment: {name: gridpath_best_ensemble, algorithm: dqn, source: "issue 10 planner, 2-core CPU", seed: 0}
 env:
   id: mrt_envs/GridPath-v0
