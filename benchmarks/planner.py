@@ -309,6 +309,16 @@ def retest_seed_row(seed: int, path: str, episodes: int) -> tuple[Path, dict[str
     return save_seed_row(seed, training, tests, row["best_frames"], git_commit(), str(path)), tests, meta
 
 
+def on_validation_maps(policy, cfg, episodes: int, decodings: tuple[str, ...], what: str) -> dict[str, dict]:
+    """``policy`` on the validation maps (VALIDATION_SEED, the thesis task, one world per
+    episode), each of ``decodings`` (``what`` names it in the progress lines)."""
+    figures = {}
+    for d in decodings:
+        print(f"validation ({d}), {what} ...", flush=True)
+        figures[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    return figures
+
+
 def validate_seed_row(seed: int, path: str, episodes: int) -> Path:
     """A training seed's saved best.torchrl on the validation maps (seed VALIDATION_SEED, the
     thesis task, one world per episode), every decoding -> VALIDATION_DIR/seed<seed>.json: the
@@ -321,10 +331,7 @@ def validate_seed_row(seed: int, path: str, episodes: int) -> Path:
     if meta.get("frames") != row.get("best_frames") or int(cfg.experiment.seed) != seed:
         raise SystemExit(f"--validate {seed}={path}: the checkpoint (seed {cfg.experiment.seed}, {meta.get('frames')} "
                          f"frames) is not the row's best model (seed {seed}, {row.get('best_frames')} frames)")
-    figures = {}
-    for d in DECODINGS:
-        print(f"validation ({d}), seed {seed} ...", flush=True)
-        figures[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    figures = on_validation_maps(policy, cfg, episodes, DECODINGS, f"seed {seed}")
     VALIDATION_DIR.mkdir(parents=True, exist_ok=True)
     out = VALIDATION_DIR / f"seed{seed}.json"
     out.write_text(json.dumps({"seed": seed, "checkpoint": str(path), "best_frames": meta.get("frames"),
@@ -345,10 +352,7 @@ def ensemble_run(seed: int, job: Path, episodes: int, load_during: float | None)
     if int(cfg.experiment.seed) != seed:
         raise SystemExit(f"--ensemble-run {seed}={job}: that job trained experiment.seed={cfg.experiment.seed}")
     tests = {d: test_all_sets(policy, cfg, episodes, d) for d in ENSEMBLE_DECODINGS}
-    validation = {}
-    for d in ENSEMBLE_DECODINGS:
-        print(f"validation ({d}), ensemble seed {seed} ...", flush=True)
-        validation[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    validation = on_validation_maps(policy, cfg, episodes, ENSEMBLE_DECODINGS, f"ensemble seed {seed}")
     members = [{k: m[k] for k in ("member", "seed", "frames", "sha256")} for m in meta.get("ensemble", [])]
     ENSEMBLE_DIR.mkdir(parents=True, exist_ok=True)
     out = ENSEMBLE_DIR / f"seed{seed}.json"
@@ -377,10 +381,7 @@ def validate_ensemble(paths: list[str], episodes: int, folder: Path | None = Non
             raise SystemExit(f"--validate-ensemble: {path} is not a one-net run of {PRESET} itself")
     cfg = loaded[0][0]
     policy = EnsembleQ([p for _, p, _ in loaded])
-    figures = {}
-    for d in ENSEMBLE_DECODINGS:
-        print(f"validation ({d}), ensemble of seeds {seeds} ...", flush=True)
-        figures[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    figures = on_validation_maps(policy, cfg, episodes, ENSEMBLE_DECODINGS, f"ensemble of seeds {seeds}")
     folder = folder or ENSEMBLE_VALIDATION_DIR
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / ("seeds_" + "_".join(map(str, sorted(seeds))) + ".json")
@@ -445,15 +446,7 @@ def ensemble_lines(rows: list[dict[str, Any]]) -> list[str]:
             if not test:
                 continue
             lines += ["", f"Held-out test maps, the ensemble, {DECODING_TEXT[d]} (the same maps as above):", "",
-                      "| set (seed) | success [95 % CI] | target | mean return | A* mean return | gap R* - R [95 % CI] | "
-                      "as good as A* | worst return (its A*) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
-            for name, f in test.items():
-                lo, hi = f["success_ci"]
-                glo, ghi = f["gap_ci"]
-                lines.append(f"| {name} ({f['seed']}) | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | "
-                             f">= {_pct(TARGETS[name])} | {f['reward_mean']:.2f} | {f['optimal_return_mean']:.2f} | "
-                             f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
-                             f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
+                      *sets_table(test)]
             lines += ["", f"Against the targets (the ensemble, {d}): " + target_verdicts(test) + "."]
             alone = [(m["seed"], seeds.get(m["seed"], {}).get(TEST_KEYS[d])) for m in r["members"]]
             if all(t for _, t in alone):  # each member alone on the same test maps (its seed row)
@@ -526,10 +519,7 @@ def validate_variant(seed: int, path: str, episodes: int, folder: Path | None = 
         raise SystemExit(f"--validate-variant {seed}={path}: that run trained experiment.seed={cfg.experiment.seed}")
     if not overrides:
         raise SystemExit(f"--validate-variant {seed}={path}: the preset itself, no override: use --validate {seed}={path}")
-    figures = {}
-    for d in DECODINGS:
-        print(f"validation ({d}), {' '.join(overrides)}, seed {seed} ...", flush=True)
-        figures[d] = evaluate_on(policy, cfg, dict(THESIS_TASK), VALIDATION_SEED, episodes, decoding=d)
+    figures = on_validation_maps(policy, cfg, episodes, DECODINGS, f"{' '.join(overrides)}, seed {seed}")
     folder = folder or VARIANTS_DIR
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / f"{hashlib.sha1(' '.join(overrides).encode()).hexdigest()[:8]}_seed{seed}.json"
@@ -806,6 +796,20 @@ def _pct(v: float) -> str:
     return f"{100 * v:.1f} %"
 
 
+def sets_table(test: dict[str, dict[str, Any]]) -> list[str]:
+    """The markdown table of one policy's test sets against A* (one row per set)."""
+    lines = ["| set (seed) | success [95 % CI] | target | mean return | A* mean return | gap R* - R [95 % CI] | "
+             "as good as A* | worst return (its A*) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, f in test.items():
+        lo, hi = f["success_ci"]
+        glo, ghi = f["gap_ci"]
+        lines.append(f"| {name} ({f['seed']}) | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | "
+                     f">= {_pct(TARGETS[name])} | {f['reward_mean']:.2f} | {f['optimal_return_mean']:.2f} | "
+                     f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
+                     f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
+    return lines
+
+
 def section_lines(record: dict[str, Any]) -> list[str]:
     lines = ["## Planner: gridpath_best against A* (`benchmarks/planner.py`)", "",
              f"Machine: {record['machine']}; commit {record['commit']}; 1-minute load average "
@@ -842,16 +846,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             continue
         lines += ["", f"Held-out test maps, {DECODING_TEXT[decoding]} ({record['episodes']} episodes per set, seeds "
                       "in the table; never used in training or model selection), the same policy vs A* on the "
-                      "same episodes:", "",
-                  "| set (seed) | success [95 % CI] | target | mean return | A* mean return | gap R* - R [95 % CI] | "
-                  "as good as A* | worst return (its A*) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
-        for name, f in test.items():
-            lo, hi = f["success_ci"]
-            glo, ghi = f["gap_ci"]
-            lines.append(f"| {name} ({f['seed']}) | {_pct(f['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | "
-                         f">= {_pct(TARGETS[name])} | {f['reward_mean']:.2f} | {f['optimal_return_mean']:.2f} | "
-                         f"{f['optimality_gap']:.2f} [{glo:.2f}, {ghi:.2f}] | {_pct(f['optimal_rate'])} | "
-                         f"{f['worst_return']:.1f} ({f['worst_optimal_return']:.1f}) |")
+                      "same episodes:", "", *sets_table(test)]
         lines += ["", f"Against the targets ({decoding}): " + target_verdicts(test) + "."]
         loop_free = (record.get(TEST_KEYS["loop_free"]) or {}).get(next(iter(TARGETS)), {}).get("failures")
         why = gap_miss_reason(test, variants, decoding, loop_free)
@@ -961,6 +956,14 @@ def set_main_table(record: dict[str, Any], path: str | Path, meta: dict, tests: 
     record.update({TEST_KEYS[d]: t for d, t in tests.items()})
 
 
+def seed_item(p: argparse.ArgumentParser, flag: str, item: str, what: str, example: str) -> tuple[str, str]:
+    """An ``S=VALUE`` argument of ``flag`` -> (S, VALUE); exits with status 2 naming it otherwise."""
+    seed_text, sep, value = item.partition("=")
+    if not sep or not seed_text.strip().isdigit() or not value:
+        p.error(f"{flag} {item!r}: expected S={what}, e.g. {example}")
+    return seed_text, value
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group()
@@ -1026,9 +1029,7 @@ def main(argv: list[str] | None = None) -> int:
                 set_main_table(record, path, meta, tests, args.episodes, load_before)
                 main_measured = True
     for item in args.seed_checkpoint:
-        seed_text, sep, path = item.partition("=")
-        if not sep or not seed_text.strip().isdigit() or not path:
-            p.error(f"--seed-checkpoint {item!r}: expected S=PATH, e.g. 1=runs/checkpoints/{PRESET}_s1/best.torchrl")
+        seed_text, path = seed_item(p, "--seed-checkpoint", item, "PATH", f"1=runs/checkpoints/{PRESET}_s1/best.torchrl")
         load_before = load_average()
         row, tests, meta = retest_seed_row(int(seed_text), path, args.episodes)
         print(f"seed {seed_text} -> {row}")
@@ -1036,9 +1037,7 @@ def main(argv: list[str] | None = None) -> int:
             set_main_table(record, path, meta, tests, args.episodes, load_before)
             main_measured = True
     for item in args.seed_run:
-        seed_text, sep, job = item.partition("=")
-        if not sep or not seed_text.strip().isdigit() or not job:
-            p.error(f"--seed-run {item!r}: expected S=JOB_DIR, e.g. 3=runs/{PRESET}_s3/20261221-233754_s3")
+        seed_text, job = seed_item(p, "--seed-run", item, "JOB_DIR", f"3=runs/{PRESET}_s3/20261221-233754_s3")
         training, path = job_training(Path(job))
         training.update(load_during=args.load_during, machine=machine())
         load_before = load_average()
@@ -1053,21 +1052,15 @@ def main(argv: list[str] | None = None) -> int:
             set_main_table(record, path, meta, tests, args.episodes, load_before)
             main_measured = True
     for item in args.ensemble_run:
-        seed_text, sep, job = item.partition("=")
-        if not sep or not seed_text.strip().isdigit() or not job:
-            p.error(f"--ensemble-run {item!r}: expected S=JOB_DIR, e.g. 0=runs/{ENSEMBLE_PRESET}/20261224-103000_s0")
+        seed_text, job = seed_item(p, "--ensemble-run", item, "JOB_DIR", f"0=runs/{ENSEMBLE_PRESET}/20261224-103000_s0")
         print(f"ensemble seed {seed_text} -> {ensemble_run(int(seed_text), Path(job), args.episodes, args.load_during)}")
     for item in args.validate_ensemble:
         print(f"ensemble -> {validate_ensemble([v for v in item.split(',') if v], args.episodes)}")
     for item in args.validate:
-        seed_text, sep, path = item.partition("=")
-        if not sep or not seed_text.strip().isdigit() or not path:
-            p.error(f"--validate {item!r}: expected S=PATH, e.g. 1=runs/checkpoints/{PRESET}_s1/best.torchrl")
+        seed_text, path = seed_item(p, "--validate", item, "PATH", f"1=runs/checkpoints/{PRESET}_s1/best.torchrl")
         print(f"seed {seed_text} -> {validate_seed_row(int(seed_text), path, args.episodes)}")
     for item in args.validate_variant:
-        seed_text, sep, path = item.partition("=")
-        if not sep or not seed_text.strip().isdigit() or not path:
-            p.error(f"--validate-variant {item!r}: expected S=PATH, e.g. 1=runs/checkpoints/{PRESET}/best.torchrl")
+        seed_text, path = seed_item(p, "--validate-variant", item, "PATH", f"1=runs/checkpoints/{PRESET}/best.torchrl")
         print(f"seed {seed_text} -> {validate_variant(int(seed_text), path, args.episodes)}")
     if not args.no_ablation:
         rows = [int(v) for v in args.ablation_rows.split(",")] if args.ablation_rows else None
