@@ -19,7 +19,10 @@ the predictors of independently trained members: Dietterich, "Ensemble Methods i
 Learning", MCS 2000; for deep nets, Lakshminarayanan et al., "Simple and Scalable Predictive
 Uncertainty Estimation using Deep Ensembles", NeurIPS 2017). The mean Q is stateless and
 memoryless: a greedy policy of the state alone, as the thesis tests it. Measured in
-``benchmarks/planner.py`` (RESULTS.md, "Planner").
+``benchmarks/planner.py`` (RESULTS.md, "Planner"): ``gridpath_best_ensemble``'s two members loop on
+mostly different test maps, yet their mean loops on as many (greedy 8 of 1,000 against 5 and 6;
+mirrored 3 against 3 and 3): where the members prefer different routes round an obstacle, the
+mean's argmax can be a move second-best for both, which starts no shortest path.
 
 The parallel member runs and the merge are written here: TorchRL trains one loss module per
 run and has no ensemble of separately trained runs; ``QValueModule`` takes one net's values.
