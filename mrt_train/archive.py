@@ -25,6 +25,7 @@ names, shapes, dtypes) and refuses non-finite floating-point weights.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import zipfile
@@ -249,3 +250,12 @@ def check_against(state: Mapping[str, Any], expected: Mapping[str, Any], where: 
                 desc = (f"{tuple(got.shape)} {got.dtype}" if isinstance(got, torch.Tensor) else type(got).__name__)
                 raise ArchiveRefused(f"{where}: entry {key!r} is {desc}, this network has "
                                      f"{tuple(want.shape)} {want.dtype}")
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 of a file's bytes, read in 1 MiB blocks (a checkpoint, a bundle)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -31,7 +31,6 @@ run and has no ensemble of separately trained runs; ``QValueModule`` takes one n
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import multiprocessing
 import os
 import shutil
@@ -47,6 +46,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.modules import QValueModule
 
+from mrt_train.archive import file_sha256
 from mrt_train.common import EVAL_SEED_OFFSET, TrainResult, make_env
 
 MEMBER_DIR = "member{k}"  # a member's checkpoint and log folders, below the ensemble run's
@@ -130,14 +130,6 @@ def _train_member(container: dict[str, Any]) -> dict[str, Any]:
     return dataclasses.asdict(train(cfg))
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def train_ensemble(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> TrainResult:
     """Trains the members (:func:`member_config`) in parallel processes, then loads each one's
     best.torchrl into one :class:`EnsembleQ`, evaluates it and saves it as the run's best.torchrl
@@ -186,7 +178,7 @@ def _train_and_merge(cfg: DictConfig, env: EnvBase | None, save: bool) -> TrainR
         path = Path(mcfg.checkpoint.dir) / BEST_NAME
         meta = load_components(path, {"policy": member}, run_signature(mcfg, env))
         member_records.append({"member": k, "seed": int(mcfg.experiment.seed), "checkpoint": str(path),
-                               "sha256": _sha256(path), "frames": int(meta.get("frames", 0)),
+                               "sha256": file_sha256(path), "frames": int(meta.get("frames", 0)),
                                "eval": meta.get("eval", {})})
     if own_env:
         env.close()

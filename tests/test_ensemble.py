@@ -14,7 +14,8 @@ from torchrl.modules import QValueActor
 from mrt_train.checkpointing import CheckpointMismatch, load_components, read_metadata, run_signature
 from mrt_train.common import make_env
 from mrt_train.config import ConfigError, load_config
-from mrt_train.ensemble import EnsembleQ, _sha256, make_ensemble, member_config
+from mrt_train.archive import file_sha256
+from mrt_train.ensemble import EnsembleQ, make_ensemble, member_config
 
 pytest.importorskip("mrt_envs.torchrl_envs")
 
@@ -121,7 +122,7 @@ def test_an_ensemble_run_trains_its_members_and_saves_their_mean(ensemble_run):
     assert [r["seed"] for r in records] == [0, 1]
     for k, r in enumerate(records):
         path = folder / f"member{k}" / "best.torchrl"
-        assert Path(r["checkpoint"]) == path and r["sha256"] == _sha256(path)
+        assert Path(r["checkpoint"]) == path and r["sha256"] == file_sha256(path)
     assert result.frames == 2 * 640 == meta["frames"]
     assert result.final_eval["episodes"] == 6 and meta["eval"]["final"]["episodes"] == 6
     # the merged file holds exactly the members' chosen nets

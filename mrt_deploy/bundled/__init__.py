@@ -25,7 +25,6 @@ command that trains it again), ``evaluation`` (the held-out figures it was bundl
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,11 +92,9 @@ def available(folder: Path | None = None) -> list[str]:
 
 
 def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    from mrt_train.archive import file_sha256  # imported here: this module stays light to import
+
+    return file_sha256(path)
 
 
 def read_provenance(name: str, folder: Path | None = None) -> dict:
