@@ -217,6 +217,21 @@ def test_phase_two_keeps_robots_apart_and_off_the_wall(disturbance):
             assert any("steps aside" in e.message for e in r.events), r.events
 
 
+def test_two_robots_waiting_at_each_others_slots_do_not_wait_for_ever():
+    """Mission seed 32 with the disturbance: robot 2 stopped 85 mm from its slot, in robot 0's
+    slot, and robot 0 beside robot 2's slot, each kept waiting by the other. Each one's re-plan
+    found a robot at its slot and waited on, so neither moved for 143 s and the mission failed
+    at `follow_max_s`. Now the one standing at the other's slot, itself waiting, steps aside."""
+    r = run_mission(32, disturbance=True)
+    assert r.success, r.failure
+    aside = [e for e in r.events if "steps aside on its way" in e.message]
+    assert aside and aside[0].phase == "FOLLOW_TO_LOADING", r.events
+    # and it went back: every robot arrived at its slot after it
+    arrived = {int(e.message.split()[1]) for e in r.events if "arrived at its slot" in e.message and e.step >= aside[0].step}
+    assert int(aside[0].message.split()[1]) in arrived, r.events
+    assert r.safety()["min_robot_distance_mm"] >= MissionConfig().yield_holding_mm - 10.0
+
+
 @pytest.mark.parametrize(
     "robot, moved_to, failure",
     [(1, (60.0, 0.0), "SAFETY: robots 0 and 1 came 60 mm apart at step 1"), (2, None, "SAFETY: robot 2's centre left the arena at step 1")],

@@ -10,7 +10,8 @@ delivery point:
    turns to the formation heading. The paths keep clear of the other robots' slots, and no
    robot drives closer to another than `MissionConfig.yield_distance_mm` (the thesis has no
    such coordination); a robot kept waiting plans again around the robots in its way, or a
-   robot holding its slot steps aside to let it in. A mission whose robots break the deploy
+   robot holding its slot (or one waiting at its slot, itself kept waiting at the other's) steps
+   aside to let it in. A mission whose robots break the deploy
    loop's stop rules (`safety_rules`) fails, as on the hardware;
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid

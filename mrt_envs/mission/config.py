@@ -44,7 +44,9 @@ class MissionConfig:
             plus the radio's one-period delay (`DisturbanceConfig.delay_steps`) [s].
         yield_max_s: a robot stopped this long by the rule plans its path again around the robots
             standing in its way; where their slots close its way in, the nearest holding robot
-            whose absence opens it steps aside until the robot holds its slot [s].
+            whose absence opens it steps aside until the robot holds its slot; where two robots
+            each stand at the other's slot, both kept waiting, the one standing at the waiting
+            robot's slot steps aside [s].
         arrive_tolerance_mm: a robot has reached its slot inside this distance [mm].
         hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
         align_tolerance_rad: a holding robot is aligned within this heading error [rad].

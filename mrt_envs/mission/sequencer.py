@@ -391,14 +391,23 @@ class MissionSequencer:
     def _replan_around_robots(self, i: int, poses: torch.Tensor) -> None:
         """Robot i's path again, from where it stands, around the other robots (cells within
         `yield_distance_mm` plus half a cell of their centres blocked). No such path (the others'
-        slots close the way in): a robot holding its slot steps aside (`_make_room`), else i waits on."""
+        slots close the way in): a robot holding its slot steps aside (`_make_room`), else i waits on.
+        A robot at i's slot: i waits until it has gone, unless i stands at that robot's slot too
+        and it is kept waiting as well; then it steps aside (two robots each at the other's slot,
+        each waiting for the other to go, would wait for ever: mission seed 32 with the disturbance)."""
+        if self.motion[i] is not Motion.MOVING:
+            return  # a robot aside waits for the one it lets by (`_aside_step`), not for its slot
         keep_mm = keep_mm_of(self._holding(), self.cfg) + 0.5 * CELL_MM
         others = torch.arange(self.n) != i
         blocked = cells_near(self.arena.shape, poses[others, :2], keep_mm[others])
         start, goal = nearest_free(self.arena.free_robot, cell_of(poses[i])), cell_of(self.goals[i])
         blocked[start] = False
         if blocked[goal]:
-            return  # a robot stands at the slot: wait until it has gone
+            near_i = cells_near(self.arena.shape, poses[[i], :2], keep_mm[i])
+            at_slot = [j for j in range(self.n) if j != i and cells_near(self.arena.shape, poses[[j], :2], keep_mm[j])[goal]]
+            if all(self.motion[j] is Motion.MOVING and self._waited[j] > 0 and near_i[cell_of(self.goals[j])] for j in at_slot):
+                self._make_room(i, poses, start, at_slot)  # each at the other's slot, both waiting
+            return
         path = self._plan_path(i, start, blocked)
         if path is None:
             self._make_room(i, poses, start)
@@ -407,13 +416,15 @@ class MissionSequencer:
         self._load_follow([i], poses, [path])
         self._event(f"robot {i} waited {self.cfg.yield_max_s:g} s for the others; planned again around them ({len(path)} cells)")
 
-    def _make_room(self, i: int, poses: torch.Tensor, start: Cell) -> None:
-        """The holding robot nearest to robot i whose absence opens i's way in moves to the nearest
-        cell it can reach that is clear of that way and of the others; back once i holds its slot."""
+    def _make_room(self, i: int, poses: torch.Tensor, start: Cell, candidates: list[int] | None = None) -> None:
+        """The robot nearest to robot i, of `candidates` (default: the robots holding their slots),
+        whose absence opens i's way in moves to the nearest cell it can reach that is clear of that
+        way and of the others; back to its own slot once i holds its slot. None found: i waits on."""
         holding = self._holding()
         keep_mm = keep_mm_of(holding, self.cfg) + 0.5 * CELL_MM
-        holders = torch.nonzero(holding).flatten().tolist()
-        for j in sorted(holders, key=lambda k: float(torch.linalg.vector_norm(poses[k, :2] - poses[i, :2]))):
+        if candidates is None:
+            candidates = torch.nonzero(holding).flatten().tolist()
+        for j in sorted(candidates, key=lambda k: float(torch.linalg.vector_norm(poses[k, :2] - poses[i, :2]))):
             rest = torch.tensor([k for k in range(self.n) if k not in (i, j)], dtype=torch.long)
             blocked = cells_near(self.arena.shape, poses[rest, :2], keep_mm[rest])
             blocked[start] = False
@@ -439,7 +450,8 @@ class MissionSequencer:
             self.motion[j], self._aside[j] = Motion.ASIDE, (i, wait_xy)
             self.paths[i] = path
             self._load_follow([i], poses, [path])
-            self._event(f"robot {j} steps aside from its slot to {tuple(wait_xy.tolist())} mm to let robot {i} in")
+            where = "from its slot" if holding[j] else "on its way"
+            self._event(f"robot {j} steps aside {where} to {tuple(wait_xy.tolist())} mm to let robot {i} in")
             return
 
     def _load_object(self, poses: torch.Tensor) -> torch.Tensor | None:
