@@ -110,6 +110,22 @@ def test_make_demo_default_runs_the_shipped_bundles_beside_the_classical_control
     assert rc == 0 and metrics["success"], metrics["failure"]
 
 
+def test_the_shipped_disturbed_followers_hold_the_formation_round_a_sharp_corner():
+    """Mission seed 224 with the disturbance: the group path turns by ~115 degrees two cells after
+    the loading point. With the core's leader (1.5 rad/s) robot 0's reference swung round at up to
+    180 mm/s and the bundled disturbed point follower fell 172 mm behind (the abort is 170 mm);
+    the mission's leader (`mrt_envs.mission.mission_leader`) turns slowly enough."""
+    from mrt_envs.mission import run_mission
+
+    if not bundled.available(SHIPPED_DIR):
+        pytest.skip("no policy is bundled")
+    roles = dict(planner=make_policy("planner", "bundled", planner_fallback="astar"),
+                 path_follower=make_policy("path_follower", "bundled", disturbance=True),
+                 point_follower=make_policy("point_follower", "bundled", disturbance=True))
+    r = run_mission(224, disturbance=True, **roles)
+    assert r.success, r.failure
+
+
 # ----------------------------------------------------------------------------- the builder, on tiny checkpoints
 
 TINY = {  # a few hundred frames each: real checkpoints, not trained to solve anything

@@ -17,6 +17,7 @@ from mrt_envs.mission import (
     MissionSequencer,
     Phase,
     line_errors,
+    mission_leader,
     run_mission,
     sample_scenario,
 )
@@ -230,6 +231,30 @@ def test_two_robots_waiting_at_each_others_slots_do_not_wait_for_ever():
     arrived = {int(e.message.split()[1]) for e in r.events if "arrived at its slot" in e.message and e.step >= aside[0].step}
     assert int(aside[0].message.split()[1]) in arrived, r.events
     assert r.safety()["min_robot_distance_mm"] >= MissionConfig().yield_holding_mm - 10.0
+
+
+def test_the_mission_leader_turns_no_reference_faster_than_it_cruises():
+    from mrt_envs.core.drive import LeaderConfig
+
+    base = LeaderConfig()
+    regular = torch.tensor([[120.0, 0.0], [-60.0, 103.923], [-60.0, -103.923]])
+    assert mission_leader(regular).turn_max_rad_s == pytest.approx(base.speed_mm_s / 120.0)
+    assert mission_leader(2 * regular).turn_max_rad_s == pytest.approx(base.speed_mm_s / 240.0)
+    slow = LeaderConfig(turn_max_rad_s=0.1)  # a leader that already turns slower keeps its rate
+    assert mission_leader(regular, slow) == slow
+    # in the mission: every reference moves relative to the leader (its turn swinging it round)
+    # at most at the leader's cruise speed, so a turn in place moves none faster than that
+    def swing(result):
+        form = ~torch.isnan(result.leader[:, 0])
+        lead, refs = result.leader[form], result.references[form]
+        rel = (refs[1:] - refs[:-1]) - (lead[1:, :2] - lead[:-1, :2]).unsqueeze(1)
+        return float(torch.linalg.vector_norm(rel, dim=2).max()) / result.dt_s  # mm/s
+
+    r = run_mission(SEED, disturbance=True)
+    assert r.success, r.failure
+    assert base.speed_mm_s * 0.9 < swing(r) <= base.speed_mm_s * 1.001  # the cap binds at a corner
+    # the core's default leader (1.5 rad/s) swung them at up to 180 mm/s
+    assert swing(run_mission(SEED, disturbance=True, leader=base)) > 1.5 * base.speed_mm_s
 
 
 @pytest.mark.parametrize(

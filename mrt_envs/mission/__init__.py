@@ -16,7 +16,8 @@ delivery point:
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
    inflated for the whole formation;
-4. FORMATION: the PID leader drives that path, every robot tracks the leader's pose composed
+4. FORMATION: the PID leader drives that path (its turn rate capped so that no robot's reference
+   moves faster than the leader cruises: `mission_leader`), every robot tracks the leader's pose composed
    with its offset (Kanayama by default, a learned PointFollow policy later), until the leader
    is at the delivery point and every robot has settled on its reference.
 
@@ -60,11 +61,11 @@ from mrt_envs.mission.planning import (
 )
 from mrt_envs.mission.record import MissionRecorder, MissionResult, collisions, line_errors, safety_rules
 from mrt_envs.mission.scenario import MissionScenario, sample_scenario
-from mrt_envs.mission.sequencer import MissionEvent, MissionSequencer, Phase, PhaseRecord, Policy, mission_kanayama
+from mrt_envs.mission.sequencer import MissionEvent, MissionSequencer, Phase, PhaseRecord, Policy, mission_kanayama, mission_leader
 from mrt_envs.mission.sim import SimRobots, run_mission
 
 __all__ = [
-    "mission_kanayama",
+    "mission_kanayama", "mission_leader",
     "AStarPlanner", "Cell", "MissionConfig", "MissionEvent", "MissionMap", "MissionRecorder", "MissionResult",
     "MissionScenario", "MissionSequencer", "Phase", "PhaseRecord", "Planner", "Policy", "SimRobots", "cell_centre",
     "cell_of", "cells_to_waypoints", "collisions", "default_offsets", "footprint_cells", "formation_slots",

@@ -10,6 +10,7 @@ Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`).
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import time
@@ -85,6 +86,23 @@ def mission_kanayama(robot: RobotConfig | None = None, config: MissionConfig | N
     return Kanayama(robot=robot or RobotConfig(), seek_soft_mm=(config or MissionConfig()).settle_seek_soft_mm)
 
 
+def mission_leader(offsets_mm: torch.Tensor, leader: LeaderConfig | None = None) -> LeaderConfig:
+    """The mission's virtual leader (the sequencer's default): `leader` (default `LeaderConfig()`)
+    with its turn rate capped at `speed_mm_s` / the farthest offset, so that turning in place at a
+    corner of the group path moves no robot's reference faster than the leader cruises.
+
+    At the default 1.5 rad/s a corner swept the reference of a robot 120 mm out at 180 mm/s, near
+    the cars' 200 mm/s top speed: with the disturbance the outer robot fell up to 150-170 mm behind
+    (mission seed 224: the bundled disturbed point follower 172 mm, past the 170 mm abort; Kanayama
+    153 mm). Capped (80 / 120 = 0.67 rad/s) the reference moves at most at 80 mm/s.
+    """
+    base = leader or LeaderConfig()
+    reach = float(torch.linalg.vector_norm(torch.as_tensor(offsets_mm, dtype=torch.float32), dim=1).max())
+    if reach <= 0.0:
+        return base
+    return dataclasses.replace(base, turn_max_rad_s=min(base.turn_max_rad_s, base.speed_mm_s / reach))
+
+
 class MissionSequencer:
     """The four mission phases as a state machine fed with measured poses (see the module docstring).
 
@@ -100,7 +118,8 @@ class MissionSequencer:
             ([1, n, 7 + 2 k] when it has a `preview_steps` attribute k: the core previews k steps)
             (default `Kanayama`).
         robot, leader, follow, track: the core's configs (`RobotConfig`, `LeaderConfig`,
-            `FollowConfig`, `TrackConfig`); `robot.dt_s` is the update period.
+            `FollowConfig`, `TrackConfig`); `robot.dt_s` is the update period; the default
+            leader is `mission_leader(offsets)` (its turn rate capped for the offsets).
         config: `MissionConfig`.
 
     After each `update`: `phase`, `done`, `success`, `failure` (a reason, or None), `events`,
@@ -132,7 +151,8 @@ class MissionSequencer:
         self.planner = planner or AStarPlanner()
         self.path_follower = path_follower or PurePursuit(robot=self.robot)
         self.point_follower = point_follower or mission_kanayama(self.robot, self.cfg)
-        self.leader_cfg, self.follow_cfg, self.track_cfg = leader or LeaderConfig(), follow or FollowConfig(), track or TrackConfig()
+        self.leader_cfg = leader or mission_leader(self.offsets)
+        self.follow_cfg, self.track_cfg = follow or FollowConfig(), track or TrackConfig()
         self.dt = self.robot.dt_s
         self.loading = (float(loading_xy[0]), float(loading_xy[1]))
         self.delivery = (float(delivery_xy[0]), float(delivery_xy[1]))
