@@ -257,6 +257,35 @@ def test_the_mission_leader_turns_no_reference_faster_than_it_cruises():
     assert swing(run_mission(SEED, disturbance=True, leader=base)) > 1.5 * base.speed_mm_s
 
 
+def test_the_wall_rule_slows_a_robot_to_the_radius_line_and_lets_it_turn_or_leave():
+    from mrt_envs.dynamics import RobotConfig
+    from mrt_envs.mission.follow import keep_off_walls
+
+    cfg, robot = MissionConfig(), RobotConfig()  # look-ahead 0.2 s, radius 50 mm
+    # x, y, heading; 60 mm off the left edge (x = 0) unless said
+    poses = torch.tensor([
+        [60.0, 600.0, math.pi],  # facing the edge, forward 100 mm/s: 20 mm ahead -> 10 mm allowed, 50 mm/s
+        [60.0, 600.0, 0.0],  # facing away, in reverse: the same
+        [60.0, 600.0, 0.0],  # facing away, forward -> drives
+        [40.0, 600.0, 0.0],  # already inside the radius, forward -> drives away
+        [40.0, 600.0, 0.0],  # ... in reverse -> stopped
+        [1000.0, 1140.0, math.pi / 2],  # 60 mm off the bottom edge (y = 1200), facing it: 50 mm/s
+        [1000.0, 1140.0, 0.0],  # along that edge -> drives
+        [60.0, 1140.0, 0.75 * math.pi],  # a corner, both edges 60 mm off, heading into both
+        [50.0, 600.0, math.pi],  # on the radius line, facing the edge -> stopped
+    ])
+    commands = torch.tensor([[100.0, 1.0], [-100.0, -0.5], [100.0, 0.0], [100.0, 0.0], [-50.0, 0.3], [100.0, 0.0],
+                             [150.0, 0.0], [100.0, 0.2], [80.0, 0.0]])
+    out, stopped = keep_off_walls(poses, commands, (2000.0, 1200.0), cfg, robot)
+    torch.testing.assert_close(out[:, 0], torch.tensor([50.0, -50.0, 100.0, 100.0, 0.0, 50.0, 150.0, 100.0 * 10 / (20 * 0.5 ** 0.5), 0.0]))
+    assert stopped.tolist() == [False, False, False, False, True, False, False, False, True]
+    assert torch.equal(out[:, 1], commands[:, 1])  # turns kept
+    # what it allows lands the look-ahead on the radius line, no closer
+    ahead = poses[:, :2] + (out[:, :1] * cfg.yield_lookahead_s) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
+    edge = torch.stack((ahead[:, 0], 2000 - ahead[:, 0], ahead[:, 1], 1200 - ahead[:, 1]), dim=1).amin(dim=1)
+    assert bool((edge[[0, 1, 5, 7, 8]] >= robot.radius_mm - 1e-3).all())
+
+
 @pytest.mark.parametrize(
     "robot, moved_to, failure",
     [(1, (60.0, 0.0), "SAFETY: robots 0 and 1 came 60 mm apart at step 1"), (2, None, "SAFETY: robot 2's centre left the arena at step 1")],

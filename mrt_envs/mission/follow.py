@@ -1,6 +1,7 @@
 """Phase 2's rules (FOLLOW_TO_LOADING) as plain functions: how a robot on its way to its slot
 moves (`Motion`), the holding robots' alignment turn (`align_turn`), the keep-apart rule that
-makes a robot yield (`keep_apart`, `keep_mm`) and the grid cells near robots (`cells_near`).
+makes a robot yield (`keep_apart`, `keep_mm`), the wall rule (`keep_off_walls`) and the grid
+cells near robots (`cells_near`).
 
 `mrt_envs.mission.sequencer.MissionSequencer` holds the state these functions read and update.
 Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`).
@@ -81,6 +82,39 @@ def keep_apart(poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tenso
         elif float(v[i]) != 0.0:
             will_be[i] = ahead[i]
     return commands, stopped
+
+
+def keep_off_walls(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[float, float], cfg: MissionConfig,
+                   robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Phase 2's wall rule on the commands [n, 2]: (commands with the speeds toward the walls cut,
+    [n] bool the robots stopped by it).
+
+    Each robot's centre, `yield_lookahead_s` ahead at its commanded speed (forward or in
+    reverse), must stay at least one body radius (`RobotConfig.radius_mm`) off every edge of the
+    arena (`arena_mm` = (width, height)): where it would come closer, and closer than it is now,
+    its speed is scaled down until that look-ahead lands on the radius line (to 0, a stop, if it
+    stands on or inside it). Turns are kept. A slot can lie near that line (59 mm off an edge for
+    a loading point by a wall): scaled, not stopped, a robot still creeps onto it. Pure pursuit
+    drives forward along paths kept a body radius off the walls; a learned follower may reverse
+    to turn round, and did into the wall (mission seed 21: a robot starting 75 mm off the bottom
+    edge reversed to 0.3 mm of it).
+    """
+    v = commands[:, 0].clamp(-robot.v_max_mm_s, robot.v_max_mm_s)
+    xy = poses[:, :2]
+    ahead = xy + (v * cfg.yield_lookahead_s).unsqueeze(1) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
+    w, h = arena_mm
+
+    def edges(p: torch.Tensor) -> torch.Tensor:  # [n, 4] distance of each centre to each edge
+        return torch.stack((p[:, 0], w - p[:, 0], p[:, 1], h - p[:, 1]), dim=1)
+
+    now, nxt = edges(xy), edges(ahead)
+    closing = (nxt < robot.radius_mm) & (nxt < now)  # [n, 4]: edges the look-ahead closes in on
+    # the share of the speed that keeps each such edge's distance at the radius (linear in v)
+    share = ((now - robot.radius_mm) / (now - nxt).clamp(min=1e-9)).clamp(0.0, 1.0)
+    scale = torch.where(closing, share, torch.ones_like(share)).amin(dim=1)
+    commands = commands.clone()
+    commands[:, 0] = commands[:, 0] * scale
+    return commands, closing.any(dim=1) & (scale == 0.0) & (v != 0.0)
 
 
 def cells_near(shape: tuple[int, int], xy: torch.Tensor, radius_mm: float | torch.Tensor, cell_mm: float = CELL_MM) -> np.ndarray:

@@ -26,7 +26,7 @@ from mrt_envs.dynamics import RobotConfig
 from mrt_envs.geometry import CELL_MM, cells_to_mm, wrap_angle
 from mrt_envs.maps import cost_to_go
 from mrt_envs.mission.config import MissionConfig
-from mrt_envs.mission.follow import Motion, align_turn, cells_near, keep_apart
+from mrt_envs.mission.follow import Motion, align_turn, cells_near, keep_apart, keep_off_walls
 from mrt_envs.mission.follow import keep_mm as keep_mm_of
 from mrt_envs.mission.planning import (
     AStarPlanner,
@@ -399,9 +399,12 @@ class MissionSequencer:
         return None
 
     def _yield(self, poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tensor) -> torch.Tensor:
-        """The keep-apart rule (`follow.keep_apart`) on the commands; a robot kept waiting
-        `yield_max_s` plans again around the others (`_replan_around_robots`)."""
+        """The keep-apart rule (`follow.keep_apart`) and the wall rule (`follow.keep_off_walls`)
+        on the commands; a robot kept waiting `yield_max_s` plans again around the others
+        (`_replan_around_robots`)."""
         commands, stopped = keep_apart(poses, commands, holding, self.cfg, self.robot)
+        commands, at_wall = keep_off_walls(poses, commands, self.arena.size_mm, self.cfg, self.robot)
+        stopped = stopped | at_wall
         self._waited = torch.where(stopped, self._waited + 1, torch.zeros_like(self._waited))
         for i in torch.nonzero(self._waited * self.dt >= self.cfg.yield_max_s).flatten().tolist():
             self._waited[i] = 0
