@@ -11,7 +11,8 @@ delivery point:
    robot drives closer to another than `MissionConfig.yield_distance_mm` (the thesis has no
    such coordination); a robot kept waiting plans again around the robots in its way, or a
    robot holding its slot (or one waiting at its slot, itself kept waiting at the other's) steps
-   aside to let it in. A mission whose robots break the deploy
+   aside to let it in; no robot's speed toward an arena edge brings its centre within a body
+   radius of it (`follow.keep_off_walls`). A mission whose robots break the deploy
    loop's stop rules (`safety_rules`) fails, as on the hardware;
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
