@@ -38,8 +38,8 @@ wheel commands, so the simulation (`run_mission`) and the hardware loop run the 
 
 Formation goals: robot i's slot at the loading point is the loading point composed with its
 offset (`mrt_envs.geometry.compose`), with the leader's heading at loading equal to the
-direction of the group path's first move (what `Leader.reset` gives the leader), so the
-references of phase 4 start exactly on the slots. The sequencer asks the planner for the group
+direction from the loading cell to the group path's first waypoint (`path_heading`: what
+`Leader.reset` gives the leader), so the references of phase 4 start exactly on the slots. The sequencer asks the planner for the group
 path once at construction to fix that heading, and again in phase 3 (a planner that sees a
 changed map then may change it; with A* it is the same path).
 

@@ -1,6 +1,7 @@
 """Phase 2's rules (FOLLOW_TO_LOADING) as plain functions: how a robot on its way to its slot
 moves (`Motion`), the holding robots' alignment turn (`align_turn`), the keep-apart rule that
-makes a robot yield (`keep_apart`, `keep_mm`), the wall rule (`keep_off_walls`) and the grid
+makes a robot yield (`keep_apart`, `keep_mm`), the clearance rule off walls and obstacles
+(`keep_clear`) and the grid
 cells near robots (`cells_near`).
 
 `mrt_envs.mission.sequencer.MissionSequencer` holds the state these functions read and update.
@@ -84,37 +85,59 @@ def keep_apart(poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tenso
     return commands, stopped
 
 
-def keep_off_walls(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[float, float], cfg: MissionConfig,
-                   robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Phase 2's wall rule on the commands [n, 2]: (commands with the speeds toward the walls cut,
-    [n] bool the robots stopped by it).
+OBSTACLE_SAMPLES = 32  # points along each look-ahead checked against the obstacles (about 1 mm apart at top speed)
 
-    Each robot's centre, `yield_lookahead_s` ahead at its commanded speed (forward or in
-    reverse), must stay at least one body radius (`RobotConfig.radius_mm`) off every edge of the
-    arena (`arena_mm` = (width, height)): where it would come closer, and closer than it is now,
-    its speed is scaled down until that look-ahead lands on the radius line (to 0, a stop, if it
-    stands on or inside it). Turns are kept. A slot can lie near that line (59 mm off an edge for
-    a loading point by a wall): scaled, not stopped, a robot still creeps onto it. Pure pursuit
-    drives forward along paths kept a body radius off the walls; a learned follower may reverse
-    to turn round, and did into the wall (mission seed 21: a robot starting 75 mm off the bottom
-    edge reversed to 0.3 mm of it).
+
+def rect_distance(xy: torch.Tensor, rects_mm: torch.Tensor) -> torch.Tensor:
+    """[..., K] distance from each point [..., 2] to each axis-aligned rectangle [K, 4] (x0, y0,
+    x1, y1) [mm]; 0 inside."""
+    x, y = xy[..., :1], xy[..., 1:2]
+    dx = torch.maximum(rects_mm[:, 0] - x, x - rects_mm[:, 2]).clamp(min=0.0)
+    dy = torch.maximum(rects_mm[:, 1] - y, y - rects_mm[:, 3]).clamp(min=0.0)
+    return torch.hypot(dx, dy)
+
+
+def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[float, float], rects_mm: torch.Tensor,
+               cfg: MissionConfig, robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Phase 2's clearance rule on the commands [n, 2]: (commands with the speeds toward the walls
+    and obstacles cut, [n] bool the robots stopped by it).
+
+    Each robot's centre, on its way `yield_lookahead_s` ahead at its commanded speed (forward or
+    in reverse), must stay at least one body radius (`RobotConfig.radius_mm`) off every edge of
+    the arena (`arena_mm` = (width, height)) and off every obstacle (`rects_mm` [K, 4] (x0, y0,
+    x1, y1) mm): where it would come closer, and closer than it is now, its speed is scaled down
+    until that look-ahead stops on the radius line (to 0, a stop, if it stands on or inside it).
+    Exact for the edges (the distance is linear in the speed); for the obstacles the way is
+    checked at `OBSTACLE_SAMPLES` points and the speed cut to the last one that clears. Turns
+    are kept. A slot can lie near the line (59 mm off an edge for a loading point by a wall):
+    scaled, not stopped, a robot still creeps onto it. Pure pursuit drives forward along paths
+    kept a body radius off walls and obstacles; a learned follower may reverse to turn round,
+    and did (mission seed 21: a robot starting 75 mm off the bottom edge reversed to 0.3 mm of
+    it; seed 41: one 75 mm off an obstacle reversed to 0.3 mm of it).
     """
     v = commands[:, 0].clamp(-robot.v_max_mm_s, robot.v_max_mm_s)
     xy = poses[:, :2]
-    ahead = xy + (v * cfg.yield_lookahead_s).unsqueeze(1) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
+    step = (v * cfg.yield_lookahead_s).unsqueeze(1) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
     w, h = arena_mm
 
     def edges(p: torch.Tensor) -> torch.Tensor:  # [n, 4] distance of each centre to each edge
         return torch.stack((p[:, 0], w - p[:, 0], p[:, 1], h - p[:, 1]), dim=1)
 
-    now, nxt = edges(xy), edges(ahead)
+    now, nxt = edges(xy), edges(xy + step)
     closing = (nxt < robot.radius_mm) & (nxt < now)  # [n, 4]: edges the look-ahead closes in on
     # the share of the speed that keeps each such edge's distance at the radius (linear in v)
     share = ((now - robot.radius_mm) / (now - nxt).clamp(min=1e-9)).clamp(0.0, 1.0)
     scale = torch.where(closing, share, torch.ones_like(share)).amin(dim=1)
+    rects = torch.as_tensor(rects_mm, dtype=xy.dtype).reshape(-1, 4)
+    if rects.shape[0] > 0:
+        f = torch.linspace(0.0, 1.0, OBSTACLE_SAMPLES + 1, dtype=xy.dtype)  # [S + 1]
+        d = rect_distance(xy.unsqueeze(1) + f.view(1, -1, 1) * step.unsqueeze(1), rects)  # [n, S + 1, K]
+        ok = ((d >= robot.radius_mm) | (d >= d[:, :1])).all(dim=2)  # [n, S + 1]; f = 0 always ok
+        first_bad = torch.where(ok, OBSTACLE_SAMPLES + 1, torch.arange(OBSTACLE_SAMPLES + 1)).amin(dim=1)
+        scale = torch.minimum(scale, f[(first_bad - 1).clamp(min=0)])
     commands = commands.clone()
     commands[:, 0] = commands[:, 0] * scale
-    return commands, closing.any(dim=1) & (scale == 0.0) & (v != 0.0)
+    return commands, (scale == 0.0) & (v != 0.0)
 
 
 def cells_near(shape: tuple[int, int], xy: torch.Tensor, radius_mm: float | torch.Tensor, cell_mm: float = CELL_MM) -> np.ndarray:

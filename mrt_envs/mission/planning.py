@@ -54,7 +54,8 @@ class MissionMap:
     free_robot: [R, C] bool, where one robot may stand: obstacles inflated and the wall kept
         clear by its body radius (`footprint_cells` of one robot), so its body stays in the arena.
     free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear.
-    obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing; may be [0, 4].
+    obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing and for phase 2's
+        clearance rule (`follow.keep_clear`); may be [0, 4] (then that rule sees only the walls).
     group_clearance_mm: the clearance `free_group` was inflated with (`footprint_cells`), kept
         so that a run log can say which group grid its mission planned on.
     """
@@ -153,12 +154,20 @@ def nearest_free(free: np.ndarray, cell: Cell) -> Cell:
     return int(fr[k]), int(fc[k])
 
 
-def path_heading(path: Sequence[Cell]) -> float:
-    """Heading [rad] of a cell path's first move (0 for a one-cell path), as `Leader.reset` sets it."""
+def path_heading(path: Sequence[Cell], stride: int = 1) -> float:
+    """Heading [rad] from a cell path's first cell to its first waypoint (`cells_to_waypoints`
+    with `stride`; 0 for a one-cell path): the heading `Leader.reset` gives a leader started on
+    that path's waypoints, so slots placed with it are where phase 4's references start.
+
+    Not the first move: with the leader's stride 3 a path that steps diagonally and then
+    straight (or, a learned planner's, zigzags) heads elsewhere (mission seed 750: the first move
+    at -135 deg, the leader at +135 deg, every reference 150-170 mm off its slot)."""
     if len(path) < 2:
         return 0.0
-    (r0, c0), (r1, c1) = path[0], path[1]
-    return math.atan2(r1 - r0, c1 - c0)
+    (r0, c0) = path[0]
+    wp, _ = cells_to_waypoints(path, None, stride)
+    x0, y0 = cell_centre((r0, c0))
+    return math.atan2(float(wp[0, 1]) - y0, float(wp[0, 0]) - x0)
 
 
 def formation_slots(centre_xy: Sequence[float], heading_rad: float, offsets_mm: torch.Tensor) -> torch.Tensor:

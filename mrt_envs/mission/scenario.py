@@ -56,7 +56,7 @@ def sample_scenario(
         arena = MissionMap.from_obstacles(maps.obstacles[0], map_cfg, offsets, robot, cfg.group_clearance_mm)
         loading, delivery = tuple(maps.start[0].tolist()), tuple(maps.goal[0].tolist())
         group = astar(arena.free_group, loading, delivery)
-        goals = formation_slots(cell_centre(loading), path_heading(group), offsets)
+        goals = formation_slots(cell_centre(loading), path_heading(group, cfg.group_waypoint_stride), offsets)
         goal_cells = [cell_of(g) for g in goals]
         free = arena.free_robot
         # Candidates on the robot grid without its wall border, whose cells are then refused: the

@@ -26,7 +26,7 @@ from mrt_envs.dynamics import RobotConfig
 from mrt_envs.geometry import CELL_MM, cells_to_mm, wrap_angle
 from mrt_envs.maps import cost_to_go
 from mrt_envs.mission.config import MissionConfig
-from mrt_envs.mission.follow import Motion, align_turn, cells_near, keep_apart, keep_off_walls
+from mrt_envs.mission.follow import Motion, align_turn, cells_near, keep_apart, keep_clear
 from mrt_envs.mission.follow import keep_mm as keep_mm_of
 from mrt_envs.mission.planning import (
     AStarPlanner,
@@ -146,6 +146,8 @@ class MissionSequencer:
         self.cfg = config or MissionConfig()
         self.robot = robot or RobotConfig()
         self.arena = arena
+        r, c, hh, ww = arena.obstacles.reshape(-1, 4).double().unbind(1)  # (row, col, height, width) cells -> (x0, y0, x1, y1) mm
+        self._obstacles_mm = (torch.stack((c, r, c + ww, r + hh), dim=1) * CELL_MM).float()
         self.offsets = default_offsets(offsets_mm, self.cfg.formation_radius_mm)
         self.n = self.offsets.shape[0]
         self.planner = planner or AStarPlanner()
@@ -174,11 +176,11 @@ class MissionSequencer:
         self.phase = Phase.PLAN_TO_LOADING
         self.step = 0  # updates so far
         self.events: list[MissionEvent] = []
-        # Fix the formation heading at loading from the group path's first move.
+        # Fix the formation heading at loading: the leader's, from the group path's first waypoint.
         probe = self._plan(arena.free_group, self.loading_cell, self.delivery_cell)
         if probe is None:
             raise ValueError(f"no group path from loading {self.loading} to delivery {self.delivery} mm for the formation")
-        self.formation_heading = path_heading(probe)
+        self.formation_heading = path_heading(probe, self.cfg.group_waypoint_stride)
         self.goals = formation_slots(cell_centre(self.loading_cell), self.formation_heading, self.offsets)
         for i, g in enumerate(self.goals):
             r, c = cell_of(g)
@@ -399,12 +401,12 @@ class MissionSequencer:
         return None
 
     def _yield(self, poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tensor) -> torch.Tensor:
-        """The keep-apart rule (`follow.keep_apart`) and the wall rule (`follow.keep_off_walls`)
+        """The keep-apart rule (`follow.keep_apart`) and the clearance rule (`follow.keep_clear`)
         on the commands; a robot kept waiting `yield_max_s` plans again around the others
         (`_replan_around_robots`)."""
         commands, stopped = keep_apart(poses, commands, holding, self.cfg, self.robot)
-        commands, at_wall = keep_off_walls(poses, commands, self.arena.size_mm, self.cfg, self.robot)
-        stopped = stopped | at_wall
+        commands, blocked = keep_clear(poses, commands, self.arena.size_mm, self._obstacles_mm, self.cfg, self.robot)
+        stopped = stopped | blocked
         self._waited = torch.where(stopped, self._waited + 1, torch.zeros_like(self._waited))
         for i in torch.nonzero(self._waited * self.dt >= self.cfg.yield_max_s).flatten().tolist():
             self._waited[i] = 0
