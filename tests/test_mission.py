@@ -314,8 +314,14 @@ def test_the_clearance_rule_keeps_the_look_ahead_a_radius_off_obstacles():
     f = torch.linspace(0, 1, 201).view(1, -1, 1)
     way = poses[:, None, :2] + f * (out[:, :1] * cfg.yield_lookahead_s * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), 1))[:, None]
     d = rect_distance(way, rects)[..., 0]
-    assert float(d[[0, 1, 2, 3, 6]].min()) >= robot.radius_mm - 0.5
+    assert float(d[[0, 1, 2, 6]].min()) >= robot.radius_mm - 0.5 and float(d[3, -1]) >= robot.radius_mm - 0.5
     assert float((d[5, 1:] - d[5, :-1]).min()) >= 0.0  # the one inside drives only away
+    # mission seed 310: robot 0 started 50.04 mm off an obstacle's corner, its way grazing it at
+    # 49.8 mm; cut to the first way point that did not clear it never moved
+    corner = torch.tensor([[300.0, 500.0, 400.0, 600.0]])
+    graze = torch.tensor([[269.22, 460.54, -0.5673]])
+    out, stopped = keep_clear(graze, torch.tensor([[100.0, 0.0]]), (2000.0, 1200.0), corner, cfg, robot)
+    assert not bool(stopped[0]) and float(out[0, 0]) == 100.0
 
 
 @pytest.mark.parametrize("path", [

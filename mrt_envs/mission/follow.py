@@ -85,7 +85,7 @@ def keep_apart(poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tenso
     return commands, stopped
 
 
-OBSTACLE_SAMPLES = 32  # points along each look-ahead checked against the obstacles (about 1 mm apart at top speed)
+OBSTACLE_SAMPLES = 32  # speeds tried against the obstacles, 0 to the commanded one (look-ahead points ~1 mm apart at top speed)
 
 
 def rect_distance(xy: torch.Tensor, rects_mm: torch.Tensor) -> torch.Tensor:
@@ -102,14 +102,15 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     """Phase 2's clearance rule on the commands [n, 2]: (commands with the speeds toward the walls
     and obstacles cut, [n] bool the robots stopped by it).
 
-    Each robot's centre, on its way `yield_lookahead_s` ahead at its commanded speed (forward or
-    in reverse), must stay at least one body radius (`RobotConfig.radius_mm`) off every edge of
+    Each robot's centre, `yield_lookahead_s` ahead at its commanded speed (forward or in
+    reverse), must stay at least one body radius (`RobotConfig.radius_mm`) off every edge of
     the arena (`arena_mm` = (width, height)) and off every obstacle (`rects_mm` [K, 4] (x0, y0,
-    x1, y1) mm): where it would come closer, and closer than it is now, its speed is scaled down
-    until that look-ahead stops on the radius line (to 0, a stop, if it stands on or inside it).
-    Exact for the edges (the distance is linear in the speed); for the obstacles the way is
-    checked at `OBSTACLE_SAMPLES` points and the speed cut to the last one that clears. Turns
-    are kept. A slot can lie near the line (59 mm off an edge for a loading point by a wall):
+    x1, y1) mm): where that look-ahead point would come closer, and closer than it is now, its
+    speed is scaled down until the point lands on the radius line (to 0, a stop, if it stands on
+    or inside it). Exact for the edges (the distance is linear in the speed); for the obstacles
+    `OBSTACLE_SAMPLES` speeds from 0 to the commanded one are tried and the highest whose point
+    clears is kept, so a way that grazes a corner may dip a few mm inside the line on its way
+    past. Turns are kept. A slot can lie near the line (59 mm off an edge for a loading point by a wall):
     scaled, not stopped, a robot still creeps onto it. Pure pursuit drives forward along paths
     kept a body radius off walls and obstacles; a learned follower may reverse to turn round,
     and did (mission seed 21: a robot starting 75 mm off the bottom edge reversed to 0.3 mm of
@@ -133,8 +134,12 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
         f = torch.linspace(0.0, 1.0, OBSTACLE_SAMPLES + 1, dtype=xy.dtype)  # [S + 1]
         d = rect_distance(xy.unsqueeze(1) + f.view(1, -1, 1) * step.unsqueeze(1), rects)  # [n, S + 1, K]
         ok = ((d >= robot.radius_mm) | (d >= d[:, :1])).all(dim=2)  # [n, S + 1]; f = 0 always ok
-        first_bad = torch.where(ok, OBSTACLE_SAMPLES + 1, torch.arange(OBSTACLE_SAMPLES + 1)).amin(dim=1)
-        scale = torch.minimum(scale, f[(first_bad - 1).clamp(min=0)])
+        # the largest share whose look-ahead point clears: past a corner the way may dip a few mm
+        # inside the line between the samples' ends (a 40 mm look-ahead grazing a corner: ~4 mm),
+        # where taking the first sample that does not clear stopped a robot starting 50.04 mm
+        # off an obstacle for good (mission seed 310: its way passed the corner at 49.8 mm)
+        last_ok = torch.where(ok, torch.arange(OBSTACLE_SAMPLES + 1), 0).amax(dim=1)
+        scale = torch.minimum(scale, f[last_ok])
     commands = commands.clone()
     commands[:, 0] = commands[:, 0] * scale
     return commands, (scale == 0.0) & (v != 0.0)
