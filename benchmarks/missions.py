@@ -16,7 +16,8 @@ of the mission's (``mission_leader``, turn rate capped at cruise speed / farthes
 ablation of that cap. Per row: success with its 95 % Wilson interval and the failed seeds by
 phase; over the successful missions, the per-mission largest formation line error |e| (median,
 90th percentile, worst) and mean |e| (median); the closest any robot centre came to an arena edge
-and to an obstacle (the cars' body radius is 50 mm); steps (median). The default seeds 300-499
+and to an obstacle in any phase (the cars' body radius is 50 mm; phase 2's clearance rule keeps a
+look-ahead a radius off, phase 4 has none); steps (median). The default seeds 300-499
 are used by no other benchmark or test. Results: benchmarks/results/missions/<leader>.json, and
 the section of benchmarks/RESULTS.md between the missions markers (every JSON there).
 """
@@ -132,7 +133,10 @@ def tables(records: list[dict[str, Any]]) -> list[str]:
              "farthest offset, 0.67 rad/s), core = the core's `LeaderConfig()` (1.5 rad/s), the ablation. Over the "
              "successful missions: each mission's largest formation line error |e| (median, 90th percentile, worst "
              "over missions) and its mean |e| (median); clearances: the closest any robot centre came to an arena "
-             "edge / an obstacle over all missions (body radius 50 mm). Success with its 95 % Wilson interval.", ""]
+             "edge / an obstacle over all missions and phases (body radius 50 mm): phase 2's clearance rule "
+             "(`mrt_envs.mission.follow.keep_clear`) keeps a robot's look-ahead a radius off both; phase 4 has no "
+             "such rule, and a robot tracking its formation reference can come closer there. Success with its "
+             "95 % Wilson interval.", ""]
     for rec in records:
         a, b = rec["seeds"]
         lines += [f"Seeds {a}-{b}, leader {rec['leader']}; machine: {rec['machine']}; commit {rec['commit']}. "
