@@ -271,7 +271,7 @@ def test_the_clearance_rule_slows_a_robot_to_the_radius_line_off_walls_and_lets_
         [60.0, 600.0, 0.0],  # facing away, in reverse: the same
         [60.0, 600.0, 0.0],  # facing away, forward -> drives
         [40.0, 600.0, 0.0],  # already inside the radius, forward -> drives away
-        [40.0, 600.0, 0.0],  # ... in reverse -> stopped
+        [40.0, 600.0, 0.0],  # ... in reverse: placed inside, left free
         [1000.0, 1140.0, math.pi / 2],  # 60 mm off the bottom edge (y = 1200), facing it: 50 mm/s
         [1000.0, 1140.0, 0.0],  # along that edge -> drives
         [60.0, 1140.0, 0.75 * math.pi],  # a corner, both edges 60 mm off, heading into both
@@ -280,8 +280,8 @@ def test_the_clearance_rule_slows_a_robot_to_the_radius_line_off_walls_and_lets_
     commands = torch.tensor([[100.0, 1.0], [-100.0, -0.5], [100.0, 0.0], [100.0, 0.0], [-50.0, 0.3], [100.0, 0.0],
                              [150.0, 0.0], [100.0, 0.2], [80.0, 0.0]])
     out, stopped = keep_clear(poses, commands, (2000.0, 1200.0), torch.zeros(0, 4), cfg, robot)
-    torch.testing.assert_close(out[:, 0], torch.tensor([50.0, -50.0, 100.0, 100.0, 0.0, 50.0, 150.0, 100.0 * 10 / (20 * 0.5 ** 0.5), 0.0]))
-    assert stopped.tolist() == [False, False, False, False, True, False, False, False, True]
+    torch.testing.assert_close(out[:, 0], torch.tensor([50.0, -50.0, 100.0, 100.0, -50.0, 50.0, 150.0, 100.0 * 10 / (20 * 0.5 ** 0.5), 0.0]))
+    assert stopped.tolist() == [False, False, False, False, False, False, False, False, True]
     assert torch.equal(out[:, 1], commands[:, 1])  # turns kept
     # what it allows lands the look-ahead on the radius line, no closer
     ahead = poses[:, :2] + (out[:, :1] * cfg.yield_lookahead_s) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
@@ -300,22 +300,21 @@ def test_the_clearance_rule_keeps_the_look_ahead_a_radius_off_obstacles():
         [940.0, 600.0, math.pi],  # facing away, reversing into it: the same
         [940.0, 600.0, math.pi / 2],  # along its side -> drives
         [940.0, 450.0, math.pi / 4],  # diagonally toward its corner (1000, 500), 78 mm off
-        [970.0, 600.0, 0.0],  # 30 mm off (inside the radius), forward into it -> stopped
+        [970.0, 600.0, 0.0],  # 30 mm off (placed inside the radius), forward into it: left free
         [970.0, 600.0, math.pi],  # ... driving away -> drives
         [800.0, 600.0, 0.0],  # far off -> drives
     ])
     commands = torch.tensor([[100.0, 0.5], [-100.0, 0.0], [100.0, 0.0], [200.0, 0.0], [50.0, 1.0], [50.0, 0.0], [200.0, 0.0]])
     out, stopped = keep_clear(poses, commands, (2000.0, 1200.0), rects, cfg, robot)
-    assert stopped.tolist() == [False, False, False, False, True, False, False]
+    assert stopped.tolist() == [False] * 7
     torch.testing.assert_close(out[[0, 1], 0], torch.tensor([50.0, -50.0]), atol=100.0 / 32, rtol=0)  # to a sample
-    assert torch.equal(out[[2, 5, 6]], commands[[2, 5, 6]]) and torch.equal(out[:, 1], commands[:, 1])
+    assert torch.equal(out[[2, 4, 5, 6]], commands[[2, 4, 5, 6]]) and torch.equal(out[:, 1], commands[:, 1])
     assert 0.0 < float(out[3, 0]) < 200.0
     # every point of what it allows stays a radius off (the rows that started outside it)
     f = torch.linspace(0, 1, 201).view(1, -1, 1)
     way = poses[:, None, :2] + f * (out[:, :1] * cfg.yield_lookahead_s * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), 1))[:, None]
     d = rect_distance(way, rects)[..., 0]
     assert float(d[[0, 1, 2, 6]].min()) >= robot.radius_mm - 0.5 and float(d[3, -1]) >= robot.radius_mm - 0.5
-    assert float((d[5, 1:] - d[5, :-1]).min()) >= 0.0  # the one inside drives only away
     # mission seed 310: robot 0 started 50.04 mm off an obstacle's corner, its way grazing it at
     # 49.8 mm; cut to the first way point that did not clear it never moved
     corner = torch.tensor([[300.0, 500.0, 400.0, 600.0]])

@@ -11,9 +11,9 @@ delivery point:
    robot drives closer to another than `MissionConfig.yield_distance_mm` (the thesis has no
    such coordination); a robot kept waiting plans again around the robots in its way, or a
    robot holding its slot (or one waiting at its slot, itself kept waiting at the other's) steps
-   aside to let it in; a robot's speed toward an arena edge or an obstacle is cut so that
-   where it would be `yield_lookahead_s` ahead stays a body radius off it (`follow.keep_clear`;
-   slip can still push a disturbed robot a few mm closer). A mission whose robots break the deploy
+   aside to let it in; a robot's speed toward an arena edge is cut so that where it would be
+   `yield_lookahead_s` ahead stays a body radius off it (`follow.keep_clear`, given no
+   obstacles; slip can still push a disturbed robot a few mm closer). A mission whose robots break the deploy
    loop's stop rules (`safety_rules`) fails, as on the hardware;
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid

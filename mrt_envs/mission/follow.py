@@ -107,7 +107,8 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     the arena (`arena_mm` = (width, height)) and off every obstacle (`rects_mm` [K, 4] (x0, y0,
     x1, y1) mm): where that look-ahead point would come closer, and closer than it is now, its
     speed is scaled down until the point lands on the radius line (to 0, a stop, if it stands on
-    or inside it). Exact for the edges (the distance is linear in the speed); for the obstacles
+    it). A robot already inside the radius of an edge or obstacle (placed there) is left free
+    of it. Exact for the edges (the distance is linear in the speed); for the obstacles
     `OBSTACLE_SAMPLES` speeds from 0 to the commanded one are tried and the highest whose point
     clears is kept, so a way that grazes a corner may dip a few mm inside the line on its way
     past. Turns are kept. A slot can lie near the line (59 mm off an edge for a loading point by a wall):
@@ -125,7 +126,10 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
         return torch.stack((p[:, 0], w - p[:, 0], p[:, 1], h - p[:, 1]), dim=1)
 
     now, nxt = edges(xy), edges(xy + step)
-    closing = (nxt < robot.radius_mm) & (nxt < now)  # [n, 4]: edges the look-ahead closes in on
+    # [n, 4]: edges the look-ahead closes in on, from outside the radius (a robot placed inside
+    # it is left free: held to "only away" it stalled, as the SIL mission of seed 200's issue-13
+    # starts did, with a car 25 mm off an edge whose way ran along it)
+    closing = (nxt < robot.radius_mm) & (nxt < now) & (now >= robot.radius_mm)
     # the share of the speed that keeps each such edge's distance at the radius (linear in v)
     share = ((now - robot.radius_mm) / (now - nxt).clamp(min=1e-9)).clamp(0.0, 1.0)
     scale = torch.where(closing, share, torch.ones_like(share)).amin(dim=1)
@@ -133,7 +137,8 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     if rects.shape[0] > 0:
         f = torch.linspace(0.0, 1.0, OBSTACLE_SAMPLES + 1, dtype=xy.dtype)  # [S + 1]
         d = rect_distance(xy.unsqueeze(1) + f.view(1, -1, 1) * step.unsqueeze(1), rects)  # [n, S + 1, K]
-        ok = ((d >= robot.radius_mm) | (d >= d[:, :1])).all(dim=2)  # [n, S + 1]; f = 0 always ok
+        inside = d[:, :1] < robot.radius_mm  # [n, 1, K]: placed inside the radius already: left free
+        ok = ((d >= robot.radius_mm) | (d >= d[:, :1]) | inside).all(dim=2)  # [n, S + 1]; f = 0 always ok
         # the largest share whose look-ahead point clears: past a corner the way may dip a few mm
         # inside the line between the samples' ends (a 40 mm look-ahead grazing a corner: ~4 mm),
         # where taking the first sample that does not clear stopped a robot starting 50.04 mm

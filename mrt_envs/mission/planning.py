@@ -54,8 +54,7 @@ class MissionMap:
     free_robot: [R, C] bool, where one robot may stand: obstacles inflated and the wall kept
         clear by its body radius (`footprint_cells` of one robot), so its body stays in the arena.
     free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear.
-    obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing and for phase 2's
-        clearance rule (`follow.keep_clear`); may be [0, 4] (then that rule sees only the walls).
+    obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing; may be [0, 4].
     group_clearance_mm: the clearance `free_group` was inflated with (`footprint_cells`), kept
         so that a run log can say which group grid its mission planned on.
     """
