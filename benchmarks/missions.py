@@ -54,14 +54,6 @@ def controllers(name: str, disturbance: bool) -> dict[str, Any]:
                 point_follower=make_policy("point_follower", "bundled", disturbance=disturbance))
 
 
-def obstacles_mm(arena) -> torch.Tensor:
-    """[K, 4] (x0, y0, x1, y1) mm of a `MissionMap`'s obstacle rectangles (row, col, height, width cells)."""
-    from mrt_envs.geometry import CELL_MM
-
-    row, col, h, w = arena.obstacles.reshape(-1, 4).double().unbind(1)
-    return (torch.stack((col, row, col + w, row + h), dim=1) * CELL_MM).float()
-
-
 def one_mission(seed: int, disturbance: bool, policies: dict[str, Any], leader) -> dict[str, Any]:
     from mrt_envs.mission import run_mission, sample_scenario
     from mrt_envs.mission.follow import rect_distance
@@ -69,7 +61,7 @@ def one_mission(seed: int, disturbance: bool, policies: dict[str, Any], leader) 
     scenario = sample_scenario(seed)
     r = run_mission(seed, disturbance=disturbance, scenario=scenario, leader=leader, **policies)
     m = r.metrics()
-    rects = obstacles_mm(scenario.arena)
+    rects = scenario.arena.obstacle_rects_mm()
     obstacle = float(rect_distance(r.poses[:, :, :2], rects).min()) if rects.shape[0] else None
     line = m["formation_line_error_mm"]
     return {"seed": seed, "success": bool(r.success), "phase": None if r.success else str(r.failure).split(":")[0],

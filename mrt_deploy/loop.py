@@ -317,14 +317,19 @@ def path_points_mm(path: Sequence[tuple[int, int]], cell_mm: float) -> np.ndarra
 
 
 def arena_from_detections(det: Detections, cell_mm: float, robot: RobotConfig) -> MissionMap:
-    """The sequencer's planning grids from the camera's occupancy grid and obstacle boxes."""
+    """The sequencer's planning grids from the camera's occupancy grid and obstacle boxes (in
+    cells for drawing; in mm for phase 2's clearance rule: the boxes rounded out to whole cells
+    stand up to a cell closer to the planned paths than the grid the paths were planned on, and
+    the rule stopped robots on their own paths: issue 13's SIL missions of seeds 200 / 206 / 209)."""
     rows, cols = det.grid.shape
     rects = [cells for cells in (box_cells(r, cell_mm, rows, cols) for r in det.obstacles)
              if cells[2] > 0 and cells[3] > 0]
     obstacles = torch.tensor(rects, dtype=torch.long).reshape(-1, 4)
     return MissionMap.from_occupancy(det.grid == OBSTACLE, robot=robot,
                                      robot_inflate_cells=MapConfig().inflate_cells,
-                                     obstacles=obstacles)
+                                     obstacles=obstacles,
+                                     obstacles_mm=torch.tensor([(r.x_mm, r.y_mm, r.x_mm + r.w_mm, r.y_mm + r.h_mm)
+                                                                for r in det.obstacles]).reshape(-1, 4))
 
 
 class DeployLoop:

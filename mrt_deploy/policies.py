@@ -101,8 +101,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from mrt_deploy import bundled as bundles
-from mrt_envs.baselines import PurePursuit
-from mrt_envs.mission.sequencer import mission_kanayama
+from mrt_envs.mission.sequencer import mission_kanayama, mission_pure_pursuit
 from mrt_envs.dynamics import RobotConfig
 from mrt_envs.mission import AStarPlanner, Planner
 
@@ -125,7 +124,7 @@ PLANNER_FALLBACKS = ("none", "astar")
 
 CLASSICAL: dict[str, dict[str, Callable[[RobotConfig], Any]]] = {
     "planner": {"astar": lambda robot: AStarPlanner()},
-    "path_follower": {"purepursuit": lambda robot: PurePursuit(robot=robot)},
+    "path_follower": {"purepursuit": lambda robot: mission_pure_pursuit(robot)},
     "point_follower": {"kanayama": lambda robot: mission_kanayama(robot)},
 }
 

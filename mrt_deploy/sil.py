@@ -66,7 +66,6 @@ from mrt_deploy.vision import (
     load_config,
 )
 from mrt_envs.dynamics import DisturbanceConfig, RobotConfig, twist_from_wheels
-from mrt_envs.geometry import CELL_MM
 from mrt_envs.mission import MissionConfig, MissionMap, MissionScenario, SimRobots, sample_scenario
 
 NOISE_PAD_PX = 64
@@ -224,9 +223,8 @@ def scaled_camera(width_px: int = 1920) -> SyntheticCamera:
 
 
 def obstacle_rects_mm(arena: MissionMap) -> list[Rect]:
-    """The scenario's obstacle rectangles (row, col, h, w cells) in mm."""
-    return [Rect(c * CELL_MM, r * CELL_MM, w * CELL_MM, h * CELL_MM)
-            for r, c, h, w in arena.obstacles.tolist()]
+    """The scenario's obstacle rectangles in mm (`MissionMap.obstacle_rects_mm`)."""
+    return [Rect(x0, y0, x1 - x0, y1 - y0) for x0, y0, x1, y1 in arena.obstacle_rects_mm().tolist()]
 
 
 class SimCamera:

@@ -31,6 +31,16 @@ class PurePursuit:
     heading_err_next, is_last). The curvature of the arc through the waypoint is
     2 sin(alpha) / max(dist, lookahead) (Coulter 1992); the speed falls to half the remaining
     distance per period on the last waypoint so the robot stops on the goal.
+
+    Turning in place, the turn `turn_gain * heading_err` (clamped to the bound) flips from +bound
+    to -bound where the waypoint lies straight behind (heading error +-pi). Behind a one-period
+    actuation delay (the disturbance's radio) a robot there can turn back and forth for good: each
+    period it applies the turn chosen a period before, which crossed +-pi since (mission seed 386
+    with the disturbance: 0.24 rad each way, the whole phase). `behind_taper_rad` > 0 makes the
+    turn continuous there: within that angle of straight behind it falls linearly to
+    `behind_turn_rad_s` (turning toward +w) at +-pi, so the robot leaves the unstable balance
+    instead of cycling about it. 0 (the default) keeps the plain rule, the PathFollow baseline of
+    benchmarks/RESULTS.md; the mission's (`mrt_envs.mission.mission_pure_pursuit`) tapers.
     """
 
     robot: RobotConfig = RobotConfig()
@@ -38,7 +48,14 @@ class PurePursuit:
     lookahead_mm: float = 50.0
     turn_in_place_rad: float = math.pi / 3
     turn_gain: float = 3.0
+    behind_taper_rad: float = 0.0  # [rad] 0: the plain rule (see the docstring)
+    behind_turn_rad_s: float = 0.0  # [rad/s] the turn at +-pi when tapered
     obs_mode: str = "extended"
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.behind_taper_rad < math.pi - self.turn_in_place_rad:
+            raise ValueError(f"PurePursuit: behind_taper_rad={self.behind_taper_rad} must lie in "
+                             f"[0, pi - turn_in_place_rad) = [0, {math.pi - self.turn_in_place_rad:.3f})")
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         r = self.robot
@@ -48,7 +65,12 @@ class PurePursuit:
         w = v * 2.0 * torch.sin(herr) / dist.clamp_min(self.lookahead_mm)
         spin = herr.abs() > self.turn_in_place_rad
         v = torch.where(spin, 0.0, v)
-        w = torch.where(spin, self.turn_gain * herr, w)
+        turn = (self.turn_gain * herr).clamp(-r.w_max_rad_s, r.w_max_rad_s)
+        if self.behind_taper_rad > 0.0:
+            behind = math.pi - herr.abs()  # [0, pi]
+            taper = torch.sign(herr) * r.w_max_rad_s * behind / self.behind_taper_rad + self.behind_turn_rad_s
+            turn = torch.where(behind < self.behind_taper_rad, taper, turn)
+        w = torch.where(spin, turn, w)
         return torch.stack((v.clamp(-r.v_max_mm_s, r.v_max_mm_s), w.clamp(-r.w_max_rad_s, r.w_max_rad_s)), dim=-1)
 
 

@@ -145,6 +145,23 @@ def test_the_shipped_path_follower_keeps_a_body_radius_off_the_walls_in_the_miss
         assert safety["min_wall_distance_mm"] >= r.robot_radius_mm and safety["wall_contact_steps"] == 0, (seed, safety)
 
 
+def test_the_shipped_path_follower_keeps_a_body_radius_off_the_obstacles_in_the_mission():
+    """Mission seed 41: a robot starting 75 mm off an obstacle reversed to 0.3 mm of it with the
+    bundled path follower; the clearance rule on the obstacles too holds it a body radius off."""
+    from mrt_envs.mission import run_mission, sample_scenario
+    from mrt_envs.mission.follow import rect_distance
+
+    if not bundled.available(SHIPPED_DIR):
+        pytest.skip("no policy is bundled")
+    roles = dict(planner=make_policy("planner", "bundled", planner_fallback="astar"),
+                 path_follower=make_policy("path_follower", "bundled"), point_follower=make_policy("point_follower", "bundled"))
+    scenario = sample_scenario(41)
+    r = run_mission(41, scenario=scenario, **roles)
+    assert r.success, r.failure
+    closest = float(rect_distance(r.poses[:, :, :2], scenario.arena.obstacle_rects_mm()).min())
+    assert closest >= r.robot_radius_mm, closest
+
+
 # ----------------------------------------------------------------------------- the builder, on tiny checkpoints
 
 TINY = {  # a few hundred frames each: real checkpoints, not trained to solve anything

@@ -446,7 +446,7 @@ def test_obstacle_boxes_and_paths_convert_between_cells_and_mm():
     """The loop's cell <-> mm conversions (``arena_from_detections``' obstacle boxes, the video's
     planned paths): a box covers the cells from its near corner's to its far corner's, a far edge on
     a cell boundary staying out of the next cell, clipped to the grid; a path's cells become their
-    centres (x = (col + 0.5) * cell, y = (row + 0.5) * cell)."""
+    centres (x = (col + 0.5) * cell, y = (row + 0.5) * cell); the clearance rule's boxes stay in mm."""
     from mrt_deploy.loop import arena_from_detections, box_cells, path_points_mm
     from mrt_deploy.vision import Rect
 
@@ -458,5 +458,8 @@ def test_obstacle_boxes_and_paths_convert_between_cells_and_mm():
     det = Detections({}, [Rect(100.0, 50.0, 100.0, 75.0), Rect(2100.0, 0.0, 50.0, 50.0)], grid)
     arena = arena_from_detections(det, 50.0, RobotConfig())
     assert arena.obstacles.tolist() == [[1, 2, 2, 2]]
+    # the clearance rule's boxes are the measured ones in mm, not the cells rounded out (a cell
+    # closer to the paths: it stopped robots on their own paths in issue 13's SIL missions)
+    assert arena.obstacle_rects_mm().tolist() == [[100.0, 50.0, 200.0, 125.0], [2100.0, 0.0, 2150.0, 50.0]]
     np.testing.assert_array_equal(path_points_mm([(1, 2), (3, 4)], 50.0), [[125.0, 75.0], [225.0, 175.0]])
     assert path_points_mm([], 50.0).shape == (0, 2)

@@ -396,3 +396,44 @@ def test_invalid_parameters_fail_clearly():
     r = run_mission(0, config=MissionConfig(follow_max_s=0.5))
     assert not r.success and "FOLLOW_TO_LOADING" in r.failure and "0.5 s" in r.failure
     assert r.steps <= 7 and int(r.phase[-1]) == Phase.FAILED
+
+
+def test_mission_map_obstacle_boxes_in_mm():
+    """`MissionMap.obstacle_rects_mm`: the cell rectangles (row, col, height, width) times the cell
+    size, unless measured boxes were given; malformed boxes are refused with what was wrong."""
+    rects = torch.tensor([[2, 8, 3, 4]])
+    arena = MissionMap.from_obstacles(rects)
+    assert arena.obstacle_rects_mm().tolist() == [[400.0, 100.0, 600.0, 250.0]]
+    occ = ~arena.free_robot
+    measured = MissionMap.from_occupancy(occ, obstacles=rects, obstacles_mm=torch.tensor([[405.0, 98.0, 590.0, 247.5]]))
+    assert measured.obstacle_rects_mm().tolist() == [[405.0, 98.0, 590.0, 247.5]]
+    with pytest.raises(ValueError, match="x1 >= x0"):
+        MissionMap.from_occupancy(occ, obstacles_mm=torch.tensor([[600.0, 100.0, 400.0, 250.0]]))
+
+
+def test_mission_pure_pursuit_turns_round_behind_the_actuation_delay():
+    """Mission seed 386 with the disturbance: robot 1 started with its path straight behind it and,
+    behind the one-period delay, turned back and forth across +-pi (0.24 rad each way) until it was
+    170 mm off its path. The mission's pure pursuit tapers its turn in place to a small turn toward
+    +w at +-pi (continuous there); the PathFollow baseline keeps the plain rule."""
+    from mrt_envs.baselines import PurePursuit
+    from mrt_envs.mission import mission_pure_pursuit
+
+    plain, mission = PurePursuit(), mission_pure_pursuit()
+
+    def turn(ctrl, herr):
+        obs = torch.zeros(len(herr), 7)
+        obs[:, 0], obs[:, 1] = 200.0, torch.tensor(herr)
+        return ctrl(obs)[:, 1]
+
+    eps = 1e-3
+    assert turn(plain, [math.pi - eps, -math.pi + eps]).tolist() == [2.0, -2.0]  # the flip
+    near = turn(mission, [math.pi - eps, -math.pi + eps])
+    assert abs(float(near[0] - near[1])) < 0.05 and float(near.min()) > 0.0  # continuous, toward +w
+    # away from straight behind the two agree
+    herr = [0.5, -1.2, 2.0, -2.7]
+    assert torch.equal(turn(plain, herr), turn(mission, herr))
+    with pytest.raises(ValueError, match="behind_taper_rad"):
+        PurePursuit(behind_taper_rad=3.0)
+    r = run_mission(386, disturbance=True)
+    assert r.success, r.failure

@@ -11,9 +11,12 @@ delivery point:
    robot drives closer to another than `MissionConfig.yield_distance_mm` (the thesis has no
    such coordination); a robot kept waiting plans again around the robots in its way, or a
    robot holding its slot (or one waiting at its slot, itself kept waiting at the other's) steps
-   aside to let it in; a robot's speed toward an arena edge is cut so that where it would be
-   `yield_lookahead_s` ahead stays a body radius off it (`follow.keep_clear`, given no
-   obstacles; slip can still push a disturbed robot a few mm closer). A mission whose robots break the deploy
+   aside to let it in; a robot's speed toward an arena edge or an obstacle
+   (`MissionMap.obstacle_rects_mm`: the camera's boxes on the hardware) is cut so that where it
+   would be `yield_lookahead_s` ahead stays a body radius off it (`follow.keep_clear`; slip can
+   still push a disturbed robot a few mm closer). The default pure pursuit is the mission's
+   (`mission_pure_pursuit`: its turn in place tapered near straight behind, where behind the
+   disturbance's delay the plain rule's turn flipped back and forth). A mission whose robots break the deploy
    loop's stop rules (`safety_rules`) fails, as on the hardware;
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
@@ -63,11 +66,11 @@ from mrt_envs.mission.planning import (
 )
 from mrt_envs.mission.record import MissionRecorder, MissionResult, collisions, line_errors, safety_rules
 from mrt_envs.mission.scenario import MissionScenario, sample_scenario
-from mrt_envs.mission.sequencer import MissionEvent, MissionSequencer, Phase, PhaseRecord, Policy, mission_kanayama, mission_leader
+from mrt_envs.mission.sequencer import MissionEvent, MissionSequencer, Phase, PhaseRecord, Policy, mission_kanayama, mission_leader, mission_pure_pursuit
 from mrt_envs.mission.sim import SimRobots, run_mission
 
 __all__ = [
-    "mission_kanayama", "mission_leader",
+    "mission_kanayama", "mission_leader", "mission_pure_pursuit",
     "AStarPlanner", "Cell", "MissionConfig", "MissionEvent", "MissionMap", "MissionRecorder", "MissionResult",
     "MissionScenario", "MissionSequencer", "Phase", "PhaseRecord", "Planner", "Policy", "SimRobots", "cell_centre",
     "cell_of", "cells_to_waypoints", "collisions", "default_offsets", "footprint_cells", "formation_slots",

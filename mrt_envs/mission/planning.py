@@ -55,6 +55,9 @@ class MissionMap:
         clear by its body radius (`footprint_cells` of one robot), so its body stays in the arena.
     free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear.
     obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing; may be [0, 4].
+    obstacles_mm: [K, 4] float rectangles (x0, y0, x1, y1) [mm] as measured (the camera's boxes),
+        or None: the cell rectangles `obstacles`. Phase 2's clearance rule holds the robots a body
+        radius off these (`obstacle_rects_mm`).
     group_clearance_mm: the clearance `free_group` was inflated with (`footprint_cells`), kept
         so that a run log can say which group grid its mission planned on.
     """
@@ -63,6 +66,7 @@ class MissionMap:
     free_group: np.ndarray
     obstacles: torch.Tensor = field(default_factory=lambda: torch.zeros(0, 4, dtype=torch.long))
     group_clearance_mm: float = GROUP_CLEARANCE_MM
+    obstacles_mm: torch.Tensor | None = None
 
     @classmethod
     def from_occupancy(
@@ -73,11 +77,13 @@ class MissionMap:
         robot_inflate_cells: int | None = None,
         clearance_mm: float = GROUP_CLEARANCE_MM,
         obstacles: torch.Tensor | None = None,
+        obstacles_mm: torch.Tensor | None = None,
     ) -> "MissionMap":
         """From raw obstacle cells [R, C] bool (e.g. the camera's mask on the planning grid).
 
         `robot_inflate_cells` overrides the robot grid's obstacle inflation (None: the body
         radius's, `footprint_cells` of one robot); its wall border is always the body radius's.
+        `obstacles_mm`: the measured boxes (x0, y0, x1, y1) [mm] the cells were drawn from.
         """
         robot = robot or RobotConfig()
         offsets = default_offsets(offsets_mm)
@@ -88,8 +94,14 @@ class MissionMap:
         occ = torch.as_tensor(np.asarray(occupied, dtype=bool)).unsqueeze(0)
         rects = torch.zeros(0, 4, dtype=torch.long) if obstacles is None else torch.as_tensor(obstacles).long().reshape(-1, 4)
         free_robot = ~inflate_mask(occ, k_robot, border_robot)[0].numpy()
+        boxes = None
+        if obstacles_mm is not None:
+            boxes = torch.as_tensor(obstacles_mm, dtype=torch.float32).reshape(-1, 4)
+            if not bool(torch.isfinite(boxes).all()) or bool((boxes[:, 2:] < boxes[:, :2]).any()):
+                raise ValueError("obstacles_mm must be finite (x0, y0, x1, y1) boxes with x1 >= x0 and y1 >= y0, "
+                                 f"got {boxes.tolist()}")
         return cls(free_robot=free_robot, free_group=~inflate_mask(occ, k, border)[0].numpy(), obstacles=rects,
-                   group_clearance_mm=float(clearance_mm))
+                   group_clearance_mm=float(clearance_mm), obstacles_mm=boxes)
 
     @classmethod
     def from_obstacles(
@@ -110,6 +122,14 @@ class MissionMap:
     @property
     def shape(self) -> tuple[int, int]:
         return tuple(self.free_robot.shape)
+
+    def obstacle_rects_mm(self) -> torch.Tensor:
+        """[K, 4] float32 (x0, y0, x1, y1) [mm]: the measured boxes `obstacles_mm`, else the cell
+        rectangles `obstacles` (row, col, height, width) times the cell size."""
+        if self.obstacles_mm is not None:
+            return self.obstacles_mm.float().reshape(-1, 4)
+        row, col, h, w = self.obstacles.reshape(-1, 4).double().unbind(1)
+        return (torch.stack((col, row, col + w, row + h), dim=1) * CELL_MM).float()
 
     @property
     def size_mm(self) -> tuple[float, float]:

@@ -86,6 +86,17 @@ def mission_kanayama(robot: RobotConfig | None = None, config: MissionConfig | N
     return Kanayama(robot=robot or RobotConfig(), seek_soft_mm=(config or MissionConfig()).settle_seek_soft_mm)
 
 
+def mission_pure_pursuit(robot: RobotConfig | None = None) -> PurePursuit:
+    """The mission's classical path follower (the sequencer's default, and mrt_deploy's
+    `purepursuit` spec): `PurePursuit` with its turn in place tapered to 0.4 rad/s over the
+    last 0.3 rad before straight behind, so that behind the disturbance's one-period delay a robot
+    starting with its path behind it turns round (mission seed 386 cycled 0.24 rad each way at
+    its start until it was 170 mm off its path). `benchmarks/turn_round.py` measures both rules
+    on robots starting near straight behind (RESULTS.md, "Turning round behind the delay"): the
+    taper costs about half a period on average and ends the plain rule's long cycles."""
+    return PurePursuit(robot=robot or RobotConfig(), behind_taper_rad=0.3, behind_turn_rad_s=0.4)
+
+
 def mission_leader(offsets_mm: torch.Tensor, leader: LeaderConfig | None = None) -> LeaderConfig:
     """The mission's virtual leader (the sequencer's default): `leader` (default `LeaderConfig()`)
     with its turn rate capped at `speed_mm_s` / the farthest offset, so that turning in place at a
@@ -113,7 +124,7 @@ class MissionSequencer:
         offsets_mm: [n, 2] formation offsets in the leader frame (default: triangle, radius
             `config.formation_radius_mm`).
         planner: `Planner` for phases 1 and 3 (default `AStarPlanner`).
-        path_follower: PathFollow policy, "extended" obs [n, 7] -> (v, w) [n, 2] (default `PurePursuit`).
+        path_follower: PathFollow policy, "extended" obs [n, 7] -> (v, w) [n, 2] (default `mission_pure_pursuit`).
         point_follower: PointFollow / formation policy, "extended" obs [1, n, 7] -> [1, n, 2]
             ([1, n, 7 + 2 k] when it has a `preview_steps` attribute k: the core previews k steps)
             (default `Kanayama`).
@@ -146,10 +157,11 @@ class MissionSequencer:
         self.cfg = config or MissionConfig()
         self.robot = robot or RobotConfig()
         self.arena = arena
+        self._obstacles_mm = arena.obstacle_rects_mm()
         self.offsets = default_offsets(offsets_mm, self.cfg.formation_radius_mm)
         self.n = self.offsets.shape[0]
         self.planner = planner or AStarPlanner()
-        self.path_follower = path_follower or PurePursuit(robot=self.robot)
+        self.path_follower = path_follower or mission_pure_pursuit(self.robot)
         self.point_follower = point_follower or mission_kanayama(self.robot, self.cfg)
         self.leader_cfg = leader or mission_leader(self.offsets)
         self.follow_cfg, self.track_cfg = follow or FollowConfig(), track or TrackConfig()
@@ -403,9 +415,7 @@ class MissionSequencer:
         on the commands; a robot kept waiting `yield_max_s` plans again around the others
         (`_replan_around_robots`)."""
         commands, stopped = keep_apart(poses, commands, holding, self.cfg, self.robot)
-        # the arena's edges only: with the obstacles too (the loop's detected boxes) three seeded SIL
-        # missions stalled (tests/test_deploy_sil_missions.py, seeds 200 / 206 / 209): not enabled yet
-        commands, blocked = keep_clear(poses, commands, self.arena.size_mm, torch.zeros(0, 4), self.cfg, self.robot)
+        commands, blocked = keep_clear(poses, commands, self.arena.size_mm, self._obstacles_mm, self.cfg, self.robot)
         stopped = stopped | blocked
         self._waited = torch.where(stopped, self._waited + 1, torch.zeros_like(self._waited))
         for i in torch.nonzero(self._waited * self.dt >= self.cfg.yield_max_s).flatten().tolist():
