@@ -82,9 +82,11 @@ def tables(record: dict) -> list[str]:
         s = row["summary"]
         lines.append(f"| {row['controller']} | {'yes' if row['disturbance'] else 'no'} | {s['stuck']} / {s['robots']} | "
                      f"{s['mean_periods']} / {s['median_periods']:g} / {s['p99_periods']:g} / {s['worst_periods']} |")
-    lines += ["", "The plain rule's stuck robots turn back and forth across +-pi (mission seed 386's failure); the "
-              "mission's tapered turn is continuous there. Without the disturbance (no delay, no noise) a robot "
-              "starting exactly behind gets the taper's small turn toward +w, where the plain rule turns at the bound.", ""]
+    lines += ["", "The plain rule's long tail with the disturbance is robots turning back and forth across +-pi "
+              "until slip or a wheel's bias breaks the cycle (mission seed 386's robot 1 did not within 14 s, and "
+              "drifted 170 mm off its path: the mission failed); the mission's tapered turn is continuous there. "
+              "The taper's cost: near straight behind it turns slower than the bound, so without the disturbance "
+              "(no delay, no noise), where the plain rule never cycles, it takes longer in the worst case.", ""]
     return lines
 
 
