@@ -56,17 +56,14 @@ def controllers(name: str, disturbance: bool) -> dict[str, Any]:
 
 def one_mission(seed: int, disturbance: bool, policies: dict[str, Any], leader) -> dict[str, Any]:
     from mrt_envs.mission import run_mission, sample_scenario
-    from mrt_envs.mission.follow import rect_distance
 
     scenario = sample_scenario(seed)
     r = run_mission(seed, disturbance=disturbance, scenario=scenario, leader=leader, **policies)
     m = r.metrics()
-    rects = scenario.arena.obstacle_rects_mm()
-    obstacle = float(rect_distance(r.poses[:, :, :2], rects).min()) if rects.shape[0] else None
     line = m["formation_line_error_mm"]
     return {"seed": seed, "success": bool(r.success), "phase": None if r.success else str(r.failure).split(":")[0],
             "steps": int(r.steps), "max_abs_mm": line.get("max_abs"), "mean_abs_mm": line.get("mean_abs"),
-            "min_wall_mm": m["safety"]["min_wall_distance_mm"], "min_obstacle_mm": obstacle}
+            "min_wall_mm": m["safety"]["min_wall_distance_mm"], "min_obstacle_mm": m["safety"]["min_obstacle_distance_mm"]}
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:

@@ -269,7 +269,8 @@ def _print_summary(args, result: MissionResult, metrics: dict, baseline: Mission
         print(f"  formation line errors: max |e| {fe['max_abs']:.1f} mm, mean |e| {fe['mean_abs']:.1f} mm")
     print(f"  robot-robot collision steps: {metrics['collisions']['steps']}")
     sf = metrics["safety"]
-    print(f"  min robot distance {sf['min_robot_distance_mm']:.0f} mm, min wall distance {sf['min_wall_distance_mm']:.0f} mm (robot centres)")
+    obstacle = "" if sf["min_obstacle_distance_mm"] is None else f", min obstacle distance {sf['min_obstacle_distance_mm']:.0f} mm"
+    print(f"  min robot distance {sf['min_robot_distance_mm']:.0f} mm, min wall distance {sf['min_wall_distance_mm']:.0f} mm{obstacle} (robot centres)")
     if baseline is not None:
         print(f"  same seed, learned vs classical{' (classical FAILED: ' + str(baseline.failure) + ')' if not baseline.success else ''}:")
         for name, _, fmt in HEADLINE:

@@ -160,6 +160,8 @@ def test_the_shipped_path_follower_keeps_a_body_radius_off_the_obstacles_in_the_
     assert r.success, r.failure
     closest = float(rect_distance(r.poses[:, :, :2], scenario.arena.obstacle_rects_mm()).min())
     assert closest >= r.robot_radius_mm, closest
+    safety = r.safety()  # what `mrt demo`'s metrics JSON reports of it
+    assert safety["min_obstacle_distance_mm"] == round(closest, 1) and safety["obstacle_contact_steps"] == 0, safety
 
 
 # ----------------------------------------------------------------------------- the builder, on tiny checkpoints

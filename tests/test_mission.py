@@ -437,3 +437,17 @@ def test_mission_pure_pursuit_turns_round_behind_the_actuation_delay():
         PurePursuit(behind_taper_rad=3.0)
     r = run_mission(386, disturbance=True)
     assert r.success, r.failure
+
+
+def test_safety_reports_the_obstacles_it_came_close_to(result):
+    """`MissionResult.safety()`: the closest centre to an obstacle, and the steps with a body over
+    one; a run moved onto an obstacle's edge shows it."""
+    safety = result.safety()
+    rects = result.arena.obstacle_rects_mm()
+    assert rects.shape[0] > 0 and safety["obstacle_contact_steps"] == 0
+    assert safety["min_obstacle_distance_mm"] >= result.robot_radius_mm
+    poses = result.poses.clone()
+    x0, y0, x1, _ = rects[0].tolist()
+    poses[3, 0, :2] = torch.tensor([0.5 * (x0 + x1), y0 - 20.0])  # one step, 20 mm above its top edge
+    moved = dataclasses.replace(result, poses=poses).safety()
+    assert moved["min_obstacle_distance_mm"] <= 20.0 and moved["obstacle_contact_steps"] >= 1

@@ -15,6 +15,7 @@ import torch
 from mrt_envs.core.drive import collisions, line_errors
 from mrt_envs.geometry import CELL_MM
 from mrt_envs.maps import path_cost
+from mrt_envs.mission.follow import rect_distance
 from mrt_envs.mission.planning import Cell, MissionMap
 from mrt_envs.mission.sequencer import MissionEvent, MissionSequencer, Phase, PhaseRecord
 
@@ -114,8 +115,18 @@ class MissionResult:
         return self.line_errors[k + 1] if k.numel() else torch.zeros(0, self.line_errors.shape[1])
 
     def safety(self) -> dict:
-        """`safety_rules` of the true poses: distances between robots and to the wall [mm]."""
-        return safety_rules(self.poses, self.robot_radius_mm, self.arena.size_mm)
+        """`safety_rules` of the true poses (distances between robots and to the wall [mm]), and
+        the obstacles' (not a stop rule of the loop, which sees no obstacle after start-up):
+        min_obstacle_distance_mm (centre to the nearest obstacle rectangle, 0 inside; None
+        without obstacles) and obstacle_contact_steps (a body over an obstacle: centre closer
+        than one radius)."""
+        out = safety_rules(self.poses, self.robot_radius_mm, self.arena.size_mm)
+        rects = self.arena.obstacle_rects_mm()
+        if rects.shape[0] == 0:
+            return {**out, "min_obstacle_distance_mm": None, "obstacle_contact_steps": 0}
+        d = rect_distance(self.poses[..., :2], rects).amin(dim=-1)  # [T, n]
+        return {**out, "min_obstacle_distance_mm": round(float(d.min()), 1),
+                "obstacle_contact_steps": int((d < self.robot_radius_mm).any(dim=-1).sum())}
 
     def metrics(self) -> dict:
         """JSON-ready summary: success, phase durations, formation errors, collisions, path lengths."""
