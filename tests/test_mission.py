@@ -414,8 +414,8 @@ def test_mission_map_obstacle_boxes_in_mm():
 def test_mission_pure_pursuit_turns_round_behind_the_actuation_delay():
     """Mission seed 386 with the disturbance: robot 1 started with its path straight behind it and,
     behind the one-period delay, turned back and forth across +-pi (0.24 rad each way) until it was
-    170 mm off its path. The mission's pure pursuit tapers its turn in place to a small turn toward
-    +w at +-pi (continuous there); the PathFollow baseline keeps the plain rule."""
+    170 mm from its first waypoint. The mission's pure pursuit tapers its turn in place to a small
+    turn toward +w at +-pi (continuous there); the PathFollow baseline keeps the plain rule."""
     from mrt_envs.baselines import PurePursuit
     from mrt_envs.mission import mission_pure_pursuit
 
