@@ -84,7 +84,7 @@ def tables(record: dict) -> list[str]:
                      f"{s['mean_periods']} / {s['median_periods']:g} / {s['p99_periods']:g} / {s['worst_periods']} |")
     lines += ["", "The plain rule's long tail with the disturbance is robots turning back and forth across +-pi "
               "until slip or a wheel's bias breaks the cycle (mission seed 386's robot 1 did not within 14 s, and "
-              "crept back on a wheel bias until it was 170 mm from its waypoint: the mission failed); the mission's tapered turn is continuous there. "
+              "crept away on its wheel biases until it was 170 mm from its waypoint: the mission failed); the mission's tapered turn is continuous there. "
               "The taper's cost: near straight behind it turns slower than the bound, so without the disturbance "
               "(no delay, no noise), where the plain rule never cycles, it takes longer in the worst case.", ""]
     return lines

@@ -91,7 +91,7 @@ def mission_pure_pursuit(robot: RobotConfig | None = None) -> PurePursuit:
     `purepursuit` spec): `PurePursuit` with its turn in place tapered to 0.4 rad/s over the
     last 0.3 rad before straight behind, so that behind the disturbance's one-period delay a robot
     starting with its path behind it turns round (mission seed 386 cycled 0.24 rad each way at
-    its start, creeping back on a wheel bias, until it was 170 mm from its first waypoint: the
+    its start, creeping away on its wheel biases, until it was 170 mm from its first waypoint: the
     abort). `benchmarks/turn_round.py` measures both rules on robots starting near straight
     behind (RESULTS.md, "Turning round behind the delay"): the taper costs about half a period
     on average and ends the plain rule's long cycles."""
