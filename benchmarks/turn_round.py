@@ -8,9 +8,10 @@ from +bound to -bound at a heading error of +-pi, and behind the disturbance's o
 (each period applies the turn chosen a period before) the robot turned back and forth across
 +-pi for good. This measures it on many robots at once: each starts at the origin with a waypoint
 1 m away and its heading within `--spread` rad of straight away from it, and runs the mission's
-actuation (`mrt_envs.dynamics.Actuation`, with the disturbance: wheel gains and biases, the
-delay, slip, the camera's pose and heading noise) and kinematics until its true heading error
-is under `turn_in_place_rad` (pi / 3: it drives from there) or `--max-steps` pass ("stuck").
+simulated cars (`mrt_envs.mission.SimRobots`: the core's actuation, with the disturbance: wheel
+gains and biases, the delay, slip, the camera's pose and heading noise) and kinematics until its
+true heading error is under `turn_in_place_rad` (pi / 3: it drives from there) or `--max-steps`
+pass ("stuck").
 Controllers: the plain `PurePursuit` (the PathFollow baseline) and the mission's
 (`mrt_envs.mission.mission_pure_pursuit`: the turn tapered to a small one toward +w at +-pi).
 Results: benchmarks/results/turn_round.json and the turn-round section of RESULTS.md.
@@ -36,31 +37,30 @@ OUT = HERE / "results" / "turn_round.json"
 def turn_round(controller, n: int, disturbance: bool, seed: int, spread: float, max_steps: int) -> torch.Tensor:
     """[n] periods until each robot's true heading error is under `turn_in_place_rad`
     (`max_steps` + 1 where it never was)."""
-    from mrt_envs.dynamics import Actuation, DisturbanceConfig, RobotConfig, step_pose, wrap_angle
+    from mrt_envs.dynamics import DisturbanceConfig, RobotConfig, wrap_angle
+    from mrt_envs.mission import SimRobots
 
     robot = RobotConfig()
     gen = torch.Generator().manual_seed(seed)
-    act = Actuation((n,), robot, DisturbanceConfig(enabled=disturbance), "cpu")
-    act.reset(torch.ones(n, dtype=torch.bool), gen)
     waypoint = torch.tensor([1000.0, 0.0])
     heading = math.pi + spread * (2.0 * torch.rand(n, generator=gen) - 1.0)
-    pose = torch.stack((torch.zeros(n), torch.zeros(n), wrap_angle(heading)), dim=1)
+    # the mission's simulated cars: the core's actuation (the disturbance when on) and kinematics
+    cars = SimRobots(torch.stack((torch.zeros(n), torch.zeros(n), wrap_angle(heading)), dim=1), robot,
+                     DisturbanceConfig(enabled=disturbance), gen)
     done = torch.full((n,), max_steps + 1)
     for t in range(max_steps + 1):
-        d = waypoint - pose[:, :2]
-        true_err = wrap_angle(torch.atan2(d[:, 1], d[:, 0]) - pose[:, 2])
+        d = waypoint - cars.pose[:, :2]
+        true_err = wrap_angle(torch.atan2(d[:, 1], d[:, 0]) - cars.pose[:, 2])
         done = torch.where((done > max_steps) & (true_err.abs() < controller.turn_in_place_rad), t, done)
         if bool((done <= max_steps).all()):
             break
-        seen = act.measure(pose, gen)
+        seen = cars.measure()
         ds = waypoint - seen[:, :2]
         dist = torch.linalg.vector_norm(ds, dim=1)
         herr = wrap_angle(torch.atan2(ds[:, 1], ds[:, 0]) - seen[:, 2])
         obs = torch.zeros(n, 7)
         obs[:, 0], obs[:, 1], obs[:, 4], obs[:, 5] = dist, herr, dist + 100.0, herr
-        cmd = controller(obs)
-        v, w = act.apply(cmd[:, 0], cmd[:, 1], gen)
-        pose = step_pose(pose, v, w, robot.dt_s)
+        cars.apply(controller(obs))
     return done
 
 
@@ -68,7 +68,7 @@ def summarise(periods: torch.Tensor, max_steps: int) -> dict:
     ok = periods[periods <= max_steps].float()
     return {"robots": int(periods.numel()), "stuck": int((periods > max_steps).sum()),
             "mean_periods": round(float(ok.mean()), 2), "median_periods": float(ok.median()),
-            "p99_periods": float(ok.quantile(0.99)), "worst_periods": int(ok.max())}
+            "p99_periods": round(float(ok.quantile(0.99)), 1), "worst_periods": int(ok.max())}
 
 
 def tables(record: dict) -> list[str]:
