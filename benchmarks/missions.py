@@ -63,7 +63,8 @@ def one_mission(seed: int, disturbance: bool, policies: dict[str, Any], leader) 
     line = m["formation_line_error_mm"]
     return {"seed": seed, "success": bool(r.success), "phase": None if r.success else str(r.failure).split(":")[0],
             "steps": int(r.steps), "max_abs_mm": line.get("max_abs"), "mean_abs_mm": line.get("mean_abs"),
-            "min_wall_mm": m["safety"]["min_wall_distance_mm"], "min_obstacle_mm": m["safety"]["min_obstacle_distance_mm"]}
+            "min_wall_mm": m["safety"]["min_wall_distance_mm"], "min_obstacle_mm": m["safety"]["min_obstacle_distance_mm"],
+            "turned": sum("turning along it" in e.message for e in r.events)}
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -86,6 +87,9 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "min_wall_mm": min(r["min_wall_mm"] for r in runs),
         "min_obstacle_mm": min(obst) if obst else None,
         "steps_median": statistics.median(r["steps"] for r in ok) if ok else None,
+        # missions in which phase 2 turned a robot the clearance rule held (`clear_turn`); records
+        # from before it have no count
+        "turned_missions": sum(r["turned"] > 0 for r in runs) if all("turned" in r for r in runs) else None,
     }
 
 
@@ -124,15 +128,17 @@ def tables(records: list[dict[str, Any]]) -> list[str]:
              "over missions) and its mean |e| (median); clearances: the closest any robot centre came to an arena "
              "edge / an obstacle over all missions and phases (body radius 50 mm): phase 2's clearance rule "
              "(`mrt_envs.mission.follow.keep_clear`) keeps a robot's look-ahead a radius off both; phase 4 has no "
-             "such rule, and a robot tracking its formation reference can come closer there. Success with its "
-             "95 % Wilson interval.", ""]
+             "such rule, and a robot tracking its formation reference can come closer there (the group grid keeps "
+             "the references the formation's clearance, 30 mm, plus a body radius off both). Turned: missions in "
+             "which a robot that rule held 1 s turned along the edge or obstacle in its way "
+             "(`mrt_envs.mission.follow.clear_turn`). Success with its 95 % Wilson interval.", ""]
     for rec in records:
         a, b = rec["seeds"]
         lines += [f"Seeds {a}-{b}, leader {rec['leader']}; machine: {rec['machine']}; commit {rec['commit']}. "
                   f"`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/missions.py --seeds {a}-{b} --leader {rec['leader']}`.", "",
                   "| controllers | disturbance | succeeded [95 % CI] | failed seeds by phase | max \\|e\\| median / p90 / worst [mm] "
-                  "| mean \\|e\\| median [mm] | closest to an edge / an obstacle [mm] | steps (median) |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| mean \\|e\\| median [mm] | closest to an edge / an obstacle [mm] | turned | steps (median) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for row in rec["rows"]:
             s = row["summary"]
             lo, hi = s["wilson95"]
@@ -140,7 +146,8 @@ def tables(records: list[dict[str, Any]]) -> list[str]:
             lines.append(f"| {row['controllers']} | {'yes' if row['disturbance'] else 'no'} | {s['succeeded']}/{s['missions']} "
                          f"[{lo:.3f}, {hi:.3f}] | {failed} | {_mm(s['max_abs_median_mm'])} / {_mm(s['max_abs_p90_mm'])} / "
                          f"{_mm(s['max_abs_worst_mm'])} | {_mm(s['mean_abs_median_mm'], 2)} | {_mm(s['min_wall_mm'])} / "
-                         f"{_mm(s['min_obstacle_mm'])} | {_mm(s['steps_median'], 0)} |")
+                         f"{_mm(s['min_obstacle_mm'])} | {'-' if s.get('turned_missions') is None else s['turned_missions']} "
+                         f"| {_mm(s['steps_median'], 0)} |")
         lines.append("")
     return lines
 

@@ -188,11 +188,15 @@ def inflate_mask(occupied: torch.Tensor, cells: int, border_cells: int = 0) -> t
 # episode with the disturbance (benchmarks/RESULTS.md, trackers section), so a plan that clears
 # the obstacles by only the body radius leaves no room for that lag. 30 mm gives 4 cells for the
 # thesis triangle (120 mm + 50 mm body radius): a leader on a free cell centre keeps every robot's
-# reference >= 55 mm off the inflated-away cells.
+# reference >= 55 mm off the inflated-away cells. The mission keeps it off the arena's edges too
+# (`footprint_cells(..., wall_clearance_mm=...)`: a border of 4 cells, references >= 105 mm off an
+# edge); the formation env's maps keep the border of the footprint alone (3 cells, >= 55 mm), the
+# distribution its bundled policy was trained on.
 GROUP_CLEARANCE_MM = 30.0
 
 
-def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: float = 0.0, cell_mm: float = CELL_MM) -> tuple[int, int]:
+def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: float = 0.0, cell_mm: float = CELL_MM,
+                    wall_clearance_mm: float = 0.0) -> tuple[int, int]:
     """(obstacle inflation, wall border) [cells] for the grid of a virtual leader with robots at
     `offsets_mm` [n, 2] around it: the one footprint rule of the mission's group grid and of the
     formation env's maps (`mrt_envs.formation_v0`); with one zero offset, for one robot's grid
@@ -200,15 +204,19 @@ def footprint_cells(offsets_mm: torch.Tensor, robot: RobotConfig, clearance_mm: 
 
     A leader on a free cell centre is at least (k + 1/2) cells from a cell blocked before an
     inflation of k, so every robot (offset + radius from the leader) clears the obstacles when
-    (k + 1/2) * cell >= footprint + clearance, and the wall when the same holds for the border.
+    (k + 1/2) * cell >= footprint + clearance, and the wall when (border + 1/2) * cell >= footprint
+    + wall_clearance.
     A robot anywhere inside a free cell of its own grid is at least k cells from an obstacle
     and `border` cells from the wall, so its body (k = border = 1 >= 50 mm) at most touches them.
-    The thesis triangle (120 mm + 50 mm body radius) gives 3 and 3, and with the groups'
-    `GROUP_CLEARANCE_MM` (the mission's and the formation env's call) 4 and 3.
+    The thesis triangle (120 mm + 50 mm body radius) gives 3 and 3; with the groups'
+    `GROUP_CLEARANCE_MM` as `clearance_mm` (the formation env's call) 4 and 3, and as both
+    (the mission's group grid, `mrt_envs.mission.MissionMap`) 4 and 4: without the wall's
+    clearance phase 4's references ran 55 mm off an edge, and its robots, lagging them, came
+    within 23-40 mm (centre to edge; a body over it) in 3-10 of 200 missions (session 24).
     """
     reach = float(torch.linalg.vector_norm(torch.as_tensor(offsets_mm, dtype=torch.float32), dim=-1).max()) + robot.radius_mm
     inflate_k = max(0, math.ceil((reach + clearance_mm) / cell_mm - 0.5))
-    border = max(0, math.ceil(reach / cell_mm - 0.5))
+    border = max(0, math.ceil((reach + wall_clearance_mm) / cell_mm - 0.5))
     return inflate_k, border
 
 

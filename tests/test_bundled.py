@@ -164,6 +164,31 @@ def test_the_shipped_path_follower_keeps_a_body_radius_off_the_obstacles_in_the_
     assert safety["min_obstacle_distance_mm"] == round(closest, 1) and safety["obstacle_contact_steps"] == 0, safety
 
 
+def test_a_shipped_path_follower_the_clearance_rule_holds_turns_along_the_obstacle_and_goes_on():
+    """Mission seed 315's scenario as session 24 drew it (the group grid's wall border widened):
+    robot 1 drove to 50.2 mm of an obstacle's face, heading 16 deg into it; the clearance rule
+    cut its speed to 0, the bundled follower's deterministic action (v > 0, w ~ 0) did not change
+    since its state did not, and it stood 1,400 steps until phase 2's time limit. Held 1 s, it now
+    turns along the face (`mrt_envs.mission.follow.clear_turn`) and the mission goes on."""
+    from mrt_envs.mission import MissionConfig, MissionMap, run_mission
+    from mrt_envs.mission.scenario import MissionScenario
+
+    if not bundled.available(SHIPPED_DIR):
+        pytest.skip("no policy is bundled")
+    roles = dict(planner=make_policy("planner", "bundled", planner_fallback="astar"),
+                 path_follower=make_policy("path_follower", "bundled"), point_follower=make_policy("point_follower", "bundled"))
+    rects = torch.tensor([[1, 11, 4, 2], [9, 7, 2, 4], [8, 20, 4, 3]])  # row, col, height, width [cells]
+    starts = torch.tensor([[925.0, 275.0, 0.52639], [925.0, 575.0, -1.0307], [1075.0, 1025.0, -2.0518]])
+    scenario = MissionScenario(MissionMap.from_obstacles(rects), (1625.0, 625.0), (425.0, 775.0), starts)
+    r = run_mission(315, scenario=scenario, **roles)
+    assert r.success, r.failure
+    turned = [e for e in r.events if "turning along it" in e.message]
+    assert len(turned) == 1 and turned[0].message.startswith("robot 1 ") and turned[0].phase == "FOLLOW_TO_LOADING", r.events
+    # without the turn (held "for ever" before it), the robot stands until the time limit
+    stuck = run_mission(315, scenario=scenario, config=MissionConfig(clear_turn_after_s=1e9), **roles)
+    assert not stuck.success and "robot 1" in stuck.failure and "150 s" in stuck.failure, stuck.failure
+
+
 # ----------------------------------------------------------------------------- the builder, on tiny checkpoints
 
 TINY = {  # a few hundred frames each: real checkpoints, not trained to solve anything

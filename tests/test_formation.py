@@ -232,11 +232,13 @@ def test_kanayama_holds_the_triangle():
     assert sum(r["success"] for r in runs) >= 3, runs
 
 
-def test_the_envs_maps_are_the_missions_group_grids():
+def test_the_envs_maps_are_the_missions_group_grids_but_the_missions_wall_border():
     """The footprint rule (issue 12): one function (`mrt_envs.maps.footprint_cells`) and one
-    clearance (`GROUP_CLEARANCE_MM`) for the env's maps and the mission's group grid (4 and 3
-    cells for the triangle), so the env trains on exactly the grids the mission plans on and
-    every leader path it trains on is one the mission could plan."""
+    clearance (`GROUP_CLEARANCE_MM`) for the env's maps and the mission's group grid (4 cells off
+    the obstacles for the triangle), so every leader path the mission can plan is one the env
+    trains on. The mission keeps that clearance off the edges too (a border of 4 cells, session
+    24's phase-4 robots over an edge), the env its footprint's 3: its grids are the mission's
+    plus the ring of cells 3 off the edges, the maps its bundled formation policy trained on."""
     env = formation_v0.parallel_env()
     src = env.core.source.cfg
     assert MissionConfig().group_clearance_mm == GROUP_CLEARANCE_MM
@@ -246,10 +248,12 @@ def test_the_envs_maps_are_the_missions_group_grids():
         env.reset(seed=seed)
         rects = env.core.obstacles[0]
         env_free = ~rasterise(src.map, rects.unsqueeze(0), border_cells=src.border_cells)[0].numpy()
+        wider = ~rasterise(src.map, rects.unsqueeze(0), border_cells=src.border_cells + 1)[0].numpy()
         mission_free = MissionMap.from_obstacles(rects, src.map).free_group
-        assert np.array_equal(mission_free, env_free)
+        assert np.array_equal(mission_free, wider) and not np.array_equal(mission_free, env_free)
+        assert not (mission_free & ~env_free).any()  # no cell the env's maps block
         cells = (env.core.leader.paths.wp[0, : int(env.core.leader.paths.count[0])] // 50.0).long()
-        assert mission_free[cells[:, 1], cells[:, 0]].all()
+        assert env_free[cells[:, 1], cells[:, 0]].all()
 
 
 def test_sixteen_robots():

@@ -200,6 +200,49 @@ def test_mission_map_from_occupancy_blocks_walls_for_the_group():
     assert arena.free_group[10, 5]
 
 
+def test_the_group_grid_keeps_the_formation_its_clearance_off_the_edges_too():
+    """Session 24: the group grid's wall border was the footprint's alone (3 cells for the thesis
+    triangle), so a leader 175 mm off an edge put a reference 55 mm off it and phase 4's robots,
+    lagging their references, came within 23-40 mm of an edge (a body over it). Now a leader on
+    any free cell keeps every reference `group_clearance_mm` plus a body radius off the edges, as
+    off the obstacles; the formation env's maps keep their border (its policy's training maps)."""
+    from mrt_envs.dynamics import RobotConfig
+    from mrt_envs.maps import GROUP_CLEARANCE_MM, footprint_cells
+    from mrt_envs.mission.planning import default_offsets
+
+    robot, offsets = RobotConfig(), default_offsets(None)
+    reach = float(torch.linalg.vector_norm(offsets, dim=1).max())  # leader to a robot centre
+    assert footprint_cells(offsets, robot, GROUP_CLEARANCE_MM) == (4, 3)  # the formation env's call
+    assert footprint_cells(offsets, robot, GROUP_CLEARANCE_MM, wall_clearance_mm=GROUP_CLEARANCE_MM) == (4, 4)
+    for arena in (MissionMap.from_occupancy(np.zeros((24, 40), dtype=bool)), sample_scenario(0).arena):
+        rows, cols = np.nonzero(arena.free_group)
+        x, y = (cols + 0.5) * 50.0, (rows + 0.5) * 50.0
+        edge = np.minimum.reduce([x, 2000.0 - x, y, 1200.0 - y])  # a leader's centre to the nearest edge
+        assert edge.min() - reach >= robot.radius_mm + GROUP_CLEARANCE_MM, edge.min()
+
+
+def _footprint_border_scenario(rects, loading_xy, delivery_xy, starts):
+    """A scenario on a group grid with the wall border of the formation's footprint alone (3 cells
+    for the triangle, the mission's before session 24's change; a loading point may lie 175 mm off
+    an edge), which the scenarios drawn since no longer give."""
+    from mrt_envs.maps import inflate_mask
+    from mrt_envs.mission.scenario import MissionScenario
+
+    arena = MissionMap.from_obstacles(torch.tensor(rects))
+    occ = np.zeros(arena.shape, dtype=bool)
+    for r, c, h, w in rects:
+        occ[r:r + h, c:c + w] = True
+    old_group = ~inflate_mask(torch.as_tensor(occ).unsqueeze(0), 4, 3)[0].numpy()
+    assert (old_group & ~arena.free_group).any()  # the ring the wider border blocks
+    return MissionScenario(dataclasses.replace(arena, free_group=old_group), loading_xy, delivery_xy, torch.tensor(starts))
+
+
+# mission seed 46 as drawn before the wall border's clearance (session 24): its loading point 175 mm
+# off the top edge, so the slots and the edge close a robot's way in
+SEED_46 = ([[14, 6, 3, 3], [6, 36, 2, 4], [0, 17, 4, 3]], (1575.0, 175.0), (475.0, 425.0),
+           [[725.0, 425.0, -0.9758], [175.0, 175.0, -0.7954], [775.0, 725.0, 3.1292]])
+
+
 @pytest.mark.parametrize("disturbance", [False, True])
 def test_phase_two_keeps_robots_apart_and_off_the_wall(disturbance):
     """Issue 13's seeds: 200 (a robot yielding on the path of the one with the right of way) and
@@ -208,11 +251,14 @@ def test_phase_two_keeps_robots_apart_and_off_the_wall(disturbance):
     two others' slots and an obstacle closed robot 1's way in). Since the group grid keeps
     `GROUP_CLEARANCE_MM` (issue 12) the seeds draw other loading points, and since the slots
     face the leader's first waypoint (`path_heading` with the leader's stride) none of 200-299
-    needs a robot to step aside; of 0-199, 46, 139, 161, 170 and 186 do (found by running every
-    seed's mission, undisturbed): 46 is the one here."""
+    needs a robot to step aside; of 0-199, 46, 139, 161, 170 and 186 did, each with its loading
+    point 175 mm off an edge (found by running every seed's mission, undisturbed). Since the
+    group grid keeps that clearance off the edges too, none of 0-199 or 500-822 does: seed 46 is
+    run here as it was drawn before (`_footprint_border_scenario`)."""
     slip_mm = 5.0 if disturbance else 0.0  # a disturbed robot turning in place by a wall drifts (seed 200: 2.7 mm)
     for seed in (200, 206, 209, 233, 46):
-        r = run_mission(seed, disturbance=disturbance)
+        scenario = _footprint_border_scenario(*SEED_46) if seed == 46 else None
+        r = run_mission(seed, disturbance=disturbance, scenario=scenario)
         safety = r.safety()
         assert r.success, (seed, r.failure)
         assert safety["min_robot_distance_mm"] >= MissionConfig().yield_holding_mm - 10.0, (seed, safety)
@@ -321,6 +367,38 @@ def test_the_clearance_rule_keeps_the_look_ahead_a_radius_off_obstacles():
     graze = torch.tensor([[269.22, 460.54, -0.5673]])
     out, stopped = keep_clear(graze, torch.tensor([[100.0, 0.0]]), (2000.0, 1200.0), corner, cfg, robot)
     assert not bool(stopped[0]) and float(out[0, 0]) == 100.0
+
+
+def test_a_robot_the_clearance_rule_holds_turns_along_the_edge_in_its_way():
+    from mrt_envs.dynamics import RobotConfig
+    from mrt_envs.mission.follow import clear_turn, keep_clear
+
+    cfg, robot = MissionConfig(), RobotConfig()
+    rects = torch.tensor([[1000.0, 400.0, 1150.0, 600.0]])  # x0, y0, x1, y1
+    poses = torch.tensor([
+        [949.8, 591.2, 1.3],  # mission seed 315's stand: 50.2 mm off the box's left face, 16 deg into it
+        [949.8, 500.0, 0.0],  # facing the face square on: the tangent toward its slot (up, y < 500)
+        [949.8, 591.2, 1.3],  # held, but turning faster than the rule's rate on its own: kept
+        [949.8, 591.2, 1.3],  # not held yet: kept
+        [52.0, 600.0, math.pi + 0.2],  # 52 mm off the left edge, heading into it
+    ])
+    commands = torch.tensor([[150.0, 0.0], [150.0, 0.1], [150.0, -1.0], [150.0, 0.0], [150.0, -0.2]])
+    held = torch.tensor([True, True, True, False, True])
+    goals = torch.tensor([[1600.0, 500.0], [949.8, 200.0], [1600.0, 500.0], [1600.0, 500.0], [300.0, 900.0]])
+    out, turned = clear_turn(poses, commands, held, (2000.0, 1200.0), rects, goals, cfg, robot)
+    assert turned.tolist() == [True, True, False, False, True]
+    torch.testing.assert_close(out[:, 1], torch.tensor([0.5, -0.5, -1.0, 0.0, 0.5]))
+    assert torch.equal(out[:, 0], commands[:, 0])  # the speed is the clearance rule's to cut
+    # held: the first two stopped, the one facing the edge cut to under a tenth of its speed (an
+    # edge's cut is continuous); turned onto the tangent, the rule lets each drive
+    out, stopped = keep_clear(poses[[0, 1, 4]], commands[[0, 1, 4]], (2000.0, 1200.0), rects, cfg, robot)
+    assert stopped.tolist() == [True, True, False] and 0.0 < float(out[2, 0]) < 0.1 * float(commands[4, 0])
+    along = poses[[0, 1, 4]].clone()
+    along[:, 2] = torch.tensor([math.pi / 2, -math.pi / 2, -math.pi / 2])
+    out, stopped = keep_clear(along, commands[[0, 1, 4]], (2000.0, 1200.0), rects, cfg, robot)
+    assert not bool(stopped.any()) and torch.equal(out[:, 0], commands[[0, 1, 4], 0])
+    with pytest.raises(ValueError, match="clear_turn_rad_s"):
+        MissionConfig(clear_turn_rad_s=0.0)
 
 
 @pytest.mark.parametrize("path", [

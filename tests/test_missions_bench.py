@@ -14,7 +14,8 @@ import missions  # noqa: E402
 
 def _run(seed, success, max_abs=None, phase=None, obstacle=60.0):
     return {"seed": seed, "success": success, "phase": phase, "steps": 300 + seed, "max_abs_mm": max_abs,
-            "mean_abs_mm": None if max_abs is None else max_abs / 10, "min_wall_mm": 50.0 + seed, "min_obstacle_mm": obstacle}
+            "mean_abs_mm": None if max_abs is None else max_abs / 10, "min_wall_mm": 50.0 + seed, "min_obstacle_mm": obstacle,
+            "turned": int(seed == 2)}
 
 
 def test_summary_counts_failures_by_phase_and_takes_errors_over_the_successes_only():
@@ -26,13 +27,15 @@ def test_summary_counts_failures_by_phase_and_takes_errors_over_the_successes_on
     assert (s["max_abs_median_mm"], s["max_abs_worst_mm"], s["max_abs_p90_mm"]) == (20.0, 30.0, 30.0)  # not the failure's 500
     assert s["mean_abs_median_mm"] == 2.0 and s["steps_median"] == 302
     assert s["min_wall_mm"] == 51.0 and s["min_obstacle_mm"] == 0.5  # clearances over every mission
+    assert s["turned_missions"] == 1  # the missions with a clearance turn, failed or not
+    assert missions.summary([{k: v for k, v in r.items() if k != "turned"} for r in runs])["turned_missions"] is None
     lo, hi = s["wilson95"]
     assert lo < 0.6 < hi
     rec = {"seeds": [1, 5], "leader": "core", "machine": "m", "commit": "c",
            "rows": [{"controllers": "bundled", "disturbance": True, "runs": runs, "summary": s}]}
     table = "\n".join(missions.tables([rec]))
     assert "| bundled | yes | 3/5 [" in table and "| FORMATION: 3; FOLLOW_TO_LOADING: 4 |" in table
-    assert "| 20.0 / 30.0 / 30.0 | 2.00 | 51.0 / 0.5 | 302 |" in table and "--seeds 1-5 --leader core" in table
+    assert "| 20.0 / 30.0 / 30.0 | 2.00 | 51.0 / 0.5 | 1 | 302 |" in table and "--seeds 1-5 --leader core" in table
 
 
 @pytest.mark.parametrize("argv, message", [

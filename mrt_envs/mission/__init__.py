@@ -14,13 +14,16 @@ delivery point:
    aside to let it in; a robot's speed toward an arena edge or an obstacle
    (`MissionMap.obstacle_rects_mm`: the camera's boxes on the hardware) is cut so that where it
    would be `yield_lookahead_s` ahead stays a body radius off it (`follow.keep_clear`; slip can
-   still push a disturbed robot a few mm closer). The default pure pursuit is the mission's
+   still push a disturbed robot a few mm closer); a robot it has held `clear_turn_after_s`, not
+   turning on its own, turns in place along the edge or obstacle in its way (`follow.clear_turn`).
+   The default pure pursuit is the mission's
    (`mission_pure_pursuit`: its turn in place tapered near straight behind, where behind the
    disturbance's delay the plain rule's turn flipped back and forth). A mission whose robots break the deploy
    loop's stop rules (`safety_rules`) fails, as on the hardware;
    (LOAD_OBJECT: an optional pause while the object is put on the robots, 0 s by default;)
 3. PLAN_GROUP: plan the virtual leader's path from the loading to the delivery point on a grid
-   inflated for the whole formation;
+   inflated for the whole formation, its footprint plus `group_clearance_mm` off the obstacles
+   and the arena's edges;
 4. FORMATION: the PID leader drives that path (its turn rate capped so that no robot's reference
    moves faster than the leader cruises: `mission_leader`), every robot tracks the leader's pose composed
    with its offset (Kanayama by default, a learned PointFollow policy later), until the leader

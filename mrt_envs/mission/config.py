@@ -18,8 +18,9 @@ class MissionConfig:
         formation_radius_mm: the default offsets are an equilateral triangle on this circle
             around the leader, robot_0 straight ahead (`regular_offsets`).
         group_clearance_mm: extra clearance between the formation footprint (offset radius +
-            robot radius) and obstacles when inflating the group grid [mm]; the default is
-            `mrt_envs.maps.GROUP_CLEARANCE_MM`, which the formation env's maps use too.
+            robot radius) and the obstacles and the arena's edges when inflating the group grid
+            [mm]; the default is `mrt_envs.maps.GROUP_CLEARANCE_MM`, which the formation env's
+            maps use too (for the obstacles only).
         min_group_distance_cells: least straight-line loading-delivery distance [cells].
         min_start_separation_cells: least distance between two robots' start cells [cells].
         avoid_goal_cells: phase 1 plans each robot's path around the other robots' slots
@@ -47,6 +48,12 @@ class MissionConfig:
             whose absence opens it steps aside until the robot holds its slot; where two robots
             each stand at the other's slot, both kept waiting, the one standing at the waiting
             robot's slot steps aside [s].
+        clear_turn_after_s: a robot held this long by the clearance rule off walls and
+            obstacles (`mrt_envs.mission.follow.keep_clear`: stopped, or cut to under a tenth
+            of its speed, `mrt_envs.mission.sequencer.HELD_SHARE`), and not turning at
+            `clear_turn_rad_s` on its own, turns in place toward the nearer tangent of the edge or
+            obstacle in its way until the rule lets it drive (`follow.clear_turn`) [s].
+        clear_turn_rad_s: the rate of that turn [rad/s] (at most `RobotConfig.w_max_rad_s`).
         arrive_tolerance_mm: a robot has reached its slot inside this distance [mm].
         hold_tolerance_mm: a holding robot that drifts farther than this re-approaches its slot [mm].
         align_tolerance_rad: a holding robot is aligned within this heading error [rad].
@@ -82,6 +89,8 @@ class MissionConfig:
     yield_holding_mm: float = 115.0
     yield_lookahead_s: float = 0.2
     yield_max_s: float = 3.0
+    clear_turn_after_s: float = 1.0
+    clear_turn_rad_s: float = 0.5
     arrive_tolerance_mm: float = 10.0
     hold_tolerance_mm: float = 30.0
     align_tolerance_rad: float = 0.05
@@ -97,6 +106,7 @@ class MissionConfig:
     LIMITS: ClassVar[dict[str, Range]] = {
         **{name: POSITIVE for name in (
             "formation_radius_mm", "waypoint_stride", "group_waypoint_stride", "yield_lookahead_s", "yield_max_s",
+            "clear_turn_after_s", "clear_turn_rad_s",
             "arrive_tolerance_mm", "hold_tolerance_mm", "align_tolerance_rad", "align_gain", "align_integral_max_rad_s",
             "follow_max_s", "formation_max_s", "settle_seek_soft_mm", "max_scenario_tries")},
         **{name: NON_NEGATIVE for name in (

@@ -1,8 +1,8 @@
 """Phase 2's rules (FOLLOW_TO_LOADING) as plain functions: how a robot on its way to its slot
 moves (`Motion`), the holding robots' alignment turn (`align_turn`), the keep-apart rule that
 makes a robot yield (`keep_apart`, `keep_mm`), the clearance rule off walls and obstacles
-(`keep_clear`) and the grid
-cells near robots (`cells_near`).
+(`keep_clear`) and the turn that frees a robot it holds (`clear_turn`), and the grid cells near
+robots (`cells_near`).
 
 `mrt_envs.mission.sequencer.MissionSequencer` holds the state these functions read and update.
 Units: mm, s, rad; image coordinates (see `mrt_envs.geometry`).
@@ -148,6 +148,45 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     commands = commands.clone()
     commands[:, 0] = commands[:, 0] * scale
     return commands, (scale == 0.0) & (v != 0.0)
+
+
+def clear_turn(poses: torch.Tensor, commands: torch.Tensor, held: torch.Tensor, arena_mm: tuple[float, float],
+               rects_mm: torch.Tensor, goals_xy: torch.Tensor, cfg: MissionConfig, robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Phase 2's way out of the clearance rule (`keep_clear`): (commands [n, 2], [n] bool the
+    robots turned by it).
+
+    A robot `held` [n] bool (stopped by `keep_clear`, or cut to under a tenth of its speed, for
+    `MissionConfig.clear_turn_after_s`: the sequencer's count) whose own turn is slower than
+    `MissionConfig.clear_turn_rad_s` turns in place at that rate toward the tangent of the nearest edge or obstacle (`rects_mm` [K, 4] (x0, y0, x1, y1) mm)
+    that lies nearer its heading (a tie: the one nearer the way to its slot, `goals_xy` [n, 2]).
+    Once it faces along that tangent its look-ahead no longer closes in and `keep_clear` lets
+    it drive. Without this a policy whose command does not change while its state does not
+    stands for good: a learned follower's deterministic action (v > 0, w ~ 0) 50.2 mm off an
+    obstacle's face, heading 16 deg into it (mission seed 315 with the group grid's wall
+    border widened, session 24), stood 1,400 steps until phase 2's time limit.
+    """
+    xy, heading = poses[:, :2], torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
+    w, h = arena_mm
+    x, y = xy[:, 0], xy[:, 1]
+    points = [torch.stack((torch.zeros_like(x), y), 1), torch.stack((torch.full_like(x, w), y), 1),
+              torch.stack((x, torch.zeros_like(y)), 1), torch.stack((x, torch.full_like(y, h)), 1)]
+    rects = torch.as_tensor(rects_mm, dtype=xy.dtype).reshape(-1, 4)
+    for r in rects:  # the nearest point of each obstacle: the centre clamped into its box
+        points.append(torch.stack((x.clamp(float(r[0]), float(r[2])), y.clamp(float(r[1]), float(r[3]))), 1))
+    near = torch.stack(points, dim=1)  # [n, 4 + K, 2]
+    away = xy.unsqueeze(1) - near
+    k = torch.linalg.vector_norm(away, dim=-1).argmin(dim=1)
+    normal = away[torch.arange(xy.shape[0]), k]
+    tangent = torch.stack((-normal[:, 1], normal[:, 0]), dim=1)
+    to_goal = goals_xy - xy
+    score = (tangent * heading).sum(1) + 1e-3 * (tangent * to_goal).sum(1) / torch.linalg.vector_norm(to_goal, dim=1).clamp(min=1e-9)
+    tangent = torch.where((score >= 0).unsqueeze(1), tangent, -tangent)
+    side = torch.where(heading[:, 0] * tangent[:, 1] - heading[:, 1] * tangent[:, 0] >= 0, 1.0, -1.0)
+    rate = min(cfg.clear_turn_rad_s, robot.w_max_rad_s)
+    turn = held & (commands[:, 1].abs() < rate) & (torch.linalg.vector_norm(normal, dim=1) > 0)
+    commands = commands.clone()
+    commands[:, 1] = torch.where(turn, side * rate, commands[:, 1])
+    return commands, turn
 
 
 def cells_near(shape: tuple[int, int], xy: torch.Tensor, radius_mm: float | torch.Tensor, cell_mm: float = CELL_MM) -> np.ndarray:

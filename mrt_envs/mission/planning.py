@@ -53,12 +53,14 @@ class MissionMap:
 
     free_robot: [R, C] bool, where one robot may stand: obstacles inflated and the wall kept
         clear by its body radius (`footprint_cells` of one robot), so its body stays in the arena.
-    free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear.
+    free_group: [R, C] bool, where the virtual leader may stand with the whole formation clear
+        of the obstacles and the edges by `group_clearance_mm` (`footprint_cells`).
     obstacles: [K, 4] int64 rectangles (row, col, height, width) for drawing; may be [0, 4].
     obstacles_mm: [K, 4] float rectangles (x0, y0, x1, y1) [mm] as measured (the camera's boxes),
         or None: the cell rectangles `obstacles`. Phase 2's clearance rule holds the robots a body
         radius off these (`obstacle_rects_mm`).
-    group_clearance_mm: the clearance `free_group` was inflated with (`footprint_cells`), kept
+    group_clearance_mm: the clearance `free_group` was inflated with, off the obstacles and the
+        edges alike (`footprint_cells`), kept
         so that a run log can say which group grid its mission planned on.
     """
 
@@ -87,7 +89,7 @@ class MissionMap:
         """
         robot = robot or RobotConfig()
         offsets = default_offsets(offsets_mm)
-        k, border = footprint_cells(offsets, robot, clearance_mm)
+        k, border = footprint_cells(offsets, robot, clearance_mm, wall_clearance_mm=clearance_mm)
         k_robot, border_robot = footprint_cells(torch.zeros(1, 2), robot, 0.0)
         if robot_inflate_cells is not None:
             k_robot = robot_inflate_cells

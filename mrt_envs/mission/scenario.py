@@ -43,7 +43,7 @@ def sample_scenario(
     map_cfg, robot, cfg = map_cfg or MapConfig(), robot or RobotConfig(), config or MissionConfig()
     offsets = default_offsets(offsets_mm, cfg.formation_radius_mm)
     n = offsets.shape[0]
-    k, border = footprint_cells(offsets, robot, cfg.group_clearance_mm)
+    k, border = footprint_cells(offsets, robot, cfg.group_clearance_mm, wall_clearance_mm=cfg.group_clearance_mm)
     k_robot = footprint_cells(torch.zeros(1, 2), robot, 0.0)[0]
     group_cfg = replace(map_cfg, inflate_cells=k, min_start_goal_cells=cfg.min_group_distance_cells, max_tries=20)
     gen = torch.Generator().manual_seed(check_seed(seed, "sample_scenario", allow_none=False))

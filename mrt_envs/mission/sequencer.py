@@ -26,7 +26,7 @@ from mrt_envs.dynamics import RobotConfig
 from mrt_envs.geometry import CELL_MM, cells_to_mm, wrap_angle
 from mrt_envs.maps import cost_to_go
 from mrt_envs.mission.config import MissionConfig
-from mrt_envs.mission.follow import Motion, align_turn, cells_near, keep_apart, keep_clear
+from mrt_envs.mission.follow import Motion, align_turn, cells_near, clear_turn, keep_apart, keep_clear
 from mrt_envs.mission.follow import keep_mm as keep_mm_of
 from mrt_envs.mission.planning import (
     AStarPlanner,
@@ -44,6 +44,9 @@ from mrt_envs.mission.planning import (
 )
 
 Policy = Callable[[torch.Tensor], torch.Tensor]
+
+
+HELD_SHARE = 0.1  # a robot the clearance rule cuts below this share of its speed is held by it (`clear_turn`)
 
 
 class Phase(enum.IntEnum):
@@ -206,6 +209,8 @@ class MissionSequencer:
         self.group_path: list[Cell] = []
         self.motion = [Motion.MOVING] * self.n
         self._waited = torch.zeros(self.n, dtype=torch.long)  # consecutive updates spent yielding
+        self._held = torch.zeros(self.n, dtype=torch.long)  # consecutive updates held by the clearance rule (HELD_SHARE)
+        self._turning = torch.zeros(self.n, dtype=torch.bool)  # turned by `clear_turn` at the last update
         self._align_integral = torch.zeros(self.n)  # the alignment turn's integral of the heading error [rad s]
         self._aside: dict[int, tuple[int, torch.Tensor]] = {}  # robot aside -> (the robot it lets by, where it waits [2] mm)
         self.follow_core: PathFollowCore | None = None
@@ -416,7 +421,22 @@ class MissionSequencer:
         on the commands; a robot kept waiting `yield_max_s` plans again around the others
         (`_replan_around_robots`)."""
         commands, stopped = keep_apart(poses, commands, holding, self.cfg, self.robot)
+        wanted = commands[:, 0].abs()
         commands, blocked = keep_clear(poses, commands, self.arena.size_mm, self._obstacles_mm, self.cfg, self.robot)
+        # held: stopped, or cut to under a tenth of its speed: toward an edge the cut is continuous
+        # (the look-ahead lands on the radius line), so a robot facing it creeps on at a share that
+        # halves every period and never quite stops
+        slowed = blocked | (commands[:, 0].abs() < HELD_SHARE * wanted)
+        self._held = torch.where(slowed, self._held + 1, torch.zeros_like(self._held))
+        held = self._held * self.dt >= self.cfg.clear_turn_after_s
+        if bool(held.any()):
+            was = self._turning.clone()
+            commands, self._turning = clear_turn(poses, commands, held, self.arena.size_mm, self._obstacles_mm,
+                                                 self.goals[:, :2], self.cfg, self.robot)
+            for i in torch.nonzero(self._turning & ~was).flatten().tolist():
+                self._event(f"robot {i} held {self.cfg.clear_turn_after_s:g} s off a wall or obstacle; turning along it")
+        else:
+            self._turning = torch.zeros(self.n, dtype=torch.bool)
         stopped = stopped | blocked
         self._waited = torch.where(stopped, self._waited + 1, torch.zeros_like(self._waited))
         for i in torch.nonzero(self._waited * self.dt >= self.cfg.yield_max_s).flatten().tolist():
