@@ -29,8 +29,9 @@ env's own rule: goal reached / leader stopped with every robot within 10 mm, no 
 time to goal (steps x 0.1 s, successful episodes). Figures: the mean over episodes with a 95 %
 bootstrap interval (success: Wilson), and the worst episode.
 
-Controllers: PurePursuit (PathFollow), Kanayama (PointFollow, formation), HeadingPID (the leader's
-PID law, every task) from `mrt_envs.baselines`, and the learned policy of each role under
+Controllers: PurePursuit (PathFollow; plain, and with its final approach to the goal,
+``final_approach_mm=30``), Kanayama (PointFollow, formation), HeadingPID (the leader's PID law,
+every task) from `mrt_envs.baselines`, and the learned policy of each role under
 ``--best-dir`` (``<role>/best.torchrl``; a role with none there: its shipped bundle, unless
 ``--no-bundles``), loaded by `mrt_deploy.policies.load_trainer_checkpoint`, the same safe loader
 and transforms as the mission. Training seeds (``--seed-checkpoint TASK:S=CHECKPOINT``): each
@@ -134,7 +135,10 @@ def build_core(kind: str, disturbance: bool, episodes: int, max_steps: int | Non
 
 def classical(kind: str, robot) -> dict[str, Controller]:
     if kind == "path":
-        return {"PurePursuit": PurePursuit(robot=robot), "HeadingPID": HeadingPID(robot=robot, task="path")}
+        # the plain rule first (thesis_tracking.py's baseline), then with the final approach within
+        # 30 mm of the goal (radius and share chosen on the validation episodes, seed 10000)
+        return {"PurePursuit": PurePursuit(robot=robot), "HeadingPID": HeadingPID(robot=robot, task="path"),
+                "PurePursuit + final approach": PurePursuit(robot=robot, final_approach_mm=30.0, final_speed_share=0.3)}
     return {"Kanayama": Kanayama(robot=robot), "HeadingPID": HeadingPID(robot=robot, task="point")}
 
 

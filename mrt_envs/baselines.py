@@ -41,6 +41,16 @@ class PurePursuit:
     `behind_turn_rad_s` (turning toward +w) at +-pi, so the robot leaves the unstable balance
     instead of cycling about it. 0 (the default) keeps the plain rule, the PathFollow baseline of
     benchmarks/RESULTS.md; the mission's (`mrt_envs.mission.mission_pure_pursuit`) tapers.
+
+    On the last waypoint the plain rule stops and turns in place whenever the goal lies more than
+    `turn_in_place_rad` off its heading. A few mm from the goal under the disturbance (slip, wheel
+    biases, camera noise) the goal's bearing swings round with every mm the centre moves, so the
+    robot spins at the bound there and never comes within PathFollow's 2 mm success tolerance: 15
+    of the 100 test episodes of PathFollow + disturbance ran out of time (benchmarks/RESULTS.md).
+    `final_approach_mm` > 0 drops the turn in place within that distance of the last waypoint:
+    v = `final_speed_share` x dist / dt x cos(heading error), backing up to a goal behind, and
+    w = `turn_gain` x the angle between the goal and the robot's axis, ahead or behind (the
+    point-stabilising law of a car that may reverse). 0 (the default) is the plain rule.
     """
 
     robot: RobotConfig = RobotConfig()
@@ -50,12 +60,19 @@ class PurePursuit:
     turn_gain: float = 3.0
     behind_taper_rad: float = 0.0  # [rad] 0: the plain rule (see the docstring)
     behind_turn_rad_s: float = 0.0  # [rad/s] the turn at +-pi when tapered
+    final_approach_mm: float = 0.0  # [mm] 0: the plain rule to the goal (see the docstring)
+    final_speed_share: float = 0.3  # share of the distance left driven per period in the final approach
     obs_mode: str = "extended"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.behind_taper_rad < math.pi - self.turn_in_place_rad:
             raise ValueError(f"PurePursuit: behind_taper_rad={self.behind_taper_rad} must lie in "
                              f"[0, pi - turn_in_place_rad) = [0, {math.pi - self.turn_in_place_rad:.3f})")
+        if not (math.isfinite(self.final_approach_mm) and self.final_approach_mm >= 0.0):
+            raise ValueError(f"PurePursuit: final_approach_mm={self.final_approach_mm} must be a finite distance >= 0 [mm]")
+        if not 0.0 < self.final_speed_share <= 1.0:
+            raise ValueError(f"PurePursuit: final_speed_share={self.final_speed_share} must lie in (0, 1]: the share of "
+                             "the distance left that the robot drives in one period")
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         r = self.robot
@@ -71,6 +88,12 @@ class PurePursuit:
             taper = torch.sign(herr) * r.w_max_rad_s * behind / self.behind_taper_rad + self.behind_turn_rad_s
             turn = torch.where(behind < self.behind_taper_rad, taper, turn)
         w = torch.where(spin, turn, w)
+        if self.final_approach_mm > 0.0:
+            final = is_last & (dist < self.final_approach_mm)
+            cos, sin = torch.cos(herr), torch.sin(herr)
+            ahead = torch.where(cos >= 0.0, 1.0, -1.0)  # drive toward the goal forward or backing up
+            v = torch.where(final, (self.final_speed_share * dist / r.dt_s * cos).clamp(-self.cruise_mm_s, self.cruise_mm_s), v)
+            w = torch.where(final, self.turn_gain * torch.atan2(sin * ahead, cos.abs()), w)
         return torch.stack((v.clamp(-r.v_max_mm_s, r.v_max_mm_s), w.clamp(-r.w_max_rad_s, r.w_max_rad_s)), dim=-1)
 
 

@@ -223,7 +223,7 @@ def test_the_group_grid_keeps_the_formation_its_clearance_off_the_edges_too():
 
 def _footprint_border_scenario(rects, loading_xy, delivery_xy, starts):
     """A scenario on a group grid with the wall border of the formation's footprint alone (3 cells
-    for the triangle, the mission's before session 24's change; a loading point may lie 175 mm off
+    for the triangle, the mission's before session 25's change; a loading point may lie 175 mm off
     an edge), which the scenarios drawn since no longer give."""
     from mrt_envs.maps import inflate_mask
     from mrt_envs.mission.scenario import MissionScenario
@@ -237,7 +237,7 @@ def _footprint_border_scenario(rects, loading_xy, delivery_xy, starts):
     return MissionScenario(dataclasses.replace(arena, free_group=old_group), loading_xy, delivery_xy, torch.tensor(starts))
 
 
-# mission seed 46 as drawn before the wall border's clearance (session 24): its loading point 175 mm
+# mission seed 46 as drawn before the wall border's clearance (session 25): its loading point 175 mm
 # off the top edge, so the slots and the edge close a robot's way in
 SEED_46 = ([[14, 6, 3, 3], [6, 36, 2, 4], [0, 17, 4, 3]], (1575.0, 175.0), (475.0, 425.0),
            [[725.0, 425.0, -0.9758], [175.0, 175.0, -0.7954], [775.0, 725.0, 3.1292]])

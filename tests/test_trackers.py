@@ -181,6 +181,38 @@ def test_heading_pid_baseline_solves_its_task(task):
         HeadingPID(task="orbit")
 
 
+def test_pure_pursuits_final_approach_reaches_the_goal_where_the_plain_rule_spins_by_it():
+    """PathFollow + disturbance: the plain rule spins in place a few mm from the goal (its bearing
+    swings round with the slip and noise) and runs out of time short of the 2 mm tolerance; the
+    final approach (forward or backing up, no turn in place) finishes the same episodes."""
+    from mrt_envs.baselines import PurePursuit
+
+    def run(controller):
+        core = path_follow_core(48, obs_mode="extended", max_steps=400, disturbance=True)
+        core.seed(4)
+        core.reset()
+        done = torch.zeros(48, dtype=torch.bool)
+        success = torch.zeros(48, dtype=torch.bool)
+        for _ in range(400):
+            _, term, trunc, succ = core.step(controller(core.observation()))
+            success |= succ & ~done
+            done |= term | trunc
+        return int(success.sum())
+
+    plain, final = run(PurePursuit()), run(PurePursuit(final_approach_mm=30.0))
+    assert final >= 47 and final > plain, (plain, final)
+    # off the last waypoint's 30 mm, and with 0 (the default), the plain rule's commands
+    obs = torch.tensor([[20.0, 2.5, 0.0, 0.0, 0.0, 0.0, 1.0],  # on the last waypoint, 20 mm, goal behind
+                        [20.0, 2.5, 0.0, 0.0, 0.0, 0.0, 0.0],  # not the last waypoint
+                        [40.0, 2.5, 0.0, 0.0, 0.0, 0.0, 1.0]])  # the last, 40 mm off
+    a, b = PurePursuit(final_approach_mm=30.0)(obs), PurePursuit()(obs)
+    assert torch.equal(a[1:], b[1:]) and float(b[0, 0]) == 0.0 and float(a[0, 0]) < 0.0  # it backs up to it
+    for bad in (dict(final_approach_mm=-1.0), dict(final_approach_mm=math.inf), dict(final_speed_share=0.0),
+                dict(final_speed_share=1.5)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            PurePursuit(**bad)
+
+
 def _trackers_module():
     import sys
     from pathlib import Path
