@@ -499,7 +499,15 @@ SEED_NOTES: dict[str, str] = {
         "2.52 mm, 7.9 mm/s / 0.374 rad/s against the preset's 2.46 mm, 9.6 / 0.423: a sixth less command "
         "change for 0.06 mm, within the seeds' spread. Not a clear gain, so the role keeps its preset; most "
         "of the command change answers the disturbance itself (pure pursuit's own is 4.8 mm/s here, against "
-        "3.0 undisturbed)."),
+        "3.0 undisturbed). The plain pure pursuit's 15 unfinished episodes all ran out of time 2.4-12.5 mm from "
+        "the goal (as measured), turning in place at the bound in 84 % of their last 100 steps: a few mm off, the goal's bearing swings round with the "
+        "slip and the camera's noise, so the stop-and-turn rule never lets the robot into PathFollow's 2 mm "
+        "tolerance. `PurePursuit(final_approach_mm=30)` drops the turn in place within 30 mm of the goal "
+        "(forward or backing up, turning the robot's axis onto the goal; radius 30 mm and share 0.3 of the "
+        "distance a period chosen on the validation episodes, seed 10000, from 20 / 30 / 50 mm and 0.2 / 0.3 / "
+        "0.5: 100 % there for each, 2.82-2.98 mm) and finishes every episode: the stronger baseline, which the "
+        "learned follower still beats on every column, its mean error by 0.3 mm with overlapping intervals. "
+        "The thesis tables (`benchmarks/thesis_tracking.py`) keep the plain rule."),
     "pathfollow": (
         "Both seeds with the preset's `env.reward_shift: -1`. Before it, seed 1 tracked the path (1.56 mm) but "
         "stopped 94 mm before the goal, on its last waypoint, in every test episode (success 0; none of its "
