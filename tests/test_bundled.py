@@ -169,7 +169,8 @@ def test_a_shipped_path_follower_the_clearance_rule_holds_turns_along_the_obstac
     robot 1 drove to 50.2 mm of an obstacle's face, heading 16 deg into it; the clearance rule
     cut its speed to 0, the bundled follower's deterministic action (v > 0, w ~ 0) did not change
     since its state did not, and it stood 1,400 steps until phase 2's time limit. Held 1 s, it now
-    turns along the face (`mrt_envs.mission.follow.clear_turn`) and the mission goes on."""
+    turns along the face (`mrt_envs.mission.follow.clear_turn`; twice here: held again at the
+    corner) and the mission goes on."""
     from mrt_envs.mission import MissionConfig, MissionMap, run_mission
     from mrt_envs.mission.scenario import MissionScenario
 
@@ -183,7 +184,8 @@ def test_a_shipped_path_follower_the_clearance_rule_holds_turns_along_the_obstac
     r = run_mission(315, scenario=scenario, **roles)
     assert r.success, r.failure
     turned = [e for e in r.events if "turning along it" in e.message]
-    assert len(turned) == 1 and turned[0].message.startswith("robot 1 ") and turned[0].phase == "FOLLOW_TO_LOADING", r.events
+    assert 1 <= len(turned) <= 3 and all(e.message.startswith("robot 1 ") and e.phase == "FOLLOW_TO_LOADING" for e in turned), r.events
+    assert r.safety()["min_obstacle_distance_mm"] >= r.robot_radius_mm - 1.0, r.safety()  # a turn's arc: 49.3 mm
     # without the turn (held "for ever" before it), the robot stands until the time limit
     stuck = run_mission(315, scenario=scenario, config=MissionConfig(clear_turn_after_s=1e9), **roles)
     assert not stuck.success and "robot 1" in stuck.failure and "150 s" in stuck.failure, stuck.failure

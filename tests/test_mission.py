@@ -317,7 +317,7 @@ def test_the_clearance_rule_slows_a_robot_to_the_radius_line_off_walls_and_lets_
         [60.0, 600.0, 0.0],  # facing away, in reverse: the same
         [60.0, 600.0, 0.0],  # facing away, forward -> drives
         [40.0, 600.0, 0.0],  # already inside the radius, forward -> drives away
-        [40.0, 600.0, 0.0],  # ... in reverse: placed inside, left free
+        [40.0, 600.0, 0.0],  # ... in reverse, closer still -> stopped (inside: no closer than now)
         [1000.0, 1140.0, math.pi / 2],  # 60 mm off the bottom edge (y = 1200), facing it: 50 mm/s
         [1000.0, 1140.0, 0.0],  # along that edge -> drives
         [60.0, 1140.0, 0.75 * math.pi],  # a corner, both edges 60 mm off, heading into both
@@ -326,8 +326,13 @@ def test_the_clearance_rule_slows_a_robot_to_the_radius_line_off_walls_and_lets_
     commands = torch.tensor([[100.0, 1.0], [-100.0, -0.5], [100.0, 0.0], [100.0, 0.0], [-50.0, 0.3], [100.0, 0.0],
                              [150.0, 0.0], [100.0, 0.2], [80.0, 0.0]])
     out, stopped = keep_clear(poses, commands, (2000.0, 1200.0), torch.zeros(0, 4), cfg, robot)
-    torch.testing.assert_close(out[:, 0], torch.tensor([50.0, -50.0, 100.0, 100.0, -50.0, 50.0, 150.0, 100.0 * 10 / (20 * 0.5 ** 0.5), 0.0]))
-    assert stopped.tolist() == [False, False, False, False, False, False, False, False, True]
+    torch.testing.assert_close(out[:, 0], torch.tensor([50.0, -50.0, 100.0, 100.0, 0.0, 50.0, 150.0, 100.0 * 10 / (20 * 0.5 ** 0.5), 0.0]))
+    assert stopped.tolist() == [False, False, False, False, True, False, False, False, True]
+    # inside the radius it may drive along the edge, not toward it (session 23's rule left it free:
+    # mission seed 401's robot, pushed 0.03 mm inside by a turn's arc, reversed on into an obstacle)
+    along = keep_clear(torch.tensor([[40.0, 600.0, math.pi / 2], [40.0, 600.0, math.pi / 2 + 0.1]]),
+                       torch.tensor([[100.0, 0.0], [100.0, 0.0]]), (2000.0, 1200.0), torch.zeros(0, 4), cfg, robot)
+    assert along[0][:, 0].tolist() == [100.0, 0.0] and along[1].tolist() == [False, True]
     assert torch.equal(out[:, 1], commands[:, 1])  # turns kept
     # what it allows lands the look-ahead on the radius line, no closer
     ahead = poses[:, :2] + (out[:, :1] * cfg.yield_lookahead_s) * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
@@ -337,7 +342,7 @@ def test_the_clearance_rule_slows_a_robot_to_the_radius_line_off_walls_and_lets_
 
 def test_the_clearance_rule_keeps_the_look_ahead_a_radius_off_obstacles():
     from mrt_envs.dynamics import RobotConfig
-    from mrt_envs.mission.follow import keep_clear, rect_distance
+    from mrt_envs.mission.follow import GRAZE_MM, keep_clear, rect_distance
 
     cfg, robot = MissionConfig(), RobotConfig()
     rects = torch.tensor([[1000.0, 500.0, 1100.0, 700.0]])  # x0, y0, x1, y1: a 100 x 200 mm box
@@ -346,21 +351,24 @@ def test_the_clearance_rule_keeps_the_look_ahead_a_radius_off_obstacles():
         [940.0, 600.0, math.pi],  # facing away, reversing into it: the same
         [940.0, 600.0, math.pi / 2],  # along its side -> drives
         [940.0, 450.0, math.pi / 4],  # diagonally toward its corner (1000, 500), 78 mm off
-        [970.0, 600.0, 0.0],  # 30 mm off (placed inside the radius), forward into it: left free
+        [970.0, 600.0, 0.0],  # 30 mm off (inside the radius), forward into it: stopped, no closer
         [970.0, 600.0, math.pi],  # ... driving away -> drives
         [800.0, 600.0, 0.0],  # far off -> drives
     ])
     commands = torch.tensor([[100.0, 0.5], [-100.0, 0.0], [100.0, 0.0], [200.0, 0.0], [50.0, 1.0], [50.0, 0.0], [200.0, 0.0]])
     out, stopped = keep_clear(poses, commands, (2000.0, 1200.0), rects, cfg, robot)
-    assert stopped.tolist() == [False] * 7
+    assert stopped.tolist() == [False, False, False, False, True, False, False]
     torch.testing.assert_close(out[[0, 1], 0], torch.tensor([50.0, -50.0]), atol=100.0 / 32, rtol=0)  # to a sample
-    assert torch.equal(out[[2, 4, 5, 6]], commands[[2, 4, 5, 6]]) and torch.equal(out[:, 1], commands[:, 1])
+    assert torch.equal(out[[2, 5, 6]], commands[[2, 5, 6]]) and torch.equal(out[:, 1], commands[:, 1])
+    assert float(out[4, 0]) == 0.0
     assert 0.0 < float(out[3, 0]) < 200.0
-    # every point of what it allows stays a radius off (the rows that started outside it)
+    # every point of what it allows stays a radius off (the rows that started outside it), but for
+    # GRAZE_MM past the corner; the one inside comes no closer
     f = torch.linspace(0, 1, 201).view(1, -1, 1)
     way = poses[:, None, :2] + f * (out[:, :1] * cfg.yield_lookahead_s * torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), 1))[:, None]
     d = rect_distance(way, rects)[..., 0]
-    assert float(d[[0, 1, 2, 6]].min()) >= robot.radius_mm - 0.5 and float(d[3, -1]) >= robot.radius_mm - 0.5
+    assert float(d[[0, 1, 2, 3, 6]].min()) >= robot.radius_mm - GRAZE_MM, d.amin(1)
+    assert float(d[5].min()) >= float(d[5, 0])
     # mission seed 310: robot 0 started 50.04 mm off an obstacle's corner, its way grazing it at
     # 49.8 mm; cut to the first way point that did not clear it never moved
     corner = torch.tensor([[300.0, 500.0, 400.0, 600.0]])
@@ -389,10 +397,12 @@ def test_a_robot_the_clearance_rule_holds_turns_along_the_edge_in_its_way():
     assert turned.tolist() == [True, True, False, False, True]
     torch.testing.assert_close(out[:, 1], torch.tensor([0.5, -0.5, -1.0, 0.0, 0.5]))
     assert torch.equal(out[:, 0], commands[:, 0])  # the speed is the clearance rule's to cut
-    # held: the first two stopped, the one facing the edge cut to under a tenth of its speed (an
-    # edge's cut is continuous); turned onto the tangent, the rule lets each drive
+    # held: the one square on stopped, the others cut to under a tenth of their speed (an edge's
+    # cut is continuous; seed 315's may dip GRAZE_MM past the corner); turned onto the tangent,
+    # the rule lets each drive
     out, stopped = keep_clear(poses[[0, 1, 4]], commands[[0, 1, 4]], (2000.0, 1200.0), rects, cfg, robot)
-    assert stopped.tolist() == [True, True, False] and 0.0 < float(out[2, 0]) < 0.1 * float(commands[4, 0])
+    assert stopped.tolist() == [False, True, False]
+    assert bool((out[[0, 2], 0] > 0).all()) and bool((out[[0, 2], 0] < 0.1 * commands[[0, 4], 0]).all()), out
     along = poses[[0, 1, 4]].clone()
     along[:, 2] = torch.tensor([math.pi / 2, -math.pi / 2, -math.pi / 2])
     out, stopped = keep_clear(along, commands[[0, 1, 4]], (2000.0, 1200.0), rects, cfg, robot)

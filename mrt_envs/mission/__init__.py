@@ -13,8 +13,8 @@ delivery point:
    robot holding its slot (or one waiting at its slot, itself kept waiting at the other's) steps
    aside to let it in; a robot's speed toward an arena edge or an obstacle
    (`MissionMap.obstacle_rects_mm`: the camera's boxes on the hardware) is cut so that where it
-   would be `yield_lookahead_s` ahead stays a body radius off it (`follow.keep_clear`; slip can
-   still push a disturbed robot a few mm closer); a robot it has held `clear_turn_after_s`, not
+   would be `yield_lookahead_s` ahead stays a body radius off it, and one inside that radius
+   comes no closer (`follow.keep_clear`; slip can still push a disturbed robot a few mm closer); a robot it has held `clear_turn_after_s`, not
    turning on its own, turns in place along the edge or obstacle in its way (`follow.clear_turn`).
    The default pure pursuit is the mission's
    (`mission_pure_pursuit`: its turn in place tapered near straight behind, where behind the

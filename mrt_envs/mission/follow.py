@@ -85,6 +85,8 @@ def keep_apart(poses: torch.Tensor, commands: torch.Tensor, holding: torch.Tenso
     return commands, stopped
 
 
+GRAZE_MM = 0.5  # [mm] how far inside the radius line a way past an obstacle's corner may dip (seed 310: 0.24)
+CLOSER_MM = 1e-3  # [mm] inside the radius, a look-ahead nearer than now by more than this is closer (float noise)
 OBSTACLE_SAMPLES = 32  # speeds tried against the obstacles, 0 to the commanded one (look-ahead points ~1 mm apart at top speed)
 
 
@@ -107,11 +109,18 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     the arena (`arena_mm` = (width, height)) and off every obstacle (`rects_mm` [K, 4] (x0, y0,
     x1, y1) mm): where that look-ahead point would come closer, and closer than it is now, its
     speed is scaled down until the point lands on the radius line (to 0, a stop, if it stands on
-    it). A robot already inside the radius of an edge or obstacle (placed there) is left free
-    of it. Exact for the edges (the distance is linear in the speed); for the obstacles
-    `OBSTACLE_SAMPLES` speeds from 0 to the commanded one are tried and the highest whose point
-    clears is kept, so a way that grazes a corner may dip a few mm inside the line on its way
-    past. Turns are kept. A slot can lie near the line (59 mm off an edge for a loading point by a wall):
+    it). A robot already inside the radius of an edge or obstacle (placed there, or pushed there
+    by slip or by a turn's arc, which the straight look-ahead does not see) may drive away from
+    it or along it but come no closer: its look-ahead may not come nearer than it is now, else
+    it stops (and, held, turns along it: `clear_turn`). Left free of it, as it was before session
+    25, the bundled path follower in mission seed 401 (the scenario since the group grid's
+    wider border), 49.97 mm off an obstacle after a reversing turn at 2 rad/s, reversed on into
+    it: its centre reached the obstacle. Exact for the edges (the distance is linear in the speed); for the obstacles
+    `OBSTACLE_SAMPLES` speeds from 0 to the commanded one are tried and the highest up to which
+    every point clears is kept (a way past a corner may dip `GRAZE_MM` inside the line: mission
+    seed 310's started 50.04 mm off a corner and passed it at 49.8). Turns are kept: a turn's arc,
+    which the straight look-ahead does not see, and the disturbance's slip, wheel bias and delay
+    can still take a centre a few mm inside the line. A slot can lie near the line (59 mm off an edge for a loading point by a wall):
     scaled, not stopped, a robot still creeps onto it. Pure pursuit drives forward along paths
     kept a body radius off walls and obstacles; a learned follower may reverse to turn round,
     and did (mission seed 21: a robot starting 75 mm off the bottom edge reversed to 0.3 mm of
@@ -126,32 +135,37 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
         return torch.stack((p[:, 0], w - p[:, 0], p[:, 1], h - p[:, 1]), dim=1)
 
     now, nxt = edges(xy), edges(xy + step)
-    # [n, 4]: edges the look-ahead closes in on, from outside the radius (a robot placed inside
-    # it is left free: held to "only away" it stalled, as the SIL mission of seed 200's issue-13
-    # starts did, with a car 25 mm off an edge whose way ran along it)
-    closing = (nxt < robot.radius_mm) & (nxt < now) & (now >= robot.radius_mm)
-    # the share of the speed that keeps each such edge's distance at the radius (linear in v)
+    inside = now < robot.radius_mm  # [n, 4]
+    # [n, 4]: edges the look-ahead closes in on, from outside the radius
+    closing = (nxt < robot.radius_mm) & (nxt < now) & ~inside
+    # the share of the speed that keeps each such edge's distance at the radius (linear in v);
+    # inside the radius no share comes closer (session 23 left such a robot free, since held to
+    # "only away" a car 25 mm off an edge whose way ran along it stalled in issue 13's SIL starts:
+    # held, it now turns along the edge, `clear_turn`)
     share = ((now - robot.radius_mm) / (now - nxt).clamp(min=1e-9)).clamp(0.0, 1.0)
-    scale = torch.where(closing, share, torch.ones_like(share)).amin(dim=1)
+    share = torch.where(inside, 0.0, share)
+    scale = torch.where(closing | (inside & (nxt < now - CLOSER_MM)), share, torch.ones_like(share)).amin(dim=1)
     rects = torch.as_tensor(rects_mm, dtype=xy.dtype).reshape(-1, 4)
     if rects.shape[0] > 0:
         f = torch.linspace(0.0, 1.0, OBSTACLE_SAMPLES + 1, dtype=xy.dtype)  # [S + 1]
         d = rect_distance(xy.unsqueeze(1) + f.view(1, -1, 1) * step.unsqueeze(1), rects)  # [n, S + 1, K]
-        inside = d[:, :1] < robot.radius_mm  # [n, 1, K]: placed inside the radius already: left free
-        ok = ((d >= robot.radius_mm) | (d >= d[:, :1]) | inside).all(dim=2)  # [n, S + 1]; f = 0 always ok
-        # the largest share whose look-ahead point clears: past a corner the way may dip a few mm
-        # inside the line between the samples' ends (a 40 mm look-ahead grazing a corner: ~4 mm),
-        # where taking the first sample that does not clear stopped a robot starting 50.04 mm
-        # off an obstacle for good (mission seed 310: its way passed the corner at 49.8 mm)
-        last_ok = torch.where(ok, torch.arange(OBSTACLE_SAMPLES + 1), 0).amax(dim=1)
-        scale = torch.minimum(scale, f[last_ok])
+        # [n, S + 1]; f = 0 always ok: a radius off (less GRAZE_MM), or no closer than now (so
+        # inside the radius already, no closer)
+        ok = ((d >= robot.radius_mm - GRAZE_MM) | (d >= d[:, :1] - CLOSER_MM)).all(dim=2)
+        # the largest share whose whole way up to its look-ahead point clears: the largest whose
+        # end alone cleared let a way past a corner dip inside the line between (4 mm for a 40 mm
+        # look-ahead; a robot reversing into the radius by a turn's arc, then held to "no
+        # closer", passed 1.2 mm deeper in: mission seed 315 with the disturbance)
+        first_bad = torch.where(ok, OBSTACLE_SAMPLES + 1, torch.arange(OBSTACLE_SAMPLES + 1)).amin(dim=1)
+        scale = torch.minimum(scale, f[first_bad - 1])
     commands = commands.clone()
     commands[:, 0] = commands[:, 0] * scale
     return commands, (scale == 0.0) & (v != 0.0)
 
 
 def clear_turn(poses: torch.Tensor, commands: torch.Tensor, held: torch.Tensor, arena_mm: tuple[float, float],
-               rects_mm: torch.Tensor, goals_xy: torch.Tensor, cfg: MissionConfig, robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
+               rects_mm: torch.Tensor, goals_xy: torch.Tensor, cfg: MissionConfig, robot: RobotConfig,
+               turning: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Phase 2's way out of the clearance rule (`keep_clear`): (commands [n, 2], [n] bool the
     robots turned by it).
 
@@ -159,6 +173,9 @@ def clear_turn(poses: torch.Tensor, commands: torch.Tensor, held: torch.Tensor, 
     `MissionConfig.clear_turn_after_s`: the sequencer's count) whose own turn is slower than
     `MissionConfig.clear_turn_rad_s` turns in place at that rate toward the tangent of the nearest edge or obstacle (`rects_mm` [K, 4] (x0, y0, x1, y1) mm)
     that lies nearer its heading (a tie: the one nearer the way to its slot, `goals_xy` [n, 2]).
+    A robot it turned at the last update (`turning` [n] bool) turns on while held, whatever
+    its own turn: a learned follower's turn back (1 rad/s) undid each 0.1 rad of it, for good
+    (mission seed 315's scenario below, after `keep_clear`'s "no closer" inside the radius).
     Once it faces along that tangent its look-ahead no longer closes in and `keep_clear` lets
     it drive. Without this a policy whose command does not change while its state does not
     stands for good: a learned follower's deterministic action (v > 0, w ~ 0) 50.2 mm off an
@@ -183,7 +200,8 @@ def clear_turn(poses: torch.Tensor, commands: torch.Tensor, held: torch.Tensor, 
     tangent = torch.where((score >= 0).unsqueeze(1), tangent, -tangent)
     side = torch.where(heading[:, 0] * tangent[:, 1] - heading[:, 1] * tangent[:, 0] >= 0, 1.0, -1.0)
     rate = min(cfg.clear_turn_rad_s, robot.w_max_rad_s)
-    turn = held & (commands[:, 1].abs() < rate) & (torch.linalg.vector_norm(normal, dim=1) > 0)
+    own = commands[:, 1].abs() < rate if turning is None else (commands[:, 1].abs() < rate) | turning
+    turn = held & own & (torch.linalg.vector_norm(normal, dim=1) > 0)
     commands = commands.clone()
     commands[:, 1] = torch.where(turn, side * rate, commands[:, 1])
     return commands, turn

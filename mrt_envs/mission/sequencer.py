@@ -432,7 +432,7 @@ class MissionSequencer:
         if bool(held.any()):
             was = self._turning.clone()
             commands, self._turning = clear_turn(poses, commands, held, self.arena.size_mm, self._obstacles_mm,
-                                                 self.goals[:, :2], self.cfg, self.robot)
+                                                 self.goals[:, :2], self.cfg, self.robot, turning=was)
             for i in torch.nonzero(self._turning & ~was).flatten().tolist():
                 self._event(f"robot {i} held {self.cfg.clear_turn_after_s:g} s off a wall or obstacle; turning along it")
         else:
