@@ -407,6 +407,11 @@ def test_a_robot_the_clearance_rule_holds_turns_along_the_edge_in_its_way():
     along[:, 2] = torch.tensor([math.pi / 2, -math.pi / 2, -math.pi / 2])
     out, stopped = keep_clear(along, commands[[0, 1, 4]], (2000.0, 1200.0), rects, cfg, robot)
     assert not bool(stopped.any()) and torch.equal(out[:, 0], commands[[0, 1, 4], 0])
+    # a turn once begun runs on while the robot is held, over its follower's own turn back
+    # (seed 315's learned follower turned back at 1 rad/s, undoing every step of it)
+    out, turned = clear_turn(poses[[2]], commands[[2]], torch.tensor([True]), (2000.0, 1200.0), rects, goals[[2]], cfg,
+                             robot, turning=torch.tensor([True]))
+    assert turned.tolist() == [True] and float(out[0, 1]) == 0.5
     with pytest.raises(ValueError, match="clear_turn_rad_s"):
         MissionConfig(clear_turn_rad_s=0.0)
 
