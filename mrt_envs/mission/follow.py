@@ -120,8 +120,11 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     every point clears is kept (a way past a corner may dip `GRAZE_MM` inside the line: mission
     seed 310's started 50.04 mm off a corner and passed it at 49.8). Turns are kept: a turn's arc,
     which the straight look-ahead does not see, and the disturbance's slip, wheel bias and delay
-    can still take a centre a few mm inside the line. A slot can lie near the line (59 mm off an edge for a loading point by a wall):
-    scaled, not stopped, a robot still creeps onto it. Pure pursuit drives forward along paths
+    can still take a centre a few mm inside the line. A slot near the line (59 mm off an edge
+    for a loading point by a wall, before the group grid kept the formation's clearance off the
+    edges; with a smaller `MissionConfig.group_clearance_mm` still): scaled, not stopped, a robot
+    creeps onto it, unless its speed is cut below a tenth for `clear_turn_after_s`, when the
+    sequencer turns it along the edge (`clear_turn`). Pure pursuit drives forward along paths
     kept a body radius off walls and obstacles; a learned follower may reverse to turn round,
     and did (mission seed 21: a robot starting 75 mm off the bottom edge reversed to 0.3 mm of
     it; seed 41: one 75 mm off an obstacle reversed to 0.3 mm of it).
