@@ -147,7 +147,8 @@ def test_the_shipped_path_follower_keeps_a_body_radius_off_the_walls_in_the_miss
 
 def test_the_shipped_path_follower_keeps_a_body_radius_off_the_obstacles_in_the_mission():
     """Mission seed 41: a robot starting 75 mm off an obstacle reversed to 0.3 mm of it with the
-    bundled path follower; the clearance rule on the obstacles too holds it a body radius off."""
+    bundled path follower; the clearance rule on the obstacles too holds it a body radius off.
+    Seed 401 (its scenario since the group grid's wider border): the rule inside the radius."""
     from mrt_envs.mission import run_mission, sample_scenario
     from mrt_envs.mission.follow import rect_distance
 
@@ -162,6 +163,12 @@ def test_the_shipped_path_follower_keeps_a_body_radius_off_the_obstacles_in_the_
     assert closest >= r.robot_radius_mm, closest
     safety = r.safety()  # what `mrt demo`'s metrics JSON reports of it
     assert safety["min_obstacle_distance_mm"] == round(closest, 1) and safety["obstacle_contact_steps"] == 0, safety
+    # mission seed 401: a reversing turn's arc left robot 0 49.97 mm off an obstacle, inside the
+    # radius, where the rule let it go (placed there, it thought) and it reversed into the obstacle
+    # (centre 0.0 mm off); inside the radius it now comes no closer (the arc: 49.35 mm)
+    r = run_mission(401, **roles)
+    assert r.success, r.failure
+    assert r.safety()["min_obstacle_distance_mm"] >= r.robot_radius_mm - 1.0, r.safety()
 
 
 def test_a_shipped_path_follower_the_clearance_rule_holds_turns_along_the_obstacle_and_goes_on():
