@@ -58,13 +58,17 @@ def one_mission(seed: int, disturbance: bool, policies: dict[str, Any], leader) 
     from mrt_envs.mission import run_mission, sample_scenario
 
     scenario = sample_scenario(seed)
+    planner = policies.get("planner")  # a learned one counts its queries and its A* fallbacks
+    before = (planner.queries, planner.fallbacks) if hasattr(planner, "fallbacks") else None
     r = run_mission(seed, disturbance=disturbance, scenario=scenario, leader=leader, **policies)
     m = r.metrics()
     line = m["formation_line_error_mm"]
     return {"seed": seed, "success": bool(r.success), "phase": None if r.success else str(r.failure).split(":")[0],
             "steps": int(r.steps), "max_abs_mm": line.get("max_abs"), "mean_abs_mm": line.get("mean_abs"),
             "min_wall_mm": m["safety"]["min_wall_distance_mm"], "min_obstacle_mm": m["safety"]["min_obstacle_distance_mm"],
-            "turned": sum("turning along it" in e.message for e in r.events)}
+            "turned": sum("turning along it" in e.message for e in r.events),
+            "planner_queries": None if before is None else planner.queries - before[0],
+            "planner_fallbacks": None if before is None else planner.fallbacks - before[1]}
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -90,7 +94,14 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         # missions in which phase 2 turned a robot the clearance rule held (`clear_turn`); records
         # from before it have no count
         "turned_missions": sum(r["turned"] > 0 for r in runs) if all("turned" in r for r in runs) else None,
+        # a learned planner's A* fallbacks over its queries (every path it was asked for), None for A*
+        "planner_fallbacks": _total(runs, "planner_fallbacks"), "planner_queries": _total(runs, "planner_queries"),
     }
+
+
+def _total(runs: list[dict[str, Any]], key: str) -> int | None:
+    values = [r.get(key) for r in runs]
+    return None if any(v is None for v in values) else int(sum(values))
 
 
 def run(seeds: list[int], names: list[str], leader_name: str) -> dict[str, Any]:
@@ -117,6 +128,12 @@ def _mm(x: float | None, digits: int = 1) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
+def _fallbacks(s: dict[str, Any]) -> str:
+    if s.get("planner_fallbacks") is None or not s.get("planner_queries"):
+        return "-"
+    return f"{s['planner_fallbacks']} / {s['planner_queries']}"
+
+
 def tables(records: list[dict[str, Any]]) -> list[str]:
     lines = ["## Missions (`benchmarks/missions.py`)", "",
              "Whole simulated missions (`mrt_envs.mission.run_mission`, what `mrt demo --seed S [--disturbance]` runs), "
@@ -131,14 +148,16 @@ def tables(records: list[dict[str, Any]]) -> list[str]:
              "such rule, and a robot tracking its formation reference can come closer there (the group grid keeps "
              "the references the formation's clearance, 30 mm, plus a body radius off both). Turned: missions in "
              "which a robot that rule held 1 s turned along the edge or obstacle in its way "
-             "(`mrt_envs.mission.follow.clear_turn`). Success with its 95 % Wilson interval.", ""]
+             "(`mrt_envs.mission.follow.clear_turn`). A* fallbacks: the paths the learned planner did not find "
+             "(it looped or stalled), which A* planned instead, over all the paths it was asked for (phase 1, "
+             "re-plans, the group path and its heading probe). Success with its 95 % Wilson interval.", ""]
     for rec in records:
         a, b = rec["seeds"]
         lines += [f"Seeds {a}-{b}, leader {rec['leader']}; machine: {rec['machine']}; commit {rec['commit']}. "
                   f"`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/missions.py --seeds {a}-{b} --leader {rec['leader']}`.", "",
                   "| controllers | disturbance | succeeded [95 % CI] | failed seeds by phase | max \\|e\\| median / p90 / worst [mm] "
-                  "| mean \\|e\\| median [mm] | closest to an edge / an obstacle [mm] | turned | steps (median) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| mean \\|e\\| median [mm] | closest to an edge / an obstacle [mm] | turned | A* fallbacks | steps (median) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for row in rec["rows"]:
             s = row["summary"]
             lo, hi = s["wilson95"]
@@ -147,7 +166,7 @@ def tables(records: list[dict[str, Any]]) -> list[str]:
                          f"[{lo:.3f}, {hi:.3f}] | {failed} | {_mm(s['max_abs_median_mm'])} / {_mm(s['max_abs_p90_mm'])} / "
                          f"{_mm(s['max_abs_worst_mm'])} | {_mm(s['mean_abs_median_mm'], 2)} | {_mm(s['min_wall_mm'])} / "
                          f"{_mm(s['min_obstacle_mm'])} | {'-' if s.get('turned_missions') is None else s['turned_missions']} "
-                         f"| {_mm(s['steps_median'], 0)} |")
+                         f"| {_fallbacks(s)} | {_mm(s['steps_median'], 0)} |")
         lines.append("")
     return lines
 
