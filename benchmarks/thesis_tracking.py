@@ -13,7 +13,9 @@ average of the training reward, `checkpoint.best_by=train_ma`, over 10 episodes 
 the last policy when a row ends before 10 episodes), and tests it
 deterministically on the held-out episodes of `benchmarks/trackers.py` (100 worlds of one core
 seeded 900_000; never used in training or selection), beside the classical baseline on the same
-episodes (pure pursuit for PathFollow, Kanayama for PointFollow).
+episodes (pure pursuit for PathFollow, Kanayama for PointFollow), and the best classical
+controller of benchmarks/trackers.py where that is another (PathFollow + disturbance: pure pursuit
+with its final approach).
 
 Columns as in the thesis: best moving-average reward, its episode, training time [s] (ours: CPU
 seconds of this process on one torch thread), test mean / max / min reward (4.4, 4.5) or test mean
@@ -135,13 +137,23 @@ def run_row(table: str, alg: str, seconds: float, episodes: int, seed: int) -> d
     return row
 
 
-def baseline_rows(episodes: int, seed: int) -> dict[str, dict[str, Any]]:
+def baseline_rows(episodes: int, seed: int) -> dict[str, list[dict[str, Any]]]:
+    """Per table the classical rows: the thesis's kind of controller (the first of
+    `trackers.classical`: the plain PurePursuit / Kanayama), then the best classical one by the
+    trackers benchmark's rule (highest success, then lowest mean error) where that is another."""
     out = {}
     for table, (_, kind, dist) in TABLES.items():
         probe = build_core(kind, dist, 1, 400)
-        name, ctrl = next(iter(classical(kind, probe.robot).items()))  # PurePursuit / Kanayama
-        out[table] = {"name": name, "test": test_figures(ctrl, kind, dist, episodes, seed)}
+        scored = [{"name": name, "test": test_figures(ctrl, kind, dist, episodes, seed)}
+                  for name, ctrl in classical(kind, probe.robot).items()]
+        out[table] = pick_baselines(scored)
     return out
+
+
+def pick_baselines(scored: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The first of `scored` and, where it is another, the best (success, then mean error)."""
+    best = min(scored, key=lambda b: (-b["test"]["success_rate"], b["test"]["err_mean_mm"]))
+    return [scored[0]] + ([best] if best is not scored[0] else [])
 
 
 def _time(t: dict[str, Any]) -> str:
@@ -238,12 +250,13 @@ def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: d
             cpu, frames = tuned_budget(prov)
             lines.append(f"| tuned `{prov.get('config')}` | {cpu} CPU-s, {frames} | - | - | {cpu} | {m[0]:.2f} | "
                          f"{m[1]:.2f} | {m[2]:.2f} | {100 * t['success_rate']:.0f} % | {t['err_mean_mm']:.2f} | {_time(t)} |")
-        b = base.get(table)
-        if b:
+        found = base.get(table) or []
+        for i, b in enumerate([found] if isinstance(found, dict) else found):  # a dict: a record before the list
             t = b["test"]
             m = (t["reward_mean"], t["reward_max"], t["reward_min"]) if kind == "path" else \
                 (t["err_mean_mm"], t["err_mean_max_mm"], t["err_mean_min_mm"])
-            lines.append(f"| {b['name']} (classical) | no training | - | - | - | {m[0]:.2f} | {m[1]:.2f} | {m[2]:.2f} | "
+            label = "classical" if i == 0 else "best classical"
+            lines.append(f"| {b['name']} ({label}) | no training | - | - | - | {m[0]:.2f} | {m[1]:.2f} | {m[2]:.2f} | "
                          f"{100 * t['success_rate']:.0f} % | {t['err_mean_mm']:.2f} | {_time(t)} |")
         lines.append("")
     missing = [preset_name(t, a) for t in TABLES for a in ALGS if preset_name(t, a) not in rows]

@@ -24,3 +24,13 @@ def test_a_tuned_row_without_its_runs_figures_says_what_it_shows_instead():
     installed = {"config": "pointfollow_residual_dist_smooth", "training": {"best_at_frames": 120000}}
     assert thesis_tracking.tuned_budget(installed) == ("<= 570 (the preset's budget)", "best at 120,000 frames")
     assert thesis_tracking.tuned_budget({"config": "no_such_preset"}) == ("not recorded", "frames not recorded")
+
+
+def test_the_thesis_tables_show_the_best_classical_controller_beside_the_thesis_kind():
+    def row(name, success, err):
+        return {"name": name, "test": {"success_rate": success, "err_mean_mm": err}}
+
+    plain, pid, final = row("PurePursuit", 0.85, 3.67), row("HeadingPID", 0.83, 4.12), row("PurePursuit + final approach", 1.0, 3.04)
+    assert thesis_tracking.pick_baselines([plain, pid, final]) == [plain, final]
+    assert thesis_tracking.pick_baselines([final, pid]) == [final]  # the first is the best: one row
+    assert thesis_tracking.pick_baselines([row("Kanayama", 1.0, 1.05), row("HeadingPID", 1.0, 2.26)])[0]["name"] == "Kanayama"
