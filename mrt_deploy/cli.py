@@ -435,7 +435,8 @@ def _policy_arguments(p) -> None:
                    help="a learned planner (--planner checkpoint:PATH) that does not reach the goal: "
                         "none = stop with an error before anything moves, astar = plan that query "
                         "with A* and log an event (default none)")
-    p.add_argument("--planner-decoding", choices=DECODINGS, default=None, help=DECODING_HELP + "; default greedy")
+    p.add_argument("--planner-decoding", choices=DECODINGS, default=None, help=DECODING_HELP + "; default: the one a bundled planner names (the shipped "
+                        "planner: loop_free), else greedy")
 
 
 def _loop_arguments(p) -> None:

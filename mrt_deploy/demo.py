@@ -108,7 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--planner-fallback", choices=("astar", "none"), default="astar",
                       help="a learned planner that does not reach the goal: astar = plan that query with A* and "
                            "report it (default), none = the mission fails")
-    demo.add_argument("--planner-decoding", choices=DECODINGS, default=None, help=DECODING_HELP + "; default greedy")
+    demo.add_argument("--planner-decoding", choices=DECODINGS, default=None, help=DECODING_HELP + "; default: the one a bundled planner names (the shipped "
+                        "planner: loop_free), else greedy")
     demo.add_argument("--classical", action="store_true",
                       help="A*, pure pursuit and Kanayama for every role (no learned policy, no comparison run)")
     demo.add_argument("--no-compare", action="store_true",
