@@ -700,7 +700,9 @@ def resolve_bundle(role: str, spec: str, disturbance: bool = False) -> str:
 
 def load_bundled(role: str, name: str, planner_fallback: str = "none", folder: Path | None = None) -> Any:
     """Bundle ``name`` for ``role`` (from ``folder``, default the package's): its SHA-256 against its
-    provenance's, then the checkpoint loader."""
+    provenance's, then the checkpoint loader; a planner plays the decoding its provenance names
+    (``bundled_decoding``), so every caller (``mrt demo``, the benchmarks, the tests) plans as the
+    mission does."""
     path = bundles.policy_path(name, folder)
     flag = f"--{role.replace('_', '-')}"
     try:
@@ -711,7 +713,10 @@ def load_bundled(role: str, name: str, planner_fallback: str = "none", folder: P
         raise PolicyLoadError(f"{flag} bundled:{name}: {path} is not the file its provenance "
                               f"{bundles.provenance_path(name, folder)} describes (SHA-256 differs); rebuild it with "
                               f"python -m mrt_deploy.bundle --role {name} --checkpoint PATH")
-    return load_trainer_checkpoint(role, path, planner_fallback=planner_fallback)
+    policy = load_trainer_checkpoint(role, path, planner_fallback=planner_fallback)
+    if role == "planner" and hasattr(policy, "set_decoding"):
+        policy.set_decoding(str(prov.get("decoding") or "greedy"))
+    return policy
 
 
 def make_policy(role: str, spec: str, robot: RobotConfig | None = None,

@@ -165,8 +165,11 @@ def test_the_shipped_path_follower_keeps_a_body_radius_off_the_obstacles_in_the_
     assert safety["min_obstacle_distance_mm"] == round(closest, 1) and safety["obstacle_contact_steps"] == 0, safety
     # mission seed 401: a reversing turn's arc left robot 0 49.97 mm off an obstacle, inside the
     # radius, where the rule let it go (placed there, it thought) and it reversed into the obstacle
-    # (centre 0.0 mm off); inside the radius it now comes no closer (the arc: 49.35 mm)
-    r = run_mission(401, **roles)
+    # (centre 0.0 mm off); inside the radius it now comes no closer (the arc: 49.35 mm). Its
+    # paths as found: the planner played greedily (the bundle named no decoding then)
+    greedy = make_policy("planner", "bundled", planner_fallback="astar")
+    assert greedy.set_decoding("greedy") == "greedy"
+    r = run_mission(401, **{**roles, "planner": greedy})
     assert r.success, r.failure
     assert r.safety()["min_obstacle_distance_mm"] >= r.robot_radius_mm - 1.0, r.safety()
 

@@ -171,8 +171,10 @@ def test_the_mission_planner_decoded_loop_free_plans_where_greedy_loops():
     from mrt_deploy.policies import LearnedGridPlanner, PlanningError, make_policy
     from mrt_envs.maps import astar, path_cost
 
-    shipped = make_policy("planner", "bundled")
+    bundle = make_policy("planner", "bundled")  # decoded as its bundle names: loop_free since 2026-12-24
+    shipped = LearnedGridPlanner(bundle.trained, obs_mode=bundle.obs_mode, crop=bundle.crop, decoding="greedy")
     decoded = LearnedGridPlanner(shipped.trained, obs_mode=shipped.obs_mode, crop=shipped.crop, decoding="loop_free")
+    assert bundle.decoding == "loop_free"
     mirrored = LearnedGridPlanner(shipped.trained, obs_mode=shipped.obs_mode, crop=shipped.crop,
                                   decoding="mirrored_loop_free")
     assert decoded.decoding == "loop_free" and shipped.decoding == "greedy"
