@@ -174,8 +174,8 @@ def clear_turn(poses: torch.Tensor, commands: torch.Tensor, held: torch.Tensor, 
 
     A robot `held` [n] bool (stopped by `keep_clear`, or cut to under a tenth of its speed, for
     `MissionConfig.clear_turn_after_s`: the sequencer's count) whose own turn is slower than
-    `MissionConfig.clear_turn_rad_s` turns in place at that rate toward the tangent of the nearest edge or obstacle (`rects_mm` [K, 4] (x0, y0, x1, y1) mm)
-    that lies nearer its heading (a tie: the one nearer the way to its slot, `goals_xy` [n, 2]).
+    `MissionConfig.clear_turn_rad_s` turns in place at that rate toward the tangent of the
+    nearest edge or obstacle (`rects_mm` [K, 4] (x0, y0, x1, y1) mm) that lies nearer its heading (a tie: the one nearer the way to its slot, `goals_xy` [n, 2]).
     A robot it turned at the last update (`turning` [n] bool) turns on while held, whatever
     its own turn: a learned follower's turn back (1 rad/s) undid each 0.1 rad of it, for good
     (mission seed 315's scenario below, after `keep_clear`'s "no closer" inside the radius).
@@ -203,7 +203,9 @@ def clear_turn(poses: torch.Tensor, commands: torch.Tensor, held: torch.Tensor, 
     tangent = torch.where((score >= 0).unsqueeze(1), tangent, -tangent)
     side = torch.where(heading[:, 0] * tangent[:, 1] - heading[:, 1] * tangent[:, 0] >= 0, 1.0, -1.0)
     rate = min(cfg.clear_turn_rad_s, robot.w_max_rad_s)
-    own = commands[:, 1].abs() < rate if turning is None else (commands[:, 1].abs() < rate) | turning
+    own = commands[:, 1].abs() < rate  # not turning as fast on its own, or turned by this at the last update
+    if turning is not None:
+        own = own | turning
     turn = held & own & (torch.linalg.vector_norm(normal, dim=1) > 0)
     commands = commands.clone()
     commands[:, 1] = torch.where(turn, side * rate, commands[:, 1])
