@@ -4,7 +4,8 @@ Needs the optional extra:  .venv/bin/pip install -e ".[peers]" -c benchmarks/pee
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/peers.py                       # every part
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/peers.py --parts gridpath --runs 2 --gridpath-seconds 360
       options: --parts gridpath,dqn_skip,pathfollow,vmas  --pathfollow-seconds 120  --vmas-worlds 1024,16384
-               --vmas-repeats 5  --skip-seconds 60  --no-record
+               --vmas-repeats 5  --skip-seconds 60  --gridpath-snapshot 30  --pathfollow-snapshot 10  --no-record
+      OMP_NUM_THREADS=1 .venv/bin/python benchmarks/peers.py --report   # the section and curves from the JSON
 
 Every part alternates ours and the peer run by run (ABBA: ours first in even runs, the peer first in
 odd ones) in this one process on one torch thread, so both see the same machine load; each run's
@@ -39,6 +40,12 @@ compare; the wall-clock budget is what both runs were given.
              each of ``--vmas-worlds``: env-steps per second, median of ``--vmas-repeats`` timed runs of
              random in-bounds actions with auto-reset of finished worlds (``env_throughput.py``'s method;
              VMAS resets its finished worlds with ``reset_at``), interleaved repeat by repeat.
+Time to quality (gridpath, pathfollow): every run copies its policy's weights each
+``--gridpath-snapshot`` / ``--pathfollow-snapshot`` CPU seconds of training (``Snapshots``: after a
+collector batch for ours, after a vec-env step for SB3); after the run each copy plays the same
+held-out episodes as the final policy, so the curves cost no training time. The tables give the CPU
+seconds (and frames) each run took to first reach the targets ``GRID_TARGETS`` / ``PATH_TARGETS``;
+the PNGs (results/peers_*_curve.png) draw held-out success against CPU seconds and frames.
 Results: benchmarks/results/peers.json (a part run alone replaces its own entry) and the ``peers``
 section of benchmarks/RESULTS.md.
 """
@@ -46,6 +53,7 @@ section of benchmarks/RESULTS.md.
 from __future__ import annotations
 
 import argparse
+import copy
 import functools
 import json
 import statistics
@@ -75,6 +83,12 @@ PATH_REWARD_SHAPING = ("cross_track_weight",)
 SCALE_PRESET = "pathfollow_fast"  # SB3 sees the PathFollow observation scaled as this preset scales it
 OURS_PATH = {"ppo": "pathfollow_best", "sac": "pathfollow_sac_fast"}  # our best PathFollow preset per algorithm
 RESULTS_JSON = HERE / "results" / "peers.json"
+GRID_FIGURE = HERE / "results" / "peers_gridpath_curve.png"
+# time to quality: each target a list of (held-out figure, bound, higher is better) that must all
+# hold at once (a cross-track error alone is small for a robot that never leaves its start);
+# fixed before the curves were first run
+GRID_TARGETS = ((("success_rate", 0.90, True),), (("success_rate", 0.95, True),))
+PATH_TARGETS = ((("success_rate", 0.95, True),), (("success_rate", 0.95, True), ("tracking_error_mean_mm", 3.0, False)))
 FRAME_CAP = 2**30  # total_frames of a run ended by its wall-clock budget (the config needs a frame or episode budget)
 QUIET = ["logger.backend=''", "logger.progress_bar=false", "checkpoint.dir=''", "eval.final_episodes=0",
          "logger.eval_interval_frames=0"]
@@ -83,6 +97,88 @@ QUIET = ["logger.backend=''", "logger.progress_bar=false", "checkpoint.dir=''", 
 # ----------------------------------------------------------------------------------------------
 # shared: budget runs, held-out evaluation
 # ----------------------------------------------------------------------------------------------
+class Snapshots:
+    """Copies of a policy's weights taken while it trains, one each time another ``every_cpu_s``
+    CPU seconds of this process have passed since :meth:`begin`, with the frames and the CPU and
+    wall seconds at each: the points of a quality-against-time curve. They are evaluated after
+    training (:func:`curve`), so the evaluation stays off the training clock and every point plays
+    the same held-out episodes as the final policy. ``every_cpu_s=0``: none taken."""
+
+    def __init__(self, every_cpu_s: float) -> None:
+        if every_cpu_s < 0:
+            raise ValueError(f"snapshot interval {every_cpu_s} CPU-s: give 0 (no curve) or a positive interval")
+        self.every = float(every_cpu_s)
+        self.module: torch.nn.Module | None = None
+        self.points: list[dict[str, Any]] = []
+        self.end: dict[str, Any] | None = None
+        self.begin()
+
+    def attach(self, module: torch.nn.Module) -> None:
+        """The module whose ``state_dict`` is copied (and loaded back by :func:`curve`)."""
+        self.module = module
+
+    def begin(self) -> None:
+        """Starts the clocks (called where the training loop starts) and drops earlier points."""
+        self.cpu0, self.wall0 = time.process_time(), time.perf_counter()
+        self.next = self.every
+        self.points, self.end = [], None
+
+    def _clock(self, frames: int) -> dict[str, Any]:
+        return {"cpu_s": time.process_time() - self.cpu0, "wall_s": time.perf_counter() - self.wall0,
+                "frames": int(frames)}
+
+    def stop(self, frames: int) -> None:
+        """The end of training on the same clock: the final policy's point of the curve."""
+        self.end = self._clock(frames)
+
+    def __call__(self, frames: int) -> None:
+        cpu = time.process_time() - self.cpu0
+        if self.every <= 0 or self.module is None or cpu < self.next:
+            return
+        self.points.append({**self._clock(frames), "state": copy.deepcopy(self.module.state_dict())})
+        while self.next <= cpu:  # one point per crossing, even if a batch spans several intervals
+            self.next += self.every
+
+
+CURVE_KEYS = ("success_rate", "success_ci", "reward_mean", "tracking_error_mean_mm")
+
+
+def curve(snaps: Snapshots, evaluate: Callable[[], dict[str, Any]], final: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each snapshot's weights loaded into ``snaps.module`` and scored by ``evaluate()`` (the
+    run's held-out episodes), then the final weights put back; the final policy's held-out
+    scores (``final``) close the curve, at the end of training on the snapshots' clock
+    (:meth:`Snapshots.stop`; a snapshot taken at the last frame is that policy, and is dropped)."""
+    if snaps.module is None:
+        return []
+    end = snaps.end or {k: final[k] for k in ("cpu_s", "wall_s", "frames")}
+    last = copy.deepcopy(snaps.module.state_dict())
+    out = []
+    try:
+        for p in (p for p in snaps.points if p["frames"] < end["frames"]):
+            snaps.module.load_state_dict(p["state"])
+            f = evaluate()
+            out.append({**{k: p[k] for k in ("cpu_s", "wall_s", "frames")}, **{k: f[k] for k in CURVE_KEYS if k in f}})
+    finally:
+        snaps.module.load_state_dict(last)
+    out.append({**end, "final": True, **{k: final[k] for k in CURVE_KEYS if k in final}})
+    return out
+
+
+def time_to(points: list[dict[str, Any]], target: Any) -> dict[str, Any] | None:
+    """The first point of a curve that meets every (key, bound, higher) condition of ``target``
+    (>= the bound when ``higher``, else <=): its CPU seconds and frames, or None if never."""
+    for p in points:
+        if all(p.get(k) is not None and (p[k] >= b if hi else p[k] <= b) for k, b, hi in target):
+            return {"cpu_s": p["cpu_s"], "frames": p["frames"]}
+    return None
+
+
+def target_text(target: Any) -> str:
+    names = {"success_rate": "success", "tracking_error_mean_mm": "cross-track error"}
+    return " and ".join(f"{names.get(k, k)} {'>=' if hi else '<='} {b:g}{' mm' if k.endswith('_mm') else ''}"
+                        for k, b, hi in target)
+
+
 def budget_overrides(seconds: float, seed: int) -> list[str]:
     """Our trainer ended by ``collector.max_seconds`` alone, without checkpoints or logs (and
     ``train_ours`` gives it no eval env: the held-out evaluation comes after, the same for every method)."""
@@ -91,10 +187,12 @@ def budget_overrides(seconds: float, seed: int) -> list[str]:
 
 
 def train_ours(preset: str, seconds: float, seed: int, overrides: list[str] | None = None,
-               skip_explored_q: bool = True) -> tuple[DictConfig, TensorDictModuleBase, dict[str, Any]]:
+               skip_explored_q: bool = True,
+               snapshots: Snapshots | None = None) -> tuple[DictConfig, TensorDictModuleBase, dict[str, Any]]:
     """Trains ``preset`` (+ overrides) for ``seconds`` of wall-clock in this process; returns its
     config, final deterministic policy and the run's frames, CPU seconds of the training loop,
-    wall seconds and updates."""
+    wall seconds and updates. ``snapshots``: attached to the policy, its clock started just
+    before the loop, and called after every collector batch."""
     from mrt_train.common import make_env, setup
     from mrt_train.config import load_config
 
@@ -107,23 +205,34 @@ def train_ours(preset: str, seconds: float, seed: int, overrides: list[str] | No
         from mrt_train.algorithms.off_policy import train_off_policy
 
         parts = make_dqn(cfg, env, skip_explored_q=skip_explored_q)
-        result = train_off_policy(cfg, env, parts)
+        result = train_off_policy(cfg, env, parts, **_hook(snapshots, parts.policy))
     elif alg == "ppo":
         from mrt_train.algorithms.ppo import make_ppo, train_on_policy
 
         parts = make_ppo(cfg, env)
-        result = train_on_policy(cfg, env, parts)
+        result = train_on_policy(cfg, env, parts, **_hook(snapshots, parts.policy))
     elif alg == "sac":
         from mrt_train.algorithms.off_policy import train_off_policy
         from mrt_train.algorithms.sac import make_sac
 
         parts = make_sac(cfg, env)
-        result = train_off_policy(cfg, env, parts)
+        result = train_off_policy(cfg, env, parts, **_hook(snapshots, parts.policy))
     else:
         raise ValueError(f"{preset}: experiment.algorithm={alg!r}; peers.py compares dqn, ppo and sac presets")
+    if snapshots is not None:
+        snapshots.stop(result.frames)
     env.close()
     return cfg, parts.policy, {"frames": result.frames, "cpu_s": result.cpu_seconds, "wall_s": result.seconds,
                                "updates": result.updates, "stop_reason": result.stop_reason}
+
+
+def _hook(snapshots: Snapshots | None, policy: torch.nn.Module) -> dict[str, Any]:
+    """The trainer's keyword arguments that call ``snapshots`` after every batch (printing nothing)."""
+    if snapshots is None:
+        return {}
+    snapshots.attach(policy)
+    snapshots.begin()
+    return {"progress": True, "progress_fn": lambda frames, batch: snapshots(frames)}
 
 
 class SB3Policy(TensorDictModuleBase):
@@ -142,25 +251,35 @@ class SB3Policy(TensorDictModuleBase):
         return tensordict
 
 
-def wall_clock_budget(seconds: float) -> Any:
+def wall_clock_budget(seconds: float, snapshots: Snapshots | None = None) -> Any:
     """An SB3 callback that stops ``learn()`` once ``seconds`` of wall-clock have passed since
-    training started (checked every vec-env step, as ``collector.max_seconds`` is per batch)."""
+    training started (checked every vec-env step, as ``collector.max_seconds`` is per batch);
+    ``snapshots`` (attached to the model's policy, started with training) is called every step."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class WallClockBudget(BaseCallback):
         def _on_training_start(self) -> None:
             self.start = time.perf_counter()
+            if snapshots is not None:
+                snapshots.attach(self.model.policy)
+                snapshots.begin()
 
         def _on_step(self) -> bool:
+            if snapshots is not None:
+                snapshots(self.model.num_timesteps)
             return time.perf_counter() - self.start < seconds
+
+        def _on_training_end(self) -> None:
+            if snapshots is not None:
+                snapshots.stop(self.model.num_timesteps)
 
     return WallClockBudget()
 
 
-def learn_sb3(model: Any, seconds: float) -> dict[str, Any]:
+def learn_sb3(model: Any, seconds: float, snapshots: Snapshots | None = None) -> dict[str, Any]:
     """``model.learn`` until the wall-clock budget; frames and CPU seconds of the call."""
     cpu, wall = time.process_time(), time.perf_counter()
-    model.learn(total_timesteps=FRAME_CAP, callback=wall_clock_budget(seconds), progress_bar=False)
+    model.learn(total_timesteps=FRAME_CAP, callback=wall_clock_budget(seconds, snapshots), progress_bar=False)
     return {"frames": int(model.num_timesteps), "cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - wall}
 
 
@@ -285,7 +404,7 @@ def sb3_vec_env(env_id: str, n: int, seed: int, kwargs: dict[str, Any], wrap: Ca
 
 
 def gridpath_runs(seconds: float, runs: int, episodes: int, preset: str = GRID_PRESET,
-                  ours_overrides: list[str] | None = None) -> dict[str, Any]:
+                  ours_overrides: list[str] | None = None, snapshot_every: float = 0.0) -> dict[str, Any]:
     from stable_baselines3 import DQN
 
     from mrt_train.config import load_config
@@ -296,16 +415,22 @@ def gridpath_runs(seconds: float, runs: int, episodes: int, preset: str = GRID_P
     settings = sb3_dqn_settings(base)
 
     def ours(r: int) -> dict[str, Any]:
-        cfg, policy, rec = train_ours(preset, seconds, r, ours_overrides)
-        return fps({"method": preset, **rec, **held_out(policy, cfg.env, GRID_TEST_SEED, episodes)})
+        snaps = Snapshots(snapshot_every)
+        cfg, policy, rec = train_ours(preset, seconds, r, ours_overrides, snapshots=snaps)
+        score = functools.partial(held_out, policy, cfg.env, GRID_TEST_SEED, episodes)
+        rec = fps({"method": preset, **rec, **score()})
+        return {**rec, "curve": curve(snaps, score, rec)}
 
     def peer(r: int) -> dict[str, Any]:
         torch.manual_seed(r)
         venv = sb3_vec_env(base.env.id, base.env.num_envs, r, env_kwargs)
         model = DQN("MlpPolicy", venv, seed=r, verbose=0, device="cpu", **settings)
-        rec = learn_sb3(model, seconds)
+        snaps = Snapshots(snapshot_every)
+        rec = learn_sb3(model, seconds, snaps)
         venv.close()
-        return fps({"method": "sb3_dqn", **rec, **held_out(SB3Policy(model), test_env, GRID_TEST_SEED, episodes)})
+        score = functools.partial(held_out, SB3Policy(model), test_env, GRID_TEST_SEED, episodes)
+        rec = fps({"method": "sb3_dqn", **rec, **score()})
+        return {**rec, "curve": curve(snaps, score, rec)}
 
     records = alternate(runs, ours, peer)
     same = len({tuple(r["optimal_returns"]) for r in records}) == 1
@@ -314,6 +439,7 @@ def gridpath_runs(seconds: float, runs: int, episodes: int, preset: str = GRID_P
     printable = {k: v for k, v in settings.items() if k != "policy_kwargs"}
     printable["policy"] = "MlpPolicy + CompactExtractor (mrt compact encoder), net_arch=[]"
     return {"preset": preset, "ours_overrides": ours_overrides or [], "seconds": seconds, "episodes": episodes,
+            "snapshot_every_cpu_s": snapshot_every, "targets": [[list(c) for c in t] for t in GRID_TARGETS],
             "test_seed": GRID_TEST_SEED, "env_kwargs": env_kwargs, "num_envs": base.env.num_envs,
             "sb3_settings": printable, "same_episodes": same, "runs": records,
             "fps_ratio_by_run": paired_ratios(records, preset, "sb3_dqn", "fps_cpu")}
@@ -363,7 +489,7 @@ def path_wrap(env, obs_scale: list[float]):
 
 
 def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[str, ...] = ("ppo", "sac"),
-                    presets: dict[str, str] | None = None) -> dict[str, Any]:
+                    presets: dict[str, str] | None = None, snapshot_every: float = 0.0) -> dict[str, Any]:
     from stable_baselines3 import PPO, SAC
 
     from mrt_train.config import load_config
@@ -391,28 +517,34 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
         sb3_test = {**sb3_test_env, "kwargs": eval_kwargs, "obs_scale": sb3_scale}
 
         def ours(r: int, preset: str = preset, eval_kwargs: dict = eval_kwargs) -> dict[str, Any]:
-            cfg, policy, rec = train_ours(preset, seconds, r)
+            snaps = Snapshots(snapshot_every)
+            cfg, policy, rec = train_ours(preset, seconds, r, snapshots=snaps)
             # the task's reward: no training-only shaping, no reward shift (SB3's test env has neither)
             test_env = {**OmegaConf.to_container(cfg.env, resolve=True), "kwargs": eval_kwargs, "reward_shift": 0.0}
-            return fps({"method": preset, **rec, "train_kwargs": OmegaConf.to_container(cfg.env.kwargs),
-                        "eval_kwargs": eval_kwargs, **held_out(policy, test_env, PATH_TEST_SEED, episodes)})
+            score = functools.partial(held_out, policy, test_env, PATH_TEST_SEED, episodes)
+            rec = fps({"method": preset, **rec, "train_kwargs": OmegaConf.to_container(cfg.env.kwargs),
+                       "eval_kwargs": eval_kwargs, **score()})
+            return {**rec, "curve": curve(snaps, score, rec)}
 
         def peer(r: int, alg: str = alg, n: int = n_sb3, extra: dict = sb3_kwargs, train_kwargs: dict = kwargs,
                  scale: list = sb3_scale, test_env: dict = sb3_test) -> dict[str, Any]:
             torch.manual_seed(r)
             venv = sb3_vec_env(env_id, n, r, train_kwargs, functools.partial(path_wrap, obs_scale=scale))
             model = (PPO if alg == "ppo" else SAC)("MlpPolicy", venv, seed=r, verbose=0, device="cpu", **extra)
-            rec = learn_sb3(model, seconds)
+            snaps = Snapshots(snapshot_every)
+            rec = learn_sb3(model, seconds, snaps)
             venv.close()
-            return fps({"method": f"sb3_{alg}", **rec, "sb3_num_envs": n, "sb3_kwargs": extra,
-                        "train_kwargs": train_kwargs, "eval_kwargs": eval_kwargs, "sb3_obs_scale": scale,
-                        **held_out(SB3Policy(model), test_env, PATH_TEST_SEED, episodes)})
+            score = functools.partial(held_out, SB3Policy(model), test_env, PATH_TEST_SEED, episodes)
+            rec = fps({"method": f"sb3_{alg}", **rec, "sb3_num_envs": n, "sb3_kwargs": extra,
+                       "train_kwargs": train_kwargs, "eval_kwargs": eval_kwargs, "sb3_obs_scale": scale, **score()})
+            return {**rec, "curve": curve(snaps, score, rec)}
 
         print(f"pathfollow: {alg} ({preset} vs sb3_{alg})", flush=True)
         records = alternate(runs, ours, peer)
         out["algorithms"][alg] = {"preset": preset, "runs": records, "sb3_obs_scale": sb3_scale, "commit": git_commit(),
                                   "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                                  "sb3_train_kwargs": kwargs,
+                                  "sb3_train_kwargs": kwargs, "snapshot_every_cpu_s": snapshot_every,
+                                  "targets": [[list(c) for c in t] for t in PATH_TARGETS],
                                   # what SB3 did not get (recorded: the preset may change later)
                                   "preset_reward_shift": float(cfg0.env.get("reward_shift") or 0.0),
                                   "fps_ratio_by_run": paired_ratios(records, preset, f"sb3_{alg}", "fps_cpu")}
@@ -510,6 +642,98 @@ def _head(part: dict[str, Any]) -> str:
             f"jobs ran beside it, which is why every pair was run interleaved).")
 
 
+def has_curves(runs: list[dict[str, Any]]) -> bool:
+    return any(len(r.get("curve", [])) > 1 for r in runs)
+
+
+def curve_lines(runs: list[dict[str, Any]], targets: list, ours: str, peer: str, every: float, episodes: int,
+                figure: str) -> list[str]:
+    """The time-to-quality table of a part's runs (rows: runs; columns: targets) and, pair by pair,
+    which method reached each target first in CPU seconds."""
+    if not has_curves(runs):
+        return []
+    lines = ["", f"Time to quality: the held-out figures of weight snapshots taken every {every:g} CPU-s of each "
+                 f"run's training, scored after it on the same {episodes} episodes as the final policies (the "
+                 f"evaluation off the training clock), then the final policy; CPU-s of the training process, one "
+                 f"torch thread. Curves: `{figure}`.", "",
+             "| method | run (seed) | " + " | ".join(f"CPU-s to {target_text(t)} (frames)" for t in targets)
+             + " | points |", "|---|---:|" + "---:|" * len(targets) + "---:|"]
+    for r in runs:
+        cells = []
+        for t in targets:
+            x = time_to(r["curve"], t)
+            cells.append("not reached" if x is None else f"{x['cpu_s']:.0f} ({x['frames']:,})")
+        lines.append(f"| {r['method']} | {r['run']} | " + " | ".join(cells) + f" | {len(r['curve'])} |")
+    verdicts = []
+    for t in targets:
+        first, both, ratios = 0, 0, []
+        pairs = [(a, b) for a in runs for b in runs if a["run"] == b["run"] and a["method"] == ours
+                 and b["method"] == peer]
+        for a, b in pairs:
+            ta, tb = time_to(a["curve"], t), time_to(b["curve"], t)
+            first += ta is not None and (tb is None or ta["cpu_s"] < tb["cpu_s"])
+            if ta is not None and tb is not None:
+                both += 1
+                ratios.append(tb["cpu_s"] / max(ta["cpu_s"], 1e-9))
+        ratio = f"; where both did, the peer took {', '.join(f'{x:.2f}x' for x in ratios)} ours" if ratios else ""
+        verdicts.append(f"{target_text(t)}: ours first in {first} of {len(pairs)} pairs{ratio}")
+    lines += ["", "Reached first (CPU seconds, pair by pair): " + "; ".join(verdicts) + "."]
+    return lines
+
+
+def plot_curves(runs: list[dict[str, Any]], ours: str, path: Path, title: str) -> Path | None:
+    """Held-out success against training CPU seconds and against frames (and the cross-track
+    error against CPU seconds, where the runs have one), every run of both methods."""
+    if not has_curves(runs):
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("cpu_s", "success_rate"), ("frames", "success_rate")]
+    if any("tracking_error_mean_mm" in p for r in runs for p in r["curve"]):
+        panels.append(("cpu_s", "tracking_error_mean_mm"))
+    labels = {"cpu_s": "training CPU seconds", "frames": "frames", "success_rate": "held-out success",
+              "tracking_error_mean_mm": "mean cross-track error [mm]"}
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.4 * len(panels), 3.4), squeeze=False)
+    for ax, (x, y) in zip(axes[0], panels):
+        for r in runs:
+            pts = [p for p in r["curve"] if p.get(y) is not None]
+            ax.plot([p[x] for p in pts], [p[y] for p in pts], marker="o", ms=3,
+                    color="C0" if r["method"] == ours else "C1", ls="-" if r["run"] % 2 == 0 else "--",
+                    label=f"{r['method']} run {r['run']}")
+        ax.set_xlabel(labels[x])
+        ax.set_ylabel(labels[y])
+        if y == "tracking_error_mean_mm":
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def curve_figures(record: dict[str, Any]) -> list[Path]:
+    """The curve PNGs of every part that has curves (results/peers_*_curve.png)."""
+    out = []
+    g = record.get("gridpath")
+    if g and plot_curves(g["runs"], g["preset"], GRID_FIGURE, f"GridPath: {g['preset']} vs SB3 DQN"):
+        out.append(GRID_FIGURE)
+    for alg, a in (record.get("pathfollow") or {}).get("algorithms", {}).items():
+        path = path_figure(alg)
+        if plot_curves(a["runs"], a["preset"], path, f"PathFollow: {a['preset']} vs SB3 {alg.upper()}"):
+            out.append(path)
+    return out
+
+
+def path_figure(alg: str) -> Path:
+    return HERE / "results" / f"peers_pathfollow_{alg}_curve.png"
+
+
 def section_lines(record: dict[str, Any]) -> list[str]:
     lines = ["## Peers side by side (`benchmarks/peers.py`)", "",
              f"Machine: {record.get('machine', '?')}. Peers from `pip install -e \".[peers]\" -c "
@@ -539,11 +763,16 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       f"{mean_of(g['runs'], 'sb3_dqn', 'success_rate'):.3f} ({ds[0]:+.3f}); mean return ours "
                       f"{mean_of(g['runs'], g['preset'], 'reward_mean'):.2f}, SB3 "
                       f"{mean_of(g['runs'], 'sb3_dqn', 'reward_mean'):.2f}."]
+        traced = has_curves(g["runs"])
         lines += ["", verdict(g["runs"], g["preset"], "sb3_dqn") + f" Ours is the preset as it stands: DDQN with "
                       "25 % A*-driven episodes; SB3's DQN is plain DQN without demonstrations. Within a pair the CPU "
                       "seconds differ (the same wall-clock on a shared machine buys unequal CPU time), so frames per "
-                      "CPU-second is the load-independent speed figure; time to a given quality was not traced as a "
-                      "curve, only the quality reached at the equal budget."]
+                      "CPU-second is the load-independent speed figure"
+                      + ("; time to quality below." if traced else "; time to a given quality was not traced as a "
+                         "curve, only the quality reached at the equal budget.")]
+        if traced:
+            lines += curve_lines(g["runs"], g["targets"], g["preset"], "sb3_dqn", g["snapshot_every_cpu_s"],
+                                 g["episodes"], f"benchmarks/results/{GRID_FIGURE.name}")
     k = record.get("dqn_skip")
     if k:
         lines += ["", f"### mrt DQN exploration: Q on every row (before) vs `EpsilonGreedyQ` (after), "
@@ -581,6 +810,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                          f"; mean tracking error (cross-track) ours {mean_of(a['runs'], ours_m, 'tracking_error_mean_mm'):.1f}"
                          f" mm, SB3 {mean_of(a['runs'], peer_m, 'tracking_error_mean_mm'):.1f} mm.")
             lines.append(verdict(a["runs"], ours_m, peer_m))
+            if has_curves(a["runs"]):
+                lines += curve_lines(a["runs"], a["targets"], ours_m, peer_m, a["snapshot_every_cpu_s"], p["episodes"],
+                                     f"benchmarks/results/{path_figure(alg).name}")
             first = next(r for r in a["runs"] if r["method"] == ours_m)
             if first.get("train_kwargs") != first.get("eval_kwargs"):
                 lines.append(f"`{ours_m}` trains on {first['train_kwargs']} and is tested on {first['eval_kwargs']} "
@@ -633,8 +865,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gridpath-seconds", type=float, default=360.0, help="wall-clock budget of each GridPath run")
     p.add_argument("--gridpath-episodes", type=int, default=500, help="held-out GridPath episodes")
     p.add_argument("--gridpath-preset", default=GRID_PRESET, help="our GridPath preset (a dqn preset)")
+    p.add_argument("--gridpath-snapshot", type=float, default=30.0,
+                   help="CPU seconds between the weight snapshots of a GridPath run's time-to-quality curve (0: none)")
     p.add_argument("--skip-seconds", type=float, default=60.0, help="budget of each before / after DQN exploration run")
     p.add_argument("--pathfollow-seconds", type=float, default=120.0, help="wall-clock budget of each PathFollow run")
+    p.add_argument("--pathfollow-snapshot", type=float, default=10.0,
+                   help="CPU seconds between the weight snapshots of a PathFollow run's curve (0: none)")
     p.add_argument("--pathfollow-episodes", type=int, default=100, help="held-out PathFollow episodes")
     p.add_argument("--pathfollow-algorithms", default="ppo,sac", help="comma-separated, of ppo, sac")
     p.add_argument("--ours-ppo", default=OURS_PATH["ppo"], help="our PathFollow PPO preset")
@@ -649,8 +885,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.report:
         if not args.out.exists():
             p.error(f"--report: {args.out} does not exist; run the benchmark first")
-        write_section("peers", section_lines(json.loads(args.out.read_text())))
-        print(f"wrote the peers section of {HERE / 'RESULTS.md'} from {args.out}")
+        record = json.loads(args.out.read_text())
+        write_section("peers", section_lines(record))
+        figures = curve_figures(record)
+        print(f"wrote the peers section of {HERE / 'RESULTS.md'} from {args.out}"
+              + "".join(f", {f}" for f in figures))
         return 0
     parts = [s for s in args.parts.split(",") if s]
     unknown = set(parts) - set(PARTS)
@@ -665,7 +904,8 @@ def main(argv: list[str] | None = None) -> int:
         head = {"commit": git_commit(), "load_before": load_average(), "command": command.strip(),
                 "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
         if part == "gridpath":
-            body = gridpath_runs(args.gridpath_seconds, args.runs, args.gridpath_episodes, args.gridpath_preset)
+            body = gridpath_runs(args.gridpath_seconds, args.runs, args.gridpath_episodes, args.gridpath_preset,
+                                 snapshot_every=args.gridpath_snapshot)
         elif part == "dqn_skip":
             body = dqn_skip_runs(args.skip_seconds, args.runs, args.gridpath_preset)
         elif part == "pathfollow":
@@ -673,7 +913,8 @@ def main(argv: list[str] | None = None) -> int:
             if not algorithms or set(algorithms) - {"ppo", "sac"}:
                 p.error(f"--pathfollow-algorithms {args.pathfollow_algorithms!r}: give ppo, sac or ppo,sac")
             body = pathfollow_runs(args.pathfollow_seconds, args.runs, args.pathfollow_episodes, algorithms,
-                                   presets={"ppo": args.ours_ppo, "sac": args.ours_sac})
+                                   presets={"ppo": args.ours_ppo, "sac": args.ours_sac},
+                                   snapshot_every=args.pathfollow_snapshot)
             old = record.get("pathfollow") or {}
             if old.get("seconds") == body["seconds"] and old.get("episodes") == body["episodes"]:
                 # one algorithm rerun: the other's saved pairs stay (each keeps its own commit and load)
@@ -686,6 +927,7 @@ def main(argv: list[str] | None = None) -> int:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(record, indent=2))
             write_section("peers", section_lines(record))
+            curve_figures(record)
     if not args.no_record:
         print(f"wrote {args.out} and the peers section of {HERE / 'RESULTS.md'}")
     return 0

@@ -20,7 +20,7 @@ from torchrl.envs import EnvBase
 from mrt_train.algorithms.demos import ExpertMixer
 from mrt_train.collectors import make_collector
 from mrt_train.common import TrainResult, finished_episode_returns, make_replay_buffer
-from mrt_train.runner import BatchOutcome, RunTracker
+from mrt_train.runner import BatchOutcome, ProgressFn, RunTracker, progress_line
 
 
 @dataclass
@@ -38,13 +38,15 @@ class OffPolicyParts:
 
 
 def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_env: EnvBase | None = None,
-                     progress: bool = False) -> TrainResult:
+                     progress: bool = False, progress_fn: ProgressFn = progress_line) -> TrainResult:
     """Runs the off-policy loop until ``collector.total_frames`` or ``collector.total_episodes``.
 
     ``result.counts`` holds the transitions and episodes written to the buffer, split into
     ``agent_*`` and ``demo_*`` by the ``demo`` key (absent key: all agent). The loop itself,
     evaluation, checkpoints, resume, the best model and logging live in
     :meth:`mrt_train.runner.RunTracker.run`; this function gives it the batch's part.
+    ``progress_fn`` (called after every batch when ``progress``): a line to print, or a caller's
+    hook that returns None (benchmarks/peers.py takes its weight snapshots so).
     """
     c = cfg.collector
     buffer = make_replay_buffer(cfg.buffer.capacity, cfg.buffer.batch_size)
@@ -92,4 +94,4 @@ def train_off_policy(cfg: DictConfig, env: EnvBase, parts: OffPolicyParts, eval_
         return BatchOutcome(data.numel(), finished_episode_returns(data), metrics, updates)
 
     return tracker.run(lambda frames: make_collector(cfg, env, parts.exploration_policy, frames), train_batch,
-                       progress)
+                       progress, progress_fn)

@@ -33,7 +33,7 @@ from mrt_train.common import (TrainResult, clip_and_step, finished_episode_retur
                               obs_shape, total_loss, train_algorithm)
 from mrt_train.distributions import ScaledBeta
 from mrt_train.networks import BetaHead, grid_net_options, make_grid_net, mlp, ppo_beta_actor_net, value_net
-from mrt_train.runner import BatchOutcome, RunTracker
+from mrt_train.runner import BatchOutcome, ProgressFn, RunTracker, progress_line
 from mrt_train.smoothness import smoothness_terms
 
 
@@ -132,10 +132,11 @@ def make_ppo(cfg: DictConfig, env: EnvBase) -> OnPolicyParts:
 
 
 def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_env: EnvBase | None = None,
-                    progress: bool = False) -> TrainResult:
+                    progress: bool = False, progress_fn: ProgressFn = progress_line) -> TrainResult:
     """Collector -> GAE -> ``loss.epochs`` x minibatches, until total_frames / total_episodes.
     The loop itself, evaluation, checkpoints, resume, the best model and logging:
-    :meth:`mrt_train.runner.RunTracker.run`; this function gives it the batch's part."""
+    :meth:`mrt_train.runner.RunTracker.run`; this function gives it the batch's part
+    (``progress_fn``: as :func:`mrt_train.algorithms.off_policy.train_off_policy`'s)."""
     c = cfg.collector
     memory = make_replay_buffer(c.frames_per_batch, cfg.buffer.batch_size, without_replacement=True)
     tracker = RunTracker(cfg, env, eval_env, parts.policy,
@@ -151,7 +152,8 @@ def train_on_policy(cfg: DictConfig, env: EnvBase, parts: OnPolicyParts, eval_en
         sync_policy(collector, c.backend, parts.policy)
         return BatchOutcome(data.numel(), returns, metrics, updates)
 
-    return tracker.run(lambda frames: make_collector(cfg, env, parts.policy, frames), train_batch, progress)
+    return tracker.run(lambda frames: make_collector(cfg, env, parts.policy, frames), train_batch, progress,
+                       progress_fn)
 
 
 def train_ppo(cfg: DictConfig, progress: bool = False, env: EnvBase | None = None) -> tuple[TrainResult, OnPolicyParts]:
