@@ -84,6 +84,11 @@ SCALE_PRESET = "pathfollow_fast"  # SB3 sees the PathFollow observation scaled a
 OURS_PATH = {"ppo": "pathfollow_best", "sac": "pathfollow_sac_fast"}  # our best PathFollow preset per algorithm
 RESULTS_JSON = HERE / "results" / "peers.json"
 GRID_FIGURE = HERE / "results" / "peers_gridpath_curve.png"
+GRID_DESCRIPTIONS = {  # what each of our GridPath presets adds (mrt_train/configs/<preset>.yaml)
+    "gridpath_fast": "DDQN with 25 % A*-driven episodes",
+    "gridpath_fast_margin": "gridpath_fast plus gridpath_best's large-margin loss against A*'s moves in every sampled "
+                            "state, its dueling head and the newest frame only",
+}
 # time to quality: each target a list of (held-out figure, bound, higher is better) that must all
 # hold at once (a cross-track error alone is small for a robot that never leaves its start);
 # fixed before the curves were first run
@@ -720,14 +725,29 @@ def plot_curves(runs: list[dict[str, Any]], ours: str, path: Path, title: str) -
 def curve_figures(record: dict[str, Any]) -> list[Path]:
     """The curve PNGs of every part that has curves (results/peers_*_curve.png)."""
     out = []
-    g = record.get("gridpath")
-    if g and plot_curves(g["runs"], g["preset"], GRID_FIGURE, f"GridPath: {g['preset']} vs SB3 DQN"):
-        out.append(GRID_FIGURE)
+    for g in gridpath_parts(record):
+        path = grid_figure(g["preset"])
+        if plot_curves(g["runs"], g["preset"], path, f"GridPath: {g['preset']} vs SB3 DQN"):
+            out.append(path)
     for alg, a in (record.get("pathfollow") or {}).get("algorithms", {}).items():
         path = path_figure(alg)
         if plot_curves(a["runs"], a["preset"], path, f"PathFollow: {a['preset']} vs SB3 {alg.upper()}"):
             out.append(path)
     return out
+
+
+def gridpath_parts(record: dict[str, Any]) -> list[dict[str, Any]]:
+    """The GridPath parts of a record: ``gridpath`` (the default preset), then ``gridpath/<preset>``."""
+    return [record[k] for k in sorted(record, key=lambda k: (k != "gridpath", k))
+            if k == "gridpath" or k.startswith("gridpath/")]
+
+
+def grid_key(preset: str) -> str:
+    return "gridpath" if preset == GRID_PRESET else f"gridpath/{preset}"
+
+
+def grid_figure(preset: str) -> Path:
+    return GRID_FIGURE if preset == GRID_PRESET else HERE / "results" / f"peers_gridpath_{preset}_curve.png"
 
 
 def path_figure(alg: str) -> Path:
@@ -739,8 +759,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
              f"Machine: {record.get('machine', '?')}. Peers from `pip install -e \".[peers]\" -c "
              "benchmarks/peers-constraints.txt`; ours and the peer ran in one process, interleaved run by run "
              "(ABBA), one torch thread. Frames per CPU-second: frames over the CPU seconds of the training loop."]
-    g = record.get("gridpath")
-    if g:
+    for g in gridpath_parts(record):
         s = g["sb3_settings"]
         lines += ["", f"### GridPath: SB3 DQN vs `{g['preset']}` at {g['seconds']:.0f} s wall-clock each", "", _head(g),
                   "", f"Task {g['env_kwargs']}, {g['num_envs']} envs each; held-out: {g['episodes']} episodes, one per "
@@ -764,15 +783,16 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                       f"{mean_of(g['runs'], g['preset'], 'reward_mean'):.2f}, SB3 "
                       f"{mean_of(g['runs'], 'sb3_dqn', 'reward_mean'):.2f}."]
         traced = has_curves(g["runs"])
-        lines += ["", verdict(g["runs"], g["preset"], "sb3_dqn") + f" Ours is the preset as it stands: DDQN with "
-                      "25 % A*-driven episodes; SB3's DQN is plain DQN without demonstrations. Within a pair the CPU "
+        lines += ["", verdict(g["runs"], g["preset"], "sb3_dqn") + f" Ours is `{g['preset']}` as it stands: "
+                      f"{GRID_DESCRIPTIONS.get(g['preset'], 'see its config')}; SB3's DQN is plain DQN without "
+                      "demonstrations, on gridpath_fast's network (all 4 frames, no dueling head). Within a pair the CPU "
                       "seconds differ (the same wall-clock on a shared machine buys unequal CPU time), so frames per "
                       "CPU-second is the load-independent speed figure"
                       + ("; time to quality below." if traced else "; time to a given quality was not traced as a "
                          "curve, only the quality reached at the equal budget.")]
         if traced:
             lines += curve_lines(g["runs"], g["targets"], g["preset"], "sb3_dqn", g["snapshot_every_cpu_s"],
-                                 g["episodes"], f"benchmarks/results/{GRID_FIGURE.name}")
+                                 g["episodes"], f"benchmarks/results/{grid_figure(g['preset']).name}")
     k = record.get("dqn_skip")
     if k:
         lines += ["", f"### mrt DQN exploration: Q on every row (before) vs `EpsilonGreedyQ` (after), "
@@ -922,7 +942,8 @@ def main(argv: list[str] | None = None) -> int:
                                       **body["algorithms"]}
         else:
             body = vmas_rates([int(n) for n in args.vmas_worlds.split(",")], args.vmas_repeats, args.vmas_budget)
-        record[part] = {**head, **body, "load_after": load_average()}
+        key = grid_key(args.gridpath_preset) if part == "gridpath" else part
+        record[key] = {**head, **body, "load_after": load_average()}
         if not args.no_record:  # after every part: a later part's failure keeps the earlier ones
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(record, indent=2))

@@ -1,14 +1,16 @@
 """Thesis tables 4.4-4.7 side by side: PPO / DDPG / SAC on PathFollow and PointFollow, with and
 without disturbance, from the thesis presets at a reduced, stated budget.
 
-Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/thesis_tracking.py                 # every row, 60 s each
+Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/thesis_tracking.py --seconds 570   # every row (~1 hour)
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/thesis_tracking.py --rows pathfollow_ppo,pointfollow_ddpg
       OMP_NUM_THREADS=1 .venv/bin/python benchmarks/thesis_tracking.py --no-train     # rewrite the tables only
       options: --seconds 60 --episodes 100 --seed 900000
 
 Each row trains the thesis preset (`mrt_train/configs/<task>_<alg>[_dist].yaml`: tables 3.7-3.9,
-500 episodes of one env) for ``--seconds`` of its training loop instead (the thesis ran 1.5-3.5
-hours per row on a GPU workstation), picks best.torchrl by the thesis's rule (the highest moving
+500 episodes of one env) until those 500 episodes or ``--seconds`` of its training loop, whichever
+ends first (the thesis ran 1.5-3.5 hours per row on a GPU workstation; at 570 s, our tuned
+presets' budget, the PPO and DDPG rows reach their 500 episodes, SAC's do not: a reduced budget,
+which the table's budget cell says), picks best.torchrl by the thesis's rule (the highest moving
 average of the training reward, `checkpoint.best_by=train_ma`, over 10 episodes at this budget;
 the last policy when a row ends before 10 episodes), and tests it
 deterministically on the held-out episodes of `benchmarks/trackers.py` (100 worlds of one core
@@ -207,12 +209,23 @@ def tuned_budget(prov: dict[str, Any]) -> tuple[str, str]:
     return cpu, frames
 
 
+THESIS_EPISODES = 500  # tables 3.7-3.9: every thesis preset's collector.total_episodes
+
+
+def budget_cell(row: dict[str, Any]) -> str:
+    """What ended a row: the thesis's episode budget, or (a reduced budget) the seconds."""
+    if row["episodes"] >= THESIS_EPISODES:
+        return f"{row['episodes']} ep (the thesis's {THESIS_EPISODES}; {row['seconds_budget']:g} s allowed)"
+    return f"{row['seconds_budget']:g} s (reduced), {row['episodes']} ep"
+
+
 def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: dict[str, Any]) -> list[str]:
-    lines = ["## Thesis tables 4.4-4.7: PPO / DDPG / SAC trackers at a reduced budget (`benchmarks/thesis_tracking.py`)",
+    lines = ["## Thesis tables 4.4-4.7: PPO / DDPG / SAC trackers, the thesis presets (`benchmarks/thesis_tracking.py`)",
              "", f"Machine: {meta['machine']}; commit {meta['commit']}; load average {meta['load']:.1f} when the "
-             "tables were written (each row's own load is in its JSON). **Reduced budget**: each of our rows is the "
-             "thesis preset trained for the stated seconds of its training loop (the thesis: 500 episodes, "
-             "1.5-3.5 hours per row), best model by the thesis's rule (highest moving average of the training "
+             "tables were written (each row's own load is in its JSON). **Budget**: each of our rows is the "
+             f"thesis preset trained until its own budget, {THESIS_EPISODES} episodes (the thesis: 1.5-3.5 hours per "
+             "row), or the stated seconds of its training loop if those end first (a **reduced** budget: the budget "
+             "cell says which), best model by the thesis's rule (highest moving average of the training "
              f"reward, over {MA_WINDOW} episodes here; the last policy if a row ends before that), tested on the 100 held-out episodes of `benchmarks/trackers.py` (seed "
              f"{meta['seed']}). Train time: thesis seconds (GPU workstation) / ours CPU seconds on one torch thread. "
              "Rewards are not comparable across the two columns (the thesis publishes no reward function). "
@@ -220,7 +233,8 @@ def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: d
              "reference. `tuned` rows: our best presets (`runs/best`, <= 10 minutes each, chosen by the periodic "
              "held-out evaluation, not by the moving average; trained on shaped rewards, `cross_track_weight`, "
              "`error_scale_mm`), from `benchmarks/results/trackers.json` on the same episodes. Every test reward "
-             "here is the env's default reward.",
+             "here is the env's default reward. A policy that stands at its start scores a PathFollow tracking "
+             "error of 0 (the start lies on the path): read the error beside the success.",
              ""]
     for table, (title, kind, _) in TABLES.items():
         unit = "reward" if kind == "path" else "error [mm]"
@@ -238,7 +252,7 @@ def section_lines(rows: dict[str, dict[str, Any]], base: dict[str, Any], meta: d
             t = row["test"]
             m = (t["reward_mean"], t["reward_max"], t["reward_min"]) if kind == "path" else \
                 (t["err_mean_mm"], t["err_mean_max_mm"], t["err_mean_min_mm"])
-            lines.append(f"| {alg.upper()} | {row['seconds_budget']:g} s, {row['episodes']} ep, {row['frames']:,} frames "
+            lines.append(f"| {alg.upper()} | {budget_cell(row)}, {row['frames']:,} frames "
                          f"| {row['best_ma']:.2f} ({th[0]:.2f}) | {row['best_ma_episode']} ({th[1]}) | {row['cpu_s']:.0f} "
                          f"({th[2]:.0f}) | {m[0]:.2f} ({th[3]:.2f}) | {m[1]:.2f} ({th[4]:.2f}) | {m[2]:.2f} ({th[5]:.2f}) "
                          f"| {100 * t['success_rate']:.0f} % | {t['err_mean_mm']:.2f} | {_time(t)} |")

@@ -4,7 +4,9 @@ SB3's copy of our network and settings, and each part end to end. The tests that
 
 from __future__ import annotations
 
+import functools
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -146,7 +148,113 @@ def test_the_sb3_env_text_uses_the_recorded_reward_shift_not_todays_preset():
 def test_report_rewrites_the_section_from_the_saved_record_only(tmp_path, monkeypatch):
     written = {}
     monkeypatch.setattr(peers, "write_section", lambda name, lines: written.setdefault(name, lines))
+    monkeypatch.setattr(peers, "curve_figures", lambda record: [])  # the repo's PNGs stay as they are
     assert peers.main(["--report", "--out", str(peers.RESULTS_JSON)]) == 0
     assert any("SB3" in line for line in written["peers"])
     with pytest.raises(SystemExit):
         peers.main(["--report", "--out", str(tmp_path / "none.json")])
+
+
+def _burn(cpu_s: float) -> None:
+    """Spends ``cpu_s`` of this process's CPU time (the snapshots' clock)."""
+    end = time.process_time() + cpu_s
+    while time.process_time() < end:
+        pass
+
+
+def test_snapshots_copy_the_weights_once_per_interval_and_the_curve_puts_the_final_ones_back():
+    net = torch.nn.Linear(2, 1, bias=False)
+    snaps = peers.Snapshots(0.02)
+    snaps.attach(net)
+    snaps.begin()
+    snaps(10)  # before the first interval: nothing
+    assert snaps.points == []
+    for value, frames in ((1.0, 20), (2.0, 30)):
+        with torch.no_grad():
+            net.weight.fill_(value)
+        _burn(0.05)  # more than two intervals: still one copy per call
+        snaps(frames)
+    with torch.no_grad():
+        net.weight.fill_(3.0)
+    snaps(30)  # the last batch's frames again, within the interval: no copy
+    snaps.stop(30)
+    assert [p["frames"] for p in snaps.points] == [20, 30]
+    assert [float(p["state"]["weight"][0, 0]) for p in snaps.points] == [1.0, 2.0]  # copies, not views
+    assert snaps.points[0]["cpu_s"] < snaps.points[1]["cpu_s"] <= snaps.end["cpu_s"]
+
+    seen = []
+
+    def evaluate():
+        seen.append(float(net.weight[0, 0]))
+        return {"success_rate": float(net.weight[0, 0]) / 4, "reward_mean": 0.0, "other": 1}
+
+    points = peers.curve(snaps, evaluate, {"success_rate": 0.75, "cpu_s": 99.0, "wall_s": 99.0, "frames": 30})
+    # the snapshot at the end's frames is the final policy: scored once, as the final point
+    assert seen == [1.0] and [p["frames"] for p in points] == [20, 30]
+    assert points[0]["success_rate"] == 0.25 and "other" not in points[0]
+    assert points[-1]["final"] and points[-1]["success_rate"] == 0.75 and points[-1]["cpu_s"] == snaps.end["cpu_s"]
+    assert float(net.weight[0, 0]) == 3.0  # the final weights are back
+    with pytest.raises(ValueError, match="snapshot interval"):
+        peers.Snapshots(-1.0)
+
+
+def test_time_to_needs_every_condition_of_a_target_at_once():
+    points = [{"cpu_s": 10.0, "frames": 100, "success_rate": 0.5, "tracking_error_mean_mm": 1.0},
+              {"cpu_s": 20.0, "frames": 200, "success_rate": 0.96, "tracking_error_mean_mm": 4.0},
+              {"cpu_s": 30.0, "frames": 300, "success_rate": 0.97, "tracking_error_mean_mm": 2.5}]
+    success = (("success_rate", 0.95, True),)
+    both = (("success_rate", 0.95, True), ("tracking_error_mean_mm", 3.0, False))
+    assert peers.time_to(points, success) == {"cpu_s": 20.0, "frames": 200}
+    assert peers.time_to(points, both) == {"cpu_s": 30.0, "frames": 300}  # not the 1 mm of a failing policy
+    assert peers.time_to(points, (("success_rate", 0.99, True),)) is None
+    assert peers.target_text(both) == "success >= 0.95 and cross-track error <= 3 mm"
+
+
+def test_the_time_to_quality_table_says_who_got_there_first_and_the_figure_is_drawn(tmp_path):
+    def run(method, r, curve):
+        return {"method": method, "run": r, "curve": [{"cpu_s": c, "frames": f, "success_rate": s} for c, f, s in curve]}
+
+    runs = [run("ours", 0, [(30, 1000, 0.5), (60, 2000, 0.92), (90, 3000, 0.96)]),
+            run("peer", 0, [(30, 900, 0.4), (60, 1800, 0.7), (120, 3600, 0.93)]),
+            run("peer", 1, [(30, 900, 0.91), (60, 1800, 0.92)]),
+            run("ours", 1, [(30, 1000, 0.8), (60, 2000, 0.9)])]
+    targets = [[["success_rate", 0.9, True]], [["success_rate", 0.95, True]]]
+    lines = peers.curve_lines(runs, targets, "ours", "peer", 30, 500, "x.png")
+    assert "| ours | 0 | 60 (2,000) | 90 (3,000) | 3 |" in lines
+    assert "| peer | 0 | 120 (3,600) | not reached | 3 |" in lines
+    verdict = lines[-1]
+    # >= 0.9: run 0 ours first (60 vs 120 CPU-s), run 1 the peer (30 vs 60); >= 0.95: only ours reached it
+    assert "success >= 0.9: ours first in 1 of 2 pairs; where both did, the peer took 2.00x, 0.50x ours" in verdict
+    assert "success >= 0.95: ours first in 1 of 2 pairs." in verdict
+    assert peers.curve_lines([run("ours", 0, [(30, 1, 0.5)])], targets, "ours", "peer", 30, 5, "x") == []
+    assert peers.plot_curves(runs, "ours", tmp_path / "c.png", "test") == tmp_path / "c.png"
+    assert (tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_our_trainer_gives_the_snapshots_its_weights_along_the_run():
+    """A GridPath run of a few seconds: the points come in order of frames and CPU time, and each
+    scores on the held-out episodes with its own weights (the untrained start differs from the end)."""
+    snaps = peers.Snapshots(0.5)
+    cfg, policy, rec = peers.train_ours("gridpath_fast", 4.0, 0, TINY_GRID, snapshots=snaps)
+    frames = [p["frames"] for p in snaps.points]
+    assert len(frames) >= 2 and frames == sorted(frames) and frames[-1] <= rec["frames"] == snaps.end["frames"]
+    first = snaps.points[0]["state"]
+    final = {k: v.clone() for k, v in policy.state_dict().items()}
+    assert any(not torch.equal(first[k], final[k]) for k in final)  # it trained between the points
+    score = functools.partial(peers.held_out, policy, cfg.env, 123, 4)
+    points = peers.curve(snaps, score, {**rec, **score()})
+    assert all(0 <= p["success_rate"] <= 1 for p in points) and points[-1]["final"]
+    assert all(torch.equal(v, final[k]) for k, v in policy.state_dict().items())
+
+
+def test_each_gridpath_preset_keeps_its_own_part_section_and_figure():
+    assert peers.grid_key(peers.GRID_PRESET) == "gridpath"
+    assert peers.grid_key("gridpath_fast_margin") == "gridpath/gridpath_fast_margin"
+    assert peers.grid_figure("gridpath_fast_margin").name == "peers_gridpath_gridpath_fast_margin_curve.png"
+    record = {"gridpath/gridpath_fast_margin": {"preset": "gridpath_fast_margin"}, "vmas": {},
+              "gridpath": {"preset": peers.GRID_PRESET}}
+    assert [g["preset"] for g in peers.gridpath_parts(record)] == [peers.GRID_PRESET, "gridpath_fast_margin"]
+    cfg = load_config("gridpath_fast_margin")  # the peer's task and replay ratio, gridpath_best's margin
+    fast = load_config(peers.GRID_PRESET)
+    assert cfg.env.kwargs == fast.env.kwargs and cfg.optim.updates_per_batch == fast.optim.updates_per_batch
+    assert cfg.demo.margin_loss and cfg.demo.margin_states == "all" and cfg.network.frames == 1

@@ -34,3 +34,10 @@ def test_the_thesis_tables_show_the_best_classical_controller_beside_the_thesis_
     assert thesis_tracking.pick_baselines([plain, pid, final]) == [plain, final]
     assert thesis_tracking.pick_baselines([final, pid]) == [final]  # the first is the best: one row
     assert thesis_tracking.pick_baselines([row("Kanayama", 1.0, 1.05), row("HeadingPID", 1.0, 2.26)])[0]["name"] == "Kanayama"
+
+
+def test_a_row_says_whether_the_thesis_budget_or_the_seconds_ended_it():
+    full = {"episodes": 507, "seconds_budget": 570.0}
+    cut = {"episodes": 170, "seconds_budget": 60.0}
+    assert thesis_tracking.budget_cell(full) == "507 ep (the thesis's 500; 570 s allowed)"
+    assert thesis_tracking.budget_cell(cut) == "60 s (reduced), 170 ep"
