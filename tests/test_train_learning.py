@@ -124,6 +124,25 @@ def test_dqn_and_ddqn_with_astar_demos_beat_random_on_a_small_gridpath(algorithm
     assert after >= before + 75, result.eval_returns
 
 
+def test_the_margin_on_every_state_learns_the_small_gridpath_further():
+    """gridpath_fast_margin's ingredients (the margin against A*'s moves in every sampled state,
+    ties counted; dueling head; the newest frame only; 25 % A* episodes) on the small map above, at
+    the same collection, replay ratio and 82k frames as the DQfD test (~20 s on one thread).
+    Measured, seeds 0 / 1 / 2, success over the same 128 held-out episodes: 0.84 / 0.85 / 0.92
+    (the DQfD margin on A*'s transitions only, above: 0.73 / 0.70 / 0.70; at 41k frames 0.75 /
+    0.72 / 0.64); uniform random moves 0.16."""
+    frames = 81920
+    cfg = _small_grid_cfg(**{**PRESET_RATIO, "env": {**PRESET_RATIO["env"], "kwargs": SMALL_CROP},
+                             "collector": {**PRESET_RATIO["collector"], "total_frames": frames},
+                             "exploration": {"eps_decay": 1 - 3.0 / frames},
+                             "demo": {"ratio": 0.25, "margin_loss": True, "margin_states": "all", "margin": 0.8},
+                             "network": {"dueling": True, "frames": 1}})
+    result, parts = train_dqn(cfg)
+    learned, random = success_rate(parts.policy, cfg, 777, 128), success_rate(UniformPolicy(0), cfg, 777, 128)
+    assert random < 0.25, random
+    assert learned >= 0.75, (learned, result.eval_returns)
+
+
 def test_ppo_shared_trunk_beats_random_on_a_small_gridpath():
     """The gridpath_ppo_fast preset (fig. 3.13: one trunk, softmax actor and value heads; 16 envs,
     memory 512, 4 epochs of 64, critic weight 0.01) on the map above with gamma 0.95, 41k frames
