@@ -337,15 +337,20 @@ def mean_of(records: list[dict[str, Any]], method: str, key: str) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
+def run_pairs(records: list[dict[str, Any]], ours: str, peer: str) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """(ours, peer) records run by run: the two runs that shared a slot of machine load."""
+    pairs = []
+    for r in sorted({rec["run"] for rec in records}):
+        a = next((x for x in records if x["run"] == r and x["method"] == ours), None)
+        b = next((x for x in records if x["run"] == r and x["method"] == peer), None)
+        if a is not None and b is not None:
+            pairs.append((a, b))
+    return pairs
+
+
 def paired_ratios(records: list[dict[str, Any]], ours: str, peer: str, key: str) -> list[float]:
     """ours / peer of ``key``, run by run (the two runs that shared a slot of machine load)."""
-    out = []
-    for r in sorted({rec["run"] for rec in records}):
-        a = [x[key] for x in records if x["run"] == r and x["method"] == ours]
-        b = [x[key] for x in records if x["run"] == r and x["method"] == peer]
-        if a and b and b[0]:
-            out.append(a[0] / b[0])
-    return out
+    return [a[key] / b[key] for a, b in run_pairs(records, ours, peer) if b[key]]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -670,15 +675,13 @@ def curve_lines(runs: list[dict[str, Any]], targets: list, ours: str, peer: str,
             cells.append("not reached" if x is None else f"{x['cpu_s']:.0f} ({x['frames']:,})")
         lines.append(f"| {r['method']} | {r['run']} | " + " | ".join(cells) + f" | {len(r['curve'])} |")
     verdicts = []
+    pairs = run_pairs(runs, ours, peer)
     for t in targets:
-        first, both, ratios = 0, 0, []
-        pairs = [(a, b) for a in runs for b in runs if a["run"] == b["run"] and a["method"] == ours
-                 and b["method"] == peer]
+        first, ratios = 0, []
         for a, b in pairs:
             ta, tb = time_to(a["curve"], t), time_to(b["curve"], t)
             first += ta is not None and (tb is None or ta["cpu_s"] < tb["cpu_s"])
             if ta is not None and tb is not None:
-                both += 1
                 ratios.append(tb["cpu_s"] / max(ta["cpu_s"], 1e-9))
         ratio = f"; where both did, the peer took {', '.join(f'{x:.2f}x' for x in ratios)} ours" if ratios else ""
         verdicts.append(f"{target_text(t)}: ours first in {first} of {len(pairs)} pairs{ratio}")
@@ -855,12 +858,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 def verdict(records: list[dict[str, Any]], ours: str, peer: str) -> str:
     """Pair by pair (the runs that shared a slot of machine load): in how many ours had the higher
     held-out success and mean return, whether the success intervals overlapped, and the speed ratio."""
-    pairs = []
-    for r in sorted({rec["run"] for rec in records}):
-        a = next((x for x in records if x["run"] == r and x["method"] == ours), None)
-        b = next((x for x in records if x["run"] == r and x["method"] == peer), None)
-        if a is not None and b is not None:
-            pairs.append((a, b))
+    pairs = run_pairs(records, ours, peer)
     if not pairs:
         return ""
     n = len(pairs)

@@ -112,8 +112,8 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     it). A robot already inside the radius of an edge or obstacle (placed there, or pushed there
     by slip or by a turn's arc, which the straight look-ahead does not see) may drive away from
     it or along it but come no closer: its look-ahead may not come nearer than it is now, else
-    it stops (and, held, turns along it: `clear_turn`). Left free of it, as it was before session
-    25, the bundled path follower in mission seed 401 (the scenario since the group grid's
+    it stops (and, held, turns along it: `clear_turn`). Left free of it (the rule's earlier
+    form), the bundled path follower in mission seed 401 (the scenario since the group grid's
     wider border), 49.97 mm off an obstacle after a reversing turn at 2 rad/s, reversed on into
     it: its centre reached the obstacle. Exact for the edges (the distance is linear in the speed); for the obstacles
     `OBSTACLE_SAMPLES` speeds from 0 to the commanded one are tried and the highest up to which
@@ -142,7 +142,7 @@ def keep_clear(poses: torch.Tensor, commands: torch.Tensor, arena_mm: tuple[floa
     # [n, 4]: edges the look-ahead closes in on, from outside the radius
     closing = (nxt < robot.radius_mm) & (nxt < now) & ~inside
     # the share of the speed that keeps each such edge's distance at the radius (linear in v);
-    # inside the radius no share comes closer (session 23 left such a robot free, since held to
+    # inside the radius no share comes closer (an earlier form left such a robot free, since held to
     # "only away" a car 25 mm off an edge whose way ran along it stalled in issue 13's SIL starts:
     # held, it now turns along the edge, `clear_turn`)
     share = ((now - robot.radius_mm) / (now - nxt).clamp(min=1e-9)).clamp(0.0, 1.0)
@@ -183,7 +183,7 @@ def clear_turn(poses: torch.Tensor, commands: torch.Tensor, held: torch.Tensor, 
     it drive. Without this a policy whose command does not change while its state does not
     stands for good: a learned follower's deterministic action (v > 0, w ~ 0) 50.2 mm off an
     obstacle's face, heading 16 deg into it (mission seed 315 with the group grid's wall
-    border widened, session 24), stood 1,400 steps until phase 2's time limit.
+    border widened), stood 1,400 steps until phase 2's time limit.
     """
     xy, heading = poses[:, :2], torch.stack((torch.cos(poses[:, 2]), torch.sin(poses[:, 2])), dim=1)
     w, h = arena_mm
