@@ -1,0 +1,222 @@
+"""Variants of a fast GridPath preset, on the clock: time to quality on validation episodes.
+
+The peers benchmark (``peers.py``) scores our fast presets on 500 held-out episodes of seed
+``GRID_TEST_SEED`` (750000). Choosing a preset's settings on those episodes would be selection on
+the test set, so this script scores each variant on *validation* episodes (seed
+``VALIDATION_SEED``, 745000, one per world of a 500-world env: never the peers' test seed, nor
+``planner.py``'s 700000-740000). Each variant (the preset plus Hydra overrides) trains for
+``--seconds`` of wall-clock in this process, one torch thread, with weight snapshots every
+``--snapshot`` CPU seconds that are scored after training (off the clock) exactly as
+``peers.py`` scores its runs; the table gives, seed by seed, the CPU seconds to held-out success
+0.90 and 0.95 and the final success; the PNG the success curves.
+
+Variants run one after the other for one seed, in reverse order for the next seed (so no variant
+always runs last, when the machine has been warm longest). Several processes may run different
+``--seeds`` side by side: each writes its runs into the shared JSON under a file lock, and
+``--report`` redraws the section and PNG from the JSON alone.
+
+    OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py --seeds 0 &
+    OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py --seeds 1
+    python benchmarks/fast_ablation.py --report
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import fcntl
+import functools
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
+from peers import GRID_TARGETS, Snapshots, curve, fps, held_out, target_text, time_to, train_ours  # noqa: E402
+
+VALIDATION_SEED = 745_000  # validation episodes: not peers.py's test seed 750000, not planner.py's 700000-740000
+PRESET = "gridpath_fast_margin"
+# name -> overrides of the preset; the first is the preset itself
+VARIANTS: dict[str, list[str]] = {
+    "preset": [],
+    "no A* episodes": ["demo.ratio=0"],
+    "epsilon to 0.05 in ~100k frames": ["exploration.eps_decay=0.99997"],
+    "epsilon ~100k, no A* episodes": ["exploration.eps_decay=0.99997", "demo.ratio=0"],
+    "lr 1e-3": ["optim.lr=0.001"],
+    "learning_starts 1024": ["collector.learning_starts=1024"],
+}
+RESULTS_JSON = HERE / "results" / "fast_ablation.json"
+FIGURE = HERE / "results" / "fast_ablation.png"
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """``name=override;override`` (Hydra overrides separated by ``;``) -> (name, overrides)."""
+    name, sep, rest = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"--variant {text!r}: give NAME=OVERRIDE;OVERRIDE, e.g. "
+                                         "'lr 2e-3=optim.lr=0.002'")
+    return name.strip(), [o for o in rest.split(";") if o]
+
+
+def run_variant(preset: str, overrides: list[str], seed: int, seconds: float, snapshot: float,
+                episodes: int) -> dict[str, Any]:
+    """One training run of ``preset`` + ``overrides`` and its curve on the validation episodes."""
+    snaps = Snapshots(snapshot)
+    cfg, policy, rec = train_ours(preset, seconds, seed, overrides, snapshots=snaps)
+    score = functools.partial(held_out, policy, cfg.env, VALIDATION_SEED, episodes)
+    rec = fps({**rec, **score()})
+    rec.pop("optimal_returns", None)
+    return {**rec, "curve": curve(snaps, score, rec)}
+
+
+@contextlib.contextmanager
+def locked(path: Path):
+    """An exclusive lock beside ``path`` (processes running other seeds write the same JSON)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def store(path: Path, head: dict[str, Any], run: dict[str, Any]) -> dict[str, Any]:
+    """Adds ``run`` to the JSON at ``path`` (replacing the same variant and seed), under the lock."""
+    with locked(path):
+        record = json.loads(path.read_text()) if path.exists() else {}
+        if record.get("preset") not in (None, head["preset"]) or record.get("seconds") not in (None, head["seconds"]):
+            record = {}  # another preset or budget: the old runs are not comparable
+        record.update({k: v for k, v in head.items() if k != "commands"})
+        record.setdefault("commands", [])
+        if head["commands"][0] not in record["commands"]:
+            record["commands"].append(head["commands"][0])
+        runs = [r for r in record.get("runs", []) if (r["variant"], r["seed"]) != (run["variant"], run["seed"])]
+        record["runs"] = [*runs, run]
+        path.write_text(json.dumps(record, indent=2))
+        if path == RESULTS_JSON:  # the repo's record: its RESULTS.md section and PNG follow it
+            write_section("fast_ablation", section_lines(record))
+            plot(record)
+        return record
+
+
+def section_lines(record: dict[str, Any]) -> list[str]:
+    runs, variants = record["runs"], list(dict.fromkeys(r["variant"] for r in record["runs"]))
+    seeds = sorted({r["seed"] for r in runs})
+    lines = [f"## Fast GridPath preset: variants on validation episodes (`benchmarks/fast_ablation.py`)", "",
+             f"Machine: {record['machine']}. Runs: " + "; ".join(f"`{c}`" for c in record["commands"])
+             + f"; commits {', '.join(sorted({r['commit'] for r in runs}))}; 1-minute load average "
+             f"{min(r['load_before'] for r in runs):.1f}-{max(r['load_after'] for r in runs):.1f} (one process "
+             f"per seed, side by side on the 2 cores: every variant of a seed shared the same load).", "",
+             f"`{record['preset']}` plus each variant's overrides, {record['seconds']:g} s of wall-clock per run, "
+             f"task {record['env_kwargs']}; snapshots every {record['snapshot']:g} CPU-s scored after training on "
+             f"{record['episodes']} validation episodes (seed {record['validation_seed']}: not the peers' test "
+             f"seed, so a variant chosen here is not chosen on the test episodes), then the final policy.", "",
+             "| variant | overrides | seeds | final success (mean) | frames per CPU-s (mean) | "
+             + " | ".join(f"CPU-s to {target_text(t)}, by seed (median)" for t in GRID_TARGETS) + " |",
+             "|---|---|---:|---:|---:|" + "---|" * len(GRID_TARGETS)]
+    for v in variants:
+        rs = sorted((r for r in runs if r["variant"] == v), key=lambda r: r["seed"])
+        cells = []
+        for t in GRID_TARGETS:
+            xs = [time_to(r["curve"], t) for r in rs]
+            got = [x["cpu_s"] for x in xs if x is not None]
+            med = f" ({statistics.median(got):.0f})" if len(got) == len(xs) else ""
+            cells.append(", ".join("-" if x is None else f"{x['cpu_s']:.0f}" for x in xs) + med)
+        ov = "; ".join(f"`{o}`" for o in rs[0]["overrides"]) or "(none)"
+        lines.append(f"| {v} | {ov} | {', '.join(str(r['seed']) for r in rs)} | "
+                     f"{statistics.mean(r['success_rate'] for r in rs):.3f} | "
+                     f"{statistics.mean(r['fps_cpu'] for r in rs):,.0f} | " + " | ".join(cells) + " |")
+    lines += ["", f"Seeds {', '.join(map(str, seeds))}; '-': not reached within the run; a median only where every "
+                  f"seed reached the target. The first crossing is read at the snapshot cadence "
+                  f"({record['snapshot']:g} CPU-s), so times within one interval of each other are a tie. "
+                  f"Curves: `benchmarks/results/{FIGURE.name}`."]
+    return lines
+
+
+def plot(record: dict[str, Any], path: Path = FIGURE) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    variants = list(dict.fromkeys(r["variant"] for r in record["runs"]))
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    for i, v in enumerate(variants):
+        for r in (r for r in record["runs"] if r["variant"] == v):
+            ax.plot([p["cpu_s"] for p in r["curve"]], [p["success_rate"] for p in r["curve"]], marker="o", ms=3,
+                    color=f"C{i}", ls="-" if r["seed"] % 2 == 0 else "--",
+                    label=v if r["seed"] == min(x["seed"] for x in record["runs"] if x["variant"] == v) else None)
+    for t in GRID_TARGETS:
+        ax.axhline(t[0][1], color="grey", lw=0.6, ls=":")
+    ax.set_ylim(0.5, 1.0)
+    ax.set_xlabel("training CPU seconds")
+    ax.set_ylabel(f"validation success ({record['episodes']} episodes)")
+    ax.set_title(f"{record['preset']} variants (solid / dashed: seeds)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def report(path: Path) -> None:
+    if not path.exists():
+        raise SystemExit(f"{path}: no runs recorded yet; run without --report first")
+    record = json.loads(path.read_text())
+    write_section("fast_ablation", section_lines(record))
+    plot(record)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default=PRESET, help="the GridPath dqn preset the variants change")
+    p.add_argument("--variant", action="append", type=parse_variant, default=None,
+                   help="NAME=OVERRIDE;OVERRIDE (repeatable; default: the built-in list)")
+    p.add_argument("--only", default="", help="comma-separated names of the built-in variants to run")
+    p.add_argument("--seeds", default="0,1", help="comma-separated experiment seeds")
+    p.add_argument("--seconds", type=float, default=150.0, help="wall-clock budget of each run")
+    p.add_argument("--snapshot", type=float, default=15.0, help="CPU seconds between weight snapshots")
+    p.add_argument("--episodes", type=int, default=500, help="validation episodes")
+    p.add_argument("--out", type=Path, default=RESULTS_JSON)
+    p.add_argument("--report", action="store_true", help="redraw the RESULTS.md section and PNG; train nothing")
+    args = p.parse_args(argv)
+    if args.report:
+        report(args.out)
+        return 0
+    variants = dict(args.variant) if args.variant else dict(VARIANTS)
+    if args.only:
+        names = [n.strip() for n in args.only.split(",") if n.strip()]
+        unknown = [n for n in names if n not in variants]
+        if unknown:
+            p.error(f"--only {unknown}: not variants; the built-in ones are {list(VARIANTS)}")
+        variants = {n: variants[n] for n in names}
+    from mrt_train.config import load_config
+
+    env_kwargs = dict(load_config(args.preset).env.kwargs)
+    head = {"machine": machine(), "preset": args.preset, "seconds": args.seconds, "snapshot": args.snapshot,
+            "episodes": args.episodes, "validation_seed": VALIDATION_SEED, "env_kwargs": env_kwargs,
+            "commands": ["OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py " + " ".join(argv or sys.argv[1:])]}
+    for i, seed in enumerate(int(s) for s in args.seeds.split(",")):
+        order = list(variants.items()) if i % 2 == 0 else list(variants.items())[::-1]
+        for name, overrides in order:
+            load = load_average()
+            t0 = time.perf_counter()
+            rec = run_variant(args.preset, overrides, seed, args.seconds, args.snapshot, args.episodes)
+            run = {"variant": name, "overrides": overrides, "seed": seed, "commit": git_commit(),
+                   "load_before": load, "load_after": load_average(), **rec}
+            store(args.out, head, run)
+            reached = ", ".join(f"{target_text(t)} at {x['cpu_s']:.0f} CPU-s" if x else f"{target_text(t)} not reached"
+                                for t in GRID_TARGETS for x in [time_to(rec["curve"], t)])
+            print(f"seed {seed} {name}: success {rec['success_rate']:.3f}, {rec['fps_cpu']:,.0f} frames/CPU-s; "
+                  f"{reached} ({time.perf_counter() - t0:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
