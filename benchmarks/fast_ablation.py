@@ -27,6 +27,7 @@ import contextlib
 import fcntl
 import functools
 import json
+import shlex
 import statistics
 import sys
 import time
@@ -201,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = dict(load_config(args.preset).env.kwargs)
     head = {"machine": machine(), "preset": args.preset, "seconds": args.seconds, "snapshot": args.snapshot,
             "episodes": args.episodes, "validation_seed": VALIDATION_SEED, "env_kwargs": env_kwargs,
-            "commands": ["OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py " + " ".join(argv or sys.argv[1:])]}
+            "commands": ["OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py " + shlex.join(argv or sys.argv[1:])]}
     for i, seed in enumerate(int(s) for s in args.seeds.split(",")):
         order = list(variants.items()) if i % 2 == 0 else list(variants.items())[::-1]
         for name, overrides in order:

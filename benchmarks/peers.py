@@ -87,7 +87,8 @@ GRID_FIGURE = HERE / "results" / "peers_gridpath_curve.png"
 GRID_DESCRIPTIONS = {  # what each of our GridPath presets adds (mrt_train/configs/<preset>.yaml)
     "gridpath_fast": "DDQN with 25 % A*-driven episodes",
     "gridpath_fast_margin": "gridpath_fast plus gridpath_best's large-margin loss against A*'s moves in every sampled "
-                            "state, its dueling head and the newest frame only",
+                            "state, its dueling head and the newest frame only, with lr 1e-3 and 6 updates of 64 per "
+                            "batch (chosen by fast_ablation.py on validation episodes; SB3 given the same)",
 }
 # time to quality: each target a list of (held-out figure, bound, higher is better) that must all
 # hold at once (a cross-track error alone is small for a robot that never leaves its start);

@@ -256,5 +256,6 @@ def test_each_gridpath_preset_keeps_its_own_part_section_and_figure():
     assert [g["preset"] for g in peers.gridpath_parts(record)] == [peers.GRID_PRESET, "gridpath_fast_margin"]
     cfg = load_config("gridpath_fast_margin")  # the peer's task and replay ratio, gridpath_best's margin
     fast = load_config(peers.GRID_PRESET)
-    assert cfg.env.kwargs == fast.env.kwargs and cfg.optim.updates_per_batch == fast.optim.updates_per_batch
+    assert cfg.env.kwargs == fast.env.kwargs  # and the same sampled transitions per collected frame:
+    assert cfg.optim.updates_per_batch * cfg.buffer.batch_size == fast.optim.updates_per_batch * fast.buffer.batch_size
     assert cfg.demo.margin_loss and cfg.demo.margin_states == "all" and cfg.network.frames == 1

@@ -1,0 +1,81 @@
+"""benchmarks/fast_ablation.py: variant parsing, the record two processes share, the table's
+time to quality, and one variant end to end on a tiny budget (validation episodes, not the
+peers' test episodes)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import fast_ablation as fa  # noqa: E402
+import peers  # noqa: E402
+
+from test_peers import TINY_GRID  # noqa: E402
+
+
+def test_parse_variant_splits_the_name_from_its_overrides_and_rejects_a_bare_name():
+    assert fa.parse_variant("lr 2e-3=optim.lr=0.002;demo.ratio=0") == ("lr 2e-3", ["optim.lr=0.002", "demo.ratio=0"])
+    assert fa.parse_variant("preset=") == ("preset", [])
+    with pytest.raises(argparse.ArgumentTypeError, match="NAME=OVERRIDE"):
+        fa.parse_variant("optim.lr")
+
+
+def test_the_validation_seed_is_not_a_test_seed():
+    assert fa.VALIDATION_SEED != peers.GRID_TEST_SEED
+    assert not 700_000 <= fa.VALIDATION_SEED <= 740_000  # planner.py's test and validation maps
+
+
+def _run(variant, seed, curve, success=0.97):
+    return {"variant": variant, "overrides": ["optim.lr=0.001"] if variant == "b" else [], "seed": seed,
+            "commit": "abc", "load_before": 1.0, "load_after": 1.5, "success_rate": success, "fps_cpu": 1000.0,
+            "curve": [{"cpu_s": t, "frames": int(t * 1000), "success_rate": s} for t, s in curve]}
+
+
+HEAD = {"machine": "m", "preset": "gridpath_fast_margin", "seconds": 100.0, "snapshot": 15.0, "episodes": 50,
+        "validation_seed": fa.VALIDATION_SEED, "env_kwargs": {"max_steps": 100}}
+
+
+def test_store_merges_seeds_from_two_processes_and_replaces_a_rerun(tmp_path):
+    out = tmp_path / "a.json"
+    fa.store(out, {**HEAD, "commands": ["cmd --seeds 0"]}, _run("a", 0, [(15, 0.5)]))
+    fa.store(out, {**HEAD, "commands": ["cmd --seeds 1"]}, _run("a", 1, [(15, 0.6)]))
+    fa.store(out, {**HEAD, "commands": ["cmd --seeds 0"]}, _run("a", 0, [(15, 0.7)]))
+    record = json.loads(out.read_text())
+    assert record["commands"] == ["cmd --seeds 0", "cmd --seeds 1"]
+    assert sorted((r["seed"], r["curve"][0]["success_rate"]) for r in record["runs"]) == [(0, 0.7), (1, 0.6)]
+    # another budget: the old runs are not comparable and are dropped
+    fa.store(out, {**HEAD, "seconds": 50.0, "commands": ["cmd"]}, _run("a", 2, [(15, 0.5)]))
+    assert [r["seed"] for r in json.loads(out.read_text())["runs"]] == [2]
+
+
+def test_the_table_gives_each_seeds_time_to_quality_and_a_median_only_when_all_reached(tmp_path):
+    record = {**HEAD, "commands": ["cmd"], "runs": [
+        _run("a", 0, [(15, 0.8), (30, 0.91), (45, 0.96)]), _run("a", 1, [(15, 0.92), (30, 0.93), (45, 0.94)]),
+        _run("b", 0, [(15, 0.95)]), _run("b", 1, [(15, 0.90), (30, 0.96)])]}
+    lines = fa.section_lines(record)
+    row_a = next(x for x in lines if x.startswith("| a |"))
+    row_b = next(x for x in lines if x.startswith("| b |"))
+    assert "| 30, 15 (22) | 45, - |" in row_a  # seed 1 never reached 0.95: no median
+    assert "| 15, 15 (15) | 15, 30 (22) |" in row_b and "`optim.lr=0.001`" in row_b
+    assert fa.plot(record, tmp_path / "f.png").stat().st_size > 1000
+
+
+def test_one_variant_trains_and_is_scored_on_the_validation_episodes(monkeypatch):
+    seeds = []
+    real = peers.held_out
+
+    def spy(policy, env_cfg, seed, episodes):
+        seeds.append(seed)
+        return real(policy, env_cfg, seed, episodes)
+
+    monkeypatch.setattr(fa, "held_out", spy)
+    rec = fa.run_variant("gridpath_fast_margin", TINY_GRID, 0, seconds=3.0, snapshot=1.0, episodes=4)
+    assert set(seeds) == {fa.VALIDATION_SEED} and len(seeds) == len(rec["curve"])
+    assert rec["episodes"] == 4 and rec["frames"] > 0 and rec["fps_cpu"] > 0
+    assert rec["curve"][-1].get("final") and len(rec["curve"]) >= 2
+    assert "optimal_returns" not in rec
