@@ -40,14 +40,32 @@ from peers import GRID_TARGETS, Snapshots, curve, fps, held_out, target_text, ti
 
 VALIDATION_SEED = 745_000  # validation episodes: not peers.py's test seed 750000, not planner.py's 700000-740000
 PRESET = "gridpath_fast_margin"
-# name -> overrides of the preset; the first is the preset itself
+# gridpath_fast_margin's settings before this ablation chose lr 1e-3 and 6 updates of 64 (commit
+# 2169bd9): every built-in variant starts from them, so a rerun compares the same configurations
+BEFORE = ["optim.lr=0.0005", "buffer.batch_size=32", "optim.updates_per_batch=12"]
+
+
+def merged(*groups: list[str]) -> list[str]:
+    """Hydra overrides, one per key, a later group's value replacing an earlier one's."""
+    out: dict[str, str] = {}
+    for group in groups:
+        for o in group:
+            out[o.split("=", 1)[0]] = o
+    return list(out.values())
+
+
+# name -> overrides of the preset; the first is the configuration the others change
 VARIANTS: dict[str, list[str]] = {
-    "preset": [],
-    "no A* episodes": ["demo.ratio=0"],
-    "epsilon to 0.05 in ~100k frames": ["exploration.eps_decay=0.99997"],
-    "epsilon ~100k, no A* episodes": ["exploration.eps_decay=0.99997", "demo.ratio=0"],
-    "lr 1e-3": ["optim.lr=0.001"],
-    "learning_starts 1024": ["collector.learning_starts=1024"],
+    "before (lr 5e-4, 12 updates of 32)": BEFORE,
+    "no A* episodes": merged(BEFORE, ["demo.ratio=0"]),
+    "epsilon to 0.05 in ~100k frames": merged(BEFORE, ["exploration.eps_decay=0.99997"]),
+    "epsilon ~100k, no A* episodes": merged(BEFORE, ["exploration.eps_decay=0.99997", "demo.ratio=0"]),
+    "lr 1e-3": merged(BEFORE, ["optim.lr=0.001"]),
+    "learning_starts 1024": merged(BEFORE, ["collector.learning_starts=1024"]),
+    "lr 2e-3": merged(BEFORE, ["optim.lr=0.002"]),
+    "lr 1e-3, A* episodes 50 %": merged(BEFORE, ["optim.lr=0.001", "demo.ratio=0.5"]),
+    "lr 1e-3, batch 64 x 6 updates (the preset now)": merged(BEFORE, ["optim.lr=0.001", "buffer.batch_size=64",
+                                                                     "optim.updates_per_batch=6"]),
 }
 RESULTS_JSON = HERE / "results" / "fast_ablation.json"
 FIGURE = HERE / "results" / "fast_ablation.png"
@@ -109,10 +127,13 @@ def section_lines(record: dict[str, Any]) -> list[str]:
     seeds = sorted({r["seed"] for r in runs})
     lines = [f"## Fast GridPath preset: variants on validation episodes (`benchmarks/fast_ablation.py`)", "",
              f"Machine: {record['machine']}. Runs: " + "; ".join(f"`{c}`" for c in record["commands"])
-             + f"; commits {', '.join(sorted({r['commit'] for r in runs}))}; 1-minute load average "
+             + f" (commits {', '.join(sorted({r['commit'] for r in runs}))}; {record['note'] + '; ' if record.get('note') else ''}"
+             f"rerun at a later commit: `OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py --seeds S`, the built-in "
+             f"variants, which write those settings out); 1-minute load average "
              f"{min(r['load_before'] for r in runs):.1f}-{max(r['load_after'] for r in runs):.1f} (one process "
              f"per seed, side by side on the 2 cores: every variant of a seed shared the same load).", "",
-             f"`{record['preset']}` plus each variant's overrides, {record['seconds']:g} s of wall-clock per run, "
+             f"`{record['preset']}` with `{' '.join(BEFORE)}` (its settings before this ablation chose, "
+             f"at 2169bd9) and each variant's overrides on top, {record['seconds']:g} s of wall-clock per run, "
              f"task {record['env_kwargs']}; snapshots every {record['snapshot']:g} CPU-s scored after training on "
              f"{record['episodes']} validation episodes (seed {record['validation_seed']}: not the peers' test "
              f"seed, so a variant chosen here is not chosen on the test episodes), then the final policy.", "",
@@ -127,7 +148,7 @@ def section_lines(record: dict[str, Any]) -> list[str]:
             got = [x["cpu_s"] for x in xs if x is not None]
             med = f" ({statistics.median(got):.0f})" if len(got) == len(xs) else ""
             cells.append(", ".join("-" if x is None else f"{x['cpu_s']:.0f}" for x in xs) + med)
-        ov = "; ".join(f"`{o}`" for o in rs[0]["overrides"]) or "(none)"
+        ov = "; ".join(f"`{o}`" for o in rs[0]["overrides"] if o not in BEFORE) or "(none beyond them)"
         lines.append(f"| {v} | {ov} | {', '.join(str(r['seed']) for r in rs)} | "
                      f"{statistics.mean(r['success_rate'] for r in rs):.3f} | "
                      f"{statistics.mean(r['fps_cpu'] for r in rs):,.0f} | " + " | ".join(cells) + " |")

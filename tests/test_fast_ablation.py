@@ -79,3 +79,17 @@ def test_one_variant_trains_and_is_scored_on_the_validation_episodes(monkeypatch
     assert rec["episodes"] == 4 and rec["frames"] > 0 and rec["fps_cpu"] > 0
     assert rec["curve"][-1].get("final") and len(rec["curve"]) >= 2
     assert "optimal_returns" not in rec
+
+
+def test_every_built_in_variant_starts_from_the_settings_before_the_choice():
+    assert fa.merged(["a=1", "b=2"], ["a=3"]) == ["a=3", "b=2"]
+    first, *rest = fa.VARIANTS.values()
+    assert first == fa.BEFORE
+    for overrides in rest:
+        keys = [o.split("=", 1)[0] for o in overrides]
+        assert len(keys) == len(set(keys)) and {o.split("=", 1)[0] for o in fa.BEFORE} <= set(keys)
+    # the preset as it stands is the variant the ablation chose
+    from mrt_train.config import load_config
+
+    chosen = load_config(fa.PRESET, fa.VARIANTS["lr 1e-3, batch 64 x 6 updates (the preset now)"])
+    assert chosen == load_config(fa.PRESET)
