@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", default=PRESET, help="the GridPath dqn preset the variants change")
     p.add_argument("--variant", action="append", type=parse_variant, default=None,
                    help="NAME=OVERRIDE;OVERRIDE (repeatable; default: the built-in list)")
-    p.add_argument("--only", default="", help="comma-separated names of the built-in variants to run")
+    p.add_argument("--only", action="append", default=[], help="the name of a built-in variant to run (repeatable)")
     p.add_argument("--seeds", default="0,1", help="comma-separated experiment seeds")
     p.add_argument("--seconds", type=float, default=150.0, help="wall-clock budget of each run")
     p.add_argument("--snapshot", type=float, default=15.0, help="CPU seconds between weight snapshots")
@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     variants = dict(args.variant) if args.variant else dict(VARIANTS)
     if args.only:
-        names = [n.strip() for n in args.only.split(",") if n.strip()]
+        names = [n.strip() for n in args.only]
         unknown = [n for n in names if n not in variants]
         if unknown:
             p.error(f"--only {unknown}: not variants; the built-in ones are {list(VARIANTS)}")
