@@ -166,18 +166,22 @@ def plot(record: dict[str, Any], path: Path = FIGURE) -> Path:
     import matplotlib.pyplot as plt
 
     variants = list(dict.fromkeys(r["variant"] for r in record["runs"]))
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
-    for i, v in enumerate(variants):
-        for r in (r for r in record["runs"] if r["variant"] == v):
-            ax.plot([p["cpu_s"] for p in r["curve"]], [p["success_rate"] for p in r["curve"]], marker="o", ms=3,
-                    color=f"C{i}", ls="-" if r["seed"] % 2 == 0 else "--",
-                    label=v if r["seed"] == min(x["seed"] for x in record["runs"] if x["variant"] == v) else None)
+    fig, ax = plt.subplots(figsize=(7.4, 4.4))
+    colors = plt.get_cmap("tab20").colors
+    for i, v in enumerate(variants):  # the mean over seeds, snapshot by snapshot (the k-th of each run)
+        rs = [r for r in record["runs"] if r["variant"] == v]
+        k = min(len(r["curve"]) for r in rs)
+        xs = [statistics.mean(r["curve"][j]["cpu_s"] for r in rs) for j in range(k)]
+        ys = [statistics.mean(r["curve"][j]["success_rate"] for r in rs) for j in range(k)]
+        chosen = v == next(iter(VARIANTS)) or "preset now" in v
+        ax.plot(xs, ys, marker="os^vD<>ph*X"[i % 11], ms=3, lw=2.2 if chosen else 1.0, color=colors[i % 20],
+                label=f"{v} ({len(rs)} seeds)")
     for t in GRID_TARGETS:
         ax.axhline(t[0][1], color="grey", lw=0.6, ls=":")
     ax.set_ylim(0.5, 1.0)
     ax.set_xlabel("training CPU seconds")
     ax.set_ylabel(f"validation success ({record['episodes']} episodes)")
-    ax.set_title(f"{record['preset']} variants (solid / dashed: seeds)", fontsize=10)
+    ax.set_title(f"{record['preset']} variants: mean over seeds", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
