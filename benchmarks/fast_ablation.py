@@ -130,8 +130,10 @@ def section_lines(record: dict[str, Any]) -> list[str]:
              + f" (commits {', '.join(sorted({r['commit'] for r in runs}))}; {record['note'] + '; ' if record.get('note') else ''}"
              f"rerun at a later commit: `OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py --seeds S`, the built-in "
              f"variants, which write those settings out); 1-minute load average "
-             f"{min(r['load_before'] for r in runs):.1f}-{max(r['load_after'] for r in runs):.1f} (one process "
-             f"per seed, side by side on the 2 cores: every variant of a seed shared the same load).", "",
+             f"{min(r['load_before'] for r in runs):.1f}-{max(r['load_after'] for r in runs):.1f} (a process per "
+             f"seed, running its variants in turn beside another job on the other core: the times are CPU seconds "
+             f"of the training process; rows run in different rounds differ by the machine's load, as the two "
+             f"rounds of one configuration show).", "",
              f"`{record['preset']}` with `{' '.join(BEFORE)}` (its settings before this ablation chose, "
              f"at 2169bd9) and each variant's overrides on top, {record['seconds']:g} s of wall-clock per run, "
              f"task {record['env_kwargs']}; snapshots every {record['snapshot']:g} CPU-s scored after training on "
