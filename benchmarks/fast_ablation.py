@@ -132,8 +132,9 @@ def section_lines(record: dict[str, Any]) -> list[str]:
              f"variants, which write those settings out); 1-minute load average "
              f"{min(r['load_before'] for r in runs):.1f}-{max(r['load_after'] for r in runs):.1f} (a process per "
              f"seed, running its variants in turn beside another job on the other core: the times are CPU seconds "
-             f"of the training process; rows run in different rounds differ by the machine's load, as the two "
-             f"rounds of one configuration show).", "",
+             f"of the training process, and rows run at other times differ by the machine's load"
+             + (", as the repeated configurations show" if len({tuple(r["overrides"]) for r in runs}) < len(variants)
+                else "") + ").", "",
              f"`{record['preset']}` with `{' '.join(BEFORE)}` (its settings before this ablation chose, "
              f"at 2169bd9) and each variant's overrides on top, {record['seconds']:g} s of wall-clock per run, "
              f"task {record['env_kwargs']}; snapshots every {record['snapshot']:g} CPU-s scored after training on "
