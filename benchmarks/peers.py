@@ -699,6 +699,7 @@ def plot_curves(runs: list[dict[str, Any]], ours: str, path: Path, title: str) -
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     panels = [("cpu_s", "success_rate"), ("frames", "success_rate")]
     if any("tracking_error_mean_mm" in p for r in runs for p in r["curve"]):
@@ -714,6 +715,8 @@ def plot_curves(runs: list[dict[str, Any]], ours: str, path: Path, title: str) -
                     label=f"{r['method']} run {r['run']}")
         ax.set_xlabel(labels[x])
         ax.set_ylabel(labels[y])
+        if x == "frames":  # 100k, not 100000 (six-digit tick labels run into each other)
+            ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v / 1000:g}k"))
         if y == "tracking_error_mean_mm":
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
