@@ -227,7 +227,11 @@ def main(argv: list[str] | None = None) -> int:
         variants = {n: variants[n] for n in names}
     from mrt_train.config import load_config
 
-    env_kwargs = dict(load_config(args.preset).env.kwargs)
+    base = load_config(args.preset)
+    if base.env.id != "mrt_envs/GridPath-v0" or base.experiment.algorithm != "dqn":
+        p.error(f"--preset {args.preset}: {base.experiment.algorithm} on {base.env.id}; the variants, targets and "
+                "validation episodes here are a GridPath dqn preset's (e.g. gridpath_fast_margin, gridpath_fast)")
+    env_kwargs = dict(base.env.kwargs)
     head = {"machine": machine(), "preset": args.preset, "seconds": args.seconds, "snapshot": args.snapshot,
             "episodes": args.episodes, "validation_seed": VALIDATION_SEED, "env_kwargs": env_kwargs,
             "commands": ["OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py " + shlex.join(argv or sys.argv[1:])]}

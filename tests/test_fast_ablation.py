@@ -93,3 +93,9 @@ def test_every_built_in_variant_starts_from_the_settings_before_the_choice():
 
     chosen = load_config(fa.PRESET, fa.VARIANTS["lr 1e-3, batch 64 x 6 updates (the preset now)"])
     assert chosen == load_config(fa.PRESET)
+
+
+def test_a_preset_that_is_not_a_gridpath_dqn_preset_is_refused_before_training(capsys):
+    with pytest.raises(SystemExit):
+        fa.main(["--preset", "pathfollow_best", "--seeds", "0"])
+    assert "GridPath dqn preset" in capsys.readouterr().err

@@ -6,9 +6,9 @@
 # (the map is static, so the newest frame is the whole state: the first conv reads 4 channels, not
 # 16). Learning rate 1e-3 and 6 updates of 64 per batch (gridpath_fast: 5e-4, 12 of 32; the same
 # samples per frame): chosen by benchmarks/fast_ablation.py on validation episodes (seed 745000,
-# not the peers' test seed), where they reached success 0.90 in 45 CPU-s against the 5e-4 / 12 x 32
-# setting's 60-76 (2 seeds, RESULTS.md "Fast GridPath preset"). Not gridpath_best's mirror, cosine
-# lr or longer task. Not a thesis run.
+# not the peers' test seed), where they reached success 0.90 in 45 / 45 / 60 CPU-s (seeds 0-2)
+# against the 5e-4 / 12 x 32 setting's 75 / 76 / 75 (60 / 60 in a second round; RESULTS.md "Fast
+# GridPath preset"). Not gridpath_best's mirror, cosine lr or longer task. Not a thesis run.
 # benchmarks/peers.py --gridpath-preset gridpath_fast_margin sets it beside SB3's DQN.
 experiment: {name: gridpath_fast_margin, algorithm: dqn, source: "fast preset + gridpath_best's margin, 2-core CPU", seed: 0}
 env:
