@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
-import functools
 import json
 import shlex
 import statistics
@@ -36,7 +35,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
-from peers import GRID_TARGETS, Snapshots, curve, fps, held_out, target_text, time_to, train_ours  # noqa: E402
+from peers import GRID_TARGETS, target_text, time_to, train_and_score  # noqa: E402
 
 VALIDATION_SEED = 745_000  # validation episodes: not peers.py's test seed 750000, not planner.py's 700000-740000
 PRESET = "gridpath_fast_margin"
@@ -83,12 +82,9 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
 def run_variant(preset: str, overrides: list[str], seed: int, seconds: float, snapshot: float,
                 episodes: int) -> dict[str, Any]:
     """One training run of ``preset`` + ``overrides`` and its curve on the validation episodes."""
-    snaps = Snapshots(snapshot)
-    cfg, policy, rec = train_ours(preset, seconds, seed, overrides, snapshots=snaps)
-    score = functools.partial(held_out, policy, cfg.env, VALIDATION_SEED, episodes)
-    rec = fps({**rec, **score()})
+    rec = train_and_score(preset, seconds, seed, overrides, snapshot, VALIDATION_SEED, episodes)
     rec.pop("optimal_returns", None)
-    return {**rec, "curve": curve(snaps, score, rec)}
+    return rec
 
 
 @contextlib.contextmanager

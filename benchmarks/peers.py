@@ -232,6 +232,18 @@ def train_ours(preset: str, seconds: float, seed: int, overrides: list[str] | No
                                "updates": result.updates, "stop_reason": result.stop_reason}
 
 
+def train_and_score(preset: str, seconds: float, seed: int, overrides: list[str] | None, snapshot_every: float,
+                    test_seed: int, episodes: int) -> dict[str, Any]:
+    """``train_ours`` with snapshots every ``snapshot_every`` CPU-s, then the final policy and
+    every snapshot scored on ``episodes`` held-out episodes of ``test_seed`` (the preset's env):
+    the run's figures, frames per CPU-second and ``curve``."""
+    snaps = Snapshots(snapshot_every)
+    cfg, policy, rec = train_ours(preset, seconds, seed, overrides, snapshots=snaps)
+    score = functools.partial(held_out, policy, cfg.env, test_seed, episodes)
+    rec = fps({**rec, **score()})
+    return {**rec, "curve": curve(snaps, score, rec)}
+
+
 def _hook(snapshots: Snapshots | None, policy: torch.nn.Module) -> dict[str, Any]:
     """The trainer's keyword arguments that call ``snapshots`` after every batch (printing nothing)."""
     if snapshots is None:
@@ -426,11 +438,8 @@ def gridpath_runs(seconds: float, runs: int, episodes: int, preset: str = GRID_P
     settings = sb3_dqn_settings(base)
 
     def ours(r: int) -> dict[str, Any]:
-        snaps = Snapshots(snapshot_every)
-        cfg, policy, rec = train_ours(preset, seconds, r, ours_overrides, snapshots=snaps)
-        score = functools.partial(held_out, policy, cfg.env, GRID_TEST_SEED, episodes)
-        rec = fps({"method": preset, **rec, **score()})
-        return {**rec, "curve": curve(snaps, score, rec)}
+        return {"method": preset, **train_and_score(preset, seconds, r, ours_overrides, snapshot_every,
+                                                     GRID_TEST_SEED, episodes)}
 
     def peer(r: int) -> dict[str, Any]:
         torch.manual_seed(r)

@@ -73,7 +73,7 @@ def test_one_variant_trains_and_is_scored_on_the_validation_episodes(monkeypatch
         seeds.append(seed)
         return real(policy, env_cfg, seed, episodes)
 
-    monkeypatch.setattr(fa, "held_out", spy)
+    monkeypatch.setattr(peers, "held_out", spy)
     rec = fa.run_variant("gridpath_fast_margin", TINY_GRID, 0, seconds=3.0, snapshot=1.0, episodes=4)
     assert set(seeds) == {fa.VALIDATION_SEED} and len(seeds) == len(rec["curve"])
     assert rec["episodes"] == 4 and rec["frames"] > 0 and rec["fps_cpu"] > 0
