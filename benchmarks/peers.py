@@ -232,15 +232,27 @@ def train_ours(preset: str, seconds: float, seed: int, overrides: list[str] | No
                                "updates": result.updates, "stop_reason": result.stop_reason}
 
 
+def held_out_env(cfg: DictConfig) -> dict[str, Any]:
+    """``cfg.env`` as the held-out episodes play it: the task's reward, without a training-only
+    reward-shaping term (``PATH_REWARD_SHAPING``) or ``env.reward_shift`` (a transform of our
+    trainer's env, which a peer's test env has neither of)."""
+    env = OmegaConf.to_container(cfg.env, resolve=True)
+    env["kwargs"] = {k: v for k, v in (env.get("kwargs") or {}).items() if k not in PATH_REWARD_SHAPING}
+    return {**env, "reward_shift": 0.0}
+
+
 def train_and_score(preset: str, seconds: float, seed: int, overrides: list[str] | None, snapshot_every: float,
                     test_seed: int, episodes: int) -> dict[str, Any]:
     """``train_ours`` with snapshots every ``snapshot_every`` CPU-s, then the final policy and
-    every snapshot scored on ``episodes`` held-out episodes of ``test_seed`` (the preset's env):
-    the run's figures, frames per CPU-second and ``curve``."""
+    every snapshot scored on ``episodes`` held-out episodes of ``test_seed`` (the preset's env as
+    :func:`held_out_env` gives it): the run's figures, frames per CPU-second, the env's kwargs in
+    training and in the test (``train_kwargs``, ``eval_kwargs``) and ``curve``."""
     snaps = Snapshots(snapshot_every)
     cfg, policy, rec = train_ours(preset, seconds, seed, overrides, snapshots=snaps)
-    score = functools.partial(held_out, policy, cfg.env, test_seed, episodes)
-    rec = fps({**rec, **score()})
+    env = held_out_env(cfg)
+    score = functools.partial(held_out, policy, env, test_seed, episodes)
+    rec = fps({**rec, "train_kwargs": OmegaConf.to_container(cfg.env.kwargs, resolve=True),
+               "eval_kwargs": env["kwargs"], **score()})
     return {**rec, "curve": curve(snaps, score, rec)}
 
 
@@ -536,15 +548,9 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
         sb3_scale = list(cfg0.env.obs_scale) if cfg0.env.get("obs_scale") else obs_scale
         sb3_test = {**sb3_test_env, "kwargs": eval_kwargs, "obs_scale": sb3_scale}
 
-        def ours(r: int, preset: str = preset, eval_kwargs: dict = eval_kwargs) -> dict[str, Any]:
-            snaps = Snapshots(snapshot_every)
-            cfg, policy, rec = train_ours(preset, seconds, r, snapshots=snaps)
-            # the task's reward: no training-only shaping, no reward shift (SB3's test env has neither)
-            test_env = {**OmegaConf.to_container(cfg.env, resolve=True), "kwargs": eval_kwargs, "reward_shift": 0.0}
-            score = functools.partial(held_out, policy, test_env, PATH_TEST_SEED, episodes)
-            rec = fps({"method": preset, **rec, "train_kwargs": OmegaConf.to_container(cfg.env.kwargs),
-                       "eval_kwargs": eval_kwargs, **score()})
-            return {**rec, "curve": curve(snaps, score, rec)}
+        def ours(r: int, preset: str = preset) -> dict[str, Any]:
+            return {"method": preset, **train_and_score(preset, seconds, r, None, snapshot_every, PATH_TEST_SEED,
+                                                        episodes)}
 
         def peer(r: int, alg: str = alg, n: int = n_sb3, extra: dict = sb3_kwargs, train_kwargs: dict = kwargs,
                  scale: list = sb3_scale, test_env: dict = sb3_test) -> dict[str, Any]:

@@ -95,7 +95,52 @@ def test_every_built_in_variant_starts_from_the_settings_before_the_choice():
     assert chosen == load_config(fa.PRESET)
 
 
-def test_a_preset_that_is_not_a_gridpath_dqn_preset_is_refused_before_training(capsys):
+def test_a_preset_of_another_task_is_refused_before_training_and_the_right_task_named(capsys):
     with pytest.raises(SystemExit):
         fa.main(["--preset", "pathfollow_best", "--seeds", "0"])
-    assert "GridPath dqn preset" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "a dqn preset's on mrt_envs/GridPath-v0" in err and "give --task pathfollow" in err
+    with pytest.raises(SystemExit):
+        fa.main(["--task", "pathfollow", "--preset", "gridpath_fast", "--seeds", "0"])
+    assert "give --task gridpath" in capsys.readouterr().err
+
+
+def test_the_pathfollow_task_validates_on_its_own_seed_and_starts_from_pathfollow_best():
+    task = fa.TASKS["pathfollow"]
+    assert task.validation_seed not in (peers.PATH_TEST_SEED, 900_000, 10_000)  # peers', trackers.py's test / selection
+    assert task.targets == peers.PATH_TARGETS and task.section != fa.TASKS["gridpath"].section
+    from mrt_train.config import load_config
+
+    def training(cfg):  # what a run trains: every section but its name, source and clock
+        return {k: cfg[k] for k in ("env", "loss", "network", "optim", "buffer")} | {
+            "frames_per_batch": cfg.collector.frames_per_batch}
+
+    first, *rest = task.variants.values()
+    assert training(load_config(task.preset, first)) == training(load_config("pathfollow_best"))
+    for overrides in rest:
+        assert {o.split("=", 1)[0] for o in task.before} <= {o.split("=", 1)[0] for o in overrides}
+    assert training(load_config(task.preset, task.variants[task.chosen])) == training(load_config(task.preset))
+
+
+def test_a_pathfollow_variant_is_scored_in_the_tasks_reward_on_its_validation_episodes(monkeypatch, tmp_path):
+    seeds, envs = [], []
+    real = peers.held_out
+
+    def spy(policy, env_cfg, seed, episodes):
+        seeds.append(seed)
+        envs.append(env_cfg)
+        return real(policy, env_cfg, seed, episodes)
+
+    monkeypatch.setattr(peers, "held_out", spy)
+    out = tmp_path / "p.json"
+    fa.main(["--task", "pathfollow", "--seeds", "0", "--seconds", "2", "--snapshot", "1", "--episodes", "4",
+             "--variant", "tiny=env.num_envs=8;collector.frames_per_batch=256;buffer.capacity=256", "--out", str(out)])
+    record = json.loads(out.read_text())
+    run = record["runs"][0]
+    assert set(seeds) == {fa.PATH_VALIDATION_SEED} and record["validation_seed"] == fa.PATH_VALIDATION_SEED
+    # the training-only shaping and reward shift are off in the scored episodes
+    assert all("cross_track_weight" not in e["kwargs"] and e["reward_shift"] == 0.0 for e in envs)
+    assert run["train_kwargs"]["cross_track_weight"] > 0 and "cross_track_weight" not in run["eval_kwargs"]
+    assert record["preset"] == fa.PATH_PRESET and record["seconds"] == 2.0 and run["curve"][-1].get("final")
+    lines = fa.section_lines(record, fa.TASKS["pathfollow"])
+    assert lines[0].startswith("## Fast PathFollow PPO preset") and "cross-track error <= 3 mm" in "\n".join(lines)
