@@ -181,6 +181,9 @@ def section_lines(record: dict[str, Any], task: Task = TASKS["gridpath"]) -> lis
     runs, variants = record["runs"], list(dict.fromkeys(r["variant"] for r in record["runs"]))
     seeds = sorted({r["seed"] for r in runs})
     flag = "" if task.name == "gridpath" else f"--task {task.name} "
+    played = runs[0].get("eval_kwargs", record["env_kwargs"])
+    scored = "" if played == record["env_kwargs"] else (
+        f", scored on {played} (a reward-shaping term is training-only: the returns are the task's)")
     lines = [f"## {task.title}: variants on validation episodes (`benchmarks/fast_ablation.py{' ' + flag.strip() if flag else ''}`)", "",
              f"Machine: {record['machine']}. Runs: " + "; ".join(f"`{c}`" for c in record["commands"])
              + f" (commits {', '.join(sorted({r['commit'] for r in runs}))}; {record['note'] + '; ' if record.get('note') else ''}"
@@ -193,7 +196,7 @@ def section_lines(record: dict[str, Any], task: Task = TASKS["gridpath"]) -> lis
                 else "") + ").", "",
              f"`{record['preset']}` with `{' '.join(task.before)}` ({task.before_text}) "
              f"and each variant's overrides on top, {record['seconds']:g} s of wall-clock per run, "
-             f"task {record['env_kwargs']}; snapshots every {record['snapshot']:g} CPU-s scored after training on "
+             f"task {record['env_kwargs']}{scored}; snapshots every {record['snapshot']:g} CPU-s scored after training on "
              f"{record['episodes']} validation episodes (seed {record['validation_seed']}: not the peers' test "
              f"seed, so a variant chosen here is not chosen on the test episodes), then the final policy.", "",
              "| variant | overrides | seeds | final success (mean) | frames per CPU-s (mean) | "

@@ -955,8 +955,8 @@ def main(argv: list[str] | None = None) -> int:
             old = record.get("pathfollow") or {}
             if old.get("seconds") == body["seconds"] and old.get("episodes") == body["episodes"]:
                 # one algorithm rerun: the other's saved pairs stay (each keeps its own commit and load)
-                body["algorithms"] = {**{a: v for a, v in old.get("algorithms", {}).items() if a not in algorithms},
-                                      **body["algorithms"]}
+                both = {**old.get("algorithms", {}), **body["algorithms"]}
+                body["algorithms"] = {a: both[a] for a in ("ppo", "sac") if a in both}
         else:
             body = vmas_rates([int(n) for n in args.vmas_worlds.split(",")], args.vmas_repeats, args.vmas_budget)
         key = grid_key(args.gridpath_preset) if part == "gridpath" else part

@@ -216,6 +216,27 @@ def test_ppo_beta_improves_on_pathfollow():
     assert result.mean_return(last=10) >= result.mean_return(first=10) + 100
 
 
+def test_ppo_beta_on_64_envs_follows_the_path_on_held_out_episodes():
+    """pathfollow_best_fast (pathfollow_best on 64 envs: the peers' PathFollow PPO preset) on a
+    frame budget: the task solved on 32 episodes of a seed that is no training or model-selection
+    seed, in the task's reward (no training-only shaping). Measured (seed 0, 163,840 frames, 40
+    CPU-s of training on an idle machine): success 1.0, mean cross-track error 2.06 mm; the
+    untrained policy on the same episodes: success 0.0, 59.8 mm."""
+    from omegaconf import OmegaConf
+
+    from mrt_train.common import evaluate_episodes, summarize_episodes
+
+    cfg = load_config("pathfollow_best_fast", [*QUIET, "collector.max_seconds=0", "collector.total_frames=163840",
+                                               "eval.final_episodes=0"])
+    result, parts = train_ppo(cfg)
+    assert result.frames >= 163840
+    env_cfg = OmegaConf.merge(cfg.env, {"reward_shift": 0.0})
+    env_cfg.kwargs.pop("cross_track_weight")
+    env = make_env(env_cfg, 31_337, num_envs=32, evaluation=True)
+    figures = summarize_episodes(evaluate_episodes(parts.policy, env, 32))
+    assert figures["success_rate"] >= 0.9 and figures["tracking_error_mean_mm"] <= 3.0, figures
+
+
 def test_ddpg_improves_on_pointfollow():
     """pointfollow_fast (DDPG, 4 envs, Gaussian noise annealed over the run), 20k frames with 8
     updates of 256 per 64 frames (2.5k updates, ~35 CPU-s), evaluated every 5k frames. DDPG here
