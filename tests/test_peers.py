@@ -107,6 +107,8 @@ def test_pathfollow_part_end_to_end_on_a_tiny_budget():
 
         sb3 = next(r for r in runs if r["method"] == f"sb3_{alg}")  # SB3 learns on our preset's env
         assert sb3["train_kwargs"] == OmegaConf.to_container(load_config(peers.OURS_PATH[alg]).env.kwargs)
+        ours = next(r for r in runs if r["method"] == peers.OURS_PATH[alg])  # both scored on the task's env
+        assert ours["eval_kwargs"] == sb3["eval_kwargs"] and "cross_track_weight" not in ours["eval_kwargs"]
     head = {"commit": "abc", "load_before": 1.0, "load_after": 1.5, "command": "peers.py", "date": "today"}
     assert any("sb3_sac" in line for line in peers.section_lines({"pathfollow": {**head, **out}}))
 
