@@ -180,14 +180,14 @@ def store(path: Path, head: dict[str, Any], run: dict[str, Any], task: Task = TA
 def section_lines(record: dict[str, Any], task: Task = TASKS["gridpath"]) -> list[str]:
     runs, variants = record["runs"], list(dict.fromkeys(r["variant"] for r in record["runs"]))
     seeds = sorted({r["seed"] for r in runs})
-    flag = "" if task.name == "gridpath" else f"--task {task.name} "
+    flag = "" if task.name == "gridpath" else f" --task {task.name}"
     played = runs[0].get("eval_kwargs", record["env_kwargs"])
     scored = "" if played == record["env_kwargs"] else (
         f", scored on {played} (a reward-shaping term is training-only: the returns are the task's)")
-    lines = [f"## {task.title}: variants on validation episodes (`benchmarks/fast_ablation.py{' ' + flag.strip() if flag else ''}`)", "",
+    lines = [f"## {task.title}: variants on validation episodes (`benchmarks/fast_ablation.py{flag}`)", "",
              f"Machine: {record['machine']}. Runs: " + "; ".join(f"`{c}`" for c in record["commands"])
              + f" (commits {', '.join(sorted({r['commit'] for r in runs}))}; {record['note'] + '; ' if record.get('note') else ''}"
-             f"rerun at a later commit: `OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py {flag}--seeds S`, the built-in "
+             f"rerun at a later commit: `OMP_NUM_THREADS=1 python benchmarks/fast_ablation.py{flag} --seeds S`, the built-in "
              f"variants, which write those settings out); 1-minute load average "
              f"{min(r['load_before'] for r in runs):.1f}-{max(r['load_after'] for r in runs):.1f} (a process per "
              f"seed, running its variants in turn beside another job on the other core: the times are CPU seconds "
@@ -235,7 +235,7 @@ def plot(record: dict[str, Any], path: Path = FIGURE, task: Task = TASKS["gridpa
         k = min(len(r["curve"]) for r in rs)
         xs = [statistics.mean(r["curve"][j]["cpu_s"] for r in rs) for j in range(k)]
         ys = [statistics.mean(r["curve"][j]["success_rate"] for r in rs) for j in range(k)]
-        chosen = v in (next(iter(task.variants)), task.chosen) or "preset now" in v
+        chosen = v in (next(iter(task.variants)), task.chosen)
         ax.plot(xs, ys, marker="os^vD<>ph*X"[i % 11], ms=3, lw=2.2 if chosen else 1.0, color=colors[i % 20],
                 label=f"{v} ({len(rs)} seeds)")
     for t in task.targets:
