@@ -2,9 +2,11 @@
 # the same task, observation, reward shaping and shift, PPO-Beta losses, network and batch, with 64
 # batched envs instead of 16 (4096 frames per batch: 64 steps of each env, not 256). Chosen by
 # benchmarks/fast_ablation.py --task pathfollow on validation episodes (seed 765000; not the peers'
-# test seed 760000, not trackers.py's 900000 or 10000; RESULTS.md "Fast PathFollow PPO preset").
+# test seed 760000, not trackers.py's 900000 or 10000; RESULTS.md "Fast PathFollow PPO preset"),
+# where it reached success 0.95 in 15 / 15 / 11 CPU-s (seeds 0-2) against 16 envs' 61 / 21 / 66,
+# at 1.8x their frames per CPU-second. Over 570 CPU-s it is no more accurate than pathfollow_best.
 # Not a thesis run, not the bundled path follower (that is pathfollow_best's 570-s run).
-# benchmarks/peers.py --ours-ppo pathfollow_best_fast sets it beside SB3's PPO.
+# benchmarks/peers.py sets it beside SB3's PPO (its default --ours-ppo).
 experiment: {name: pathfollow_best_fast, algorithm: ppo, source: "tuned preset, 2-core CPU (issue 10, part 5)", seed: 0}
 env:
   id: mrt_envs/PathFollow-v0
