@@ -540,7 +540,7 @@ def pathfollow_runs(seconds: float, runs: int, episodes: int, algorithms: tuple[
         task = {k: v for k, v in kwargs.items() if k not in PATH_OBS_CHOICES + PATH_REWARD_SHAPING}
         if task != PATH_ENV_KWARGS or cfg0.env.id != env_id:
             raise ValueError(f"{preset}: env {cfg0.env.id} {kwargs}; the comparison's task is {env_id} {PATH_ENV_KWARGS}")
-        eval_kwargs = {**PATH_ENV_KWARGS, **{k: kwargs[k] for k in PATH_OBS_CHOICES if k in kwargs}}
+        eval_kwargs = held_out_env(cfg0)["kwargs"]  # the task and the observation: what ours is scored on too
         n_sb3 = 8 if alg == "ppo" else 1
         sb3_kwargs = {"n_steps": 256} if alg == "ppo" else {}
         # SB3 learns on our preset's env: its observation (obs_mode, scaled by its env.obs_scale)
