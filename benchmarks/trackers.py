@@ -363,6 +363,19 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
 VARIANTS_DIR = HERE / "results" / "tracker_variants"  # one JSON per (task, episodes' seed, variant)
 
 
+BUDGET_KEYS = ("total_frames", "max_seconds", "max_cpu_seconds")  # collector keys that end a run
+
+
+def budget_overrides(config: dict[str, Any], preset: str) -> list[str]:
+    """``collector.KEY=VALUE`` for each budget key (``BUDGET_KEYS``) of the run ``config`` that
+    differs from ``preset``'s: a run of the preset at twice its budget is a variant, not the preset
+    (its row and file must not stand for, or overwrite, the preset's own runs)."""
+    from mrt_train.config import from_dict, load_config
+
+    run, ref = from_dict(config).collector, load_config(preset).collector
+    return [f"collector.{k}={run.get(k):g}" for k in BUDGET_KEYS if run.get(k) != ref.get(k)]  # 1140, not 1140.0
+
+
 def load_variant(flag: str, kind: str, role: str, checkpoint: Path) -> tuple[Controller, dict[str, Any], str, list[str], str]:
     """A trainer checkpoint of ``role`` as a follower, read through the deploy loader: (follower, its
     metadata, its preset and overrides (``variant_label``), a file tag for them); a missing or
@@ -380,6 +393,7 @@ def load_variant(flag: str, kind: str, role: str, checkpoint: Path) -> tuple[Con
         raise SystemExit(f"{flag}: {err}") from err
     meta = read_metadata(checkpoint)
     base, overrides = variant_label(meta["config"], PRESETS[role])
+    overrides += budget_overrides(meta["config"], base)
     tag = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8] if overrides else "preset"
     return follower, meta, base, overrides, tag
 
@@ -569,7 +583,11 @@ SEED_NOTES: dict[str, str] = {
         "against the preview preset's 4.36 mm, 23.1 / 0.362: half the command change for 0.36 mm of RMS "
         "error, the best trade of every setting tried, and under the disturbance (the next task's variants) "
         "both smoother and more accurate (7.29 mm against the preview preset's 7.96 on seed 0). The CAPS term "
-        "costs two more actor passes per minibatch, ~1.1M frames in the budget against ~1.3M. Smoothing "
+        "costs two more actor passes per minibatch, ~1.1M frames in the budget against ~1.3M. CAPS's spatial "
+        "term on top of the role's preset (`+loss.smooth_spatial=S +loss.smooth_sigma=0.02`, 2 mm / 0.02 rad "
+        "in the scaled observation; seeds 0-1): S 0.1: 5.09 mm, 12.8 mm/s; S 0.5: 7.22 mm, 10.8 mm/s, against "
+        "the preset's 4.57 mm, 14.8 mm/s (seeds 0-1): smoother only at an accuracy cost, and under the "
+        "disturbance less accurate too (7.75 and 9.89 mm against 7.33: the next task's variants). Smoothing "
         "without any accuracy cost undisturbed is still open (a longer budget, a recurrent policy)."),
     "formation_dist": (
         "One formation policy serves both formation tasks, trained without the disturbance. The preview preset "

@@ -392,6 +392,24 @@ def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical
         trackers.score_variant("pathfollow", src, episodes=3, seed=10000)
 
 
+def test_a_run_of_the_preset_at_another_budget_is_a_variant_not_the_preset():
+    from omegaconf import OmegaConf
+
+    from mrt_train.config import load_config
+
+    trackers = _trackers_module()
+    same = OmegaConf.to_container(load_config("formation_residual_smooth_settle", ["experiment.seed=3"]), resolve=True)
+    assert trackers.budget_overrides(same, "formation_residual_smooth_settle") == []
+    twice = OmegaConf.to_container(load_config("formation_residual_smooth_settle",
+                                               ["collector.max_cpu_seconds=1140"]), resolve=True)
+    assert trackers.variant_label(twice, "formation_residual_smooth_settle") == ("formation_residual_smooth_settle", [])
+    assert trackers.budget_overrides(twice, "formation_residual_smooth_settle") == ["collector.max_cpu_seconds=1140"]
+    longer = OmegaConf.to_container(load_config("formation_residual_smooth_settle",
+                                                ["collector.total_frames=100", "collector.max_cpu_seconds=0"]),
+                                    resolve=True)
+    assert trackers.budget_overrides(longer, "formation_residual_smooth_settle") == [
+        "collector.total_frames=100", "collector.max_cpu_seconds=0"]
+
 def test_rollout_measures_how_much_the_command_changes_per_step():
     trackers = _trackers_module()
     core = trackers.build_core("point", False, 3, 20)
