@@ -415,7 +415,8 @@ def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record:
            "test_seed": seed, "episodes": episodes, "learned": f,
            "classical": {k: v for k, v in figures.items() if k != "learned"}}
     print(f"{task} {base} {' '.join(overrides) or '(the preset)'}: err {f['err_mean_mm']:.2f} mm "
-          f"(max {f['err_max_mean_mm']:.1f}) success {f['success_rate']:.2f}", flush=True)
+          f"(max {f['err_max_mean_mm']:.1f}) success {f['success_rate']:.2f}, command change a step {_change(f)} "
+          f"(best at {meta.get('frames')} frames)", flush=True)
     if record:
         VARIANTS_DIR.mkdir(parents=True, exist_ok=True)
         (VARIANTS_DIR / f"{task}_seed{seed}_{base}_s{row['training_seed']}_{tag}.json").write_text(json.dumps(row, indent=2))
@@ -587,8 +588,15 @@ SEED_NOTES: dict[str, str] = {
         "term on top of the role's preset (`+loss.smooth_spatial=S +loss.smooth_sigma=0.02`, 2 mm / 0.02 rad "
         "in the scaled observation; seeds 0-1): S 0.1: 5.09 mm, 12.8 mm/s; S 0.5: 7.22 mm, 10.8 mm/s, against "
         "the preset's 4.57 mm, 14.8 mm/s (seeds 0-1): smoother only at an accuracy cost, and under the "
-        "disturbance less accurate too (7.75 and 9.89 mm against 7.33: the next task's variants). Smoothing "
-        "without any accuracy cost undisturbed is still open (a longer budget, a recurrent policy)."),
+        "disturbance less accurate too (7.75 and 9.89 mm against 7.33: the next task's variants). Twice the "
+        "budget (`collector.max_cpu_seconds=1140`, 3.2-3.4M frames; seeds 0-1) is both more accurate and "
+        "smoother undisturbed: 4.10 mm, 10.9 mm/s, against 4.39 mm, 14.0 mm/s for the preset retrained the "
+        "same day at its 570 CPU-s (1.5-1.6M frames that day, against ~1.1M when the bundle was trained; "
+        "printed, not recorded, by `--variant formation=CKPT --seed 10000 --no-record`: its file would replace "
+        "the preset's rows above), though still above Kanayama's 6.3 mm/s; under the disturbance it gains "
+        "nothing (7.45 mm, 20.4 mm/s against 7.25, 18.6). So part of the chatter is under-training; smoothing "
+        "without any accuracy cost within the 10-minute budget is still open (more cores per run, a "
+        "recurrent policy)."),
     "formation_dist": (
         "One formation policy serves both formation tasks, trained without the disturbance. The preview preset "
         "trained under it (`+env.kwargs.disturbance=true`, seed 0, 570 CPU-s) is in the variants table below: "
