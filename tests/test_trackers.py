@@ -410,6 +410,7 @@ def test_a_run_of_the_preset_at_another_budget_is_a_variant_not_the_preset():
     assert trackers.budget_overrides(longer, "formation_residual_smooth_settle") == [
         "collector.total_frames=100", "collector.max_cpu_seconds=0"]
 
+
 def test_rollout_measures_how_much_the_command_changes_per_step():
     trackers = _trackers_module()
     core = trackers.build_core("point", False, 3, 20)
