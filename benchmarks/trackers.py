@@ -49,6 +49,7 @@ RESULTS.md. Timings of training are not measured here (see each runs/best/<role>
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -380,8 +381,6 @@ def load_variant(flag: str, kind: str, role: str, checkpoint: Path) -> tuple[Con
     """A trainer checkpoint of ``role`` as a follower, read through the deploy loader: (follower, its
     metadata, its preset and overrides (``variant_label``), a file tag for them); a missing or
     unservable file exits with one line that starts with ``flag``."""
-    import hashlib
-
     from mrt_deploy.policies import PolicyLoadError, load_trainer_checkpoint
     from mrt_train.checkpointing import read_metadata
 
@@ -402,16 +401,29 @@ def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record:
     """Any trainer checkpoint of the task's role (a preset's run or a run with overrides: the
     variants a preset was chosen among) and the classical controllers on the same ``episodes``
     episodes of ``seed`` -> VARIANTS_DIR/<task>_seed<seed>_<preset>[_<overrides>].json (unless not
-    ``record``). Meant for the validation episodes (seed 10000), where the choices were made."""
+    ``record``). Meant for the validation episodes (seed 10000), where the choices were made. A file
+    that holds another checkpoint's scores (another run of the same settings and training seed,
+    told apart by the file's SHA-256) is never overwritten: SystemExit before any rollout."""
     kind, dist, role, max_steps = TASKS[task]
-    follower, meta, base, overrides, tag = load_variant(f"trackers.py: --variant {task}={checkpoint}", kind, role,
-                                                        checkpoint)
+    flag = f"trackers.py: --variant {task}={checkpoint}"
+    follower, meta, base, overrides, tag = load_variant(flag, kind, role, checkpoint)
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    out = VARIANTS_DIR / f"{task}_seed{seed}_{base}_s{int(meta['config']['experiment']['seed'])}_{tag}.json"
+    if record and out.exists():  # another run of the same settings and seed: never overwrite its scores
+        old = json.loads(out.read_text())
+        same = (old.get("checkpoint_sha256") == digest if "checkpoint_sha256" in old
+                else (old.get("checkpoint"), old.get("best_at_frames")) == (str(checkpoint), meta.get("frames")))
+        if not same:
+            raise SystemExit(f"{flag}: {out} holds the scores of another checkpoint of "
+                             f"these settings and training seed ({old.get('checkpoint')}); score this one with "
+                             "--no-record, or move that file away first")
     probe = build_core(kind, dist, 1, max_steps)
     figures = {name: summarize(rollout_on(task, ctrl, episodes, seed))
                for name, ctrl in {**classical(kind, probe.robot), "learned": follower}.items()}
     f = figures["learned"]
     row = {"task": task, "preset": base, "overrides": overrides, "training_seed": int(meta["config"]["experiment"]["seed"]),
-           "checkpoint": str(checkpoint), "best_at_frames": meta.get("frames"), "commit": git_commit(),
+           "checkpoint": str(checkpoint), "checkpoint_sha256": digest, "best_at_frames": meta.get("frames"),
+           "commit": git_commit(),
            "test_seed": seed, "episodes": episodes, "learned": f,
            "classical": {k: v for k, v in figures.items() if k != "learned"}}
     print(f"{task} {base} {' '.join(overrides) or '(the preset)'}: err {f['err_mean_mm']:.2f} mm "
@@ -419,7 +431,7 @@ def score_variant(task: str, checkpoint: Path, episodes: int, seed: int, record:
           f"(best at {meta.get('frames')} frames)", flush=True)
     if record:
         VARIANTS_DIR.mkdir(parents=True, exist_ok=True)
-        (VARIANTS_DIR / f"{task}_seed{seed}_{base}_s{row['training_seed']}_{tag}.json").write_text(json.dumps(row, indent=2))
+        out.write_text(json.dumps(row, indent=2))
     return row
 
 
@@ -587,8 +599,8 @@ SEED_NOTES: dict[str, str] = {
         "costs two more actor passes per minibatch, ~1.1M frames in the budget against ~1.3M. Retrained the "
         "same day (2026-12-25, seeds 0-1, 570 CPU-s: 1.5-1.6M frames that day, against ~1.1M when the bundle "
         "was trained), the preset scores 4.39 mm, 14.0 mm/s undisturbed and 7.25 mm, 18.6 mm/s disturbed "
-        "(printed, not recorded, by `--variant TASK=CKPT --seed 10000 --no-record`: its file would replace the "
-        "preset's rows above). Against that, on the same day and seeds: CAPS's spatial term on top "
+        "(printed, not recorded, by `--variant TASK=CKPT --seed 10000 --no-record`: its file would be the one of "
+        "the preset's rows above, which `--variant` does not overwrite with another checkpoint's scores). Against that, on the same day and seeds: CAPS's spatial term on top "
         "(`+loss.smooth_spatial=S +loss.smooth_sigma=0.02`, 2 mm / 0.02 rad in the scaled observation) at S "
         "0.1: 5.09 mm, 12.8 mm/s; at 0.5: 7.22 mm, 10.8 mm/s; disturbed 7.75 and 9.89 mm: smoother only at an "
         "accuracy cost. Twice the budget (`collector.max_cpu_seconds=1140`, 3.2-3.4M frames) is both more "

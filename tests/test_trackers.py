@@ -381,6 +381,15 @@ def test_a_variant_is_labelled_by_its_own_config_and_scored_beside_the_classical
     row = trackers.score_variant("formation", src, episodes=3, seed=10000)
     saved = list(tmp_path.glob("formation_seed10000_*.json"))
     assert len(saved) == 1 and json.loads(saved[0].read_text())["learned"] == row["learned"]
+    again = trackers.score_variant("formation", src, episodes=3, seed=10000)  # the same file: rescored in place
+    assert again["learned"] == row["learned"] and list(tmp_path.glob("formation_seed10000_*.json")) == saved
+    other = {**json.loads(saved[0].read_text()), "checkpoint_sha256": "0" * 64}  # another run of these settings
+    saved[0].write_text(json.dumps(other))
+    with pytest.raises(SystemExit, match="holds the scores of another checkpoint"):
+        trackers.score_variant("formation", src, episodes=3, seed=10000)
+    assert json.loads(saved[0].read_text()) == other  # nothing lost
+    trackers.score_variant("formation", src, episodes=3, seed=10000, record=False)  # printed only: allowed
+    saved[0].write_text(json.dumps(row))
     assert set(row["classical"]) == {"Kanayama", "HeadingPID"}
     assert row["learned"]["episodes"] == 3 and row["learned"]["err_mean_mm"] > 0
     lines = trackers.variant_lines("formation")
