@@ -60,7 +60,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import HERE, git_commit, load_average, machine, matching_preset, variant_label, write_section  # noqa: E402
+from _common import (HERE, PRESET_SECTIONS, git_commit, load_average, machine, matching_preset,  # noqa: E402
+                     variant_label, write_section)
 
 from mrt_envs.baselines import HeadingPID, Kanayama, PurePursuit  # noqa: E402
 from mrt_envs.envs.factories import path_follow_core, point_follow_core  # noqa: E402
@@ -364,17 +365,9 @@ def test_seed(task: str, seed: int, checkpoint: Path, episodes: int, test_seed: 
 VARIANTS_DIR = HERE / "results" / "tracker_variants"  # one JSON per (task, episodes' seed, variant)
 
 
-BUDGET_KEYS = ("total_frames", "max_seconds", "max_cpu_seconds")  # collector keys that end a run
-
-
-def budget_overrides(config: dict[str, Any], preset: str) -> list[str]:
-    """``collector.KEY=VALUE`` for each budget key (``BUDGET_KEYS``) of the run ``config`` that
-    differs from ``preset``'s: a run of the preset at twice its budget is a variant, not the preset
-    (its row and file must not stand for, or overwrite, the preset's own runs)."""
-    from mrt_train.config import from_dict, load_config
-
-    run, ref = from_dict(config).collector, load_config(preset).collector
-    return [f"collector.{k}={run.get(k):g}" for k in BUDGET_KEYS if run.get(k) != ref.get(k)]  # 1140, not 1140.0
+# what makes a run a variant of its preset: its settings, and its budget (a run of the preset at twice
+# its CPU-seconds is not the preset's run: its row and file must not stand for the preset's own)
+VARIANT_SECTIONS = (*PRESET_SECTIONS, "collector")
 
 
 def load_variant(flag: str, kind: str, role: str, checkpoint: Path) -> tuple[Controller, dict[str, Any], str, list[str], str]:
@@ -391,8 +384,7 @@ def load_variant(flag: str, kind: str, role: str, checkpoint: Path) -> tuple[Con
     except PolicyLoadError as err:  # another role's checkpoint, a corrupt file: one line, no traceback
         raise SystemExit(f"{flag}: {err}") from err
     meta = read_metadata(checkpoint)
-    base, overrides = variant_label(meta["config"], PRESETS[role])
-    overrides += budget_overrides(meta["config"], base)
+    base, overrides = variant_label(meta["config"], PRESETS[role], VARIANT_SECTIONS)
     tag = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8] if overrides else "preset"
     return follower, meta, base, overrides, tag
 

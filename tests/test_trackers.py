@@ -407,17 +407,13 @@ def test_a_run_of_the_preset_at_another_budget_is_a_variant_not_the_preset():
     from mrt_train.config import load_config
 
     trackers = _trackers_module()
-    same = OmegaConf.to_container(load_config("formation_residual_smooth_settle", ["experiment.seed=3"]), resolve=True)
-    assert trackers.budget_overrides(same, "formation_residual_smooth_settle") == []
-    twice = OmegaConf.to_container(load_config("formation_residual_smooth_settle",
-                                               ["collector.max_cpu_seconds=1140"]), resolve=True)
-    assert trackers.variant_label(twice, "formation_residual_smooth_settle") == ("formation_residual_smooth_settle", [])
-    assert trackers.budget_overrides(twice, "formation_residual_smooth_settle") == ["collector.max_cpu_seconds=1140"]
-    longer = OmegaConf.to_container(load_config("formation_residual_smooth_settle",
-                                                ["collector.total_frames=100", "collector.max_cpu_seconds=0"]),
-                                    resolve=True)
-    assert trackers.budget_overrides(longer, "formation_residual_smooth_settle") == [
-        "collector.total_frames=100", "collector.max_cpu_seconds=0"]
+    preset = "formation_residual_smooth_settle"
+    same = OmegaConf.to_container(load_config(preset, ["experiment.seed=3"]), resolve=True)
+    assert trackers.variant_label(same, preset, trackers.VARIANT_SECTIONS) == (preset, [])
+    twice = OmegaConf.to_container(load_config(preset, ["collector.max_cpu_seconds=1140"]), resolve=True)
+    assert trackers.variant_label(twice, preset) == (preset, [])  # the settings alone: the preset's
+    assert trackers.variant_label(twice, preset, trackers.VARIANT_SECTIONS) == (
+        preset, ["collector.max_cpu_seconds=1140.0"])
 
 
 def test_rollout_measures_how_much_the_command_changes_per_step():
