@@ -119,10 +119,12 @@ def figures_vs_astar(episodes: list[dict[str, float]]) -> dict[str, Any]:
 
 
 def evaluate_on(policy, cfg, env_kwargs: dict[str, Any], seed: int, episodes: int, num_envs: int | None = None,
-                decoding: str = "greedy") -> dict:
+                decoding: str = "greedy", per_episode: bool = False) -> dict:
     """``episodes`` deterministic episodes of ``policy`` on ``num_envs`` fresh envs of the
     preset's env with ``env_kwargs`` over its kwargs, seeded ``seed`` (mrt_train's rollout),
-    the actions decoded by ``decoding`` (``mrt_train.decoding``: greedy argmax Q or loop-free).
+    the actions decoded by ``decoding`` (``mrt_train.decoding``: greedy argmax Q or loop-free);
+    ``per_episode``: also each episode's return and A*'s (``returns``, ``optimal_returns``, in
+    the order the episodes ended).
 
     ``num_envs`` None: one world per episode, so that every policy plays the same maps (a world's
     first map is fixed by the seed; its later ones are drawn from a stream that all worlds share,
@@ -139,6 +141,8 @@ def evaluate_on(policy, cfg, env_kwargs: dict[str, Any], seed: int, episodes: in
     out = figures_vs_astar(eps)
     out.update(seed=seed, env_kwargs=dict(OmegaConf.to_container(env_cfg.kwargs)), eval_cpu_s=time.process_time() - t,
                decoding=decoding)
+    if per_episode:
+        out.update(returns=[float(e["return"]) for e in eps], optimal_returns=[float(e["optimal_return"]) for e in eps])
     env.close()
     return out
 
@@ -602,8 +606,13 @@ def job_training(job: Path) -> tuple[dict[str, Any], Path]:
             for frames, value in csv.reader(fh):
                 evals.setdefault(int(float(frames)), {"frames": int(float(frames))})[f.stem] = float(value)
     best = sorted(job.glob("runs/checkpoints/*/best.torchrl"))
+    config = job / ".hydra" / "config.yaml"
+    if not best and config.is_file():  # an absolute checkpoint.dir=... keeps them out of the job folder
+        where = Path(str((yaml.safe_load(config.read_text()).get("checkpoint") or {}).get("dir", "")))
+        best = [where / "best.torchrl"] if where.is_absolute() and (where / "best.torchrl").is_file() else []
     if len(best) != 1:
-        raise SystemExit(f"--seed-run: {job}: expected one runs/checkpoints/*/best.torchrl, found {len(best)}")
+        raise SystemExit(f"--seed-run: {job}: expected one runs/checkpoints/*/best.torchrl (or one in the absolute "
+                         f"checkpoint.dir of its .hydra/config.yaml), found {len(best)}")
     training = {"overrides": overrides, "frames": summary["frames"], "updates": summary["updates"],
                 "loop_wall_s": summary["seconds"], "loop_cpu_s": summary.get("cpu_seconds"),
                 "run_dir": summary["run_dir"], "counts": summary.get("counts"),

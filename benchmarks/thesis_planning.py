@@ -3,6 +3,8 @@
     .venv/bin/python benchmarks/thesis_planning.py [--cpu-budget 60] [--episodes 100] [--rows conv,ddqn]
     .venv/bin/python benchmarks/thesis_planning.py --from-json      # tables again from the saved JSON
     .venv/bin/python benchmarks/thesis_planning.py --rows ''        # only the A* / gridpath_best rows again
+    .venv/bin/python benchmarks/thesis_planning.py --rows '' --full-quality JOB_DIR [--full-quality ...]
+                                     # table 4.3's A* ratios at full quality: gridpath_best jobs' rows
 
 Each thesis preset (mrt_train/configs/gridpath_*.yaml: DQN with the simple conv / ResNet18 /
 ResNet50 bodies of figs 3.8-3.12, DDQN, PPO, DDQN with 25 / 50 / 75 % A* episodes) is trained
@@ -22,6 +24,18 @@ deterministic, beside A* on the same maps and ``gridpath_best`` (the project's p
 benchmarks/planner.py's checkpoint, when it exists). Columns as the thesis's (best 100-episode
 moving average of the training return and its episode, training time, test mean / max / min
 return) plus what it lacks: success rate, mean gap to A*, frames trained.
+
+Table 4.3's question at full quality (``--full-quality JOB_DIR``, repeatable): does the share of
+A*-driven episodes matter once a planner is trained to convergence? Each job is an ``mrt-train
+experiment=gridpath_best experiment.seed=S [demo.ratio=R]`` folder (the project's planner with the
+thesis's 0 / 25 / 50 / 75 % A* episodes; any other override is refused); its row gives the thesis's
+columns (the best 100-episode moving average of the training return, A*'s episodes included as in
+the thesis, from the run's last checkpoint's training state), its training time (GNU ``time -v``
+where the job folder has the report as ``time.log``) and its best.torchrl on the same test maps,
+greedy (the thesis's test) and loop-free (``mrt_train.decoding``). Its curves, in the layout of the
+thesis's figs. 4.7-4.8 and 4.11-4.16 (the moving average of the training return; each test map's
+return beside A*'s), and the held-out evaluations against frames:
+``benchmarks/results/thesis_planning_table4_3.png``. No choice is made on these test maps.
 
 Results: benchmarks/results/thesis_planning.json and the ``thesis-planning`` section of RESULTS.md.
 """
@@ -71,6 +85,12 @@ ROWS = {  # key -> (preset, label)
 }
 COMPACT = ["env.kwargs.obs_mode=compact"]
 THESIS_OBS = {"conv"}  # fig. 3.8's conv body needs the 172 x 300 input (its kernels outgrow 43 x 75)
+FULL_DECODINGS = ("greedy", "loop_free")  # the thesis's test, and the shipped planner's decoding
+MA_POINTS = 400  # the moving-average curve kept per full-quality row (every k-th episode): the figure's
+# (a run finishes ~20,000-40,000 training episodes; their returns stay in its checkpoint)
+THESIS_FIGURES = {0.0: ("4.7", "4.8"), 0.25: ("4.11", "4.12"), 0.5: ("4.13", "4.14"), 0.75: ("4.15", "4.16")}
+THESIS_RATIO_KEY = {0.0: "ddqn", 0.25: "astar25", 0.5: "astar50", 0.75: "astar75"}
+FIGURE = HERE / "results" / "thesis_planning_table4_3.png"
 
 
 def best_moving_average(returns: list[float], window: int = 100) -> tuple[float | None, int | None, int]:
@@ -144,6 +164,133 @@ def reference_rows(episodes: int) -> dict[str, Any]:
     return rows
 
 
+def full_quality_row(job: Path, episodes: int) -> dict[str, Any]:
+    """A gridpath_best job (``mrt-train experiment=gridpath_best experiment.seed=S [demo.ratio=R]``)
+    -> its table 4.3 row: the thesis's training columns from the run's last checkpoint (every
+    finished training episode's return: the best moving average over 100 and its episode, a
+    thinned moving-average curve for the figure), the job's timing and held-out evaluations
+    (``planner.job_training``), and its best.torchrl on the test maps per FULL_DECODINGS, each
+    map's return kept. SystemExit when the job is not such a run."""
+    from torchrl.checkpoint import CheckpointRotation
+
+    from benchmarks._common import variant_label
+    from benchmarks.planner import PRESET, VARIANT_SECTIONS, evaluate_on, job_training, load_policy
+    from mrt_train.checkpointing import read_metadata, read_states
+
+    training, best = job_training(job)
+    cfg, policy, meta = load_policy(best)
+    base, overrides = variant_label(meta["config"], PRESET, VARIANT_SECTIONS)
+    other = [o for o in overrides if not o.startswith("demo.ratio=")]
+    if base != PRESET or other:
+        raise SystemExit(f"--full-quality {job}: a run of {base} with {other or overrides}; give a job of "
+                         f"mrt-train experiment={PRESET} [demo.ratio=R] with no other override")
+    ratio = float(cfg.demo.ratio)
+    if ratio not in THESIS_FIGURES:
+        raise SystemExit(f"--full-quality {job}: demo.ratio={ratio}; the thesis's ratios are "
+                         f"{', '.join(str(r) for r in THESIS_FIGURES)}")
+    last = CheckpointRotation(best.parent, keep_last=int(cfg.checkpoint.keep_last)).latest()
+    if last is None:
+        raise SystemExit(f"--full-quality {job}: no rotated checkpoint in {best.parent}, so no training returns")
+    state = read_states(last, ["state"])["state"]
+    returns = np.asarray(state["episode_returns"], dtype=float)
+    best_ma, best_ep, window = best_moving_average(list(returns))
+    curve: list[list[float]] = []
+    if len(returns) >= 100:
+        ma = np.convolve(returns, np.ones(100) / 100, mode="valid")
+        step = max(1, len(ma) // MA_POINTS)
+        curve = [[int(i + 100), float(ma[i])] for i in range(0, len(ma), step)]
+    torch.set_num_threads(1)
+    tests = {d: evaluate_on(policy, cfg, {}, TEST_SEED, episodes, num_envs=episodes, decoding=d, per_episode=True)
+             for d in FULL_DECODINGS}
+    return {"ratio": ratio, "seed": int(cfg.experiment.seed), "job": str(job), "checkpoint": str(best),
+            "last_checkpoint": str(last), "last_frames": read_metadata(last).get("frames"),
+            "best_frames": meta.get("frames"), "training": training, "episodes": int(len(returns)),
+            "best_ma": best_ma, "best_ma_episode": best_ep, "ma_window": window, "ma_curve": curve,
+            "test": tests, "commit": git_commit()}
+
+
+def _pct(ratio: float) -> str:
+    return f"{100 * ratio:.0f} % A*"
+
+
+def _label(ax: Any, title: str, xlabel: str, ylabel: str) -> None:
+    ax.set_title(title, fontsize=8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=6)
+    ax.grid(alpha=0.3)
+
+
+def plot_full_quality(full: dict[str, dict[str, Any]], astar: dict[str, Any] | None) -> Path | None:
+    """Table 4.3's figures for the full-quality rows, one column per A* ratio: the moving average
+    of the training return against the episode with the thesis's best moving average marked (its
+    figs. 4.7 / 4.11 / 4.13 / 4.15), each test map's greedy return beside A*'s (figs. 4.8 / 4.12 /
+    4.14 / 4.16), and every ratio's held-out evaluations against frames. None without rows."""
+    rows = sorted(full.values(), key=lambda r: r["ratio"])
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(rows)
+    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 8.4), squeeze=False)
+    for col, row in enumerate(rows):
+        train_fig, test_fig = THESIS_FIGURES[row["ratio"]]
+        thesis = THESIS["4.3"][THESIS_RATIO_KEY[row["ratio"]]]
+        ax = axes[0][col]
+        if row["ma_curve"]:
+            ep, ma = np.asarray(row["ma_curve"]).T
+            ax.plot(ep, ma, color="tab:red", lw=1, label="ours, moving average (100)")
+        ax.axhline(thesis[0], color="k", ls="--", lw=0.8, label=f"thesis's best, {thesis[0]:.2f} (ep. {thesis[1]})")
+        ax.set_ylim(max(-60.0, min(ax.get_ylim()[0], thesis[0] - 5)), 5)
+        _label(ax, f"fig. {train_fig} layout: DDQN, {_pct(row['ratio'])}\n{row['episodes']:,} episodes, "
+                   f"{row['training']['frames']:,} frames", "training episode", "return (moving average)")
+        ax = axes[1][col]
+        test = row["test"]["greedy"]
+        r, opt = np.asarray(test["returns"]), np.asarray(test["optimal_returns"])
+        x = np.arange(1, len(r) + 1)
+        ax.plot(x, opt, color="k", lw=0.8, label="A* (optimal)")
+        ax.plot(x, r, ".", color="tab:blue", ms=3, label=f"ours, greedy: mean {r.mean():.2f}")
+        ax.set_yscale("symlog", linthresh=10)
+        _label(ax, f"fig. {test_fig} layout: test, {len(r)} maps (seed {test['seed']})\n"
+                   f"thesis: mean {thesis[3]:.2f}, min {thesis[5]:.2f}", "test episode", "return")
+    ax = axes[2][0]
+    for row in rows:
+        ev = [e for e in row["training"]["evaluations"] if "reward_mean" in e]
+        if ev:
+            ax.plot([e["frames"] for e in ev], [e["reward_mean"] for e in ev], marker="o", ms=3, label=_pct(row["ratio"]))
+    if astar is not None:
+        ax.axhline(astar["optimal_return_mean"], color="k", ls="--", lw=0.8, label="A* on the test maps")
+    ax.set_yscale("symlog", linthresh=10)
+    _label(ax, "held-out evaluations (model-selection maps)", "frames", "mean return")
+    for ax in axes[2][1:]:
+        ax.axis("off")
+    fig.suptitle("Table 4.3 at full quality: gridpath_best with the thesis's shares of A* episodes", fontsize=10)
+    fig.tight_layout()
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(FIGURE, dpi=100)
+    plt.close(fig)
+    return FIGURE
+
+
+def full_quality_lines(full: dict[str, dict[str, Any]]) -> list[str]:
+    """Table 4.3's full-quality rows (greedy and loop-free per A* ratio), in the table's columns."""
+    lines = []
+    for row in sorted(full.values(), key=lambda r: r["ratio"]):
+        t = row["training"]
+        for decoding in FULL_DECODINGS:
+            x = row["test"][decoding]
+            how = "greedy" if decoding == "greedy" else "loop-free decoding"
+            lines.append(f"| gridpath_best, {_num(100 * row['ratio'], '{:.0f}')} % A* episodes, {how} | ours, full "
+                         f"quality, seed {row['seed']} | {_num(row['best_ma'])} ({row['ma_window']}) | "
+                         f"{row['best_ma_episode'] or '-'} | {t['cpu_s'] / 60:.1f} CPU-min | {t['frames']:,} | "
+                         f"{x['reward_mean']:.2f} | {x['reward_max']:.2f} | {x['reward_min']:.2f} | "
+                         f"{100 * x['success_rate']:.0f} % | {x['optimality_gap']:.2f} | - |")
+    return lines
+
+
 def _num(v: float | None, fmt: str = "{:.2f}") -> str:
     return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else fmt.format(v)
 
@@ -201,7 +348,32 @@ def section_lines(record: dict[str, Any]) -> list[str]:
                 lines.append(f"| {b.get('label', label)} | same maps | - | - | see Planner | "
                              f"{b.get('frames') or '-'} | {b['reward_mean']:.2f} | {b['reward_max']:.2f} | "
                              f"{b['reward_min']:.2f} | {100 * b['success_rate']:.0f} % | {b['optimality_gap']:.2f} | - |")
+        if table == "4.3":
+            lines += full_quality_lines(record.get("full_quality", {}))
         lines.append("")
+    full = record.get("full_quality", {})
+    if full:
+        lines += full_quality_notes(full)
+    return lines
+
+
+def full_quality_notes(full: dict[str, dict[str, Any]]) -> list[str]:
+    """What the full-quality rows of table 4.3 are, their commands and timing, and their figure."""
+    rows = sorted(full.values(), key=lambda r: r["ratio"])
+    runs = "; ".join(f"{_pct(r['ratio'])}: `{r['training']['command']}`, {r['training']['cpu_s'] / 60:.1f} CPU-min, "
+                     f"{r['training']['wall_s'] / 60:.1f} wall-min ({r['training']['timing']}), best.torchrl at "
+                     f"{r['best_frames']:,} frames, commit {r['commit']}" for r in rows)
+    lines = ["Table 4.3's rows 'ours, full quality': the project's planner (`gridpath_best`: DDQN, dueling head, "
+             "the large margin against A*'s moves in every sampled state, 983,040 frames) with the thesis's "
+             "shares of A*-driven episodes (`demo.ratio`; the preset's own is 25 %), each one training seed, "
+             "its best.torchrl (picked by the periodic held-out evaluation on its model-selection maps) on the "
+             "same test maps as every row, greedy and loop-free; best MA over the run's training episodes, A*'s "
+             f"included as in the thesis. Runs: {runs}.", ""]
+    figure = FIGURE.relative_to(HERE.parent)
+    lines += [f"Curves (figs. 4.7-4.8 and 4.11-4.16 in the thesis's layout, ours at full quality): `{figure}`. "
+              "Figs. 4.1-4.6 and 4.9-4.10 (the DQN bodies, PPO) have no curve here: at the reduced budget above "
+              "their runs finish no training episode, and the thesis's 10,000 episodes cost the CPU-days in "
+              "the last column.", ""]
     return lines
 
 
@@ -211,10 +383,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=100, help="held-out test maps (one per world)")
     p.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated rows among {','.join(ROWS)}")
     p.add_argument("--from-json", action="store_true", help="rewrite the tables from the saved JSON only")
+    p.add_argument("--full-quality", action="append", default=[], type=Path, metavar="JOB_DIR",
+                   help="an mrt-train experiment=gridpath_best [demo.ratio=R] job folder: table 4.3's full-quality row")
     args = p.parse_args(argv)
     if args.from_json:
         record = json.loads(OUT.read_text())
         write_section("thesis-planning", section_lines(record))
+        plot_full_quality(record.get("full_quality", {}), record.get("reference", {}).get("astar"))
         return 0
     keys = [k for k in args.rows.split(",") if k]
     unknown = [k for k in keys if k not in ROWS]
@@ -229,10 +404,19 @@ def main(argv: list[str] | None = None) -> int:
     elif args.episodes != record.get("episodes"):
         p.error(f"--rows '': the saved rows were tested on {record.get('episodes')} maps; give --episodes "
                 f"{record.get('episodes')} so that the reference rows play the same maps")
-    record["reference_commit"] = git_commit()
     record.setdefault("rows", {})
-    print("reference rows (A*, gridpath_best) ...", flush=True)
-    record["reference"] = reference_rows(args.episodes)
+    if keys or not args.full_quality or "reference" not in record:  # full-quality rows alone keep the saved ones
+        record["reference_commit"] = git_commit()
+        print("reference rows (A*, gridpath_best) ...", flush=True)
+        record["reference"] = reference_rows(args.episodes)
+    for job in args.full_quality:
+        print(f"full quality: {job} ...", flush=True)
+        row = full_quality_row(job, args.episodes)
+        record.setdefault("full_quality", {})[f"{row['ratio']}_s{row['seed']}"] = row
+        g = row["test"]["greedy"]
+        print(f"  {_pct(row['ratio'])}: best MA {row['best_ma']:.2f} at episode {row['best_ma_episode']}, test greedy "
+              f"mean {g['reward_mean']:.2f}, success {g['success_rate']:.2f}", flush=True)
+        OUT.write_text(json.dumps(record, indent=2))
     for key in keys:
         print(f"{key}: {ROWS[key][0]} for {args.cpu_budget:.0f} CPU-s ...", flush=True)
         row = run_row(key, args.cpu_budget, args.episodes)
@@ -245,6 +429,7 @@ def main(argv: list[str] | None = None) -> int:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(record, indent=2))
     write_section("thesis-planning", section_lines(record))
+    plot_full_quality(record.get("full_quality", {}), record["reference"].get("astar"))
     print("\n".join(section_lines(record)))
     return 0
 

@@ -68,6 +68,26 @@ def test_a_job_folder_of_mrt_train_becomes_a_seed_row(tmp_path):
         planner.job_training(tmp_path)
 
 
+def test_a_job_with_an_absolute_checkpoint_dir_finds_its_best_model_there(tmp_path):
+    """``checkpoint.dir=/abs/path`` puts the checkpoints outside the job folder: its config says where."""
+    import json
+
+    job, ckpt = tmp_path / "job", tmp_path / "elsewhere" / "gpr0"
+    (job / ".hydra").mkdir(parents=True)
+    ckpt.mkdir(parents=True)
+    (job / ".hydra" / "overrides.yaml").write_text(f"- experiment=gridpath_best\n- checkpoint.dir={ckpt}\n")
+    (job / "summary.json").write_text(json.dumps({"frames": 10, "updates": 1, "seconds": 1.0, "cpu_seconds": 1.0,
+                                                  "run_dir": str(tmp_path / "gone"), "counts": {}}))
+    (job / ".hydra" / "config.yaml").write_text(f"checkpoint:\n  dir: {ckpt}\n")
+    with pytest.raises(SystemExit, match="found 0"):  # the folder named there holds no best model yet
+        planner.job_training(job)
+    (ckpt / "best.torchrl").write_bytes(b"x")
+    assert planner.job_training(job)[1] == ckpt / "best.torchrl"
+    (job / ".hydra" / "config.yaml").write_text("checkpoint:\n  dir: relative/gpr0\n")  # relative: not looked up
+    with pytest.raises(SystemExit, match="found 0"):
+        planner.job_training(job)
+
+
 def test_ablation_rows_of_an_older_preset_are_marked(monkeypatch):
     """A row whose preset digest is not today's preset's is labelled with its commit, and the
     section says how many such rows there are; a row of today's preset is not."""

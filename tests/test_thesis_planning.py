@@ -42,3 +42,40 @@ def test_tables_hold_the_thesis_rows_beside_ours():
     assert "| DDQN, ResNet50, 0 % A* | ours" not in text  # not measured: the thesis row only
     with pytest.raises(KeyError):
         section_lines({"rows": {}})
+
+
+def _full_row(ratio, mean):
+    test = {"reward_mean": mean, "reward_max": -0.4, "reward_min": -9.0, "success_rate": 1.0, "optimality_gap": 0.3,
+            "optimal_return_mean": -2.2, "seed": 700000, "returns": [mean] * 4, "optimal_returns": [-2.2] * 4}
+    training = {"command": f"mrt-train experiment=gridpath_best demo.ratio={ratio}", "cpu_s": 1500.0, "wall_s": 1620.0,
+                "timing": "GNU time -v of the whole mrt-train command", "frames": 983040,
+                "evaluations": [{"frames": 131072, "reward_mean": -40.0}, {"frames": 262144, "reward_mean": -3.0}]}
+    return {"ratio": ratio, "seed": 0, "training": training, "episodes": 30000, "best_ma": -1.5, "best_ma_episode": 29000,
+            "ma_window": 100, "ma_curve": [[100, -900.0], [15000, -3.0], [30000, -1.6]], "best_frames": 786432,
+            "commit": "abc1234", "test": {"greedy": test, "loop_free": {**test, "reward_mean": mean + 1}}}
+
+
+def test_full_quality_rows_sit_in_table_4_3_with_both_decodings_and_their_commands():
+    record = {"machine": "m", "commit": "c", "load_before": 1.0, "load_after": 2.0, "cpu_budget": 60.0, "episodes": 100,
+              "rows": {}, "reference": {}, "reference_commit": "d",
+              "full_quality": {"0.75_s0": _full_row(0.75, -4.0), "0.0_s0": _full_row(0.0, -3.0)}}
+    text = "\n".join(section_lines(record))
+    table_4_3 = text.split("**Table 4.3")[1]
+    ours = [line for line in table_4_3.splitlines() if line.startswith("| gridpath_best, ")]
+    assert [line.split(" | ")[0] for line in ours] == [  # ratio by ratio, greedy first
+        "| gridpath_best, 0 % A* episodes, greedy", "| gridpath_best, 0 % A* episodes, loop-free decoding",
+        "| gridpath_best, 75 % A* episodes, greedy", "| gridpath_best, 75 % A* episodes, loop-free decoding"]
+    assert "| -1.50 (100) | 29000 | 25.0 CPU-min | 983,040 | -3.00 |" in ours[0] and "| -2.00 |" in ours[1]
+    assert "gridpath_best, 0 % A* episodes" not in text.split("**Table 4.3")[0]  # table 4.3 only
+    assert "`mrt-train experiment=gridpath_best demo.ratio=0.75`, 25.0 CPU-min, 27.0 wall-min" in text
+    assert "benchmarks/results/thesis_planning_table4_3.png" in text
+
+
+def test_full_quality_figure_is_drawn_per_ratio(tmp_path, monkeypatch):
+    import benchmarks.thesis_planning as tp
+
+    monkeypatch.setattr(tp, "FIGURE", tmp_path / "fig.png")
+    assert tp.plot_full_quality({}, None) is None
+    out = tp.plot_full_quality({"0.25_s0": _full_row(0.25, -2.5), "0.5_s0": _full_row(0.5, -2.6)},
+                               {"optimal_return_mean": -2.2})
+    assert out == tmp_path / "fig.png" and out.stat().st_size > 10_000
