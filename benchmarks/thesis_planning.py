@@ -254,6 +254,7 @@ def plot_full_quality(full: dict[str, dict[str, Any]], astar: dict[str, Any] | N
         ax.plot(x, opt, color="k", lw=0.8, label="A* (optimal)")
         ax.plot(x, r, ".", color="tab:blue", ms=3, label=f"ours, greedy: mean {r.mean():.2f}")
         ax.set_yscale("symlog", linthresh=10)
+        ax.set_ylim(-4000, 1)  # one scale for every ratio: a failed episode (1,000 steps) ends near -3,000
         _label(ax, f"fig. {test_fig} layout: test, {len(r)} maps (seed {test['seed']})\n"
                    f"thesis: mean {thesis[3]:.2f}, min {thesis[5]:.2f}", "test episode", "return")
     ax = axes[2][0]
@@ -262,7 +263,7 @@ def plot_full_quality(full: dict[str, dict[str, Any]], astar: dict[str, Any] | N
         if ev:
             ax.plot([e["frames"] for e in ev], [e["reward_mean"] for e in ev], marker="o", ms=3, label=_pct(row["ratio"]))
     if astar is not None:
-        ax.axhline(astar["optimal_return_mean"], color="k", ls="--", lw=0.8, label="A* on the test maps")
+        ax.axhline(astar["optimal_return_mean"], color="k", ls="--", lw=0.8, label="A*, mean on the test maps")
     ax.set_yscale("symlog", linthresh=10)
     _label(ax, "held-out evaluations (model-selection maps)", "frames", "mean return")
     for ax in axes[2][1:]:
@@ -362,13 +363,15 @@ def full_quality_notes(full: dict[str, dict[str, Any]]) -> list[str]:
     rows = sorted(full.values(), key=lambda r: r["ratio"])
     runs = "; ".join(f"{_pct(r['ratio'])}: `{r['training']['command']}`, {r['training']['cpu_s'] / 60:.1f} CPU-min, "
                      f"{r['training']['wall_s'] / 60:.1f} wall-min ({r['training']['timing']}), best.torchrl at "
-                     f"{r['best_frames']:,} frames, commit {r['commit']}" for r in rows)
+                     f"{r['best_frames']:,} frames, scored at commit {r['commit']}" for r in rows)
     lines = ["Table 4.3's rows 'ours, full quality': the project's planner (`gridpath_best`: DDQN, dueling head, "
              "the large margin against A*'s moves in every sampled state, 983,040 frames) with the thesis's "
              "shares of A*-driven episodes (`demo.ratio`; the preset's own is 25 %), each one training seed, "
              "its best.torchrl (picked by the periodic held-out evaluation on its model-selection maps) on the "
              "same test maps as every row, greedy and loop-free; best MA over the run's training episodes, A*'s "
-             f"included as in the thesis. Runs: {runs}.", ""]
+             "included as in the thesis (its 128 worlds step together, so A*'s episodes, tens of steps, end "
+             "before the agent's first ones, up to 1,000: an early window can hold A*'s episodes only). "
+             f"Runs: {runs}.", ""]
     figure = FIGURE.relative_to(HERE.parent)
     lines += [f"Curves (figs. 4.7-4.8 and 4.11-4.16 in the thesis's layout, ours at full quality): `{figure}`. "
               "Figs. 4.1-4.6 and 4.9-4.10 (the DQN bodies, PPO) have no curve here: at the reduced budget above "

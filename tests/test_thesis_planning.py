@@ -68,6 +68,7 @@ def test_full_quality_rows_sit_in_table_4_3_with_both_decodings_and_their_comman
     assert "| -1.50 (100) | 29000 | 25.0 CPU-min | 983,040 | -3.00 |" in ours[0] and "| -2.00 |" in ours[1]
     assert "gridpath_best, 0 % A* episodes" not in text.split("**Table 4.3")[0]  # table 4.3 only
     assert "`mrt-train experiment=gridpath_best demo.ratio=0.75`, 25.0 CPU-min, 27.0 wall-min" in text
+    assert "scored at commit abc1234" in text
     assert "benchmarks/results/thesis_planning_table4_3.png" in text
 
 
