@@ -221,47 +221,57 @@ def _label(ax: Any, title: str, xlabel: str, ylabel: str) -> None:
     ax.grid(alpha=0.3)
 
 
+SEED_STYLE = (("tab:red", "."), ("tab:orange", "x"), ("tab:purple", "+"))  # a ratio's seeds, in order
+
+
 def plot_full_quality(full: dict[str, dict[str, Any]], astar: dict[str, Any] | None) -> Path | None:
-    """Table 4.3's figures for the full-quality rows, one column per A* ratio: the moving average
-    of the training return against the episode with the thesis's best moving average marked (its
-    figs. 4.7 / 4.11 / 4.13 / 4.15), each test map's greedy return beside A*'s (figs. 4.8 / 4.12 /
-    4.14 / 4.16), and every ratio's held-out evaluations against frames. None without rows."""
-    rows = sorted(full.values(), key=lambda r: r["ratio"])
-    if not rows:
+    """Table 4.3's figures for the full-quality rows, one column per A* ratio (its seeds overlaid):
+    the moving average of the training return against the episode with the thesis's best moving
+    average marked (its figs. 4.7 / 4.11 / 4.13 / 4.15), each test map's greedy return beside A*'s
+    (figs. 4.8 / 4.12 / 4.14 / 4.16), and every run's held-out evaluations against frames. None
+    without rows."""
+    ratios: dict[float, list[dict[str, Any]]] = {}
+    for row in sorted(full.values(), key=lambda r: (r["ratio"], r["seed"])):
+        ratios.setdefault(row["ratio"], []).append(row)
+    if not ratios:
         return None
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = len(rows)
-    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 8.4), squeeze=False)
-    for col, row in enumerate(rows):
-        train_fig, test_fig = THESIS_FIGURES[row["ratio"]]
-        thesis = THESIS["4.3"][THESIS_RATIO_KEY[row["ratio"]]]
-        ax = axes[0][col]
-        if row["ma_curve"]:
-            ep, ma = np.asarray(row["ma_curve"]).T
-            ax.plot(ep, ma, color="tab:red", lw=1, label="ours, moving average (100)")
-        ax.axhline(thesis[0], color="k", ls="--", lw=0.8, label=f"thesis's best, {thesis[0]:.2f} (ep. {thesis[1]})")
-        ax.set_ylim(max(-60.0, min(ax.get_ylim()[0], thesis[0] - 5)), 5)
-        _label(ax, f"fig. {train_fig} layout: DDQN, {_pct(row['ratio'])}\n{row['episodes']:,} episodes, "
-                   f"{row['training']['frames']:,} frames", "training episode", "return (moving average)")
-        ax = axes[1][col]
-        test = row["test"]["greedy"]
-        r, opt = np.asarray(test["returns"]), np.asarray(test["optimal_returns"])
-        x = np.arange(1, len(r) + 1)
-        ax.plot(x, opt, color="k", lw=0.8, label="A* (optimal)")
-        ax.plot(x, r, ".", color="tab:blue", ms=3, label=f"ours, greedy: mean {r.mean():.2f}")
-        ax.set_yscale("symlog", linthresh=10)
-        ax.set_ylim(-4000, 1)  # one scale for every ratio: a failed episode (1,000 steps) ends near -3,000
-        _label(ax, f"fig. {test_fig} layout: test, {len(r)} maps (seed {test['seed']})\n"
-                   f"thesis: mean {thesis[3]:.2f}, min {thesis[5]:.2f}", "test episode", "return")
+    fig, axes = plt.subplots(3, len(ratios), figsize=(3.6 * len(ratios), 8.4), squeeze=False)
+    for col, (ratio, runs) in enumerate(ratios.items()):
+        train_fig, test_fig = THESIS_FIGURES[ratio]
+        thesis = THESIS["4.3"][THESIS_RATIO_KEY[ratio]]
+        top, mid = axes[0][col], axes[1][col]
+        for row, (color, marker) in zip(runs, SEED_STYLE):
+            if row["ma_curve"]:
+                ep, ma = np.asarray(row["ma_curve"]).T
+                top.plot(ep, ma, color=color, lw=1, label=f"ours, seed {row['seed']}: moving average (100)")
+            test = row["test"]["greedy"]
+            r = np.asarray(test["returns"])
+            mid.plot(np.arange(1, len(r) + 1), r, marker, color=color, ms=3,
+                     label=f"ours, seed {row['seed']}, greedy: mean {r.mean():.2f}")
+        top.axhline(thesis[0], color="k", ls="--", lw=0.8, label=f"thesis's best, {thesis[0]:.2f} (ep. {thesis[1]})")
+        top.set_ylim(max(-60.0, min(top.get_ylim()[0], thesis[0] - 5)), 5)
+        _label(top, f"fig. {train_fig} layout: DDQN, {_pct(ratio)}\n{runs[0]['episodes']:,} episodes (seed "
+                    f"{runs[0]['seed']}), {runs[0]['training']['frames']:,} frames", "training episode",
+               "return (moving average)")
+        test = runs[0]["test"]["greedy"]  # every run plays the same maps
+        opt = np.asarray(test["optimal_returns"])
+        mid.plot(np.arange(1, len(opt) + 1), opt, color="k", lw=0.8, label="A* (optimal)")
+        mid.set_yscale("symlog", linthresh=10)
+        mid.set_ylim(-4000, 1)  # one scale for every ratio: a failed episode (1,000 steps) ends near -3,000
+        _label(mid, f"fig. {test_fig} layout: test, {len(opt)} maps (seed {test['seed']})\n"
+                    f"thesis: mean {thesis[3]:.2f}, min {thesis[5]:.2f}", "test episode", "return")
     ax = axes[2][0]
-    for row in rows:
-        ev = [e for e in row["training"]["evaluations"] if "reward_mean" in e]
-        if ev:
-            ax.plot([e["frames"] for e in ev], [e["reward_mean"] for e in ev], marker="o", ms=3, label=_pct(row["ratio"]))
+    for runs in ratios.values():
+        for row in runs:
+            ev = [e for e in row["training"]["evaluations"] if "reward_mean" in e]
+            if ev:
+                ax.plot([e["frames"] for e in ev], [e["reward_mean"] for e in ev], marker="o", ms=3,
+                        label=f"{_pct(row['ratio'])}, seed {row['seed']}")
     if astar is not None:
         ax.axhline(astar["optimal_return_mean"], color="k", ls="--", lw=0.8, label="A*, mean on the test maps")
     ax.set_yscale("symlog", linthresh=10)
@@ -279,7 +289,7 @@ def plot_full_quality(full: dict[str, dict[str, Any]], astar: dict[str, Any] | N
 def full_quality_lines(full: dict[str, dict[str, Any]]) -> list[str]:
     """Table 4.3's full-quality rows (greedy and loop-free per A* ratio), in the table's columns."""
     lines = []
-    for row in sorted(full.values(), key=lambda r: r["ratio"]):
+    for row in sorted(full.values(), key=lambda r: (r["ratio"], r["seed"])):
         t = row["training"]
         for decoding in FULL_DECODINGS:
             x = row["test"][decoding]
@@ -360,14 +370,15 @@ def section_lines(record: dict[str, Any]) -> list[str]:
 
 def full_quality_notes(full: dict[str, dict[str, Any]]) -> list[str]:
     """What the full-quality rows of table 4.3 are, their commands and timing, and their figure."""
-    rows = sorted(full.values(), key=lambda r: r["ratio"])
-    runs = "; ".join(f"{_pct(r['ratio'])}: `{r['training']['command']}`, {r['training']['cpu_s'] / 60:.1f} CPU-min, "
-                     f"{r['training']['wall_s'] / 60:.1f} wall-min ({r['training']['timing']}), best.torchrl at "
-                     f"{r['best_frames']:,} frames, scored at commit {r['commit']}" for r in rows)
+    rows = sorted(full.values(), key=lambda r: (r["ratio"], r["seed"]))
+    runs = "; ".join(f"{_pct(r['ratio'])}, seed {r['seed']}: `{r['training']['command']}`, "
+                     f"{r['training']['cpu_s'] / 60:.1f} CPU-min, {r['training']['wall_s'] / 60:.1f} wall-min "
+                     f"({r['training']['timing']}), best.torchrl at {r['best_frames']:,} frames, scored at commit "
+                     f"{r['commit']}" for r in rows)
     lines = ["Table 4.3's rows 'ours, full quality': the project's planner (`gridpath_best`: DDQN, dueling head, "
              "the large margin against A*'s moves in every sampled state, 983,040 frames) with the thesis's "
-             "shares of A*-driven episodes (`demo.ratio`; the preset's own is 25 %), each one training seed, "
-             "its best.torchrl (picked by the periodic held-out evaluation on its model-selection maps) on the "
+             "shares of A*-driven episodes (`demo.ratio`; the preset's own is 25 %), the training seeds as listed, "
+             "each run's best.torchrl (picked by the periodic held-out evaluation on its model-selection maps) on the "
              "same test maps as every row, greedy and loop-free; best MA over the run's training episodes, A*'s "
              "included as in the thesis (its 128 worlds step together, so A*'s episodes, tens of steps, end "
              "before the agent's first ones, up to 1,000: an early window can hold A*'s episodes only). "

@@ -67,7 +67,7 @@ def test_full_quality_rows_sit_in_table_4_3_with_both_decodings_and_their_comman
         "| gridpath_best, 75 % A* episodes, greedy", "| gridpath_best, 75 % A* episodes, loop-free decoding"]
     assert "| -1.50 (100) | 29000 | 25.0 CPU-min | 983,040 | -3.00 |" in ours[0] and "| -2.00 |" in ours[1]
     assert "gridpath_best, 0 % A* episodes" not in text.split("**Table 4.3")[0]  # table 4.3 only
-    assert "`mrt-train experiment=gridpath_best demo.ratio=0.75`, 25.0 CPU-min, 27.0 wall-min" in text
+    assert "75 % A*, seed 0: `mrt-train experiment=gridpath_best demo.ratio=0.75`, 25.0 CPU-min, 27.0 wall-min" in text
     assert "scored at commit abc1234" in text
     assert "benchmarks/results/thesis_planning_table4_3.png" in text
 
@@ -77,6 +77,10 @@ def test_full_quality_figure_is_drawn_per_ratio(tmp_path, monkeypatch):
 
     monkeypatch.setattr(tp, "FIGURE", tmp_path / "fig.png")
     assert tp.plot_full_quality({}, None) is None
-    out = tp.plot_full_quality({"0.25_s0": _full_row(0.25, -2.5), "0.5_s0": _full_row(0.5, -2.6)},
+    second = {**_full_row(0.25, -2.7), "seed": 1}
+    out = tp.plot_full_quality({"0.25_s0": _full_row(0.25, -2.5), "0.5_s0": _full_row(0.5, -2.6), "0.25_s1": second},
                                {"optimal_return_mean": -2.2})
     assert out == tmp_path / "fig.png" and out.stat().st_size > 10_000
+    import matplotlib.image
+
+    assert matplotlib.image.imread(out).shape[1] == 2 * 360  # one column per ratio, its seeds overlaid
