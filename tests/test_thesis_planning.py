@@ -84,3 +84,27 @@ def test_full_quality_figure_is_drawn_per_ratio(tmp_path, monkeypatch):
     import matplotlib.image
 
     assert matplotlib.image.imread(out).shape[1] == 2 * 360  # one column per ratio, its seeds overlaid
+
+
+def test_full_quality_takes_gridpath_best_runs_of_the_thesis_ratios_only(tmp_path, monkeypatch):
+    from omegaconf import OmegaConf
+
+    import benchmarks.planner as planner
+    import benchmarks.thesis_planning as tp
+    from mrt_train.config import load_config
+
+    config = OmegaConf.to_container(load_config(planner.PRESET), resolve=True)
+    best = tmp_path / "ckpt" / "best.torchrl"
+    best.parent.mkdir()
+    best.write_bytes(b"x")
+    monkeypatch.setattr(planner, "job_training", lambda job: ({"frames": 1}, best))
+    monkeypatch.setattr(planner, "load_policy", lambda path: (OmegaConf.create(config), None, {"config": config}))
+    config["optim"]["lr"] = 0.001
+    with pytest.raises(SystemExit, match=r"with \['optim.lr=0.001'\]; give a job of mrt-train experiment=gridpath_best"):
+        tp.full_quality_row(tmp_path, 10)
+    config["optim"]["lr"], config["demo"]["ratio"] = 0.0005, 0.3
+    with pytest.raises(SystemExit, match="demo.ratio=0.3; the thesis's ratios are 0.0, 0.25, 0.5, 0.75"):
+        tp.full_quality_row(tmp_path, 10)
+    config["demo"]["ratio"] = 0.75  # a thesis ratio, but only best.torchrl: no training state to read
+    with pytest.raises(SystemExit, match="no rotated checkpoint in .*so no training returns"):
+        tp.full_quality_row(tmp_path, 10)
