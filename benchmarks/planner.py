@@ -593,7 +593,7 @@ def job_training(job: Path) -> tuple[dict[str, Any], Path]:
     import yaml
 
     if not (job / "summary.json").is_file():
-        raise SystemExit(f"--seed-run: {job} has no summary.json: not a finished mrt-train job folder")
+        raise SystemExit(f"job folder {job} has no summary.json: not a finished mrt-train job folder")
     summary = json.loads((job / "summary.json").read_text())
     over_file = job / ".hydra" / "overrides.yaml"
     overrides = yaml.safe_load(over_file.read_text()) if over_file.is_file() else []
@@ -611,7 +611,7 @@ def job_training(job: Path) -> tuple[dict[str, Any], Path]:
         where = Path(str((yaml.safe_load(config.read_text()).get("checkpoint") or {}).get("dir", "")))
         best = [where / "best.torchrl"] if where.is_absolute() and (where / "best.torchrl").is_file() else []
     if len(best) != 1:
-        raise SystemExit(f"--seed-run: {job}: expected one runs/checkpoints/*/best.torchrl (or one in the absolute "
+        raise SystemExit(f"job folder {job}: expected one runs/checkpoints/*/best.torchrl (or one in the absolute "
                          f"checkpoint.dir of its .hydra/config.yaml), found {len(best)}")
     training = {"overrides": overrides, "frames": summary["frames"], "updates": summary["updates"],
                 "loop_wall_s": summary["seconds"], "loop_cpu_s": summary.get("cpu_seconds"),

@@ -54,7 +54,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks._common import HERE, git_commit, load_average, machine, write_section  # noqa: E402
+from benchmarks._common import HERE, git_commit, load_average, machine, variant_label, write_section  # noqa: E402
 
 TEST_SEED = 700_000  # benchmarks/planner.py's thesis-task test set
 OUT = HERE / "results" / "thesis_planning.json"
@@ -173,7 +173,6 @@ def full_quality_row(job: Path, episodes: int) -> dict[str, Any]:
     map's return kept. SystemExit when the job is not such a run."""
     from torchrl.checkpoint import CheckpointRotation
 
-    from benchmarks._common import variant_label
     from benchmarks.planner import PRESET, VARIANT_SECTIONS, evaluate_on, job_training, load_policy
     from mrt_train.checkpointing import read_metadata, read_states
 
